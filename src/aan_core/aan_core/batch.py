@@ -1,0 +1,134 @@
+"""Batched offline runs: many scenarios of one structure stepped together, numpy arrays of shape (B,).
+
+The same tick loop and the same equations as a single run (:func:`protocol.run_trials` with
+:data:`ops.ARRAY`); only numeric parameters may differ between the runs of one batch (gains, w, τ*,
+torques, robot parameters, initial states). A sweep splits larger sets into batches.
+"""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import protocol
+from .observer import DiscreteObserver, ForceObserver
+from .ops import ARRAY
+from .robot import link_constants
+from .scenario import Scenario
+
+# Parameters that set a batch's shape or code path: equal across the runs of one batch.
+STRUCTURAL = ("dt", "trial_period", "trials", "reset_each_trial", "metrics.sample_period", "controller.law",
+              "interaction_factor.source", "interaction_factor.torque_signal", "interaction_factor.motion_signal",
+              "interaction_factor.joint", "minimal.exponent", "reference.kind", "patient.profile",
+              "patient.triangle.growth", "joint_names")
+
+
+def _stack(values, what):
+    first = values[0]
+    if all(v == first for v in values[1:]):
+        return first
+    if isinstance(first, tuple):
+        return tuple(_stack([v[c] for v in values], what) for c in range(len(first)))
+    if isinstance(first, str):
+        raise ValueError(f"{what}: runs of one batch must share it")
+    return np.asarray(values, dtype=float)
+
+
+def _stack_obj(objs, what):
+    """A namespace whose numeric fields are (B,) arrays where the runs differ."""
+    names = [f.name for f in dataclasses.fields(objs[0])]
+    return SimpleNamespace(**{n: _stack([getattr(o, n) for o in objs], f"{what}.{n}") for n in names})
+
+
+def _bcast(x, B):
+    return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()
+
+
+def simulate_batch(scenarios: list[Scenario], progress=None) -> list[protocol.Result]:
+    """Run ``scenarios`` (one structure) together; returns one :class:`protocol.Result` each."""
+    if not scenarios:
+        return []
+    base, B = scenarios[0], len(scenarios)
+    for key in STRUCTURAL:
+        for sc in scenarios[1:]:
+            if sc[key] != base[key]:
+                raise ValueError(f"parameter {key!r} differs between runs ({base[key]!r} vs {sc[key]!r}); "
+                                 f"runs of one batch must share {', '.join(STRUCTURAL)}")
+    robot = _stack_obj([s.robot for s in scenarios], "robot")
+    for n in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g"):
+        setattr(robot, n, _bcast(getattr(robot, n), B))
+    cfg = protocol_cfg = _stack_obj([s.controller for s in scenarios], "controller")
+    ref = _stack_obj([s.reference for s in scenarios], "reference")
+    ref.at = dataclasses.replace(base.reference).__class__.at.__get__(ref)
+    pat = _stack_obj([s.patient for s in scenarios], "patient")
+    q0 = tuple(_bcast([s.initial_state[0][c] for s in scenarios], B) for c in range(2))
+    dq0 = tuple(_bcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
+    limit = _bcast([s["limits.torque"] for s in scenarios], B)
+    plant = protocol.Plant(robot, q0, dq0, base.dt, limit, ARRAY)
+    ctl = protocol.AANController(base, ARRAY, robot=robot, cfg=protocol_cfg, reference=ref)
+    ctl.w = ctl.w_prev = _bcast(cfg.w_initial, B)
+    ctl.K_k = _bcast(cfg.minimal_initial_stiffness, B)
+    ctl.memory = [tuple(_bcast(x, B) for x in cfg.initial_memory)] * (base.steps_per_trial + 1)
+    ctl._begin()
+    obs = None
+    if protocol.needs_observer(base):
+        discs = [DiscreteObserver.design(s.observer, s.dt) for s in scenarios]
+        disc = SimpleNamespace(Phi=_stack([d.Phi for d in discs], "observer.Phi"),
+                               Gamma=_stack([d.Gamma for d in discs], "observer.Gamma"))
+        disc.step = DiscreteObserver.step.__get__(disc)
+        obs = ForceObserver(link_constants(robot), None, base.dt, ARRAY, disc=disc)
+    summaries, saturated = protocol.run_trials(base, plant, ctl, obs, pat, ARRAY, progress=progress)
+    saturated = _bcast(saturated, B)
+    results = []
+    for b, sc in enumerate(scenarios):
+        pick = lambda x: _pick(x, b)
+        trials = [protocol.TrialSummary(**{f.name: pick(getattr(t, f.name)) for f in dataclasses.fields(t)})
+                  for t in summaries]
+        results.append(protocol.Result(sc, trials, saturated_steps=int(saturated[b])))
+    return results
+
+
+def _pick(x, b):
+    if isinstance(x, tuple):
+        return tuple(_pick(v, b) for v in x)
+    if isinstance(x, np.ndarray) and x.ndim >= 1:
+        return x[b].item() if x.ndim == 1 else x[b]
+    return x
+
+
+def grid(base: Scenario, axes: dict[str, list]) -> list[Scenario]:
+    """All combinations of ``axes`` (ROS name → values) applied to ``base``; names the runs."""
+    keys = list(axes)
+    runs = []
+    for combo in itertools.product(*(axes[k] for k in keys)):
+        sc = base.replace(**{k.replace(".", "__"): v for k, v in zip(keys, combo)})
+        label = ",".join(f"{k}={v}" for k, v in zip(keys, combo))
+        runs.append(dataclasses.replace(sc, name=f"{base.name}[{label}]"))
+    return runs
+
+
+def sweep(scenarios: list[Scenario], batch_size: int = 1000, stream=sys.stderr) -> list[protocol.Result]:
+    """Run many scenarios in batches of one structure, printing progress to ``stream``."""
+    groups: dict = {}
+    for idx, sc in enumerate(scenarios):
+        groups.setdefault(tuple(repr(sc[k]) for k in STRUCTURAL), []).append(idx)
+    out: list = [None] * len(scenarios)
+    done = 0
+    for idxs in groups.values():
+        for start in range(0, len(idxs), batch_size):
+            chunk = idxs[start:start + batch_size]
+
+            def prog(t, n, _c=len(chunk)):
+                if stream:
+                    print(f"\rsweep: {done}/{len(scenarios)} runs done, batch of {_c}: trial {t}/{n}",
+                          end="", file=stream, flush=True)
+
+            for i, r in zip(chunk, simulate_batch([scenarios[i] for i in chunk], progress=prog)):
+                out[i] = r
+            done += len(chunk)
+    if stream:
+        print(f"\rsweep: {done}/{len(scenarios)} runs done" + " " * 30, file=stream)
+    return out

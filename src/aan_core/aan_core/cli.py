@@ -1,0 +1,138 @@
+"""Command line of the ROS-free core: ``offline``, ``sweep`` and ``bench offline`` (see ./rehab)."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from . import batch, protocol, report, scenario
+
+
+def _write_json(obj: dict, path: str | None) -> None:
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(obj, indent=2) + "\n")
+        print(f"wrote {path}")
+
+
+def cmd_offline(a) -> int:
+    sc = scenario.load(a.scenario)
+    t0 = time.perf_counter()
+    res = protocol.simulate(sc, traces=bool(a.plot), continuous=a.continuous)
+    elapsed = time.perf_counter() - t0
+    summary = res.to_json("offline-continuous" if a.continuous else "offline")
+    print(report.table(summary))
+    print(f"({sc.trials} trials, {sc.trials * (sc.steps_per_trial + 1)} ticks in {elapsed:.2f} s)")
+    _write_json(summary, a.json)
+    if a.plot:
+        for p in report.figures(res.traces, sc.name, a.plot, sc.trials):
+            print(f"wrote {p}")
+    return 0
+
+
+def _parse_axis(text: str):
+    key, _, vals = text.partition("=")
+    if not vals:
+        raise SystemExit(f"--set expects NAME=V1,V2,..., got {text!r}")
+    out = []
+    for v in vals.split(","):
+        v = v.strip()
+        try:
+            out.append(int(v) if v.lstrip("-").isdigit() and key == "trials" else float(v))
+        except ValueError:
+            out.append(v)
+    return key, out
+
+
+def cmd_sweep(a) -> int:
+    runs = []
+    for name in a.scenarios:
+        base = scenario.load(name)
+        axes = dict(_parse_axis(s) for s in a.set) if a.set else {}
+        runs += batch.grid(base, axes) if axes else [base]
+    t0 = time.perf_counter()
+    results = batch.sweep(runs, batch_size=a.batch_size)
+    elapsed = time.perf_counter() - t0
+    rows = [r.to_json() | {"scenario": r.scenario.name} for r in results]
+    print(f"{'run':<60} {'q_e1(T) last':>12} {'mean K11 last':>14} {'cost last':>10}")
+    for r in rows:
+        t = r["trials"][-1]
+        print(f"{r['scenario'][:60]:<60} {t['tracking_error'][0]:12.4f} {t['mean_stiffness'][0][0]:14.3f} "
+              f"{t['cost']:10.2f}")
+    print(f"{len(runs)} runs in {elapsed:.1f} s")
+    _write_json({"runs": rows, "wall_time_s": elapsed}, a.json)
+    return 0
+
+
+def cmd_bench_offline(a) -> int:
+    from . import plain
+    sc = scenario.load("paper-3.1a")
+    steps = sc.trials * (sc.steps_per_trial + 1)
+    one = []
+    for _ in range(a.repeat):
+        t0 = time.perf_counter()
+        protocol.simulate(sc)
+        one.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    plain.plain_run(sc)
+    t_plain = time.perf_counter() - t0
+    runs = batch.grid(sc, {"controller.gamma": [0.005 + 0.045 * i / 39 for i in range(40)],
+                           "interaction_factor.initial": [0.2 + 0.6 * i / (a.batch // 40 - 1 or 1)
+                                                          for i in range(a.batch // 40)]})[:a.batch]
+    t0 = time.perf_counter()
+    batch.simulate_batch(runs)
+    t_batch = time.perf_counter() - t0
+    best = min(one)
+    fig = {
+        "experiment": "paper-3.1a (4 trials, dt = 1 ms)", "ticks": steps,
+        "single_run_s": best, "single_run_s_all": one,
+        "plain_loop_s": t_plain, "batch_runs": len(runs), "batch_s": t_batch,
+        "batch_runs_per_s": len(runs) / t_batch, "plain_runs_per_s": 1.0 / t_plain,
+        "single_runs_per_s": 1.0 / best,
+        "batch_vs_plain": (len(runs) / t_batch) * t_plain,
+        "batch_vs_single": (len(runs) / t_batch) * best,
+        "single_vs_plain": t_plain / best,
+    }
+    print(f"one experiment ({steps} ticks): {best:.3f} s (best of {a.repeat}; target < 0.5 s)")
+    print(f"plain per-step numpy loop:       {t_plain:.3f} s per run")
+    print(f"batch of {len(runs)} runs:            {t_batch:.2f} s = {fig['batch_runs_per_s']:.1f} runs/s")
+    print(f"throughput ratios (same run): batch/plain {fig['batch_vs_plain']:.0f}x (target >= 50x), "
+          f"batch/single {fig['batch_vs_single']:.1f}x, single/plain {fig['single_vs_plain']:.1f}x")
+    _write_json(fig, a.json)
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab", description="Offline runs of the AAN core")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    o = sub.add_parser("offline", help="run a scenario without the graph and print the per-trial table")
+    o.add_argument("scenario", help=f"preset ({', '.join(scenario.PRESETS)}) or a parameter-file path")
+    o.add_argument("--json", metavar="OUT")
+    o.add_argument("--plot", metavar="DIR")
+    o.add_argument("--continuous", action="store_true",
+                   help="evaluate the controller at every RK4 stage (ode4 on a continuous model)")
+    o.set_defaults(func=cmd_offline)
+    s = sub.add_parser("sweep", help="batched runs over scenarios and a parameter grid")
+    s.add_argument("scenarios", nargs="+")
+    s.add_argument("--set", action="append", metavar="NAME=V1,V2", help="a grid axis (repeatable)")
+    s.add_argument("--batch-size", type=int, default=1000)
+    s.add_argument("--json", metavar="OUT")
+    s.set_defaults(func=cmd_sweep)
+    b = sub.add_parser("bench-offline", help="benchmark of the offline core")
+    b.add_argument("--json", metavar="OUT")
+    b.add_argument("--repeat", type=int, default=3)
+    b.add_argument("--batch", type=int, default=1000)
+    b.set_defaults(func=cmd_bench_offline)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except (scenario.ScenarioError, protocol.DivergenceError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,254 @@
+"""The one definition of every scenario and node parameter: name, type, unit, range, meaning, nodes.
+
+The nodes declare their ROS parameters from this table (with a ``ParameterDescriptor``), the scenario
+loader validates YAML files against it, and the README's parameter table is generated from it.
+Names are ROS parameter names (``robot.m1`` is ``robot: {m1: ...}`` in a parameter file).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+# Node names, as in the scenario YAML sections and on the graph.
+PLANT, OBSERVER, CONTROLLER, PATIENT, RECORDER = (
+    "robot_sim", "force_observer", "aan_controller", "patient_emulator", "bag_recorder")
+ALL_CORE = (PLANT, OBSERVER, CONTROLLER, PATIENT)
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter. ``kind``: ``double``, ``int``, ``bool``, ``string``, ``double_array``,
+    ``string_array``. ``lo``/``hi`` bound every element; ``lo_open``/``hi_open`` make a bound strict.
+    ``length`` fixes an array's length; ``choices`` restricts a string."""
+
+    name: str
+    kind: str
+    default: object
+    unit: str
+    description: str
+    nodes: tuple
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    length: int | None = None
+    choices: tuple | None = None
+    read_only: bool = True
+    scenario: bool = True     # part of the experiment (False: runtime/deployment setting)
+
+    def range_text(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        parts = []
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else repr(self.lo)
+            hi = "inf" if self.hi is None else repr(self.hi)
+            parts.append(("(" if self.lo_open or self.lo is None else "[") + f"{lo}, {hi}"
+                         + (")" if self.hi_open or self.hi is None else "]"))
+        if self.length:
+            parts.append(f"length {self.length}")
+        return ", ".join(parts) if parts else "any"
+
+    def describe(self) -> str:
+        """Description for a ROS ParameterDescriptor: meaning, unit and allowed range."""
+        unit = f" [{self.unit}]" if self.unit else ""
+        return f"{self.description}{unit}; allowed: {self.range_text()}"
+
+    def validate(self, value):
+        """Return the value coerced to the parameter's type, or raise ValueError naming the key."""
+        def bad(msg):
+            raise ValueError(f"parameter '{self.name}': {msg} (allowed: {self.range_text()}"
+                             f"{', unit ' + self.unit if self.unit else ''})")
+
+        def num(x):
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                bad(f"expected a number, got {x!r}")
+            x = float(x)
+            if not math.isfinite(x):
+                bad(f"must be finite, got {x!r}")
+            if self.lo is not None and (x < self.lo or (self.lo_open and x == self.lo)):
+                bad(f"{x!r} is out of range")
+            if self.hi is not None and (x > self.hi or (self.hi_open and x == self.hi)):
+                bad(f"{x!r} is out of range")
+            return x
+
+        if self.kind == "double":
+            return num(value)
+        if self.kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int):
+                bad(f"expected an integer, got {value!r}")
+            num(value)
+            return int(value)
+        if self.kind == "bool":
+            if not isinstance(value, bool):
+                bad(f"expected true or false, got {value!r}")
+            return value
+        if self.kind == "string":
+            if not isinstance(value, str):
+                bad(f"expected a string, got {value!r}")
+            if self.choices and value not in self.choices:
+                bad(f"{value!r} is not allowed")
+            return value
+        if self.kind in ("double_array", "string_array"):
+            if not isinstance(value, (list, tuple)):
+                bad(f"expected a list, got {value!r}")
+            if self.length is not None and len(value) != self.length:
+                bad(f"expected {self.length} values, got {len(value)}")
+            if self.kind == "double_array":
+                return tuple(num(v) for v in value)
+            if not all(isinstance(v, str) and v for v in value):
+                bad(f"expected non-empty strings, got {value!r}")
+            if len(set(value)) != len(value):
+                bad(f"names must be unique, got {value!r}")
+            return tuple(value)
+        raise AssertionError(self.kind)
+
+
+def _p(name, kind, default, unit, description, nodes, **kw):
+    return Param(name, kind, default, unit, description, tuple(nodes), **kw)
+
+
+_ALL = ALL_CORE
+_MODEL = (PLANT, OBSERVER, CONTROLLER)
+
+PARAMS: tuple[Param, ...] = (
+    # --- trial protocol (every node) ---
+    _p("dt", "double", 0.001, "s", "Control and integration step (RK4, inputs held over a step)", _ALL,
+       lo=1e-5, hi=0.1),
+    _p("trial_period", "double", 10.0, "s", "Length T of one training trial; a whole number of steps dt", _ALL,
+       lo=0.0, hi=1e5, lo_open=True),
+    _p("trials", "int", 4, "", "Number of training trials (iterations)", _ALL, lo=1, hi=100000),
+    _p("reset_each_trial", "bool", True, "",
+       "Reset the robot to initial.q, initial.dq at the start of every trial (as the paper's figures)", _ALL),
+    _p("joint_names", "string_array", ("joint1", "joint2"), "", "Joint names carried by every JointState", _ALL,
+       length=2),
+    _p("metrics.sample_period", "double", 0.05, "s",
+       "Sampling of trial means (interaction torque, stiffness): every sample_period from 0 to T, both ends",
+       (CONTROLLER,), lo=0.0, hi=1e5, lo_open=True),
+    # --- robot model (plant, observer, controller) ---
+    _p("robot.m1", "double", 1.0, "kg", "Mass of link 1", _MODEL, lo=0.0, hi=1e4, lo_open=True),
+    _p("robot.m2", "double", 0.5, "kg", "Mass of link 2", _MODEL, lo=0.0, hi=1e4, lo_open=True),
+    _p("robot.l1", "double", 1.0, "m", "Length of link 1", _MODEL, lo=0.0, hi=100.0, lo_open=True),
+    _p("robot.l2", "double", 0.6, "m", "Length of link 2 (to the handle)", _MODEL, lo=0.0, hi=100.0, lo_open=True),
+    _p("robot.lc1", "double", 0.5, "m", "Joint 1 to centre of mass of link 1", _MODEL, lo=0.0, hi=100.0, lo_open=True),
+    _p("robot.lc2", "double", 0.3, "m", "Joint 2 to centre of mass of link 2", _MODEL, lo=0.0, hi=100.0, lo_open=True),
+    _p("robot.J1", "double", 0.2083, "kg·m²", "Inertia of link 1 about its centre of mass", _MODEL, lo=0.0, hi=1e4),
+    _p("robot.J2", "double", 0.0540, "kg·m²", "Inertia of link 2 about its centre of mass", _MODEL, lo=0.0, hi=1e4),
+    _p("robot.g", "double", 9.8, "m/s²", "Gravitational acceleration (angles from the downward vertical)", _MODEL,
+       lo=0.0, hi=100.0),
+    _p("initial.q", "double_array", (3.0, 2.0), "rad", "Joint angles at the start of every trial", (PLANT,),
+       length=2, lo=-100.0, hi=100.0),
+    _p("initial.dq", "double_array", (1.0, 0.0), "rad/s", "Joint velocities at the start of every trial", (PLANT,),
+       length=2, lo=-100.0, hi=100.0),
+    # --- desired trajectory (controller) ---
+    _p("reference.kind", "string", "constant", "",
+       "Desired trajectory q_d: constant (the paper's goal state) or sine about reference.q", (CONTROLLER,),
+       choices=("constant", "sine")),
+    _p("reference.q", "double_array", (1.0, 0.0), "rad", "Goal joint angles q_d (the sine's centre)", (CONTROLLER,),
+       length=2, lo=-100.0, hi=100.0),
+    _p("reference.amplitude", "double_array", (0.0, 0.0), "rad", "Sine amplitude per joint", (CONTROLLER,),
+       length=2, lo=0.0, hi=10.0),
+    _p("reference.frequency", "double", 0.1, "Hz", "Sine frequency (phase restarts every trial)", (CONTROLLER,),
+       lo=0.0, hi=50.0),
+    # --- controller ---
+    _p("controller.law", "string", "proposed", "",
+       "proposed: eq. (3); compensated: eq. (25) with the observer's estimate; minimal: the AAN baseline eq. (31)",
+       (CONTROLLER,), choices=("proposed", "compensated", "minimal")),
+    _p("controller.gamma", "double", 0.01, "", "Forgetting factor gamma of eqs. (5)-(7)", (CONTROLLER,),
+       lo=0.0, hi=100.0, lo_open=True),
+    _p("controller.initial_memory", "double_array", (1.0, 0.0, 0.0, 1.0), "N·m/rad",
+       "K(t - T) used during trial 1, row-major 2x2 symmetric PSD (identity reproduces the paper; "
+       "zeros is the printed K(0) = 0)", (CONTROLLER,), length=4, lo=-1e4, hi=1e4),
+    _p("interaction_factor.source", "string", "fixed", "",
+       "How w_i is chosen each trial: fixed (Sect. 3.1), torque (sigmoid of the previous trial's mean "
+       "interaction torque minus tau*, Sect. 2.2), motion (sigmoid of the previous trial's motion minus r*, "
+       "Sect. 3.4)", (CONTROLLER,), choices=("fixed", "torque", "motion")),
+    _p("interaction_factor.initial", "double", 0.4, "", "w_1, the factor of trial 1 (and of every trial if fixed)",
+       (CONTROLLER,), lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+    _p("interaction_factor.torque_reference", "double", 4.0, "N·m",
+       "tau*, the desired interaction torque (not given in the paper)", (CONTROLLER,), lo=-1e4, hi=1e4),
+    _p("interaction_factor.torque_signal", "string", "measured", "",
+       "Interaction torque behind w_i: measured (the plant's interaction sensor) or estimated (the observer)",
+       (CONTROLLER,), choices=("measured", "estimated")),
+    _p("interaction_factor.motion_reference", "double", 0.8, "rad", "r*, the allowable motion (Sect. 3.4)",
+       (CONTROLLER,), lo=-100.0, hi=100.0),
+    _p("interaction_factor.motion_signal", "string", "joint_angle", "",
+       "Motion behind w_i: joint_angle q(T) (reproduces Sect. 3.4) or tracking_error q_e(T), of the previous trial",
+       (CONTROLLER,), choices=("joint_angle", "tracking_error")),
+    _p("interaction_factor.joint", "int", 0, "", "Joint (0-based) whose torque or motion drives w_i",
+       (CONTROLLER,), lo=0, hi=1),
+    _p("interaction_factor.min", "double", 0.01, "", "Lower clamp of w_i (keeps eq. 7 finite)", (CONTROLLER,),
+       lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+    _p("interaction_factor.max", "double", 0.99, "", "Upper clamp of w_i (keeps eq. 7 non-zero)", (CONTROLLER,),
+       lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+    _p("minimal.initial_stiffness", "double", 1.0, "N·m/rad", "K_1 = k I of the minimal AAN baseline",
+       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
+    _p("minimal.motion_reference", "double", 0.8, "rad", "r*, allowable motion error of eq. (31)", (CONTROLLER,),
+       lo=0.0, hi=100.0, lo_open=True),
+    _p("minimal.exponent", "string", "corrected", "",
+       "Exponent of eq. (31): corrected sign(r_bar - r*) (reproduces the paper) or printed sign(r* - r_bar)",
+       (CONTROLLER,), choices=("corrected", "printed")),
+    _p("limits.stiffness", "double", 1000.0, "N·m/rad",
+       "Safety limit on the largest eigenvalue of K(t); K is scaled down (stays SPD) above it", (CONTROLLER,),
+       lo=0.0, hi=1e6, lo_open=True),
+    _p("limits.velocity", "double", 50.0, "rad/s",
+       "Safety limit on |dq|; above it the controller latches a fault and commands gravity hold plus damping",
+       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
+    _p("limits.fault_damping", "double", 5.0, "N·m·s/rad", "Damping commanded after a velocity fault",
+       (CONTROLLER,), lo=0.0, hi=1e4),
+    _p("limits.torque", "double", 2000.0, "N·m",
+       "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
+       lo=0.0, hi=1e6, lo_open=True),
+    # --- observer ---
+    _p("observer.A", "double_array", (0.0, 0.0, 0.0, 0.0), "1/s",
+       "A of the interaction-torque model eq. (19), row-major 2x2", (OBSERVER,), length=4, lo=-1e4, hi=1e4),
+    _p("observer.Q_tau", "double_array", (1.0e4, 0.0, 0.0, 1.0e4), "(N·m)²/s",
+       "Q_tau, intensity of the torque model's noise (eq. 19), row-major 2x2 SPD", (OBSERVER,), length=4,
+       lo=-1e9, hi=1e9),
+    _p("observer.R_e", "double_array", (1.0e-2, 0.0, 0.0, 1.0e-2), "(kg·m²/s)²·s",
+       "R_e, intensity of the momentum measurement noise (eq. 20), row-major 2x2 SPD", (OBSERVER,), length=4,
+       lo=-1e9, hi=1e9),
+    # --- patient ---
+    _p("patient.profile", "string", "constant", "",
+       "Interaction the patient applies: none, constant (Sects. 3.1/3.3/3.4) or triangle (Sect. 3.2)",
+       (PATIENT,), choices=("none", "constant", "triangle")),
+    _p("patient.torque", "double_array", (10.0, 0.0), "N·m", "Constant joint interaction torque", (PATIENT,),
+       length=2, lo=-1e4, hi=1e4),
+    _p("patient.triangle.slope", "double", 0.5, "N·m/s", "Slope of the Sect. 3.2 triangle, times the trial factor",
+       (PATIENT,), lo=-1e4, hi=1e4),
+    _p("patient.triangle.offset", "double", 0.5, "N·m", "Offset of the Sect. 3.2 triangle", (PATIENT,),
+       lo=-1e4, hi=1e4),
+    _p("patient.triangle.direction", "double_array", (1.0, 0.0), "", "Joint-space direction of the triangle torque",
+       (PATIENT,), length=2, lo=-1e3, hi=1e3),
+    _p("patient.triangle.growth", "string", "trial_plus_one", "",
+       "Trial factor of the triangle: trial_plus_one (2, 3, 4, 5; reproduces the paper's means) or floor (1, 2, 3, 4)",
+       (PATIENT,), choices=("trial_plus_one", "floor")),
+    _p("patient.handle_force", "double_array", (0.0, 0.0), "N",
+       "Constant force on the fingertip handle in the base frame (mapped to joints by J^T)", (PATIENT,),
+       length=2, lo=-1e4, hi=1e4),
+    # --- runtime (deployment) settings, not part of the experiment's numbers ---
+    _p("graph.mode", "string", "lockstep", "",
+       "lockstep: the plant steps when every input of the step has arrived (deterministic); "
+       "realtime: the plant steps on the wall clock at 1/dt with the latest inputs", _ALL,
+       choices=("lockstep", "realtime"), scenario=False),
+    _p("graph.input_timeout", "double", 10.0, "s",
+       "Lockstep: wall time an input may be missing before the session ends with an error naming it", _ALL,
+       lo=0.0, hi=3600.0, lo_open=True, scenario=False),
+    _p("graph.command_timeout", "double", 0.02, "s",
+       "Real time: a torque command older than this is stale and the plant applies zero torque", (PLANT,),
+       lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
+    _p("graph.start_delay", "double", 0.0, "s",
+       "Wall time the plant waits after every input has a publisher before the first step", (PLANT,),
+       lo=0.0, hi=60.0, scenario=False),
+)
+
+BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
+
+
+def for_node(node: str) -> tuple[Param, ...]:
+    """The parameters node ``node`` declares."""
+    return tuple(p for p in PARAMS if node in p.nodes)
+
+
+def defaults() -> dict[str, object]:
+    return {p.name: p.default for p in PARAMS}

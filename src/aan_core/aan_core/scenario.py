@@ -1,0 +1,282 @@
+"""Scenarios: one ROS 2 parameter file (``<node>: ros__parameters: ...``, shared values under ``/**``)
+that configures both the node graph and the offline runner.
+
+:func:`load` validates every key against :mod:`params` before anything runs and returns a frozen
+:class:`Scenario`. A preset name (``paper-3.1a``) or a path is accepted.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import params as P
+from .observer import ObserverParams
+from .patient import PatientParams
+from .robot import TwoLinkParams
+
+PRESETS = ("paper-3.1a", "paper-3.1b", "paper-3.2", "paper-3.3", "paper-3.4-aan", "paper-3.4-minimal")
+
+
+class ScenarioError(ValueError):
+    """A scenario file or value that cannot run; the message names the key and the allowed range."""
+
+
+def preset_path(name: str) -> Path:
+    """Path of a shipped preset YAML."""
+    path = resources.files("aan_core") / "scenarios" / f"{name}.yaml"
+    if not path.is_file():
+        raise ScenarioError(f"no preset named {name!r}; presets: {', '.join(PRESETS)}")
+    return Path(str(path))
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"scenario file {str(p)!r} does not exist")
+        return p
+    return preset_path(str(name_or_path))
+
+
+def flatten(tree: dict, prefix: str = "") -> dict:
+    """``{'robot': {'m1': 1}}`` → ``{'robot.m1': 1}`` (how ROS names nested parameters)."""
+    out = {}
+    for k, v in tree.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def parse_param_file(text: str, source: str = "<scenario>") -> dict:
+    """Flat ``{name: value}`` from a ROS 2 parameter file; refuses unknown keys and misplaced ones."""
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+    if not isinstance(doc, dict):
+        raise ScenarioError(f"{source}: expected '<node_name>: {{ros__parameters: ...}}' sections")
+    values: dict = {}
+    where: dict = {}
+    # /** first so that node sections override shared values, as ROS does.
+    for section in sorted(doc, key=lambda s: 0 if str(s).strip("/") == "**" else 1):
+        body = doc[section]
+        node = str(section).rstrip("/").split("/")[-1]
+        if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
+            raise ScenarioError(f"{source}: section {section!r} must hold exactly 'ros__parameters'")
+        flat = flatten(body["ros__parameters"] or {})
+        for key, value in flat.items():
+            spec = P.BY_NAME.get(key)
+            if spec is None:
+                raise ScenarioError(f"{source}: unknown parameter {key!r} in section {section!r}")
+            if node != "**" and node not in spec.nodes:
+                raise ScenarioError(
+                    f"{source}: parameter {key!r} is read by {', '.join(spec.nodes)}, not {node!r}; "
+                    f"put it under one of those sections or '/**'")
+            values[key] = value
+            where[key] = section
+    return values
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Controller settings; see :mod:`params` for units and meaning of each field."""
+
+    law: str = "proposed"
+    gamma: float = 0.01
+    initial_memory: tuple = (1.0, 0.0, 1.0)           # (k11, k12, k22), N·m/rad
+    w_source: str = "fixed"
+    w_initial: float = 0.4
+    torque_reference: float = 4.0
+    torque_signal: str = "measured"
+    motion_reference: float = 0.8
+    motion_signal: str = "joint_angle"
+    w_joint: int = 0
+    w_min: float = 0.01
+    w_max: float = 0.99
+    minimal_initial_stiffness: float = 1.0
+    minimal_motion_reference: float = 0.8
+    minimal_exponent: str = "corrected"
+    stiffness_limit: float = 1000.0
+    velocity_limit: float = 50.0
+    fault_damping: float = 5.0
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Desired trajectory: ``q_d(t') = q + amplitude sin(2π f t')`` (``kind='sine'``) or ``q``; t' = phase time."""
+
+    kind: str = "constant"
+    q: tuple = (1.0, 0.0)
+    amplitude: tuple = (0.0, 0.0)
+    frequency: float = 0.1
+
+    def at(self, t: float):
+        """``(q_d, q̇_d, q̈_d)`` at phase time ``t`` (s); 2-tuples in rad, rad/s, rad/s²."""
+        if self.kind == "constant":
+            return self.q, (0.0, 0.0), (0.0, 0.0)
+        w = 2.0 * math.pi * self.frequency
+        s, c = math.sin(w * t), math.cos(w * t)
+        a1, a2 = self.amplitude
+        return ((self.q[0] + a1 * s, self.q[1] + a2 * s), (a1 * w * c, a2 * w * c),
+                (-a1 * w * w * s, -a2 * w * w * s))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated experiment. ``values`` holds every parameter by its ROS name."""
+
+    name: str
+    values: dict = field(repr=False)
+
+    def __getitem__(self, key):
+        return self.values[key]
+
+    @property
+    def dt(self) -> float:
+        return self.values["dt"]
+
+    @property
+    def trial_period(self) -> float:
+        return self.values["trial_period"]
+
+    @property
+    def trials(self) -> int:
+        return self.values["trials"]
+
+    @property
+    def steps_per_trial(self) -> int:
+        """N: a trial has N + 1 ticks, at phase times 0, dt, ..., T (the last one is the trial's end)."""
+        return int(round(self.trial_period / self.dt))
+
+    @property
+    def sample_stride(self) -> int:
+        return int(round(self.values["metrics.sample_period"] / self.dt))
+
+    @property
+    def robot(self) -> TwoLinkParams:
+        v = self.values
+        return TwoLinkParams(**{n: v[f"robot.{n}"] for n in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")})
+
+    @property
+    def reference(self) -> Reference:
+        v = self.values
+        return Reference(v["reference.kind"], v["reference.q"], v["reference.amplitude"], v["reference.frequency"])
+
+    @property
+    def controller(self) -> ControllerParams:
+        v = self.values
+        m = v["controller.initial_memory"]
+        return ControllerParams(
+            law=v["controller.law"], gamma=v["controller.gamma"], initial_memory=(m[0], m[1], m[3]),
+            w_source=v["interaction_factor.source"], w_initial=v["interaction_factor.initial"],
+            torque_reference=v["interaction_factor.torque_reference"],
+            torque_signal=v["interaction_factor.torque_signal"],
+            motion_reference=v["interaction_factor.motion_reference"],
+            motion_signal=v["interaction_factor.motion_signal"], w_joint=v["interaction_factor.joint"],
+            w_min=v["interaction_factor.min"], w_max=v["interaction_factor.max"],
+            minimal_initial_stiffness=v["minimal.initial_stiffness"],
+            minimal_motion_reference=v["minimal.motion_reference"], minimal_exponent=v["minimal.exponent"],
+            stiffness_limit=v["limits.stiffness"], velocity_limit=v["limits.velocity"],
+            fault_damping=v["limits.fault_damping"])
+
+    @property
+    def observer(self) -> ObserverParams:
+        v = self.values
+        m = lambda x: ((x[0], x[1]), (x[2], x[3]))
+        return ObserverParams(A=m(v["observer.A"]), Q_tau=m(v["observer.Q_tau"]), R_e=m(v["observer.R_e"]))
+
+    @property
+    def patient(self) -> PatientParams:
+        v = self.values
+        return PatientParams(
+            profile=v["patient.profile"], torque=v["patient.torque"], triangle_slope=v["patient.triangle.slope"],
+            triangle_offset=v["patient.triangle.offset"], triangle_direction=v["patient.triangle.direction"],
+            triangle_growth=v["patient.triangle.growth"], handle_force=v["patient.handle_force"])
+
+    @property
+    def initial_state(self):
+        return self.values["initial.q"], self.values["initial.dq"]
+
+    def replace(self, **changes) -> "Scenario":
+        """A copy with some parameters changed (ROS names, dots as ``__``: ``controller__gamma=0.1``)."""
+        vals = dict(self.values)
+        for k, v in changes.items():
+            vals[k.replace("__", ".")] = v
+        return build(self.name, vals)
+
+    def to_param_file(self) -> dict:
+        """The scenario as a parameter-file tree (everything under ``/**``), for the nodes."""
+        return {"/**": {"ros__parameters": {k: (list(v) if isinstance(v, tuple) else v)
+                                            for k, v in self.values.items()}}}
+
+
+def _multiple(a: float, b: float) -> bool:
+    n = round(a / b)
+    return n >= 1 and abs(n * b - a) <= 1e-9 * max(1.0, abs(a))
+
+
+def build(name: str, given: dict) -> Scenario:
+    """Validate ``given`` (ROS name → value, missing ones take defaults) into a Scenario."""
+    values = P.defaults()
+    for key, value in given.items():
+        spec = P.BY_NAME.get(key)
+        if spec is None:
+            raise ScenarioError(f"unknown parameter {key!r}")
+        try:
+            values[key] = spec.validate(value)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+    for key, value in list(values.items()):
+        values[key] = P.BY_NAME[key].validate(value)
+    dt, T, sp = values["dt"], values["trial_period"], values["metrics.sample_period"]
+    if not _multiple(T, dt):
+        raise ScenarioError(f"parameter 'trial_period': {T!r} s is not a whole multiple of dt = {dt!r} s")
+    if not _multiple(sp, dt) or not _multiple(T, sp):
+        raise ScenarioError(f"parameter 'metrics.sample_period': {sp!r} s must be a multiple of dt = {dt!r} s "
+                            f"and divide trial_period = {T!r} s")
+    if dt * 1e9 != round(dt * 1e9):
+        raise ScenarioError(f"parameter 'dt': {dt!r} s must be a whole number of nanoseconds")
+    m = np.array(values["controller.initial_memory"]).reshape(2, 2)
+    if m[0, 1] != m[1, 0] or np.linalg.eigvalsh(m).min() < -1e-12:
+        raise ScenarioError(f"parameter 'controller.initial_memory': {m.tolist()} must be symmetric positive "
+                            f"semi-definite (Lemma 1 needs it)")
+    lo, hi, w1 = values["interaction_factor.min"], values["interaction_factor.max"], values["interaction_factor.initial"]
+    if not lo < hi:
+        raise ScenarioError(f"parameters 'interaction_factor.min' ({lo}) must be < 'interaction_factor.max' ({hi})")
+    if not lo <= w1 <= hi:
+        raise ScenarioError(f"parameter 'interaction_factor.initial': {w1} must lie in [min, max] = [{lo}, {hi}]")
+    try:
+        sc = Scenario(name, values)
+        sc.robot, sc.patient, sc.observer  # noqa: B018 - validate the typed views
+        _check_observer(sc)
+    except ValueError as e:
+        raise ScenarioError(str(e)) from None
+    return sc
+
+
+def _check_observer(sc: Scenario) -> None:
+    """The observer's Riccati equation must have a stabilising solution for these A, Q_tau, R_e."""
+    from .observer import kalman_gain
+    try:
+        L, _ = kalman_gain(sc.observer)
+    except (np.linalg.LinAlgError, ValueError) as e:
+        raise ValueError(f"observer parameters give no stabilising Kalman gain: {e}") from None
+    if not np.all(np.isfinite(L)):
+        raise ValueError("observer parameters give a non-finite Kalman gain")
+
+
+def load(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
+    """Load a preset or a parameter file, validate it, apply ``overrides`` (ROS name → value)."""
+    path = resolve(name_or_path)
+    values = parse_param_file(path.read_text(), str(name_or_path))
+    values.update(overrides or {})
+    name = path.stem
+    return build(name, values)
