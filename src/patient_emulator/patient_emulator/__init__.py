@@ -1,0 +1,1 @@
+"""Patient emulator node: publishes the interaction torques of the scenario's profile."""
