@@ -1,0 +1,140 @@
+"""aan_controller: the impedance controller with trial-wise stiffness updates (eq. 7) and the
+interaction factor w_i; by parameter the force-compensated law (eq. 25) or the minimal AAN
+baseline (eq. 31). All equations are the core's (:class:`aan_core.protocol.AANController`).
+
+Per tick n it needs the plant's state (and the observer's estimate when the law or w_i uses it);
+a trial's first tick also waits until the previous trial is closed (its last measured interaction
+torque has arrived), so that w_i is known. It publishes the torque command, K(t), and a summary at
+the end of every trial.
+"""
+from __future__ import annotations
+
+import json
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from aan_core import params as P
+from aan_core.protocol import AANController, needs_observer
+from rehab_ros import msgs, runner, topics
+from rehab_ros.base import GraphNode
+
+
+class AANControllerNode(GraphNode):
+    def __init__(self, **kwargs):
+        super().__init__(P.CONTROLLER, **kwargs)
+        self.ctl = AANController(self.scenario)
+        self.use_estimate = needs_observer(self.scenario)
+        self.next = 0                      # next tick to command
+        self.states: dict = {}             # tick → (q, dq)
+        self.estimates: dict = {}          # tick → τ̂
+        self.interactions: dict = {}       # tick → τ_i (measured)
+        self.next_interaction = 0          # next tick whose interaction the core has seen
+        self.summaries: list = []
+        q = topics.GRAPH_QOS
+        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, q)
+        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
+        self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
+        self.create_subscription(JointState, topics.ESTIMATE, self.estimate_callback, q)
+        self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def _take(self, topic, msg, fields):
+        try:
+            n = self.ticks.tick(msg.header.stamp)
+            vals = tuple(msgs.joint_vector(msg, self.names, f) for f in fields)
+        except msgs.Rejected as e:
+            self.reject(topic, str(e))
+            return None, None
+        if n < (self.next if topic != topics.INTERACTION else self.next_interaction):
+            self.reject(topic, f"tick {n} is already past")
+            return None, None
+        return n, vals
+
+    def state_callback(self, msg: JointState):
+        n, v = self._take(topics.JOINT_STATES, msg, ("position", "velocity"))
+        if n is not None:
+            self.states[n] = v
+            self._advance()
+
+    def estimate_callback(self, msg: JointState):
+        if not self.use_estimate:
+            return
+        n, v = self._take(topics.ESTIMATE, msg, ("effort",))
+        if n is not None:
+            self.estimates[n] = v[0]
+            self._advance()
+
+    def interaction_callback(self, msg: JointState):
+        n, v = self._take(topics.INTERACTION, msg, ("effort",))
+        if n is not None:
+            self.interactions[n] = v[0]
+            self._advance()
+
+    def waiting_for(self):
+        if self.done or (not self.states and self.next == 0):
+            return []
+        if self.next not in self.states:
+            return [topics.INTERACTION] if self._interaction_behind() else [topics.JOINT_STATES]
+        if self.use_estimate and self.next not in self.estimates:
+            return [topics.ESTIMATE]
+        return [topics.INTERACTION]
+
+    def _interaction_behind(self):
+        return self.next_interaction < self.next
+
+    # -- the tick loop --------------------------------------------------------------------------
+    def _advance(self):
+        progressed = True
+        while progressed and not self.done:
+            progressed = False
+            # feed measured interaction torques in tick order (they follow the commands)
+            while self.next_interaction < self.next and self.next_interaction in self.interactions:
+                n = self.next_interaction
+                tau_i = self.interactions.pop(n)
+                self.ctl.observe_interaction(self.ticks.trial_phase(n)[1], tau_i)
+                self.next_interaction += 1
+                progressed = True
+                if self.ctl.trial_complete:
+                    self._close_trial()
+                    if self.done:
+                        return
+            n = self.next
+            i, j = self.ticks.trial_phase(n)
+            if n not in self.states or (self.use_estimate and n not in self.estimates):
+                continue
+            if j == 0 and i > 0 and self.ctl.trial != i:
+                continue            # previous trial not closed yet: w_i unknown
+            q, dq = self.states.pop(n)
+            hat = self.estimates.pop(n) if self.use_estimate else (0.0, 0.0)
+            tau, K, s = self.ctl.command(j, q, dq, hat)
+            stamp = self.ticks.stamp(n)
+            self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau))
+            self.pub_K.publish(msgs.stiffness(K))
+            self.next += 1
+            self.progressed()
+            progressed = True
+
+    def _close_trial(self):
+        summary = self.ctl.finish_trial().to_json()
+        self.summaries.append(summary)
+        k = summary["index"]
+        e = summary["tracking_error"]
+        self.get_logger().info(f"trial {k}/{self.scenario.trials}: w = {summary['w']}, "
+                               f"q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
+        self.pub_summary.publish(msgs.status(
+            "trial_summary", f"trial {k}",
+            {"index": k, "w": summary["w"], "tracking_error": e,
+             "mean_stiffness": summary["mean_stiffness"], "json": json.dumps(summary)}))
+        if k == self.scenario.trials:
+            self.finish()
+
+
+def main(args=None):
+    return runner.run([AANControllerNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

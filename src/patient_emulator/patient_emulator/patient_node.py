@@ -1,0 +1,52 @@
+"""patient_emulator: publishes the patient's interaction — a joint torque (JointState effort) and a
+force on the fingertip handle (WrenchStamped, base frame) — for every tick of the plant's state,
+following the scenario's profile (constant, the Sect. 3.2 triangle, or none).
+"""
+from __future__ import annotations
+
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+
+from aan_core import params as P
+from aan_core.patient import joint_torque
+from rehab_ros import msgs, runner, topics
+from rehab_ros.base import GraphNode
+
+
+class PatientEmulatorNode(GraphNode):
+    def __init__(self, **kwargs):
+        super().__init__(P.PATIENT, **kwargs)
+        self.profile = self.scenario.patient
+        self.started = False
+        q = topics.GRAPH_QOS
+        self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, q)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
+
+    def waiting_for(self):
+        return [topics.JOINT_STATES] if self.started and not self.done else []
+
+    def state_callback(self, msg: JointState):
+        try:
+            n = self.ticks.tick(msg.header.stamp)
+            msgs.joint_vector(msg, self.names, "position")
+        except msgs.Rejected as e:
+            self.reject(topics.JOINT_STATES, str(e))
+            return
+        i, j = self.ticks.trial_phase(n)
+        tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period)
+        self.started = True
+        self.progressed()
+        # wrench first: the plant steps once it holds all of a tick's inputs
+        self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force))
+        self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau))
+        if n + 1 >= self.total_ticks:
+            self.finish()
+
+
+def main(args=None):
+    return runner.run([PatientEmulatorNode], args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

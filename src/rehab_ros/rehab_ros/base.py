@@ -1,0 +1,91 @@
+"""Base class of the graph's nodes: parameters from the schema, tick clock, rejection counting,
+a steady-clock watchdog on missing inputs, diagnostics, and the end-of-session flag.
+
+Lockstep needs wall-clock watchdogs (simulated time stands still while an input is missing), so
+the watchdog runs on a STEADY_TIME clock; control logic itself runs on the ticks' stamps (sim time).
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from . import msgs, rosparams, topics
+
+
+class GraphNode(Node):
+    """A node of the AAN graph. Subclasses call ``super().__init__(name, **kwargs)`` first."""
+
+    #: how much longer than ``graph.input_timeout`` this node waits before it gives up (the plant,
+    #: which knows what is missing, reports first)
+    timeout_factor = 2.0
+
+    def __init__(self, name: str, *, extra_params: tuple = (), **kwargs):
+        super().__init__(name, **kwargs)
+        self.values = rosparams.declare(self, name, extra_params)
+        self.scenario = rosparams.scenario_of(self, self.values)
+        sc = self.scenario
+        self.names = tuple(self.values["joint_names"])
+        self.N = sc.steps_per_trial
+        self.total_ticks = sc.trials * (self.N + 1)
+        self.ticks = msgs.TickClock(sc.dt, self.N)
+        self.mode = self.values["graph.mode"]
+        self.rejected: dict[str, int] = {}
+        self.error: str | None = None
+        self.done = False
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_progress = self.steady.now().nanoseconds
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        timeout = self.values["graph.input_timeout"] * self.timeout_factor
+        self._timeout_ns = int(timeout * 1e9)
+        self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def reject(self, topic: str, reason: str) -> None:
+        """Count and log a rejected input message (throttled); it is not used."""
+        n = self.rejected.get(topic, 0) + 1
+        self.rejected[topic] = n
+        self.get_logger().warning(f"rejected message #{n} on {topic}: {reason}",
+                                  throttle_duration_sec=1.0)
+
+    def progressed(self) -> None:
+        self._last_progress = self.steady.now().nanoseconds
+
+    def waiting_for(self) -> list[str]:
+        """Topics whose message for the current tick has not arrived (empty: not waiting)."""
+        return []
+
+    def _watch(self) -> None:
+        if self.done or self.error:
+            return
+        missing = self.waiting_for()
+        if not missing:
+            self.progressed()
+            return
+        idle = self.steady.now().nanoseconds - self._last_progress
+        if idle > self._timeout_ns:
+            parts = []
+            for t in missing:
+                pubs = sorted({p.node_name for p in self.get_publishers_info_by_topic(self.resolve_topic_name(t))})
+                who = ", ".join(pubs) if pubs else "no publisher"
+                extra = f", {self.rejected[t]} rejected" if self.rejected.get(t) else ""
+                parts.append(f"{self.resolve_topic_name(t)} (from {who}{extra})")
+            self.fail(f"no input for {idle / 1e9:.1f} s: waiting for " + "; ".join(parts))
+
+    def fail(self, reason: str) -> None:
+        self.error = reason
+        self.get_logger().error(reason)
+        self.publish_diagnostics(DiagnosticStatus.ERROR, reason)
+
+    def finish(self) -> None:
+        self.done = True
+        self.publish_diagnostics(DiagnosticStatus.OK, "session complete")
+
+    def counters(self) -> dict:
+        return {"rejected": dict(self.rejected)}
+
+    def publish_diagnostics(self, level=DiagnosticStatus.OK, message: str = "") -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [msgs.status(self.get_fully_qualified_name(), message, self.counters(), level=level)]
+        self._diag_pub.publish(arr)

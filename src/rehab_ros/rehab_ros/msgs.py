@@ -1,0 +1,122 @@
+"""Message conversion and validation: JointState / WrenchStamped ↔ the core's 2-tuples, ticks ↔ stamps.
+
+A message that is not finite, has the wrong joint count or an unknown joint name is rejected with
+the reason (:class:`Rejected`) and counted by the node; it is never integrated or commanded.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+
+class Rejected(ValueError):
+    """An input message that must not be used; the text says why."""
+
+
+class TickClock:
+    """Maps ticks to stamps: tick ``n`` is at ``n dt`` (``dt`` a whole number of ns); trial/phase of a tick."""
+
+    def __init__(self, dt: float, N: int):
+        self.dt_ns = int(round(dt * 1e9))
+        self.N = N
+
+    def stamp(self, n: int) -> Time:
+        ns = n * self.dt_ns
+        return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+    def nanoseconds(self, n: int) -> int:
+        return n * self.dt_ns
+
+    def tick(self, stamp: Time) -> int:
+        ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        n, rem = divmod(ns, self.dt_ns)
+        if rem:
+            raise Rejected(f"stamp {ns} ns is not on the dt = {self.dt_ns} ns grid")
+        return n
+
+    def trial_phase(self, n: int) -> tuple[int, int]:
+        return divmod(n, self.N + 1)
+
+
+def _finite(values, what):
+    for v in values:
+        if not math.isfinite(v):
+            raise Rejected(f"{what} holds a non-finite value {v!r}")
+
+
+def joint_vector(msg: JointState, names: tuple, field: str) -> tuple:
+    """``(x1, x2)`` of ``msg.<field>`` ordered by ``names``; raises :class:`Rejected`."""
+    if len(msg.name) != len(names):
+        raise Rejected(f"expected {len(names)} joints {list(names)}, got {len(msg.name)} {list(msg.name)}")
+    data = getattr(msg, field)
+    if len(data) != len(names):
+        raise Rejected(f"{field} has {len(data)} values for {len(names)} joints")
+    if tuple(msg.name) == names:
+        out = (float(data[0]), float(data[1]))
+    else:
+        idx = {n: i for i, n in enumerate(msg.name)}
+        unknown = [n for n in msg.name if n not in names]
+        if unknown:
+            raise Rejected(f"unknown joint name(s) {unknown}; expected {list(names)}")
+        out = (float(data[idx[names[0]]]), float(data[idx[names[1]]]))
+    _finite(out, field)
+    return out
+
+
+def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=None) -> JointState:
+    m = JointState()
+    m.header.stamp = stamp
+    m.name = list(names)
+    if position is not None:
+        m.position = [float(position[0]), float(position[1])]
+    if velocity is not None:
+        m.velocity = [float(velocity[0]), float(velocity[1])]
+    if effort is not None:
+        m.effort = [float(effort[0]), float(effort[1])]
+    return m
+
+
+def wrench(stamp: Time, frame: str, force_xy) -> WrenchStamped:
+    m = WrenchStamped()
+    m.header.stamp = stamp
+    m.header.frame_id = frame
+    m.wrench.force.x, m.wrench.force.y = float(force_xy[0]), float(force_xy[1])
+    return m
+
+
+def wrench_force(msg: WrenchStamped) -> tuple:
+    f = msg.wrench.force
+    out = (float(f.x), float(f.y))
+    _finite(out + (float(f.z),), "wrench force")
+    return out
+
+
+def stiffness(K) -> Float64MultiArray:
+    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray."""
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4),
+                    MultiArrayDimension(label="col", size=2, stride=2)]
+    m.data = [float(K[0]), float(K[1]), float(K[1]), float(K[2])]
+    return m
+
+
+def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, hardware_id: str = "") -> DiagnosticStatus:
+    s = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+    s.values = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v)) for k, v in values.items()]
+    return s
+
+
+def status_values(s: DiagnosticStatus) -> dict:
+    out = {}
+    for kv in s.values:
+        try:
+            out[kv.key] = json.loads(kv.value)
+        except ValueError:
+            out[kv.key] = kv.value
+    return out
