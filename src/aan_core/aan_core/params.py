@@ -237,6 +237,9 @@ PARAMS: tuple[Param, ...] = (
     _p("graph.command_timeout", "double", 0.02, "s",
        "Real time: a torque command older than this is stale and the plant applies zero torque", (PLANT,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
+    _p("graph.state_subscribers", "int", 1, "",
+       "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
+       "recorder: a session sets it)", (PLANT,), lo=0, hi=1000, scenario=False),
     _p("graph.start_delay", "double", 0.0, "s",
        "Wall time the plant waits after every input has a publisher before the first step", (PLANT,),
        lo=0.0, hi=60.0, scenario=False),

@@ -57,7 +57,7 @@ class RobotSimNode(GraphNode):
     # -- start ----------------------------------------------------------------------------------
     def _try_start(self):
         need = (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
-        if any(self.count_publishers(t) == 0 for t in need) or self.count_subscribers(topics.JOINT_STATES) == 0:
+        if any(self.count_publishers(t) == 0 for t in need) or self.count_subscribers(topics.JOINT_STATES) < max(1, self.values["graph.state_subscribers"]):
             return
         now = self.steady.now().nanoseconds
         if self._start_after is None:

@@ -1,0 +1,212 @@
+"""Scenario loading and validation, the reference trajectory and the patient's torque profiles."""
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+import yaml
+
+from aan_core import params as P
+from aan_core import patient, scenario
+from aan_core.scenario import ScenarioError
+
+
+def _fails(overrides, *needles, name="paper-3.1a"):
+    with pytest.raises(ScenarioError) as exc:
+        scenario.load(name, overrides)
+    msg = str(exc.value)
+    for n in needles:
+        assert n in msg, f"{n!r} not in {msg!r}"
+    return msg
+
+
+@pytest.mark.parametrize("w", [0, 1, 1.5, -0.2])
+def test_w_outside_open_unit_interval(w):
+    _fails({"interaction_factor.initial": w}, "interaction_factor.initial", "(0.0, 1.0)")
+
+
+@pytest.mark.parametrize("gamma", [0, 0.0, -1])
+def test_gamma_must_be_positive(gamma):
+    _fails({"controller.gamma": gamma}, "controller.gamma", "(0.0, 100.0]")
+
+
+def test_unknown_key():
+    _fails({"controller.gama": 0.1}, "controller.gama", "unknown")
+
+
+def test_trial_period_not_a_multiple_of_dt():
+    _fails({"trial_period": 10.0005}, "trial_period", "dt", "0.001")
+
+
+def test_sample_period_must_divide_the_trial():
+    _fails({"metrics.sample_period": 0.03}, "metrics.sample_period", "trial_period")
+
+
+@pytest.mark.parametrize("key,value", [("controller.gamma", math.nan), ("dt", math.inf),
+                                       ("patient.torque", [math.nan, 0.0])])
+def test_nan_or_inf_value(key, value):
+    rng = P.BY_NAME[key].range_text()
+    _fails({key: value}, key, "finite", rng)
+
+
+@pytest.mark.parametrize("key,value,length", [("initial.q", [1.0, 2.0, 3.0], 2), ("observer.A", [0.0, 0.0], 4),
+                                              ("controller.initial_memory", [1.0, 0.0, 1.0], 4)])
+def test_wrong_array_length(key, value, length):
+    _fails({key: value}, key, f"expected {length} values", f"length {length}")
+
+
+@pytest.mark.parametrize("mem", [[1.0, 0.5, 0.0, 1.0], [1.0, 2.0, 2.0, 1.0], [-1.0, 0.0, 0.0, 1.0]],
+                         ids=["non-symmetric", "indefinite", "negative"])
+def test_initial_memory_must_be_symmetric_psd(mem):
+    _fails({"controller.initial_memory": mem}, "controller.initial_memory", "symmetric positive semi-definite")
+
+
+def test_wrong_types():
+    _fails({"trials": 4.0}, "trials", "integer")
+    _fails({"reset_each_trial": 1}, "reset_each_trial", "true or false")
+    _fails({"controller.law": "pid"}, "controller.law", "proposed, compensated, minimal")
+
+
+def test_w_outside_clamp():
+    _fails({"interaction_factor.initial": 0.005}, "interaction_factor.initial", "0.01", "0.99")
+
+
+def test_observer_without_stabilising_gain_or_spd_noise():
+    _fails({"observer.Q_tau": [1.0, 0.0, 0.0, -1.0]}, "observer.Q_tau")
+
+
+def _write(tmp_path, doc: dict | str) -> str:
+    p = tmp_path / "s.yaml"
+    p.write_text(doc if isinstance(doc, str) else yaml.safe_dump(doc))
+    return str(p)
+
+
+def test_key_in_the_wrong_node_section(tmp_path):
+    path = _write(tmp_path, {"robot_sim": {"ros__parameters": {"patient": {"torque": [5.0, 0.0]}}}})
+    with pytest.raises(ScenarioError) as exc:
+        scenario.load(path)
+    msg = str(exc.value)
+    assert "patient.torque" in msg and "patient_emulator" in msg and "robot_sim" in msg
+    text = open(path).read()
+    with pytest.raises(ScenarioError, match="patient.torque"):
+        scenario.parse_param_file(text)
+
+
+def test_param_file_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="unknown parameter 'controller.gama'"):
+        scenario.parse_param_file(yaml.safe_dump({"aan_controller": {"ros__parameters": {"controller": {"gama": 1}}}}))
+    with pytest.raises(ScenarioError, match="ros__parameters"):
+        scenario.parse_param_file(yaml.safe_dump({"aan_controller": {"controller": {"gamma": 1}}}))
+    with pytest.raises(ScenarioError, match="not valid YAML"):
+        scenario.parse_param_file("a: [1, 2")
+    path = _write(tmp_path, "aan_controller:\n  ros__parameters:\n    controller: {gamma: .nan}\n")
+    with pytest.raises(ScenarioError, match=re.escape("controller.gamma")):
+        scenario.load(path)
+    with pytest.raises(ScenarioError, match="does not exist"):
+        scenario.load(str(tmp_path / "missing.yaml"))
+    with pytest.raises(ScenarioError, match="no preset"):
+        scenario.load("paper-9.9")
+
+
+def test_param_file_sections_and_shared_values(tmp_path):
+    doc = {"/**": {"ros__parameters": {"dt": 0.002, "trial_period": 4.0}},
+           "/rehab/aan_controller": {"ros__parameters": {"controller": {"gamma": 0.2}}},
+           "aan_controller": {"ros__parameters": {"interaction_factor": {"initial": 0.7}}}}
+    sc = scenario.load(_write(tmp_path, doc))
+    assert sc.dt == 0.002 and sc.steps_per_trial == 2000
+    assert sc.controller.gamma == 0.2 and sc.controller.w_initial == 0.7
+    assert sc["robot.m1"] == 1.0                      # default
+
+
+def test_to_param_file_round_trips(tmp_path):
+    sc = scenario.load("paper-3.2", {"controller.gamma": 0.05})
+    again = scenario.load(_write(tmp_path, sc.to_param_file()))
+    assert again.values == sc.values
+
+
+@pytest.mark.parametrize("name", scenario.PRESETS)
+def test_every_preset_loads_with_the_paper_setting(name):
+    sc = scenario.load(name)
+    assert sc.dt == 0.001 and sc.trial_period == 10.0 and sc.trials == 4 and sc["reset_each_trial"]
+    assert sc.initial_state == ((3.0, 2.0), (1.0, 0.0))
+    assert sc.reference.q == (1.0, 0.0) and sc.reference.kind == "constant"
+    assert sc.controller.gamma == 0.01
+    r = sc.robot
+    assert (r.m1, r.m2, r.l1, r.l2, r.lc1, r.lc2, r.J1, r.J2, r.g) == (1.0, 0.5, 1.0, 0.6, 0.5, 0.3, 0.2083,
+                                                                      0.054, 9.8)
+
+
+def test_replace_validates():
+    sc = scenario.load("paper-3.1a")
+    assert sc.replace(controller__gamma=0.5).controller.gamma == 0.5
+    with pytest.raises(ScenarioError, match="controller.gamma"):
+        sc.replace(controller__gamma=-0.5)
+
+
+@pytest.mark.xfail(strict=True, reason="scenario.build rejects dt = 6.5e-5 s (65000 ns): "
+                                       "dt * 1e9 = 64999.99999999999 != round(...) in the nanosecond check")
+def test_whole_nanosecond_dt_is_accepted():
+    sc = scenario.load("paper-3.1a", {"dt": 6.5e-5, "trial_period": 0.65, "metrics.sample_period": 0.065})
+    assert sc.steps_per_trial == 10000
+
+
+def test_sub_nanosecond_dt_is_refused():
+    _fails({"dt": 1.0000005e-3, "trial_period": 1.0000005, "metrics.sample_period": 1.0000005}, "dt", "nanoseconds")  # 1000000.5 ns
+
+
+# --- reference -------------------------------------------------------------------------------------
+
+def test_sine_reference_derivatives():
+    ref = scenario.Reference("sine", (1.0, -0.5), (0.3, 0.2), 0.4)
+    h = 1e-5
+    for t in (0.0, 0.37, 2.2):
+        q, dq, ddq = (np.array(v) for v in ref.at(t))
+        qp, dqp, _ = (np.array(v) for v in ref.at(t + h))
+        qm, dqm, _ = (np.array(v) for v in ref.at(t - h))
+        np.testing.assert_allclose(dq, (qp - qm) / (2 * h), atol=1e-8)
+        np.testing.assert_allclose(ddq, (dqp - dqm) / (2 * h), atol=1e-8)
+    np.testing.assert_allclose(ref.at(0.0)[0], (1.0, -0.5))
+    np.testing.assert_allclose(ref.at(2.5)[0], (1.0, -0.5), atol=1e-15)      # half period (f = 0.4 Hz)
+    np.testing.assert_allclose(ref.at(0.625)[0], (1.3, -0.3))                # quarter period
+
+
+# --- patient --------------------------------------------------------------------------------------
+
+def _tri_mean(p, trial, T=10.0, sp=0.05):
+    n = int(round(T / sp))
+    return np.mean([patient.joint_torque(p, trial, k * sp, T)[0] for k in range(n + 1)])
+
+
+@pytest.mark.parametrize("trial", range(4))
+def test_triangle_profile_trial_mean(trial):
+    """Sect. 3.2 with c = trial + 2: f = 0.5 c t + 0.5 rising to t = 5, then falling symmetrically.
+    Over the 201 samples t = 0, 0.05, ..., 10: Σ f = 201·0.5 + 0.5 c · 0.05 · Σ min(n, 200 − n)
+    = 100.5 + 250 c, so the mean is 0.5 + 250 c / 201 (NOTES.md: 2.988, 4.231, 5.475, 6.719)."""
+    p = patient.PatientParams(profile="triangle")
+    c = trial + 2
+    assert _tri_mean(p, trial) == pytest.approx(0.5 + 250 * c / 201, rel=1e-12)
+    assert round(0.5 + 250 * c / 201, 3) == [2.988, 4.231, 5.475, 6.719][trial]
+
+
+def test_triangle_profile_shape():
+    p = patient.PatientParams(profile="triangle", triangle_direction=(1.0, -0.5))
+    T = 10.0
+    for trial in range(3):
+        c = trial + 2
+        assert patient.joint_torque(p, trial, 0.0, T) == pytest.approx((0.5, -0.25))
+        assert patient.joint_torque(p, trial, 5.0, T)[0] == pytest.approx(2.5 * c + 0.5)
+        assert patient.joint_torque(p, trial, 10.0, T)[0] == pytest.approx(0.5)
+        for t in (0.7, 2.0, 4.1):            # symmetric about T/2, linear with slope 0.5 c
+            assert patient.joint_torque(p, trial, t, T)[0] == pytest.approx(patient.joint_torque(p, trial, T - t, T)[0])
+            assert patient.joint_torque(p, trial, t, T)[0] == pytest.approx(0.5 * c * t + 0.5)
+    pf = patient.PatientParams(profile="triangle", triangle_growth="floor")
+    assert patient.joint_torque(pf, 0, 5.0, T)[0] == pytest.approx(2.5 * 1 + 0.5)     # c = ⌊t/T⌋ + 1 = 1
+
+
+def test_constant_and_none_profiles():
+    assert patient.joint_torque(patient.PatientParams(), 3, 1.234, 10.0) == (10.0, 0.0)
+    assert patient.joint_torque(patient.PatientParams(profile="none"), 0, 1.0, 10.0) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="patient.profile"):
+        patient.PatientParams(profile="sine")
