@@ -242,7 +242,8 @@ def build(name: str, given: dict) -> Scenario:
     if not _multiple(sp, dt) or not _multiple(T, sp):
         raise ScenarioError(f"parameter 'metrics.sample_period': {sp!r} s must be a multiple of dt = {dt!r} s "
                             f"and divide trial_period = {T!r} s")
-    if dt * 1e9 != round(dt * 1e9):
+    # Stamps are n * dt in integer nanoseconds, so dt must be one; 1e-3 ns absorbs float error (6.5e-5 * 1e9).
+    if abs(dt * 1e9 - round(dt * 1e9)) > 1e-3:
         raise ScenarioError(f"parameter 'dt': {dt!r} s must be a whole number of nanoseconds")
     m = np.array(values["controller.initial_memory"]).reshape(2, 2)
     if m[0, 1] != m[1, 0] or np.linalg.eigvalsh(m).min() < -1e-12:

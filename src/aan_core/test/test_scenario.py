@@ -145,8 +145,6 @@ def test_replace_validates():
         sc.replace(controller__gamma=-0.5)
 
 
-@pytest.mark.xfail(strict=True, reason="scenario.build rejects dt = 6.5e-5 s (65000 ns): "
-                                       "dt * 1e9 = 64999.99999999999 != round(...) in the nanosecond check")
 def test_whole_nanosecond_dt_is_accepted():
     sc = scenario.load("paper-3.1a", {"dt": 6.5e-5, "trial_period": 0.65, "metrics.sample_period": 0.065})
     assert sc.steps_per_trial == 10000
