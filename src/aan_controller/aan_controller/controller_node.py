@@ -22,6 +22,8 @@ from rehab_ros.base import GraphNode
 
 
 class AANControllerNode(GraphNode):
+    observed_topics = (topics.TRIAL_SUMMARY,)
+
     def __init__(self, **kwargs):
         super().__init__(P.CONTROLLER, **kwargs)
         self.ctl = AANController(self.scenario)

@@ -240,6 +240,13 @@ PARAMS: tuple[Param, ...] = (
     _p("graph.state_subscribers", "int", 1, "",
        "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
        "recorder: a session sets it)", (PLANT,), lo=0, hi=1000, scenario=False),
+    _p("graph.observers", "int", 0, "",
+       "Passive subscribers outside the graph (session supervisor, recorder) that must see trial_event and "
+       "trial_summary: the plant starts only once they subscribe, and every node lingers at the end until "
+       "they have acknowledged its messages (a session sets it)", _ALL, lo=0, hi=100, scenario=False),
+    _p("graph.linger", "double", 5.0, "s",
+       "Longest wall time a node waits after the session for its messages to be acknowledged", _ALL,
+       lo=0.0, hi=600.0, scenario=False),
     _p("graph.start_delay", "double", 0.0, "s",
        "Wall time the plant waits after every input has a publisher before the first step", (PLANT,),
        lo=0.0, hi=60.0, scenario=False),

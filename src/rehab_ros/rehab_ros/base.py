@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 
 from . import msgs, rosparams, topics
@@ -79,7 +80,32 @@ class GraphNode(Node):
 
     def finish(self) -> None:
         self.done = True
+        self.get_logger().info("session complete")
         self.publish_diagnostics(DiagnosticStatus.OK, "session complete")
+
+    #: topics this node publishes that the session's observers (graph.observers) must subscribe to
+    observed_topics: tuple = ()
+
+    def unsettled(self) -> list[str]:
+        """What :meth:`settled` still waits for (for the log when ``graph.linger`` runs out)."""
+        need = self.values["graph.observers"]
+        out = [f"{t}: {self.count_subscribers(t)}/{need} observers" for t in self.observed_topics
+               if self.count_subscribers(t) < need]
+        return out + [f"{p.topic_name}: unacknowledged" for p in self.publishers
+                      if not p.wait_for_all_acked(Duration(seconds=0))]
+
+    def settled(self) -> bool:
+        """Done, and every message it sent is acknowledged by its readers, the observers among them.
+
+        A reliable writer destroyed right after ``publish`` can take the message with it; and a late
+        observer gets the transient-local history only while the writer lives: hence the linger.
+        """
+        if not (self.done or self.error):
+            return False
+        need = self.values["graph.observers"]
+        if any(self.count_subscribers(t) < need for t in self.observed_topics):
+            return False
+        return all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
 
     def counters(self) -> dict:
         return {"rejected": dict(self.rejected)}

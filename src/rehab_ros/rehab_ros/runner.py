@@ -4,6 +4,7 @@ from __future__ import annotations
 import sys
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 
 
@@ -14,14 +15,34 @@ def make_executor(context=None):
 
 
 def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1) -> int:
-    """Spin until every graph node is done (exit 0) or any has failed (exit 1)."""
+    """Spin until every graph node is done (exit 0) or any has failed (exit 1), then linger.
+
+    Lingering (bounded by each node's ``graph.linger``) keeps the writers alive until their messages
+    are acknowledged, so the last trial summary reaches the session and the recorder.
+    """
+    code = None
+    deadline = None
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
     while rclpy.ok(context=context):
-        if any(getattr(n, "error", None) for n in nodes):
-            return 1
-        if all(getattr(n, "done", False) for n in nodes):
-            return 0
-        executor.spin_once(timeout_sec=timeout_sec)
-    return 0
+        if code is None:
+            if any(getattr(n, "error", None) for n in nodes):
+                code = 1
+            elif all(getattr(n, "done", False) for n in nodes):
+                code = 0
+            if code is not None:
+                linger = max((n.values["graph.linger"] for n in nodes if hasattr(n, "values")), default=0.0)
+                deadline = steady.now().nanoseconds + int(linger * 1e9)
+        if code is not None:
+            if all(n.settled() for n in nodes if hasattr(n, "settled")):
+                return code
+            if steady.now().nanoseconds > deadline:
+                for n in nodes:
+                    if hasattr(n, "settled") and not n.settled():
+                        n.get_logger().warning("graph.linger elapsed before every message was acknowledged: "
+                                               + "; ".join(n.unsettled()))
+                return code
+        executor.spin_once(timeout_sec=timeout_sec if code is None else 0.02)
+    return 0 if code is None else code
 
 
 def run(factories, args=None) -> int:

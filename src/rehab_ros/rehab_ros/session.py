@@ -47,6 +47,13 @@ def executable(pkg: str, exe: str) -> str:
     return str(path)
 
 
+def fastdds_profile() -> str:
+    """The graph's Fast DDS timing profile (share/rehab_ros/config/fastdds.xml): 50 ms heartbeats, so
+    a node's end-of-session linger takes milliseconds, not the default 3 s heartbeat period."""
+    from ament_index_python.packages import get_package_share_directory
+    return str(Path(get_package_share_directory("rehab_ros")) / "config" / "fastdds.xml")
+
+
 _held_locks: dict = {}
 
 
@@ -85,6 +92,7 @@ def session_env(domain_id: int | None = None, log_dir: str | None = None) -> dic
         domain_id = allocate_domain()
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", fastdds_profile())
     if log_dir:
         env["ROS_LOG_DIR"] = log_dir
     return env
@@ -109,7 +117,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     # The scenario as the nodes read it, with every value resolved (overrides included).
     import yaml
     tree = sc.to_param_file()
-    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + (1 if bag else 0)}
+    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + (1 if bag else 0),
+                                     "graph.observers": 1 + (1 if bag else 0)}
     params.write_text(yaml.safe_dump(tree, sort_keys=True))
     ros_args = ["--ros-args", "--params-file", str(params)]
     procs = []
@@ -122,19 +131,23 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
 
     os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTRTPS_DEFAULT_PROFILES_FILE"]
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     node = None
     summaries, events = [], {}
+
+    def on_summary(m):
+        summaries.append(msgs.status_values(m)["json"])
+
+    def on_event(m):
+        # first arrival of each kind (start/end of every trial, session_end), on the steady clock
+        events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
+
     try:
         node = rclpy.create_node("session_supervisor", context=ctx)
-        node.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY,
-                                 lambda m: summaries.append(json.loads(msgs.status_values(m)["json"])
-                                                            if isinstance(msgs.status_values(m)["json"], str)
-                                                            else msgs.status_values(m)["json"]),
-                                 topics.GRAPH_QOS)
-        node.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT,
-                                 lambda m: events.__setitem__(m.message, msgs.status_values(m)), topics.GRAPH_QOS)
+        node.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY, on_summary, topics.GRAPH_QOS)
+        node.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, on_event, topics.GRAPH_QOS)
         ex = runner.make_executor(ctx)
         ex.add_node(node)
         if bag:
@@ -166,11 +179,17 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             if all(p.poll() == 0 for p in graph_procs) and len(summaries) >= sc.trials:
                 break
             if time.monotonic() - t0 > timeout:
-                raise SessionError(f"session did not finish within {timeout} s")
+                states = ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}"
+                                   for t, q, _ in procs)
+                raise SessionError(f"session did not finish within {timeout} s ({states}; "
+                                   f"{len(summaries)}/{sc.trials} trial summaries received; logs in {work})")
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "domain_id": int(env["ROS_DOMAIN_ID"]),
                   "wall_time_s": time.monotonic() - t0,
-                  "session_end": events.get("session_end", {}),
+                  "startup_s": events["start"][0] - t0 if "start" in events else None,
+                  "run_s": (events["session_end"][0] - events["start"][0]
+                            if "start" in events and "session_end" in events else None),
+                  "session_end": events.get("session_end", (None, {}))[1],
                   "trials": sorted(summaries, key=lambda t: t["index"])}
         if bag:
             result["bag"] = bag

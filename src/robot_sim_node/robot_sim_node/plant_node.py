@@ -23,6 +23,7 @@ from rehab_ros.base import GraphNode
 
 class RobotSimNode(GraphNode):
     timeout_factor = 1.0
+    observed_topics = (topics.TRIAL_EVENT,)
 
     def __init__(self, **kwargs):
         super().__init__(P.PLANT, **kwargs)
@@ -57,7 +58,9 @@ class RobotSimNode(GraphNode):
     # -- start ----------------------------------------------------------------------------------
     def _try_start(self):
         need = (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
-        if any(self.count_publishers(t) == 0 for t in need) or self.count_subscribers(topics.JOINT_STATES) < max(1, self.values["graph.state_subscribers"]):
+        if (any(self.count_publishers(t) == 0 for t in need)
+                or self.count_subscribers(topics.JOINT_STATES) < max(1, self.values["graph.state_subscribers"])
+                or self.count_subscribers(topics.TRIAL_EVENT) < self.values["graph.observers"]):
             return
         now = self.steady.now().nanoseconds
         if self._start_after is None:
@@ -75,7 +78,8 @@ class RobotSimNode(GraphNode):
             return []
         if self.n < 0:
             return [t for t in (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
-                    if self.count_publishers(t) == 0] or [topics.JOINT_STATES + " subscribers"]
+                    if self.count_publishers(t) == 0] or [topics.JOINT_STATES + " / " + topics.TRIAL_EVENT
+                                                          + " subscribers"]
         return [t for t in (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH) if t not in self.inputs]
 
     # -- outputs --------------------------------------------------------------------------------
