@@ -18,8 +18,20 @@ def _write_json(obj: dict, path: str | None) -> None:
         print(f"wrote {path}")
 
 
+def parse_overrides(items) -> dict:
+    """``["trials=2", "initial.q=[1.0, 0.5]"]`` → ``{"trials": 2, "initial.q": [1.0, 0.5]}`` (YAML values)."""
+    import yaml
+    out = {}
+    for text in items or ():
+        key, eq, val = text.partition("=")
+        if not eq or not key:
+            raise scenario.ScenarioError(f"--set expects NAME=VALUE, got {text!r}")
+        out[key.strip()] = yaml.safe_load(val)
+    return out
+
+
 def cmd_offline(a) -> int:
-    sc = scenario.load(a.scenario)
+    sc = scenario.load(a.scenario, parse_overrides(a.set))
     t0 = time.perf_counter()
     res = protocol.simulate(sc, traces=bool(a.plot), continuous=a.continuous)
     elapsed = time.perf_counter() - t0
@@ -112,6 +124,8 @@ def main(argv=None) -> int:
     o.add_argument("scenario", help=f"preset ({', '.join(scenario.PRESETS)}) or a parameter-file path")
     o.add_argument("--json", metavar="OUT")
     o.add_argument("--plot", metavar="DIR")
+    o.add_argument("--set", action="append", metavar="NAME=VALUE",
+                   help="override one scenario parameter (repeatable), e.g. --set trials=2")
     o.add_argument("--continuous", action="store_true",
                    help="evaluate the controller at every RK4 stage (ode4 on a continuous model)")
     o.set_defaults(func=cmd_offline)

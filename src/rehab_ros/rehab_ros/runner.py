@@ -14,16 +14,20 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1) -> int:
+def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1, deadline_s: float | None = None) -> int:
     """Spin until every graph node is done (exit 0) or any has failed (exit 1), then linger.
 
     Lingering (bounded by each node's ``graph.linger``) keeps the writers alive until their messages
     are acknowledged, so the last trial summary reaches the session and the recorder.
+    ``deadline_s`` (wall seconds, steady clock) bounds the whole spin: past it, ``TimeoutError``.
     """
     code = None
     deadline = None
     steady = Clock(clock_type=ClockType.STEADY_TIME)
+    give_up = None if deadline_s is None else steady.now().nanoseconds + int(deadline_s * 1e9)
     while rclpy.ok(context=context):
+        if give_up is not None and steady.now().nanoseconds > give_up:
+            raise TimeoutError(f"the graph did not finish within {deadline_s} s")
         if code is None:
             if any(getattr(n, "error", None) for n in nodes):
                 code = 1

@@ -220,16 +220,18 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--layout", choices=tuple(LAYOUTS), default="nodes")
+    ap.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="override one scenario parameter (repeatable), e.g. --set trials=2")
     ap.add_argument("--domain-id", type=int)
     ap.add_argument("--timeout", type=float, default=1800.0)
     a = ap.parse_args(argv)
-    from aan_core import report, scenario as S
+    from aan_core import cli, report, scenario as S
     bag = None
     if not a.no_bag and recorder_available():
         bag = a.bag or str(Path("bags") / f"{Path(str(a.scenario)).stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     try:
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
-                          timeout=a.timeout)
+                          timeout=a.timeout, overrides=cli.parse_overrides(a.set))
     except (SessionError, S.ScenarioError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

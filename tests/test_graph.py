@@ -1,0 +1,195 @@
+"""The four graph nodes in one process under one executor (each test owns its Context via ``ros``).
+
+Truth: the offline core on the same scenario (the graph must equal it to 1e-9: same core, same step
+order), the plant's own counters, and the parameter schema's ranges.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from aan_core import params as P
+from aan_core import protocol, scenario
+from rehab_ros import inprocess, msgs, runner, topics
+
+SHORT = {"trial_period": 0.5, "trials": 2}
+KEYS = ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
+
+
+def assert_equal_to_offline(summary: dict, sc, tol=1e-9):
+    want = protocol.simulate(sc).to_json()
+    assert len(summary["trials"]) == sc.trials == len(want["trials"])
+    for got, exp in zip(summary["trials"], want["trials"]):
+        assert got["index"] == exp["index"]
+        assert (got["w"] is None) == (exp["w"] is None)
+        if exp["w"] is not None:
+            assert got["w"] == pytest.approx(exp["w"], abs=tol)
+        for k in KEYS:
+            np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(exp[k], float), rtol=0, atol=tol,
+                                       err_msg=f"trial {exp['index']} {k}")
+
+
+def spin_graph(ros, nodes, deadline_s=60.0) -> int:
+    for n in nodes.values():
+        ros.add(n)
+    return runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=deadline_s)
+
+
+@pytest.mark.parametrize("name, extra", [
+    ("paper-3.1a", {}),                                   # fixed w, proposed law
+    ("paper-3.2", {}),                                    # triangle torque, w from the trial mean
+    ("paper-3.3", {}),                                    # observer in the loop, force-compensated law
+    ("paper-3.4-aan", {}),                                # w from the motion error
+    ("paper-3.4-minimal", {}),                            # eq. (31) baseline
+    ("paper-3.1a", {"patient.handle_force": [2.0, -1.0]}),  # a push on the handle, mapped with J^T
+])
+def test_inprocess_graph_equals_offline(ros, name, extra):
+    sc = scenario.load(name, SHORT | extra)
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    assert spin_graph(ros, nodes) == 0
+    assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
+    assert all(not n.rejected for n in nodes.values())
+
+
+def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
+    """NaN/Inf, a wrong joint count and an unknown joint name, injected mid-run on every input topic:
+    each is rejected and counted by the node it reaches, and the run still equals offline."""
+    sc = scenario.load("paper-3.1a", SHORT)
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    plant = nodes[P.PLANT]
+    rogue = ros.node("rogue")
+    q = topics.GRAPH_QOS
+    pub = {t: rogue.create_publisher(JointState, t, q) for t in (topics.COMMAND, topics.PATIENT_TORQUE,
+                                                                  topics.JOINT_STATES)}
+    pub_w = rogue.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
+    names = ("joint1", "joint2")
+    stamp = plant.ticks.stamp(1)
+    sent = []
+
+    def inject():
+        if sent or plant.n < 50:
+            return
+        sent.append(plant.n)
+        pub[topics.COMMAND].publish(msgs.joint_state(stamp, names, effort=(math.nan, 0.0)))
+        three = msgs.joint_state(stamp, names, effort=(1.0, 2.0))
+        three.name.append("joint3")
+        three.effort.append(3.0)
+        pub[topics.COMMAND].publish(three)
+        pub[topics.COMMAND].publish(msgs.joint_state(stamp, ("joint1", "wrist"), effort=(1.0, 2.0)))
+        pub[topics.PATIENT_TORQUE].publish(msgs.joint_state(stamp, names, effort=(math.inf, 0.0)))
+        pub_w.publish(msgs.wrench(stamp, "base", (math.nan, 0.0)))
+        pub[topics.JOINT_STATES].publish(msgs.joint_state(stamp, names, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
+
+    rogue.create_timer(0.001, inject)
+    assert spin_graph(ros, nodes) == 0
+    assert sent, "the bad messages were never sent"
+    assert plant.rejected == {topics.COMMAND: 3, topics.PATIENT_TORQUE: 1, topics.PATIENT_WRENCH: 1}
+    for name in (P.OBSERVER, P.CONTROLLER, P.PATIENT):
+        assert nodes[name].rejected == {topics.JOINT_STATES: 1}, name
+    assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
+
+
+def test_reject_reasons_name_the_fault():
+    names = ("joint1", "joint2")
+    st = msgs.TickClock(1e-3, 10).stamp(3)
+    one = JointState(name=["joint1"], effort=[1.0])
+    one.header.stamp = st
+    cases = [
+        (msgs.joint_state(st, names, effort=(math.nan, 0.0)), "non-finite"),
+        (one, "expected 2 joints"),
+        (msgs.joint_state(st, ("joint1", "wrist"), effort=(1.0, 2.0)), "wrist"),
+        (msgs.joint_state(st, names, position=(1.0, 2.0)), "effort has 0 values"),
+    ]
+    for m, why in cases:
+        with pytest.raises(msgs.Rejected, match=why):
+            msgs.joint_vector(m, names, "effort")
+    # joints in another order are fine: matched by name
+    assert msgs.joint_vector(msgs.joint_state(st, names[::-1], effort=(2.0, 1.0)), names, "effort") == (1.0, 2.0)
+    off_grid = msgs.joint_state(st, names, effort=(0.0, 0.0))
+    off_grid.header.stamp.nanosec += 1
+    with pytest.raises(msgs.Rejected, match="grid"):
+        msgs.TickClock(1e-3, 10).tick(off_grid.header.stamp)
+
+
+def test_a_missing_node_ends_the_session_with_an_error_naming_it(ros):
+    sc = scenario.load("paper-3.1a", SHORT)
+    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.OBSERVER, P.CONTROLLER),
+                                  extra={"graph.input_timeout": 0.5})
+    assert spin_graph(ros, nodes, deadline_s=20.0) == 1
+    err = nodes[P.PLANT].error
+    assert "/patient/joint_torque" in err and "no publisher" in err, err
+
+
+def test_a_node_that_stops_mid_run_is_named(ros):
+    """The patient stops answering after tick 100: the plant reports which topic went silent."""
+    sc = scenario.load("paper-3.1a", SHORT)
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.input_timeout": 0.5})
+    patient = nodes[P.PATIENT]
+    real = patient.state_callback
+
+    def flaky(msg):
+        if patient.ticks.tick(msg.header.stamp) <= 100:
+            real(msg)
+    patient.state_callback = flaky
+    # the subscription holds the bound method: swap the callback it calls
+    for sub in patient.subscriptions:
+        if sub.topic_name.endswith(topics.JOINT_STATES):
+            sub.callback = flaky
+    assert spin_graph(ros, nodes, deadline_s=20.0) == 1
+    err = nodes[P.PLANT].error
+    assert "/patient/joint_torque" in err and "patient_emulator" in err, err
+    assert nodes[P.PLANT].n == 101
+
+
+def test_parameters_are_refused_at_declaration_with_the_reason(ros):
+    sc = scenario.load("paper-3.1a", SHORT)
+    bad = inprocess.parameter_overrides(sc, P.CONTROLLER) + [Parameter("controller.gamma", value=-1.0)]
+    from aan_controller.controller_node import AANControllerNode
+    with pytest.raises(InvalidParameterValueException, match="controller.gamma"):
+        AANControllerNode(context=ros.context, parameter_overrides=bad)
+
+
+def test_parameters_are_refused_at_set_time_with_the_reason(ros):
+    sc = scenario.load("paper-3.1a", SHORT)
+    plant = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT,))[P.PLANT]
+    ros.add(plant)
+    r = plant.set_parameters([Parameter("graph.command_timeout", value=-0.5)])[0]
+    assert not r.successful and "graph.command_timeout" in r.reason
+    r = plant.set_parameters([Parameter("graph.command_timeout", value=0.05)])[0]
+    assert r.successful and plant.command_timeout == 0.05
+    r = plant.set_parameters([Parameter("robot.m1", value=2.0)])[0]          # structural: read-only
+    assert not r.successful and "read-only" in r.reason
+    d = plant.describe_parameter("limits.torque")
+    assert "N" in d.description and d.floating_point_range
+
+
+def test_realtime_applies_zero_torque_on_a_stale_command(ros):
+    """Real time, a controller that falls silent after tick 20: the plant holds nothing stale past
+    graph.command_timeout, applies zero torque, and counts the stale steps."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 0.2, "trials": 1, "dt": 2e-3, "metrics.sample_period": 0.01})
+    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.PATIENT),
+                                  extra={"graph.mode": "realtime", "graph.command_timeout": 0.01,
+                                         "graph.state_subscribers": 2})
+    plant = nodes[P.PLANT]
+    fake = ros.node("fake_controller")
+    pub = fake.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
+
+    def on_state(m):
+        n = plant.ticks.tick(m.header.stamp)
+        if n <= 20:
+            pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
+    fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.GRAPH_QOS)
+    assert spin_graph(ros, nodes, deadline_s=30.0) == 0
+    stats = plant.realtime_stats()
+    total = sc.trials * (sc.steps_per_trial + 1)
+    assert stats["steps"] == total
+    # every step more than 5 ticks (0.01 s) after the last command is stale
+    assert stats["stale_steps"] >= total - 21 - 5
+    assert plant.applied == (0.0, 0.0)

@@ -1,0 +1,111 @@
+"""The graph as separate processes: the installed executables (found as ``ros2 run`` finds them),
+each layout of ``./rehab session``, two sessions at once, and real time.
+
+Every session runs on a machine-unique ROS_DOMAIN_ID (rehab_ros.session.allocate_domain) with
+LOCALHOST discovery; its results are checked against the offline core.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from ament_index_python.packages import get_package_prefix
+
+from aan_core import protocol, scenario
+from rehab_ros import session
+
+SHORT = {"trial_period": 0.5, "trials": 2}
+EXECUTABLES = sorted({(pkg, exe) for procs in session.LAYOUTS.values() for pkg, exe, _ in procs}
+                     | {("rehab_ros", "bag_recorder")})
+
+
+def assert_equal_to_offline(summary: dict, sc, tol=1e-9):
+    want = protocol.simulate(sc).to_json()["trials"]
+    got = summary["trials"]
+    assert [t["index"] for t in got] == [t["index"] for t in want]
+    for g, w in zip(got, want):
+        for k in ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost"):
+            np.testing.assert_allclose(np.asarray(g[k], float), np.asarray(w[k], float), rtol=0, atol=tol)
+
+
+@pytest.mark.parametrize("pkg, exe", EXECUTABLES)
+def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe, ros_domain, tmp_path):
+    """``<prefix>/lib/<pkg>/<exe>`` through the ament index (as ros2run does), started with a bad
+    parameter: it exits non-zero at declaration time and names the parameter and its range."""
+    path = os.path.join(get_package_prefix(pkg), "lib", pkg, exe)
+    assert os.access(path, os.X_OK), path
+    assert session.executable(pkg, exe) == path
+    if exe == "bag_recorder":
+        args = ["-p", f"output:={tmp_path / 'x.mcap'}", "-p", "chunk_size:=-5"]
+        key = "chunk_size"
+    else:
+        args, key = ["-p", "dt:=-0.001"], "dt"
+    extra = ["--nodes", "robot_sim"] if exe == "graph" else []
+    p = subprocess.run([path, *extra, "--ros-args", *args], capture_output=True, text=True, timeout=60)
+    assert p.returncode != 0
+    out = p.stdout + p.stderr
+    assert key in out and ("range" in out or "must" in out or ">" in out), out[-2000:]
+
+
+@pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
+def test_session_layout_equals_offline(layout, ros_domain):
+    res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
+                              quiet=True, timeout=120)
+    assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    end = res["session_end"]
+    assert end["rejected"] == {} and end["saturated_steps"] == 0
+
+
+def test_two_sessions_at_once_do_not_see_each_other(tmp_path):
+    """Two ./rehab session processes, different w, started together: each equals its own offline run
+    (cross-talk would mix ticks and fail lockstep, or change the numbers)."""
+    runs = {"paper-3.1a": tmp_path / "a.json", "paper-3.1b": tmp_path / "b.json"}
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)          # each session allocates its own
+    sets = [a for k, v in SHORT.items() for a in ("--set", f"{k}={v}")]
+    procs = {name: subprocess.Popen([sys.executable, "-m", "rehab_ros.session", name, "--no-bag", "--json",
+                                     str(out), *sets], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True)
+             for name, out in runs.items()}
+    try:
+        for name, p in procs.items():
+            out, _ = p.communicate(timeout=180)
+            assert p.returncode == 0, out[-3000:]
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+    results = {name: json.loads(out.read_text()) for name, out in runs.items()}
+    assert results["paper-3.1a"]["domain_id"] != results["paper-3.1b"]["domain_id"]
+    for name, res in results.items():
+        assert_equal_to_offline(res, scenario.load(name, SHORT))
+        assert {t["w"] for t in res["trials"]} == {0.4 if name.endswith("a") else 0.6}
+
+
+def test_realtime_session_reports_latency_and_deadlines(ros_domain):
+    over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01}
+    res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over,
+                              domain_id=ros_domain, quiet=True, timeout=120)
+    assert res["mode"] == "realtime" and len(res["trials"]) == 2
+    end = res["session_end"]
+    total = 2 * (250 + 1)
+    assert end["steps"] == total
+    assert 0 <= end["missed"] <= total and end["missed_fraction"] == pytest.approx(end["missed"] / total)
+    assert end["latency_samples"] > 0 and 0 < end["latency_ms_p50"] <= end["latency_ms_p99"]
+    for t in res["trials"]:
+        assert np.all(np.isfinite(t["tracking_error"]))
+
+
+def test_session_refuses_a_bad_scenario_before_starting_anything(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    interaction_factor.initial: 1.5\n")
+    p = subprocess.run([sys.executable, "-m", "rehab_ros.session", str(bad), "--no-bag"], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 1
+    assert "'interaction_factor.initial': 1.5 is out of range (allowed: (0.0, 1.0))" in p.stderr, p.stderr
+    assert "trial" not in p.stdout          # nothing ran
