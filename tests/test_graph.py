@@ -187,7 +187,7 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
     fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.GRAPH_QOS)
     assert spin_graph(ros, nodes, deadline_s=30.0) == 0
-    stats = plant.realtime_stats()
+    stats = plant.counters()
     total = sc.trials * (sc.steps_per_trial + 1)
     assert stats["steps"] == total
     # every step more than 5 ticks (0.01 s) after the last command is stale

@@ -109,3 +109,9 @@ def test_session_refuses_a_bad_scenario_before_starting_anything(tmp_path):
     assert p.returncode == 1
     assert "'interaction_factor.initial': 1.5 is out of range (allowed: (0.0, 1.0))" in p.stderr, p.stderr
     assert "trial" not in p.stdout          # nothing ran
+
+
+def test_bare_ring_of_the_benchmark_runs_its_steps(ros_domain):
+    """The middleware ceiling of ./rehab bench graph: two processes, a given number of steps."""
+    from rehab_ros import bench
+    assert bench.run_ring("sides", steps=300, timeout=60) > 0

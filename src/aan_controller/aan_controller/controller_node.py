@@ -36,6 +36,8 @@ class AANControllerNode(GraphNode):
         self.summaries: list = []
         q = topics.GRAPH_QOS
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, q)
+        self._m_cmd = JointState()
+        self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
         self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
         self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
@@ -113,8 +115,8 @@ class AANControllerNode(GraphNode):
             hat = self.estimates.pop(n) if self.use_estimate else (0.0, 0.0)
             tau, K, s = self.ctl.command(j, q, dq, hat)
             stamp = self.ticks.stamp(n)
-            self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau))
-            self.pub_K.publish(msgs.stiffness(K))
+            self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau, out=self._m_cmd))
+            self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
             self.next += 1
             self.progressed()
             progressed = True

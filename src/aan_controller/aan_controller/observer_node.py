@@ -23,6 +23,7 @@ class ForceObserverNode(GraphNode):
         self.reset_each_trial = sc["reset_each_trial"]
         self.prev = None                  # (tick, q, dq) of the last state used
         self.pub = self.create_publisher(JointState, topics.ESTIMATE, topics.GRAPH_QOS)
+        self._m = JointState()
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, topics.GRAPH_QOS)
 
     def waiting_for(self):
@@ -48,7 +49,7 @@ class ForceObserverNode(GraphNode):
             return
         self.prev = (n, q, dq)
         self.progressed()
-        self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate))
+        self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))
         if n + 1 >= self.total_ticks:
             self.finish()
 

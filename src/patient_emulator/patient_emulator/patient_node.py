@@ -21,6 +21,7 @@ class PatientEmulatorNode(GraphNode):
         q = topics.GRAPH_QOS
         self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, q)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
+        self._m_torque, self._m_wrench = JointState(), WrenchStamped()
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
 
     def waiting_for(self):
@@ -38,8 +39,8 @@ class PatientEmulatorNode(GraphNode):
         self.started = True
         self.progressed()
         # wrench first: the plant steps once it holds all of a tick's inputs
-        self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force))
-        self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau))
+        self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))
+        self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau, out=self._m_torque))
         if n + 1 >= self.total_ticks:
             self.finish()
 

@@ -31,10 +31,13 @@ class GraphNode(Node):
         self.total_ticks = sc.trials * (self.N + 1)
         self.ticks = msgs.TickClock(sc.dt, self.N)
         self.mode = self.values["graph.mode"]
+        self.linger_s = self.values["graph.linger"]
         self.rejected: dict[str, int] = {}
         self.error: str | None = None
         self.done = False
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
+        self._seen_progress = -1
         self._last_progress = self.steady.now().nanoseconds
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         timeout = self.values["graph.input_timeout"] * self.timeout_factor
@@ -50,7 +53,7 @@ class GraphNode(Node):
                                   throttle_duration_sec=1.0)
 
     def progressed(self) -> None:
-        self._last_progress = self.steady.now().nanoseconds
+        self._progress += 1
 
     def waiting_for(self) -> list[str]:
         """Topics whose message for the current tick has not arrived (empty: not waiting)."""
@@ -59,11 +62,13 @@ class GraphNode(Node):
     def _watch(self) -> None:
         if self.done or self.error:
             return
+        now = self.steady.now().nanoseconds
         missing = self.waiting_for()
-        if not missing:
-            self.progressed()
+        if not missing or self._progress != self._seen_progress:
+            self._seen_progress = self._progress
+            self._last_progress = now
             return
-        idle = self.steady.now().nanoseconds - self._last_progress
+        idle = now - self._last_progress
         if idle > self._timeout_ns:
             parts = []
             for t in missing:

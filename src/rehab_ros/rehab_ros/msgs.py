@@ -50,8 +50,21 @@ def _finite(values, what):
             raise Rejected(f"{what} holds a non-finite value {v!r}")
 
 
+_isfinite = math.isfinite
+
+
 def joint_vector(msg: JointState, names: tuple, field: str) -> tuple:
     """``(x1, x2)`` of ``msg.<field>`` ordered by ``names``; raises :class:`Rejected`."""
+    # Fast path (every tick, several times): both joints in order, finite values.
+    got, data = msg.name, getattr(msg, field)
+    if len(got) == 2 == len(data) and got[0] == names[0] and got[1] == names[1]:
+        a, b = data
+        if _isfinite(a) and _isfinite(b):
+            return (a, b)
+    return _joint_vector_checked(msg, names, field)
+
+
+def _joint_vector_checked(msg: JointState, names: tuple, field: str) -> tuple:
     if len(msg.name) != len(names):
         raise Rejected(f"expected {len(names)} joints {list(names)}, got {len(msg.name)} {list(msg.name)}")
     data = getattr(msg, field)
@@ -69,8 +82,10 @@ def joint_vector(msg: JointState, names: tuple, field: str) -> tuple:
     return out
 
 
-def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=None) -> JointState:
-    m = JointState()
+def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=None, out=None) -> JointState:
+    """A JointState of two joints. ``out``: a message to fill instead of a new one (a publisher's own,
+    always given the same fields; publishing copies it, and building messages is the hot path)."""
+    m = JointState() if out is None else out
     m.header.stamp = stamp
     m.name = list(names)
     if position is not None:
@@ -82,8 +97,9 @@ def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=
     return m
 
 
-def wrench(stamp: Time, frame: str, force_xy) -> WrenchStamped:
-    m = WrenchStamped()
+def wrench(stamp: Time, frame: str, force_xy, out=None) -> WrenchStamped:
+    """A planar force as WrenchStamped; ``out`` as for :func:`joint_state`."""
+    m = WrenchStamped() if out is None else out
     m.header.stamp = stamp
     m.header.frame_id = frame
     m.wrench.force.x, m.wrench.force.y = float(force_xy[0]), float(force_xy[1])
@@ -97,8 +113,11 @@ def wrench_force(msg: WrenchStamped) -> tuple:
     return out
 
 
-def stiffness(K) -> Float64MultiArray:
-    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray."""
+def stiffness(K, out=None) -> Float64MultiArray:
+    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out`` as for :func:`joint_state`."""
+    if out is not None:
+        out.data = [float(K[0]), float(K[1]), float(K[1]), float(K[2])]
+        return out
     m = Float64MultiArray()
     m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4),
                     MultiArrayDimension(label="col", size=2, stride=2)]

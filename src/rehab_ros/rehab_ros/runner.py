@@ -5,6 +5,7 @@ import sys
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.task import Future
 from rclpy.executors import ExternalShutdownException
 
 
@@ -20,33 +21,46 @@ def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1, dea
     Lingering (bounded by each node's ``graph.linger``) keeps the writers alive until their messages
     are acknowledged, so the last trial summary reaches the session and the recorder.
     ``deadline_s`` (wall seconds, steady clock) bounds the whole spin: past it, ``TimeoutError``.
+    The executor spins in C++ until a 20 ms steady timer sees the end: no Python per event.
     """
-    code = None
-    deadline = None
     steady = Clock(clock_type=ClockType.STEADY_TIME)
-    give_up = None if deadline_s is None else steady.now().nanoseconds + int(deadline_s * 1e9)
-    while rclpy.ok(context=context):
-        if give_up is not None and steady.now().nanoseconds > give_up:
-            raise TimeoutError(f"the graph did not finish within {deadline_s} s")
-        if code is None:
+    t0 = steady.now().nanoseconds
+    give_up = None if deadline_s is None else t0 + int(deadline_s * 1e9)
+    state = {"code": None, "linger_until": None}
+    finished = Future()
+
+    def check():
+        now = steady.now().nanoseconds
+        if give_up is not None and now > give_up:
+            finished.set_result("timeout")
+            return
+        if state["code"] is None:
             if any(getattr(n, "error", None) for n in nodes):
-                code = 1
+                state["code"] = 1
             elif all(getattr(n, "done", False) for n in nodes):
-                code = 0
-            if code is not None:
-                linger = max((n.values["graph.linger"] for n in nodes if hasattr(n, "values")), default=0.0)
-                deadline = steady.now().nanoseconds + int(linger * 1e9)
-        if code is not None:
-            if all(n.settled() for n in nodes if hasattr(n, "settled")):
-                return code
-            if steady.now().nanoseconds > deadline:
-                for n in nodes:
-                    if hasattr(n, "settled") and not n.settled():
-                        n.get_logger().warning("graph.linger elapsed before every message was acknowledged: "
-                                               + "; ".join(n.unsettled()))
-                return code
-        executor.spin_once(timeout_sec=timeout_sec if code is None else 0.02)
-    return 0 if code is None else code
+                state["code"] = 0
+            if state["code"] is None:
+                return
+            linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
+            state["linger_until"] = now + int(linger * 1e9)
+        if all(n.settled() for n in nodes if hasattr(n, "settled")):
+            finished.set_result("settled")
+        elif now > state["linger_until"]:
+            for n in nodes:
+                if hasattr(n, "settled") and not n.settled():
+                    n.get_logger().warning("graph.linger elapsed before every message was acknowledged: "
+                                           + "; ".join(n.unsettled()))
+            finished.set_result("linger elapsed")
+
+    timer = nodes[0].create_timer(0.02, check, clock=steady)
+    try:
+        while rclpy.ok(context=context) and not finished.done():
+            executor.spin_until_future_complete(finished, timeout_sec=1.0)
+    finally:
+        nodes[0].destroy_timer(timer)
+    if finished.done() and finished.result() == "timeout":
+        raise TimeoutError(f"the graph did not finish within {deadline_s} s")
+    return 0 if state["code"] is None else state["code"]
 
 
 def run(factories, args=None) -> int:

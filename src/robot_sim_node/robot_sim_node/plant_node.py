@@ -38,6 +38,7 @@ class RobotSimNode(GraphNode):
         self.pub_interaction = self.create_publisher(JointState, topics.INTERACTION, q)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, q)
         self.pub_event = self.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_EVENT, q)
+        self._m_state, self._m_inter, self._m_wrench = JointState(), JointState(), WrenchStamped()
         self.create_subscription(JointState, topics.COMMAND, self.command_callback, q)
         self.create_subscription(JointState, topics.PATIENT_TORQUE, self.patient_callback, q)
         self.create_subscription(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback, q)
@@ -53,6 +54,7 @@ class RobotSimNode(GraphNode):
         self._sent_at: deque = deque(maxlen=1000)   # (tick, steady ns) of published states
         self._start = self.create_timer(0.02, self._try_start, clock=self.steady)
         self._start_after = None
+        self._t_start = None             # steady ns when tick 0 was published
         self._rt_timer = None
 
     # -- start ----------------------------------------------------------------------------------
@@ -69,6 +71,7 @@ class RobotSimNode(GraphNode):
             return
         self._start.cancel()
         self.progressed()
+        self._t_start = self.steady.now().nanoseconds
         self.publish_tick(0)
         if self.mode == "realtime":
             self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
@@ -84,22 +87,25 @@ class RobotSimNode(GraphNode):
 
     # -- outputs --------------------------------------------------------------------------------
     def publish_tick(self, n: int):
+        """Publish tick ``n``'s state (then /clock): the message the whole loop waits on goes first."""
         self.n = n
         i, j = self.ticks.trial_phase(n)
         stamp = self.ticks.stamp(n)
-        self.pub_clock.publish(ClockMsg(clock=stamp))
         if j == 0:
             self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
-        self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied))
-        self._sent_at.append((n, self.steady.now().nanoseconds))
+        self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
+                                              out=self._m_state))
+        if self.mode == "realtime":
+            self._sent_at.append((n, self.steady.now().nanoseconds))
+        self.pub_clock.publish(ClockMsg(clock=stamp))
 
     def _step(self, tau_c, tau_joint, force):
-        """Apply tick ``self.n``'s inputs: saturate, integrate (or reset), publish the sensor readings."""
+        """Apply tick ``self.n``'s inputs: saturate, integrate (or reset), publish the next state, then
+        tick n's sensor readings (the handle F/T sensor, the joint interaction torque)."""
         n = self.n
         i, j = self.ticks.trial_phase(n)
         stamp = self.ticks.stamp(n)
         tau_i = self.plant.interaction(tau_joint, force)
-        self.pub_wrench.publish(msgs.wrench(stamp, "handle", force))
         if j < self.N or not self.reset_each_trial:
             applied, sat = self.plant.saturate(tau_c)
             self.saturated_steps += sat
@@ -108,16 +114,18 @@ class RobotSimNode(GraphNode):
         else:
             self.plant.reset()
             self.applied = (0.0, 0.0)
-        self.pub_interaction.publish(msgs.joint_state(stamp, self.names, effort=tau_i))
         if j == self.N:
             self.pub_event.publish(msgs.status("trial_event", "end", {"trial": i + 1, "tick": n}))
-        if n + 1 >= self.total_ticks:
+        last = n + 1 >= self.total_ticks
+        if not last:
+            self.publish_tick(n + 1)
+        self.pub_wrench.publish(msgs.wrench(stamp, "handle", force, out=self._m_wrench))
+        self.pub_interaction.publish(msgs.joint_state(stamp, self.names, effort=tau_i, out=self._m_inter))
+        if last:
             self.pub_event.publish(msgs.status("trial_event", "session_end", self.counters() | {"tick": n}))
             self.finish()
             if self._rt_timer:
                 self._rt_timer.cancel()
-            return
-        self.publish_tick(n + 1)
 
     # -- inputs ---------------------------------------------------------------------------------
     def _accept(self, topic, msg, value_fn):
@@ -177,12 +185,14 @@ class RobotSimNode(GraphNode):
         lat = sorted(self.latency_ns)
         pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None
         steps = max(1, self.n + 1)
-        return {"steps": steps, "missed": self.missed, "missed_fraction": self.missed / steps,
+        return {"missed": self.missed, "missed_fraction": self.missed / steps,
                 "stale_steps": self.stale_steps, "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99),
                 "latency_samples": len(lat)}
 
     def counters(self) -> dict:
-        c = super().counters() | {"saturated_steps": self.saturated_steps}
+        c = super().counters() | {"saturated_steps": self.saturated_steps, "steps": self.n + 1}
+        if self._t_start is not None:
+            c["run_wall_s"] = (self.steady.now().nanoseconds - self._t_start) / 1e9
         if self.mode == "realtime":
             c |= self.realtime_stats()
         return c

@@ -1,0 +1,125 @@
+"""``./rehab bench graph``: steps per second and real-time factor of the node graph in each process
+layout, beside a bare rclpy ring of the same shape (ring_bench: same topics and messages, empty
+callbacks) measured in the same run; the cost of recording; and real-time mode at 500 Hz.
+
+Figures are side by side in one run (interleaved, ``--repeat`` rounds, medians) because these
+machines are shared and noisy: quote the ratios.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from . import session
+
+RING_LAYOUTS = {
+    "single": [["--nodes", "plant,observer,controller,patient"]],
+    "sides": [["--nodes", "plant,patient"], ["--nodes", "observer,controller"]],
+    "nodes": [["--nodes", "plant"], ["--nodes", "observer"], ["--nodes", "controller"], ["--nodes", "patient"]],
+}
+
+
+def run_ring(layout: str, steps: int, timeout: float = 300.0) -> float:
+    """Steps per second of the bare ring in ``layout`` (its own domain)."""
+    exe = session.executable("rehab_ros", "ring_bench")
+    dom = session.allocate_domain()
+    try:
+        env = session.session_env(dom, tempfile.mkdtemp(prefix="rehab-ring-log-"))
+        procs = [subprocess.Popen([exe, *args, "--ros-args", "-p", f"steps:={steps}"], env=env,
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                 for args in RING_LAYOUTS[layout]]
+        outs = []
+        try:
+            for p in procs:
+                outs.append(p.communicate(timeout=timeout)[0])
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.terminate()
+                    p.wait(10)
+        for line in "".join(outs).splitlines():
+            if line.startswith("{"):
+                return json.loads(line)["steps_per_s"]
+        raise RuntimeError(f"ring {layout} printed no result; exit codes {[p.returncode for p in procs]}")
+    finally:
+        session.release_domain(dom)
+
+
+def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep") -> dict:
+    res = session.run_session(scenario, layout=layout, overrides=over, bag=bag, quiet=True, mode=mode,
+                              timeout=600)
+    end = res["session_end"]
+    return {"steps_per_s": end["steps"] / end["run_wall_s"], **end}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab bench graph", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper-3.3", help="observer in the loop: the full ring")
+    ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per run (dt = 1 ms)")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--layouts", default="single,sides,nodes")
+    ap.add_argument("--no-recorder", action="store_true", help="skip the with-recorder column")
+    ap.add_argument("--realtime-seconds", type=float, default=20.0, help="0 skips the 500 Hz real-time run")
+    ap.add_argument("--realtime-layout", default="sides")
+    ap.add_argument("--json", metavar="OUT")
+    a = ap.parse_args(argv)
+    dt = 1e-3
+    over = {"dt": dt, "trial_period": a.seconds / 2, "trials": 2, "metrics.sample_period": 0.01}
+    steps = int(round(a.seconds / dt)) + 2
+    layouts = [x.strip() for x in a.layouts.split(",") if x.strip()]
+    record = not a.no_recorder and session.recorder_available()
+    cols = ["ring", "graph"] + (["graph+bag"] if record else [])
+    runs: dict = {lay: {c: [] for c in cols} for lay in layouts}
+    bagdir = Path(tempfile.mkdtemp(prefix="rehab-bench-bags-"))
+    print(f"bench graph: {a.scenario}, dt = 1 ms, {steps} steps per run, {a.repeat} rounds, "
+          f"layouts {', '.join(layouts)} (interleaved)", flush=True)
+    for r in range(a.repeat):
+        for lay in layouts:
+            runs[lay]["ring"].append(run_ring(lay, steps))
+            runs[lay]["graph"].append(run_graph(lay, a.scenario, over)["steps_per_s"])
+            if record:
+                bag = str(bagdir / f"{lay}-{r}.mcap")
+                runs[lay]["graph+bag"].append(run_graph(lay, a.scenario, over, bag=bag)["steps_per_s"])
+                os.remove(bag)
+            print(f"  round {r + 1}: {lay:6s} " + "  ".join(f"{c} {runs[lay][c][-1]:7.0f}" for c in cols)
+                  + " steps/s", flush=True)
+    out = {"scenario": a.scenario, "dt": dt, "steps": steps, "repeat": a.repeat, "layouts": {}}
+    print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>10s}"
+          + (f" {'+bag steps/s':>12s} {'bag ratio':>9s}" if record else ""))
+    for lay in layouts:
+        med = {c: statistics.median(runs[lay][c]) for c in cols}
+        row = {"ring_steps_per_s": med["ring"], "graph_steps_per_s": med["graph"], "real_time_factor": med["graph"] * dt,
+               "graph_over_ring": med["graph"] / med["ring"], "runs": runs[lay]}
+        line = (f"{lay:8s} {med['ring']:12.0f} {med['graph']:13.0f} {med['graph'] * dt:6.2f} "
+                f"{med['graph'] / med['ring']:10.2f}")
+        if record:
+            row |= {"recorded_steps_per_s": med["graph+bag"], "recording_ratio": med["graph+bag"] / med["graph"]}
+            line += f" {med['graph+bag']:12.0f} {med['graph+bag'] / med['graph']:9.2f}"
+        out["layouts"][lay] = row
+        print(line)
+    if a.realtime_seconds > 0:
+        rt_over = {"dt": 2e-3, "trial_period": a.realtime_seconds, "trials": 1, "metrics.sample_period": 0.01}
+        print(f"\nreal time: 500 Hz for {a.realtime_seconds:g} s, layout {a.realtime_layout}", flush=True)
+        end = run_graph(a.realtime_layout, a.scenario, rt_over, mode="realtime")
+        rt = {k: end[k] for k in ("steps", "missed", "missed_fraction", "stale_steps", "latency_ms_p50",
+                                  "latency_ms_p99", "latency_samples", "run_wall_s")}
+        out["realtime"] = rt | {"rate_hz": 500, "layout": a.realtime_layout}
+        print(f"  missed deadlines {rt['missed']}/{rt['steps']} = {100 * rt['missed_fraction']:.2f} %, "
+              f"stale steps {rt['stale_steps']}, state->command latency p50 {rt['latency_ms_p50']:.3f} ms, "
+              f"p99 {rt['latency_ms_p99']:.3f} ms ({rt['latency_samples']} samples), "
+              f"wall {rt['run_wall_s']:.1f} s")
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {a.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,178 @@
+"""``ring_bench``: the graph's message pattern with empty callbacks, the middleware ceiling for
+``./rehab bench graph``.
+
+Same topics, types, QoS, publishers and per-tick messages as the real graph (plant → observer →
+controller → plant, plus the patient), but no model, no validation, no control law: what is left is
+the cost of rclpy and DDS. Node names: ``ring_plant``, ``ring_observer``, ``ring_controller``,
+``ring_patient``; run several in one process with ``--nodes plant,patient``. The plant prints one
+JSON line ``{"ring_steps": N, "seconds": S, "steps_per_s": R}`` when done.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from . import runner, topics
+
+NAMES = ["joint1", "joint2"]
+
+
+def _state(n: int, dt_ns: int = 1_000_000) -> JointState:
+    m = JointState(name=NAMES, position=[0.0, 0.0], velocity=[0.0, 0.0], effort=[0.0, 0.0])
+    ns = n * dt_ns
+    m.header.stamp.sec, m.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+    return m
+
+
+def _tick(stamp, dt_ns: int = 1_000_000) -> int:
+    return (stamp.sec * 1_000_000_000 + stamp.nanosec) // dt_ns
+
+
+class RingNode(Node):
+    """Declares ``steps``; ``done`` once its part of the last step is sent; settles on acks."""
+
+    linger_s = 5.0
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self.steps = self.declare_parameter(
+            "steps", 2000, ParameterDescriptor(description="Ticks to run (one tick = one plant step)",
+                                               integer_range=[IntegerRange(from_value=1, to_value=10**8, step=0)],
+                                               read_only=True)).value
+        self.done = False
+        self.error = None
+        self.q = topics.GRAPH_QOS
+
+    def settled(self) -> bool:
+        return self.done and all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
+
+    def unsettled(self) -> list:
+        return [p.topic_name for p in self.publishers if not p.wait_for_all_acked(Duration(seconds=0))]
+
+
+class RingPlant(RingNode):
+    def __init__(self, **kwargs):
+        super().__init__("ring_plant", **kwargs)
+        self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
+        self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, self.q)
+        self.pub_inter = self.create_publisher(JointState, topics.INTERACTION, self.q)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, self.q)
+        for t, typ in ((topics.COMMAND, JointState), (topics.PATIENT_TORQUE, JointState),
+                       (topics.PATIENT_WRENCH, WrenchStamped)):
+            self.create_subscription(typ, t, lambda m, t=t: self.on_input(t, m), self.q)
+        self.n = -1
+        self.have: set = set()
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.t0 = None
+        self._start = self.create_timer(0.02, self.try_start, clock=self.steady)
+
+    def try_start(self):
+        if (self.count_subscribers(topics.JOINT_STATES) < 3
+                or any(self.count_publishers(t) == 0 for t in (topics.COMMAND, topics.PATIENT_TORQUE,
+                                                                topics.PATIENT_WRENCH))):
+            return
+        self._start.cancel()
+        self.t0 = self.steady.now().nanoseconds
+        self.publish_tick(0)
+
+    def publish_tick(self, n):
+        self.n = n
+        s = _state(n)
+        self.pub_state.publish(s)          # the graph's plant's order: state first
+        self.pub_clock.publish(ClockMsg(clock=s.header.stamp))
+
+    def on_input(self, topic, msg):
+        if _tick(msg.header.stamp) != self.n or self.done:
+            return
+        self.have.add(topic)
+        if len(self.have) < 3:
+            return
+        self.have.clear()
+        s = _state(self.n)
+        last = self.n + 1 >= self.steps
+        if not last:
+            self.publish_tick(self.n + 1)
+        self.pub_wrench.publish(WrenchStamped(header=s.header))
+        self.pub_inter.publish(s)
+        if last:
+            secs = (self.steady.now().nanoseconds - self.t0) / 1e9
+            print(json.dumps({"ring_steps": self.steps, "seconds": secs, "steps_per_s": self.steps / secs}),
+                  flush=True)
+            self.done = True
+
+
+class RingPatient(RingNode):
+    def __init__(self, **kwargs):
+        super().__init__("ring_patient", **kwargs)
+        self.pub_t = self.create_publisher(JointState, topics.PATIENT_TORQUE, self.q)
+        self.pub_w = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, self.q)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state, self.q)
+
+    def on_state(self, m):
+        self.pub_w.publish(WrenchStamped(header=m.header))
+        self.pub_t.publish(m)
+        self.done = _tick(m.header.stamp) + 1 >= self.steps
+
+
+class RingObserver(RingNode):
+    def __init__(self, **kwargs):
+        super().__init__("ring_observer", **kwargs)
+        self.pub = self.create_publisher(JointState, topics.ESTIMATE, self.q)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_state, self.q)
+
+    def on_state(self, m):
+        self.pub.publish(m)
+        self.done = _tick(m.header.stamp) + 1 >= self.steps
+
+
+class RingController(RingNode):
+    def __init__(self, **kwargs):
+        super().__init__("ring_controller", **kwargs)
+        self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, self.q)
+        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, self.q)
+        self.states: set = set()
+        self.estimates: set = set()
+        self.create_subscription(JointState, topics.JOINT_STATES, lambda m: self.on(self.states, m), self.q)
+        self.create_subscription(JointState, topics.ESTIMATE, lambda m: self.on(self.estimates, m), self.q)
+        self.create_subscription(JointState, topics.INTERACTION, lambda m: None, self.q)
+
+    def on(self, box, m):
+        n = _tick(m.header.stamp)
+        box.add(n)
+        if n in self.states and n in self.estimates:
+            self.states.discard(n)
+            self.estimates.discard(n)
+            self.pub_cmd.publish(m)
+            self.pub_K.publish(Float64MultiArray(data=[1.0, 0.0, 0.0, 1.0]))
+            self.done = n + 1 >= self.steps
+
+
+RING = {"plant": RingPlant, "observer": RingObserver, "controller": RingController, "patient": RingPatient}
+
+
+def main(args=None) -> int:
+    argv = sys.argv if args is None else args
+    ap = argparse.ArgumentParser(prog="ring_bench", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--nodes", default=",".join(RING), help="comma-separated: plant, observer, controller, patient")
+    a = ap.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        factories = [RING[n.strip()] for n in a.nodes.split(",") if n.strip()]
+    except KeyError as e:
+        print(f"error: unknown ring node {e}; known: {', '.join(RING)}", file=sys.stderr)
+        return 2
+    return runner.run(factories, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
