@@ -262,3 +262,23 @@ def for_node(node: str) -> tuple[Param, ...]:
 
 def defaults() -> dict[str, object]:
     return {p.name: p.default for p in PARAMS}
+
+
+def markdown_table() -> str:
+    """The parameter reference of the README (``python -m aan_core.params``; a test keeps them equal)."""
+    def fmt(v):
+        if isinstance(v, tuple):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return str(v).lower() if isinstance(v, bool) else str(v)
+
+    rows = ["| parameter | type | default | unit | allowed | nodes | meaning |", "|---|---|---|---|---|---|---|"]
+    for p in PARAMS:
+        nodes = "all" if set(p.nodes) >= set(ALL_CORE) else ", ".join(p.nodes)
+        flag = "" if p.read_only else " (settable at run time)"
+        rows.append(f"| `{p.name}` | {p.kind} | `{fmt(p.default)}` | {p.unit} | {p.range_text()} | {nodes} | "
+                    f"{p.description}{flag} |")
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    print(markdown_table())
