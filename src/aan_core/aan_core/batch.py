@@ -52,6 +52,9 @@ def simulate_batch(scenarios: list[Scenario], progress=None) -> list[protocol.Re
     if not scenarios:
         return []
     base, B = scenarios[0], len(scenarios)
+    if base["patient.profile"] == "replay":
+        raise ValueError("patient.profile replay is not vectorised: run such scenarios one at a time "
+                         "(sweep does)")
     for key in STRUCTURAL:
         for sc in scenarios[1:]:
             if sc[key] != base[key]:
@@ -126,7 +129,10 @@ def sweep(scenarios: list[Scenario], batch_size: int = 1000, stream=sys.stderr) 
                     print(f"\rsweep: {done}/{len(scenarios)} runs done, batch of {_c}: trial {t}/{n}",
                           end="", file=stream, flush=True)
 
-            for i, r in zip(chunk, simulate_batch([scenarios[i] for i in chunk], progress=prog)):
+            runs = [scenarios[i] for i in chunk]
+            res = ([protocol.simulate(sc) for sc in runs] if runs[0]["patient.profile"] == "replay"
+                   else simulate_batch(runs, progress=prog))
+            for i, r in zip(chunk, res):
                 out[i] = r
             done += len(chunk)
     if stream:

@@ -210,8 +210,8 @@ PARAMS: tuple[Param, ...] = (
        lo=-1e9, hi=1e9),
     # --- patient ---
     _p("patient.profile", "string", "constant", "",
-       "Interaction the patient applies: none, constant (Sects. 3.1/3.3/3.4) or triangle (Sect. 3.2)",
-       (PATIENT,), choices=("none", "constant", "triangle")),
+       "Interaction the patient applies: none, constant (Sects. 3.1/3.3/3.4), triangle (Sect. 3.2) or "
+       "replay (a recorded joint torque)", (PATIENT,), choices=("none", "constant", "triangle", "replay")),
     _p("patient.torque", "double_array", (10.0, 0.0), "N·m", "Constant joint interaction torque", (PATIENT,),
        length=2, lo=-1e4, hi=1e4),
     _p("patient.triangle.slope", "double", 0.5, "N·m/s", "Slope of the Sect. 3.2 triangle, times the trial factor",
@@ -223,6 +223,11 @@ PARAMS: tuple[Param, ...] = (
     _p("patient.triangle.growth", "string", "trial_plus_one", "",
        "Trial factor of the triangle: trial_plus_one (2, 3, 4, 5; reproduces the paper's means) or floor (1, 2, 3, 4)",
        (PATIENT,), choices=("trial_plus_one", "floor")),
+    _p("patient.replay.file", "string", "", "",
+       "replay: an MCAP bag or a CSV file (time, two torques) whose joint torque is played at its stamps, "
+       "sample-and-hold, zero outside its span", (PATIENT,)),
+    _p("patient.replay.topic", "string", "patient/joint_torque", "",
+       "replay: the bag topic to play (JointState effort; matched in any namespace)", (PATIENT,)),
     _p("patient.handle_force", "double_array", (0.0, 0.0), "N",
        "Constant force on the fingertip handle in the base frame (mapped to joints by J^T)", (PATIENT,),
        length=2, lo=-1e4, hi=1e4),

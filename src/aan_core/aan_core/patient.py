@@ -6,9 +6,12 @@ the robot state, so the patient emulator node and the offline runner produce the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from . import replay
 
 GROWTH = ("trial_plus_one", "floor")
+PROFILES = ("none", "constant", "triangle", "replay")
 
 
 @dataclass(frozen=True)
@@ -23,6 +26,8 @@ class PatientParams:
       ``floor`` the printed ``⌊t/T⌋ + 1`` = 1, 2, 3, 4.
     - ``handle_force`` (N, base frame): a constant force the patient applies at the fingertip handle;
       the plant maps it to joint torque with ``Jᵀ``.
+    - ``replay_file``, ``replay_topic``: ``replay`` plays the joint torque recorded in a bag (that
+      topic) or a CSV file at its recorded stamps (:mod:`aan_core.replay`).
     """
 
     profile: str = "constant"
@@ -32,10 +37,21 @@ class PatientParams:
     triangle_direction: tuple = (1.0, 0.0)
     triangle_growth: str = "trial_plus_one"
     handle_force: tuple = (0.0, 0.0)
+    replay_file: str = ""
+    replay_topic: str = replay.DEFAULT_TOPIC
+    recording: replay.Recording | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
-        if self.profile not in ("none", "constant", "triangle"):
-            raise ValueError(f"patient.profile must be one of none, constant, triangle; got {self.profile!r}")
+        if self.profile not in PROFILES:
+            raise ValueError(f"patient.profile must be one of {', '.join(PROFILES)}; got {self.profile!r}")
+        if self.profile == "replay":
+            if not self.replay_file:
+                raise ValueError("parameter 'patient.replay.file': patient.profile replay needs a bag or CSV file")
+            try:
+                rec = replay.load(self.replay_file, self.replay_topic)
+            except ValueError as e:
+                raise ValueError(f"parameter 'patient.replay.file': {e}") from None
+            object.__setattr__(self, "recording", rec)
         if self.triangle_growth not in GROWTH:
             raise ValueError(f"patient.triangle_growth must be one of {', '.join(GROWTH)}; got {self.triangle_growth!r}")
         for name in ("torque", "triangle_direction", "handle_force"):
@@ -44,8 +60,11 @@ class PatientParams:
                 raise ValueError(f"patient.{name} must be two finite numbers, got {v!r}")
 
 
-def joint_torque(p: PatientParams, trial: int, t_phase: float, T: float):
-    """Joint interaction torque ``(τ1, τ2)`` in N·m at phase time ``t_phase`` of trial ``trial``."""
+def joint_torque(p: PatientParams, trial: int, t_phase: float, T: float, t_ns: int | None = None):
+    """Joint interaction torque ``(τ1, τ2)`` in N·m at phase time ``t_phase`` of trial ``trial``
+    (``t_ns``: the session time of that instant, the stamp, which ``replay`` needs)."""
+    if p.profile == "replay":
+        return p.recording.at(t_ns)
     if p.profile == "constant":
         return float(p.torque[0]), float(p.torque[1])
     if p.profile == "triangle":

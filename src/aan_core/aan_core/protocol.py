@@ -297,6 +297,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
     Returns ``(summaries, saturated_steps)``.
     """
     N, dt, T = sc.steps_per_trial, sc.dt, sc.trial_period
+    dt_ns = round(dt * 1e9)                  # tick n is stamped n * dt_ns (as on the graph)
     reset = sc["reset_each_trial"]
     finite = math.isfinite if ops is SCALAR else (lambda x: bool(np.all(np.isfinite(x))))
     if obs:
@@ -307,7 +308,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
     for i in range(sc.trials):
         for j in range(N + 1):
             q, dq = plant.q, plant.dq
-            tau_i = plant.interaction(joint_torque(pat, i, j * dt, T), handle)
+            tau_i = plant.interaction(joint_torque(pat, i, j * dt, T, (i * (N + 1) + j) * dt_ns), handle)
             if obs:
                 hat = obs.estimate
             tau_c, K, s = ctl.command(j, q, dq, hat)
@@ -318,7 +319,8 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
             if j < N or not reset:
                 applied, sat = plant.saturate(tau_c)
                 saturated = saturated + sat
-                fn = _stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat) if continuous else None
+                fn = (_stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat, (i * (N + 1) + j) * dt_ns)
+                      if continuous else None)
                 plant.step(applied, tau_i, fn)
                 if not (finite(plant.q[0]) and finite(plant.q[1]) and finite(plant.dq[0]) and finite(plant.dq[1])):
                     raise DivergenceError(f"{sc.name}: state became non-finite in trial {i + 1} at "
@@ -335,7 +337,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
     return summaries, saturated
 
 
-def _stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat):
+def _stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat, t0_ns):
     """Stage-torque function for ``continuous=True``: controller and patient re-evaluated per stage."""
     mem = ctl.memory[j]
     cfg, k = ctl.cfg, ctl.k
@@ -355,7 +357,7 @@ def _stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat):
         comp = hat if cfg.law == "compensated" else (0.0, 0.0)
         tau, _ = control.impedance_torque(k, (q1, q2), (dq1, dq2), qd, dqd, ddqd, K, comp)
         applied, _ = plant.saturate(tau)
-        ti = joint_torque(pat, i, t, T)
+        ti = joint_torque(pat, i, t, T, t0_ns + round(c * dt * 1e9))
         if handle != (0.0, 0.0):
             e1, e2 = endpoint_force_to_torque(plant.robot, q1, q2, handle[0], handle[1])
             ti = (ti[0] + e1, ti[1] + e2)

@@ -199,7 +199,8 @@ class Scenario:
         return PatientParams(
             profile=v["patient.profile"], torque=v["patient.torque"], triangle_slope=v["patient.triangle.slope"],
             triangle_offset=v["patient.triangle.offset"], triangle_direction=v["patient.triangle.direction"],
-            triangle_growth=v["patient.triangle.growth"], handle_force=v["patient.handle_force"])
+            triangle_growth=v["patient.triangle.growth"], handle_force=v["patient.handle_force"],
+            replay_file=v["patient.replay.file"], replay_topic=v["patient.replay.topic"])
 
     @property
     def initial_state(self):

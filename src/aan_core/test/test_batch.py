@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from aan_core import batch, scenario
-from conftest import cached_run
 
 SHORT = {"trial_period": 1.0, "trials": 2}
 
@@ -24,17 +23,17 @@ def _assert_same(a, b, tol=1e-10):
             assert ta.w == pytest.approx(tb.w, rel=tol)
 
 
-def test_batch_equals_scalar_runs():
+def test_batch_equals_scalar_runs(run):
     scs = [scenario.load(n, SHORT) for n in ("paper-3.1a", "paper-3.1b")]   # one structure, two w
     for sc, got in zip(scs, batch.simulate_batch(scs)):
-        _assert_same(got, cached_run(sc.name, SHORT))
+        _assert_same(got, run(sc.name, SHORT))
 
 
-def test_sweep_groups_mixed_structures_and_keeps_the_order():
+def test_sweep_groups_mixed_structures_and_keeps_the_order(run):
     names = ["paper-3.2", "paper-3.1a", "paper-3.4-minimal", "paper-3.4-aan", "paper-3.3"]
     scs = [scenario.load(n, SHORT) for n in names]
     for n, got in zip(names, batch.sweep(scs, stream=io.StringIO())):
-        _assert_same(got, cached_run(n, SHORT))
+        _assert_same(got, run(n, SHORT))
 
 
 def test_simulate_batch_refuses_mixed_structure_naming_the_key():
@@ -43,7 +42,7 @@ def test_simulate_batch_refuses_mixed_structure_naming_the_key():
         batch.simulate_batch(scs)
 
 
-def test_grid_is_the_cartesian_product_and_each_point_equals_its_scalar_run():
+def test_grid_is_the_cartesian_product_and_each_point_equals_its_scalar_run(run):
     base = scenario.load("paper-3.1a", SHORT)
     pts = batch.grid(base, {"interaction_factor.initial": [0.3, 0.5], "controller.gamma": [0.5, 2.0]})
     assert len(pts) == 4
@@ -53,4 +52,4 @@ def test_grid_is_the_cartesian_product_and_each_point_equals_its_scalar_run():
     for p, got in zip(pts, out):
         over = dict(SHORT, **{"interaction_factor.initial": p.values["interaction_factor.initial"],
                              "controller.gamma": p.values["controller.gamma"]})
-        _assert_same(got, cached_run("paper-3.1a", over))
+        _assert_same(got, run("paper-3.1a", over))

@@ -1,6 +1,6 @@
 """patient_emulator: publishes the patient's interaction — a joint torque (JointState effort) and a
 force on the fingertip handle (WrenchStamped, base frame) — for every tick of the plant's state,
-following the scenario's profile (constant, the Sect. 3.2 triangle, or none).
+following the scenario's profile (constant, the Sect. 3.2 triangle, a replayed recording, or none).
 """
 from __future__ import annotations
 
@@ -35,7 +35,8 @@ class PatientEmulatorNode(GraphNode):
             self.reject(topics.JOINT_STATES, str(e))
             return
         i, j = self.ticks.trial_phase(n)
-        tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period)
+        tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period,
+                           self.ticks.nanoseconds(n))
         self.started = True
         self.progressed()
         # wrench first: the plant steps once it holds all of a tick's inputs

@@ -1,0 +1,120 @@
+"""A recorded interaction torque as a patient profile: from an MCAP bag or a CSV file.
+
+A session recorded from one (emulated or real) patient can drive a new controller: the patient
+emulator (and the offline runner) plays the recorded joint torque back at the recorded stamps,
+sample-and-hold, zero outside the recording's span. No rclpy: MCAP is read with the ``mcap``
+library and ``mcap-ros2-support``'s decoder.
+
+CSV: a header row; time from ``header.stamp.sec`` + ``header.stamp.nanosec`` (what
+``./rehab bag export`` writes) or ``time_s``; the torque from ``effort[0]``, ``effort[1]`` or
+``tau1``, ``tau2`` (N·m).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+DEFAULT_TOPIC = "patient/joint_torque"
+
+
+@dataclass(frozen=True)
+class Recording:
+    """``t_ns``: (n,) int64 stamps, increasing; ``tau``: (n, 2) joint torques, N·m."""
+
+    t_ns: np.ndarray
+    tau: np.ndarray
+    source: str
+
+    def at(self, t_ns: int) -> tuple:
+        """The torque held at ``t_ns`` (the last sample at or before it; zero outside the span)."""
+        if len(self.t_ns) == 0 or t_ns < self.t_ns[0] or t_ns > self.t_ns[-1]:
+            return (0.0, 0.0)
+        k = int(np.searchsorted(self.t_ns, t_ns, side="right")) - 1
+        return (float(self.tau[k, 0]), float(self.tau[k, 1]))
+
+
+def _check(t_ns, tau, source) -> Recording:
+    t = np.asarray(t_ns, dtype=np.int64)
+    x = np.asarray(tau, dtype=float).reshape(-1, 2)
+    if len(t) == 0:
+        raise ValueError(f"{source}: no interaction-torque samples")
+    if not np.all(np.isfinite(x)):
+        bad = int(np.argwhere(~np.isfinite(x))[0, 0])
+        raise ValueError(f"{source}: sample {bad} holds a non-finite torque")
+    order = np.argsort(t, kind="stable")
+    t, x = t[order], x[order]
+    if np.any(np.diff(t) == 0):
+        raise ValueError(f"{source}: two samples share a stamp")
+    return Recording(t, x, source)
+
+
+def _topic_matches(recorded: str, wanted: str) -> bool:
+    w = wanted.lstrip("/")
+    return recorded.lstrip("/") == w or recorded.endswith("/" + w)
+
+
+def _from_mcap(path: str, topic: str) -> Recording:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    t, tau, names = [], [], set()
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, ch, _, m in reader.iter_decoded_messages(log_time_order=False):
+            names.add(ch.topic)
+            if not _topic_matches(ch.topic, topic):
+                continue
+            if len(m.effort) != 2:
+                raise ValueError(f"{path}: {ch.topic} has {len(m.effort)} efforts, expected 2")
+            t.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+            tau.append(tuple(m.effort))
+    if not t:
+        raise ValueError(f"{path}: no topic {topic!r} (topics: {', '.join(sorted(names)) or 'none'})")
+    return _check(t, tau, f"{path}:{topic}")
+
+
+def _from_csv(path: str) -> Recording:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    cols = rows[0].keys()
+    if {"header.stamp.sec", "header.stamp.nanosec"} <= cols:
+        t = [int(r["header.stamp.sec"]) * 1_000_000_000 + int(r["header.stamp.nanosec"]) for r in rows]
+    elif "time_s" in cols:
+        t = [int(round(float(r["time_s"]) * 1e9)) for r in rows]
+    else:
+        raise ValueError(f"{path}: no time column (header.stamp.sec + header.stamp.nanosec, or time_s)")
+    for a, b in (("effort[0]", "effort[1]"), ("tau1", "tau2")):
+        if {a, b} <= cols:
+            try:
+                tau = [(float(r[a]), float(r[b])) for r in rows]
+            except ValueError as e:
+                raise ValueError(f"{path}: {e}") from None
+            return _check(t, tau, path)
+    raise ValueError(f"{path}: no torque columns (effort[0], effort[1] or tau1, tau2)")
+
+
+@lru_cache(maxsize=8)
+def _load(path: str, topic: str, mtime_ns: int) -> Recording:
+    if path.endswith(".csv"):
+        return _from_csv(path)
+    return _from_mcap(path, topic)
+
+
+def load(path: str, topic: str = DEFAULT_TOPIC) -> Recording:
+    """The recording in ``path`` (``.mcap`` bag: topic ``topic``; ``.csv``); ValueError says why not."""
+    try:
+        mtime = os.stat(path).st_mtime_ns
+    except OSError as e:
+        raise ValueError(f"cannot read {path!r}: {e.strerror}") from None
+    return _load(os.path.abspath(path), topic, mtime)
+
+
+def stamp_ns(t: float) -> int:
+    """Seconds → integer nanoseconds, as stamps are."""
+    return int(math.floor(t * 1e9 + 0.5))
