@@ -22,7 +22,7 @@ from rehab_ros.base import GraphNode
 
 
 class AANControllerNode(GraphNode):
-    observed_topics = (topics.TRIAL_SUMMARY,)
+    observed_topics = (topics.DIAGNOSTICS, topics.TRIAL_SUMMARY,)
 
     def __init__(self, **kwargs):
         super().__init__(P.CONTROLLER, **kwargs)

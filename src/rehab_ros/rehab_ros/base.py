@@ -39,10 +39,25 @@ class GraphNode(Node):
         self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
         self._seen_progress = -1
         self._last_progress = self.steady.now().nanoseconds
-        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
         timeout = self.values["graph.input_timeout"] * self.timeout_factor
         self._timeout_ns = int(timeout * 1e9)
         self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        """A publisher that counts what it sends (``self.published``, by resolved topic name): the
+        session compares these counts with the bag's after every lockstep run."""
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        counts = self.__dict__.setdefault("published", {})
+        name = pub.topic_name
+        counts.setdefault(name, 0)
+        send = pub.publish
+
+        def publish(msg):
+            counts[name] += 1
+            send(msg)
+        pub.publish = publish
+        return pub
 
     # -- inputs ---------------------------------------------------------------------------------
     def reject(self, topic: str, reason: str) -> None:
@@ -89,7 +104,7 @@ class GraphNode(Node):
         self.publish_diagnostics(DiagnosticStatus.OK, "session complete")
 
     #: topics this node publishes that the session's observers (graph.observers) must subscribe to
-    observed_topics: tuple = ()
+    observed_topics: tuple = (topics.DIAGNOSTICS,)
 
     def unsettled(self) -> list[str]:
         """What :meth:`settled` still waits for (for the log when ``graph.linger`` runs out)."""
@@ -113,10 +128,19 @@ class GraphNode(Node):
         return all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
 
     def counters(self) -> dict:
+        """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""
         return {"rejected": dict(self.rejected)}
 
+    def wall_stats(self) -> dict:
+        """Wall-clock figures, reported in diagnostics only."""
+        return {}
+
     def publish_diagnostics(self, level=DiagnosticStatus.OK, message: str = "") -> None:
+        """Counters (rejected inputs, messages sent, this one included) as a DiagnosticArray."""
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
-        arr.status = [msgs.status(self.get_fully_qualified_name(), message, self.counters(), level=level)]
+        sent = dict(self.published)
+        sent[self._diag_pub.topic_name] += 1
+        vals = self.counters() | self.wall_stats() | {"published": sent}
+        arr.status = [msgs.status(self.get_fully_qualified_name(), message, vals, level=level)]
         self._diag_pub.publish(arr)

@@ -54,7 +54,7 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0) -> float:
 def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep") -> dict:
     res = session.run_session(scenario, layout=layout, overrides=over, bag=bag, quiet=True, mode=mode,
                               timeout=600)
-    end = res["session_end"]
+    end = res["session_end"] | res["nodes"]["/robot_sim"]
     return {"steps_per_s": end["steps"] / end["run_wall_s"], **end}
 
 

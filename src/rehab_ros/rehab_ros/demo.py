@@ -1,6 +1,8 @@
-"""``./rehab demo``: paper-3.1a through the multi-process node graph, recorded to bags/, summary printed."""
+"""``./rehab demo``: paper-3.1a through the multi-process node graph, recorded to bags/; prints the
+per-trial table beside the paper's numbers, ``bag info`` and the report computed from the bag alone."""
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -9,21 +11,34 @@ from . import session
 
 
 def main(argv=None) -> int:
-    bag = None
-    if session.recorder_available():
-        bag = str(Path("bags") / f"paper-3.1a-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
-    print("running paper-3.1a (Sect. 3.1, w = 0.4, 4 trials of 10 s, dt = 1 ms) through the node graph: "
-          "robot_sim, force_observer, aan_controller, patient_emulator, one process each", flush=True)
-    args = ["paper-3.1a", "--json", "bags/paper-3.1a-summary.json"] + (["--bag", bag] if bag else ["--no-bag"])
-    code = session.main(args)
-    if code == 0 and bag:
-        try:
-            from . import bagtool
-            bagtool.main(["info", bag])
-        except Exception as e:  # the recording is evidence: say plainly if it cannot be read
-            print(f"error: cannot read {bag}: {e}", file=sys.stderr)
-            return 1
-    return code
+    from aan_core import scenario as S
+    stem = f"paper-3.1a-{time.strftime('%Y%m%d-%H%M%S')}"
+    bags = Path("bags")
+    bag = bags / f"{stem}.mcap"
+    print("paper-3.1a (Sect. 3.1, w = 0.4, 4 trials of 10 s, dt = 1 ms: 40,004 lockstep ticks) through the node "
+          "graph: robot_sim, force_observer, aan_controller, patient_emulator and bag_recorder, one process each",
+          flush=True)
+    try:
+        res = session.run_session("paper-3.1a", bag=str(bag))
+    except (session.SessionError, S.ScenarioError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    (bags / f"{stem}-summary.json").write_text(json.dumps(res, indent=2) + "\n")
+    chk = res["bag_check"]
+    print(f"\n{len(res['trials'])} trials in {res['wall_time_s']:.1f} s wall; {bag}: "
+          f"{sum(chk['topics'].values())} messages, every one published is in the bag")
+    from . import bagtool
+    print(f"\n$ ./rehab bag info {bag}")
+    code = bagtool.main(["info", str(bag)])
+    out = bags / f"{stem}-report"
+    print(f"\n$ ./rehab bag report {bag} --out {out}")
+    code = code or bagtool.main(["report", str(bag), "--out", str(out)])
+    from_bag = json.loads((out / "summary.json").read_text())
+    same = all(a["tracking_error"] == b["tracking_error"] and a["mean_stiffness"] == b["mean_stiffness"]
+               for a, b in zip(from_bag["trials"], res["trials"])) and len(from_bag["trials"]) == len(res["trials"])
+    print(f"\nreport from the bag alone {'equals' if same else 'DIFFERS FROM'} the session's own summary "
+          f"({bags / (stem + '-summary.json')})")
+    return code or (0 if same else 1)
 
 
 if __name__ == "__main__":

@@ -105,7 +105,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     import rclpy
     from aan_core import scenario as S
     from rehab_ros import msgs, runner, topics
-    from diagnostic_msgs.msg import DiagnosticStatus
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
@@ -140,6 +140,24 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     def on_summary(m):
         summaries.append(msgs.status_values(m)["json"])
 
+    diagnostics: dict = {}
+
+    def on_diagnostics(arr):
+        # keep each node's latest counters (its message count only grows)
+        for st in arr.status:
+            vals = msgs.status_values(st)
+            sent = vals.get("published") or {}
+            old = diagnostics.get(st.name)
+            if old is None or sum(sent.values()) >= sum((old.get("published") or {}).values()):
+                diagnostics[st.name] = vals | {"message": st.message, "level": int.from_bytes(st.level, "little")
+                                               if isinstance(st.level, bytes) else int(st.level)}
+
+    recorded: dict = {}
+
+    def on_recorder_status(m):
+        recorded.clear()
+        recorded.update(json.loads(m.data)["topics"])
+
     def on_event(m):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock
         events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
@@ -148,11 +166,17 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         node = rclpy.create_node("session_supervisor", context=ctx)
         node.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY, on_summary, topics.GRAPH_QOS)
         node.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, on_event, topics.GRAPH_QOS)
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, topics.GRAPH_QOS)
+        if bag:
+            from std_msgs.msg import String
+            from rehab_ros.recorder import STATUS_TOPIC
+            node.create_subscription(String, STATUS_TOPIC, on_recorder_status, 10)
         ex = runner.make_executor(ctx)
         ex.add_node(node)
         if bag:
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
-            start("rehab_ros", "bag_recorder", [], "bag_recorder", ("-p", f"output:={Path(bag).resolve()}"))
+            start("rehab_ros", "bag_recorder", [], "bag_recorder",
+                  ("-p", f"output:={Path(bag).resolve()}", "-p", f"scenario_name:={sc.name}"))
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             start(pkg, exe, extra, f"{exe}{k}")
         t0 = time.monotonic()
@@ -191,8 +215,22 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                             if "start" in events and "session_end" in events else None),
                   "session_end": events.get("session_end", (None, {}))[1],
                   "trials": sorted(summaries, key=lambda t: t["index"])}
+        result["nodes"] = diagnostics
         if bag:
+            # let the recorder drain its queues before it is stopped (it may lag the graph)
+            want = published_counts(diagnostics)
+            t_drain = last_change = time.monotonic()
+            seen = None
+            while any(recorded.get(t, 0) < n for t, n in want.items()):
+                ex.spin_once(timeout_sec=0.05)
+                if recorded != seen:
+                    seen, last_change = dict(recorded), time.monotonic()
+                elif time.monotonic() - last_change > 3.0:
+                    break           # it stopped moving: what is missing is lost (check_bag says what)
+            result["recorder_drain_s"] = time.monotonic() - t_drain
+            stop_process(procs, "bag_recorder")
             result["bag"] = bag
+            result["bag_check"] = check_bag(bag, diagnostics, strict=(mode == "lockstep"))
         return result
     finally:
         for tag, p, log in procs:
@@ -210,6 +248,57 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         ctx.try_shutdown()
         if domain_id is None:
             release_domain(int(env["ROS_DOMAIN_ID"]))
+
+
+def stop_process(procs, tag: str, timeout: float = 20.0) -> None:
+    """SIGTERM one process of the session and wait for it (the recorder closes its file on it)."""
+    for t, p, _ in procs:
+        if t == tag and p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                raise SessionError(f"{tag} did not stop within {timeout} s of SIGTERM") from None
+
+
+def bag_counts(path: str) -> dict:
+    """``{topic: messages}`` from the summary of a complete MCAP file."""
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise SessionError(f"{path} has no summary: the recorder did not close it")
+    out: dict = {}
+    for cid, n in summary.statistics.channel_message_counts.items():
+        topic = summary.channels[cid].topic
+        out[topic] = out.get(topic, 0) + n
+    return out
+
+
+def published_counts(diagnostics: dict) -> dict:
+    """``{topic: messages}`` the graph's nodes report having sent (their final diagnostics), without
+    /parameter_events (sent by rclpy itself at start-up, volatile, before any recorder can listen)."""
+    sent: dict = {}
+    for vals in diagnostics.values():
+        for topic, n in (vals.get("published") or {}).items():
+            if not topic.endswith("/parameter_events"):
+                sent[topic] = sent.get(topic, 0) + n
+    return sent
+
+
+def check_bag(path: str, diagnostics: dict, strict: bool = True) -> dict:
+    """Compare, per graph topic, the messages the nodes say they sent with those in the bag.
+
+    ``strict`` (lockstep): any difference raises :class:`SessionError` naming the topics.
+    """
+    sent = published_counts(diagnostics)
+    have = bag_counts(path)
+    graph = sorted(sent)
+    diff = {t: {"published": sent[t], "recorded": have.get(t, 0)} for t in graph if sent[t] != have.get(t, 0)}
+    if strict and diff:
+        raise SessionError(f"the bag {path} does not hold every message published: {diff}")
+    return {"ok": not diff, "topics": {t: have.get(t, 0) for t in graph}, "differences": diff,
+            "extra_topics": {t: n for t, n in have.items() if t not in sent}}
 
 
 def main(argv=None) -> int:
@@ -243,7 +332,10 @@ def main(argv=None) -> int:
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
         print(f"wrote {a.json}")
     if bag:
-        print(f"recorded {bag}")
+        chk = res["bag_check"]
+        n = sum(chk["topics"].values())
+        print(f"recorded {bag}: {n} messages on {len(chk['topics'])} graph topics, "
+              + ("every message published is in the bag" if chk["ok"] else f"DIFFERENCES {chk['differences']}"))
     return 0
 
 

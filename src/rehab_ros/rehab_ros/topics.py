@@ -38,6 +38,7 @@ GRAPH_TOPICS = {
 # Deep enough that a burst never overwrites an unread sample (a session sends ~10 per tick).
 GRAPH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# /clock: rclpy's own time source subscribes with its default QoS; keep it compatible.
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# /clock: rclpy's own time source subscribes with its default QoS (volatile); keep it compatible. As
+# deep as the rest: a reliable KEEP_LAST writer drops samples its slowest reader has not acknowledged.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -23,7 +23,7 @@ from rehab_ros.base import GraphNode
 
 class RobotSimNode(GraphNode):
     timeout_factor = 1.0
-    observed_topics = (topics.TRIAL_EVENT,)
+    observed_topics = (topics.DIAGNOSTICS, topics.TRIAL_EVENT,)
 
     def __init__(self, **kwargs):
         super().__init__(P.PLANT, **kwargs)
@@ -191,11 +191,12 @@ class RobotSimNode(GraphNode):
 
     def counters(self) -> dict:
         c = super().counters() | {"saturated_steps": self.saturated_steps, "steps": self.n + 1}
-        if self._t_start is not None:
-            c["run_wall_s"] = (self.steady.now().nanoseconds - self._t_start) / 1e9
         if self.mode == "realtime":
             c |= self.realtime_stats()
         return c
+
+    def wall_stats(self) -> dict:
+        return {} if self._t_start is None else {"run_wall_s": (self.steady.now().nanoseconds - self._t_start) / 1e9}
 
     def _on_limits(self, params):
         from rcl_interfaces.msg import SetParametersResult

@@ -1,0 +1,71 @@
+"""Fixtures shared by the tests in this directory (test_recorder, test_graph, test_session).
+
+- ``ros_domain``: a machine-unique ROS_DOMAIN_ID (rehab_ros.session.allocate_domain, released after
+  the test), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_LOG_DIR, set in os.environ
+  before any Context is made (subprocesses inherit them); yields the id.
+- ``ros``: a :class:`RosEnv` in that domain: its own rclpy Context (init / try_shutdown) and the
+  project's executor (rehab_ros.runner.make_executor); nodes made by ``ros.node()`` or given to
+  ``ros.add()`` are destroyed at the end.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import rclpy
+from rclpy.node import Node
+
+from rehab_ros import runner, session
+
+
+class RosEnv:
+    """One rclpy Context in the test's private domain and the project's executor."""
+
+    def __init__(self, domain: int):
+        self.domain = domain
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = runner.make_executor(self.context)
+        self.nodes = []
+
+    def node(self, name: str, **kw) -> Node:
+        return self.add(Node(name, context=self.context, **kw))
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin(self, timeout: float = 0.01) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def close(self) -> None:
+        for n in reversed(self.nodes):
+            try:
+                self.executor.remove_node(n)
+            except Exception:      # already removed by the test
+                pass
+            n.destroy_node()
+        self.executor.shutdown()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def ros_domain(monkeypatch, tmp_path):
+    d = session.allocate_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
+    try:
+        yield d
+    finally:
+        session.release_domain(d)
+
+
+@pytest.fixture
+def ros(ros_domain):
+    env = RosEnv(ros_domain)
+    try:
+        yield env
+    finally:
+        env.close()

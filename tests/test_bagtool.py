@@ -1,0 +1,211 @@
+"""``python -m rehab_ros.bagtool`` (./rehab bag) on bags written by BagWriter with known contents (no DDS)."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+from mcap.writer import Writer
+from rosgraph_msgs.msg import Clock
+
+from aan_core import protocol
+from aan_core import scenario as S
+from rehab_ros import bagtool, mcap_bag, msgs, recorder, topics
+from rehab_ros.mcap_bag import BagWriter
+from test_mcap_bag import cdr, read_mcap, read_rosbags, type_name
+
+T0 = 1_700_000_000_000_000_000      # ns: log times of the synthetic bags start here
+
+
+@pytest.fixture(scope="module")
+def run():
+    """A short compensated-law run (it uses the observer, so every topic matters), every tick traced."""
+    sc = S.load("paper-3.3", {"dt": 0.01, "trial_period": 0.5, "trials": 2, "graph.mode": "lockstep"})
+    return sc, protocol.simulate(sc, traces=True, trace_stride=1)
+
+
+def session_bag(path, sc, res, summaries=None, namespace=""):
+    """The bag a lockstep session of ``sc`` records, built from the offline run ``res`` (which the
+    graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events."""
+    tr, N = res.traces, sc.steps_per_trial
+    clock = msgs.TickClock(sc.dt, N)
+    names = tuple(sc["joint_names"])
+    summaries = summaries if summaries is not None else [t.to_json() for t in res.trials]
+    ns = namespace.rstrip("/")
+    k = 0
+    with BagWriter(path) as w:
+        w.add_metadata(recorder.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))
+
+        def put(rel, m, qos=topics.GRAPH_QOS):
+            nonlocal k
+            topic = rel if rel.startswith("/") else f"{ns}/{rel}"
+            if not w.has_topic(topic):
+                w.add_topic(topic, type_name(m), offered_qos_profiles=[qos])
+            w.write(topic, cdr(m), T0 + 1000 * k)
+            k += 1
+
+        for n in range(len(tr["t"])):
+            i, j = clock.trial_phase(n)
+            st = clock.stamp(n)
+            put(topics.CLOCK, Clock(clock=st), topics.CLOCK_QOS)
+            if j == 0:
+                put(topics.TRIAL_EVENT, msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
+            put(topics.JOINT_STATES, msgs.joint_state(st, names, tr["q"][n], tr["dq"][n], (0.0, 0.0)))
+            put(topics.ESTIMATE, msgs.joint_state(st, names, effort=tr["tau_hat"][n]))
+            put(topics.STIFFNESS, msgs.stiffness(tr["K"][n]))
+            put(topics.INTERACTION, msgs.joint_state(st, names, effort=tr["tau_i"][n]))
+            if j == N:
+                s = summaries[i]
+                put(topics.TRIAL_SUMMARY, msgs.status("trial_summary", f"trial {i + 1}",
+                                                      {"index": s["index"], "w": s["w"], "json": json.dumps(s)}))
+        put(topics.TRIAL_EVENT, msgs.status("trial_event", "session_end",
+                                            {"rejected": {}, "saturated_steps": res.saturated_steps, "tick": n}))
+    return path
+
+
+def bag(*argv, capsys):
+    code = bagtool.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_record_name_shared():
+    assert bagtool.SCENARIO_RECORD == recorder.SCENARIO_RECORD
+
+
+def test_report_equals_the_summaries_put_in(tmp_path, run, capsys):
+    sc, res = run
+    path = session_bag(tmp_path / "session.mcap", sc, res)
+    out = tmp_path / "rep"
+    code, text, err = bag("report", path, "--out", out, "--json", tmp_path / "s.json", capsys=capsys)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert json.loads((tmp_path / "s.json").read_text()) == summary
+    want = json.loads(json.dumps(res.to_json("lockstep")))      # ./rehab offline --json, mode as a session's
+    assert {k: summary[k] for k in want} == want                  # same keys and values, trials included
+    c = summary["check"]
+    assert c["ok"] is True and not c["missing"] and len(c["trials"]) == 2
+    assert set(c["max_abs_diff"]) == set(bagtool.CHECK_KEYS) and max(c["max_abs_diff"].values()) <= 1e-9
+    assert max(c["max_abs_diff"].values()) == 0.0      # the same float operations as the controller's
+    assert summary["session_end"]["saturated_steps"] == res.saturated_steps
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert pngs == sorted(f"paper-3.3_{n}.png" for n in ("tracking_error", "joint_angles", "stiffness",
+                                                         "interaction_torque"))
+    assert all((out / p).stat().st_size > 5000 for p in pngs)
+    assert "agrees" in text and "trial" in text
+
+
+def test_report_flags_a_summary_the_raw_topics_contradict(tmp_path, run, capsys):
+    sc, res = run
+    bad = [t.to_json() for t in res.trials]
+    bad[1]["tracking_error"] = [bad[1]["tracking_error"][0] + 1e-3, bad[1]["tracking_error"][1]]
+    path = session_bag(tmp_path / "bad.mcap", sc, res, summaries=bad, namespace="/robot1")
+    code, text, _ = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert code == 3 and "DISAGREES" in text and summary["check"]["ok"] is False
+    assert summary["trials"] == bad                                  # the summary is reported as recorded
+    assert summary["check"]["trials"][1]["tracking_error"] == pytest.approx(1e-3, rel=1e-6)
+    assert summary["check"]["trials"][0]["tracking_error"] == 0.0
+    assert not list((tmp_path / "r").glob("*.png"))
+
+
+def test_info(tmp_path, run, capsys):
+    sc, res = run
+    path = session_bag(tmp_path / "info.mcap", sc, res)
+    code, text, _ = bag("info", path, "--json", capsys=capsys)
+    d = json.loads(text)
+    ticks = len(res.traces["t"])
+    counts = {t["topic"]: t["count"] for t in d["topics"]}
+    assert counts == {"/clock": ticks, "/joint_states": ticks, "/interaction_torque_estimate": ticks,
+                      "/stiffness": ticks, "/interaction_torque": ticks, "/trial_summary": 2, "/trial_event": 3}
+    assert d["messages"] == sum(counts.values()) and d["complete"] and d["start_ns"] == T0
+    assert d["duration_ns"] == 1000 * (d["messages"] - 1)
+    js = next(t for t in d["topics"] if t["topic"] == "/joint_states")
+    assert js["type"] == "sensor_msgs/msg/JointState" and js["qos"] == "reliable/transient_local/keep_last 1000"
+    lt = [m[2] for m in read_mcap(path) if m[0] == "/joint_states"]
+    assert js["rate_hz"] == pytest.approx((ticks - 1) / ((lt[-1] - lt[0]) * 1e-9))
+    assert js["type_hash"] == mcap_bag.type_hash("sensor_msgs/msg/JointState")
+    assert d["scenario"]["name"] == "paper-3.3" and [t["index"] for t in d["trials"]] == [1, 2]
+    code, text, _ = bag("info", path, capsys=capsys)
+    assert code == 0
+    assert "Topic information: Topic: /clock" in text and "Count: 102" in text and "Storage id:        mcap" in text
+    assert "Scenario:          paper-3.3" in text and "q_e1(T)" in text     # the per-trial table
+
+
+def test_export_csv(tmp_path, run, capsys):
+    sc, res = run
+    path = session_bag(tmp_path / "e.mcap", sc, res)
+    out = tmp_path / "js.csv"
+    code, text, _ = bag("export", path, "--topic", "joint_states", "--csv", out, capsys=capsys)
+    assert code == 0 and "102 rows" in text
+    rows = list(csv.DictReader(out.open()))
+    head = list(rows[0])
+    assert head[:3] == ["log_time_ns", "publish_time_ns", "header_stamp_s"]
+    assert head[3:] == ["header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "name[0]", "name[1]",
+                        "position[0]", "position[1]", "velocity[0]", "velocity[1]", "effort[0]", "effort[1]"]
+    assert len(rows) == len(res.traces["t"])
+    assert [float(r["position[0]"]) for r in rows] == [float(q[0]) for q in res.traces["q"]]   # repr round trip
+    assert float(rows[5]["header_stamp_s"]) == pytest.approx(5 * sc.dt)
+    code, text, _ = bag("export", path, "--topic", "/trial_summary", "--csv", tmp_path / "t.csv", capsys=capsys)
+    rows = list(csv.DictReader((tmp_path / "t.csv").open()))
+    assert code == 0 and [r["message"] for r in rows] == ["trial 1", "trial 2"]
+    assert json.loads(rows[1]["values[2].value"]) == res.trials[1].to_json()
+    code, _, err = bag("export", path, "--topic", "nope", "--csv", tmp_path / "n.csv", capsys=capsys)
+    assert code == 1 and "no topic 'nope'" in err and "/joint_states" in err
+
+
+def test_errors(tmp_path, capsys):
+    code, _, err = bag("info", tmp_path / "missing.mcap", capsys=capsys)
+    assert code == 1 and "no such file" in err
+    (tmp_path / "text.mcap").write_text("hello")
+    code, _, err = bag("info", tmp_path / "text.mcap", capsys=capsys)
+    assert code == 1 and "not an MCAP file" in err
+    plain = tmp_path / "plain.mcap"             # a valid MCAP file, but not rosbag2's
+    with open(plain, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="test")
+        w.finish()
+    code, _, err = bag("info", plain, capsys=capsys)
+    assert code == 1 and "not a rosbag2 bag" in err
+    empty = tmp_path / "empty.mcap"             # a rosbag2 bag without a scenario: info yes, report no
+    BagWriter(empty).open().close()
+    code, text, _ = bag("info", empty, capsys=capsys)
+    assert code == 0 and "Messages:          0" in text
+    code, _, err = bag("report", empty, "--out", tmp_path / "x", capsys=capsys)
+    assert code == 1 and "rehab_scenario" in err
+    code, _, err = bag("recover", tmp_path / "missing.mcap", capsys=capsys)
+    assert code == 1 and "no such file" in err
+
+
+def test_recover_and_truncated_info(tmp_path, run, capsys):
+    sc, res = run
+    path = session_bag(tmp_path / "whole.mcap", sc, res)
+    # a killed recorder: cut the file inside its summary section
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        data_end = max(c.chunk_start_offset + c.chunk_length for c in make_reader(f).get_summary().chunk_indexes)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:data_end + 3])
+    code, text, _ = bag("info", cut, capsys=capsys)
+    assert code == 0 and "Truncated:" in text
+    code, text, _ = bag("recover", cut, tmp_path / "fixed.mcap", "--compression", "zstd", capsys=capsys)
+    assert code == 0 and "truncated" in text and "fixed.mcap" in text
+    whole = read_rosbags(path)
+    assert read_rosbags(tmp_path / "fixed.mcap") == whole
+    assert read_mcap(tmp_path / "fixed.mcap") == read_mcap(path)
+    code, _, _ = bag("report", tmp_path / "fixed.mcap", "--out", tmp_path / "r", "--no-plots", capsys=capsys)
+    assert code == 0       # the scenario record survived recovery
+
+
+def test_module_entry_point(tmp_path, run):
+    """``./rehab bag`` runs ``python -m rehab_ros.bagtool``."""
+    sc, res = run
+    path = session_bag(tmp_path / "m.mcap", sc, res)
+    p = subprocess.run([sys.executable, "-m", "rehab_ros.bagtool", "info", str(path)], capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 0 and "/joint_states" in p.stdout, p.stderr
+    p = subprocess.run([sys.executable, "-m", "rehab_ros.bagtool", "frobnicate"], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2

@@ -1,0 +1,419 @@
+"""rehab_ros.mcap_bag without DDS: the files BagWriter writes are rosbag2 (Jazzy) MCAP bags that two
+independent readers decode to exactly what was written, and a writer's death is recoverable.
+
+The helpers in the first section are shared with test_recorder and test_bagtool (imported from this
+module: a tests/conftest.py would shadow ``from conftest import cached_run`` of src/aan_core/test,
+since pytest puts both directories on sys.path under the module name ``conftest``):
+
+- ``cdr``: CDR bytes of an rclpy message without DDS. ``rclpy.serialization.serialize_message`` is
+  not used: with rmw_fastrtps (wheel 7.1.6) it returns the estimated-size buffer, i.e. trailing
+  uninitialised bytes after the CDR data, which ``rosbags`` rightly rejects ("CDR message size
+  mismatch"). The encoder of ``mcap-ros2-support`` built from our Schema text gives the exact bytes
+  DDS puts on the wire (checked in test_recorder).
+- ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
+  as plain Python values (:func:`plain`) that compare with the published rclpy messages.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import pytest
+import yaml
+from builtin_interfaces.msg import Time
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+from rehab_ros import mcap_bag, msgs, topics
+from rehab_ros.mcap_bag import BagWriter
+
+# ------------------------------------------------------------------------------------------------
+# Shared helpers
+# ------------------------------------------------------------------------------------------------
+
+def type_name(msg) -> str:
+    """``pkg/msg/Type`` of an rclpy message instance or class."""
+    cls = msg if isinstance(msg, type) else type(msg)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
+def plain(x):
+    """A message (rclpy, mcap_ros2 or rosbags object) as nested dicts/lists of Python scalars."""
+    import numpy as np
+    if isinstance(x, (bool, str)) or x is None:
+        return x
+    if isinstance(x, (bytes, bytearray)):       # rclpy 'byte' fields are 1-byte bytes
+        return x[0] if len(x) == 1 else list(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x)
+    if isinstance(x, (list, tuple, array.array, np.ndarray)):
+        return [plain(v) for v in x]
+    if hasattr(x, "get_fields_and_field_types"):  # rclpy
+        return {k: plain(getattr(x, k)) for k in x.get_fields_and_field_types()}
+    if dataclasses.is_dataclass(x):               # rosbags
+        return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)
+                if not (f.name.startswith("__") or f.name.isupper())}   # type name, constants
+    if hasattr(x, "__slots__"):                   # mcap_ros2 dynamic classes
+        return {k: plain(getattr(x, k)) for k in x.__slots__}
+    raise TypeError(f"cannot convert {type(x)}")
+
+
+_ENCODERS: dict = {}
+
+
+def cdr(msg) -> bytes:
+    from mcap_ros2._dynamic import serialize_dynamic
+    from rehab_ros import mcap_bag
+    t = type_name(msg)
+    if t not in _ENCODERS:
+        enc, text = mcap_bag.message_definition(t)
+        assert enc == "ros2msg", t
+        _ENCODERS[t] = serialize_dynamic(t, text)[t]
+    return bytes(_ENCODERS[t](plain(msg)))     # plain: rclpy 'byte' fields are bytes, not ints
+
+
+def read_mcap(path) -> list:
+    """``[(topic, schema name, log_time, publish_time, plain message)]`` in file order via the
+    ``mcap`` reader and ``mcap_ros2``'s decoder."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(c.topic, s.name, m.log_time, m.publish_time, plain(d))
+                for s, c, m, d in r.iter_decoded_messages(log_time_order=False)]
+
+
+def read_rosbags(path) -> list:
+    """``[(topic, msgtype, log_time, plain message)]`` via ``rosbags`` parsing our schemas itself."""
+    from rosbags.highlevel import AnyReader
+    with AnyReader([Path(path)], default_typestore=None) as r:
+        return [(c.topic, c.msgtype, t, plain(r.deserialize(raw, c.msgtype))) for c, t, raw in r.messages()]
+
+
+def sample_messages(n: int) -> list:
+    """``[(absolute topic, msg)]``: n messages of each of the graph's six types, all fields non-trivial."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rosgraph_msgs.msg import Clock
+    from rehab_ros import msgs
+    out = []
+    for i in range(n):
+        st = Time(sec=i, nanosec=1000 * i + 7)
+        js = msgs.joint_state(st, ("joint1", "joint2"), (0.1 * i, -2.5), (1e-3 * i, 3.0), (i + 0.5, -i))
+        js.header.frame_id = "base"
+        out.append(("/joint_states", js))
+        w = msgs.wrench(st, "handle", (1.5 * i, -0.25))
+        w.wrench.torque.z = 1e-9 * i
+        out.append(("/handle_wrench", w))
+        out.append(("/stiffness", msgs.stiffness((10.0 + i, -0.5 * i, 3.25))))
+        s = msgs.status("trial_summary", f"trial {i + 1}",
+                        {"index": i + 1, "w": 0.4, "json": json.dumps({"index": i + 1, "cost": 1.0 / (i + 1)})},
+                        level=DiagnosticStatus.WARN, hardware_id="sim")
+        out.append(("/trial_summary", s))
+        a = DiagnosticArray()
+        a.header.stamp = st
+        a.status = [msgs.status("/robot_sim", "ok", {"rejected": {}}),
+                    msgs.status("/aan_controller", "h\u00e9llo \u2713", {"n": i}, level=DiagnosticStatus.ERROR)]
+        out.append(("/diagnostics", a))
+        out.append(("/clock", Clock(clock=st)))
+    return out
+
+
+
+SHARE = mcap_bag.share_dirs()
+
+
+def write_bag(path, messages, **kw) -> dict:
+    """Write ``messages`` with log times 1000 + k ns, publish times 500 + k; returns per-topic counts."""
+    with BagWriter(path, **kw) as w:
+        for k, (topic, m) in enumerate(messages):
+            if not w.has_topic(topic):
+                qos = topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
+                w.add_topic(topic, type_name(m), offered_qos_profiles=[qos])
+            w.write(topic, cdr(m), 1000 + k, 500 + k)
+        return dict(w.counts)
+
+
+# ------------------------------------------------------------------------------------------------
+# Schemas and type hashes
+# ------------------------------------------------------------------------------------------------
+
+def test_message_definition_is_rosbag2_concatenation():
+    enc, text = mcap_bag.message_definition("sensor_msgs/msg/JointState")
+    assert enc == "ros2msg"
+    sep = "\n" + "=" * 80 + "\n"
+    parts = text.split(sep)
+    share = SHARE[-1]
+    # the root .msg verbatim, then each dependency depth-first as "MSG: pkg/Type" + its text
+    assert parts[0] == (share / "sensor_msgs/msg/JointState.msg").read_text()
+    assert parts[1] == "MSG: std_msgs/Header\n" + (share / "std_msgs/msg/Header.msg").read_text()
+    assert parts[2] == "MSG: builtin_interfaces/Time\n" + (share / "builtin_interfaces/msg/Time.msg").read_text()
+    assert len(parts) == 3
+    _, diag = mcap_bag.message_definition("diagnostic_msgs/msg/DiagnosticArray")
+    heads = [p.split("\n", 1)[0] for p in diag.split(sep)[1:]]
+    assert heads == ["MSG: diagnostic_msgs/DiagnosticStatus", "MSG: diagnostic_msgs/KeyValue",
+                     "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
+
+
+def test_missing_definition_and_hash():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert mcap_bag.message_definition("nope_msgs/msg/Nothing") == ("", "")
+        assert mcap_bag.message_definition("not a type") == ("unknown", "")
+    assert len(caught) == 2
+    assert mcap_bag.type_hash("nope_msgs/msg/Nothing") == ""
+
+
+@pytest.mark.parametrize("t", sorted(set(topics.GRAPH_TOPICS.values())))
+def test_type_hash_from_json(t):
+    pkg, _, name = t.split("/")
+    doc = json.loads((SHARE[-1] / pkg / "msg" / f"{name}.json").read_text())
+    want = next(e["hash_string"] for e in doc["type_hashes"] if e["type_name"] == t)
+    assert want.startswith("RIHS01_") and mcap_bag.type_hash(t) == want
+
+
+# ------------------------------------------------------------------------------------------------
+# Round trips through both readers
+# ------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
+def test_roundtrip_two_readers(tmp_path, compression):
+    sent = sample_messages(30)
+    path = tmp_path / f"rt_{compression}.mcap"
+    counts = write_bag(path, sent, compression=compression, chunk_size=4096)   # several chunks
+    assert counts == {t: 30 for t in {t for t, _ in sent}}
+    want = [(t, type_name(m), plain(m)) for t, m in sent]
+
+    got = read_mcap(path)
+    assert [(t, s, d) for t, s, _, _, d in got] == want
+    assert [(lt, pt) for _, _, lt, pt, _ in got] == [(1000 + k, 500 + k) for k in range(len(sent))]
+    got2 = read_rosbags(path)
+    assert [(t, s, d) for t, s, _, d in got2] == want
+    assert [lt for _, _, lt, _ in got2] == [1000 + k for k in range(len(sent))]
+
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        assert r.get_header().profile == "ros2"
+        summ = r.get_summary()
+        assert summ.statistics.message_count == len(sent) and summ.statistics.chunk_count > 1
+        assert {c.compression for c in summ.chunk_indexes} == {"" if compression == "none" else compression}
+        assert all(c.message_encoding == "cdr" for c in summ.channels.values())
+        assert all(s.encoding == "ros2msg" for s in summ.schemas.values())
+
+
+def test_bag_metadata_v9_and_channel_metadata(tmp_path):
+    sent = sample_messages(7)
+    path = tmp_path / "meta.mcap"
+    write_bag(path, sent, ros_distro="jazzy")
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        r = make_reader(f)
+        records = [m for m in r.iter_metadata() if m.name == "rosbag2"]
+        channels = {c.topic: c for c in r.get_summary().channels.values()}
+    assert len(records) == 2                         # at open (empty) and at close: the last one wins
+    first = yaml.safe_load(records[0].metadata["serialized_metadata"])
+    assert first["message_count"] == 0 and first["starting_time"]["nanoseconds_since_epoch"] == mcap_bag.INT64_MAX
+    md = yaml.safe_load(records[-1].metadata["serialized_metadata"])
+    assert list(md) == ["version", "storage_identifier", "duration", "starting_time", "message_count",
+                        "topics_with_message_count", "compression_format", "compression_mode",
+                        "relative_file_paths", "files", "custom_data", "ros_distro"]
+    assert md["version"] == 9 and md["storage_identifier"] == "mcap" and md["ros_distro"] == "jazzy"
+    n = len(sent)
+    assert md["message_count"] == n and md["duration"]["nanoseconds"] == n - 1
+    assert md["starting_time"]["nanoseconds_since_epoch"] == 1000
+    assert md["relative_file_paths"] == ["meta.mcap"] and md["files"][0]["message_count"] == n
+    by_topic = {e["topic_metadata"]["name"]: e for e in md["topics_with_message_count"]}
+    assert {t: e["message_count"] for t, e in by_topic.items()} == {t: 7 for t, _ in sent}
+    for topic, m in sent[:6]:
+        tm = by_topic[topic]["topic_metadata"]
+        assert tm["type"] == type_name(m) and tm["serialization_format"] == "cdr"
+        assert tm["type_description_hash"] == mcap_bag.type_hash(type_name(m))
+        qos = tm["offered_qos_profiles"][0]
+        want_qos = topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
+        assert qos["reliability"] == "reliable" and qos["depth"] == want_qos.depth
+        assert qos["durability"] == ("volatile" if topic == "/clock" else "transient_local")
+        ch = channels[topic]
+        assert set(ch.metadata) == {"offered_qos_profiles", "topic_type_hash"}
+        assert ch.metadata["topic_type_hash"] == tm["type_description_hash"]
+        assert mcap_bag.parse_offered_qos_profiles(ch.metadata["offered_qos_profiles"]) == tm["offered_qos_profiles"]
+
+    # rosbags' rosbag2 directory reader parses the same YAML as metadata.yaml (its version-9 parser)
+    from rosbags.rosbag2 import Reader
+    d = tmp_path / "as_dir"
+    d.mkdir()
+    shutil.copy(path, d / "meta.mcap")
+    (d / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": md}))
+    with Reader(d) as rd:
+        assert rd.message_count == n
+        conns = {c.topic: c for c in rd.connections}
+        assert {t: c.msgcount for t, c in conns.items()} == {t: 7 for t, _ in sent}
+        q = conns["/joint_states"].ext.offered_qos_profiles[0]
+        assert (q.reliability.name, q.durability.name, q.history.name, q.depth) == \
+               ("RELIABLE", "TRANSIENT_LOCAL", "KEEP_LAST", 1000)
+        assert conns["/joint_states"].digest == mcap_bag.type_hash("sensor_msgs/msg/JointState")
+        assert sum(1 for _ in rd.messages()) == n
+
+
+def test_qos_yaml_round_trip():
+    q = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=3, reliability=ReliabilityPolicy.BEST_EFFORT,
+                   durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.MANUAL_BY_TOPIC,
+                   deadline=Duration(seconds=1, nanoseconds=5), lifespan=Duration(nanoseconds=mcap_bag.INT64_MAX))
+    d = mcap_bag.qos_profile_dict(q)
+    assert d == {"history": "keep_all", "depth": 3, "reliability": "best_effort", "durability": "volatile",
+                 "deadline": {"sec": 1, "nsec": 5}, "lifespan": {"sec": 9223372036, "nsec": 854775807},
+                 "liveliness": "manual_by_topic", "liveliness_lease_duration": {"sec": 0, "nsec": 0},
+                 "avoid_ros_namespace_conventions": False}
+    text = mcap_bag.offered_qos_profiles_yaml([q, topics.GRAPH_QOS])
+    assert text.startswith("- history: keep_all\n  depth: 3\n")     # yaml-cpp's block layout
+    assert mcap_bag.parse_offered_qos_profiles(text) == [d, mcap_bag.qos_profile_dict(topics.GRAPH_QOS)]
+    assert mcap_bag.parse_offered_qos_profiles("") == []
+    with pytest.raises(ValueError, match="reliability"):
+        mcap_bag.qos_profile_dict(d | {"reliability": "sometimes"})
+
+
+def test_writer_errors(tmp_path):
+    with pytest.raises(ValueError, match="compression"):
+        BagWriter(tmp_path / "x.mcap", compression="gzip")
+    with BagWriter(tmp_path / "x.mcap") as w:
+        w.add_topic("/a", "std_msgs/msg/Float64MultiArray")
+        assert w.add_topic("/a", "std_msgs/msg/Float64MultiArray") == w.topics["/a"].channel_id
+        with pytest.raises(ValueError, match="already recorded"):
+            w.add_topic("/a", "sensor_msgs/msg/JointState")
+        with pytest.raises(KeyError, match="not registered"):
+            w.write("/b", b"", 0)
+        with pytest.raises(ValueError):
+            w.add_metadata("rosbag2", {})
+    with pytest.raises(RuntimeError, match="closed"):
+        w.write("/a", b"", 0)
+    w.close()     # idempotent
+
+
+# ------------------------------------------------------------------------------------------------
+# Bounded chunk age, truncated files, recovery
+# ------------------------------------------------------------------------------------------------
+
+def test_max_chunk_interval_closes_chunks(tmp_path):
+    now = [0]
+    path = tmp_path / "interval.mcap"
+    m = cdr(msgs.stiffness((1.0, 0.0, 1.0)))
+    w = BagWriter(path, max_chunk_interval=1.0, clock_ns=lambda: now[0]).open()
+    w.add_topic("/stiffness", "std_msgs/msg/Float64MultiArray")
+    w.write("/stiffness", m, 1)
+    size0 = path.stat().st_size
+    now[0] = int(0.5e9)
+    w.write("/stiffness", m, 2)
+    assert not w.poll() and path.stat().st_size == size0       # chunk still open, nothing on disk
+    assert sum(isinstance(r, mcap_bag.Message) for r in mcap_bag.scan_complete_records(path)) == 0
+    now[0] = int(1.2e9)
+    assert w.poll() and w.chunks_closed_by_interval == 1       # an idle writer is flushed by poll()
+    assert path.stat().st_size > size0
+    assert sum(isinstance(r, mcap_bag.Message) for r in mcap_bag.scan_complete_records(path)) == 2
+    assert not w.poll()                                         # no open chunk: nothing to do
+    w.close()
+
+
+def _write_chunked(path, batches: int, per: int):
+    """A bag whose chunk k holds messages [k*per, (k+1)*per); returns the file size after each chunk."""
+    ends = []
+    w = BagWriter(path, compression="zstd").open()
+    w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    w.add_metadata("rehab_scenario", {"scenario_name": "t", "parameters_yaml": "x: 1"})
+    for b in range(batches):
+        for i in range(per):
+            n = b * per + i
+            w.write("/joint_states", cdr(msgs.joint_state(Time(sec=n), ("a", "b"), (n, 0.0))), 10 + n)
+        w.flush()
+        ends.append(w.path.stat().st_size)
+    return w, ends
+
+
+def _positions(records):
+    from mcap_ros2.decoder import DecoderFactory
+    schemas, chans, out = {}, {}, []
+    for r in records:
+        if isinstance(r, mcap_bag.Schema):
+            schemas[r.id] = r
+        elif isinstance(r, mcap_bag.Channel):
+            chans[r.id] = r
+        elif isinstance(r, mcap_bag.Message):
+            dec = DecoderFactory().decoder_for("cdr", schemas[chans[r.channel_id].schema_id])
+            out.append(dec(r.data).position[0])
+    return out
+
+
+def test_scan_truncated_file_gives_prefix(tmp_path):
+    src = tmp_path / "full.mcap"
+    w, _ = _write_chunked(src, batches=4, per=5)
+    w.close()
+    data = src.read_bytes()
+    from mcap.reader import make_reader
+    with open(src, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) == 4
+    for k, c in enumerate(chunks):
+        end = c.chunk_start_offset + c.chunk_length
+        # cut inside chunk k (its opcode, length, middle, last byte): only the chunks before it;
+        # cut right after it: chunk k too
+        for cut, n in ((c.chunk_start_offset + 1, 5 * k), (c.chunk_start_offset + 9, 5 * k),
+                       ((c.chunk_start_offset + end) // 2, 5 * k), (end - 1, 5 * k), (end, 5 * (k + 1))):
+            part = tmp_path / "part.mcap"
+            part.write_bytes(data[:cut])
+            rep = mcap_bag.RecoverReport(source=part)
+            got = _positions(mcap_bag.scan_complete_records(part, rep))
+            assert got == [float(i) for i in range(n)], (k, cut)      # a prefix, never a torn chunk's
+            assert not rep.complete and rep.valid_bytes <= cut
+    part.write_bytes(data[:-1])                                           # only the footer's end is lost
+    assert len(_positions(mcap_bag.scan_complete_records(part))) == 20
+    rep = mcap_bag.RecoverReport(source=src)
+    assert len(_positions(mcap_bag.scan_complete_records(src, rep))) == 20 and rep.complete
+
+
+def test_scan_stops_at_corrupt_chunk(tmp_path):
+    src = tmp_path / "c.mcap"
+    w, ends = _write_chunked(src, batches=3, per=4)
+    w.close()
+    data = bytearray(src.read_bytes())
+    data[ends[1] + 60] ^= 0xFF          # inside the third chunk's compressed data: CRC/zstd fails
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rep = mcap_bag.RecoverReport(source=bad)
+    assert _positions(mcap_bag.scan_complete_records(bad, rep)) == [float(n) for n in range(8)]
+    assert "chunk" in rep.stopped_by
+
+
+def test_recover_killed_writer(tmp_path):
+    src = tmp_path / "killed.mcap"
+    w, _ = _write_chunked(src, batches=3, per=6)
+    # the writer "dies" here (every chunk was flushed): no summary, no footer, no final rosbag2 record
+    killed = tmp_path / "k.mcap"
+    shutil.copy(src, killed)
+    w.close()
+    with pytest.raises(Exception):
+        read_rosbags(killed)     # a reader that trusts the summary cannot open it
+    rep = mcap_bag.recover(killed)
+    out = tmp_path / "k.recovered.mcap"
+    assert rep.output == out and out.exists() and not rep.complete
+    assert rep.messages == 18 and rep.counts == {"/joint_states": 18} and rep.chunks == 3
+    for got in (read_mcap(out), read_rosbags(out)):
+        assert [m[-1]["position"][0] for m in got] == [float(n) for n in range(18)]
+        assert [m[2] for m in got] == [10 + n for n in range(18)]
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+        assert meta["rehab_scenario"] == {"scenario_name": "t", "parameters_yaml": "x: 1"}
+        md = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
+        assert md["message_count"] == 18
+        assert r.get_summary().chunk_indexes[0].compression == "zstd"    # the source's compression kept
+    with pytest.raises(ValueError, match="differ"):
+        mcap_bag.recover(out, out)
+    notmcap = tmp_path / "x.mcap"
+    notmcap.write_bytes(b"not an mcap file at all")
+    with pytest.raises(ValueError, match="not an MCAP"):
+        mcap_bag.recover(notmcap, tmp_path / "y.mcap")

@@ -1,0 +1,275 @@
+"""The bag_recorder node over real DDS (private domain): in process, and as the executable a session
+starts, stopped by SIGTERM (complete file) or SIGKILL (a prefix, recoverable)."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from rehab_ros import mcap_bag, msgs, session, topics
+from rehab_ros.recorder import SCENARIO_RECORD, BagRecorderNode
+from test_mcap_bag import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name
+
+pytestmark = pytest.mark.dds
+
+
+# The fixtures ``ros`` (own Context + executor) and ``ros_domain`` (private ROS_DOMAIN_ID) are in conftest.py.
+
+def wait_until(pred, timeout: float, spin=None, what: str = "condition"):
+    """Call ``spin()`` (or sleep 10 ms) until ``pred()`` is true; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.01)
+
+
+# ------------------------------------------------------------------------------------------------
+# In process
+# ------------------------------------------------------------------------------------------------
+
+def _pub_qos(topic: str):
+    """The QoS the graph's own publishers use."""
+    return topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
+
+
+def _overrides(out, **extra):
+    values = {"output": str(out), "discovery_period": 0.05, "max_chunk_interval": 0.1} | extra
+    return [Parameter(k, value=v) for k, v in values.items()]
+
+
+def _wait_matched(ros, pubs, what="the recorder's subscriptions", timeout=10.0):
+    wait_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), timeout, ros.spin, what)
+
+
+def test_in_process_records_every_message(ros, tmp_path):
+    out = tmp_path / "rec.mcap"
+    rec = ros.add(BagRecorderNode(context=ros.context, namespace="/robot1",
+                                  parameter_overrides=_overrides(out, scenario_name="paper-3.1a", dt=0.01,
+                                                                 trials=2, **{"graph.mode": "realtime"})))
+    src = ros.node("publishers", namespace="/robot1")
+    samples = sample_messages(40)
+    # the graph topics as relative names in /robot1 (/clock stays absolute), plus one topic the
+    # recorder only finds by discovery
+    name = {t: t if t == "/clock" else t.lstrip("/") for t, _ in samples}
+    pubs = {t: src.create_publisher(type(m), name[t], _pub_qos(t)) for t, m in samples[:6]}
+    pubs["/extra"] = src.create_publisher(String, "extra/chatter", 10)
+    _wait_matched(ros, pubs.values())
+    sent = list(samples) + [("/extra", String(data=f"s{i}")) for i in range(40)]
+    for t, m in sent:
+        pubs[t].publish(m)
+    full = {(t if t == "/clock" else "/robot1" + t): t for t in pubs if t != "/extra"}   # recorded name → key
+    full["/robot1/extra/chatter"] = "/extra"
+    want = {topic: sum(1 for t, _ in sent if t == short) for topic, short in full.items()}
+    wait_until(lambda: all(rec.counts.get(t, 0) >= n for t, n in want.items()), 10.0, ros.spin,
+                   "every message at the recorder")
+    info = rec.close()
+    assert {t: info["topics"].get(t) for t in want} == want     # (plus /rosout, /parameter_events)
+    for got in (read_mcap(out), read_rosbags(out)):
+        for topic, short in full.items():
+            mine = [m[-1] for m in got if m[0] == topic]
+            assert mine == [plain(m) for t, m in sent if t == short], topic
+            assert {m[1] for m in got if m[0] == topic} == {type_name(next(m for t, m in sent if t == short))}
+    # what DDS delivered is byte for byte the CDR the tests' encoder writes (conftest's claim)
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        raw = [(c.topic, m.data) for _, c, m in r.iter_messages(topics=["/robot1/joint_states"])]
+        assert [d for _, d in raw] == [cdr(m) for t, m in sent if t == "/joint_states"]
+        chans = {c.topic: c for c in r.get_summary().channels.values()}
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    js = chans["/robot1/joint_states"]
+    assert js.metadata["topic_type_hash"] == mcap_bag.type_hash("sensor_msgs/msg/JointState")
+    offered = mcap_bag.parse_offered_qos_profiles(js.metadata["offered_qos_profiles"])
+    assert len(offered) == 1 and offered[0]["durability"] == "transient_local" and offered[0]["reliability"] == "reliable"
+    assert mcap_bag.parse_offered_qos_profiles(chans["/clock"].metadata["offered_qos_profiles"])[0]["durability"] \
+        == "volatile"
+    md = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
+    assert md["message_count"] == sum(info["topics"].values())
+    sc = meta[SCENARIO_RECORD]
+    assert sc["scenario_name"] == "paper-3.1a" and "error" not in sc
+    values = yaml.safe_load(sc["parameters_yaml"])["/**"]["ros__parameters"]
+    assert values["dt"] == 0.01 and values["trials"] == 2 and values["graph.mode"] == "realtime"
+    assert values["trial_period"] == 10.0          # resolved: defaults filled in
+
+
+def test_incompatible_publisher_is_resubscribed(ros, tmp_path):
+    out = tmp_path / "be.mcap"
+    rec = ros.add(BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out)))
+    src = ros.node("be_pub")
+    # best effort is incompatible with the recorder's first, reliable stiffness subscription
+    pub = src.create_publisher(msgs.Float64MultiArray, topics.STIFFNESS,
+                               QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    _wait_matched(ros, [pub], "re-subscription")
+    for i in range(20):
+        pub.publish(msgs.stiffness((float(i), 0.0, 1.0)))
+        ros.spin(0.001)      # best effort: pace it
+    wait_until(lambda: rec.counts.get("/stiffness", 0) >= 15, 5.0, ros.spin, "stiffness messages")
+    rec.close()
+    got = [m[-1]["data"][0] for m in read_rosbags(out) if m[0] == "/stiffness"]
+    assert got == sorted(got) and len(got) >= 15
+
+
+def test_source_timestamps(ros, tmp_path):
+    """publish_time from rmw's message info (SingleThreadedExecutor only, see recorder docstring)."""
+    from rclpy.executors import SingleThreadedExecutor
+    out = tmp_path / "ts.mcap"
+    rec = BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out, source_timestamps=True))
+    src = ros.node("ts_pub")
+    ros.executor.remove_node(src)
+    ex = SingleThreadedExecutor(context=ros.context)
+    ex.add_node(rec)
+    ex.add_node(src)
+    spin = lambda: ex.spin_once(timeout_sec=0.01)  # noqa: E731
+    try:
+        pub = src.create_publisher(JointState, topics.JOINT_STATES, topics.GRAPH_QOS)
+        wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, spin, "match")
+        for i in range(5):
+            pub.publish(msgs.joint_state(msgs.TickClock(0.001, 10).stamp(i), ("a", "b"), (i, 0.0)))
+        wait_until(lambda: rec.counts.get("/joint_states", 0) == 5, 5.0, spin, "5 messages")
+        rec.close()
+    finally:
+        ex.remove_node(rec)
+        ex.remove_node(src)
+        rec.destroy_node()
+        ex.shutdown()
+    times = [(m[2], m[3]) for m in read_mcap(out)]
+    assert len(times) == 5 and all(0 < pt <= lt for lt, pt in times) and any(pt < lt for lt, pt in times)
+
+
+def test_bad_parameters(ros, tmp_path):
+    with pytest.raises(ValueError, match="'output' is required"):
+        BagRecorderNode(context=ros.context).destroy_node()
+    existing = tmp_path / "there.mcap"
+    existing.write_bytes(b"x")
+    with pytest.raises(ValueError, match="exists already"):
+        BagRecorderNode(context=ros.context, parameter_overrides=_overrides(existing))
+    with pytest.raises(ValueError, match="compression"):
+        BagRecorderNode(context=ros.context, parameter_overrides=_overrides(tmp_path / "c.mcap", compression="gz"))
+
+
+# ------------------------------------------------------------------------------------------------
+# The executable, as a session starts it
+# ------------------------------------------------------------------------------------------------
+
+def _start_recorder(tmp_path, *ros_args):
+    log = open(tmp_path / "recorder.log", "w")
+    p = subprocess.Popen([session.executable("rehab_ros", "bag_recorder"), "--ros-args", *ros_args],
+                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=dict(os.environ))
+    return p, log
+
+
+def _scan_positions(path) -> list:
+    """Joint-1 positions of the messages in complete chunks of a (possibly open) bag."""
+    from mcap_ros2.decoder import DecoderFactory
+    if not Path(path).exists():
+        return []
+    schemas, chans, out = {}, {}, []
+    dec = DecoderFactory()
+    for r in mcap_bag.scan_complete_records(path):
+        if isinstance(r, mcap_bag.Schema):
+            schemas[r.id] = r
+        elif isinstance(r, mcap_bag.Channel):
+            chans[r.id] = r
+        elif isinstance(r, mcap_bag.Message) and chans[r.channel_id].topic == "/joint_states":
+            out.append(dec.decoder_for("cdr", schemas[chans[r.channel_id].schema_id])(r.data).position[0])
+    return out
+
+
+def _publish(pub, start, n):
+    clock = msgs.TickClock(0.001, 100)
+    for i in range(start, start + n):
+        pub.publish(msgs.joint_state(clock.stamp(i), ("joint1", "joint2"), (float(i), 0.0), (0.0, 0.0), (0.0, 0.0)))
+
+
+def test_sigkill_leaves_a_recoverable_prefix(ros, tmp_path):
+    out = tmp_path / "killed.mcap"
+    p, log = _start_recorder(tmp_path, "-p", f"output:={out}", "-p", "max_chunk_interval:=0.05")
+    try:
+        pub = ros.node("killer").create_publisher(JointState, topics.JOINT_STATES, topics.GRAPH_QOS)
+        _wait_matched(ros, [pub], "the recorder process", timeout=20.0)
+        sent = 0
+        for _ in range(3):            # each batch reaches the disk within ~max_chunk_interval
+            _publish(pub, sent, 25)
+            sent += 25
+            wait_until(lambda: len(_scan_positions(out)) >= sent, 10.0, ros.spin, f"{sent} messages on disk")
+        confirmed = sent
+        _publish(pub, sent, 200)
+        sent += 200
+        ros.spin(0.02)
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        log.close()
+    got = _scan_positions(out)
+    assert got == [float(i) for i in range(len(got))]       # exactly a prefix of what was published
+    assert confirmed <= len(got) <= sent
+    rep = mcap_bag.recover(out)
+    assert not rep.complete and rep.counts["/joint_states"] == len(got)
+    for rows in (read_mcap(rep.output), read_rosbags(rep.output)):
+        assert [m[-1]["position"][0] for m in rows if m[0] == "/joint_states"] == got
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_closes_the_file(ros, tmp_path, sig):
+    from aan_core import scenario as S
+    out = tmp_path / "term.mcap"
+    sc = S.load("paper-3.1a")
+    tree = sc.to_param_file()
+    tree["/**"]["ros__parameters"] |= {"graph.mode": "lockstep", "graph.state_subscribers": 4}
+    tree["bag_recorder"] = {"ros__parameters": {"compression": "lz4", "unknown_key": 1}}
+    params = tmp_path / "scenario.yaml"
+    params.write_text(yaml.safe_dump(tree, sort_keys=True))
+    p, log = _start_recorder(tmp_path, "--params-file", str(params), "-p", f"output:={out}",
+                             "-p", "scenario_name:=paper-3.1a", "-p", "max_chunk_interval:=0.05")
+    try:
+        node = ros.node("term")
+        pub = node.create_publisher(JointState, topics.JOINT_STATES, topics.GRAPH_QOS)
+        spub = node.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
+        _wait_matched(ros, [pub, spub], "the recorder process", timeout=20.0)
+        _publish(pub, 0, 300)
+        spub.publish(msgs.status("trial_summary", "trial 1", {"index": 1, "json": json.dumps({"index": 1})}))
+        wait_until(lambda: len(_scan_positions(out)) >= 300, 10.0, ros.spin, "300 messages on disk")
+        p.send_signal(sig)
+        assert p.wait(timeout=10) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        log.close()
+    text = (tmp_path / "recorder.log").read_text()
+    closed = [json.loads(line) for line in text.splitlines() if line.startswith("{") and '"bag_closed"' in line]
+    assert closed and closed[-1]["topics"]["/joint_states"] == 300 and closed[-1]["topics"]["/trial_summary"] == 1
+    rep = mcap_bag.RecoverReport(source=out)
+    list(mcap_bag.scan_complete_records(out, rep))
+    assert rep.complete                                   # summary and footer were written
+    for rows in (read_mcap(out), read_rosbags(out)):
+        assert [m[-1]["position"][0] for m in rows if m[0] == "/joint_states"] == [float(i) for i in range(300)]
+        assert sum(1 for m in rows if m[0] == "/trial_summary") == 1
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        assert {c.compression for c in r.get_summary().chunk_indexes} == {"lz4"}
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+    assert yaml.safe_load(meta["rosbag2"]["serialized_metadata"])["message_count"] == closed[-1]["messages"]
+    rec = meta[SCENARIO_RECORD]
+    assert rec["scenario_name"] == "paper-3.1a" and "error" not in rec
+    again = S.build("paper-3.1a", S.parse_param_file(rec["parameters_yaml"]))
+    given = S.parse_param_file(yaml.safe_dump({"/**": tree["/**"]}))
+    assert again.values == S.build("paper-3.1a", given).values     # /** and the node's section, resolved
