@@ -193,3 +193,15 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
     # every step more than 5 ticks (0.01 s) after the last command is stale
     assert stats["stale_steps"] >= total - 21 - 5
     assert plant.applied == (0.0, 0.0)
+
+
+def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
+    """Relative topic names: /finger1 and /finger2 graphs in one process and one domain, different w;
+    each equals its own offline run."""
+    scs = {"finger1": scenario.load("paper-3.1a", SHORT), "finger2": scenario.load("paper-3.1b", SHORT)}
+    graphs = {ns: inprocess.build_graph(sc, context=ros.context, namespace=ns) for ns, sc in scs.items()}
+    every = {f"{ns}/{k}": n for ns, g in graphs.items() for k, n in g.items()}
+    assert spin_graph(ros, every) == 0
+    for ns, sc in scs.items():
+        assert graphs[ns][P.PLANT].pub_state.topic_name == f"/{ns}/joint_states"
+        assert_equal_to_offline(inprocess.summary(sc, graphs[ns], "lockstep"), sc)
