@@ -1,6 +1,8 @@
 """``./rehab bench graph``: steps per second and real-time factor of the node graph in each process
 layout, beside a bare rclpy ring of the same shape (ring_bench: same topics and messages, empty
-callbacks) measured in the same run; the cost of recording; and real-time mode at 500 Hz.
+callbacks) measured in the same run; the cost of recording, beside the cost of one more process
+that subscribes to every topic and does nothing (ring + sink: the middleware's share); and
+real-time mode at 500 Hz.
 
 Figures are side by side in one run (interleaved, ``--repeat`` rounds, medians) because these
 machines are shared and noisy: quote the ratios.
@@ -25,15 +27,18 @@ RING_LAYOUTS = {
 }
 
 
-def run_ring(layout: str, steps: int, timeout: float = 300.0) -> float:
-    """Steps per second of the bare ring in ``layout`` (its own domain)."""
+def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False) -> float:
+    """Steps per second of the bare ring in ``layout`` (its own domain); ``sink``: plus a process
+    subscribed to every topic with empty callbacks, as the recorder is."""
     exe = session.executable("rehab_ros", "ring_bench")
     dom = session.allocate_domain()
     try:
         env = session.session_env(dom, tempfile.mkdtemp(prefix="rehab-ring-log-"))
-        procs = [subprocess.Popen([exe, *args, "--ros-args", "-p", f"steps:={steps}"], env=env,
+        layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
+        ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}"]
+        procs = [subprocess.Popen([exe, *args, *ros], env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-                 for args in RING_LAYOUTS[layout]]
+                 for args in layout_args]
         outs = []
         try:
             for p in procs:
@@ -74,7 +79,7 @@ def main(argv=None) -> int:
     steps = int(round(a.seconds / dt)) + 2
     layouts = [x.strip() for x in a.layouts.split(",") if x.strip()]
     record = not a.no_recorder and session.recorder_available()
-    cols = ["ring", "graph"] + (["graph+bag"] if record else [])
+    cols = ["ring", "graph"] + (["ring+sink", "graph+bag"] if record else [])
     runs: dict = {lay: {c: [] for c in cols} for lay in layouts}
     bagdir = Path(tempfile.mkdtemp(prefix="rehab-bench-bags-"))
     print(f"bench graph: {a.scenario}, dt = 1 ms, {steps} steps per run, {a.repeat} rounds, "
@@ -84,6 +89,7 @@ def main(argv=None) -> int:
             runs[lay]["ring"].append(run_ring(lay, steps))
             runs[lay]["graph"].append(run_graph(lay, a.scenario, over)["steps_per_s"])
             if record:
+                runs[lay]["ring+sink"].append(run_ring(lay, steps, sink=True))
                 bag = str(bagdir / f"{lay}-{r}.mcap")
                 runs[lay]["graph+bag"].append(run_graph(lay, a.scenario, over, bag=bag)["steps_per_s"])
                 os.remove(bag)
@@ -91,7 +97,7 @@ def main(argv=None) -> int:
                   + " steps/s", flush=True)
     out = {"scenario": a.scenario, "dt": dt, "steps": steps, "repeat": a.repeat, "layouts": {}}
     print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>10s}"
-          + (f" {'+bag steps/s':>12s} {'bag ratio':>9s}" if record else ""))
+          + (f" {'+bag steps/s':>12s} {'bag ratio':>9s} {'sink ratio':>10s}" if record else ""))
     for lay in layouts:
         med = {c: statistics.median(runs[lay][c]) for c in cols}
         row = {"ring_steps_per_s": med["ring"], "graph_steps_per_s": med["graph"], "real_time_factor": med["graph"] * dt,
@@ -99,8 +105,10 @@ def main(argv=None) -> int:
         line = (f"{lay:8s} {med['ring']:12.0f} {med['graph']:13.0f} {med['graph'] * dt:6.2f} "
                 f"{med['graph'] / med['ring']:10.2f}")
         if record:
-            row |= {"recorded_steps_per_s": med["graph+bag"], "recording_ratio": med["graph+bag"] / med["graph"]}
-            line += f" {med['graph+bag']:12.0f} {med['graph+bag'] / med['graph']:9.2f}"
+            row |= {"recorded_steps_per_s": med["graph+bag"], "recording_ratio": med["graph+bag"] / med["graph"],
+                    "ring_with_sink_steps_per_s": med["ring+sink"], "sink_ratio": med["ring+sink"] / med["ring"]}
+            line += (f" {med['graph+bag']:12.0f} {med['graph+bag'] / med['graph']:9.2f}"
+                     f" {med['ring+sink'] / med['ring']:10.2f}")
         out["layouts"][lay] = row
         print(line)
     if a.realtime_seconds > 0:

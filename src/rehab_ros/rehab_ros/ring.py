@@ -64,6 +64,10 @@ class RingNode(Node):
 class RingPlant(RingNode):
     def __init__(self, **kwargs):
         super().__init__("ring_plant", **kwargs)
+        self.state_subscribers = self.declare_parameter(
+            "state_subscribers", 3, ParameterDescriptor(
+                description="Start once joint_states has this many subscriptions (3; 4 with the sink)",
+                integer_range=[IntegerRange(from_value=1, to_value=100, step=0)], read_only=True)).value
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, self.q)
         self.pub_inter = self.create_publisher(JointState, topics.INTERACTION, self.q)
@@ -78,7 +82,7 @@ class RingPlant(RingNode):
         self._start = self.create_timer(0.02, self.try_start, clock=self.steady)
 
     def try_start(self):
-        if (self.count_subscribers(topics.JOINT_STATES) < 3
+        if (self.count_subscribers(topics.JOINT_STATES) < self.state_subscribers
                 or any(self.count_publishers(t) == 0 for t in (topics.COMMAND, topics.PATIENT_TORQUE,
                                                                 topics.PATIENT_WRENCH))):
             return
@@ -158,13 +162,35 @@ class RingController(RingNode):
             self.done = n + 1 >= self.steps
 
 
-RING = {"plant": RingPlant, "observer": RingObserver, "controller": RingController, "patient": RingPatient}
+class RingSink(RingNode):
+    """A recorder's DDS load without its work: serialized subscriptions to every graph topic, empty
+    callbacks (the middleware ceiling of recording)."""
+
+    def __init__(self, **kwargs):
+        super().__init__("ring_sink", **kwargs)
+        import importlib
+        self.states = 0
+        for rel, type_name in topics.GRAPH_TOPICS.items():
+            pkg, ns, name = type_name.split("/")
+            cls = getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+            qos = topics.CLOCK_QOS if rel == topics.CLOCK else topics.GRAPH_QOS
+            cb = self.on_state if rel == topics.JOINT_STATES else (lambda data: None)
+            self.create_subscription(cls, rel, cb, qos, raw=True)
+
+    def on_state(self, data):
+        self.states += 1
+        self.done = self.states >= self.steps
+
+
+RING = {"plant": RingPlant, "observer": RingObserver, "controller": RingController, "patient": RingPatient,
+        "sink": RingSink}
 
 
 def main(args=None) -> int:
     argv = sys.argv if args is None else args
     ap = argparse.ArgumentParser(prog="ring_bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--nodes", default=",".join(RING), help="comma-separated: plant, observer, controller, patient")
+    ap.add_argument("--nodes", default="plant,observer,controller,patient",
+                    help="comma-separated: plant, observer, controller, patient, sink")
     a = ap.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
     try:
         factories = [RING[n.strip()] for n in a.nodes.split(",") if n.strip()]
