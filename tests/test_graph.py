@@ -86,13 +86,19 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
         pub[topics.PATIENT_TORQUE].publish(msgs.joint_state(stamp, names, effort=(math.inf, 0.0)))
         pub_w.publish(msgs.wrench(stamp, "base", (math.nan, 0.0)))
         pub[topics.JOINT_STATES].publish(msgs.joint_state(stamp, names, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
+        # well-formed but for a tick not due (a stray publisher), and past the session's last tick
+        ahead = plant.ticks.stamp(plant.n + 300)
+        pub[topics.COMMAND].publish(msgs.joint_state(ahead, names, effort=(1.0, 2.0)))
+        pub[topics.JOINT_STATES].publish(msgs.joint_state(ahead, names, (1.0, 0.0), (0.0, 0.0), (0.0, 0.0)))
+        beyond = plant.ticks.stamp(plant.total_ticks + 5)
+        pub[topics.JOINT_STATES].publish(msgs.joint_state(beyond, names, (1.0, 0.0), (0.0, 0.0), (0.0, 0.0)))
 
     rogue.create_timer(0.001, inject)
     assert spin_graph(ros, nodes) == 0
     assert sent, "the bad messages were never sent"
-    assert plant.rejected == {topics.COMMAND: 3, topics.PATIENT_TORQUE: 1, topics.PATIENT_WRENCH: 1}
+    assert plant.rejected == {topics.COMMAND: 4, topics.PATIENT_TORQUE: 1, topics.PATIENT_WRENCH: 1}
     for name in (P.OBSERVER, P.CONTROLLER, P.PATIENT):
-        assert nodes[name].rejected == {topics.JOINT_STATES: 1}, name
+        assert nodes[name].rejected == {topics.JOINT_STATES: 3}, name
     assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
 
 
@@ -162,6 +168,7 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
     ros.add(plant)
     r = plant.set_parameters([Parameter("graph.command_timeout", value=-0.5)])[0]
     assert not r.successful and "graph.command_timeout" in r.reason
+    assert plant.command_timeout == 0.02                    # a refused value is not applied either
     r = plant.set_parameters([Parameter("graph.command_timeout", value=0.05)])[0]
     assert r.successful and plant.command_timeout == 0.05
     r = plant.set_parameters([Parameter("robot.m1", value=2.0)])[0]          # structural: read-only
@@ -205,3 +212,15 @@ def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
     for ns, sc in scs.items():
         assert graphs[ns][P.PLANT].pub_state.topic_name == f"/{ns}/joint_states"
         assert_equal_to_offline(inprocess.summary(sc, graphs[ns], "lockstep"), sc)
+
+
+def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
+    """dt = 25 ms is far too coarse (NOTES.md: >= 4 ms diverges): the plant reports what the core
+    raises offline, at once, rather than publishing a non-finite state."""
+    sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025})
+    with pytest.raises(protocol.DivergenceError) as offline:
+        protocol.simulate(sc)
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    assert spin_graph(ros, nodes, deadline_s=20.0) == 1
+    # the same text, but for the scenario's name (a node names its scenario after itself)
+    assert nodes[P.PLANT].error.split(": ", 1)[1] == str(offline.value).split(": ", 1)[1]

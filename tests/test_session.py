@@ -115,3 +115,18 @@ def test_bare_ring_of_the_benchmark_runs_its_steps(ros_domain):
     """The middleware ceiling of ./rehab bench graph: two processes, a given number of steps."""
     from rehab_ros import bench
     assert bench.run_ring("sides", steps=300, timeout=60) > 0
+
+
+def test_an_explicit_domain_held_by_another_session_is_refused():
+    holder = subprocess.Popen([sys.executable, "-c", "from rehab_ros import session; "
+                               "print(session.allocate_domain(), flush=True); input()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        d = int(holder.stdout.readline())
+        with pytest.raises(session.SessionError, match=f"ROS_DOMAIN_ID {d} is held"):
+            session.allocate_domain(d)
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    assert session.allocate_domain(d) == d          # free again once its holder is gone
+    session.release_domain(d)

@@ -45,20 +45,28 @@ class AANControllerNode(GraphNode):
         self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _take(self, topic, msg, fields):
+    def _take(self, topic, msg, fields, store):
+        """Tick and values of an input, or ``(None, None)`` (rejected, counted). Lockstep takes a
+        state or estimate only for the tick due and a measured interaction only for a commanded tick
+        whose interaction is still missing; real time takes any tick not yet past. Never twice."""
+        n = self.tick_of(topic, msg)
+        if n is None:
+            return None, None
         try:
-            n = self.ticks.tick(msg.header.stamp)
             vals = tuple(msgs.joint_vector(msg, self.names, f) for f in fields)
         except msgs.Rejected as e:
             self.reject(topic, str(e))
             return None, None
-        if n < (self.next if topic != topics.INTERACTION else self.next_interaction):
-            self.reject(topic, f"tick {n} is already past")
+        first = self.next if topic != topics.INTERACTION else self.next_interaction
+        last = (self.next if topic != topics.INTERACTION else self.next - 1) if self.mode == "lockstep" else None
+        if n < first or (last is not None and n > last) or n in store or self.done:
+            self.reject(topic, f"tick {n} outside the ticks due ({first}..{'' if last is None else last})"
+                        if n not in store else f"a second message for tick {n}")
             return None, None
         return n, vals
 
     def state_callback(self, msg: JointState):
-        n, v = self._take(topics.JOINT_STATES, msg, ("position", "velocity"))
+        n, v = self._take(topics.JOINT_STATES, msg, ("position", "velocity"), self.states)
         if n is not None:
             self.states[n] = v
             self._advance()
@@ -66,19 +74,19 @@ class AANControllerNode(GraphNode):
     def estimate_callback(self, msg: JointState):
         if not self.use_estimate:
             return
-        n, v = self._take(topics.ESTIMATE, msg, ("effort",))
+        n, v = self._take(topics.ESTIMATE, msg, ("effort",), self.estimates)
         if n is not None:
             self.estimates[n] = v[0]
             self._advance()
 
     def interaction_callback(self, msg: JointState):
-        n, v = self._take(topics.INTERACTION, msg, ("effort",))
+        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions)
         if n is not None:
             self.interactions[n] = v[0]
             self._advance()
 
     def waiting_for(self):
-        if self.done or (not self.states and self.next == 0):
+        if self.done:
             return []
         if self.next not in self.states:
             return [topics.INTERACTION] if self._interaction_behind() else [topics.JOINT_STATES]

@@ -27,26 +27,29 @@ class ForceObserverNode(GraphNode):
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, topics.GRAPH_QOS)
 
     def waiting_for(self):
-        return [] if self.done or self.prev is None else [topics.JOINT_STATES]
+        return [] if self.done else [topics.JOINT_STATES]
 
     def state_callback(self, msg: JointState):
+        n = self.tick_of(topics.JOINT_STATES, msg)
+        if n is None:
+            return
         try:
-            n = self.ticks.tick(msg.header.stamp)
             q = msgs.joint_vector(msg, self.names, "position")
             dq = msgs.joint_vector(msg, self.names, "velocity")
             applied = msgs.joint_vector(msg, self.names, "effort")
         except msgs.Rejected as e:
             self.reject(topics.JOINT_STATES, str(e))
             return
+        expected = 0 if self.prev is None else self.prev[0] + 1
+        if n != expected or self.done:
+            self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {expected} was due")
+            return
         i, j = self.ticks.trial_phase(n)
         if self.prev is None or (j == 0 and self.reset_each_trial):
             # first state, or the robot was reset: the momentum jumps, restart p̂ (keep τ̂)
             self.obs.reset(q, dq, (0.0, 0.0) if self.prev is None else None)
-        elif n == self.prev[0] + 1:
-            self.obs.update(self.prev[1], self.prev[2], applied)
         else:
-            self.reject(topics.JOINT_STATES, f"tick {n} after tick {self.prev[0]}: a state is missing")
-            return
+            self.obs.update(self.prev[1], self.prev[2], applied)
         self.prev = (n, q, dq)
         self.progressed()
         self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))

@@ -30,6 +30,13 @@ class DivergenceError(RuntimeError):
     """The simulated state became non-finite (step too large, gains out of hand)."""
 
 
+def check_finite(plant, name: str, i: int, j: int, dt: float, finite=math.isfinite) -> None:
+    """Raise :class:`DivergenceError` if the plant's state after step j of trial i is not finite."""
+    if not (finite(plant.q[0]) and finite(plant.q[1]) and finite(plant.dq[0]) and finite(plant.dq[1])):
+        raise DivergenceError(f"{name}: state became non-finite in trial {i + 1} at t = {j * dt:.3f} s; "
+                              f"reduce dt or the gains")
+
+
 def tick_of(n: int, N: int) -> tuple[int, int]:
     """Global tick ``n`` → ``(trial, phase)``, both 0-based; a trial has ``N + 1`` ticks."""
     return divmod(n, N + 1)
@@ -66,10 +73,14 @@ class Plant:
         return (t1, t2), (t1 != tau_c[0]) | (t2 != tau_c[1])
 
     def step(self, tau_applied, tau_i, torque_fn=None):
-        """Integrate one step with ``tau_applied + tau_i`` held (N·m)."""
-        q1, q2, dq1, dq2 = rk4_step(self.k, self.q[0], self.q[1], self.dq[0], self.dq[1],
-                                    tau_applied[0] + tau_i[0], tau_applied[1] + tau_i[1], self.dt,
-                                    self.ops, torque_fn)
+        """Integrate one step with ``tau_applied + tau_i`` held (N·m). A state that blows up inside the
+        step (``math.cos(inf)`` raises) becomes NaN, for :func:`check_finite` to report."""
+        try:
+            q1, q2, dq1, dq2 = rk4_step(self.k, self.q[0], self.q[1], self.dq[0], self.dq[1],
+                                        tau_applied[0] + tau_i[0], tau_applied[1] + tau_i[1], self.dt,
+                                        self.ops, torque_fn)
+        except (ValueError, OverflowError):
+            q1 = q2 = dq1 = dq2 = math.nan
         self.q, self.dq = (q1, q2), (dq1, dq2)
 
 
@@ -322,9 +333,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
                 fn = (_stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat, (i * (N + 1) + j) * dt_ns)
                       if continuous else None)
                 plant.step(applied, tau_i, fn)
-                if not (finite(plant.q[0]) and finite(plant.q[1]) and finite(plant.dq[0]) and finite(plant.dq[1])):
-                    raise DivergenceError(f"{sc.name}: state became non-finite in trial {i + 1} at "
-                                          f"t = {j * dt:.3f} s; reduce dt or the gains")
+                check_finite(plant, sc.name, i, j, dt, finite)
                 if obs:
                     obs.update(q, dq, applied)
             else:

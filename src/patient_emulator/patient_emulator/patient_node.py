@@ -17,7 +17,7 @@ class PatientEmulatorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__(P.PATIENT, **kwargs)
         self.profile = self.scenario.patient
-        self.started = False
+        self.next = 0                    # the tick whose state is due
         q = topics.GRAPH_QOS
         self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, q)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
@@ -25,19 +25,24 @@ class PatientEmulatorNode(GraphNode):
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
 
     def waiting_for(self):
-        return [topics.JOINT_STATES] if self.started and not self.done else []
+        return [] if self.done else [topics.JOINT_STATES]
 
     def state_callback(self, msg: JointState):
+        n = self.tick_of(topics.JOINT_STATES, msg)
+        if n is None:
+            return
         try:
-            n = self.ticks.tick(msg.header.stamp)
             msgs.joint_vector(msg, self.names, "position")
         except msgs.Rejected as e:
             self.reject(topics.JOINT_STATES, str(e))
             return
+        if n != self.next or self.done:
+            self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {self.next} was due")
+            return
+        self.next = n + 1
         i, j = self.ticks.trial_phase(n)
         tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period,
                            self.ticks.nanoseconds(n))
-        self.started = True
         self.progressed()
         # wrench first: the plant steps once it holds all of a tick's inputs
         self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))

@@ -30,7 +30,7 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 
 from . import mcap_bag, msgs, topics
 
-SCENARIO_RECORD = "rehab_scenario"      # the recorder's metadata record (rehab_ros.recorder)
+SCENARIO_RECORD = mcap_bag.SCENARIO_RECORD
 _MAGIC = b"\x89MCAP0\r\n"
 
 

@@ -54,8 +54,8 @@ class GraphNode(Node):
         send = pub.publish
 
         def publish(msg):
-            counts[name] += 1
             send(msg)
+            counts[name] += 1
         pub.publish = publish
         return pub
 
@@ -66,6 +66,19 @@ class GraphNode(Node):
         self.rejected[topic] = n
         self.get_logger().warning(f"rejected message #{n} on {topic}: {reason}",
                                   throttle_duration_sec=1.0)
+
+    def tick_of(self, topic: str, msg) -> int | None:
+        """The tick of ``msg``'s stamp, or None (rejected and counted) if it is off the dt grid or
+        outside the session's ticks."""
+        try:
+            n = self.ticks.tick(msg.header.stamp)
+        except msgs.Rejected as e:
+            self.reject(topic, str(e))
+            return None
+        if not 0 <= n < self.total_ticks:
+            self.reject(topic, f"tick {n} is outside the session's ticks 0..{self.total_ticks - 1}")
+            return None
+        return n
 
     def progressed(self) -> None:
         self._progress += 1
@@ -107,10 +120,13 @@ class GraphNode(Node):
     observed_topics: tuple = (topics.DIAGNOSTICS,)
 
     def unsettled(self) -> list[str]:
-        """What :meth:`settled` still waits for (for the log when ``graph.linger`` runs out)."""
+        """What :meth:`settled` still waits for: observers not yet matched (DDS matches, not the
+        graph cache, which can count a reader before the writer has matched it), messages not yet
+        acknowledged."""
         need = self.values["graph.observers"]
-        out = [f"{t}: {self.count_subscribers(t)}/{need} observers" for t in self.observed_topics
-               if self.count_subscribers(t) < need]
+        observed = {self.resolve_topic_name(t) for t in self.observed_topics}
+        out = [f"{p.topic_name}: {p.get_subscription_count()}/{need} observers matched" for p in self.publishers
+               if p.topic_name in observed and p.get_subscription_count() < need]
         return out + [f"{p.topic_name}: unacknowledged" for p in self.publishers
                       if not p.wait_for_all_acked(Duration(seconds=0))]
 
@@ -120,12 +136,7 @@ class GraphNode(Node):
         A reliable writer destroyed right after ``publish`` can take the message with it; and a late
         observer gets the transient-local history only while the writer lives: hence the linger.
         """
-        if not (self.done or self.error):
-            return False
-        need = self.values["graph.observers"]
-        if any(self.count_subscribers(t) < need for t in self.observed_topics):
-            return False
-        return all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
+        return bool(self.done or self.error) and not self.unsettled()
 
     def counters(self) -> dict:
         """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""

@@ -47,7 +47,11 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
             for p in procs:
                 if p.poll() is None:
                     p.terminate()
-                    p.wait(10)
+                    try:
+                        p.wait(10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.wait()
         for line in "".join(outs).splitlines():
             if line.startswith("{"):
                 return json.loads(line)["steps_per_s"]

@@ -32,7 +32,10 @@ def main(argv=None) -> int:
     code = bagtool.main(["info", str(bag)])
     out = bags / f"{stem}-report"
     print(f"\n$ ./rehab bag report {bag} --out {out}")
-    code = code or bagtool.main(["report", str(bag), "--out", str(out)])
+    code = bagtool.main(["report", str(bag), "--out", str(out)]) or code
+    if not (out / "summary.json").exists():
+        print(f"error: the report of {bag} failed", file=sys.stderr)
+        return code or 1
     from_bag = json.loads((out / "summary.json").read_text())
     same = all(a["tracking_error"] == b["tracking_error"] and a["mean_stiffness"] == b["mean_stiffness"]
                for a, b in zip(from_bag["trials"], res["trials"])) and len(from_bag["trials"]) == len(res["trials"])

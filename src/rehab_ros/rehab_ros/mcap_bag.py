@@ -39,6 +39,10 @@ from mcap.records import Attachment, Channel, Chunk, Footer, Header, Message, Me
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
+#: name of the metadata record holding the session's resolved scenario (written by the recorder,
+#: read by the bag tools)
+SCENARIO_RECORD = "rehab_scenario"
+
 __all__ = [
     "BAG_METADATA_VERSION", "BagWriter", "DEFAULT_CHUNK_SIZE", "INT64_MAX", "ROSBAG2_LIBRARY",
     "RecoverReport", "TopicInfo", "bag_metadata_yaml", "message_definition", "offered_qos_profiles_yaml",

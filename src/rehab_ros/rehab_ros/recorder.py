@@ -62,7 +62,7 @@ NODE_NAME = P.RECORDER
 MIN_DEPTH = 10 * topics.GRAPH_QOS.depth     # 10000
 #: hidden topic (not recorded) where the recorder reports its per-topic counts (std_msgs/String, JSON)
 STATUS_TOPIC = "_bag_recorder/status"
-SCENARIO_RECORD = "rehab_scenario"
+SCENARIO_RECORD = mcap_bag.SCENARIO_RECORD
 
 # Publishers of these graph topics are volatile (/clock: rclpy's TimeSource QoS, topics.CLOCK_QOS): a
 # transient-local subscription would be incompatible with them and receive nothing.
@@ -194,7 +194,11 @@ class BagRecorderNode(Node):
         try:
             if self.scenario_record:
                 self._writer.add_metadata(SCENARIO_RECORD, self.scenario_record)
-            for rel, type_name in topics.GRAPH_TOPICS.items():
+            # joint_states last: the plant starts once that one is matched, by then the others exist
+            # (the volatile /clock first: it has no history to catch up from)
+            order = sorted(topics.GRAPH_TOPICS.items(),
+                           key=lambda kv: (kv[0] == topics.JOINT_STATES, kv[0] != topics.CLOCK))
+            for rel, type_name in order:
                 self._subscribe(self.resolve_topic_name(rel), type_name, early_qos(rel))
             self._discovery = self.create_timer(v["discovery_period"], self.discover, clock=steady)
             # what it has written so far, so a session can wait until every message published is in

@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import sys
+import traceback
 
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.task import Future
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 
 
@@ -47,9 +49,10 @@ def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1, dea
             finished.set_result("settled")
         elif now > state["linger_until"]:
             for n in nodes:
-                if hasattr(n, "settled") and not n.settled():
+                left = n.unsettled() if hasattr(n, "unsettled") else []
+                if left:
                     n.get_logger().warning("graph.linger elapsed before every message was acknowledged: "
-                                           + "; ".join(n.unsettled()))
+                                           + "; ".join(left))
             finished.set_result("linger elapsed")
 
     timer = nodes[0].create_timer(0.02, check, clock=steady)
@@ -68,14 +71,17 @@ def run(factories, args=None) -> int:
     rclpy.init(args=args)
     nodes, code = [], 0
     try:
-        nodes = [f() for f in factories]
+        for f in factories:            # one by one: a failing constructor leaves the others to destroy
+            nodes.append(f())
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
         code = spin_until_done(executor, nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception as e:  # a bad parameter file: say why, exit non-zero
+    except Exception as e:  # a bad parameter file: say why, exit non-zero (with the trace if it is a bug)
+        if not isinstance(e, (ValueError, InvalidParameterValueException)):
+            traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)
         code = 2
     finally:

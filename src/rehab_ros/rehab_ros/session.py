@@ -57,26 +57,38 @@ def fastdds_profile() -> str:
 _held_locks: dict = {}
 
 
-def allocate_domain() -> int:
-    """A ROS_DOMAIN_ID in 1..101 that no other session or test on this machine holds.
+def _lock(i: int) -> bool:
+    import fcntl
+    if i in _held_locks:
+        return True
+    lock_dir = Path(tempfile.gettempdir()) / "rehab-domains"
+    lock_dir.mkdir(exist_ok=True)
+    f = open(lock_dir / f"{i}.lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        return False
+    _held_locks[i] = f
+    return True
+
+
+def allocate_domain(prefer: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..101 that no other session or test on this machine holds (``prefer``:
+    that one, or :class:`SessionError` if another process holds it).
 
     Held with an flock for the life of this process (released at exit, even on a crash): random IDs
     alone collide, and two graphs on one domain consume each other's messages.
     """
-    import fcntl
-    lock_dir = Path(tempfile.gettempdir()) / "rehab-domains"
-    lock_dir.mkdir(exist_ok=True)
+    if prefer is not None:
+        if not _lock(prefer):
+            raise SessionError(f"ROS_DOMAIN_ID {prefer} is held by another session or test on this machine")
+        return prefer
     ids = list(range(1, 102))
     random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(ids)
     for i in ids:
-        f = open(lock_dir / f"{i}.lock", "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        _held_locks[i] = f
-        return i
+        if _lock(i):
+            return i
     raise SessionError("no free ROS_DOMAIN_ID in 1..101 on this machine")
 
 
@@ -86,10 +98,10 @@ def release_domain(i: int) -> None:
         f.close()
 
 
-def session_env(domain_id: int | None = None, log_dir: str | None = None) -> dict:
+def session_env(domain_id: int, log_dir: str | None = None) -> dict:
+    """The environment of a session's processes: its domain, LOCALHOST discovery unless the caller
+    chose otherwise, the graph's Fast DDS profile."""
     env = dict(os.environ)
-    if domain_id is None:
-        domain_id = allocate_domain()
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", fastdds_profile())
@@ -98,81 +110,110 @@ def session_env(domain_id: int | None = None, log_dir: str | None = None) -> dic
     return env
 
 
+class _Supervisor:
+    """The session's own node: trial summaries and events, every node's final diagnostics, the
+    recorder's progress."""
+
+    def __init__(self, ctx, with_recorder: bool):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from rehab_ros import runner, topics
+        self.summaries: list = []
+        self.events: dict = {}
+        self.diagnostics: dict = {}
+        self.recorded: dict = {}
+        self.node = rclpy.create_node("session_supervisor", context=ctx)
+        n = self.node
+        n.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY, self.on_summary, topics.GRAPH_QOS)
+        n.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.on_event, topics.GRAPH_QOS)
+        n.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.on_diagnostics, topics.GRAPH_QOS)
+        if with_recorder:
+            from std_msgs.msg import String
+            from rehab_ros.recorder import STATUS_TOPIC
+            n.create_subscription(String, STATUS_TOPIC, self.on_recorder_status, 10)
+        self.executor = runner.make_executor(ctx)
+        self.executor.add_node(n)
+
+    def spin(self, timeout: float = 0.05):
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def on_summary(self, m):
+        from rehab_ros import msgs
+        self.summaries.append(msgs.status_values(m)["json"])
+
+    def on_event(self, m):
+        # first arrival of each kind (start/end of every trial, session_end), on the steady clock
+        from rehab_ros import msgs
+        self.events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
+
+    def on_diagnostics(self, arr):
+        # a node's final status (session complete, or its error) is the last it sends
+        from rehab_ros import msgs
+        for st in arr.status:
+            self.diagnostics[st.name] = msgs.status_values(st) | {"message": st.message, "level": _level(st.level)}
+
+    def on_recorder_status(self, m):
+        self.recorded = json.loads(m.data)["topics"]
+
+    def final(self, names) -> bool:
+        """Every node in ``names`` (fully qualified) has sent its end-of-session diagnostics."""
+        return all(self.diagnostics.get(n, {}).get("message") == "session complete" for n in names)
+
+
+def _level(level) -> int:
+    return int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) else int(level)
+
+
+def _states(procs) -> str:
+    return ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}" for t, q, _ in procs)
+
+
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None) -> dict:
-    """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`)."""
+    """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
+
+    ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
+    """
     import rclpy
+    import yaml
+    from aan_core import params as P
     from aan_core import scenario as S
-    from rehab_ros import msgs, runner, topics
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
-    path = S.resolve(scenario_ref)
-    sc = S.load(path, overrides)
-    work = Path(tempfile.mkdtemp(prefix="rehab-session-"))
-    env = session_env(domain_id, str(work / "log"))
-    params = work / "scenario.yaml"
-    # The scenario as the nodes read it, with every value resolved (overrides included).
-    import yaml
-    tree = sc.to_param_file()
-    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + (1 if bag else 0),
-                                     "graph.observers": 1 + (1 if bag else 0)}
-    params.write_text(yaml.safe_dump(tree, sort_keys=True))
-    ros_args = ["--ros-args", "--params-file", str(params)]
-    procs = []
-
-    def start(pkg, exe, extra, tag, more_ros=()):
-        log = open(work / f"{tag}.log", "w")
-        p = subprocess.Popen([executable(pkg, exe), *extra, *ros_args, *more_ros], env=env, stdout=log,
-                             stderr=subprocess.STDOUT, start_new_session=True)
-        procs.append((tag, p, log))
-
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTRTPS_DEFAULT_PROFILES_FILE"]
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = None
-    summaries, events = [], {}
-
-    def on_summary(m):
-        summaries.append(msgs.status_values(m)["json"])
-
-    diagnostics: dict = {}
-
-    def on_diagnostics(arr):
-        # keep each node's latest counters (its message count only grows)
-        for st in arr.status:
-            vals = msgs.status_values(st)
-            sent = vals.get("published") or {}
-            old = diagnostics.get(st.name)
-            if old is None or sum(sent.values()) >= sum((old.get("published") or {}).values()):
-                diagnostics[st.name] = vals | {"message": st.message, "level": int.from_bytes(st.level, "little")
-                                               if isinstance(st.level, bytes) else int(st.level)}
-
-    recorded: dict = {}
-
-    def on_recorder_status(m):
-        recorded.clear()
-        recorded.update(json.loads(m.data)["topics"])
-
-    def on_event(m):
-        # first arrival of each kind (start/end of every trial, session_end), on the steady clock
-        events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
-
+    sc = S.load(S.resolve(scenario_ref), overrides)
+    expected_nodes = ["/" + n for n in P.ALL_CORE]
+    ours = domain_id is None or domain_id not in _held_locks    # release only a lock taken here
+    dom = allocate_domain(domain_id)
+    procs: list = []
+    ctx = None
+    sup = None
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
     try:
-        node = rclpy.create_node("session_supervisor", context=ctx)
-        node.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY, on_summary, topics.GRAPH_QOS)
-        node.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, on_event, topics.GRAPH_QOS)
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, topics.GRAPH_QOS)
-        if bag:
-            from std_msgs.msg import String
-            from rehab_ros.recorder import STATUS_TOPIC
-            node.create_subscription(String, STATUS_TOPIC, on_recorder_status, 10)
-        ex = runner.make_executor(ctx)
-        ex.add_node(node)
+        work = Path(tempfile.mkdtemp(prefix="rehab-session-"))
+        env = session_env(dom, str(work / "log"))
+        params = work / "scenario.yaml"
+        # The scenario as the nodes read it, with every value resolved (overrides included).
+        tree = sc.to_param_file()
+        tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + (1 if bag else 0),
+                                         "graph.observers": 1 + (1 if bag else 0)}
+        params.write_text(yaml.safe_dump(tree, sort_keys=True))
+        ros_args = ["--ros-args", "--params-file", str(params)]
+
+        def start(pkg, exe, extra, tag, more_ros=()):
+            path = executable(pkg, exe)
+            log = open(work / f"{tag}.log", "w")
+            p = subprocess.Popen([path, *extra, *ros_args, *more_ros], env=env, stdout=log,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+            procs.append((tag, p, log))
+
+        # the supervisor's own participant: same discovery range and profile as the processes
+        for k in saved:
+            os.environ[k] = env[k]
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=dom)
+        sup = _Supervisor(ctx, with_recorder=bool(bag))
         if bag:
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
             start("rehab_ros", "bag_recorder", [], "bag_recorder",
@@ -181,56 +222,63 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             start(pkg, exe, extra, f"{exe}{k}")
         t0 = time.monotonic()
         shown = 0
+        all_exited_at = None
         while True:
-            ex.spin_once(timeout_sec=0.05)
-            while shown < len(summaries):
-                t = summaries[shown]
+            sup.spin()
+            while shown < len(sup.summaries):
+                t = sup.summaries[shown]
                 shown += 1
                 if not quiet:
                     e = t["tracking_error"]
                     w = "-" if t["w"] is None else f"{t['w']:.3f}"
                     print(f"trial {t['index']}/{sc.trials}: w = {w}  q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad  "
                           f"({time.monotonic() - t0:.1f} s)", flush=True)
-            graph_procs = [p for tag, p, _ in procs if tag != "bag_recorder"]
             failed = [(tag, p) for tag, p, _ in procs if p.poll() not in (None, 0)]
             if failed:
                 tag, p = failed[0]
                 tail = (work / f"{tag}.log").read_text()[-2000:]
-                states = ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}"
-                                   for t, q, _ in procs)
-                raise SessionError(f"process {tag} exited with {p.returncode} ({states}); its log "
+                raise SessionError(f"process {tag} exited with {p.returncode} ({_states(procs)}); its log "
                                    f"({work / (tag + '.log')}) ends:\n{tail}")
-            if all(p.poll() == 0 for p in graph_procs) and len(summaries) >= sc.trials:
-                break
+            complete = len(sup.summaries) >= sc.trials and sup.final(expected_nodes)
+            graph_procs = [p for tag, p, _ in procs if tag != "bag_recorder"]
+            if all(p.poll() == 0 for p in graph_procs):
+                if complete:
+                    break
+                all_exited_at = all_exited_at or time.monotonic()
+                if time.monotonic() - all_exited_at > 3.0:   # nothing more can come
+                    missing = [n for n in expected_nodes if not sup.final([n])]
+                    raise SessionError(f"the graph exited with {len(sup.summaries)}/{sc.trials} trial summaries "
+                                       f"and without the end-of-session status of {missing or 'none'}; "
+                                       f"logs in {work}")
             if time.monotonic() - t0 > timeout:
-                states = ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}"
-                                   for t, q, _ in procs)
-                raise SessionError(f"session did not finish within {timeout} s ({states}; "
-                                   f"{len(summaries)}/{sc.trials} trial summaries received; logs in {work})")
+                raise SessionError(f"session did not finish within {timeout} s ({_states(procs)}; "
+                                   f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {work})")
+        ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
-                  "trial_period": sc.trial_period, "domain_id": int(env["ROS_DOMAIN_ID"]),
+                  "trial_period": sc.trial_period, "domain_id": dom,
                   "wall_time_s": time.monotonic() - t0,
-                  "startup_s": events["start"][0] - t0 if "start" in events else None,
-                  "run_s": (events["session_end"][0] - events["start"][0]
-                            if "start" in events and "session_end" in events else None),
-                  "session_end": events.get("session_end", (None, {}))[1],
-                  "trials": sorted(summaries, key=lambda t: t["index"])}
-        result["nodes"] = diagnostics
+                  "startup_s": ev["start"][0] - t0 if "start" in ev else None,
+                  "run_s": (ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),
+                  "session_end": ev.get("session_end", (None, {}))[1],
+                  "trials": sorted(sup.summaries, key=lambda t: t["index"]),
+                  "nodes": dict(sup.diagnostics)}
         if bag:
+            rec = next(p for tag, p, _ in procs if tag == "bag_recorder")
             # let the recorder drain its queues before it is stopped (it may lag the graph)
-            want = published_counts(diagnostics)
+            want = published_counts(sup.diagnostics)
             t_drain = last_change = time.monotonic()
             seen = None
-            while any(recorded.get(t, 0) < n for t, n in want.items()):
-                ex.spin_once(timeout_sec=0.05)
-                if recorded != seen:
-                    seen, last_change = dict(recorded), time.monotonic()
-                elif time.monotonic() - last_change > 3.0:
+            while any(sup.recorded.get(t, 0) < n for t, n in want.items()) and rec.poll() is None:
+                sup.spin()
+                if sup.recorded != seen:
+                    seen, last_change = dict(sup.recorded), time.monotonic()
+                elif time.monotonic() - last_change > 3.0 or time.monotonic() - t_drain > 120:
                     break           # it stopped moving: what is missing is lost (check_bag says what)
             result["recorder_drain_s"] = time.monotonic() - t_drain
             stop_process(procs, "bag_recorder")
             result["bag"] = bag
-            result["bag_check"] = check_bag(bag, diagnostics, strict=(mode == "lockstep"))
+            result["bag_check"] = check_bag(bag, sup.diagnostics, strict=(mode == "lockstep"),
+                                            nodes=expected_nodes)
         return result
     finally:
         for tag, p, log in procs:
@@ -243,11 +291,17 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 p.kill()
                 p.wait()
             log.close()
-        if node is not None:
-            node.destroy_node()
-        ctx.try_shutdown()
-        if domain_id is None:
-            release_domain(int(env["ROS_DOMAIN_ID"]))
+        if sup is not None:
+            sup.node.destroy_node()
+        if ctx is not None:
+            ctx.try_shutdown()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if ours:
+            release_domain(dom)
 
 
 def stop_process(procs, tag: str, timeout: float = 20.0) -> None:
@@ -286,11 +340,15 @@ def published_counts(diagnostics: dict) -> dict:
     return sent
 
 
-def check_bag(path: str, diagnostics: dict, strict: bool = True) -> dict:
+def check_bag(path: str, diagnostics: dict, strict: bool = True, nodes=()) -> dict:
     """Compare, per graph topic, the messages the nodes say they sent with those in the bag.
 
-    ``strict`` (lockstep): any difference raises :class:`SessionError` naming the topics.
+    ``nodes``: the nodes whose counts must be known. ``strict`` (lockstep): any difference raises
+    :class:`SessionError` naming the topics.
     """
+    unknown = [n for n in nodes if "published" not in diagnostics.get(n, {})]
+    if unknown:
+        raise SessionError(f"cannot check {path}: no message counts from {unknown}")
     sent = published_counts(diagnostics)
     have = bag_counts(path)
     graph = sorted(sent)

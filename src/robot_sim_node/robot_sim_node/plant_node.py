@@ -16,7 +16,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.protocol import Plant
+from aan_core.protocol import DivergenceError, Plant, check_finite
 from rehab_ros import msgs, runner, topics
 from rehab_ros.base import GraphNode
 
@@ -39,10 +39,11 @@ class RobotSimNode(GraphNode):
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, q)
         self.pub_event = self.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_EVENT, q)
         self._m_state, self._m_inter, self._m_wrench = JointState(), JointState(), WrenchStamped()
-        self.create_subscription(JointState, topics.COMMAND, self.command_callback, q)
-        self.create_subscription(JointState, topics.PATIENT_TORQUE, self.patient_callback, q)
-        self.create_subscription(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback, q)
-        self.add_on_set_parameters_callback(self._on_limits)
+        self._inputs_subs = (self.create_subscription(JointState, topics.COMMAND, self.command_callback, q),
+                             self.create_subscription(JointState, topics.PATIENT_TORQUE, self.patient_callback, q),
+                             self.create_subscription(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback, q))
+        # post-set: runs only once the schema's check (an on-set callback) has accepted the value
+        self.add_post_set_parameters_callback(self._on_limits)
         self.n = -1                      # tick whose state was last published (-1: not started)
         self.applied = (0.0, 0.0)        # actuator torque over the step that led to the current state
         self.inputs: dict = {}           # lockstep: tick n's inputs by topic
@@ -59,10 +60,10 @@ class RobotSimNode(GraphNode):
 
     # -- start ----------------------------------------------------------------------------------
     def _try_start(self):
-        need = (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
-        if (any(self.count_publishers(t) == 0 for t in need)
-                or self.count_subscribers(topics.JOINT_STATES) < max(1, self.values["graph.state_subscribers"])
-                or self.count_subscribers(topics.TRIAL_EVENT) < self.values["graph.observers"]):
+        # matched subscriptions (DDS), not the graph cache: a counted reader may not be matched yet
+        if (any(sub.get_publisher_count() == 0 for sub in self._inputs_subs)
+                or self.pub_state.get_subscription_count() < max(1, self.values["graph.state_subscribers"])
+                or self.pub_event.get_subscription_count() < self.values["graph.observers"]):
             return
         now = self.steady.now().nanoseconds
         if self._start_after is None:
@@ -111,6 +112,11 @@ class RobotSimNode(GraphNode):
             self.saturated_steps += sat
             self.plant.step(applied, tau_i)
             self.applied = applied
+            try:
+                check_finite(self.plant, self.scenario.name, i, j, self.scenario.dt)
+            except DivergenceError as e:
+                self.fail(str(e))
+                return
         else:
             self.plant.reset()
             self.applied = (0.0, 0.0)
@@ -129,8 +135,10 @@ class RobotSimNode(GraphNode):
 
     # -- inputs ---------------------------------------------------------------------------------
     def _accept(self, topic, msg, value_fn):
+        tick = self.tick_of(topic, msg)
+        if tick is None:
+            return
         try:
-            tick = self.ticks.tick(msg.header.stamp)
             value = value_fn(msg)
         except msgs.Rejected as e:
             self.reject(topic, str(e))
@@ -143,8 +151,9 @@ class RobotSimNode(GraphNode):
                         break
             self.latest[topic] = (tick, value)
             return
-        if tick != self.n or self.done:
-            self.reject(topic, f"message for tick {tick} while the plant is at tick {self.n}")
+        if tick != self.n or self.done or topic in self.inputs:
+            self.reject(topic, f"a second message for tick {tick}" if topic in self.inputs and tick == self.n
+                        else f"message for tick {tick} while the plant is at tick {self.n}")
             return
         self.inputs[topic] = value
         if len(self.inputs) == 3:
@@ -199,11 +208,9 @@ class RobotSimNode(GraphNode):
         return {} if self._t_start is None else {"run_wall_s": (self.steady.now().nanoseconds - self._t_start) / 1e9}
 
     def _on_limits(self, params):
-        from rcl_interfaces.msg import SetParametersResult
         for p in params:
             if p.name == "graph.command_timeout":
                 self.command_timeout = p.value
-        return SetParametersResult(successful=True)
 
 
 def main(args=None):
