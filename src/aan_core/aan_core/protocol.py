@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import control
-from .observer import ForceObserver, momentum
+from .observer import ForceObserver
 from .ops import SCALAR
 from .patient import joint_torque
 from .robot import endpoint_force_to_torque, link_constants, mass_matrix, rk4_step, gravity

@@ -5,11 +5,6 @@ every node, each reading its own section and ``/**``.
 """
 from __future__ import annotations
 
-import argparse
-import sys
-
-import rclpy
-
 from . import runner
 
 NODES = ("robot_sim", "force_observer", "aan_controller", "patient_emulator")
@@ -32,16 +27,7 @@ def factory(name: str):
 
 
 def main(args=None) -> int:
-    argv = sys.argv if args is None else args
-    ap = argparse.ArgumentParser(prog="graph", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--nodes", default=",".join(NODES), help="comma-separated node names")
-    a = ap.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
-    try:
-        factories = [factory(n.strip()) for n in a.nodes.split(",") if n.strip()]
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return runner.run(factories, argv)
+    return runner.run_composed("graph", __doc__.split("\n\n")[0], factory, ",".join(NODES), args)
 
 
 if __name__ == "__main__":

@@ -9,11 +9,8 @@ JSON line ``{"ring_steps": N, "seconds": S, "steps_per_s": R}`` when done.
 """
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
@@ -186,18 +183,15 @@ RING = {"plant": RingPlant, "observer": RingObserver, "controller": RingControll
         "sink": RingSink}
 
 
+def _lookup(name: str):
+    if name not in RING:
+        raise ValueError(f"unknown ring node {name!r}; known: {', '.join(RING)}")
+    return RING[name]
+
+
 def main(args=None) -> int:
-    argv = sys.argv if args is None else args
-    ap = argparse.ArgumentParser(prog="ring_bench", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--nodes", default="plant,observer,controller,patient",
-                    help="comma-separated: plant, observer, controller, patient, sink")
-    a = ap.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
-    try:
-        factories = [RING[n.strip()] for n in a.nodes.split(",") if n.strip()]
-    except KeyError as e:
-        print(f"error: unknown ring node {e}; known: {', '.join(RING)}", file=sys.stderr)
-        return 2
-    return runner.run(factories, argv)
+    return runner.run_composed("ring_bench", __doc__.split("\n\n")[0], _lookup, "plant,observer,controller,patient",
+                               args)
 
 
 if __name__ == "__main__":

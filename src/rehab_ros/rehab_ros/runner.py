@@ -89,3 +89,19 @@ def run(factories, args=None) -> int:
             n.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def run_composed(prog: str, description: str, lookup, default: str, args=None) -> int:
+    """``main()`` of an executable composing nodes named by ``--nodes a,b`` (``lookup(name)`` gives
+    the node class or raises ValueError naming the known ones); ROS arguments go to every node."""
+    import argparse
+    argv = sys.argv if args is None else args
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--nodes", default=default, help=f"comma-separated node names (default {default})")
+    a = ap.parse_args(rclpy.utilities.remove_ros_args(argv)[1:])
+    try:
+        factories = [lookup(n.strip()) for n in a.nodes.split(",") if n.strip()]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return run(factories, argv)
