@@ -53,28 +53,49 @@ def _check(t_ns, tau, source) -> Recording:
     return Recording(t, x, source)
 
 
-def _topic_matches(recorded: str, wanted: str) -> bool:
-    w = wanted.lstrip("/")
-    return recorded.lstrip("/") == w or recorded.endswith("/" + w)
+def match_topic(recorded, name: str, namespace: str | None = None) -> str | None:
+    """The recorded topic meant by ``name``: exact if absolute (``/x``); if relative, in
+    ``namespace`` when given, else ``/name`` or the one topic ending in ``/name``. None if there is
+    none; ValueError if it is recorded in several namespaces."""
+    names = set(recorded)
+    if name.startswith("/"):
+        return name if name in names else None
+    if namespace is not None:
+        full = namespace.rstrip("/") + "/" + name
+        return full if full in names else None
+    if "/" + name in names:
+        return "/" + name
+    hits = sorted(t for t in names if t.endswith("/" + name))
+    if len(hits) > 1:
+        raise ValueError(f"topic {name!r} is recorded in several namespaces ({', '.join(hits)})")
+    return hits[0] if hits else None
 
 
 def _from_mcap(path: str, topic: str) -> Recording:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
-    t, tau, names = [], [], set()
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, ch, _, m in reader.iter_decoded_messages(log_time_order=False):
-            names.add(ch.topic)
-            if not _topic_matches(ch.topic, topic):
-                continue
+        try:
+            summary = reader.get_summary()
+        except Exception as e:   # the mcap reader raises several types on a cut-off file
+            raise ValueError(f"{path} is not a complete MCAP file ({e}); ./rehab bag recover it first") from None
+        if summary is None:
+            raise ValueError(f"{path} has no MCAP summary; ./rehab bag recover it first")
+        names = {c.topic for c in summary.channels.values()}
+        try:
+            chosen = match_topic(names, topic)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}; give the full name in patient.replay.topic") from None
+        if chosen is None:
+            raise ValueError(f"{path}: no topic {topic!r} (topics: {', '.join(sorted(names)) or 'none'})")
+        t, tau = [], []
+        for _, _, _, m in reader.iter_decoded_messages(topics=[chosen], log_time_order=False):
             if len(m.effort) != 2:
-                raise ValueError(f"{path}: {ch.topic} has {len(m.effort)} efforts, expected 2")
+                raise ValueError(f"{path}: {chosen} has {len(m.effort)} efforts, expected 2")
             t.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
             tau.append(tuple(m.effort))
-    if not t:
-        raise ValueError(f"{path}: no topic {topic!r} (topics: {', '.join(sorted(names)) or 'none'})")
-    return _check(t, tau, f"{path}:{topic}")
+    return _check(t, tau, f"{path}:{chosen}")
 
 
 def _from_csv(path: str) -> Recording:

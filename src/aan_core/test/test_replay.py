@@ -77,3 +77,14 @@ def test_sweep_runs_replay_scenarios_one_by_one(tmp_path, run):
     out = batch.sweep([rep, rep], stream=io.StringIO())
     assert [t.tracking_error for t in out[0].trials] == [t.tracking_error for t in run("paper-3.2", SHORT).trials]
     assert np.isfinite(out[1].trials[-1].cost)
+
+
+def test_match_topic_absolute_relative_namespaced_and_ambiguous():
+    rec = ["/patient/joint_torque", "/f1/patient/joint_torque", "/f2/patient/joint_torque", "/joint_states"]
+    assert replay.match_topic(rec, "/f1/patient/joint_torque") == "/f1/patient/joint_torque"
+    assert replay.match_topic(rec, "patient/joint_torque") == "/patient/joint_torque"       # the root one first
+    assert replay.match_topic(rec, "patient/joint_torque", namespace="/f2") == "/f2/patient/joint_torque"
+    assert replay.match_topic(rec[1:], "patient/joint_torque", namespace="/f3") is None
+    with pytest.raises(ValueError, match="several namespaces"):
+        replay.match_topic(rec[1:], "patient/joint_torque")
+    assert replay.match_topic(rec, "/joint_torque") is None

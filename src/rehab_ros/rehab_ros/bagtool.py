@@ -175,21 +175,13 @@ class Bag:
 
 
 def find_topic(bag_topics, name: str, namespace: str | None = None) -> str | None:
-    """The recorded topic for ``name``: exact (``/x``), relative in ``namespace``, or the unique
-    topic ending in ``/name``; None if there is none; :class:`BagError` if it is ambiguous."""
-    names = set(bag_topics)
-    if name.startswith("/"):
-        return name if name in names else None
-    if namespace is not None:
-        full = namespace.rstrip("/") + "/" + name
-        return full if full in names else None
-    if "/" + name in names:
-        return "/" + name
-    hits = sorted(t for t in names if t.endswith("/" + name))
-    if len(hits) > 1:
-        raise BagError(f"topic {name!r} is recorded in several namespaces ({', '.join(hits)}); "
-                       f"choose one with --namespace")
-    return hits[0] if hits else None
+    """The recorded topic for ``name`` (:func:`aan_core.replay.match_topic`); :class:`BagError` if
+    it is ambiguous."""
+    from aan_core.replay import match_topic
+    try:
+        return match_topic(bag_topics, name, namespace)
+    except ValueError as e:
+        raise BagError(f"{e}; choose one with --namespace") from None
 
 
 def trial_summaries(bag: Bag, topic: str | None) -> list:
