@@ -3,7 +3,8 @@ time (publishes /clock), resets the robot at trial starts and publishes its stat
 
 Lockstep (``graph.mode: lockstep``): tick n's state is published, then the plant waits for tick n's
 torque command and patient inputs, steps, and publishes tick n + 1: deterministic under any load.
-Real time: a steady-clock timer steps at 1/dt with the latest inputs (zero-order hold); a command
+Real time: from the first command on, a steady-clock timer steps at 1/dt with the latest inputs
+(zero-order hold); a command
 older than ``graph.command_timeout`` is stale and zero torque is applied. Latency of the
 state → command loop and missed deadlines are measured.
 """
@@ -74,12 +75,14 @@ class RobotSimNode(GraphNode):
         self.progressed()
         self._t_start = self.steady.now().nanoseconds
         self.publish_tick(0)
-        if self.mode == "realtime":
-            self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
+        # real time: the clock starts with the first command (for tick 0), so the loop is closed from
+        # the first step instead of running open-loop while the controller warms up
 
     def waiting_for(self) -> list[str]:
-        if self.done or self.mode != "lockstep":
+        if self.done:
             return []
+        if self.mode != "lockstep":
+            return [topics.COMMAND] if self.n >= 0 and self._rt_timer is None else []
         if self.n < 0:
             return [t for t in (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
                     if self.count_publishers(t) == 0] or [topics.JOINT_STATES + " / " + topics.TRIAL_EVENT
@@ -150,6 +153,9 @@ class RobotSimNode(GraphNode):
                         self.latency_ns.append(self.steady.now().nanoseconds - sent)
                         break
             self.latest[topic] = (tick, value)
+            if self._rt_timer is None and topic == topics.COMMAND and self.n >= 0:
+                self.progressed()
+                self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
             return
         if tick != self.n or self.done or topic in self.inputs:
             self.reject(topic, f"a second message for tick {tick}" if topic in self.inputs and tick == self.n
