@@ -4,9 +4,8 @@ time (publishes /clock), resets the robot at trial starts and publishes its stat
 Lockstep (``graph.mode: lockstep``): tick n's state is published, then the plant waits for tick n's
 torque command and patient inputs, steps, and publishes tick n + 1: deterministic under any load.
 Real time: from the first command on, a steady-clock timer steps at 1/dt with the latest inputs
-(zero-order hold); a command
-older than ``graph.command_timeout`` is stale and zero torque is applied. Latency of the
-state → command loop and missed deadlines are measured.
+(zero-order hold); a command older than ``graph.command_timeout`` is stale and zero torque is
+applied. Latency of the state → command loop and missed deadlines are measured.
 """
 from __future__ import annotations
 
