@@ -224,3 +224,12 @@ def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
     # the same text, but for the scenario's name (a node names its scenario after itself)
     assert nodes[P.PLANT].error.split(": ", 1)[1] == str(offline.value).split(": ", 1)[1]
+
+
+def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
+    sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "graph.linger": 0.5})
+    assert spin_graph(ros, nodes, deadline_s=20.0) == 1
+    plant = nodes[P.PLANT]
+    assert "non-finite" in plant.error
+    assert plant.published["/diagnostics"] == 1

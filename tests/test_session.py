@@ -130,3 +130,13 @@ def test_an_explicit_domain_held_by_another_session_is_refused():
         holder.wait(timeout=30)
     assert session.allocate_domain(d) == d          # free again once its holder is gone
     session.release_domain(d)
+
+
+def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain):
+    got = set()
+    for _ in range(150):
+        d = session.allocate_domain()
+        got.add(d)
+        session.release_domain(d)
+    assert ros_domain not in got
+    assert session.allocate_domain(ros_domain) == ros_domain     # explicit: re-entrant for its holder

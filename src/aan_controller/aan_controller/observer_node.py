@@ -22,6 +22,7 @@ class ForceObserverNode(GraphNode):
         self.obs = ForceObserver(link_constants(sc.robot), sc.observer, sc.dt)
         self.reset_each_trial = sc["reset_each_trial"]
         self.prev = None                  # (tick, q, dq) of the last state used
+        self.gaps = 0                     # real time: states skipped (lost or overtaken)
         self.pub = self.create_publisher(JointState, topics.ESTIMATE, topics.GRAPH_QOS)
         self._m = JointState()
         self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, topics.GRAPH_QOS)
@@ -41,11 +42,16 @@ class ForceObserverNode(GraphNode):
             self.reject(topics.JOINT_STATES, str(e))
             return
         expected = 0 if self.prev is None else self.prev[0] + 1
-        if n != expected or self.done:
+        # lockstep: exactly the tick due; real time: a later one too (a state lost under load),
+        # counted as a gap, and the momentum restarts from it
+        late = self.mode != "lockstep" and n > expected
+        if (n != expected and not late) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {expected} was due")
             return
+        if late:
+            self.gaps += 1
         i, j = self.ticks.trial_phase(n)
-        if self.prev is None or (j == 0 and self.reset_each_trial):
+        if self.prev is None or late or (j == 0 and self.reset_each_trial):
             # first state, or the robot was reset: the momentum jumps, restart p̂ (keep τ̂)
             self.obs.reset(q, dq, (0.0, 0.0) if self.prev is None else None)
         else:
@@ -55,6 +61,9 @@ class ForceObserverNode(GraphNode):
         self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))
         if n + 1 >= self.total_ticks:
             self.finish()
+
+    def counters(self) -> dict:
+        return super().counters() | ({"gaps": self.gaps} if self.mode != "lockstep" else {})
 
 
 def main(args=None):

@@ -249,6 +249,9 @@ PARAMS: tuple[Param, ...] = (
        "Passive subscribers outside the graph (session supervisor, recorder) that must see trial_event and "
        "trial_summary: the plant starts only once they subscribe, and every node lingers at the end until "
        "they have acknowledged its messages (a session sets it)", _ALL, lo=0, hi=100, scenario=False),
+    _p("graph.recorders", "int", 0, "",
+       "Recorders that must be subscribed to /clock (volatile: no history to catch up from) before the "
+       "plant starts (a session sets it)", (PLANT,), lo=0, hi=100, scenario=False),
     _p("graph.linger", "double", 5.0, "s",
        "Longest wall time a node waits after the session for its messages to be acknowledged", _ALL,
        lo=0.0, hi=600.0, scenario=False),

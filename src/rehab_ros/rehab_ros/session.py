@@ -57,10 +57,11 @@ def fastdds_profile() -> str:
 _held_locks: dict = {}
 
 
-def _lock(i: int) -> bool:
+def _lock(i: int, reentrant: bool = False) -> bool:
+    """flock domain ``i`` for this process; ``reentrant``: one this process holds counts as taken."""
     import fcntl
     if i in _held_locks:
-        return True
+        return reentrant
     lock_dir = Path(tempfile.gettempdir()) / "rehab-domains"
     lock_dir.mkdir(exist_ok=True)
     f = open(lock_dir / f"{i}.lock", "w")
@@ -81,7 +82,7 @@ def allocate_domain(prefer: int | None = None) -> int:
     alone collide, and two graphs on one domain consume each other's messages.
     """
     if prefer is not None:
-        if not _lock(prefer):
+        if not _lock(prefer, reentrant=True):
             raise SessionError(f"ROS_DOMAIN_ID {prefer} is held by another session or test on this machine")
         return prefer
     ids = list(range(1, 102))
@@ -197,7 +198,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         # The scenario as the nodes read it, with every value resolved (overrides included).
         tree = sc.to_param_file()
         tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + (1 if bag else 0),
-                                         "graph.observers": 1 + (1 if bag else 0)}
+                                         "graph.observers": 1 + (1 if bag else 0), "graph.recorders": 1 if bag else 0}
         params.write_text(yaml.safe_dump(tree, sort_keys=True))
         ros_args = ["--ros-args", "--params-file", str(params)]
 
@@ -292,6 +293,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 p.wait()
             log.close()
         if sup is not None:
+            sup.executor.remove_node(sup.node)
+            sup.executor.shutdown()
             sup.node.destroy_node()
         if ctx is not None:
             ctx.try_shutdown()

@@ -63,7 +63,8 @@ class RobotSimNode(GraphNode):
         # matched subscriptions (DDS), not the graph cache: a counted reader may not be matched yet
         if (any(sub.get_publisher_count() == 0 for sub in self._inputs_subs)
                 or self.pub_state.get_subscription_count() < max(1, self.values["graph.state_subscribers"])
-                or self.pub_event.get_subscription_count() < self.values["graph.observers"]):
+                or self.pub_event.get_subscription_count() < self.values["graph.observers"]
+                or self.pub_clock.get_subscription_count() < self.values["graph.recorders"]):
             return
         now = self.steady.now().nanoseconds
         if self._start_after is None:
@@ -80,8 +81,8 @@ class RobotSimNode(GraphNode):
     def waiting_for(self) -> list[str]:
         if self.done:
             return []
-        if self.mode != "lockstep":
-            return [topics.COMMAND] if self.n >= 0 and self._rt_timer is None else []
+        if self.mode != "lockstep" and self.n >= 0:
+            return [topics.COMMAND] if self._rt_timer is None else []
         if self.n < 0:
             return [t for t in (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
                     if self.count_publishers(t) == 0] or [topics.JOINT_STATES + " / " + topics.TRIAL_EVENT
@@ -117,6 +118,8 @@ class RobotSimNode(GraphNode):
             try:
                 check_finite(self.plant, self.scenario.name, i, j, self.scenario.dt)
             except DivergenceError as e:
+                if self._rt_timer:
+                    self._rt_timer.cancel()
                 self.fail(str(e))
                 return
         else:
@@ -177,7 +180,7 @@ class RobotSimNode(GraphNode):
 
     # -- real time ------------------------------------------------------------------------------
     def realtime_step(self):
-        if self.done:
+        if self.done or self.error:
             return
         n = self.n
         cmd = self.latest[topics.COMMAND]
