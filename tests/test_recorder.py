@@ -165,6 +165,15 @@ def test_bad_parameters(ros, tmp_path):
 # The executable, as a session starts it
 # ------------------------------------------------------------------------------------------------
 
+def _clean_shm():
+    """A SIGKILLed process leaves its Fast DDS shared-memory segments (~600 KB); remove such zombies
+    (segments of live processes are untouched)."""
+    import shutil
+    tool = shutil.which("fastdds")
+    if tool:
+        subprocess.run([tool, "shm", "clean"], capture_output=True, timeout=60)
+
+
 def _start_recorder(tmp_path, *ros_args):
     log = open(tmp_path / "recorder.log", "w")
     p = subprocess.Popen([session.executable("rehab_ros", "bag_recorder"), "--ros-args", *ros_args],
@@ -217,6 +226,7 @@ def test_sigkill_leaves_a_recoverable_prefix(ros, tmp_path):
             p.kill()
             p.wait()
         log.close()
+        _clean_shm()
     got = _scan_positions(out)
     assert got == [float(i) for i in range(len(got))]       # exactly a prefix of what was published
     assert confirmed <= len(got) <= sent
