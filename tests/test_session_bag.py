@@ -12,8 +12,9 @@ from rehab_ros import bagtool, session
 from test_mcap_bag import read_mcap, read_rosbags
 
 SHORT = {"trial_period": 0.5, "trials": 2}
-# wall-clock content: node diagnostics (stamps, timings) and the rcl log
-WALL_TOPICS = {"/diagnostics", "/rosout"}
+# not part of the experiment: wall-clock content (node diagnostics, the rcl log) and rclpy's own
+# start-up /parameter_events (volatile: in the bag only if the recorder discovered them in time)
+WALL_TOPICS = {"/diagnostics", "/rosout", "/parameter_events"}
 
 
 def per_topic(records, skip=WALL_TOPICS) -> dict:
