@@ -42,12 +42,10 @@ class ForceObserverNode(GraphNode):
             self.reject(topics.JOINT_STATES, str(e))
             return
         expected = 0 if self.prev is None else self.prev[0] + 1
-        # lockstep: exactly the tick due; real time: a later one too (a state lost under load),
-        # counted as a gap, and the momentum restarts from it
-        late = self.mode != "lockstep" and n > expected
-        if (n != expected and not late) or self.done:
+        if not self.is_due(n, expected) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {expected} was due")
             return
+        late = n > expected          # real time: a state was lost; count it, restart the momentum
         if late:
             self.gaps += 1
         i, j = self.ticks.trial_phase(n)

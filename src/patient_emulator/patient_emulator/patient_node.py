@@ -36,8 +36,7 @@ class PatientEmulatorNode(GraphNode):
         except msgs.Rejected as e:
             self.reject(topics.JOINT_STATES, str(e))
             return
-        # lockstep: exactly the tick due; real time: a later one too (a state lost under load)
-        if (n != self.next and not (self.mode != "lockstep" and n > self.next)) or self.done:
+        if not self.is_due(n, self.next) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {self.next} was due")
             return
         self.next = n + 1

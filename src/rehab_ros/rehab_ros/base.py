@@ -8,10 +8,9 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 
-from . import msgs, rosparams, topics
+from . import msgs, rosparams, runner, topics
 
 
 class GraphNode(Node):
@@ -80,6 +79,10 @@ class GraphNode(Node):
             return None
         return n
 
+    def is_due(self, n: int, expected: int) -> bool:
+        """Lockstep takes exactly the tick due; real time a later one too (a state lost under load)."""
+        return n == expected or (self.mode != "lockstep" and n > expected)
+
     def progressed(self) -> None:
         self._progress += 1
 
@@ -127,8 +130,7 @@ class GraphNode(Node):
         observed = {self.resolve_topic_name(t) for t in self.observed_topics}
         out = [f"{p.topic_name}: {p.get_subscription_count()}/{need} observers matched" for p in self.publishers
                if p.topic_name in observed and p.get_subscription_count() < need]
-        return out + [f"{p.topic_name}: unacknowledged" for p in self.publishers
-                      if not p.wait_for_all_acked(Duration(seconds=0))]
+        return out + [f"{t}: unacknowledged" for t in runner.unacknowledged(self)]
 
     def settled(self) -> bool:
         """Done, and every message it sent is acknowledged by its readers, the observers among them.

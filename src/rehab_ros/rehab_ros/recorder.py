@@ -35,17 +35,14 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
-import rclpy
 import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.task import Future
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
                        qos_check_compatible)
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
@@ -331,29 +328,9 @@ class BagRecorderNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node, code = None, 0
-    try:
-        node = BagRecorderNode()
-        # see the module docstring: message info needs the SingleThreadedExecutor
-        executor = SingleThreadedExecutor() if node.source_timestamps else runner.make_executor()
-        executor.add_node(node)
-        # Not executor.spin(): the EventsExecutor's (rclpy 7.1.6) busy-loops here without running timers
-        # and does not return on SIGTERM (measured). spin_until_future_complete on a future that never
-        # completes spins in C++ and returns on shutdown (as runner.spin_until_done does).
-        never = Future()
-        while rclpy.ok():
-            executor.spin_until_future_complete(never, timeout_sec=1.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as e:     # a bad parameter, an unwritable output: say why, exit non-zero
-        print(f"error: {e}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    # see the module docstring: message info needs the SingleThreadedExecutor
+    return runner.run([BagRecorderNode], args, executor_for=lambda nodes: SingleThreadedExecutor()
+                      if nodes[0].source_timestamps else runner.make_executor())
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ import json
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
@@ -51,11 +50,11 @@ class RingNode(Node):
         self.error = None
         self.q = topics.GRAPH_QOS
 
-    def settled(self) -> bool:
-        return self.done and all(p.wait_for_all_acked(Duration(seconds=0)) for p in self.publishers)
-
     def unsettled(self) -> list:
-        return [p.topic_name for p in self.publishers if not p.wait_for_all_acked(Duration(seconds=0))]
+        return runner.unacknowledged(self)
+
+    def settled(self) -> bool:
+        return self.done and not self.unsettled()
 
 
 class RingPlant(RingNode):

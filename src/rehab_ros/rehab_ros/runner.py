@@ -6,6 +6,7 @@ import traceback
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.task import Future
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
@@ -17,13 +18,20 @@ def make_executor(context=None):
     return EventsExecutor(context=context)
 
 
-def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1, deadline_s: float | None = None) -> int:
+def unacknowledged(node) -> list[str]:
+    """Topics of ``node``'s publishers with messages not yet acknowledged by every matched reader."""
+    return [p.topic_name for p in node.publishers if not p.wait_for_all_acked(Duration(seconds=0))]
+
+
+def spin_until_done(executor, nodes, context=None, deadline_s: float | None = None) -> int:
     """Spin until every graph node is done (exit 0) or any has failed (exit 1), then linger.
 
     Lingering (bounded by each node's ``graph.linger``) keeps the writers alive until their messages
     are acknowledged, so the last trial summary reaches the session and the recorder.
     ``deadline_s`` (wall seconds, steady clock) bounds the whole spin: past it, ``TimeoutError``.
-    The executor spins in C++ until a 20 ms steady timer sees the end: no Python per event.
+    The executor spins in C++ until a 20 ms steady timer sees the end: no Python per event (and not
+    ``executor.spin()``: rclpy 7.1.6's EventsExecutor busy-loops there, runs no timers and ignores
+    SIGTERM). Nodes without ``done`` (the recorder) spin until shutdown.
     """
     steady = Clock(clock_type=ClockType.STEADY_TIME)
     t0 = steady.now().nanoseconds
@@ -66,14 +74,14 @@ def spin_until_done(executor, nodes, context=None, timeout_sec: float = 0.1, dea
     return 0 if state["code"] is None else state["code"]
 
 
-def run(factories, args=None) -> int:
+def run(factories, args=None, executor_for=None) -> int:
     """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node)."""
     rclpy.init(args=args)
     nodes, code = [], 0
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
             nodes.append(f())
-        executor = make_executor()
+        executor = executor_for(nodes) if executor_for else make_executor()
         for n in nodes:
             executor.add_node(n)
         code = spin_until_done(executor, nodes)
