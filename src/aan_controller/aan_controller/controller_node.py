@@ -45,7 +45,7 @@ class AANControllerNode(GraphNode):
         self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _take(self, topic, msg, fields, store):
+    def _take(self, topic, msg, fields, store, interaction=False):
         """Tick and values of an input, or ``(None, None)`` (rejected, counted). Lockstep takes a
         state or estimate only for the tick due and a measured interaction only for a commanded tick
         whose interaction is still missing; real time takes any tick not yet past. Never twice."""
@@ -53,12 +53,19 @@ class AANControllerNode(GraphNode):
         if n is None:
             return None, None
         try:
-            vals = tuple(msgs.joint_vector(msg, self.names, f) for f in fields)
+            if len(fields) == 1:
+                vals = msgs.joint_vector(msg, self.names, fields[0])
+            else:
+                vals = (msgs.joint_vector(msg, self.names, fields[0]), msgs.joint_vector(msg, self.names, fields[1]))
         except msgs.Rejected as e:
             self.reject(topic, str(e))
             return None, None
-        first = self.next if topic != topics.INTERACTION else self.next_interaction
-        last = (self.next if topic != topics.INTERACTION else self.next - 1) if self.mode == "lockstep" else None
+        if interaction:
+            first, last = self.next_interaction, self.next - 1
+        else:
+            first = last = self.next
+        if self.mode != "lockstep":
+            last = None
         if n < first or (last is not None and n > last) or n in store or self.done:
             self.reject(topic, f"tick {n} outside the ticks due ({first}..{'' if last is None else last})"
                         if n not in store else f"a second message for tick {n}")
@@ -68,7 +75,7 @@ class AANControllerNode(GraphNode):
     def state_callback(self, msg: JointState):
         n, v = self._take(topics.JOINT_STATES, msg, ("position", "velocity"), self.states)
         if n is not None:
-            self.states[n] = v
+            self.states[n] = v + (msg.header.stamp,)
             self._advance()
 
     def estimate_callback(self, msg: JointState):
@@ -76,13 +83,13 @@ class AANControllerNode(GraphNode):
             return
         n, v = self._take(topics.ESTIMATE, msg, ("effort",), self.estimates)
         if n is not None:
-            self.estimates[n] = v[0]
+            self.estimates[n] = v
             self._advance()
 
     def interaction_callback(self, msg: JointState):
-        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions)
+        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions, interaction=True)
         if n is not None:
-            self.interactions[n] = v[0]
+            self.interactions[n] = v
             self._advance()
 
     def waiting_for(self):
@@ -99,35 +106,31 @@ class AANControllerNode(GraphNode):
 
     # -- the tick loop --------------------------------------------------------------------------
     def _advance(self):
-        progressed = True
-        while progressed and not self.done:
-            progressed = False
-            # feed measured interaction torques in tick order (they follow the commands)
-            while self.next_interaction < self.next and self.next_interaction in self.interactions:
-                n = self.next_interaction
-                tau_i = self.interactions.pop(n)
-                self.ctl.observe_interaction(self.ticks.trial_phase(n)[1], tau_i)
-                self.next_interaction += 1
-                progressed = True
-                if self.ctl.trial_complete:
+        """Feed the measured interaction torques in tick order (they follow the commands; the last
+        one of a trial closes it), then command the next tick once its inputs are in; repeat."""
+        ctl, states, estimates, interactions = self.ctl, self.states, self.estimates, self.interactions
+        N1 = self.N + 1
+        while not self.done:
+            k = self.next_interaction
+            if k < self.next and k in interactions:
+                ctl.observe_interaction(k % N1, interactions.pop(k))
+                self.next_interaction = k + 1
+                if ctl.trial_complete:
                     self._close_trial()
-                    if self.done:
-                        return
-            n = self.next
-            i, j = self.ticks.trial_phase(n)
-            if n not in self.states or (self.use_estimate and n not in self.estimates):
                 continue
-            if j == 0 and i > 0 and self.ctl.trial != i:
-                continue            # previous trial not closed yet: w_i unknown
-            q, dq = self.states.pop(n)
-            hat = self.estimates.pop(n) if self.use_estimate else (0.0, 0.0)
-            tau, K, s = self.ctl.command(j, q, dq, hat)
-            stamp = self.ticks.stamp(n)
+            n = self.next
+            if n not in states or (self.use_estimate and n not in estimates):
+                return
+            i, j = divmod(n, N1)
+            if j == 0 and i > 0 and ctl.trial != i:
+                return              # previous trial not closed yet: w_i unknown
+            q, dq, stamp = states.pop(n)
+            hat = estimates.pop(n) if self.use_estimate else (0.0, 0.0)
+            tau, K, s = ctl.command(j, q, dq, hat)
             self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau, out=self._m_cmd))
             self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
-            self.next += 1
+            self.next = n + 1
             self.progressed()
-            progressed = True
 
     def _close_trial(self):
         summary = self.ctl.finish_trial().to_json()

@@ -85,14 +85,18 @@ class DiscreteObserver:
 
     def step(self, x, z):
         """One step; ``x = (p1, p2, τ̂1, τ̂2)``, ``z = (u1, u2, y1, y2)``; components float or (B,) arrays."""
-        P, G = self.Phi, self.Gamma
         x0, x1, x2, x3 = x
         z0, z1, z2, z3 = z
-        return tuple(
-            P[r][0] * x0 + P[r][1] * x1 + P[r][2] * x2 + P[r][3] * x3
-            + G[r][0] * z0 + G[r][1] * z1 + G[r][2] * z2 + G[r][3] * z3
-            for r in range(4)
-        )
+        # unrolled rows (a generator over rows costs as much again as the arithmetic, per tick)
+        (p0, p1, p2, p3), (g0, g1, g2, g3) = self.Phi[0], self.Gamma[0]
+        r0 = p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3 + g0 * z0 + g1 * z1 + g2 * z2 + g3 * z3
+        (p0, p1, p2, p3), (g0, g1, g2, g3) = self.Phi[1], self.Gamma[1]
+        r1 = p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3 + g0 * z0 + g1 * z1 + g2 * z2 + g3 * z3
+        (p0, p1, p2, p3), (g0, g1, g2, g3) = self.Phi[2], self.Gamma[2]
+        r2 = p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3 + g0 * z0 + g1 * z1 + g2 * z2 + g3 * z3
+        (p0, p1, p2, p3), (g0, g1, g2, g3) = self.Phi[3], self.Gamma[3]
+        r3 = p0 * x0 + p1 * x1 + p2 * x2 + p3 * x3 + g0 * z0 + g1 * z1 + g2 * z2 + g3 * z3
+        return r0, r1, r2, r3
 
 
 def momentum(k, q, dq, ops=SCALAR):

@@ -84,7 +84,20 @@ def _joint_vector_checked(msg: JointState, names: tuple, field: str) -> tuple:
 
 def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=None, out=None) -> JointState:
     """A JointState of two joints. ``out``: a message to fill instead of a new one (a publisher's own,
-    always given the same fields; publishing copies it, and building messages is the hot path)."""
+    always given the same names and fields; publishing copies it, and building messages is the hot
+    path: its arrays are overwritten in place)."""
+    if out is not None and out.name:
+        out.header.stamp = stamp
+        if position is not None:
+            a = out.position
+            a[0], a[1] = position
+        if velocity is not None:
+            a = out.velocity
+            a[0], a[1] = velocity
+        if effort is not None:
+            a = out.effort
+            a[0], a[1] = effort
+        return out
     m = JointState() if out is None else out
     m.header.stamp = stamp
     m.name = list(names)
@@ -101,8 +114,10 @@ def wrench(stamp: Time, frame: str, force_xy, out=None) -> WrenchStamped:
     """A planar force as WrenchStamped; ``out`` as for :func:`joint_state`."""
     m = WrenchStamped() if out is None else out
     m.header.stamp = stamp
-    m.header.frame_id = frame
-    m.wrench.force.x, m.wrench.force.y = float(force_xy[0]), float(force_xy[1])
+    if m.header.frame_id != frame:
+        m.header.frame_id = frame
+    f = m.wrench.force
+    f.x, f.y = float(force_xy[0]), float(force_xy[1])
     return m
 
 
@@ -116,7 +131,8 @@ def wrench_force(msg: WrenchStamped) -> tuple:
 def stiffness(K, out=None) -> Float64MultiArray:
     """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out`` as for :func:`joint_state`."""
     if out is not None:
-        out.data = [float(K[0]), float(K[1]), float(K[1]), float(K[2])]
+        d = out.data
+        d[0], d[1], d[2], d[3] = K[0], K[1], K[1], K[2]
         return out
     m = Float64MultiArray()
     m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4),

@@ -39,6 +39,8 @@ class RobotSimNode(GraphNode):
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, q)
         self.pub_event = self.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_EVENT, q)
         self._m_state, self._m_inter, self._m_wrench = JointState(), JointState(), WrenchStamped()
+        self._m_clock = ClockMsg()
+        self._stamp = None               # stamp of tick self.n (one Time per tick, shared by its messages)
         self._inputs_subs = (self.create_subscription(JointState, topics.COMMAND, self.command_callback, q),
                              self.create_subscription(JointState, topics.PATIENT_TORQUE, self.patient_callback, q),
                              self.create_subscription(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback, q))
@@ -94,21 +96,21 @@ class RobotSimNode(GraphNode):
         """Publish tick ``n``'s state (then /clock): the message the whole loop waits on goes first."""
         self.n = n
         i, j = self.ticks.trial_phase(n)
-        stamp = self.ticks.stamp(n)
+        self._stamp = stamp = self.ticks.stamp(n)
         if j == 0:
             self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                               out=self._m_state))
         if self.mode == "realtime":
             self._sent_at.append((n, self.steady.now().nanoseconds))
-        self.pub_clock.publish(ClockMsg(clock=stamp))
+        self._m_clock.clock = stamp
+        self.pub_clock.publish(self._m_clock)
 
     def _step(self, tau_c, tau_joint, force):
         """Apply tick ``self.n``'s inputs: saturate, integrate (or reset), publish the next state, then
         tick n's sensor readings (the handle F/T sensor, the joint interaction torque)."""
-        n = self.n
+        n, stamp = self.n, self._stamp
         i, j = self.ticks.trial_phase(n)
-        stamp = self.ticks.stamp(n)
         tau_i = self.plant.interaction(tau_joint, force)
         if j < self.N or not self.reset_each_trial:
             applied, sat = self.plant.saturate(tau_c)
@@ -139,12 +141,12 @@ class RobotSimNode(GraphNode):
                 self._rt_timer.cancel()
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _accept(self, topic, msg, value_fn):
+    def _accept(self, topic, msg, value_fn, *args):
         tick = self.tick_of(topic, msg)
         if tick is None:
             return
         try:
-            value = value_fn(msg)
+            value = value_fn(msg, *args)
         except msgs.Rejected as e:
             self.reject(topic, str(e))
             return
@@ -170,10 +172,10 @@ class RobotSimNode(GraphNode):
             self._step(inp[topics.COMMAND], inp[topics.PATIENT_TORQUE], inp[topics.PATIENT_WRENCH])
 
     def command_callback(self, msg: JointState):
-        self._accept(topics.COMMAND, msg, lambda m: msgs.joint_vector(m, self.names, "effort"))
+        self._accept(topics.COMMAND, msg, msgs.joint_vector, self.names, "effort")
 
     def patient_callback(self, msg: JointState):
-        self._accept(topics.PATIENT_TORQUE, msg, lambda m: msgs.joint_vector(m, self.names, "effort"))
+        self._accept(topics.PATIENT_TORQUE, msg, msgs.joint_vector, self.names, "effort")
 
     def wrench_callback(self, msg: WrenchStamped):
         self._accept(topics.PATIENT_WRENCH, msg, msgs.wrench_force)
