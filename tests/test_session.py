@@ -16,7 +16,7 @@ import pytest
 from ament_index_python.packages import get_package_prefix
 
 from aan_core import protocol, scenario
-from rehab_ros import session
+from rehab_ros import runner, session
 
 SHORT = {"trial_period": 0.5, "trials": 2}
 EXECUTABLES = sorted({(pkg, exe) for procs in session.LAYOUTS.values() for pkg, exe, _ in procs}
@@ -115,6 +115,16 @@ def test_bare_ring_of_the_benchmark_runs_its_steps(ros_domain):
     """The middleware ceiling of ./rehab bench graph: two processes, a given number of steps."""
     from rehab_ros import bench
     assert bench.run_ring("sides", steps=300, timeout=60) > 0
+
+
+def test_a_ring_node_left_alone_gives_up_at_its_timeout(ros):
+    """A ring plant whose partners never come (a benchmark killed mid-run) exits with an error
+    instead of waiting forever on a domain the next run may reuse."""
+    from rclpy.parameter import Parameter
+    from rehab_ros import ring
+    plant = ros.add(ring.RingPlant(context=ros.context, parameter_overrides=[Parameter("timeout", value=1.0)]))
+    assert runner.spin_until_done(ros.executor, [plant], ros.context, deadline_s=20.0) == 1
+    assert not plant.done and "timeout" in plant.error
 
 
 def test_an_explicit_domain_held_by_another_session_is_refused():

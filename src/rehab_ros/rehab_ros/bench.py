@@ -4,8 +4,10 @@ callbacks) measured in the same run; the cost of recording, beside the cost of o
 that subscribes to every topic and does nothing (ring + sink: the middleware's share); and
 real-time mode at 500 Hz.
 
-Figures are side by side in one run (interleaved, ``--repeat`` rounds, medians) because these
-machines are shared and noisy: quote the ratios.
+Figures are side by side in one run because these machines are shared and noisy: quote the ratios.
+Each round runs every layout's ring and graph back to back; a ratio is the median over rounds of
+the ratios within a round (paired: a slow patch of the machine slows both sides of a pair), with
+its range over rounds.
 """
 from __future__ import annotations
 
@@ -35,7 +37,8 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
     try:
         env = session.session_env(dom, tempfile.mkdtemp(prefix="rehab-ring-log-"))
         layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
-        ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}"]
+        ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
+               "-p", f"timeout:={float(timeout)}"]
         procs = [subprocess.Popen([exe, *args, *ros], env=env,
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
                  for args in layout_args]
@@ -67,11 +70,17 @@ def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mo
     return {"steps_per_s": end["steps"] / end["run_wall_s"], **end}
 
 
+def paired(num: list, den: list) -> dict:
+    """Median, min and max over rounds of ``num[k] / den[k]`` (both measured in round k)."""
+    rs = [x / y for x, y in zip(num, den)]
+    return {"median": statistics.median(rs), "min": min(rs), "max": max(rs)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab bench graph", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper-3.3", help="observer in the loop: the full ring")
     ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per run (dt = 1 ms)")
-    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
     ap.add_argument("--layouts", default="single,sides,nodes")
     ap.add_argument("--no-recorder", action="store_true", help="skip the with-recorder column")
     ap.add_argument("--realtime-seconds", type=float, default=20.0, help="0 skips the 500 Hz real-time run")
@@ -100,21 +109,25 @@ def main(argv=None) -> int:
             print(f"  round {r + 1}: {lay:6s} " + "  ".join(f"{c} {runs[lay][c][-1]:7.0f}" for c in cols)
                   + " steps/s", flush=True)
     out = {"scenario": a.scenario, "dt": dt, "steps": steps, "repeat": a.repeat, "layouts": {}}
-    print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>10s}"
-          + (f" {'+bag steps/s':>12s} {'bag ratio':>9s} {'sink ratio':>10s}" if record else ""))
+    print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>16s}"
+          + (f" {'+bag steps/s':>12s} {'bag ratio':>16s} {'sink ratio':>16s}" if record else ""))
     for lay in layouts:
-        med = {c: statistics.median(runs[lay][c]) for c in cols}
-        row = {"ring_steps_per_s": med["ring"], "graph_steps_per_s": med["graph"], "real_time_factor": med["graph"] * dt,
-               "graph_over_ring": med["graph"] / med["ring"], "runs": runs[lay]}
-        line = (f"{lay:8s} {med['ring']:12.0f} {med['graph']:13.0f} {med['graph'] * dt:6.2f} "
-                f"{med['graph'] / med['ring']:10.2f}")
+        r = runs[lay]
+        med = {c: statistics.median(r[c]) for c in cols}
+        ratio = {"graph_over_ring": paired(r["graph"], r["ring"])}
         if record:
-            row |= {"recorded_steps_per_s": med["graph+bag"], "recording_ratio": med["graph+bag"] / med["graph"],
-                    "ring_with_sink_steps_per_s": med["ring+sink"], "sink_ratio": med["ring+sink"] / med["ring"]}
-            line += (f" {med['graph+bag']:12.0f} {med['graph+bag'] / med['graph']:9.2f}"
-                     f" {med['ring+sink'] / med['ring']:10.2f}")
+            ratio |= {"recording_ratio": paired(r["graph+bag"], r["graph"]), "sink_ratio": paired(r["ring+sink"], r["ring"])}
+        row = {"ring_steps_per_s": med["ring"], "graph_steps_per_s": med["graph"], "real_time_factor": med["graph"] * dt,
+               **{k: v["median"] for k, v in ratio.items()}, "ratio_ranges": ratio, "runs": r}
+        show = lambda k: f"{ratio[k]['median']:.2f} ({ratio[k]['min']:.2f}-{ratio[k]['max']:.2f})"
+        line = (f"{lay:8s} {med['ring']:12.0f} {med['graph']:13.0f} {med['graph'] * dt:6.2f} "
+                f"{show('graph_over_ring'):>16s}")
+        if record:
+            row |= {"recorded_steps_per_s": med["graph+bag"], "ring_with_sink_steps_per_s": med["ring+sink"]}
+            line += f" {med['graph+bag']:12.0f} {show('recording_ratio'):>16s} {show('sink_ratio'):>16s}"
         out["layouts"][lay] = row
         print(line)
+    print("(ratios: median over rounds of the ratio within each round, and its range)")
     if a.realtime_seconds > 0:
         rt_over = {"dt": 2e-3, "trial_period": a.realtime_seconds, "trials": 1, "metrics.sample_period": 0.01}
         print(f"\nreal time: 500 Hz for {a.realtime_seconds:g} s, layout {a.realtime_layout}", flush=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 
 from geometry_msgs.msg import WrenchStamped
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -36,7 +36,9 @@ def _tick(stamp, dt_ns: int = 1_000_000) -> int:
 
 
 class RingNode(Node):
-    """Declares ``steps``; ``done`` once its part of the last step is sent; settles on acks."""
+    """Declares ``steps`` and ``timeout``; ``done`` once its part of the last step is sent; settles
+    on acks; gives up (exit 1) if not done within ``timeout`` (a ring left behind by a killed
+    benchmark must not answer the next run's graph on a reused domain)."""
 
     linger_s = 5.0
 
@@ -46,15 +48,27 @@ class RingNode(Node):
             "steps", 2000, ParameterDescriptor(description="Ticks to run (one tick = one plant step)",
                                                integer_range=[IntegerRange(from_value=1, to_value=10**8, step=0)],
                                                read_only=True)).value
+        timeout = self.declare_parameter(
+            "timeout", 300.0, ParameterDescriptor(description="Seconds (steady clock) to be done in, from start-up",
+                                                  floating_point_range=[FloatingPointRange(
+                                                      from_value=1.0, to_value=1e6, step=0.0)],
+                                                  read_only=True)).value
         self.done = False
         self.error = None
         self.q = topics.GRAPH_QOS
+        self._give_up = self.create_timer(timeout, self._expire, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _expire(self):
+        self._give_up.cancel()
+        if not self.done:
+            self.error = "not done within the ring's timeout"
+            self.get_logger().error(self.error)
 
     def unsettled(self) -> list:
         return runner.unacknowledged(self)
 
     def settled(self) -> bool:
-        return self.done and not self.unsettled()
+        return bool(self.done or self.error) and not self.unsettled()
 
 
 class RingPlant(RingNode):

@@ -101,11 +101,14 @@ def release_domain(i: int) -> None:
 
 def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     """The environment of a session's processes: its domain, LOCALHOST discovery unless the caller
-    chose otherwise, the graph's Fast DDS profile."""
+    chose otherwise, the graph's Fast DDS profile, single-threaded BLAS."""
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", fastdds_profile())
+    # 2x2 models gain nothing from BLAS threads, but a worker that scipy's observer design woke
+    # spins on for ~0.1 s: a stolen core at the start of a run on a 2-core machine
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
     if log_dir:
         env["ROS_LOG_DIR"] = log_dir
     return env
