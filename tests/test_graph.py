@@ -58,6 +58,21 @@ def test_inprocess_graph_equals_offline(ros, name, extra):
     assert all(not n.rejected for n in nodes.values())
 
 
+def test_graph_through_an_in_memory_queue_equals_offline(ros):
+    """``bench callbacks``' delivery (serialised messages, in publish order, no DDS) runs the same
+    session: the nodes' logic does not depend on the middleware's timing, and every subscription of
+    the graph gets its share of the measured time."""
+    from rehab_ros import bench_callbacks
+    sc = scenario.load("paper-3.3", SHORT)
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    for n in nodes.values():
+        ros.add(n)
+    spent = bench_callbacks.deliver(list(nodes.values()), nodes[P.PLANT])
+    assert all(n.done for n in nodes.values())
+    assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
+    assert len(spent) == 8 and all(v > 0 for v in spent.values()), spent
+
+
 def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     """NaN/Inf, a wrong joint count and an unknown joint name, injected mid-run on every input topic:
     each is rejected and counted by the node it reaches, and the run still equals offline."""

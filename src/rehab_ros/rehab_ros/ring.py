@@ -96,6 +96,9 @@ class RingPlant(RingNode):
                 or any(self.count_publishers(t) == 0 for t in (topics.COMMAND, topics.PATIENT_TORQUE,
                                                                 topics.PATIENT_WRENCH))):
             return
+        self.start()
+
+    def start(self):
         self._start.cancel()
         self.t0 = self.steady.now().nanoseconds
         self.publish_tick(0)

@@ -73,12 +73,16 @@ class RobotSimNode(GraphNode):
             self._start_after = now + int(self.values["graph.start_delay"] * 1e9)
         if now < self._start_after:
             return
+        self.start()
+
+    def start(self):
+        """Publish tick 0 now (once every reader is matched; ``bench callbacks`` calls it directly).
+        Real time: the clock starts with the first command (for tick 0), so the loop is closed from
+        the first step instead of running open-loop while the controller warms up."""
         self._start.cancel()
         self.progressed()
         self._t_start = self.steady.now().nanoseconds
         self.publish_tick(0)
-        # real time: the clock starts with the first command (for tick 0), so the loop is closed from
-        # the first step instead of running open-loop while the controller warms up
 
     def waiting_for(self) -> list[str]:
         if self.done:
