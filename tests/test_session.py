@@ -125,6 +125,23 @@ def test_a_ring_node_left_alone_gives_up_at_its_timeout(ros):
     plant = ros.add(ring.RingPlant(context=ros.context, parameter_overrides=[Parameter("timeout", value=1.0)]))
     assert runner.spin_until_done(ros.executor, [plant], ros.context, deadline_s=20.0) == 1
     assert not plant.done and "timeout" in plant.error
+    assert plant.settled()                  # failed, nothing unsent: no linger
+
+
+def test_a_child_holding_the_domain_lock_keeps_the_domain_taken():
+    """Sessions and benchmarks pass their domain lock to the processes they start: after the parent
+    lets go (or dies), the domain stays taken until the last of them exits."""
+    d = session.allocate_domain()
+    child = subprocess.Popen([sys.executable, "-c", "input()"], stdin=subprocess.PIPE, text=True,
+                             pass_fds=(session.domain_lock_fd(d),))
+    try:
+        session.release_domain(d)
+        with pytest.raises(session.SessionError, match="held by another"):
+            session.allocate_domain(d)
+    finally:
+        child.communicate("\n", timeout=10)
+    assert session.allocate_domain(d) == d
+    session.release_domain(d)
 
 
 def test_an_explicit_domain_held_by_another_session_is_refused():

@@ -39,7 +39,7 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
         ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
                "-p", f"timeout:={float(timeout)}"]
-        procs = [subprocess.Popen([exe, *args, *ros], env=env,
+        procs = [subprocess.Popen([exe, *args, *ros], env=env, pass_fds=(session.domain_lock_fd(dom),),
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
                  for args in layout_args]
         outs = []

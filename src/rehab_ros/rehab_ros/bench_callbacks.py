@@ -73,7 +73,8 @@ def measure(kind: str, sc, steps: int, domain: int) -> dict:
         if kind == "graph":
             nodes = list(inprocess.build_graph(sc, context=ctx).values())
         else:
-            nodes = [c(context=ctx, parameter_overrides=[Parameter("steps", value=steps)]) for c in RING_NODES]
+            for c in RING_NODES:            # one by one: a failing constructor leaves the others to destroy
+                nodes.append(c(context=ctx, parameter_overrides=[Parameter("steps", value=steps)]))
         spent = deliver(nodes, nodes[0])
         if not all(n.done for n in nodes):
             raise RuntimeError(f"the {kind} did not finish: {[n.get_name() for n in nodes if not n.done]}")

@@ -129,7 +129,8 @@ def wrench_force(msg: WrenchStamped) -> tuple:
 
 
 def stiffness(K, out=None) -> Float64MultiArray:
-    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out`` as for :func:`joint_state`."""
+    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out``: one this function made,
+    to overwrite in place (as for :func:`joint_state`)."""
     if out is not None:
         d = out.data
         d[0], d[1], d[2], d[3] = K[0], K[1], K[1], K[2]

@@ -38,7 +38,7 @@ def _tick(stamp, dt_ns: int = 1_000_000) -> int:
 class RingNode(Node):
     """Declares ``steps`` and ``timeout``; ``done`` once its part of the last step is sent; settles
     on acks; gives up (exit 1) if not done within ``timeout`` (a ring left behind by a killed
-    benchmark must not answer the next run's graph on a reused domain)."""
+    benchmark must not wait forever; it also keeps its domain locked while it lives)."""
 
     linger_s = 5.0
 

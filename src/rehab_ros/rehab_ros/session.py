@@ -99,6 +99,13 @@ def release_domain(i: int) -> None:
         f.close()
 
 
+def domain_lock_fd(i: int) -> int:
+    """The descriptor of this process's lock on domain ``i``, for ``Popen(pass_fds=...)``: a child
+    holding it keeps the domain taken until it exits, so processes left behind by a killed session
+    or benchmark are never joined by the next run."""
+    return _held_locks[i].fileno()
+
+
 def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     """The environment of a session's processes: its domain, LOCALHOST discovery unless the caller
     chose otherwise, the graph's Fast DDS profile, single-threaded BLAS."""
@@ -209,7 +216,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             path = executable(pkg, exe)
             log = open(work / f"{tag}.log", "w")
             p = subprocess.Popen([path, *extra, *ros_args, *more_ros], env=env, stdout=log,
-                                 stderr=subprocess.STDOUT, start_new_session=True)
+                                 stderr=subprocess.STDOUT, start_new_session=True, pass_fds=(domain_lock_fd(dom),))
             procs.append((tag, p, log))
 
         # the supervisor's own participant: same discovery range and profile as the processes
