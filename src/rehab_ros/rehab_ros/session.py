@@ -215,8 +215,14 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         def start(pkg, exe, extra, tag, more_ros=()):
             path = executable(pkg, exe)
             log = open(work / f"{tag}.log", "w")
-            p = subprocess.Popen([path, *extra, *ros_args, *more_ros], env=env, stdout=log,
-                                 stderr=subprocess.STDOUT, start_new_session=True, pass_fds=(domain_lock_fd(dom),))
+            # Own process group, not own session: a terminal's Ctrl-C reaches only this runner (which
+            # stops the graph, then the drained recorder), while the processes stay in the caller's
+            # scheduler autogroup. One session each (setsid) gives every process its own autogroup,
+            # and CFS then shares the cores between them as between users: measured, two processes
+            # ran at 0.74 of the bare ring that way against 0.84 in one group.
+            p = subprocess.Popen([path, *extra, *ros_args, *more_ros], env=env, stdin=subprocess.DEVNULL,
+                                 stdout=log, stderr=subprocess.STDOUT, process_group=0,
+                                 pass_fds=(domain_lock_fd(dom),))
             procs.append((tag, p, log))
 
         # the supervisor's own participant: same discovery range and profile as the processes
