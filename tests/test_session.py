@@ -61,6 +61,47 @@ def test_session_layout_equals_offline(layout, ros_domain):
     assert end["rejected"] == {} and end["saturated_steps"] == 0
 
 
+def test_session_processes_share_our_session_but_not_our_process_group(ros_domain):
+    """A terminal's Ctrl-C (SIGINT to the foreground process group) reaches the runner only, which
+    stops the graph in order; yet the processes stay in the runner's session, so the kernel's
+    scheduler autogroup is shared (one session each made CFS split the cores between them)."""
+    import threading
+    seen = {}
+    done = threading.Event()
+
+    def children():
+        out = {}
+        for d in os.listdir("/proc"):
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except (OSError, ValueError):
+                continue
+            if d.isdigit() and int(stat[stat.rindex(")") + 2:].split()[1]) == os.getpid():
+                out[int(d)] = (os.getsid(int(d)), os.getpgid(int(d)))
+        return out
+
+    def watch():
+        while not done.is_set():
+            try:
+                seen.update(children())
+            except ProcessLookupError:      # exited between the scan and the lookup
+                pass
+            done.wait(0.05)
+
+    t = threading.Thread(target=watch)
+    t.start()
+    try:
+        session.run_session("paper-3.1a", layout="sides", overrides={"trial_period": 2.0, "trials": 1},
+                            domain_id=ros_domain, quiet=True, timeout=120)
+    finally:
+        done.set()
+        t.join()
+    assert len(seen) >= 2, seen
+    for pid, (sid, pgid) in seen.items():
+        assert sid == os.getsid(0), (pid, sid)
+        assert pgid == pid != os.getpgid(0), (pid, pgid)
+
+
 def test_two_sessions_at_once_do_not_see_each_other(tmp_path):
     """Two ./rehab session processes, different w, started together: each equals its own offline run
     (cross-talk would mix ticks and fail lockstep, or change the numbers)."""
