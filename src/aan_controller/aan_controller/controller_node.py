@@ -45,7 +45,7 @@ class AANControllerNode(GraphNode):
         self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _take(self, topic, msg, fields, store, interaction=False):
+    def _take(self, topic, msg, fields, store):
         """Tick and values of an input, or ``(None, None)`` (rejected, counted). Lockstep takes a
         state or estimate only for the tick due and a measured interaction only for a commanded tick
         whose interaction is still missing; real time takes any tick not yet past. Never twice."""
@@ -60,7 +60,7 @@ class AANControllerNode(GraphNode):
         except msgs.Rejected as e:
             self.reject(topic, str(e))
             return None, None
-        if interaction:
+        if topic == topics.INTERACTION:
             first, last = self.next_interaction, self.next - 1
         else:
             first = last = self.next
@@ -87,7 +87,7 @@ class AANControllerNode(GraphNode):
             self._advance()
 
     def interaction_callback(self, msg: JointState):
-        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions, interaction=True)
+        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions)
         if n is not None:
             self.interactions[n] = v
             self._advance()
