@@ -37,7 +37,7 @@ def cmd_offline(a) -> int:
     elapsed = time.perf_counter() - t0
     summary = res.to_json("offline-continuous" if a.continuous else "offline")
     print(report.table(summary))
-    print(f"({sc.trials} trials, {sc.trials * (sc.steps_per_trial + 1)} ticks in {elapsed:.2f} s)")
+    print(f"({sc.trials} trials, {sc.total_ticks} ticks in {elapsed:.2f} s)")
     _write_json(summary, a.json)
     if a.plot:
         for p in report.figures(res.traces, sc.name, a.plot, sc.trials):
@@ -82,7 +82,7 @@ def cmd_sweep(a) -> int:
 def cmd_bench_offline(a) -> int:
     from . import plain
     sc = scenario.load("paper-3.1a")
-    steps = sc.trials * (sc.steps_per_trial + 1)
+    steps = sc.total_ticks
     one = []
     for _ in range(a.repeat):
         t0 = time.perf_counter()

@@ -157,6 +157,11 @@ class Scenario:
         return int(round(self.trial_period / self.dt))
 
     @property
+    def total_ticks(self) -> int:
+        """Ticks of the whole experiment: ``trials * (N + 1)`` (stamps ``0 .. total_ticks - 1`` × dt)."""
+        return self.trials * (self.steps_per_trial + 1)
+
+    @property
     def sample_stride(self) -> int:
         return int(round(self.values["metrics.sample_period"] / self.dt))
 

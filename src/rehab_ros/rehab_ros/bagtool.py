@@ -475,7 +475,7 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
     by_index = {t["index"]: t for t in summaries}
     # every trial that has a summary or at least one recorded state
     indices = sorted({i for i in by_index if 1 <= i <= sc.trials} |
-                     {n // (sc.steps_per_trial + 1) + 1 for n in raw.q if n < sc.trials * (sc.steps_per_trial + 1)})
+                     {n // (sc.steps_per_trial + 1) + 1 for n in raw.q if n < sc.total_ticks})
     check = {"trials": [], "max_abs_diff": {}, "ok": True, "missing": list(raw.notes)}
     recomputed = []
     for index in indices:

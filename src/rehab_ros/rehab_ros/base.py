@@ -27,7 +27,7 @@ class GraphNode(Node):
         sc = self.scenario
         self.names = tuple(self.values["joint_names"])
         self.N = sc.steps_per_trial
-        self.total_ticks = sc.trials * (self.N + 1)
+        self.total_ticks = sc.total_ticks
         self.ticks = msgs.TickClock(sc.dt, self.N)
         self.mode = self.values["graph.mode"]
         self.linger_s = self.values["graph.linger"]

@@ -24,7 +24,7 @@ from aan_core import scenario as S
 
 from . import inprocess, ring, session
 
-RING_NODES = (ring.RingPlant, ring.RingObserver, ring.RingController, ring.RingPatient)
+RING_NODES = ("plant", "observer", "controller", "patient")     # the plant first: it starts the ring
 
 
 def deliver(nodes: list, plant) -> dict:
@@ -73,8 +73,8 @@ def measure(kind: str, sc, steps: int, domain: int) -> dict:
         if kind == "graph":
             nodes = list(inprocess.build_graph(sc, context=ctx).values())
         else:
-            for c in RING_NODES:            # one by one: a failing constructor leaves the others to destroy
-                nodes.append(c(context=ctx, parameter_overrides=[Parameter("steps", value=steps)]))
+            for name in RING_NODES:         # one by one: a failing constructor leaves the others to destroy
+                nodes.append(ring.RING[name](context=ctx, parameter_overrides=[Parameter("steps", value=steps)]))
         spent = deliver(nodes, nodes[0])
         if not all(n.done for n in nodes):
             raise RuntimeError(f"the {kind} did not finish: {[n.get_name() for n in nodes if not n.done]}")
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     sc = S.load(S.resolve(a.scenario), {"dt": 1e-3, "trial_period": a.seconds / 2, "trials": 2,
                                         "metrics.sample_period": 0.01})
-    steps = sc.trials * (sc.steps_per_trial + 1)
+    steps = sc.total_ticks
     dom = session.allocate_domain()
     try:
         runs = {"graph": [], "ring": []}
