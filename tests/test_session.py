@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -52,13 +55,25 @@ def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe
 
 
 @pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
-def test_session_layout_equals_offline(layout, ros_domain):
+def test_session_layout_equals_offline(layout, ros_domain, tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
                               quiet=True, timeout=120)
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     end = res["session_end"]
     assert end["rejected"] == {} and end["saturated_steps"] == 0
+    assert list(tmp_path.glob("rehab-session-*")) == []     # one that succeeded leaves no logs behind
+
+
+def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with pytest.raises(session.SessionError, match="did not finish within") as e:
+        session.run_session("paper-3.1a", overrides=SHORT, domain_id=ros_domain, quiet=True, timeout=0.5)
+    logs = Path(re.search(r"logs in (/\S+?)\)", str(e.value)).group(1))
+    assert logs.parent == tmp_path and logs.is_dir()
+    assert {f.name for f in logs.glob("*.log")} == {f"{exe}{k}.log" for k, (_, exe, _) in
+                                                    enumerate(session.LAYOUTS["nodes"])}
 
 
 def test_session_processes_share_our_session_but_not_our_process_group(ros_domain):

@@ -34,8 +34,9 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
     subscribed to every topic with empty callbacks, as the recorder is."""
     exe = session.executable("rehab_ros", "ring_bench")
     dom = session.allocate_domain()
+    logs = tempfile.TemporaryDirectory(prefix="rehab-ring-log-")
     try:
-        env = session.session_env(dom, tempfile.mkdtemp(prefix="rehab-ring-log-"))
+        env = session.session_env(dom, logs.name)
         layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
         ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
                "-p", f"timeout:={float(timeout)}"]
@@ -61,6 +62,7 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         raise RuntimeError(f"ring {layout} printed no result; exit codes {[p.returncode for p in procs]}")
     finally:
         session.release_domain(dom)
+        logs.cleanup()
 
 
 def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep") -> dict:
@@ -94,7 +96,8 @@ def main(argv=None) -> int:
     record = not a.no_recorder and session.recorder_available()
     cols = ["ring", "graph"] + (["ring+sink", "graph+bag"] if record else [])
     runs: dict = {lay: {c: [] for c in cols} for lay in layouts}
-    bagdir = Path(tempfile.mkdtemp(prefix="rehab-bench-bags-"))
+    bags = tempfile.TemporaryDirectory(prefix="rehab-bench-bags-")    # removed at exit, even on error
+    bagdir = Path(bags.name)
     print(f"bench graph: {a.scenario}, dt = 1 ms, {steps} steps per run, {a.repeat} rounds, "
           f"layouts {', '.join(layouts)} (interleaved)", flush=True)
     for r in range(a.repeat):

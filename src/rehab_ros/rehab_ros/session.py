@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -201,6 +202,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     ctx = None
     sup = None
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    work, keep_logs = None, True
     try:
         work = Path(tempfile.mkdtemp(prefix="rehab-session-"))
         env = session_env(dom, str(work / "log"))
@@ -296,6 +298,10 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             result["bag"] = bag
             result["bag_check"] = check_bag(bag, sup.diagnostics, strict=(mode == "lockstep"),
                                             nodes=expected_nodes)
+        if result.get("bag_check", {"ok": True})["ok"]:
+            keep_logs = False       # a failed session keeps them: its error names the directory
+        else:
+            result["logs"] = str(work)
         return result
     finally:
         for tag, p, log in procs:
@@ -321,6 +327,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 os.environ[k] = v
         if ours:
             release_domain(dom)
+        if work is not None and not keep_logs:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def stop_process(procs, tag: str, timeout: float = 20.0) -> None:
