@@ -76,6 +76,21 @@ def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path, m
                                                     enumerate(session.LAYOUTS["nodes"])}
 
 
+def test_a_process_that_outlives_the_session_is_named_with_its_stack(ros_domain, monkeypatch):
+    """Every result in, a process still running past graph.linger + EXIT_GRACE_S fails the session
+    at once (not at its overall timeout), and the error carries that process's Python stack."""
+    monkeypatch.setattr(session, "EXIT_GRACE_S", 0.0)
+    # a node that never finishes, in its own namespace so that it touches none of the graph's topics
+    stuck = ("rehab_ros", "ring_bench", ["--nodes", "sink", "--ros-args", "-r", "__ns:=/elsewhere"])
+    monkeypatch.setitem(session.LAYOUTS, "stuck", session.LAYOUTS["single"] + [stuck])
+    with pytest.raises(session.SessionError, match=r"ring_bench1 did not exit within 5 s of the end") as e:
+        session.run_session("paper-3.1a", layout="stuck", overrides=SHORT, domain_id=ros_domain, quiet=True,
+                            timeout=120)
+    msg = str(e.value)
+    assert "graph0: exit 0" in msg and "ring_bench1: running" in msg
+    assert "--- ring_bench1" in msg and "in spin_until_done" in msg, msg
+
+
 def test_session_processes_share_our_session_but_not_our_process_group(ros_domain):
     """A terminal's Ctrl-C (SIGINT to the foreground process group) reaches the runner only, which
     stops the graph in order; yet the processes stay in the runner's session, so the kernel's

@@ -1,6 +1,8 @@
 """Spin one or more graph nodes until they are done or one fails (the Jazzy ``main()`` idiom)."""
 from __future__ import annotations
 
+import faulthandler
+import signal
 import sys
 import traceback
 
@@ -75,7 +77,12 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
 
 
 def run(factories, args=None, executor_for=None) -> int:
-    """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node)."""
+    """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node).
+
+    ``kill -USR1 <pid>`` prints the Python stack of every thread to stderr, even while the main
+    thread is blocked in C (the session uses it on a process that does not stop).
+    """
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
     nodes, code = [], 0
     try:

@@ -176,8 +176,30 @@ def _level(level) -> int:
     return int.from_bytes(level, "little") if isinstance(level, (bytes, bytearray)) else int(level)
 
 
+#: wall seconds a process may take to exit beyond its linger once the session is complete
+EXIT_GRACE_S = 10.0
+
+
 def _states(procs) -> str:
     return ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}" for t, q, _ in procs)
+
+
+def _stacks(procs, work: Path, wait_s: float = 2.0) -> str:
+    """The Python stacks of the session's processes still running, as text for an error message:
+    ``SIGUSR1`` has faulthandler (registered by runner.run) print them to the process's log."""
+    running = [(t, q, work / f"{t}.log") for t, q, _ in procs if q.poll() is None]
+    start = {}
+    for t, q, log in running:
+        start[t] = log.stat().st_size
+        q.send_signal(signal.SIGUSR1)
+    end = time.monotonic() + wait_s
+    texts = {}
+    while True:                             # faulthandler writes from the signal handler, at once
+        texts = {t: log.read_text(errors="replace")[start[t]:] for t, q, log in running}
+        if time.monotonic() > end or all("File " in x and x.endswith("\n") for x in texts.values()):
+            break
+        time.sleep(0.05)
+    return "\n".join(f"--- {t} (pid {q.pid}):\n{texts[t].strip() or '(none printed: not in its main loop yet?)'}" for t, q, _ in running)
 
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
@@ -241,7 +263,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             start(pkg, exe, extra, f"{exe}{k}")
         t0 = time.monotonic()
         shown = 0
-        all_exited_at = None
+        all_exited_at = complete_at = None
+        # every result is in: a node then only lingers (graph.linger) until its messages are acknowledged
+        exit_within = sc.values["graph.linger"] + EXIT_GRACE_S
         while True:
             sup.spin()
             while shown < len(sup.summaries):
@@ -260,6 +284,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                                    f"({work / (tag + '.log')}) ends:\n{tail}")
             complete = len(sup.summaries) >= sc.trials and sup.final(expected_nodes)
             graph_procs = [p for tag, p, _ in procs if tag != "bag_recorder"]
+            if complete:
+                complete_at = complete_at or time.monotonic()
             if all(p.poll() == 0 for p in graph_procs):
                 if complete:
                     break
@@ -269,9 +295,14 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                     raise SessionError(f"the graph exited with {len(sup.summaries)}/{sc.trials} trial summaries "
                                        f"and without the end-of-session status of {missing or 'none'}; "
                                        f"logs in {work}")
+            if complete_at and time.monotonic() - complete_at > exit_within:
+                stuck = [tag for tag, p, _ in procs if tag != "bag_recorder" and p.poll() is None]
+                raise SessionError(f"{', '.join(stuck)} did not exit within {exit_within:.0f} s of the end of the "
+                                   f"session ({_states(procs)}; logs in {work}); stacks:\n{_stacks(procs, work)}")
             if time.monotonic() - t0 > timeout:
                 raise SessionError(f"session did not finish within {timeout} s ({_states(procs)}; "
-                                   f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {work})")
+                                   f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {work}); "
+                                   f"stacks:\n{_stacks(procs, work)}")
         ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "domain_id": dom,
