@@ -58,6 +58,7 @@ def run_graph(sc: Scenario, *, context=None, extra: dict | None = None, timeout:
         context = rclpy.Context()
         rclpy.init(context=context)
     nodes: dict = {}
+    ex = None
     try:
         nodes = build_graph(sc, context=context, extra=extra)
         ex = runner.make_executor(context)
@@ -69,7 +70,6 @@ def run_graph(sc: Scenario, *, context=None, extra: dict | None = None, timeout:
             raise RuntimeError(f"graph failed: {errors}")
         return summary(sc, nodes, nodes[P.PLANT].mode)
     finally:
-        for n in nodes.values():
-            n.destroy_node()
+        runner.teardown(ex, list(nodes.values()))
         if own:
             context.try_shutdown()

@@ -84,7 +84,7 @@ def run(factories, args=None, executor_for=None) -> int:
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
-    nodes, code = [], 0
+    nodes, code, executor = [], 0, None
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
             nodes.append(f())
@@ -100,10 +100,19 @@ def run(factories, args=None, executor_for=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         code = 2
     finally:
-        for n in nodes:
-            n.destroy_node()
+        teardown(executor, nodes)
         rclpy.try_shutdown()
     return code
+
+
+def teardown(executor, nodes) -> None:
+    """Stop ``executor`` and release what it holds, then destroy ``nodes``: in this order the
+    entities go while the context is up, not later from the executor's destructor (after shutdown)."""
+    if executor is not None:
+        if not executor.shutdown(timeout_sec=10.0):
+            print("warning: the executor did not stop within 10 s", file=sys.stderr)
+    for n in nodes:
+        n.destroy_node()
 
 
 def run_composed(prog: str, description: str, lookup, default: str, args=None) -> int:
