@@ -11,7 +11,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -55,10 +54,9 @@ def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe
 
 
 @pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
-def test_session_layout_equals_offline(layout, ros_domain, tmp_path, monkeypatch):
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+def test_session_layout_equals_offline(layout, ros_domain, tmp_path):
     res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
-                              quiet=True, timeout=120)
+                              quiet=True, timeout=120, tmp_dir=str(tmp_path))
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     end = res["session_end"]
@@ -66,10 +64,10 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path, monkeypatch
     assert list(tmp_path.glob("rehab-session-*")) == []     # one that succeeded leaves no logs behind
 
 
-def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path, monkeypatch):
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path):
     with pytest.raises(session.SessionError, match="did not finish within") as e:
-        session.run_session("paper-3.1a", overrides=SHORT, domain_id=ros_domain, quiet=True, timeout=0.5)
+        session.run_session("paper-3.1a", overrides=SHORT, domain_id=ros_domain, quiet=True, timeout=0.5,
+                            tmp_dir=str(tmp_path))
     logs = Path(re.search(r"logs in (/\S+?)\)", str(e.value)).group(1))
     assert logs.parent == tmp_path and logs.is_dir()
     assert {f.name for f in logs.glob("*.log")} == {f"{exe}{k}.log" for k, (_, exe, _) in

@@ -204,8 +204,11 @@ def _stacks(procs, work: Path, wait_s: float = 2.0) -> str:
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
-                overrides: dict | None = None) -> dict:
+                overrides: dict | None = None, tmp_dir: str | None = None) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
+
+    ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
+    goes; default the system's temporary directory. It is removed after a session that succeeded.
 
     ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
     """
@@ -226,7 +229,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
     work, keep_logs = None, True
     try:
-        work = Path(tempfile.mkdtemp(prefix="rehab-session-"))
+        work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
         env = session_env(dom, str(work / "log"))
         params = work / "scenario.yaml"
         # The scenario as the nodes read it, with every value resolved (overrides included).
