@@ -40,13 +40,7 @@ class RosEnv:
         self.executor.spin_once(timeout_sec=timeout)
 
     def close(self) -> None:
-        for n in reversed(self.nodes):
-            try:
-                self.executor.remove_node(n)
-            except Exception:      # already removed by the test
-                pass
-            n.destroy_node()
-        self.executor.shutdown()
+        runner.teardown(self.executor, list(reversed(self.nodes)), self.context)
         self.context.try_shutdown()
 
 

@@ -1,6 +1,7 @@
 """Spin one or more graph nodes until they are done or one fails (the Jazzy ``main()`` idiom)."""
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import signal
 import sys
@@ -105,16 +106,99 @@ def run(factories, args=None, executor_for=None) -> int:
     return code
 
 
-def teardown(executor, nodes) -> None:
-    """Stop ``executor`` and release what it holds, then destroy ``nodes``: in this order the
-    entities go while the context is up, not later from the executor's destructor (after shutdown)."""
+def teardown(executor, nodes, context=None) -> None:
+    """Stop ``executor`` (it releases every callback and in-use handle), then destroy ``nodes``:
+    in this order the entities go while the context is up, not later from the executor's destructor.
+
+    The destruction of the process's DDS participant (with its last node) waits its turn among the
+    processes of the domain on this machine: see :func:`participant_teardown_turn`.
+    """
     if executor is not None:
         if not executor.shutdown(timeout_sec=10.0):
             print("warning: the executor did not stop within 10 s", file=sys.stderr)
+    with participant_teardown_turn(nodes, context):
+        for n in nodes:
+            n.destroy_node()
+
+
+#: bounds of the wait for a turn to destroy a participant (wall seconds)
+TURN_LOCK_S, TURN_DEPART_S, TURN_MARGIN_S = 15.0, 3.0, 0.1
+
+
+@contextlib.contextmanager
+def participant_teardown_turn(nodes, context=None):
+    """Hold this domain's teardown lock (an flock on this machine) while the body destroys the
+    process's DDS participant, having waited until the previous holder has left the graph.
+
+    Why: Fast DDS 2.14.5 as these wheels build it can spin forever in the first step of destroying
+    a participant, ``DomainParticipant::set_listener(nullptr)``, when a discovery callback is
+    running at that moment: built without ``pthread_cond_clockwait``, its unbounded wait returns at
+    once without releasing the lock that the callback needs to finish, and loops. Discovery
+    callbacks run when another participant of the domain changes, as when all of a graph's
+    processes exit together at the end of a session. One at a time, each after its predecessor's
+    departure has reached it, no callback is in flight. Bounded: past ``TURN_LOCK_S`` or
+    ``TURN_DEPART_S`` it goes ahead and says so on stderr.
+    """
+    import fcntl
+    import json
+    import os
+    import time
+    from . import session
+    if not nodes:
+        yield
+        return
+    ctx = context if context is not None else nodes[0].context
+    try:
+        domain = ctx.get_domain_id()
+    except Exception:             # a context already shut down (SIGTERM)
+        domain = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    path = session.lock_dir() / f"{domain}.teardown"
+    mine = []
     for n in nodes:
-        n.destroy_node()
-
-
+        try:
+            mine.append(n.get_fully_qualified_name())
+        except Exception:         # destroyed already
+            pass
+    f = open(path, "a+")
+    try:
+        end = time.monotonic() + TURN_LOCK_S
+        while True:
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except OSError:
+                if time.monotonic() > end:
+                    print(f"warning: {path} still locked after {TURN_LOCK_S} s; destroying the participant "
+                          "anyway", file=sys.stderr)
+                    break
+                time.sleep(0.005)
+        f.seek(0)
+        try:
+            prev = json.loads(f.read() or "{}")
+        except ValueError:
+            prev = {}
+        left = set(prev.get("nodes", ())) - set(mine) if prev.get("pid") != os.getpid() else set()
+        end = time.monotonic() + TURN_DEPART_S
+        while left:
+            try:
+                seen = {ns.rstrip("/") + "/" + name for name, ns in nodes[0].get_node_names_and_namespaces()}
+            except Exception:     # no graph to look at after a shutdown: a margin is all we can give
+                seen = set()
+            if not left & seen:
+                time.sleep(TURN_MARGIN_S)   # its participant's removal comes a callback after its nodes'
+                break
+            if time.monotonic() > end:
+                print(f"warning: the nodes {sorted(left & seen)} of pid {prev.get('pid')} were still in the graph "
+                      f"after {TURN_DEPART_S} s; destroying the participant anyway", file=sys.stderr)
+                break
+            time.sleep(0.01)
+        f.seek(0)
+        f.truncate()
+        f.write(json.dumps({"pid": os.getpid(), "nodes": mine}))
+        f.flush()
+        yield
+    finally:
+        f.close()       # releases the lock
 def run_composed(prog: str, description: str, lookup, default: str, args=None) -> int:
     """``main()`` of an executable composing nodes named by ``--nodes a,b`` (``lookup(name)`` gives
     the node class or raises ValueError naming the known ones); ROS arguments go to every node."""

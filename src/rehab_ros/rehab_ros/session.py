@@ -58,14 +58,19 @@ def fastdds_profile() -> str:
 _held_locks: dict = {}
 
 
+def lock_dir() -> Path:
+    """Where this machine's sessions, benchmarks and tests keep their per-domain lock files."""
+    d = Path(tempfile.gettempdir()) / "rehab-domains"
+    d.mkdir(exist_ok=True)
+    return d
+
+
 def _lock(i: int, reentrant: bool = False) -> bool:
     """flock domain ``i`` for this process; ``reentrant``: one this process holds counts as taken."""
     import fcntl
     if i in _held_locks:
         return reentrant
-    lock_dir = Path(tempfile.gettempdir()) / "rehab-domains"
-    lock_dir.mkdir(exist_ok=True)
-    f = open(lock_dir / f"{i}.lock", "w")
+    f = open(lock_dir() / f"{i}.lock", "w")
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -349,9 +354,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 p.wait()
             log.close()
         if sup is not None:
-            sup.executor.remove_node(sup.node)
-            sup.executor.shutdown()
-            sup.node.destroy_node()
+            from rehab_ros import runner
+            runner.teardown(sup.executor, [sup.node])
         if ctx is not None:
             ctx.try_shutdown()
         for k, v in saved.items():
