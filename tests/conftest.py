@@ -40,7 +40,7 @@ class RosEnv:
         self.executor.spin_once(timeout_sec=timeout)
 
     def close(self) -> None:
-        runner.teardown(self.executor, list(reversed(self.nodes)), self.context)
+        runner.teardown(self.executor, list(reversed(self.nodes)), {"domain": self.domain})
         self.context.try_shutdown()
 
 

@@ -61,6 +61,7 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path):
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     end = res["session_end"]
     assert end["rejected"] == {} and end["saturated_steps"] == 0
+    assert res["warnings"] == []                             # e.g. a teardown turn past its bounds
     assert list(tmp_path.glob("rehab-session-*")) == []     # one that succeeded leaves no logs behind
 
 

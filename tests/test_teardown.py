@@ -1,6 +1,6 @@
 """The processes of a domain destroy their DDS participants one at a time (runner.teardown): the
 workaround for the Fast DDS 2.14.5 spin in ``set_listener(nullptr)`` when a discovery callback is in
-flight (see runner.participant_teardown_turn; ``./rehab bench teardown`` measures the hang rate)."""
+flight (see runner.participant_teardown_turn; ``./rehab bench teardown`` counts the hangs)."""
 from __future__ import annotations
 
 import fcntl
@@ -15,35 +15,54 @@ from rclpy.node import Node
 from rehab_ros import runner, session
 
 
-def record(domain: int) -> dict:
-    return json.loads((session.lock_dir() / f"{domain}.teardown").read_text() or "{}")
+def turn_file(domain: int):
+    return session.lock_dir() / f"{domain}.teardown"
 
 
-def start_teardown(node, context) -> tuple[threading.Thread, dict]:
+def start_teardown(node, identity=None) -> tuple[threading.Thread, dict]:
     out: dict = {}
 
     def go():
         out["t0"] = time.monotonic()
-        runner.teardown(None, [node], context)
+        runner.teardown(None, [node], identity)
         out["t1"] = time.monotonic()
     t = threading.Thread(target=go, daemon=True)
     t.start()
     return t, out
 
 
+def test_the_identity_of_a_participant_is_its_guid_prefix(ros, ros_domain):
+    a, b = Node("id_a", context=ros.context), Node("id_b", context=ros.context)
+    other = rclpy.Context()
+    rclpy.init(context=other, domain_id=ros_domain)
+    c = Node("id_c", context=other)
+    try:
+        ia, ib, ic = (runner.participant_identity([n]) for n in (a, b, c))
+        assert ia["domain"] == ic["domain"] == ros_domain
+        assert ia["prefix"] == ib["prefix"] != ic["prefix"]       # one participant per context
+        assert len(bytes.fromhex(ia["prefix"])) == 12
+    finally:
+        for n in (a, b, c):
+            n.destroy_node()
+        other.try_shutdown()
+
+
 def test_a_participant_waits_for_the_domain_teardown_lock(ros, ros_domain, capfd):
     node = Node("td_a", context=ros.context)
-    holder = open(session.lock_dir() / f"{ros_domain}.teardown", "a+")
+    me = runner.participant_identity([node])
+    holder = open(turn_file(ros_domain), "a+")
     fcntl.flock(holder, fcntl.LOCK_EX)            # another process destroying its participant
     try:
-        t, out = start_teardown(node, ros.context)
+        t, out = start_teardown(node)
         t.join(0.5)
         assert t.is_alive(), "destroyed its participant while another process held the turn"
     finally:
         holder.close()
     t.join(10)
     assert not t.is_alive() and "t1" in out
-    assert record(ros_domain) == {"pid": os.getpid(), "nodes": ["/td_a"]}
+    rec = json.loads(turn_file(ros_domain).read_text())
+    assert rec["pid"] == os.getpid() and rec["prefix"] == me["prefix"] and rec["domain"] == ros_domain
+    assert 0 <= time.monotonic() - rec["released"] < 10
     assert "warning" not in capfd.readouterr().err
 
 
@@ -52,13 +71,14 @@ def test_a_participant_waits_until_its_predecessor_has_left_the_graph(ros, ros_d
     rclpy.init(context=ghost_ctx, domain_id=ros_domain)
     ghost = Node("ghost", context=ghost_ctx)
     node = Node("td_b", context=ros.context)
+    gone_prefix = runner.participant_identity([ghost])["prefix"]
     end = time.monotonic() + 10
-    while ("ghost", "/") not in node.get_node_names_and_namespaces():
-        assert time.monotonic() < end, "the ghost node never appeared in the graph"
+    while gone_prefix not in (runner._prefixes_in_graph([node]) or set()):
+        assert time.monotonic() < end, "the ghost participant never appeared in the graph"
         time.sleep(0.01)
-    # the previous holder of the turn: a process whose node is still in the graph
-    (session.lock_dir() / f"{ros_domain}.teardown").write_text(json.dumps({"pid": 1, "nodes": ["/ghost"]}))
-    t, out = start_teardown(node, ros.context)
+    # the previous holder of the turn has just released it, but its participant is still in the graph
+    turn_file(ros_domain).write_text(json.dumps({"pid": 1, "prefix": gone_prefix, "released": time.monotonic()}))
+    t, out = start_teardown(node)
     try:
         t.join(0.5)
         assert t.is_alive(), "destroyed its participant before its predecessor had left"
@@ -68,7 +88,32 @@ def test_a_participant_waits_until_its_predecessor_has_left_the_graph(ros, ros_d
         ghost_ctx.try_shutdown()
     t.join(10)
     assert not t.is_alive()
-    # it went on when the ghost left, not at the bound of its wait
-    assert out["t1"] - gone < runner.TURN_DEPART_S - 0.5, out["t1"] - gone
-    assert record(ros_domain)["nodes"] == ["/td_b"]
+    assert out["t1"] - gone < 1.0, out["t1"] - gone        # when the ghost left, not at the wait's bound
+    assert "warning" not in capfd.readouterr().err
+
+
+def test_a_stale_record_costs_no_wait(ros, ros_domain, capfd):
+    """A record left by a run long gone (its participant's prefix never reappears) is not waited on."""
+    node = Node("td_c", context=ros.context)
+    turn_file(ros_domain).write_text(json.dumps({"pid": 1, "prefix": "00" * 12,
+                                                 "released": time.monotonic() - 3600}))
+    t, out = start_teardown(node)
+    t.join(10)
+    assert not t.is_alive() and out["t1"] - out["t0"] < runner.TURN_DEPART_S / 2
+    assert "warning" not in capfd.readouterr().err
+
+
+def test_after_a_shutdown_the_turn_still_runs_on_the_given_domain(ros_domain, capfd):
+    """SIGTERM shuts the context down before the teardown: the domain comes from the identity taken
+    before, and the missing graph costs a margin, not an error."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = Node("td_d", context=ctx)
+    me = runner.participant_identity([node])
+    ctx.try_shutdown()
+    turn_file(ros_domain).write_text("not json")
+    t, out = start_teardown(node, me)
+    t.join(10)
+    assert not t.is_alive() and "t1" in out
+    assert json.loads(turn_file(ros_domain).read_text())["prefix"] == me["prefix"]
     assert "warning" not in capfd.readouterr().err

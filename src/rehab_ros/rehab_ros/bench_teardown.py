@@ -20,7 +20,10 @@ import time
 ENDPOINTS = 20
 
 
-def child(at: float, mode: str, k: int) -> int:
+LATE = 3       # a child's exit code: it had not seen every peer by the exit instant (round not counted)
+
+
+def child(at: float, mode: str, k: int, processes: int) -> int:
     import rclpy
     from rclpy.node import Node
     from std_msgs.msg import Empty
@@ -29,7 +32,9 @@ def child(at: float, mode: str, k: int) -> int:
     node = Node(f"teardown_{k}")
     keep = ([node.create_publisher(Empty, f"t{i}", 10) for i in range(ENDPOINTS)]
             + [node.create_subscription(Empty, f"t{i}", lambda m: None, 10) for i in range(ENDPOINTS)])
-    while time.time() < at:          # a shared wall-clock instant across processes (not control logic)
+    seen_all = False
+    while time.monotonic() < at:     # CLOCK_MONOTONIC: one instant for every process of the machine
+        seen_all = seen_all or node.count_publishers("t0") == processes
         time.sleep(0.001)
     if mode == "plain":
         node.destroy_node()
@@ -37,41 +42,58 @@ def child(at: float, mode: str, k: int) -> int:
         runner.teardown(None, [node])
     del keep
     rclpy.try_shutdown()
-    return 0
+    return 0 if seen_all else LATE
 
 
-def one_round(mode: str, processes: int, hang_after: float) -> float | None:
-    """Seconds from the first scheduled exit until every process is gone, or None if one hung."""
+def one_round(mode: str, processes: int, hang_after: float, logs: str) -> tuple[str, float | None]:
+    """(outcome, seconds from the first scheduled exit until every process was gone): outcome is
+    "ok", "hung" (killed after ``hang_after``), "late" (a process had not discovered every peer:
+    not counted), "failed" (a non-zero exit) or "warned" (a turn went past one of its bounds)."""
     from rehab_ros import session
     dom = session.allocate_domain()
     env = session.session_env(dom)
-    at = time.time() + 2.0 + 0.2 * processes      # after every process has discovered the others
+    at = time.monotonic() + 2.0 + 0.2 * processes
+    errs = [open(os.path.join(logs, f"{mode}-{k}.err"), "w+") for k in range(processes)]
     procs = [subprocess.Popen([sys.executable, "-m", "rehab_ros.bench_teardown", "--child",
-                               str(at + random.uniform(0.0, 0.08)), mode, str(k)], env=env,
-                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               str(at + random.uniform(0.0, 0.08)), mode, str(k), str(processes)], env=env,
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=errs[k],
                               pass_fds=(session.domain_lock_fd(dom),))
              for k in range(processes)]
     try:
         give_up = at + 0.08 + hang_after
         for p in procs:
             try:
-                p.wait(max(0.0, give_up - time.time()))
+                p.wait(max(0.0, give_up - time.monotonic()))
             except subprocess.TimeoutExpired:
                 pass
-        done = time.time()
-        return None if any(p.poll() is None for p in procs) else done - at
+        secs = time.monotonic() - at
+        if any(p.poll() is None for p in procs):
+            return "hung", None
+        codes = [p.returncode for p in procs]
+        if LATE in codes:
+            return "late", None
+        if any(codes):
+            return "failed", None
+        warned = False
+        for e in errs:
+            e.seek(0)
+            warned = warned or "warning" in e.read()
+        return ("warned" if warned else "ok"), secs
     finally:
         for p in procs:
             if p.poll() is None:
                 p.kill()
             p.wait()
+        for e in errs:
+            e.close()
         session.release_domain(dom)
 
 
 def main(argv=None) -> int:
+    import tempfile
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child"]:
-        return child(float(argv[1]), argv[2], int(argv[3]))
+        return child(float(argv[1]), argv[2], int(argv[3]), int(argv[4]))
     ap = argparse.ArgumentParser(prog="rehab bench teardown", description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--processes", type=int, default=6)
@@ -81,19 +103,24 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     modes = [m.strip() for m in a.modes.split(",") if m.strip()]
     runs: dict = {m: [] for m in modes}
-    for r in range(a.rounds):             # modes interleaved: both see the same machine load
-        for mode in modes:
-            runs[mode].append(one_round(mode, a.processes, a.hang_after))
-        print(f"  round {r + 1}/{a.rounds}: " + "  ".join(
-            f"{m} {'HUNG' if runs[m][-1] is None else format(runs[m][-1], '.2f') + ' s'}" for m in modes), flush=True)
+    with tempfile.TemporaryDirectory(prefix="rehab-bench-teardown-") as logs:
+        for r in range(a.rounds):         # modes interleaved: both see the same machine load
+            for mode in modes:
+                runs[mode].append(one_round(mode, a.processes, a.hang_after, logs))
+            print(f"  round {r + 1}/{a.rounds}: " + "  ".join(
+                f"{m} {o if s is None else f'{s:.2f} s' + ('' if o == 'ok' else ' ' + o)}"
+                for m in modes for o, s in [runs[m][-1]]), flush=True)
     out = {"processes": a.processes, "endpoints_per_process": 2 * ENDPOINTS, "modes": {}}
     print()
-    for mode, secs in runs.items():
-        ok = sorted(x for x in secs if x is not None)
-        med = ok[len(ok) // 2] if ok else None
-        out["modes"][mode] = {"rounds": len(secs), "hung": len(secs) - len(ok), "median_exit_s": med}
-        print(f"{mode:5s}: {len(secs) - len(ok)}/{len(secs)} rounds with a hung process; median time until all "
-              f"exited {'-' if med is None else format(med, '.2f') + ' s'}")
+    for mode, rs in runs.items():
+        count = {o: sum(1 for x, _ in rs if x == o) for o in ("ok", "warned", "hung", "late", "failed")}
+        secs = sorted(s for _, s in rs if s is not None)
+        med = secs[len(secs) // 2] if secs else None
+        counted = len(rs) - count["late"]
+        out["modes"][mode] = {"rounds": len(rs), "counted": counted, **count, "median_exit_s": med}
+        print(f"{mode:5s}: {count['hung']}/{counted} rounds with a hung process ({count['late']} not counted: a "
+              f"process late to discover its peers; {count['failed']} failed; {count['warned']} with a turn "
+              f"warning); median time until all exited {'-' if med is None else format(med, '.2f') + ' s'}")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)

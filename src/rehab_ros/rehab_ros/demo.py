@@ -24,6 +24,8 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     (bags / f"{stem}-summary.json").write_text(json.dumps(res, indent=2) + "\n")
+    for w in res.get("warnings", []):
+        print(f"warning from {w}", file=sys.stderr)
     chk = res["bag_check"]
     print(f"\n{len(res['trials'])} trials in {res['wall_time_s']:.1f} s wall; {bag}: "
           f"{sum(chk['topics'].values())} messages, every one published is in the bag")

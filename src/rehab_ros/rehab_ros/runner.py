@@ -85,10 +85,11 @@ def run(factories, args=None, executor_for=None) -> int:
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=args)
-    nodes, code, executor = [], 0, None
+    nodes, code, executor, identity = [], 0, None, None
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
             nodes.append(f())
+        identity = participant_identity(nodes)      # readable now, not after a SIGTERM
         executor = executor_for(nodes) if executor_for else make_executor()
         for n in nodes:
             executor.add_node(n)
@@ -101,72 +102,89 @@ def run(factories, args=None, executor_for=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         code = 2
     finally:
-        teardown(executor, nodes)
+        teardown(executor, nodes, identity, exit_on_hang=True)
         rclpy.try_shutdown()
     return code
 
 
-def teardown(executor, nodes, context=None) -> None:
+def teardown(executor, nodes, identity: dict | None = None, exit_on_hang: bool = False) -> None:
     """Stop ``executor`` (it releases every callback and in-use handle), then destroy ``nodes``:
     in this order the entities go while the context is up, not later from the executor's destructor.
 
     The destruction of the process's DDS participant (with its last node) waits its turn among the
-    processes of the domain on this machine: see :func:`participant_teardown_turn`.
+    processes of the domain on this machine (:func:`participant_teardown_turn`). ``identity``: from
+    :func:`participant_identity`, taken while the context was up (after SIGTERM it is not).
+    ``exit_on_hang``: a destruction still going after ``TURN_DESTROY_S`` ends the process (an
+    executable's choice; elsewhere the stack is printed and the wait goes on).
     """
     if executor is not None:
         if not executor.shutdown(timeout_sec=10.0):
             print("warning: the executor did not stop within 10 s", file=sys.stderr)
-    with participant_teardown_turn(nodes, context):
+    with participant_teardown_turn(nodes, identity, exit_on_hang):
         for n in nodes:
             n.destroy_node()
 
 
-#: bounds of the wait for a turn to destroy a participant (wall seconds)
-TURN_LOCK_S, TURN_DEPART_S, TURN_MARGIN_S = 15.0, 3.0, 0.1
+#: bounds of a teardown turn (wall seconds): waiting for the lock, for the previous holder's
+#: participant to leave this one's graph, the margin after it left, and destroying the participant
+TURN_LOCK_S, TURN_DEPART_S, TURN_MARGIN_S, TURN_DESTROY_S = 15.0, 3.0, 0.05, 8.0
 
 
-@contextlib.contextmanager
-def participant_teardown_turn(nodes, context=None):
-    """Hold this domain's teardown lock (an flock on this machine) while the body destroys the
-    process's DDS participant, having waited until the previous holder has left the graph.
+def participant_identity(nodes) -> dict:
+    """``{"domain": id, "prefix": hex}`` of the DDS participant under ``nodes`` (the 12-byte GUID
+    prefix its endpoints share), or the part of it that can still be read."""
+    out: dict = {}
+    for n in nodes:
+        try:
+            out.setdefault("domain", n.context.get_domain_id())
+            me = (n.get_name(), n.get_namespace())
+            for topic, _ in n.get_publisher_names_and_types_by_node(*me):
+                for info in n.get_publishers_info_by_topic(topic):
+                    if (info.node_name, info.node_namespace) == me:
+                        out["prefix"] = bytes(info.endpoint_gid[:12]).hex()
+                        return out
+        except Exception:         # destroyed, or its context shut down
+            continue
+    return out
 
-    Why: Fast DDS 2.14.5 as these wheels build it can spin forever in the first step of destroying
-    a participant, ``DomainParticipant::set_listener(nullptr)``, when a discovery callback is
-    running at that moment: built without ``pthread_cond_clockwait``, its unbounded wait returns at
-    once without releasing the lock that the callback needs to finish, and loops. Discovery
-    callbacks run when another participant of the domain changes, as when all of a graph's
-    processes exit together at the end of a session. One at a time, each after its predecessor's
-    departure has reached it, no callback is in flight. Bounded: past ``TURN_LOCK_S`` or
-    ``TURN_DEPART_S`` it goes ahead and says so on stderr.
-    """
+
+def _prefixes_in_graph(nodes) -> set | None:
+    """GUID prefixes of every endpoint (hidden ones too) the first usable node sees; None if none can look."""
+    for n in nodes:
+        try:
+            seen = set()
+            for topic, _ in n.get_topic_names_and_types(no_demangle=True):
+                for info in (n.get_publishers_info_by_topic(topic, no_mangle=True)
+                             + n.get_subscriptions_info_by_topic(topic, no_mangle=True)):
+                    seen.add(bytes(info.endpoint_gid[:12]).hex())
+            return seen
+        except Exception:
+            continue
+    return None
+
+
+def _take_turn(nodes, me: dict):
+    """Lock this domain's teardown turn, wait for the previous holder to be gone, record ``me``;
+    returns the locked file (or None, having said why on stderr: then it goes ahead without one)."""
     import fcntl
     import json
     import os
     import time
     from . import session
-    if not nodes:
-        yield
-        return
-    ctx = context if context is not None else nodes[0].context
-    try:
-        domain = ctx.get_domain_id()
-    except Exception:             # a context already shut down (SIGTERM)
-        domain = int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    domain = me.get("domain", os.environ.get("ROS_DOMAIN_ID") or 0)
     path = session.lock_dir() / f"{domain}.teardown"
-    mine = []
-    for n in nodes:
-        try:
-            mine.append(n.get_fully_qualified_name())
-        except Exception:         # destroyed already
-            pass
-    f = open(path, "a+")
+    try:
+        f = open(path, "a+")
+    except OSError as e:
+        print(f"warning: no teardown turn ({e}); destroying the participant anyway", file=sys.stderr)
+        return None
     try:
         end = time.monotonic() + TURN_LOCK_S
         while True:
             try:
                 fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 break
-            except OSError:
+            except BlockingIOError:
                 if time.monotonic() > end:
                     print(f"warning: {path} still locked after {TURN_LOCK_S} s; destroying the participant "
                           "anyway", file=sys.stderr)
@@ -177,28 +195,79 @@ def participant_teardown_turn(nodes, context=None):
             prev = json.loads(f.read() or "{}")
         except ValueError:
             prev = {}
-        left = set(prev.get("nodes", ())) - set(mine) if prev.get("pid") != os.getpid() else set()
-        end = time.monotonic() + TURN_DEPART_S
-        while left:
-            try:
-                seen = {ns.rstrip("/") + "/" + name for name, ns in nodes[0].get_node_names_and_namespaces()}
-            except Exception:     # no graph to look at after a shutdown: a margin is all we can give
-                seen = set()
-            if not left & seen:
-                time.sleep(TURN_MARGIN_S)   # its participant's removal comes a callback after its nodes'
-                break
-            if time.monotonic() > end:
-                print(f"warning: the nodes {sorted(left & seen)} of pid {prev.get('pid')} were still in the graph "
-                      f"after {TURN_DEPART_S} s; destroying the participant anyway", file=sys.stderr)
-                break
-            time.sleep(0.01)
-        f.seek(0)
-        f.truncate()
-        f.write(json.dumps({"pid": os.getpid(), "nodes": mine}))
-        f.flush()
+        prev = prev if isinstance(prev, dict) else {}
+        released = prev.get("released")
+        # CLOCK_MONOTONIC is one clock for every process of the machine
+        recent = not isinstance(released, (int, float)) or time.monotonic() - released < TURN_DEPART_S
+        gone = prev.get("prefix")
+        if recent and gone and gone != me.get("prefix"):
+            end = time.monotonic() + TURN_DEPART_S
+            while True:
+                seen = _prefixes_in_graph(nodes)
+                if seen is None:          # no graph to look at (after SIGTERM): a longer margin
+                    time.sleep(10 * TURN_MARGIN_S)
+                    break
+                if gone not in seen:
+                    time.sleep(TURN_MARGIN_S)     # its participant's own removal is the last callback
+                    break
+                if time.monotonic() > end:
+                    print(f"warning: the participant {gone} of pid {prev.get('pid')} was still in the graph after "
+                          f"{TURN_DEPART_S} s; destroying this one anyway", file=sys.stderr)
+                    break
+                time.sleep(0.005)
+        elif recent and not gone and prev:
+            time.sleep(10 * TURN_MARGIN_S)        # a predecessor that could not say who it was
+        _record(f, me | {"pid": os.getpid()})
+        return f
+    except Exception as e:        # the turn is a workaround: never the reason a process cannot exit
+        print(f"warning: teardown turn failed ({e!r}); destroying the participant anyway", file=sys.stderr)
+        f.close()
+        return None
+
+
+def _record(f, what: dict) -> None:
+    import json
+    f.seek(0)
+    f.truncate()
+    f.write(json.dumps(what))
+    f.flush()
+
+
+@contextlib.contextmanager
+def participant_teardown_turn(nodes, identity: dict | None = None, exit_on_hang: bool = False):
+    """Hold this domain's teardown lock (an flock on this machine) while the body destroys the
+    process's DDS participant, having waited until the previous holder's participant has left.
+
+    Why: Fast DDS 2.14.5 as built for these wheels can spin forever in the first step of destroying
+    a participant, ``DomainParticipant::set_listener(nullptr)``, when a discovery callback is
+    running at that moment: built without ``pthread_cond_clockwait``, its unbounded wait returns at
+    once without releasing the mutex the callback needs to finish, and loops. Discovery callbacks
+    run when another participant of the domain changes, as when all of a graph's processes exit
+    together at the end of a session. One at a time, each after its predecessor's departure has
+    reached it, none is in flight. Every wait is bounded (``TURN_*``; past one it goes ahead and
+    says so on stderr), and a destruction still going after ``TURN_DESTROY_S`` prints the Python
+    stack to stderr (and with ``exit_on_hang`` ends the process, releasing the lock).
+    """
+    import os
+    import time
+    if not nodes:
+        yield
+        return
+    me = participant_identity(nodes) | dict(identity or {})
+    f = _take_turn(nodes, me)
+    faulthandler.dump_traceback_later(TURN_DESTROY_S, exit=exit_on_hang)
+    try:
         yield
     finally:
-        f.close()       # releases the lock
+        faulthandler.cancel_dump_traceback_later()
+        if f is not None:
+            try:
+                _record(f, me | {"pid": os.getpid(), "released": time.monotonic()})
+            except OSError:
+                pass
+            f.close()       # releases the lock
+
+
 def run_composed(prog: str, description: str, lookup, default: str, args=None) -> int:
     """``main()`` of an executable composing nodes named by ``--nodes a,b`` (``lookup(name)`` gives
     the node class or raises ValueError naming the known ones); ROS arguments go to every node."""

@@ -189,22 +189,52 @@ def _states(procs) -> str:
     return ", ".join(f"{t}: {'running' if q.poll() is None else 'exit ' + str(q.returncode)}" for t, q, _ in procs)
 
 
+def _handles_sigusr1(pid: int) -> bool:
+    """Whether the process catches SIGUSR1 yet (its default action would kill it)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("SigCgt:"):
+                return bool(int(line.split()[1], 16) >> (signal.SIGUSR1 - 1) & 1)
+    except (OSError, ValueError, IndexError):
+        pass
+    return False
+
+
 def _stacks(procs, work: Path, wait_s: float = 2.0) -> str:
     """The Python stacks of the session's processes still running, as text for an error message:
     ``SIGUSR1`` has faulthandler (registered by runner.run) print them to the process's log."""
-    running = [(t, q, work / f"{t}.log") for t, q, _ in procs if q.poll() is None]
-    start = {}
-    for t, q, log in running:
-        start[t] = log.stat().st_size
-        q.send_signal(signal.SIGUSR1)
-    end = time.monotonic() + wait_s
-    texts = {}
-    while True:                             # faulthandler writes from the signal handler, at once
-        texts = {t: log.read_text(errors="replace")[start[t]:] for t, q, log in running}
-        if time.monotonic() > end or all("File " in x and x.endswith("\n") for x in texts.values()):
-            break
-        time.sleep(0.05)
-    return "\n".join(f"--- {t} (pid {q.pid}):\n{texts[t].strip() or '(none printed: not in its main loop yet?)'}" for t, q, _ in running)
+    try:
+        running = [(t, q, work / f"{t}.log") for t, q, _ in procs if q.poll() is None]
+        start, asked = {}, set()
+        for t, q, log in running:
+            start[t] = log.stat().st_size
+            if _handles_sigusr1(q.pid):
+                q.send_signal(signal.SIGUSR1)
+                asked.add(t)
+        end = time.monotonic() + wait_s
+        texts: dict = {}
+        while True:                         # faulthandler writes from the signal handler, at once
+            texts = {t: log.read_bytes()[start[t]:].decode(errors="replace") for t, q, log in running if t in asked}
+            if time.monotonic() > end or all("File " in x and x.endswith("\n") for x in texts.values()):
+                break
+            time.sleep(0.05)
+        return "\n".join(f"--- {t} (pid {q.pid}):\n" + (texts[t].strip() or "(none printed)" if t in asked
+                                                        else "(still starting: no stack handler yet)")
+                         for t, q, _ in running)
+    except Exception as e:                  # never in the way of the error it decorates
+        return f"(stacks unavailable: {e!r})"
+
+
+def _warnings(procs, work: Path) -> list[str]:
+    """Warning lines of the session's process logs (``tag: line``), which go with the directory."""
+    out = []
+    for t, _, _ in procs:
+        try:
+            text = (work / f"{t}.log").read_text(errors="replace")
+        except OSError:
+            continue
+        out += [f"{t}: {line}" for line in text.splitlines() if line.startswith(("warning:", "[WARN]"))]
+    return out
 
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
@@ -303,8 +333,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                     raise SessionError(f"the graph exited with {len(sup.summaries)}/{sc.trials} trial summaries "
                                        f"and without the end-of-session status of {missing or 'none'}; "
                                        f"logs in {work}")
-            if complete_at and time.monotonic() - complete_at > exit_within:
-                stuck = [tag for tag, p, _ in procs if tag != "bag_recorder" and p.poll() is None]
+            stuck = [tag for tag, p, _ in procs if tag != "bag_recorder" and p.poll() is None]
+            if complete_at and stuck and time.monotonic() - complete_at > exit_within:
                 raise SessionError(f"{', '.join(stuck)} did not exit within {exit_within:.0f} s of the end of the "
                                    f"session ({_states(procs)}; logs in {work}); stacks:\n{_stacks(procs, work)}")
             if time.monotonic() - t0 > timeout:
@@ -337,6 +367,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             result["bag"] = bag
             result["bag_check"] = check_bag(bag, sup.diagnostics, strict=(mode == "lockstep"),
                                             nodes=expected_nodes)
+        result["warnings"] = _warnings(procs, work)
         if result.get("bag_check", {"ok": True})["ok"]:
             keep_logs = False       # a failed session keeps them: its error names the directory
         else:
@@ -355,7 +386,10 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             log.close()
         if sup is not None:
             from rehab_ros import runner
-            runner.teardown(sup.executor, [sup.node])
+            try:
+                runner.teardown(sup.executor, [sup.node], {"domain": dom} | runner.participant_identity([sup.node]))
+            except Exception as e:      # the rest of this cleanup must still run
+                print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
         if ctx is not None:
             ctx.try_shutdown()
         for k, v in saved.items():
@@ -450,6 +484,8 @@ def main(argv=None) -> int:
     print(report.table(res))
     if res.get("session_end"):
         print("plant:", json.dumps(res["session_end"]))
+    for w in res.get("warnings", []):
+        print(f"warning from {w}", file=sys.stderr)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
