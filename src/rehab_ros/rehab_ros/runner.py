@@ -2,9 +2,13 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import faulthandler
+import json
+import os
 import signal
 import sys
+import time
 import traceback
 
 import rclpy
@@ -166,10 +170,6 @@ def _prefixes_in_graph(nodes) -> set | None:
 def _take_turn(nodes, me: dict):
     """Lock this domain's teardown turn, wait for the previous holder to be gone, record ``me``;
     returns the locked file (or None, having said why on stderr: then it goes ahead without one)."""
-    import fcntl
-    import json
-    import os
-    import time
     from . import session
     domain = me.get("domain", os.environ.get("ROS_DOMAIN_ID") or 0)
     path = session.lock_dir() / f"{domain}.teardown"
@@ -226,7 +226,6 @@ def _take_turn(nodes, me: dict):
 
 
 def _record(f, what: dict) -> None:
-    import json
     f.seek(0)
     f.truncate()
     f.write(json.dumps(what))
@@ -248,8 +247,6 @@ def participant_teardown_turn(nodes, identity: dict | None = None, exit_on_hang:
     says so on stderr), and a destruction still going after ``TURN_DESTROY_S`` prints the Python
     stack to stderr (and with ``exit_on_hang`` ends the process, releasing the lock).
     """
-    import os
-    import time
     if not nodes:
         yield
         return
