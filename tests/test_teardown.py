@@ -117,3 +117,14 @@ def test_after_a_shutdown_the_turn_still_runs_on_the_given_domain(ros_domain, ca
     assert not t.is_alive() and "t1" in out
     assert json.loads(turn_file(ros_domain).read_text())["prefix"] == me["prefix"]
     assert "warning" not in capfd.readouterr().err
+
+
+def test_bench_teardown_runs_rounds_and_counts_them(tmp_path):
+    """One round of ``./rehab bench teardown`` in turn mode: every process exits, the turn warns
+    nothing (a round whose processes were late to discover each other is reported, not counted)."""
+    from rehab_ros import bench_teardown
+    out = tmp_path / "t.json"
+    assert bench_teardown.main(["--rounds", "1", "--processes", "3", "--modes", "turn", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())["modes"]["turn"]
+    assert r["rounds"] == 1 and r["hung"] == 0 and r["failed"] == 0 and r["warned"] == 0
+    assert r["ok"] + r["late"] == 1 and (r["median_exit_s"] is not None) == (r["ok"] == 1)

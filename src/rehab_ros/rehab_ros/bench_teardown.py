@@ -18,8 +18,6 @@ import sys
 import time
 
 ENDPOINTS = 20
-
-
 LATE = 3       # a child's exit code: it had not seen every peer by the exit instant (round not counted)
 
 

@@ -387,7 +387,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         if sup is not None:
             from rehab_ros import runner
             try:
-                runner.teardown(sup.executor, [sup.node], {"domain": dom} | runner.participant_identity([sup.node]))
+                runner.teardown(sup.executor, [sup.node], {"domain": dom})
             except Exception as e:      # the rest of this cleanup must still run
                 print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
         if ctx is not None:
