@@ -9,8 +9,10 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -148,13 +150,49 @@ def test_two_sessions_at_once_do_not_see_each_other(tmp_path):
             assert p.returncode == 0, out[-3000:]
     finally:
         for p in procs.values():
-            if p.poll() is None:
-                p.kill()
+            if p.poll() is None:        # SIGTERM first: a session stops its own processes then
+                p.terminate()
+                try:
+                    p.wait(30)
+                except subprocess.TimeoutExpired:
+                    p.kill()
     results = {name: json.loads(out.read_text()) for name, out in runs.items()}
     assert results["paper-3.1a"]["domain_id"] != results["paper-3.1b"]["domain_id"]
     for name, res in results.items():
         assert_equal_to_offline(res, scenario.load(name, SHORT))
         assert {t["w"] for t in res["trials"]} == {0.4 if name.endswith("a") else 0.6}
+
+
+def test_sigterm_to_a_session_stops_its_processes(tmp_path):
+    """``kill <session>`` (not only Ctrl-C) stops the graph it started: no process is left running."""
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    p = subprocess.Popen([sys.executable, "-m", "rehab_ros.session", "paper-3.1a", "--no-bag"], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 60
+        kids: set = set()
+        while len(kids) < len(session.LAYOUTS["nodes"]):
+            assert time.monotonic() < end and p.poll() is None, "the session never started its processes"
+            kids = {int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(int(d)) == p.pid}
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]
+        alive = {k for k in kids if os.path.exists(f"/proc/{k}") and _parent(k) is not None}
+        assert not alive, f"processes left running: {alive}"
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def _parent(pid: int) -> int | None:
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else int(fields[1])
 
 
 def test_realtime_session_reports_latency_and_deadlines(ros_domain):

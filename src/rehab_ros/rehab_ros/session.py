@@ -458,6 +458,15 @@ def check_bag(path: str, diagnostics: dict, strict: bool = True, nodes=()) -> di
             "extra_topics": {t: n for t, n in have.items() if t not in sent}}
 
 
+def stop_on_sigterm() -> None:
+    """Make SIGTERM raise :class:`SessionError` in the main thread (as Ctrl-C raises
+    KeyboardInterrupt), so that a session that is told to stop still stops its processes: by
+    default SIGTERM ends Python at once and leaves them running. For the command-line entry points."""
+    def stop(signum, frame):
+        raise SessionError("stopped by SIGTERM")
+    signal.signal(signal.SIGTERM, stop)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab session", description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario")
@@ -475,6 +484,7 @@ def main(argv=None) -> int:
     bag = None
     if not a.no_bag and recorder_available():
         bag = a.bag or str(Path("bags") / f"{Path(str(a.scenario)).stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    stop_on_sigterm()
     try:
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set))
