@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -77,7 +78,7 @@ def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path):
                                                     enumerate(session.LAYOUTS["nodes"])}
 
 
-def test_a_process_that_outlives_the_session_is_named_with_its_stack(ros_domain, monkeypatch):
+def test_a_process_that_outlives_the_session_is_named_with_its_stack(ros_domain, monkeypatch, tmp_path):
     """Every result in, a process still running past graph.linger + EXIT_GRACE_S fails the session
     at once (not at its overall timeout), and the error carries that process's Python stack."""
     monkeypatch.setattr(session, "EXIT_GRACE_S", 0.0)
@@ -86,7 +87,7 @@ def test_a_process_that_outlives_the_session_is_named_with_its_stack(ros_domain,
     monkeypatch.setitem(session.LAYOUTS, "stuck", session.LAYOUTS["single"] + [stuck])
     with pytest.raises(session.SessionError, match=r"ring_bench1 did not exit within 5 s of the end") as e:
         session.run_session("paper-3.1a", layout="stuck", overrides=SHORT, domain_id=ros_domain, quiet=True,
-                            timeout=120)
+                            timeout=120, tmp_dir=str(tmp_path))
     msg = str(e.value)
     assert "graph0: exit 0" in msg and "ring_bench1: running" in msg
     assert "--- ring_bench1" in msg and "in spin_until_done" in msg, msg
@@ -181,6 +182,9 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
         assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]
         alive = {k for k in kids if os.path.exists(f"/proc/{k}") and _parent(k) is not None}
         assert not alive, f"processes left running: {alive}"
+        logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
+        assert logs.is_dir()
+        shutil.rmtree(logs)
     finally:
         if p.poll() is None:
             p.kill()

@@ -373,6 +373,10 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         else:
             result["logs"] = str(work)
         return result
+    except SessionError as e:
+        if work is not None and str(work) not in str(e):    # e.g. stopped by SIGTERM: say where the logs are
+            raise SessionError(f"{e} (logs in {work})") from e
+        raise
     finally:
         for tag, p, log in procs:
             if p.poll() is None:
