@@ -101,10 +101,11 @@ def run(factories, args=None, executor_for=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # a bad parameter file: say why, exit non-zero (with the trace if it is a bug)
-        if not isinstance(e, (ValueError, InvalidParameterValueException)):
-            traceback.print_exc()
-        print(f"error: {e}", file=sys.stderr)
-        code = 2
+        if not (nodes and not rclpy.ok()):     # else: a signal shut the context down mid-callback: a stop
+            if not isinstance(e, (ValueError, InvalidParameterValueException)):
+                traceback.print_exc()
+            print(f"error: {e}", file=sys.stderr)
+            code = 2
     finally:
         teardown(executor, nodes, identity, exit_on_hang=True)
         rclpy.try_shutdown()
