@@ -101,21 +101,10 @@ def test_session_processes_share_our_session_but_not_our_process_group(ros_domai
     seen = {}
     done = threading.Event()
 
-    def children():
-        out = {}
-        for d in os.listdir("/proc"):
-            try:
-                stat = open(f"/proc/{d}/stat").read()
-            except (OSError, ValueError):
-                continue
-            if d.isdigit() and int(stat[stat.rindex(")") + 2:].split()[1]) == os.getpid():
-                out[int(d)] = (os.getsid(int(d)), os.getpgid(int(d)))
-        return out
-
     def watch():
         while not done.is_set():
             try:
-                seen.update(children())
+                seen.update({k: (os.getsid(k), os.getpgid(k)) for k in children_of(os.getpid())})
             except ProcessLookupError:      # exited between the scan and the lookup
                 pass
             done.wait(0.05)
@@ -175,7 +164,7 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
         kids: set = set()
         while len(kids) < len(session.LAYOUTS["nodes"]):
             assert time.monotonic() < end and p.poll() is None, "the session never started its processes"
-            kids = {int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(int(d)) == p.pid}
+            kids = children_of(p.pid)
             time.sleep(0.05)
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
@@ -191,12 +180,17 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
 
 
 def _parent(pid: int) -> int | None:
+    """The parent of a live (not zombie) process, from /proc; None if it is gone."""
     try:
         stat = open(f"/proc/{pid}/stat").read()
     except OSError:
         return None
     fields = stat[stat.rindex(")") + 2:].split()
     return None if fields[0] == "Z" else int(fields[1])
+
+
+def children_of(pid: int) -> set[int]:
+    return {int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(int(d)) == pid}
 
 
 def test_realtime_session_reports_latency_and_deadlines(ros_domain):
