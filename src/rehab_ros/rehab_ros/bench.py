@@ -89,6 +89,7 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime-layout", default="sides")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args(argv)
+    session.stop_on_sigterm()       # a killed benchmark still stops its sessions' processes
     dt = 1e-3
     over = {"dt": dt, "trial_period": a.seconds / 2, "trials": 2, "metrics.sample_period": 0.01}
     steps = int(round(a.seconds / dt)) + 2
