@@ -48,14 +48,7 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
             for p in procs:
                 outs.append(p.communicate(timeout=timeout)[0])
         finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-                    try:
-                        p.wait(10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.wait()
+            session.terminate(procs)
         for line in "".join(outs).splitlines():
             if line.startswith("{"):
                 return json.loads(line)["steps_per_s"]

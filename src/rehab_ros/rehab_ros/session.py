@@ -321,10 +321,10 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 raise SessionError(f"process {tag} exited with {p.returncode} ({_states(procs)}); its log "
                                    f"({work / (tag + '.log')}) ends:\n{tail}")
             complete = len(sup.summaries) >= sc.trials and sup.final(expected_nodes)
-            graph_procs = [p for tag, p, _ in procs if tag != "bag_recorder"]
+            graph = [(tag, p) for tag, p, _ in procs if tag != "bag_recorder"]
             if complete:
                 complete_at = complete_at or time.monotonic()
-            if all(p.poll() == 0 for p in graph_procs):
+            if all(p.poll() == 0 for _, p in graph):
                 if complete:
                     break
                 all_exited_at = all_exited_at or time.monotonic()
@@ -333,7 +333,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                     raise SessionError(f"the graph exited with {len(sup.summaries)}/{sc.trials} trial summaries "
                                        f"and without the end-of-session status of {missing or 'none'}; "
                                        f"logs in {work}")
-            stuck = [tag for tag, p, _ in procs if tag != "bag_recorder" and p.poll() is None]
+            stuck = [tag for tag, p in graph if p.poll() is None]
             if complete_at and stuck and time.monotonic() - complete_at > exit_within:
                 raise SessionError(f"{', '.join(stuck)} did not exit within {exit_within:.0f} s of the end of the "
                                    f"session ({_states(procs)}; logs in {work}); stacks:\n{_stacks(procs, work)}")
@@ -378,15 +378,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             raise SessionError(f"{e} (logs in {work})") from e
         raise
     finally:
-        for tag, p, log in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for tag, p, log in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        terminate([p for _, p, _ in procs])
+        for _, _, log in procs:
             log.close()
         if sup is not None:
             from rehab_ros import runner
@@ -405,6 +398,19 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             release_domain(dom)
         if work is not None and not keep_logs:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def terminate(procs, grace_s: float = 10.0) -> None:
+    """SIGTERM every process still running, then SIGKILL any not gone within ``grace_s``."""
+    live = [p for p in procs if p.poll() is None]
+    for p in live:
+        p.terminate()
+    for p in live:
+        try:
+            p.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 def stop_process(procs, tag: str, timeout: float = 20.0) -> None:
