@@ -251,7 +251,9 @@ def participant_teardown_turn(nodes, identity: dict | None = None, exit_on_hang:
     if not nodes:
         yield
         return
-    me = participant_identity(nodes) | dict(identity or {})
+    me = dict(identity or {})
+    if "prefix" not in me:          # not taken earlier (run() takes it before a SIGTERM can come)
+        me = participant_identity(nodes) | me
     f = _take_turn(nodes, me)
     faulthandler.dump_traceback_later(TURN_DESTROY_S, exit=exit_on_hang)
     try:
