@@ -14,7 +14,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/scenarios", glob("aan_core/scenarios/*.yaml")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "pyyaml"],
+    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "mcap", "mcap-ros2-support"],
     zip_safe=True,
     maintainer="Rehab AAN team",
     maintainer_email="rehab@example.org",

@@ -1,8 +1,9 @@
 """Batched offline runs: many scenarios of one structure stepped together, numpy arrays of shape (B,).
 
-The same tick loop and the same equations as a single run (:func:`protocol.run_trials` with
+The same tick loop and the same equations as a single run (:func:`offline.run_trials` with
 :data:`ops.ARRAY`); only numeric parameters may differ between the runs of one batch (gains, w, τ*,
-torques, robot parameters, initial states). A sweep splits larger sets into batches.
+torques, robot parameters, initial states); the structural ones (``Param.structural`` in
+:mod:`params`) must be equal. A sweep splits larger sets into batches.
 """
 from __future__ import annotations
 
@@ -13,17 +14,18 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from . import protocol
+from . import params as P
+from .controller import AANController, needs_observer
+from .metrics import TrialSummary
 from .observer import DiscreteObserver, ForceObserver
-from .ops import ARRAY
+from .offline import Result, run_trials, simulate
+from .ops import ARRAY, broadcast
+from .plant import Plant
 from .robot import link_constants
 from .scenario import Scenario
 
 # Parameters that set a batch's shape or code path: equal across the runs of one batch.
-STRUCTURAL = ("dt", "trial_period", "trials", "reset_each_trial", "metrics.sample_period", "controller.law",
-              "interaction_factor.source", "interaction_factor.torque_signal", "interaction_factor.motion_signal",
-              "interaction_factor.joint", "minimal.exponent", "reference.kind", "patient.profile",
-              "patient.triangle.growth", "joint_names")
+STRUCTURAL = tuple(p.name for p in P.PARAMS if p.structural)
 
 
 def _stack(values, what):
@@ -43,12 +45,8 @@ def _stack_obj(objs, what):
     return SimpleNamespace(**{n: _stack([getattr(o, n) for o in objs], f"{what}.{n}") for n in names})
 
 
-def _bcast(x, B):
-    return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()
-
-
-def simulate_batch(scenarios: list[Scenario], progress=None) -> list[protocol.Result]:
-    """Run ``scenarios`` (one structure) together; returns one :class:`protocol.Result` each."""
+def simulate_batch(scenarios: list[Scenario], progress=None) -> list[Result]:
+    """Run ``scenarios`` (one structure) together; returns one :class:`offline.Result` each."""
     if not scenarios:
         return []
     base, B = scenarios[0], len(scenarios)
@@ -62,35 +60,31 @@ def simulate_batch(scenarios: list[Scenario], progress=None) -> list[protocol.Re
                                  f"runs of one batch must share {', '.join(STRUCTURAL)}")
     robot = _stack_obj([s.robot for s in scenarios], "robot")
     for n in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g"):
-        setattr(robot, n, _bcast(getattr(robot, n), B))
-    cfg = protocol_cfg = _stack_obj([s.controller for s in scenarios], "controller")
+        setattr(robot, n, broadcast(getattr(robot, n), B))
+    cfg = _stack_obj([s.controller for s in scenarios], "controller")
     ref = _stack_obj([s.reference for s in scenarios], "reference")
     ref.at = dataclasses.replace(base.reference).__class__.at.__get__(ref)
     pat = _stack_obj([s.patient for s in scenarios], "patient")
-    q0 = tuple(_bcast([s.initial_state[0][c] for s in scenarios], B) for c in range(2))
-    dq0 = tuple(_bcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
-    limit = _bcast([s["limits.torque"] for s in scenarios], B)
-    plant = protocol.Plant(robot, q0, dq0, base.dt, limit, ARRAY)
-    ctl = protocol.AANController(base, ARRAY, robot=robot, cfg=protocol_cfg, reference=ref)
-    ctl.w = ctl.w_prev = _bcast(cfg.w_initial, B)
-    ctl.K_k = _bcast(cfg.minimal_initial_stiffness, B)
-    ctl.memory = [tuple(_bcast(x, B) for x in cfg.initial_memory)] * (base.steps_per_trial + 1)
-    ctl._begin()
+    q0 = tuple(broadcast([s.initial_state[0][c] for s in scenarios], B) for c in range(2))
+    dq0 = tuple(broadcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
+    limit = broadcast([s["limits.torque"] for s in scenarios], B)
+    plant = Plant(robot, q0, dq0, base.dt, limit, ARRAY)
+    ctl = AANController(base, ARRAY, robot=robot, cfg=cfg, reference=ref, batch=B)
     obs = None
-    if protocol.needs_observer(base):
+    if needs_observer(base):
         discs = [DiscreteObserver.design(s.observer, s.dt) for s in scenarios]
         disc = SimpleNamespace(Phi=_stack([d.Phi for d in discs], "observer.Phi"),
                                Gamma=_stack([d.Gamma for d in discs], "observer.Gamma"))
         disc.step = DiscreteObserver.step.__get__(disc)
         obs = ForceObserver(link_constants(robot), None, base.dt, ARRAY, disc=disc)
-    summaries, saturated = protocol.run_trials(base, plant, ctl, obs, pat, ARRAY, progress=progress)
-    saturated = _bcast(saturated, B)
+    summaries, saturated = run_trials(base, plant, ctl, obs, pat, ARRAY, progress=progress)
+    saturated = broadcast(saturated, B)
     results = []
     for b, sc in enumerate(scenarios):
         pick = lambda x: _pick(x, b)
-        trials = [protocol.TrialSummary(**{f.name: pick(getattr(t, f.name)) for f in dataclasses.fields(t)})
+        trials = [TrialSummary(**{f.name: pick(getattr(t, f.name)) for f in dataclasses.fields(t)})
                   for t in summaries]
-        results.append(protocol.Result(sc, trials, saturated_steps=int(saturated[b])))
+        results.append(Result(sc, trials, saturated_steps=int(saturated[b])))
     return results
 
 
@@ -113,7 +107,7 @@ def grid(base: Scenario, axes: dict[str, list]) -> list[Scenario]:
     return runs
 
 
-def sweep(scenarios: list[Scenario], batch_size: int = 1000, stream=sys.stderr) -> list[protocol.Result]:
+def sweep(scenarios: list[Scenario], batch_size: int = 1000, stream=sys.stderr) -> list[Result]:
     """Run many scenarios in batches of one structure, printing progress to ``stream``."""
     groups: dict = {}
     for idx, sc in enumerate(scenarios):
@@ -130,7 +124,7 @@ def sweep(scenarios: list[Scenario], batch_size: int = 1000, stream=sys.stderr) 
                           end="", file=stream, flush=True)
 
             runs = [scenarios[i] for i in chunk]
-            res = ([protocol.simulate(sc) for sc in runs] if runs[0]["patient.profile"] == "replay"
+            res = ([simulate(sc) for sc in runs] if runs[0]["patient.profile"] == "replay"
                    else simulate_batch(runs, progress=prog))
             for i, r in zip(chunk, res):
                 out[i] = r

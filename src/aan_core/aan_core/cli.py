@@ -3,12 +3,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
-from . import batch, protocol, report, scenario
+import yaml
+
+from . import batch, plain, report, scenario
+from .offline import simulate
+from .plant import DivergenceError
 
 
 def _write_json(obj: dict, path: str | None) -> None:
@@ -20,7 +23,6 @@ def _write_json(obj: dict, path: str | None) -> None:
 
 def parse_overrides(items) -> dict:
     """``["trials=2", "initial.q=[1.0, 0.5]"]`` → ``{"trials": 2, "initial.q": [1.0, 0.5]}`` (YAML values)."""
-    import yaml
     out = {}
     for text in items or ():
         key, eq, val = text.partition("=")
@@ -33,7 +35,7 @@ def parse_overrides(items) -> dict:
 def cmd_offline(a) -> int:
     sc = scenario.load(a.scenario, parse_overrides(a.set))
     t0 = time.perf_counter()
-    res = protocol.simulate(sc, traces=bool(a.plot), continuous=a.continuous)
+    res = simulate(sc, traces=bool(a.plot), continuous=a.continuous)
     elapsed = time.perf_counter() - t0
     summary = res.to_json("offline-continuous" if a.continuous else "offline")
     print(report.table(summary))
@@ -80,13 +82,12 @@ def cmd_sweep(a) -> int:
 
 
 def cmd_bench_offline(a) -> int:
-    from . import plain
     sc = scenario.load("paper-3.1a")
     steps = sc.total_ticks
     one = []
     for _ in range(a.repeat):
         t0 = time.perf_counter()
-        protocol.simulate(sc)
+        simulate(sc)
         one.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     plain.plain_run(sc)
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         return a.func(a)
-    except (scenario.ScenarioError, protocol.DivergenceError) as e:
+    except (scenario.ScenarioError, DivergenceError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
 

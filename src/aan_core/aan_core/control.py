@@ -90,7 +90,7 @@ def minimal_gain_factor(r_prev, r_prev2, r_star, exponent="corrected", ops=SCALA
     """Factor ``1 + x_{k−1}`` of the minimal AAN law, eq. (31): ``K_k = (1 + x_{k−1}) K_{k−1}``.
 
     ``x_{k−1} = (r̄_{k−1} − r*) / r* · (|r̄_{k−1} − r*| / |r̄_{k−2} − r*|)^σ`` with
-    ``σ = sign(r̄_{k−1} − r*)`` (``exponent="corrected"``, NOTES.md) or ``sign(r* − r̄_{k−1})``
+    ``σ = sign(r̄_{k−1} − r*)`` (``exponent="corrected"``, the readings in the README) or ``sign(r* − r̄_{k−1})``
     (``"printed"``). After the first trial (``r_prev2 is None``) the ratio term is taken as 1.
     """
     x = (r_prev - r_star) / r_star

@@ -1,7 +1,7 @@
 """Momentum-based Kalman–Bucy interaction-torque observer, eqs. (17)-(24) with eq. (18) corrected.
 
 Generalised momentum ``p = M(q) q̇`` (eq. 17) obeys ``ṗ = u + τ_i`` with ``u = Cᵀ q̇ − G + τ_c``
-(eq. 18 corrected, NOTES.md). With the interaction model ``τ̇_i = A τ_i + w_τ`` (eq. 19) the
+(eq. 18 corrected: the readings, README). With the interaction model ``τ̇_i = A τ_i + w_τ`` (eq. 19) the
 augmented state ``x = [p; τ_i]`` follows ``ẋ = A_e x + B_e u``, ``A_e = [[0, I], [0, A]]``,
 ``B_e = [I; 0]``, ``y = C_e x = p`` (eq. 20, sign fixed). The observer (eq. 21)
 ``x̂̇ = A_e x̂ + B_e u + L (y − C_e x̂)`` uses the Kalman gain ``L = P C_eᵀ R_e⁻¹`` (eq. 22) with P the
@@ -18,17 +18,23 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from . import params as P
 from .ops import SCALAR
 from .robot import coriolis, gravity, mass_matrix
+
+
+def matrix2(x) -> tuple:
+    """A row-major 2x2 parameter ``(c11, c12, c21, c22)`` as nested tuples ``((c11, c12), (c21, c22))``."""
+    return (x[0], x[1]), (x[2], x[3])
 
 
 @dataclass(frozen=True)
 class ObserverParams:
     """``A`` (1/s, 2x2), ``Q_tau`` ((N·m)²/s, 2x2 SPD) and ``R_e`` ((kg·m²/s)², 2x2 SPD) of eqs. (19)-(23)."""
 
-    A: tuple = ((0.0, 0.0), (0.0, 0.0))
-    Q_tau: tuple = ((1.0e4, 0.0), (0.0, 1.0e4))
-    R_e: tuple = ((1.0e-2, 0.0), (0.0, 1.0e-2))
+    A: tuple = matrix2(P.default("observer.A"))
+    Q_tau: tuple = matrix2(P.default("observer.Q_tau"))
+    R_e: tuple = matrix2(P.default("observer.R_e"))
 
     def __post_init__(self):
         for name in ("A", "Q_tau", "R_e"):
@@ -121,19 +127,19 @@ class ForceObserver:
     """
 
     def __init__(self, k, params: ObserverParams, dt: float, ops=SCALAR, disc=None):
-        self.k, self.ops = k, ops
+        self.link, self.ops = k, ops
         self.disc = disc if disc is not None else DiscreteObserver.design(params, dt)
         self.x = (0.0, 0.0, 0.0, 0.0)
 
     def reset(self, q, dq, tau_hat=None):
         """Re-initialise ``p̂ = M(q) q̇`` (a robot reset jumps the momentum); keep ``τ̂`` unless given."""
-        p = momentum(self.k, q, dq, self.ops)
+        p = momentum(self.link, q, dq, self.ops)
         t = tau_hat if tau_hat is not None else (self.x[2], self.x[3])
         self.x = (p[0], p[1], t[0], t[1])
 
     def update(self, q, dq, tau_applied):
-        u = momentum_input(self.k, q, dq, tau_applied, self.ops)
-        y = momentum(self.k, q, dq, self.ops)
+        u = momentum_input(self.link, q, dq, tau_applied, self.ops)
+        y = momentum(self.link, q, dq, self.ops)
         self.x = self.disc.step(self.x, (u[0], u[1], y[0], y[1]))
 
     @property

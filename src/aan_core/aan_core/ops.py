@@ -43,3 +43,8 @@ class _Array:
 
 SCALAR = _Scalar()
 ARRAY = _Array()
+
+
+def broadcast(x, B: int) -> np.ndarray:
+    """``x`` (a float or a (B,) array) as a fresh, writable (B,) float array: a batch's per-run value."""
+    return np.broadcast_to(np.asarray(x, dtype=float), (B,)).copy()

@@ -1,7 +1,7 @@
 """Numbers reported in the paper (Sect. 3), per preset, to print beside ours.
 
 ``tracking_error``: per trial, rad; ``final_mean_stiffness``: mean K over the last trial, N·m/rad;
-``mean_interaction_torque``: per trial, N·m. ``reproduces`` lists what our reading reaches (NOTES.md);
+``mean_interaction_torque``: per trial, N·m. ``reproduces`` lists what our reading reaches (the readings, README);
 the rest is shown with its difference and not chased.
 """
 from __future__ import annotations

@@ -1,13 +1,18 @@
 """The one definition of every scenario and node parameter: name, type, unit, range, meaning, nodes.
 
 The nodes declare their ROS parameters from this table (with a ``ParameterDescriptor``), the scenario
-loader validates YAML files against it, and the README's parameter table is generated from it.
-Names are ROS parameter names (``robot.m1`` is ``robot: {m1: ...}`` in a parameter file).
+loader validates YAML files against it, the core's dataclasses (``TwoLinkParams``, ``ControllerParams``,
+``Reference``, ``PatientParams``, ``ObserverParams``) take their defaults from it (:func:`default`), the
+batch runner its structural keys (``Param.structural``), and the README's parameter tables are generated
+from it. Names are ROS parameter names (``robot.m1`` is ``robot: {m1: ...}`` in a parameter file).
+:data:`RECORDER_PARAMS` are the bag recorder's own settings, apart from the scenario's :data:`PARAMS`.
+
+Imports nothing from the core, so every core module can import it.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 # Node names, as in the scenario YAML sections and on the graph.
 PLANT, OBSERVER, CONTROLLER, PATIENT, RECORDER = (
@@ -19,7 +24,8 @@ ALL_CORE = (PLANT, OBSERVER, CONTROLLER, PATIENT)
 class Param:
     """One parameter. ``kind``: ``double``, ``int``, ``bool``, ``string``, ``double_array``,
     ``string_array``. ``lo``/``hi`` bound every element; ``lo_open``/``hi_open`` make a bound strict.
-    ``length`` fixes an array's length; ``choices`` restricts a string."""
+    ``length`` fixes an array's length; ``choices`` restricts a string. ``structural``: the value sets a
+    batch's shape or code path, so the runs of one batch (:mod:`batch`) must share it."""
 
     name: str
     kind: str
@@ -35,6 +41,7 @@ class Param:
     choices: tuple | None = None
     read_only: bool = True
     scenario: bool = True     # part of the experiment (False: runtime/deployment setting)
+    structural: bool = False  # equal across the runs of one batch
 
     def range_text(self) -> str:
         if self.choices:
@@ -114,17 +121,19 @@ _MODEL = (PLANT, OBSERVER, CONTROLLER)
 PARAMS: tuple[Param, ...] = (
     # --- trial protocol (every node) ---
     _p("dt", "double", 0.001, "s", "Control and integration step (RK4, inputs held over a step)", _ALL,
-       lo=1e-5, hi=0.1),
+       lo=1e-5, hi=0.1, structural=True),
     _p("trial_period", "double", 10.0, "s", "Length T of one training trial; a whole number of steps dt", _ALL,
-       lo=0.0, hi=1e5, lo_open=True),
-    _p("trials", "int", 4, "", "Number of training trials (iterations)", _ALL, lo=1, hi=100000),
+       lo=0.0, hi=1e5, lo_open=True, structural=True),
+    _p("trials", "int", 4, "", "Number of training trials (iterations)", _ALL, lo=1, hi=100000,
+       structural=True),
     _p("reset_each_trial", "bool", True, "",
-       "Reset the robot to initial.q, initial.dq at the start of every trial (as the paper's figures)", _ALL),
+       "Reset the robot to initial.q, initial.dq at the start of every trial (as the paper's figures)", _ALL,
+       structural=True),
     _p("joint_names", "string_array", ("joint1", "joint2"), "", "Joint names carried by every JointState", _ALL,
-       length=2),
+       length=2, structural=True),
     _p("metrics.sample_period", "double", 0.05, "s",
        "Sampling of trial means (interaction torque, stiffness): every sample_period from 0 to T, both ends",
-       (CONTROLLER,), lo=0.0, hi=1e5, lo_open=True),
+       (CONTROLLER,), lo=0.0, hi=1e5, lo_open=True, structural=True),
     # --- robot model (plant, observer, controller) ---
     _p("robot.m1", "double", 1.0, "kg", "Mass of link 1", _MODEL, lo=0.0, hi=1e4, lo_open=True),
     _p("robot.m2", "double", 0.5, "kg", "Mass of link 2", _MODEL, lo=0.0, hi=1e4, lo_open=True),
@@ -143,7 +152,7 @@ PARAMS: tuple[Param, ...] = (
     # --- desired trajectory (controller) ---
     _p("reference.kind", "string", "constant", "",
        "Desired trajectory q_d: constant (the paper's goal state) or sine about reference.q", (CONTROLLER,),
-       choices=("constant", "sine")),
+       choices=("constant", "sine"), structural=True),
     _p("reference.q", "double_array", (1.0, 0.0), "rad", "Goal joint angles q_d (the sine's centre)", (CONTROLLER,),
        length=2, lo=-100.0, hi=100.0),
     _p("reference.amplitude", "double_array", (0.0, 0.0), "rad", "Sine amplitude per joint", (CONTROLLER,),
@@ -153,7 +162,7 @@ PARAMS: tuple[Param, ...] = (
     # --- controller ---
     _p("controller.law", "string", "proposed", "",
        "proposed: eq. (3); compensated: eq. (25) with the observer's estimate; minimal: the AAN baseline eq. (31)",
-       (CONTROLLER,), choices=("proposed", "compensated", "minimal")),
+       (CONTROLLER,), choices=("proposed", "compensated", "minimal"), structural=True),
     _p("controller.gamma", "double", 0.01, "", "Forgetting factor gamma of eqs. (5)-(7)", (CONTROLLER,),
        lo=0.0, hi=100.0, lo_open=True),
     _p("controller.initial_memory", "double_array", (1.0, 0.0, 0.0, 1.0), "N·m/rad",
@@ -162,21 +171,21 @@ PARAMS: tuple[Param, ...] = (
     _p("interaction_factor.source", "string", "fixed", "",
        "How w_i is chosen each trial: fixed (Sect. 3.1), torque (sigmoid of the previous trial's mean "
        "interaction torque minus tau*, Sect. 2.2), motion (sigmoid of the previous trial's motion minus r*, "
-       "Sect. 3.4)", (CONTROLLER,), choices=("fixed", "torque", "motion")),
+       "Sect. 3.4)", (CONTROLLER,), choices=("fixed", "torque", "motion"), structural=True),
     _p("interaction_factor.initial", "double", 0.4, "", "w_1, the factor of trial 1 (and of every trial if fixed)",
        (CONTROLLER,), lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     _p("interaction_factor.torque_reference", "double", 4.0, "N·m",
        "tau*, the desired interaction torque (not given in the paper)", (CONTROLLER,), lo=-1e4, hi=1e4),
     _p("interaction_factor.torque_signal", "string", "measured", "",
        "Interaction torque behind w_i: measured (the plant's interaction sensor) or estimated (the observer)",
-       (CONTROLLER,), choices=("measured", "estimated")),
+       (CONTROLLER,), choices=("measured", "estimated"), structural=True),
     _p("interaction_factor.motion_reference", "double", 0.8, "rad", "r*, the allowable motion (Sect. 3.4)",
        (CONTROLLER,), lo=-100.0, hi=100.0),
     _p("interaction_factor.motion_signal", "string", "joint_angle", "",
        "Motion behind w_i: joint_angle q(T) (reproduces Sect. 3.4) or tracking_error q_e(T), of the previous trial",
-       (CONTROLLER,), choices=("joint_angle", "tracking_error")),
+       (CONTROLLER,), choices=("joint_angle", "tracking_error"), structural=True),
     _p("interaction_factor.joint", "int", 0, "", "Joint (0-based) whose torque or motion drives w_i",
-       (CONTROLLER,), lo=0, hi=1),
+       (CONTROLLER,), lo=0, hi=1, structural=True),
     _p("interaction_factor.min", "double", 0.01, "", "Lower clamp of w_i (keeps eq. 7 finite)", (CONTROLLER,),
        lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     _p("interaction_factor.max", "double", 0.99, "", "Upper clamp of w_i (keeps eq. 7 non-zero)", (CONTROLLER,),
@@ -187,7 +196,7 @@ PARAMS: tuple[Param, ...] = (
        lo=0.0, hi=100.0, lo_open=True),
     _p("minimal.exponent", "string", "corrected", "",
        "Exponent of eq. (31): corrected sign(r_bar - r*) (reproduces the paper) or printed sign(r* - r_bar)",
-       (CONTROLLER,), choices=("corrected", "printed")),
+       (CONTROLLER,), choices=("corrected", "printed"), structural=True),
     _p("limits.stiffness", "double", 1000.0, "N·m/rad",
        "Safety limit on the largest eigenvalue of K(t); K is scaled down (stays SPD) above it", (CONTROLLER,),
        lo=0.0, hi=1e6, lo_open=True),
@@ -211,7 +220,8 @@ PARAMS: tuple[Param, ...] = (
     # --- patient ---
     _p("patient.profile", "string", "constant", "",
        "Interaction the patient applies: none, constant (Sects. 3.1/3.3/3.4), triangle (Sect. 3.2) or "
-       "replay (a recorded joint torque)", (PATIENT,), choices=("none", "constant", "triangle", "replay")),
+       "replay (a recorded joint torque)", (PATIENT,), choices=("none", "constant", "triangle", "replay"),
+       structural=True),
     _p("patient.torque", "double_array", (10.0, 0.0), "N·m", "Constant joint interaction torque", (PATIENT,),
        length=2, lo=-1e4, hi=1e4),
     _p("patient.triangle.slope", "double", 0.5, "N·m/s", "Slope of the Sect. 3.2 triangle, times the trial factor",
@@ -222,7 +232,7 @@ PARAMS: tuple[Param, ...] = (
        (PATIENT,), length=2, lo=-1e3, hi=1e3),
     _p("patient.triangle.growth", "string", "trial_plus_one", "",
        "Trial factor of the triangle: trial_plus_one (2, 3, 4, 5; reproduces the paper's means) or floor (1, 2, 3, 4)",
-       (PATIENT,), choices=("trial_plus_one", "floor")),
+       (PATIENT,), choices=("trial_plus_one", "floor"), structural=True),
     _p("patient.replay.file", "string", "", "",
        "replay: an MCAP bag or a CSV file (time, two torques) whose joint torque is played at its stamps, "
        "sample-and-hold, zero outside its span", (PATIENT,)),
@@ -262,6 +272,29 @@ PARAMS: tuple[Param, ...] = (
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
 
+_REC = (RECORDER,)
+
+#: The bag recorder's own parameters (not part of a scenario: not in PARAMS, BY_NAME or defaults()).
+RECORDER_PARAMS: tuple[Param, ...] = (
+    _p("output", "string", "", "",
+       "Path of the .mcap file to write (required; must not exist yet; parent directories are created)", _REC,
+       scenario=False),
+    _p("compression", "string", "none", "", "Chunk compression (none is rosbag2's default)", _REC,
+       choices=("none", "zstd", "lz4"), scenario=False),
+    _p("chunk_size", "int", 786432, "bytes", "A chunk is closed once its uncompressed content exceeds this", _REC,
+       lo=1024, hi=1073741824, scenario=False),
+    _p("max_chunk_interval", "double", 1.0, "s",
+       "A chunk is also closed (and written to the OS) once it is this old, so a killed recorder loses at most "
+       "about this much; 0: by size only", _REC, lo=0.0, hi=3600.0, scenario=False),
+    _p("discovery_period", "double", 0.2, "s", "Period of the poll for new topics and publishers", _REC,
+       lo=0.01, hi=60.0, scenario=False),
+    _p("scenario_name", "string", "", "", "Name of the scenario stored with its parameters (e.g. paper-3.1a)", _REC,
+       scenario=False),
+    _p("source_timestamps", "bool", False, "",
+       "publish_time from the publisher's source timestamp (rmw message info) instead of the receive time; "
+       "needs the SingleThreadedExecutor (several times slower than the EventsExecutor)", _REC, scenario=False),
+)
+
 
 def for_node(node: str) -> tuple[Param, ...]:
     """The parameters node ``node`` declares."""
@@ -269,23 +302,34 @@ def for_node(node: str) -> tuple[Param, ...]:
 
 
 def defaults() -> dict[str, object]:
+    """Every scenario and node parameter's default, by ROS name (:data:`PARAMS` only)."""
     return {p.name: p.default for p in PARAMS}
 
 
-def markdown_table() -> str:
-    """The parameter reference of the README (``python -m aan_core.params``; a test keeps them equal)."""
+def default(name: str):
+    """The default of parameter ``name`` (a :data:`PARAMS` name), for the core's dataclass fields."""
+    return BY_NAME[name].default
+
+
+def _table(params) -> str:
     def fmt(v):
         if isinstance(v, tuple):
             return "[" + ", ".join(fmt(x) for x in v) + "]"
         return str(v).lower() if isinstance(v, bool) else str(v)
 
     rows = ["| parameter | type | default | unit | allowed | nodes | meaning |", "|---|---|---|---|---|---|---|"]
-    for p in PARAMS:
+    for p in params:
         nodes = "all" if set(p.nodes) >= set(ALL_CORE) else ", ".join(p.nodes)
         flag = "" if p.read_only else " (settable at run time)"
         rows.append(f"| `{p.name}` | {p.kind} | `{fmt(p.default)}` | {p.unit} | {p.range_text()} | {nodes} | "
                     f"{p.description}{flag} |")
     return "\n".join(rows)
+
+
+def markdown_table() -> str:
+    """The parameter reference of the README (``python -m aan_core.params``; a test keeps them equal):
+    the table of :data:`PARAMS`, then that of :data:`RECORDER_PARAMS`."""
+    return "\n".join([_table(PARAMS), "", "Recorder (bag_recorder) parameters:", "", _table(RECORDER_PARAMS)])
 
 
 if __name__ == "__main__":

@@ -8,10 +8,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from . import params as P
 from . import replay
 
-GROWTH = ("trial_plus_one", "floor")
-PROFILES = ("none", "constant", "triangle", "replay")
+GROWTH = P.BY_NAME["patient.triangle.growth"].choices        # ("trial_plus_one", "floor")
+PROFILES = P.BY_NAME["patient.profile"].choices              # ("none", "constant", "triangle", "replay")
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,7 @@ class PatientParams:
     - ``triangle_slope`` (N·m/s), ``triangle_offset`` (N·m), ``triangle_direction`` (unit joint
       vector): ``τ_i = f(t') d`` with ``f = slope c t' + offset`` rising for the first half of the trial
       and falling symmetrically after (Sect. 3.2 with T = 10 s). ``c`` grows with the trial:
-      ``trial_plus_one`` gives 2, 3, 4, 5 (NOTES.md: reproduces the reported means),
+      ``trial_plus_one`` gives 2, 3, 4, 5 (the readings, README: reproduces the reported means),
       ``floor`` the printed ``⌊t/T⌋ + 1`` = 1, 2, 3, 4.
     - ``handle_force`` (N, base frame): a constant force the patient applies at the fingertip handle;
       the plant maps it to joint torque with ``Jᵀ``.
@@ -30,15 +31,15 @@ class PatientParams:
       topic) or a CSV file at its recorded stamps (:mod:`aan_core.replay`).
     """
 
-    profile: str = "constant"
-    torque: tuple = (10.0, 0.0)
-    triangle_slope: float = 0.5
-    triangle_offset: float = 0.5
-    triangle_direction: tuple = (1.0, 0.0)
-    triangle_growth: str = "trial_plus_one"
-    handle_force: tuple = (0.0, 0.0)
-    replay_file: str = ""
-    replay_topic: str = replay.DEFAULT_TOPIC
+    profile: str = P.default("patient.profile")
+    torque: tuple = P.default("patient.torque")
+    triangle_slope: float = P.default("patient.triangle.slope")
+    triangle_offset: float = P.default("patient.triangle.offset")
+    triangle_direction: tuple = P.default("patient.triangle.direction")
+    triangle_growth: str = P.default("patient.triangle.growth")
+    handle_force: tuple = P.default("patient.handle_force")
+    replay_file: str = P.default("patient.replay.file")
+    replay_topic: str = P.default("patient.replay.topic")
     recording: replay.Recording | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):

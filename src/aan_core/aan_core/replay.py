@@ -3,7 +3,8 @@
 A session recorded from one (emulated or real) patient can drive a new controller: the patient
 emulator (and the offline runner) plays the recorded joint torque back at the recorded stamps,
 sample-and-hold, zero outside the recording's span. No rclpy: MCAP is read with the ``mcap``
-library and ``mcap-ros2-support``'s decoder.
+library (``mcap.reader.make_reader``) and ``mcap-ros2-support``'s CDR decoder
+(``mcap_ros2.decoder.DecoderFactory``).
 
 CSV: a header row; time from ``header.stamp.sec`` + ``header.stamp.nanosec`` (what
 ``./rehab bag export`` writes) or ``time_s``; the torque from ``effort[0]``, ``effort[1]`` or
@@ -18,8 +19,12 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
-DEFAULT_TOPIC = "patient/joint_torque"
+from . import params as P
+
+DEFAULT_TOPIC = P.default("patient.replay.topic")
 
 
 @dataclass(frozen=True)
@@ -72,8 +77,6 @@ def match_topic(recorded, name: str, namespace: str | None = None) -> str | None
 
 
 def _from_mcap(path: str, topic: str) -> Recording:
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:

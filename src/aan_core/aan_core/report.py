@@ -46,7 +46,7 @@ def table(summary: dict) -> str:
             pk[0][0], pk[0][1], pk[1][0], pk[1][1], _rel(K[0][0], pk[0][0]), _rel(K[0][1], pk[0][1]),
             _rel(K[1][1], pk[1][1])))
     if ref:
-        lines.append("reproduced by our reading (NOTES.md): " + (", ".join(ref["reproduces"]) or "none") +
+        lines.append("reproduced by our reading of the paper (README): " + (", ".join(ref["reproduces"]) or "none") +
                      "; the rest is shown, not chased")
     return "\n".join(lines)
 
@@ -57,6 +57,8 @@ def figures(traces: dict, name: str, out_dir: str | Path, trials: int) -> list[P
     ``traces``: arrays ``t`` (s), ``trial`` (0-based), ``q``, ``s``, ``K`` (k11, k12, k22), ``tau_i``,
     ``tau_hat``, sampled within each trial. One line per trial against the trial's phase time.
     """
+    # Imported here, not at the top: matplotlib costs a large part of a second of start-up, and only
+    # --plot and the bag report's figures need it.
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

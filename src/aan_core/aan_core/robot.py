@@ -11,26 +11,27 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from . import params as P
 from .ops import SCALAR
 
 
 @dataclass(frozen=True)
 class TwoLinkParams:
-    """Physical parameters of the two-link robot; defaults are the paper's Sect. 3 values.
+    """Physical parameters of the two-link robot; defaults (from :mod:`params`) are the paper's Sect. 3 values.
 
     Masses in kg, lengths in m (``lc*`` from joint to centre of mass), inertias ``J*`` about the
     centre of mass in kg·m², gravity ``g`` in m/s².
     """
 
-    m1: float = 1.0
-    m2: float = 0.5
-    l1: float = 1.0
-    l2: float = 0.6
-    lc1: float = 0.5
-    lc2: float = 0.3
-    J1: float = 0.2083
-    J2: float = 0.0540
-    g: float = 9.8
+    m1: float = P.default("robot.m1")
+    m2: float = P.default("robot.m2")
+    l1: float = P.default("robot.l1")
+    l2: float = P.default("robot.l2")
+    lc1: float = P.default("robot.lc1")
+    lc2: float = P.default("robot.lc2")
+    J1: float = P.default("robot.J1")
+    J2: float = P.default("robot.J2")
+    g: float = P.default("robot.g")
 
     def __post_init__(self):
         for f in fields(self):

@@ -15,9 +15,10 @@ import numpy as np
 import yaml
 
 from . import params as P
-from .observer import ObserverParams
+from .observer import ObserverParams, kalman_gain, matrix2
 from .patient import PatientParams
 from .robot import TwoLinkParams
+from .ticks import TickGrid
 
 PRESETS = ("paper-3.1a", "paper-3.1b", "paper-3.2", "paper-3.3", "paper-3.4-aan", "paper-3.4-minimal")
 
@@ -85,38 +86,43 @@ def parse_param_file(text: str, source: str = "<scenario>") -> dict:
     return values
 
 
+def symmetric3(m) -> tuple:
+    """A row-major symmetric 2x2 parameter ``(k11, k12, k21, k22)`` as ``(k11, k12, k22)``."""
+    return m[0], m[1], m[3]
+
+
 @dataclass(frozen=True)
 class ControllerParams:
-    """Controller settings; see :mod:`params` for units and meaning of each field."""
+    """Controller settings; see :mod:`params` (the defaults' source) for units and meaning of each field."""
 
-    law: str = "proposed"
-    gamma: float = 0.01
-    initial_memory: tuple = (1.0, 0.0, 1.0)           # (k11, k12, k22), N·m/rad
-    w_source: str = "fixed"
-    w_initial: float = 0.4
-    torque_reference: float = 4.0
-    torque_signal: str = "measured"
-    motion_reference: float = 0.8
-    motion_signal: str = "joint_angle"
-    w_joint: int = 0
-    w_min: float = 0.01
-    w_max: float = 0.99
-    minimal_initial_stiffness: float = 1.0
-    minimal_motion_reference: float = 0.8
-    minimal_exponent: str = "corrected"
-    stiffness_limit: float = 1000.0
-    velocity_limit: float = 50.0
-    fault_damping: float = 5.0
+    law: str = P.default("controller.law")
+    gamma: float = P.default("controller.gamma")
+    initial_memory: tuple = symmetric3(P.default("controller.initial_memory"))   # (k11, k12, k22), N·m/rad
+    w_source: str = P.default("interaction_factor.source")
+    w_initial: float = P.default("interaction_factor.initial")
+    torque_reference: float = P.default("interaction_factor.torque_reference")
+    torque_signal: str = P.default("interaction_factor.torque_signal")
+    motion_reference: float = P.default("interaction_factor.motion_reference")
+    motion_signal: str = P.default("interaction_factor.motion_signal")
+    w_joint: int = P.default("interaction_factor.joint")
+    w_min: float = P.default("interaction_factor.min")
+    w_max: float = P.default("interaction_factor.max")
+    minimal_initial_stiffness: float = P.default("minimal.initial_stiffness")
+    minimal_motion_reference: float = P.default("minimal.motion_reference")
+    minimal_exponent: str = P.default("minimal.exponent")
+    stiffness_limit: float = P.default("limits.stiffness")
+    velocity_limit: float = P.default("limits.velocity")
+    fault_damping: float = P.default("limits.fault_damping")
 
 
 @dataclass(frozen=True)
 class Reference:
     """Desired trajectory: ``q_d(t') = q + amplitude sin(2π f t')`` (``kind='sine'``) or ``q``; t' = phase time."""
 
-    kind: str = "constant"
-    q: tuple = (1.0, 0.0)
-    amplitude: tuple = (0.0, 0.0)
-    frequency: float = 0.1
+    kind: str = P.default("reference.kind")
+    q: tuple = P.default("reference.q")
+    amplitude: tuple = P.default("reference.amplitude")
+    frequency: float = P.default("reference.frequency")
 
     def at(self, t: float):
         """``(q_d, q̇_d, q̈_d)`` at phase time ``t`` (s); 2-tuples in rad, rad/s, rad/s²."""
@@ -157,9 +163,14 @@ class Scenario:
         return int(round(self.trial_period / self.dt))
 
     @property
+    def ticks(self) -> TickGrid:
+        """The session's tick grid: stamp ↔ tick ↔ (trial, phase) (:mod:`ticks`)."""
+        return TickGrid(self.dt, self.steps_per_trial, self.trials)
+
+    @property
     def total_ticks(self) -> int:
         """Ticks of the whole experiment: ``trials * (N + 1)`` (stamps ``0 .. total_ticks - 1`` × dt)."""
-        return self.trials * (self.steps_per_trial + 1)
+        return self.ticks.total
 
     @property
     def sample_stride(self) -> int:
@@ -180,7 +191,7 @@ class Scenario:
         v = self.values
         m = v["controller.initial_memory"]
         return ControllerParams(
-            law=v["controller.law"], gamma=v["controller.gamma"], initial_memory=(m[0], m[1], m[3]),
+            law=v["controller.law"], gamma=v["controller.gamma"], initial_memory=symmetric3(m),
             w_source=v["interaction_factor.source"], w_initial=v["interaction_factor.initial"],
             torque_reference=v["interaction_factor.torque_reference"],
             torque_signal=v["interaction_factor.torque_signal"],
@@ -195,8 +206,8 @@ class Scenario:
     @property
     def observer(self) -> ObserverParams:
         v = self.values
-        m = lambda x: ((x[0], x[1]), (x[2], x[3]))
-        return ObserverParams(A=m(v["observer.A"]), Q_tau=m(v["observer.Q_tau"]), R_e=m(v["observer.R_e"]))
+        return ObserverParams(A=matrix2(v["observer.A"]), Q_tau=matrix2(v["observer.Q_tau"]),
+                              R_e=matrix2(v["observer.R_e"]))
 
     @property
     def patient(self) -> PatientParams:
@@ -248,9 +259,11 @@ def build(name: str, given: dict) -> Scenario:
     if not _multiple(sp, dt) or not _multiple(T, sp):
         raise ScenarioError(f"parameter 'metrics.sample_period': {sp!r} s must be a multiple of dt = {dt!r} s "
                             f"and divide trial_period = {T!r} s")
-    # Stamps are n * dt in integer nanoseconds, so dt must be one; 1e-3 ns absorbs float error (6.5e-5 * 1e9).
-    if abs(dt * 1e9 - round(dt * 1e9)) > 1e-3:
-        raise ScenarioError(f"parameter 'dt': {dt!r} s must be a whole number of nanoseconds")
+    # Stamps are n * dt in integer nanoseconds (the tick grid refuses a dt that is not a whole number of them).
+    try:
+        TickGrid(dt, int(round(T / dt)), values["trials"])
+    except ValueError as e:
+        raise ScenarioError(f"parameter 'dt': {e}") from None
     m = np.array(values["controller.initial_memory"]).reshape(2, 2)
     if m[0, 1] != m[1, 0] or np.linalg.eigvalsh(m).min() < -1e-12:
         raise ScenarioError(f"parameter 'controller.initial_memory': {m.tolist()} must be symmetric positive "
@@ -271,7 +284,6 @@ def build(name: str, given: dict) -> Scenario:
 
 def _check_observer(sc: Scenario) -> None:
     """The observer's Riccati equation must have a stabilising solution for these A, Q_tau, R_e."""
-    from .observer import kalman_gain
     try:
         L, _ = kalman_gain(sc.observer)
     except (np.linalg.LinAlgError, ValueError) as e:

@@ -15,7 +15,7 @@ try:  # `./rehab test` puts the colcon install on PYTHONPATH; a bare `python -m 
 except ImportError:  # pragma: no cover - depends on the environment
     sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
-from aan_core import protocol, scenario  # noqa: E402
+from aan_core import offline, scenario  # noqa: E402
 
 _CACHE: dict = {}
 
@@ -24,11 +24,11 @@ def _freeze(d):
     return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in (d or {}).items()))
 
 
-def cached_run(name: str, overrides: dict | None = None, **kw) -> protocol.Result:
-    """``protocol.simulate(scenario.load(name, overrides), **kw)``, memoised for the session."""
+def cached_run(name: str, overrides: dict | None = None, **kw) -> offline.Result:
+    """``offline.simulate(scenario.load(name, overrides), **kw)``, memoised for the session."""
     key = (name, _freeze(overrides), _freeze(kw))
     if key not in _CACHE:
-        _CACHE[key] = protocol.simulate(scenario.load(name, overrides), **kw)
+        _CACHE[key] = offline.simulate(scenario.load(name, overrides), **kw)
     return _CACHE[key]
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from aan_core import control, robot
+from aan_core.ops import ARRAY
 from aan_core.robot import TwoLinkParams, as_matrix
 from aan_core.scenario import Reference
 
@@ -148,7 +149,6 @@ def test_sigmoid_is_logistic_and_overflow_safe():
     assert control.sigmoid(-1000.0) == 0.0 and control.sigmoid(1000.0) == 1.0
     xs = np.linspace(-800, 800, 41)
     with np.errstate(over="raise"):
-        from aan_core.ops import ARRAY
         ys = control.sigmoid(xs, ARRAY)
     assert np.all(np.diff(ys) >= 0) and np.all((ys >= 0) & (ys <= 1))
     # Sect. 3.4, trial 2: w = sigmoid(q1(T) − r*) with q1(T) = 1 + 1.5127

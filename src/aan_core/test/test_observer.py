@@ -1,4 +1,4 @@
-"""The momentum Kalman–Bucy observer, eqs. (17)-(24) with eq. (18) corrected (NOTES.md)."""
+"""The momentum Kalman–Bucy observer, eqs. (17)-(24) with eq. (18) corrected."""
 from __future__ import annotations
 
 import math
@@ -32,7 +32,7 @@ def test_riccati_residual_is_zero(params):
 
 def test_augmented_model_has_the_corrected_sign():
     Ae, Be, Ce, Qe = observer.augmented_model(DEFAULT)
-    # ṗ = u + τ_i (NOTES.md: eq. 20 with the sign of the τ_i block fixed)
+    # ṗ = u + τ_i (eq. 20 with the sign of the τ_i block fixed)
     np.testing.assert_array_equal(Ae[:2, 2:], np.eye(2))
     np.testing.assert_array_equal(Be, np.vstack([np.eye(2), np.zeros((2, 2))]))
     np.testing.assert_array_equal(Ce, np.hstack([np.eye(2), np.zeros((2, 2))]))

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from aan_core import paper, plain, protocol, scenario
+from aan_core import offline, paper, plain, scenario
 
 TAU = 10.0        # Sects. 3.1, 3.3, 3.4: τ_i = [10, 0] N·m
 
@@ -82,13 +82,13 @@ def test_fixed_w_trials_end_at_the_analytic_equilibrium(run, name, mem):
         assert abs(t.tracking_error[0] - x) < 1e-3
         K_prev = a * (x * x + w * K_prev)      # K11(T) of this trial = memory of the next
         assert abs(t.final_stiffness[0][0] - K_prev) < 1e-2 * K_prev
-    if mem == 0.0:   # NOTES.md: with K(t − T) = 0 in trial 1 the equilibria are 1.596 / 1.097 / 0.909 / 0.806
+    if mem == 0.0:   # with K(t − T) = 0 in trial 1 the equilibria are 1.596 / 1.097 / 0.909 / 0.806
         for t, v in zip(res.trials, (1.596, 1.097, 0.909, 0.806)):
             assert abs(t.tracking_error[0] - v) < 6e-4
 
 
 def test_motion_driven_w_follows_the_equilibrium_chain(run):
-    """Sect. 3.4 proposed law: w_{k+1} = sigmoid(q1(T) − r*) with q1(T) = 1 + x_k (NOTES.md), and
+    """Sect. 3.4 proposed law: w_{k+1} = sigmoid(q1(T) − r*) with q1(T) = 1 + x_k, and
     K_prev/w_prev carried over; every quantity from the analytic chain, none from the run."""
     res = run("paper-3.4-aan")
     g, r_star = 0.01, 0.8
@@ -131,7 +131,7 @@ def test_minimal_baseline_follows_eq31_at_equilibrium(run):
 
 
 def test_printed_eq31_exponent_runs_away(run):
-    """NOTES.md: with sign(r* − r̄) as printed, K ≈ 156 in trial 3."""
+    """with sign(r* − r̄) as printed, K ≈ 156 in trial 3."""
     res = run("paper-3.4-minimal", {"minimal.exponent": "printed"})
     assert res.trials[2].mean_stiffness[0][0] == pytest.approx(156, rel=0.01)
 
@@ -212,7 +212,7 @@ def test_continuous_mode_agrees_with_sampled_data(run):
 def test_plain_matrix_implementation_equals_simulate():
     sc = scenario.load("paper-3.1a").replace(trials=2, trial_period=2.0)
     ref = plain.plain_run(sc)
-    res = protocol.simulate(sc)
+    res = offline.simulate(sc)
     assert len(ref) == len(res.trials) == 2
     for e, t in zip(ref, res.trials):
         np.testing.assert_allclose(t.tracking_error, e, rtol=0, atol=1e-9)

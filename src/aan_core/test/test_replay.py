@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import csv
+import io
 
 import numpy as np
 import pytest
 
-from aan_core import patient, protocol, replay, scenario
+from aan_core import batch, offline, patient, replay, scenario
 
 SHORT = {"trial_period": 1.0, "trials": 3}
 
@@ -35,7 +36,7 @@ def test_replaying_the_triangle_reproduces_the_triangle_run(tmp_path, header, ru
     path = tmp_path / "tau.csv"
     _write_csv(path, orig, header)
     rep = scenario.load("paper-3.2", SHORT | {"patient.profile": "replay", "patient.replay.file": str(path)})
-    a, b = run("paper-3.2", SHORT), protocol.simulate(rep)
+    a, b = run("paper-3.2", SHORT), offline.simulate(rep)
     for ta, tb in zip(a.trials, b.trials):
         assert ta.tracking_error == tb.tracking_error
         assert ta.mean_interaction_torque == tb.mean_interaction_torque
@@ -66,8 +67,6 @@ def test_bad_replay_sources_are_refused_naming_the_key(tmp_path):
 
 
 def test_sweep_runs_replay_scenarios_one_by_one(tmp_path, run):
-    from aan_core import batch
-    import io
     orig = scenario.load("paper-3.2", SHORT)
     path = tmp_path / "tau.csv"
     _write_csv(path, orig)

@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
+from aan_core import batch
 from aan_core import params as P
 from aan_core import patient, scenario
+from aan_core.observer import ObserverParams
+from aan_core.robot import TwoLinkParams
 from aan_core.scenario import ScenarioError
 
 
@@ -181,7 +184,7 @@ def _tri_mean(p, trial, T=10.0, sp=0.05):
 def test_triangle_profile_trial_mean(trial):
     """Sect. 3.2 with c = trial + 2: f = 0.5 c t + 0.5 rising to t = 5, then falling symmetrically.
     Over the 201 samples t = 0, 0.05, ..., 10: Σ f = 201·0.5 + 0.5 c · 0.05 · Σ min(n, 200 − n)
-    = 100.5 + 250 c, so the mean is 0.5 + 250 c / 201 (NOTES.md: 2.988, 4.231, 5.475, 6.719)."""
+    = 100.5 + 250 c, so the mean is 0.5 + 250 c / 201 (the paper's reported means: 2.988, 4.231, 5.475, 6.719)."""
     p = patient.PatientParams(profile="triangle")
     c = trial + 2
     assert _tri_mean(p, trial) == pytest.approx(0.5 + 250 * c / 201, rel=1e-12)
@@ -208,3 +211,39 @@ def test_constant_and_none_profiles():
     assert patient.joint_torque(patient.PatientParams(profile="none"), 0, 1.0, 10.0) == (0.0, 0.0)
     with pytest.raises(ValueError, match="patient.profile"):
         patient.PatientParams(profile="sine")
+
+
+# --- the schema is the one source of defaults ------------------------------------------------------
+
+def test_dataclass_defaults_are_the_schemas():
+    sc = scenario.build("defaults", {})
+    assert TwoLinkParams() == sc.robot
+    assert scenario.ControllerParams() == sc.controller
+    assert scenario.Reference() == sc.reference
+    assert patient.PatientParams() == sc.patient
+    assert ObserverParams() == sc.observer
+    assert patient.GROWTH == P.BY_NAME["patient.triangle.growth"].choices
+
+
+def test_structural_parameters_are_flagged_in_the_schema():
+    assert batch.STRUCTURAL == tuple(p.name for p in P.PARAMS if p.structural)
+    assert {"dt", "trials", "controller.law", "patient.profile", "joint_names"} <= set(batch.STRUCTURAL)
+    assert not {"controller.gamma", "interaction_factor.initial", "robot.m1"} & set(batch.STRUCTURAL)
+
+
+def test_recorder_parameters_are_a_table_apart_from_the_scenario():
+    names = [p.name for p in P.RECORDER_PARAMS]
+    assert names == ["output", "compression", "chunk_size", "max_chunk_interval", "discovery_period",
+                     "scenario_name", "source_timestamps"]
+    assert not set(names) & (set(P.BY_NAME) | set(P.defaults()))
+    for p in P.RECORDER_PARAMS:
+        assert p.nodes == (P.RECORDER,) and not p.scenario
+        assert p.validate(p.default) == p.default
+    spec = {p.name: p for p in P.RECORDER_PARAMS}
+    assert spec["chunk_size"].default == 786432 and spec["chunk_size"].range_text() == "[1024, 1073741824]"
+    assert spec["compression"].choices == ("none", "zstd", "lz4")
+    with pytest.raises(ValueError, match="compression"):
+        spec["compression"].validate("gzip")
+    scenario_table, recorder_table = P.markdown_table().split("\n\nRecorder (bag_recorder) parameters:\n\n")
+    assert "`robot.m1`" in scenario_table and "`output`" not in scenario_table
+    assert recorder_table.count("\n") == len(names) + 1 and "`source_timestamps` | bool | `false`" in recorder_table

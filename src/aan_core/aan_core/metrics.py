@@ -1,0 +1,121 @@
+"""Metrics of one trial: the one computation behind the controller's trial summaries and the bag report.
+
+:func:`trial_metrics` closes a trial from what is known of it: the state at its end, the stiffness of
+its ticks and its sampled torques. The controller (:meth:`controller.AANController.finish_trial`) gives
+everything; the bag tool gives what was recorded (plain float tuples; ``None`` for what is missing) and
+gets back the metrics it can compute. Components are floats or (B,) arrays (a batch), through ``ops``.
+
+The paper's cost (eq. 4) is ``V(T) = V_p(T) + V_c(T)``:
+
+- ``V_p = ½ sᵀ M(q) s`` at the trial's end, ``s = q̇_e + q_e`` the filtered error of eq. (2): in J
+  (M in kg·m², s in rad/s);
+- ``V_c = ½ w_i² ∫₀ᵀ ‖vec K(t)‖² dt`` with ``‖vec K‖² = k11² + 2 k12² + k22²`` (K symmetric), by
+  the trapezoid over the trial's ``N + 1`` ticks (:func:`stiffness_cost_integral`): in
+  (N·m/rad)²·s. The paper adds the two as numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .control import filtered_error
+from .ops import SCALAR
+from .robot import mass_matrix
+
+
+@dataclass
+class TrialSummary:
+    """Metrics of one trial (index 1-based, as in the paper); the keys of :func:`trial_metrics` and
+    the controller's own counters."""
+
+    index: int
+    w: float                       # w_i of the trial (None for the minimal law, which has none)
+    tracking_error: tuple          # q_e(T), rad
+    final_position: tuple          # q(T), rad
+    mean_interaction_torque: tuple  # mean of τ_i over the trial's samples, N·m
+    mean_estimated_torque: tuple    # mean of τ̂_i, N·m
+    mean_stiffness: tuple          # ((k11, k12), (k21, k22)), N·m/rad
+    final_stiffness: tuple
+    cost: float                    # V(T) = V_p(T) + V_c(T), eq. (4)
+    cost_p: float
+    cost_c: float
+    max_abs_torque: float          # largest |τ_c| commanded, N·m
+    stiffness_limited_ticks: int
+    velocity_fault: bool
+
+    def to_json(self) -> dict:
+        f = lambda x: [f(v) for v in x] if isinstance(x, (tuple, list, np.ndarray)) else float(x)
+        return {"index": self.index, "w": None if self.w is None else float(self.w),
+                "tracking_error": f(self.tracking_error), "final_position": f(self.final_position),
+                "mean_interaction_torque": f(self.mean_interaction_torque),
+                "mean_estimated_torque": f(self.mean_estimated_torque),
+                "mean_stiffness": f(self.mean_stiffness), "final_stiffness": f(self.final_stiffness),
+                "cost": float(self.cost), "cost_p": float(self.cost_p), "cost_c": float(self.cost_c),
+                "max_abs_torque": float(self.max_abs_torque),
+                "stiffness_limited_ticks": int(self.stiffness_limited_ticks),
+                "velocity_fault": bool(self.velocity_fault)}
+
+
+def stiffness_cost_integral(K_ticks, dt: float, ops=SCALAR):
+    """``∫₀ᵀ ‖vec K(t)‖² dt`` in (N·m/rad)²·s by the trapezoid over ``K_ticks``, the trial's
+    ``K = (k11, k12, k22)`` (N·m/rad) at ticks ``j = 0 .. N``, ``dt`` (s) apart, summed in tick order.
+
+    ``‖vec K‖² = k11² + 2 k12² + k22²``. Plain arithmetic, so ``ops`` is only there for the common
+    signature: floats and (B,) arrays alike.
+    """
+    integral, last = 0.0, None
+    for K in K_ticks:
+        k2 = K[0] * K[0] + 2.0 * K[1] * K[1] + K[2] * K[2]
+        if last is not None:
+            integral = integral + 0.5 * dt * (k2 + last)
+        last = k2
+    return integral
+
+
+def _mean(samples):
+    """Component-wise mean over the samples (each a tuple of floats or of (B,) arrays), as a tuple."""
+    return tuple(np.mean(np.asarray(samples, dtype=float), axis=0))
+
+
+def trial_metrics(k, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_samples=None, tau_samples=None,
+                  hat_samples=None, K_ticks=None, dt=None, w=None, ops=SCALAR) -> dict:
+    """The metrics of one trial that can be computed from what is given (``None``: not known).
+
+    Inputs: ``k``: the robot's lumped constants (:func:`robot.link_constants`); ``q`` (rad), ``dq``
+    (rad/s): the state at the trial's end, ``t = T``; ``qd`` (rad), ``dqd`` (rad/s): the desired
+    trajectory there; ``K_end``: ``K(T) = (k11, k12, k22)`` (N·m/rad; default ``K_ticks[-1]``);
+    ``K_samples``, ``tau_samples`` (τ_i, N·m), ``hat_samples`` (τ̂_i, N·m): the trial's samples
+    (every ``metrics.sample_period``, both ends); ``K_ticks``: K at every tick ``j = 0 .. N`` in order,
+    ``dt`` (s) apart; ``w``: the trial's interaction factor w_i.
+
+    Returns a dict with the keys it can compute: ``tracking_error`` ``q_e(T) = q(T) − q_d(T)``;
+    ``final_position`` ``q(T)``; ``cost_p`` ``V_p``; ``mean_interaction_torque``,
+    ``mean_estimated_torque`` (2-tuples); ``mean_stiffness``, ``final_stiffness`` as
+    ``((k11, k12), (k12, k22))``; ``cost_c`` ``V_c``; ``cost`` ``V = V_p + V_c`` (eq. 4; module docstring).
+    """
+    out = {}
+    if q is not None:
+        out["final_position"] = q
+        if qd is not None:
+            out["tracking_error"] = (q[0] - qd[0], q[1] - qd[1])
+            if dq is not None and dqd is not None:
+                _, _, s = filtered_error(q, dq, qd, dqd)
+                m11, m12, m22 = mass_matrix(k, q[1], ops)
+                out["cost_p"] = 0.5 * (s[0] * (m11 * s[0] + m12 * s[1]) + s[1] * (m12 * s[0] + m22 * s[1]))
+    if tau_samples is not None and len(tau_samples):
+        out["mean_interaction_torque"] = _mean(tau_samples)
+    if hat_samples is not None and len(hat_samples):
+        out["mean_estimated_torque"] = _mean(hat_samples)
+    if K_samples is not None and len(K_samples):
+        Km = _mean(K_samples)
+        out["mean_stiffness"] = ((Km[0], Km[1]), (Km[1], Km[2]))
+    if K_end is None and K_ticks is not None and len(K_ticks):
+        K_end = K_ticks[-1]
+    if K_end is not None:
+        out["final_stiffness"] = ((K_end[0], K_end[1]), (K_end[1], K_end[2]))
+    if K_ticks is not None and dt is not None and w is not None:
+        out["cost_c"] = 0.5 * w * w * stiffness_cost_integral(K_ticks, dt, ops)
+        if "cost_p" in out:
+            out["cost"] = out["cost_p"] + out["cost_c"]
+    return out

@@ -1,0 +1,106 @@
+"""Trial metrics (eq. 4) from recorded data equal the controller's summaries exactly; the controller's
+law and batch constructor."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aan_core import offline, scenario
+from aan_core.controller import AANController
+from aan_core.metrics import stiffness_cost_integral, trial_metrics
+from aan_core.ops import ARRAY
+from aan_core.robot import link_constants
+
+SHORT = {"trial_period": 1.0, "trials": 3}
+KEYS = ("tracking_error", "final_position", "cost_p", "mean_interaction_torque", "mean_estimated_torque",
+        "mean_stiffness", "final_stiffness", "cost_c", "cost")
+
+
+def _recorded(name, overrides=SHORT):
+    """A run with every tick traced, and per trial the inputs a bag gives trial_metrics (float tuples)."""
+    sc = scenario.load(name, overrides)
+    res = offline.simulate(sc, traces=True, trace_stride=1)
+    tr, g, stride = res.traces, sc.ticks, sc.sample_stride
+    qd, dqd, _ = sc.reference.at(g.N * sc.dt)
+    inputs = []
+    for i in range(g.trials):
+        ticks = range(g.tick_at(i, 0), g.tick_at(i, g.N) + 1)
+        rows = lambda key, sel: [tuple(float(x) for x in tr[key][n]) for n in sel]
+        end = g.tick_at(i, g.N)
+        inputs.append(dict(q=rows("q", [end])[0], dq=rows("dq", [end])[0], qd=qd, dqd=dqd,
+                           K_ticks=rows("K", ticks), K_samples=rows("K", ticks[::stride]),
+                           tau_samples=rows("tau_i", ticks[::stride]), hat_samples=rows("tau_hat", ticks[::stride]),
+                           dt=sc.dt))
+    return sc, res, inputs
+
+
+@pytest.mark.parametrize("name", ["paper-3.2", "paper-3.3", "paper-3.4-aan"])
+def test_metrics_from_the_recorded_ticks_equal_the_controllers_summaries_exactly(name):
+    sc, res, inputs = _recorded(name)
+    k = link_constants(sc.robot)
+    for summary, given in zip(res.trials, inputs):
+        got = trial_metrics(k, w=summary.w, **given)
+        assert set(got) == set(KEYS)
+        for key in KEYS:
+            want = np.asarray(getattr(summary, key), dtype=float)
+            assert np.array_equal(np.asarray(got[key], dtype=float), want), key
+
+
+def test_partial_inputs_give_what_they_can():
+    k = link_constants(scenario.load("paper-3.1a").robot)
+    assert trial_metrics(k) == {}
+    got = trial_metrics(k, q=(2.0, 0.5), qd=(1.0, 0.0))
+    assert got == {"final_position": (2.0, 0.5), "tracking_error": (1.0, 0.5)}
+    Ks = [(1.0, 0.0, 2.0), (3.0, 1.0, 2.0)]
+    got = trial_metrics(k, K_ticks=Ks, dt=0.1)                          # no w: no V_c
+    assert got == {"final_stiffness": ((3.0, 1.0), (1.0, 2.0))}
+    got = trial_metrics(k, K_ticks=Ks, dt=0.1, w=0.5)                   # no state: V_c but no V
+    assert got["cost_c"] == pytest.approx(0.5 * 0.25 * 0.5 * 0.1 * (5.0 + 15.0))
+    assert "cost" not in got
+    assert "mean_stiffness" not in trial_metrics(k, K_samples=[])
+
+
+def test_stiffness_cost_integral_is_the_trapezoid_of_vec_K_squared():
+    dt = 0.01
+    const = [(2.0, 0.5, 1.0)] * 101                                     # ‖vec K‖² = 4 + 0.5 + 1
+    assert stiffness_cost_integral(const, dt) == pytest.approx(5.5 * 1.0)
+    ramp = [(j * dt, 0.0, 0.0) for j in range(101)]                     # ∫ t² dt over [0, 1], trapezoid
+    assert stiffness_cost_integral(ramp, dt) == pytest.approx(1 / 3 + dt * dt / 6)
+    assert stiffness_cost_integral(ramp[:1], dt) == 0.0
+
+
+def test_metrics_of_a_batch_equal_those_of_each_run():
+    (sc, _, a), (_, _, b) = _recorded("paper-3.2", {"trials": 1}), _recorded("paper-3.1a", {"trials": 1})
+    k = link_constants(sc.robot)
+    stack = lambda x, y: tuple(np.array([u, v]) for u, v in zip(x, y))
+    batched = {key: ([stack(x, y) for x, y in zip(a[0][key], b[0][key])] if key.endswith(("samples", "ticks"))
+                     else a[0][key] if key == "dt" else stack(a[0][key], b[0][key])) for key in a[0]}
+    w = np.array([0.4, 0.6])
+    got = trial_metrics(k, w=w, ops=ARRAY, **batched)
+    for col, given, wi in ((0, a[0], 0.4), (1, b[0], 0.6)):
+        one = trial_metrics(k, w=wi, **given)
+        for key in KEYS:
+            pick = np.asarray(got[key], dtype=float)[..., col]
+            assert np.array_equal(pick, np.asarray(one[key], dtype=float)), key
+
+
+def test_law_is_what_command_applies_without_fault():
+    sc = scenario.load("paper-3.4-aan", SHORT)
+    ctl = AANController(sc)
+    q, dq, hat = (2.0, 0.3), (0.5, -0.2), (1.0, 0.1)
+    for j in (0, 7, sc.steps_per_trial):
+        tau, K, s, limited = ctl.law(j, j * sc.dt, q, dq, hat)
+        assert ctl.command(j, q, dq, hat) == (tau, K, s)
+        assert limited is False
+
+
+def test_batch_constructor_makes_the_controllers_state_arrays():
+    sc = scenario.load("paper-3.4-minimal", SHORT)
+    ctl = AANController(sc, ARRAY, batch=3)
+    c = sc.controller
+    for x, want in ((ctl.w, c.w_initial), (ctl.w_prev, c.w_initial), (ctl.K_k, c.minimal_initial_stiffness)):
+        assert isinstance(x, np.ndarray) and x.shape == (3,) and np.all(x == want)
+    assert len(ctl.memory) == sc.steps_per_trial + 1
+    assert all(m.shape == (3,) for m in ctl.memory[0])
+    with pytest.raises(ValueError, match="ARRAY"):
+        AANController(sc, batch=3)
