@@ -9,7 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>aan_core</exec_depend>
-  <exec_depend>rehab_ros</exec_depend>
+  <exec_depend>rehab_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
 

@@ -9,10 +9,11 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>aan_core</exec_depend>
-  <exec_depend>rehab_ros</exec_depend>
+  <exec_depend>rehab_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,6 +1,6 @@
 """aan_controller: the impedance controller with trial-wise stiffness updates (eq. 7) and the
 interaction factor w_i; by parameter the force-compensated law (eq. 25) or the minimal AAN
-baseline (eq. 31). All equations are the core's (:class:`aan_core.protocol.AANController`).
+baseline (eq. 31). All equations are the core's (:class:`aan_core.controller.AANController`).
 
 Per tick n it needs the plant's state (and the observer's estimate when the law or w_i uses it);
 a trial's first tick also waits until the previous trial is closed (its last measured interaction
@@ -16,9 +16,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from aan_core import params as P
-from aan_core.protocol import AANController, needs_observer
-from rehab_ros import msgs, runner, topics
-from rehab_ros.base import GraphNode
+from aan_core.controller import AANController, needs_observer
+from rehab_runtime import msgs, runner, topics
+from rehab_runtime.base import GraphNode
 
 
 class AANControllerNode(GraphNode):
@@ -45,11 +45,11 @@ class AANControllerNode(GraphNode):
         self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _take(self, topic, msg, fields, store):
+    def _due_input(self, topic, msg, fields, store):
         """Tick and values of an input, or ``(None, None)`` (rejected, counted). Lockstep takes a
         state or estimate only for the tick due and a measured interaction only for a commanded tick
         whose interaction is still missing; real time takes any tick not yet past. Never twice."""
-        n = self.tick_of(topic, msg)
+        n = self.input_tick(topic, msg)
         if n is None:
             return None, None
         try:
@@ -73,7 +73,7 @@ class AANControllerNode(GraphNode):
         return n, vals
 
     def state_callback(self, msg: JointState):
-        n, v = self._take(topics.JOINT_STATES, msg, ("position", "velocity"), self.states)
+        n, v = self._due_input(topics.JOINT_STATES, msg, ("position", "velocity"), self.states)
         if n is not None:
             self.states[n] = v + (msg.header.stamp,)
             self._advance()
@@ -81,13 +81,13 @@ class AANControllerNode(GraphNode):
     def estimate_callback(self, msg: JointState):
         if not self.use_estimate:
             return
-        n, v = self._take(topics.ESTIMATE, msg, ("effort",), self.estimates)
+        n, v = self._due_input(topics.ESTIMATE, msg, ("effort",), self.estimates)
         if n is not None:
             self.estimates[n] = v
             self._advance()
 
     def interaction_callback(self, msg: JointState):
-        n, v = self._take(topics.INTERACTION, msg, ("effort",), self.interactions)
+        n, v = self._due_input(topics.INTERACTION, msg, ("effort",), self.interactions)
         if n is not None:
             self.interactions[n] = v
             self._advance()
@@ -109,19 +109,19 @@ class AANControllerNode(GraphNode):
         """Feed the measured interaction torques in tick order (they follow the commands; the last
         one of a trial closes it), then command the next tick once its inputs are in; repeat."""
         ctl, states, estimates, interactions = self.ctl, self.states, self.estimates, self.interactions
-        N1 = self.N + 1
+        trial_phase = self.ticks.trial_phase
         while not self.done:
-            k = self.next_interaction
-            if k < self.next and k in interactions:
-                ctl.observe_interaction(k % N1, interactions.pop(k))
-                self.next_interaction = k + 1
+            pending = self.next_interaction
+            if pending < self.next and pending in interactions:
+                ctl.observe_interaction(trial_phase(pending)[1], interactions.pop(pending))
+                self.next_interaction = pending + 1
                 if ctl.trial_complete:
                     self._close_trial()
                 continue
             n = self.next
             if n not in states or (self.use_estimate and n not in estimates):
                 return
-            i, j = divmod(n, N1)
+            i, j = trial_phase(n)
             if j == 0 and i > 0 and ctl.trial != i:
                 return              # previous trial not closed yet: w_i unknown
             q, dq, stamp = states.pop(n)
@@ -135,15 +135,15 @@ class AANControllerNode(GraphNode):
     def _close_trial(self):
         summary = self.ctl.finish_trial().to_json()
         self.summaries.append(summary)
-        k = summary["index"]
+        index = summary["index"]
         e = summary["tracking_error"]
-        self.get_logger().info(f"trial {k}/{self.scenario.trials}: w = {summary['w']}, "
+        self.get_logger().info(f"trial {index}/{self.scenario.trials}: w = {summary['w']}, "
                                f"q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
         self.pub_summary.publish(msgs.status(
-            "trial_summary", f"trial {k}",
-            {"index": k, "w": summary["w"], "tracking_error": e,
+            "trial_summary", f"trial {index}",
+            {"index": index, "w": summary["w"], "tracking_error": e,
              "mean_stiffness": summary["mean_stiffness"], "json": json.dumps(summary)}))
-        if k == self.scenario.trials:
+        if index == self.scenario.trials:
             self.finish()
 
 

@@ -11,8 +11,8 @@ from sensor_msgs.msg import JointState
 from aan_core import params as P
 from aan_core.observer import ForceObserver
 from aan_core.robot import link_constants
-from rehab_ros import msgs, runner, topics
-from rehab_ros.base import GraphNode
+from rehab_runtime import msgs, runner, topics
+from rehab_runtime.base import GraphNode
 
 
 class ForceObserverNode(GraphNode):
@@ -31,7 +31,7 @@ class ForceObserverNode(GraphNode):
         return [] if self.done else [topics.JOINT_STATES]
 
     def state_callback(self, msg: JointState):
-        n = self.tick_of(topics.JOINT_STATES, msg)
+        n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
         try:

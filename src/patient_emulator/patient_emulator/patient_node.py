@@ -9,8 +9,8 @@ from sensor_msgs.msg import JointState
 
 from aan_core import params as P
 from aan_core.patient import joint_torque
-from rehab_ros import msgs, runner, topics
-from rehab_ros.base import GraphNode
+from rehab_runtime import msgs, runner, topics
+from rehab_runtime.base import GraphNode
 
 
 class PatientEmulatorNode(GraphNode):
@@ -28,7 +28,7 @@ class PatientEmulatorNode(GraphNode):
         return [] if self.done else [topics.JOINT_STATES]
 
     def state_callback(self, msg: JointState):
-        n = self.tick_of(topics.JOINT_STATES, msg)
+        n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
         try:
@@ -42,7 +42,7 @@ class PatientEmulatorNode(GraphNode):
         self.next = n + 1
         i, j = self.ticks.trial_phase(n)
         tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period,
-                           self.ticks.nanoseconds(n))
+                           self.ticks.ns(n))
         self.progressed()
         # wrench first: the plant steps once it holds all of a tick's inputs
         self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))

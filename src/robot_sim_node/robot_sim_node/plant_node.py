@@ -11,14 +11,15 @@ from __future__ import annotations
 
 from collections import deque
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.protocol import DivergenceError, Plant, check_finite
-from rehab_ros import msgs, runner, topics
-from rehab_ros.base import GraphNode
+from aan_core.plant import DivergenceError, Plant, check_finite
+from rehab_runtime import msgs, runner, topics
+from rehab_runtime.base import GraphNode
 
 
 class RobotSimNode(GraphNode):
@@ -37,7 +38,7 @@ class RobotSimNode(GraphNode):
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, q)
         self.pub_interaction = self.create_publisher(JointState, topics.INTERACTION, q)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, q)
-        self.pub_event = self.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_EVENT, q)
+        self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, q)
         self._m_state, self._m_inter, self._m_wrench = JointState(), JointState(), WrenchStamped()
         self._m_clock = ClockMsg()
         self._stamp = None               # stamp of tick self.n (one Time per tick, shared by its messages)
@@ -100,7 +101,7 @@ class RobotSimNode(GraphNode):
         """Publish tick ``n``'s state (then /clock): the message the whole loop waits on goes first."""
         self.n = n
         i, j = self.ticks.trial_phase(n)
-        self._stamp = stamp = self.ticks.stamp(n)
+        self._stamp = stamp = self.stamp(n)
         if j == 0:
             self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
@@ -145,8 +146,10 @@ class RobotSimNode(GraphNode):
                 self._rt_timer.cancel()
 
     # -- inputs ---------------------------------------------------------------------------------
-    def _accept(self, topic, msg, value_fn, *args):
-        tick = self.tick_of(topic, msg)
+    def _use_input(self, topic, msg, value_fn, *args):
+        """Take one input message: its tick and ``value_fn(msg, *args)``, or reject and count it.
+        Lockstep keeps it for the step of the current tick; real time keeps the latest."""
+        tick = self.input_tick(topic, msg)
         if tick is None:
             return
         try:
@@ -176,13 +179,13 @@ class RobotSimNode(GraphNode):
             self._step(inp[topics.COMMAND], inp[topics.PATIENT_TORQUE], inp[topics.PATIENT_WRENCH])
 
     def command_callback(self, msg: JointState):
-        self._accept(topics.COMMAND, msg, msgs.joint_vector, self.names, "effort")
+        self._use_input(topics.COMMAND, msg, msgs.joint_vector, self.names, "effort")
 
     def patient_callback(self, msg: JointState):
-        self._accept(topics.PATIENT_TORQUE, msg, msgs.joint_vector, self.names, "effort")
+        self._use_input(topics.PATIENT_TORQUE, msg, msgs.joint_vector, self.names, "effort")
 
     def wrench_callback(self, msg: WrenchStamped):
-        self._accept(topics.PATIENT_WRENCH, msg, msgs.wrench_force)
+        self._use_input(topics.PATIENT_WRENCH, msg, msgs.wrench_force)
 
     # -- real time ------------------------------------------------------------------------------
     def realtime_step(self):

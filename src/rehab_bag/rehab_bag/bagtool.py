@@ -1,0 +1,635 @@
+"""``./rehab bag``: inspect, report on, export and repair the session bags (rosbag2 MCAP files).
+
+    python -m rehab_bag.bagtool info BAG [--json]
+    python -m rehab_bag.bagtool report BAG [--out DIR] [--json OUT] [--no-plots] [--namespace NS]
+    python -m rehab_bag.bagtool export BAG --topic T --csv OUT
+    python -m rehab_bag.bagtool recover IN [OUT] [--compression none|zstd|lz4]
+
+Everything is read from the file alone: the messages (decoded with the schemas in the file) and the
+``rehab_scenario`` metadata record the recorder writes (the resolved scenario parameters). A file
+whose recorder was killed (no summary/footer) is read up to its last complete chunk, with a note.
+
+``report`` writes ``DIR/summary.json`` (the keys of ``./rehab offline --json``, trials from the
+``trial_summary`` messages, plus ``bag``, ``complete``, ``session_end`` and ``check``: the trial
+metrics recomputed from joint_states, stiffness, interaction_torque(_estimate) and compared) and the
+figures of :func:`aan_core.report.figures`. Exit codes: 0 ok, 1 error (message on stderr), 2 usage,
+3 (report) the recorded summaries disagree with the raw topics.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from mcap.reader import make_reader
+from mcap.records import Channel, Header, Message, Metadata, Schema
+from mcap_ros2.decoder import DecoderFactory
+
+from aan_core import control, metrics, report
+from aan_core import scenario as S
+from aan_core.controller import needs_observer
+from aan_core.replay import match_topic
+from aan_core.robot import link_constants
+from aan_core.ticks import OffGrid
+from rehab_runtime import msgs, topics
+
+from . import mcap_bag
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+class BagError(Exception):
+    """A bag that cannot be used for the command; the text says why."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading
+# ------------------------------------------------------------------------------------------------
+
+class TopicStats:
+    def __init__(self, channel):
+        self.channel = channel
+        self.count = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+
+    def add(self, t: int):
+        self.count += 1
+        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
+        self.last_ns = t if self.last_ns is None else max(self.last_ns, t)
+
+
+def _wanted(topic: str, names: tuple) -> bool:
+    """``topic`` is one of ``names``: absolute names exactly, relative ones in any namespace."""
+    return any(topic == n if n.startswith("/") else (topic == "/" + n or topic.endswith("/" + n)) for n in names)
+
+
+class Bag:
+    """One pass over a bag file: header, schemas, channels, metadata records, per-topic counts and
+    times, and the decoded messages of the topics matching ``decode`` (names, relative ones match
+    in any namespace; see :func:`find_topic`), in file order (= receive order)."""
+
+    def __init__(self, path, decode: tuple = ()):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f"{self.path}: no such file")
+        if self.path.is_dir():
+            raise BagError(f"{self.path} is a directory; give the .mcap file")
+        with open(self.path, "rb") as f:
+            if f.read(8) != _MAGIC:
+                raise BagError(f"{self.path} is not an MCAP file")
+        self.size = self.path.stat().st_size
+        self.scan = mcap_bag.RecoverReport(source=self.path)
+        self.header = None
+        self.schemas: dict = {}
+        self.channels: dict = {}
+        self.metadata: dict = {}          # name → the last record's map (rosbag2: the last one wins)
+        self.stats: dict = {}             # topic → TopicStats
+        self.messages: dict = {}          # decoded topic → [(log_ns, publish_ns, decoded)]
+        self.chunk_compressions: set = set()
+        factory, decoders = DecoderFactory(), {}
+        for rec in mcap_bag.scan_complete_records(self.path, self.scan):
+            if isinstance(rec, Header):
+                self.header = rec
+                if rec.profile != mcap_bag.PROFILE:
+                    raise BagError(f"{self.path} is an MCAP file but not a rosbag2 bag "
+                                   f"(profile {rec.profile!r}, expected 'ros2')")
+            elif isinstance(rec, Schema):
+                self.schemas.setdefault(rec.id, rec)
+            elif isinstance(rec, Channel):
+                if rec.id not in self.channels:
+                    self.channels[rec.id] = rec
+                    self.stats.setdefault(rec.topic, TopicStats(rec))
+                    if _wanted(rec.topic, decode):
+                        self.messages.setdefault(rec.topic, [])
+            elif isinstance(rec, Metadata):
+                self.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Message):
+                ch = self.channels.get(rec.channel_id)
+                if ch is None:
+                    continue
+                self.stats[ch.topic].add(rec.log_time)
+                if ch.topic in self.messages:
+                    dec = decoders.get(ch.id)
+                    if dec is None:
+                        schema = self.schemas.get(ch.schema_id)
+                        dec = decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
+                        if dec is None:
+                            raise BagError(f"{ch.topic}: cannot decode {ch.message_encoding!r} messages "
+                                           f"of schema {getattr(schema, 'name', None)!r}")
+                    self.messages[ch.topic].append((rec.log_time, rec.publish_time, dec(rec.data)))
+        if self.header is None:
+            raise BagError(f"{self.path}: no readable MCAP header ({self.scan.stopped_by or 'empty file'})")
+        if self.scan.chunks:
+            self.chunk_compressions = self._compressions()
+
+    def _compressions(self) -> set:
+        if not self.complete:
+            return set()
+        with open(self.path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        return {c.compression or "none" for c in summary.chunk_indexes} if summary else set()
+
+    @property
+    def complete(self) -> bool:
+        return self.scan.complete
+
+    @property
+    def message_count(self) -> int:
+        return sum(s.count for s in self.stats.values())
+
+    @property
+    def start_ns(self):
+        firsts = [s.first_ns for s in self.stats.values() if s.first_ns is not None]
+        return min(firsts) if firsts else None
+
+    @property
+    def end_ns(self):
+        lasts = [s.last_ns for s in self.stats.values() if s.last_ns is not None]
+        return max(lasts) if lasts else None
+
+    def type_of(self, topic: str) -> str:
+        ch = self.stats[topic].channel
+        sc = self.schemas.get(ch.schema_id)
+        return sc.name if sc is not None else ""
+
+    def rosbag2_metadata(self) -> dict | None:
+        rec = self.metadata.get("rosbag2")
+        if not rec:
+            return None
+        try:
+            return yaml.safe_load(rec.get("serialized_metadata", "")) or None
+        except yaml.YAMLError:
+            return None
+
+    def scenario(self):
+        """The resolved Scenario of the ``rehab_scenario`` record (None if the bag has none)."""
+        rec = self.metadata.get(mcap_bag.SCENARIO_RECORD)
+        if not rec or "parameters_yaml" not in rec:
+            return None
+        name = rec.get("scenario_name") or self.path.stem
+        try:
+            return S.build(name, S.parse_param_file(rec["parameters_yaml"], f"{self.path}:{mcap_bag.SCENARIO_RECORD}"))
+        except S.ScenarioError as e:
+            raise BagError(f"{self.path}: the recorded scenario does not validate: {e}") from None
+
+
+def find_topic(bag_topics, name: str, namespace: str | None = None) -> str | None:
+    """The recorded topic for ``name`` (:func:`aan_core.replay.match_topic`); :class:`BagError` if
+    it is ambiguous."""
+    try:
+        return match_topic(bag_topics, name, namespace)
+    except ValueError as e:
+        raise BagError(f"{e}; choose one with --namespace") from None
+
+
+def trial_summaries(bag: Bag, topic: str | None) -> list:
+    """The controller's per-trial JSON summaries (TrialSummary.to_json) from ``trial_summary``."""
+    out = {}
+    for _, _, m in bag.messages.get(topic, []) if topic else []:
+        v = msgs.status_values(m).get("json")
+        if isinstance(v, str):
+            v = json.loads(v)
+        if isinstance(v, dict) and "index" in v:
+            out[int(v["index"])] = v       # a re-sent summary replaces the earlier one
+    return [out[k] for k in sorted(out)]
+
+
+# ------------------------------------------------------------------------------------------------
+# info
+# ------------------------------------------------------------------------------------------------
+
+def _fmt_size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{n} B"
+        n /= 1024
+
+
+def _fmt_time(ns: int) -> str:
+    sec, frac = divmod(ns, 10 ** 9)
+    return time.strftime("%b %d %Y %H:%M:%S", time.localtime(sec)) + f".{frac:09d} ({sec}.{frac:09d})"
+
+
+def qos_short(profiles: list) -> str:
+    """``reliable/transient_local/keep_last 1000`` per distinct offered profile (``2x ...``); the
+    history is left out when unknown (DDS does not tell a remote publisher's history and depth)."""
+    out: dict = {}
+    for p in profiles:
+        hist = p["history"] + (f" {p['depth']}" if p["history"] == "keep_last" else "")
+        key = f"{p['reliability']}/{p['durability']}" + ("" if p["history"] == "unknown" else f"/{hist}")
+        out[key] = out.get(key, 0) + 1
+    return "; ".join(f"{n}x {k}" if n > 1 else k for k, n in out.items()) or "-"
+
+
+def info_dict(bag: Bag) -> dict:
+    md = bag.rosbag2_metadata() or {}
+    start, end = bag.start_ns, bag.end_ns
+    duration = (end - start) if start is not None else 0
+    tps = []
+    for topic in sorted(bag.stats):
+        st = bag.stats[topic]
+        try:
+            qos = mcap_bag.parse_offered_qos_profiles(st.channel.metadata.get("offered_qos_profiles", ""))
+        except ValueError:
+            qos = []
+        span = (st.last_ns - st.first_ns) if st.count > 1 else 0
+        tps.append({"topic": topic, "type": bag.type_of(topic), "count": st.count,
+                    "rate_hz": (st.count - 1) / (span * 1e-9) if span > 0 else None,
+                    "qos": qos_short(qos), "offered_qos_profiles": qos,
+                    "type_hash": st.channel.metadata.get("topic_type_hash", ""),
+                    "serialization_format": st.channel.message_encoding})
+    d = {"file": str(bag.path), "size_bytes": bag.size, "storage_id": "mcap", "complete": bag.complete,
+         "profile": bag.header.profile, "library": bag.header.library, "ros_distro": md.get("ros_distro"),
+         "compression": sorted(bag.chunk_compressions), "chunks": bag.scan.chunks,
+         "duration_ns": duration, "start_ns": start, "end_ns": end, "messages": bag.message_count,
+         "topics": tps, "rosbag2_metadata": bool(md)}
+    if not bag.complete:
+        d["truncated"] = (f"no summary/footer (writer killed?): {bag.scan.valid_bytes} of {bag.size} bytes "
+                          f"readable; `recover` rewrites it")
+    rec = bag.metadata.get(mcap_bag.SCENARIO_RECORD)
+    if rec:
+        d["scenario"] = {"name": rec.get("scenario_name", ""), "error": rec.get("error")}
+    return d
+
+
+def cmd_info(a) -> int:
+    bag = Bag(a.bag, decode=(topics.TRIAL_SUMMARY,))
+    try:
+        ts_topic = find_topic(bag.stats, topics.TRIAL_SUMMARY)
+    except BagError:            # several robots: info lists them all, the table needs one
+        ts_topic = None
+    d = info_dict(bag)
+    trials = trial_summaries(bag, ts_topic)
+    if a.json:
+        d["trials"] = trials
+        print(json.dumps(d, indent=2))
+        return 0
+    lines = [f"Files:             {bag.path.name}",
+             f"Bag size:          {_fmt_size(d['size_bytes'])}",
+             f"Storage id:        mcap (profile {d['profile']}, {d['library']}; chunks: {d['chunks']}"
+             f"{', ' + '/'.join(d['compression']) if d['compression'] else ''})",
+             f"ROS Distro:        {d['ros_distro'] or '-'}",
+             f"Duration:          {d['duration_ns'] / 1e9:.9f}s"]
+    if d["start_ns"] is not None:
+        lines += [f"Start:             {_fmt_time(d['start_ns'])}", f"End:               {_fmt_time(d['end_ns'])}"]
+    lines.append(f"Messages:          {d['messages']}")
+    if d.get("truncated"):
+        lines.append(f"Truncated:         {d['truncated']}")
+    w = max([len(t["topic"]) for t in d["topics"]] + [1])
+    wt = max([len(t["type"]) for t in d["topics"]] + [1])
+    wc = max([len(str(t["count"])) for t in d["topics"]] + [1])
+    for k, t in enumerate(d["topics"]):
+        rate = f"{t['rate_hz']:9.2f} Hz" if t["rate_hz"] else "        - Hz"
+        lines.append(f"{'Topic information: ' if k == 0 else ' ' * 19}Topic: {t['topic']:<{w}} | "
+                     f"Type: {t['type']:<{wt}} | Count: {t['count']:>{wc}} | Rate: {rate} | QoS: {t['qos']} | "
+                     f"Serialization Format: {t['serialization_format']}")
+    if not d["topics"]:
+        lines.append("Topic information: (none)")
+    if "scenario" in d:
+        s = d["scenario"]
+        lines.append(f"Scenario:          {s['name'] or '(unnamed)'} (rehab_scenario record"
+                     f"{'; does not validate: ' + s['error'] if s.get('error') else ''})")
+    print("\n".join(lines))
+    if trials:
+        sc = _scenario_or_none(bag)
+        print()
+        print(_trial_table(trials, sc))
+    return 0
+
+
+def _scenario_or_none(bag):
+    try:
+        return bag.scenario()
+    except BagError:
+        return None
+
+
+def _trial_table(trials: list, sc) -> str:
+    if sc is not None:
+        return report.table({"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt,
+                             "trial_period": sc.trial_period, "trials": trials})
+    rows = [f"{'trial':>5} {'w':>6} | {'q_e1(T)':>8} {'q_e2(T)':>8} | {'cost V':>8}"]
+    for t in trials:
+        w = "  -   " if t.get("w") is None else f"{t['w']:6.3f}"
+        e = t["tracking_error"]
+        rows.append(f"{t['index']:>5} {w} | {e[0]:8.4f} {e[1]:8.4f} | {t.get('cost', float('nan')):8.4f}")
+    return "\n".join(rows)
+
+
+# ------------------------------------------------------------------------------------------------
+# report
+# ------------------------------------------------------------------------------------------------
+
+REPORT_TOPICS = (topics.JOINT_STATES, topics.STIFFNESS, topics.INTERACTION, topics.ESTIMATE,
+                 topics.TRIAL_SUMMARY, topics.TRIAL_EVENT)
+CHECK_KEYS = ("tracking_error", "final_position", "mean_interaction_torque", "mean_estimated_torque",
+              "mean_stiffness", "final_stiffness", "cost_p", "cost_c", "cost")
+
+
+class Recorded:
+    """The raw topics of one robot, indexed by global tick (the scenario's :class:`aan_core.ticks.TickGrid`)."""
+
+    def __init__(self, bag: Bag, sc, names: dict):
+        self.sc = sc
+        self.ticks = sc.ticks
+        self.q, self.dq, self.tau_i, self.tau_hat, self.K = {}, {}, {}, {}, {}
+        self.skipped = 0
+        joints = tuple(sc["joint_names"])
+
+        def by_tick(topic, fields, sinks):
+            for _, _, m in bag.messages.get(names.get(topic), []):
+                try:
+                    n = self.ticks.tick(msgs.ns_of(m.header.stamp))
+                    for f, sink in zip(fields, sinks):
+                        sink[n] = msgs.joint_vector(m, joints, f)
+                except (msgs.Rejected, OffGrid):
+                    self.skipped += 1
+
+        by_tick(topics.JOINT_STATES, ("position", "velocity"), (self.q, self.dq))
+        by_tick(topics.INTERACTION, ("effort",), (self.tau_i,))
+        by_tick(topics.ESTIMATE, ("effort",), (self.tau_hat,))
+        # Float64MultiArray has no stamp: the controller publishes K once per tick, in tick order,
+        # so message k is tick k (valid when none was lost: the recorder's QoS is reliable)
+        stiff = bag.messages.get(names.get(topics.STIFFNESS), [])
+        for k, (_, _, m) in enumerate(stiff):
+            d = list(m.data)
+            if len(d) == 4:
+                self.K[k] = (float(d[0]), float(d[1]), float(d[3]))
+        self.notes = []
+        if stiff and len(stiff) != len(self.q):
+            self.notes.append(f"{len(stiff)} stiffness messages for {len(self.q)} joint states: K is matched to "
+                              f"ticks by order, so it may be shifted")
+
+    def trial(self, i: int, summary: dict | None) -> tuple[dict, list]:
+        """Metrics of trial ``i`` (0-based) from the recorded topics, by the controller's own rule
+        (:func:`aan_core.metrics.trial_metrics`), and the list of what is missing. ``summary``
+        supplies w for the cost (it is not on any other topic)."""
+        sc, N, stride = self.sc, self.sc.steps_per_trial, self.sc.sample_stride
+        ticks = [self.ticks.tick_at(i, j) for j in range(N + 1)]
+        sampled = ticks[::stride]
+        end = ticks[-1]
+        missing: list = []
+        given: dict = {}
+        if end in self.q:
+            qd, dqd, _ = sc.reference.at(N * sc.dt)
+            given |= {"q": self.q[end], "dq": self.dq[end], "qd": qd, "dqd": dqd}
+        else:
+            missing.append(f"joint_states of tick {end}")
+
+        def samples(d, what):
+            xs = [d[n] for n in sampled if n in d]
+            if len(xs) < len(sampled):
+                missing.append(f"{len(sampled) - len(xs)} {what} samples")
+                return None
+            return xs
+
+        given["tau_samples"] = samples(self.tau_i, "interaction_torque")
+        # a controller that does not use τ̂ samples zero (the observer may not even run)
+        given["hat_samples"] = (samples(self.tau_hat, "interaction_torque_estimate") if needs_observer(sc)
+                                else [(0.0, 0.0)] * len(sampled))
+        given["K_samples"] = samples(self.K, "stiffness")
+        given["K_end"] = self.K.get(end)
+        if all(n in self.K for n in ticks):
+            given["K_ticks"] = [self.K[n] for n in ticks]
+        else:
+            missing.append("stiffness of some ticks")
+        w = summary.get("w") if summary else None
+        got = metrics.trial_metrics(link_constants(sc.robot), dt=sc.dt, w=w, **given)
+        return {"index": i + 1} | _as_lists(got), missing
+
+    def traces(self, stride: int) -> dict:
+        """Arrays for :func:`aan_core.report.figures` at every ``stride``-th tick with a state."""
+        sc = self.sc
+        nan2 = (math.nan, math.nan)
+        ticks = [n for n in sorted(self.q) if self.ticks.trial_phase(n)[1] % stride == 0]
+        tr = {k: [] for k in ("t", "trial", "q", "s", "K", "tau_i")}
+        if self.tau_hat:
+            tr["tau_hat"] = []
+        for n in ticks:
+            i, j = self.ticks.trial_phase(n)
+            q, dq = self.q[n], self.dq[n]
+            qd, dqd, _ = sc.reference.at(j * sc.dt)
+            tr["t"].append(n * sc.dt)
+            tr["trial"].append(i)
+            tr["q"].append(q)
+            tr["s"].append(control.filtered_error(q, dq, qd, dqd)[2])
+            tr["K"].append(self.K.get(n, (math.nan,) * 3))
+            tr["tau_i"].append(self.tau_i.get(n, nan2))
+            if "tau_hat" in tr:
+                tr["tau_hat"].append(self.tau_hat.get(n, nan2))
+        return {k: np.asarray(v, dtype=float) for k, v in tr.items()}
+
+
+def _as_lists(x):
+    """Tuples (the core's vectors and matrices) as lists, as the JSON summaries hold them."""
+    if isinstance(x, dict):
+        return {k: _as_lists(v) for k, v in x.items()}
+    if isinstance(x, (tuple, list)):
+        return [_as_lists(v) for v in x]
+    return float(x) if isinstance(x, (int, float, np.floating)) and not isinstance(x, bool) else x
+
+
+RTOL, ATOL = 1e-9, 1e-12      # a recomputed value agrees if |mine − recorded| ≤ ATOL + RTOL |recorded|
+
+
+def _diff(a, b) -> tuple[float, bool]:
+    """``(max |a − b|, within tolerance)`` over nested lists; ``(inf, False)`` if the shapes differ."""
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.shape != y.shape:
+        return math.inf, False
+    if not x.size:
+        return 0.0, True
+    d = np.abs(x - y)
+    return float(d.max()), bool(np.all(d <= ATOL + RTOL * np.abs(y)))
+
+
+def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorded"]:
+    """The ``./rehab offline --json`` summary computed from the bag (trials from ``trial_summary``,
+    cross-checked against the raw topics); returns ``(summary, recorded raw data)``."""
+    sc = bag.scenario()
+    if sc is None:
+        raise BagError(f"{bag.path} has no {mcap_bag.SCENARIO_RECORD!r} metadata record (it was not recorded by "
+                       f"rehab_bag's bag_recorder with a scenario): dt and T are unknown")
+    names = {t: find_topic(bag.stats, t, namespace) for t in REPORT_TOPICS}
+    if names[topics.TRIAL_SUMMARY] is None and names[topics.JOINT_STATES] is None:
+        raise BagError(f"{bag.path} has neither {topics.TRIAL_SUMMARY} nor {topics.JOINT_STATES} messages")
+    raw = Recorded(bag, sc, names)
+    summaries = trial_summaries(bag, names[topics.TRIAL_SUMMARY])
+    by_index = {t["index"]: t for t in summaries}
+    # every trial that has a summary or at least one recorded state
+    indices = sorted({i for i in by_index if 1 <= i <= sc.trials} |
+                     {sc.ticks.trial_phase(n)[0] + 1 for n in raw.q if n < sc.total_ticks})
+    check = {"trials": [], "max_abs_diff": {}, "ok": True, "missing": list(raw.notes)}
+    recomputed = []
+    for index in indices:
+        i = index - 1
+        mine, missing = raw.trial(i, by_index.get(i + 1))
+        recomputed.append(mine)
+        if missing:
+            check["missing"].append(f"trial {i + 1}: " + ", ".join(missing))
+        ref = by_index.get(i + 1)
+        if ref is None:
+            continue
+        row = {"index": i + 1}
+        for k in CHECK_KEYS:
+            if k in mine and k in ref and ref[k] is not None:
+                diff, ok = _diff(mine[k], ref[k])
+                row[k] = diff
+                check["max_abs_diff"][k] = max(check["max_abs_diff"].get(k, 0.0), diff)
+                check["ok"] = check["ok"] and ok
+        check["trials"].append(row)
+    if summaries:
+        trials, check["source"] = summaries, "trial_summary (cross-checked against the raw topics)"
+    else:
+        trials = [{"index": t["index"], "w": None, "tracking_error": t.get("tracking_error"),
+                   "mean_interaction_torque": t.get("mean_interaction_torque"),
+                   "mean_stiffness": t.get("mean_stiffness"), "cost": t.get("cost")} for t in recomputed]
+        check["source"] = "raw topics only (no trial_summary messages): w and cost are unknown"
+        check["ok"] = None
+    events = bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []
+    end = [msgs.status_values(m) for _, _, m in events if m.message == "session_end"]
+    out = {"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt, "trial_period": sc.trial_period,
+           "saturated_steps": end[-1].get("saturated_steps") if end else None,
+           "trials": trials, "bag": str(bag.path), "complete": bag.complete, "check": check}
+    if not bag.complete:
+        check["missing"].append(f"the bag is truncated ({bag.scan.valid_bytes}/{bag.size} bytes readable)")
+    if end:
+        out["session_end"] = end[-1]
+    return out, raw
+
+
+def cmd_report(a) -> int:
+    bag = Bag(a.bag, decode=REPORT_TOPICS)
+    summary, raw = build_report(bag, a.namespace)
+    out_dir = Path(a.out) if a.out else bag.path.with_name(bag.path.stem + "-report")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    js = json.dumps(summary, indent=2) + "\n"
+    (out_dir / "summary.json").write_text(js)
+    if a.json == "-":
+        sys.stdout.write(js)
+    elif a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(js)
+    log = sys.stderr if a.json == "-" else sys.stdout
+    if summary["trials"]:
+        print(_trial_table(summary["trials"], bag.scenario()), file=log)
+    c = summary["check"]
+    verdict = {True: "agrees", False: "DISAGREES", None: "not possible"}[c["ok"]]
+    print(f"cross-check against the raw topics: {verdict}; max |diff| "
+          + ", ".join(f"{k} {v:.3g}" for k, v in c["max_abs_diff"].items()), file=log)
+    for m in c["missing"]:
+        print(f"  incomplete: {m}", file=log)
+    paths = [out_dir / "summary.json"]
+    if not a.no_plots and raw.q:
+        stride = max(1, int(round(0.01 / raw.sc.dt)))        # as ./rehab offline --plot
+        paths += report.figures(raw.traces(stride), summary["scenario"], out_dir, raw.sc.trials)
+    for p in paths:
+        print(f"wrote {p}", file=log)
+    return 0 if c["ok"] is not False else 3
+
+
+# ------------------------------------------------------------------------------------------------
+# export
+# ------------------------------------------------------------------------------------------------
+
+def flatten(obj, prefix: str = "", out: dict | None = None) -> dict:
+    """A decoded message as ``{"header.stamp.sec": 1, "position[0]": 0.5, ...}`` in field order."""
+    out = {} if out is None else out
+    if isinstance(obj, (bytes, bytearray)):
+        obj = list(obj)
+    if isinstance(obj, (list, tuple)) or (hasattr(obj, "__len__") and hasattr(obj, "__getitem__")
+                                           and not isinstance(obj, str) and not hasattr(obj, "__slots__")):
+        for k, v in enumerate(obj):
+            flatten(v, f"{prefix}[{k}]", out)
+    elif hasattr(obj, "__slots__"):
+        for name in obj.__slots__:
+            flatten(getattr(obj, name), f"{prefix}.{name}" if prefix else name, out)
+    else:
+        out[prefix] = obj
+    return out
+
+
+def cmd_export(a) -> int:
+    bag = Bag(a.bag, decode=(a.topic,))
+    topic = find_topic(bag.stats, a.topic)
+    if topic is None:
+        raise BagError(f"{a.bag} has no topic {a.topic!r}; topics: {', '.join(sorted(bag.stats)) or '(none)'}")
+    rows, columns = [], {}
+    for log_ns, pub_ns, m in bag.messages[topic]:
+        row = {"log_time_ns": log_ns, "publish_time_ns": pub_ns}
+        stamp = getattr(getattr(m, "header", None), "stamp", None)
+        if stamp is not None:
+            row["header_stamp_s"] = stamp.sec + stamp.nanosec * 1e-9
+        flatten(m, "", row)
+        for k in row:
+            columns.setdefault(k, None)
+        rows.append(row)
+    cols = list(columns) or ["log_time_ns", "publish_time_ns"]
+    f = sys.stdout if a.csv == "-" else open(a.csv, "w", newline="")
+    try:
+        w = csv.DictWriter(f, fieldnames=cols, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    finally:
+        if f is not sys.stdout:
+            f.close()
+    if a.csv != "-":
+        print(f"wrote {a.csv}: {len(rows)} rows x {len(cols)} columns of {topic}"
+              + ("" if bag.complete else " (bag truncated: up to its last complete chunk)"))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------
+# recover
+# ------------------------------------------------------------------------------------------------
+
+def cmd_recover(a) -> int:
+    src = Path(a.input)
+    if not src.exists():
+        raise BagError(f"{src}: no such file")
+    rep = mcap_bag.recover(src, a.output, compression=a.compression)
+    print(rep.summary())
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab bag", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("info", help="like `ros2 bag info`, plus the per-trial summary")
+    p.add_argument("bag")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=cmd_info)
+    p = sub.add_parser("report", help="the JSON summary of ./rehab offline --json, and figures, from a bag")
+    p.add_argument("bag")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: <bag stem>-report beside the bag)")
+    p.add_argument("--json", metavar="OUT", help="also write the summary here ('-': stdout)")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--namespace", help="the robot's namespace if the bag holds several")
+    p.set_defaults(func=cmd_report)
+    p = sub.add_parser("export", help="one topic as CSV: time columns, then every field flattened")
+    p.add_argument("bag")
+    p.add_argument("--topic", required=True)
+    p.add_argument("--csv", required=True, metavar="OUT", help="output file ('-': stdout)")
+    p.set_defaults(func=cmd_export)
+    p = sub.add_parser("recover", help="rewrite a bag whose recorder died into a complete one")
+    p.add_argument("input")
+    p.add_argument("output", nargs="?", help="default: <input stem>.recovered.mcap")
+    p.add_argument("--compression", choices=tuple(mcap_bag.COMPRESSIONS), help="default: the input's")
+    p.set_defaults(func=cmd_recover)
+    a = ap.parse_args(argv)
+    try:
+        return a.func(a)
+    except (BagError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

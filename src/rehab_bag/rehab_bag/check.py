@@ -1,0 +1,55 @@
+"""The bag check: does a recording hold every message the graph says it published?
+
+Each graph node counts what it sends per topic and reports the counts in its final diagnostics; a
+session compares them, topic by topic, with the message counts of the closed MCAP file.
+"""
+from __future__ import annotations
+
+from mcap.reader import make_reader
+
+
+class BagCheckError(RuntimeError):
+    """The bag cannot be checked, or (strict) does not hold what was published; the text says which."""
+
+
+def bag_counts(path: str) -> dict:
+    """``{topic: messages}`` from the summary of a complete MCAP file."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None or summary.statistics is None:
+        raise BagCheckError(f"{path} has no summary: the recorder did not close it")
+    out: dict = {}
+    for cid, n in summary.statistics.channel_message_counts.items():
+        topic = summary.channels[cid].topic
+        out[topic] = out.get(topic, 0) + n
+    return out
+
+
+def published_counts(diagnostics: dict) -> dict:
+    """``{topic: messages}`` the graph's nodes report having sent (their final diagnostics), without
+    /parameter_events (sent by rclpy itself at start-up, volatile, before any recorder can listen)."""
+    sent: dict = {}
+    for vals in diagnostics.values():
+        for topic, n in (vals.get("published") or {}).items():
+            if not topic.endswith("/parameter_events"):
+                sent[topic] = sent.get(topic, 0) + n
+    return sent
+
+
+def check_bag(path: str, diagnostics: dict, strict: bool = True, nodes=()) -> dict:
+    """Compare, per graph topic, the messages the nodes say they sent with those in the bag.
+
+    ``diagnostics``: ``{node: final diagnostics values}``; ``nodes``: the nodes whose counts must be
+    known. ``strict`` (lockstep): any difference raises :class:`BagCheckError` naming the topics.
+    """
+    unknown = [n for n in nodes if "published" not in diagnostics.get(n, {})]
+    if unknown:
+        raise BagCheckError(f"cannot check {path}: no message counts from {unknown}")
+    sent = published_counts(diagnostics)
+    have = bag_counts(path)
+    graph = sorted(sent)
+    diff = {t: {"published": sent[t], "recorded": have.get(t, 0)} for t in graph if sent[t] != have.get(t, 0)}
+    if strict and diff:
+        raise BagCheckError(f"the bag {path} does not hold every message published: {diff}")
+    return {"ok": not diff, "topics": {t: have.get(t, 0) for t in graph}, "differences": diff,
+            "extra_topics": {t: n for t, n in have.items() if t not in sent}}

@@ -1,0 +1,308 @@
+"""``./rehab session``: run a scenario through the node graph as separate processes.
+
+Starts the same executables ``ros2 run`` would (resolved through the ament index), in one of the
+layouts, on a session-private ``ROS_DOMAIN_ID`` with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``;
+prints a line per trial; stops every process with SIGTERM (no orphans, shared memory released);
+writes the same JSON summary as ``./rehab offline`` with ``"mode"`` set.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_share_directory
+
+from aan_core import cli, report
+from aan_core import params as P
+from aan_core import scenario as S
+from rehab_bag.check import BagCheckError, check_bag, published_counts
+from rehab_runtime import domains, runner
+from rehab_runtime.domains import DomainError
+from rehab_runtime.teardown import teardown
+
+from .errors import SessionError
+from .processes import Processes, executable
+from .supervisor import SessionSupervisor
+
+__all__ = ["LAYOUTS", "SessionError", "run_session", "session_env", "fastdds_profile", "main"]
+
+LAYOUTS = {
+    # one process per node (default)
+    "nodes": [("robot_sim_node", "robot_sim_node", []), ("aan_controller", "force_observer", []),
+              ("aan_controller", "aan_controller", []), ("patient_emulator", "patient_emulator", [])],
+    # robot side and control side, as a deployment composes them
+    "sides": [("rehab_bringup", "graph", ["--nodes", "robot_sim,patient_emulator"]),
+              ("rehab_bringup", "graph", ["--nodes", "force_observer,aan_controller"])],
+    # everything in one process
+    "single": [("rehab_bringup", "graph", ["--nodes", "robot_sim,force_observer,aan_controller,patient_emulator"])],
+}
+RECORDER = ("rehab_bag", "bag_recorder")
+RECORDER_TAG = "bag_recorder"
+
+#: wall seconds a process may take to exit beyond its linger once the session is complete
+EXIT_GRACE_S = 10.0
+#: wall seconds the graph may have exited without every result before the session gives up
+EXITED_WITHOUT_RESULTS_S = 3.0
+#: wall seconds the recorder's counts may stand still (and in all) while it drains its queues
+DRAIN_STILL_S, DRAIN_MAX_S = 3.0, 120.0
+
+
+def fastdds_profile() -> str:
+    """The graph's Fast DDS timing profile (share/rehab_bringup/config/fastdds.xml): 50 ms heartbeats,
+    so a node's end-of-session linger takes milliseconds, not the default 3 s heartbeat period."""
+    return str(Path(get_package_share_directory("rehab_bringup")) / "config" / "fastdds.xml")
+
+
+def session_env(domain_id: int, log_dir: str | None = None) -> dict:
+    """The environment of a session's processes: its domain, LOCALHOST discovery unless the caller
+    chose otherwise, the graph's Fast DDS profile, single-threaded BLAS."""
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", fastdds_profile())
+    # 2x2 models gain nothing from BLAS threads, but a worker that scipy's observer design woke
+    # spins on for ~0.1 s: a stolen core at the start of a run on a 2-core machine
+    env.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if log_dir:
+        env["ROS_LOG_DIR"] = log_dir
+    return env
+
+
+def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
+    """Write the scenario as the nodes read it, every value resolved (overrides included), with the
+    session's runtime settings: who must be subscribed before the plant starts."""
+    tree = sc.to_param_file()
+    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + int(recorded),
+                                     "graph.observers": 1 + int(recorded), "graph.recorders": int(recorded)}
+    path.write_text(yaml.safe_dump(tree, sort_keys=True))
+    return path
+
+
+def _print_trial(t: dict, trials: int, elapsed_s: float) -> None:
+    e = t["tracking_error"]
+    w = "-" if t["w"] is None else f"{t['w']:.3f}"
+    print(f"trial {t['index']}/{trials}: w = {w}  q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad  ({elapsed_s:.1f} s)",
+          flush=True)
+
+
+def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: float, quiet: bool,
+                        t0: float) -> None:
+    """Spin the supervisor until every trial summary and every node's final status is in and the
+    graph's processes have exited; :class:`SessionError` naming the cause otherwise."""
+    shown = 0
+    all_exited_at = complete_at = None
+    # every result is in: a node then only lingers (graph.linger) until its messages are acknowledged
+    exit_within = sc.values["graph.linger"] + EXIT_GRACE_S
+    graph = procs.tags(exclude=(RECORDER_TAG,))
+    while True:
+        spin()
+        while shown < len(sup.summaries):
+            if not quiet:
+                _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0)
+            shown += 1
+        failed = procs.failed()
+        if failed:
+            tag, p = failed
+            raise SessionError(f"process {tag} exited with {p.returncode} ({procs.states()}); its log "
+                               f"({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
+        complete = len(sup.summaries) >= sc.trials and sup.final(nodes)
+        if complete:
+            complete_at = complete_at or time.monotonic()
+        if all(procs.get(t).poll() == 0 for t in graph):
+            if complete:
+                return
+            all_exited_at = all_exited_at or time.monotonic()
+            if time.monotonic() - all_exited_at > EXITED_WITHOUT_RESULTS_S:   # nothing more can come
+                missing = [n for n in nodes if not sup.final([n])]
+                raise SessionError(f"the graph exited with {len(sup.summaries)}/{sc.trials} trial summaries "
+                                   f"and without the end-of-session status of {missing or 'none'}; "
+                                   f"logs in {procs.work}")
+        stuck = [t for t in graph if procs.get(t).poll() is None]
+        if complete_at and stuck and time.monotonic() - complete_at > exit_within:
+            raise SessionError(f"{', '.join(stuck)} did not exit within {exit_within:.0f} s of the end of the "
+                               f"session ({procs.states()}; logs in {procs.work}); stacks:\n{procs.stacks()}")
+        if time.monotonic() - t0 > timeout:
+            raise SessionError(f"session did not finish within {timeout} s ({procs.states()}; "
+                               f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {procs.work}); "
+                               f"stacks:\n{procs.stacks()}")
+
+
+def _drain_recorder(sup, spin, recorder) -> float:
+    """Let the recorder catch up with the graph (it may lag) before it is stopped: until it has
+    written every message the nodes report, or its counts stand still; returns the seconds taken
+    (what is missing then is lost, and the bag check says what)."""
+    want = published_counts(sup.diagnostics)
+    t_drain = last_change = time.monotonic()
+    seen = None
+    while any(sup.recorded.get(t, 0) < n for t, n in want.items()) and recorder.poll() is None:
+        spin()
+        if sup.recorded != seen:
+            seen, last_change = dict(sup.recorded), time.monotonic()
+        elif time.monotonic() - last_change > DRAIN_STILL_S or time.monotonic() - t_drain > DRAIN_MAX_S:
+            break
+    return time.monotonic() - t_drain
+
+
+def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
+                domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
+                overrides: dict | None = None, tmp_dir: str | None = None) -> dict:
+    """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
+
+    ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
+    goes; default the system's temporary directory. It is removed after a session that succeeded.
+
+    ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
+    """
+    if layout not in LAYOUTS:
+        raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
+    sc = S.load(S.resolve(scenario_ref), overrides)
+    nodes = ["/" + n for n in P.ALL_CORE]
+    ours = domain_id is None or not domains.holds(domain_id)    # release only a lock taken here
+    try:
+        dom = domains.allocate_domain(domain_id)
+    except DomainError as e:
+        raise SessionError(str(e)) from None
+    procs = ctx = sup = executor = None
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    work, keep_logs = None, True
+    try:
+        work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
+        env = session_env(dom, str(work / "log"))
+        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, bool(bag), work / "scenario.yaml"))]
+        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),))
+        # the supervisor's own participant: same discovery range and profile as the processes
+        for k in saved:
+            os.environ[k] = env[k]
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=dom)
+        sup = SessionSupervisor(with_recorder=bool(bag), context=ctx)
+        executor = runner.make_executor(ctx)
+        executor.add_node(sup)
+
+        def spin():
+            executor.spin_once(timeout_sec=0.05)
+
+        if bag:
+            Path(bag).parent.mkdir(parents=True, exist_ok=True)
+            procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
+                                    "-p", f"scenario_name:={sc.name}"], RECORDER_TAG)
+        for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
+            procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}")
+        t0 = time.monotonic()
+        _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0)
+        ev = sup.events
+        result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
+                  "trial_period": sc.trial_period, "domain_id": dom,
+                  "wall_time_s": time.monotonic() - t0,
+                  "startup_s": ev["start"][0] - t0 if "start" in ev else None,
+                  "run_s": (ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),
+                  "session_end": ev.get("session_end", (None, {}))[1],
+                  "trials": sorted(sup.summaries, key=lambda t: t["index"]),
+                  "nodes": dict(sup.diagnostics)}
+        if bag:
+            result["recorder_drain_s"] = _drain_recorder(sup, spin, procs.get(RECORDER_TAG))
+            procs.stop(RECORDER_TAG)
+            result["bag"] = bag
+            try:
+                result["bag_check"] = check_bag(bag, sup.diagnostics, strict=(mode == "lockstep"), nodes=nodes)
+            except BagCheckError as e:
+                raise SessionError(str(e)) from None
+        result["warnings"] = procs.warnings()
+        if result.get("bag_check", {"ok": True})["ok"]:
+            keep_logs = False       # a failed session keeps them: its error names the directory
+        else:
+            result["logs"] = str(work)
+        return result
+    except SessionError as e:
+        if work is not None and str(work) not in str(e):    # e.g. stopped by SIGTERM: say where the logs are
+            raise SessionError(f"{e} (logs in {work})") from e
+        raise
+    finally:
+        if procs is not None:
+            procs.close()
+        if sup is not None:
+            try:
+                teardown(executor, [sup], {"domain": dom})
+            except Exception as e:      # the rest of this cleanup must still run
+                print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
+        if ctx is not None:
+            ctx.try_shutdown()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        if ours:
+            domains.release_domain(dom)
+        if work is not None and not keep_logs:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def stop_on_sigterm() -> None:
+    """Make SIGTERM raise :class:`SessionError` in the main thread (as Ctrl-C raises
+    KeyboardInterrupt), so that a session that is told to stop still stops its processes: by
+    default SIGTERM ends Python at once and leaves them running. For the command-line entry points."""
+    def stop(signum, frame):
+        raise SessionError("stopped by SIGTERM")
+    signal.signal(signal.SIGTERM, stop)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab session", description=__doc__.split("\n\n")[0])
+    ap.add_argument("scenario")
+    ap.add_argument("--bag", help="record every message to this .mcap file (default: bags/<scenario>-<time>.mcap)")
+    ap.add_argument("--no-bag", action="store_true")
+    ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--layout", choices=tuple(LAYOUTS), default="nodes")
+    ap.add_argument("--set", action="append", metavar="NAME=VALUE",
+                    help="override one scenario parameter (repeatable), e.g. --set trials=2")
+    ap.add_argument("--domain-id", type=int)
+    ap.add_argument("--timeout", type=float, default=1800.0)
+    a = ap.parse_args(argv)
+    bag = None
+    if not a.no_bag and recorder_available():
+        bag = a.bag or str(Path("bags") / f"{Path(str(a.scenario)).stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    stop_on_sigterm()
+    try:
+        res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
+                          timeout=a.timeout, overrides=cli.parse_overrides(a.set))
+    except (SessionError, S.ScenarioError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(report.table(res))
+    if res.get("session_end"):
+        print("plant:", json.dumps(res["session_end"]))
+    for w in res.get("warnings", []):
+        print(f"warning from {w}", file=sys.stderr)
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        print(f"wrote {a.json}")
+    if bag:
+        chk = res["bag_check"]
+        n = sum(chk["topics"].values())
+        print(f"recorded {bag}: {n} messages on {len(chk['topics'])} graph topics, "
+              + ("every message published is in the bag" if chk["ok"] else f"DIFFERENCES {chk['differences']}"))
+    return 0
+
+
+def recorder_available() -> bool:
+    try:
+        executable(*RECORDER)
+        return True
+    except SessionError:
+        return False
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,168 @@
+"""Base class of the graph's nodes: parameters from the schema, tick clock, rejection counting,
+a steady-clock watchdog on missing inputs, diagnostics, and the end-of-session flag.
+
+Lockstep needs wall-clock watchdogs (simulated time stands still while an input is missing), so
+the watchdog runs on a STEADY_TIME clock; control logic itself runs on the ticks' stamps (sim time).
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from aan_core.ticks import OffGrid
+
+from . import msgs, rosparams, runner, topics
+
+#: the status message of a node's last diagnostics when it ended its session without an error
+SESSION_COMPLETE = "session complete"
+
+
+class GraphNode(Node):
+    """A node of the AAN graph. Subclasses call ``super().__init__(name, **kwargs)`` first."""
+
+    #: how much longer than ``graph.input_timeout`` this node waits before it gives up (the plant,
+    #: which knows what is missing, reports first)
+    timeout_factor = 2.0
+
+    def __init__(self, name: str, *, extra_params: tuple = (), **kwargs):
+        super().__init__(name, **kwargs)
+        self.values = rosparams.declare(self, rosparams.node_specs(name, extra_params))
+        self.scenario = rosparams.scenario_of(self, self.values)
+        sc = self.scenario
+        self.names = tuple(self.values["joint_names"])
+        self.N = sc.steps_per_trial
+        self.total_ticks = sc.total_ticks
+        self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
+        self.mode = self.values["graph.mode"]
+        self.linger_s = self.values["graph.linger"]
+        self.rejected: dict[str, int] = {}
+        self.error: str | None = None
+        self.done = False
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
+        self._seen_progress = -1
+        self._last_progress = self.steady.now().nanoseconds
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
+        timeout = self.values["graph.input_timeout"] * self.timeout_factor
+        self._timeout_ns = int(timeout * 1e9)
+        self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        """A publisher that counts what it sends (``self.published``, by resolved topic name): the
+        session compares these counts with the bag's after every lockstep run."""
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        counts = self.__dict__.setdefault("published", {})
+        name = pub.topic_name
+        counts.setdefault(name, 0)
+        send = pub.publish
+
+        def publish(msg):
+            send(msg)
+            counts[name] += 1
+        pub.publish = publish
+        return pub
+
+    # -- inputs ---------------------------------------------------------------------------------
+    def reject(self, topic: str, reason: str) -> None:
+        """Count and log a rejected input message (throttled); it is not used."""
+        n = self.rejected.get(topic, 0) + 1
+        self.rejected[topic] = n
+        self.get_logger().warning(f"rejected message #{n} on {topic}: {reason}",
+                                  throttle_duration_sec=1.0)
+
+    def input_tick(self, topic: str, msg) -> int | None:
+        """The tick of input ``msg``'s stamp, or None (rejected and counted) if it is off the dt grid
+        or outside the session's ticks."""
+        try:
+            n = self.ticks.tick(msgs.ns_of(msg.header.stamp))
+        except OffGrid as e:
+            self.reject(topic, str(e))
+            return None
+        if not 0 <= n < self.total_ticks:
+            self.reject(topic, f"tick {n} is outside the session's ticks 0..{self.total_ticks - 1}")
+            return None
+        return n
+
+    def stamp(self, n: int):
+        """The stamp (``builtin_interfaces/Time``) of tick ``n``."""
+        return msgs.stamp_of(self.ticks.ns(n))
+
+    def is_due(self, n: int, expected: int) -> bool:
+        """Lockstep takes exactly the tick due; real time a later one too (a state lost under load)."""
+        return n == expected or (self.mode != "lockstep" and n > expected)
+
+    def progressed(self) -> None:
+        self._progress += 1
+
+    def waiting_for(self) -> list[str]:
+        """Topics whose message for the current tick has not arrived (empty: not waiting)."""
+        return []
+
+    def _watch(self) -> None:
+        if self.done or self.error:
+            return
+        now = self.steady.now().nanoseconds
+        missing = self.waiting_for()
+        if not missing or self._progress != self._seen_progress:
+            self._seen_progress = self._progress
+            self._last_progress = now
+            return
+        idle = now - self._last_progress
+        if idle > self._timeout_ns:
+            parts = []
+            for t in missing:
+                pubs = sorted({p.node_name for p in self.get_publishers_info_by_topic(self.resolve_topic_name(t))})
+                who = ", ".join(pubs) if pubs else "no publisher"
+                extra = f", {self.rejected[t]} rejected" if self.rejected.get(t) else ""
+                parts.append(f"{self.resolve_topic_name(t)} (from {who}{extra})")
+            self.fail(f"no input for {idle / 1e9:.1f} s: waiting for " + "; ".join(parts))
+
+    def fail(self, reason: str) -> None:
+        self.error = reason
+        self.get_logger().error(reason)
+        self.publish_diagnostics(DiagnosticStatus.ERROR, reason)
+
+    def finish(self) -> None:
+        self.done = True
+        self.get_logger().info(SESSION_COMPLETE)
+        self.publish_diagnostics(DiagnosticStatus.OK, SESSION_COMPLETE)
+
+    #: topics this node publishes that the session's observers (graph.observers) must subscribe to
+    observed_topics: tuple = (topics.DIAGNOSTICS,)
+
+    def unsettled(self) -> list[str]:
+        """What :meth:`settled` still waits for: observers not yet matched (DDS matches, not the
+        graph cache, which can count a reader before the writer has matched it), messages not yet
+        acknowledged."""
+        need = self.values["graph.observers"]
+        observed = {self.resolve_topic_name(t) for t in self.observed_topics}
+        out = [f"{p.topic_name}: {p.get_subscription_count()}/{need} observers matched" for p in self.publishers
+               if p.topic_name in observed and p.get_subscription_count() < need]
+        return out + [f"{t}: unacknowledged" for t in runner.unacknowledged(self)]
+
+    def settled(self) -> bool:
+        """Done, and every message it sent is acknowledged by its readers, the observers among them.
+
+        A reliable writer destroyed right after ``publish`` can take the message with it; and a late
+        observer gets the transient-local history only while the writer lives: hence the linger.
+        """
+        return bool(self.done or self.error) and not self.unsettled()
+
+    def counters(self) -> dict:
+        """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""
+        return {"rejected": dict(self.rejected)}
+
+    def wall_stats(self) -> dict:
+        """Wall-clock figures, reported in diagnostics only."""
+        return {}
+
+    def publish_diagnostics(self, level=DiagnosticStatus.OK, message: str = "") -> None:
+        """Counters (rejected inputs, messages sent, this one included) as a DiagnosticArray."""
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        sent = dict(self.published)
+        sent[self._diag_pub.topic_name] += 1
+        vals = self.counters() | self.wall_stats() | {"published": sent}
+        arr.status = [msgs.status(self.get_fully_qualified_name(), message, vals, level=level)]
+        self._diag_pub.publish(arr)

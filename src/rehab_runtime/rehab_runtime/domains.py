@@ -1,0 +1,80 @@
+"""The machine's ROS_DOMAIN_ID lock: which domains the sessions, benchmarks and tests of this
+machine hold, as flocks on files in one directory.
+
+Random domain IDs alone collide, and two graphs on one domain consume each other's messages. A
+lock is held for the life of the process that took it (released at exit, even on a crash), and a
+child that inherits its descriptor (:func:`domain_lock_fd`) keeps the domain taken until the last
+such child exits. The teardown turn (:mod:`rehab_runtime.teardown`) keeps its per-domain lock files
+in the same directory.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import random
+import tempfile
+import time
+from pathlib import Path
+
+#: the domains a session may take (higher ones collide with the ephemeral port range)
+DOMAINS = range(1, 102)
+
+_held_locks: dict = {}
+
+
+class DomainError(RuntimeError):
+    """No domain could be taken; the text says which and why."""
+
+
+def lock_dir() -> Path:
+    """Where this machine's sessions, benchmarks and tests keep their per-domain lock files."""
+    d = Path(tempfile.gettempdir()) / "rehab-domains"
+    d.mkdir(exist_ok=True)
+    return d
+
+
+def _lock(i: int, reentrant: bool = False) -> bool:
+    """flock domain ``i`` for this process; ``reentrant``: one this process holds counts as taken."""
+    if i in _held_locks:
+        return reentrant
+    f = open(lock_dir() / f"{i}.lock", "w")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        return False
+    _held_locks[i] = f
+    return True
+
+
+def allocate_domain(prefer: int | None = None) -> int:
+    """A ROS_DOMAIN_ID in 1..101 that no other session or test on this machine holds (``prefer``:
+    that one, or :class:`DomainError` if another process holds it)."""
+    if prefer is not None:
+        if not _lock(prefer, reentrant=True):
+            raise DomainError(f"ROS_DOMAIN_ID {prefer} is held by another session or test on this machine")
+        return prefer
+    ids = list(DOMAINS)
+    random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(ids)
+    for i in ids:
+        if _lock(i):
+            return i
+    raise DomainError(f"no free ROS_DOMAIN_ID in {DOMAINS.start}..{DOMAINS.stop - 1} on this machine")
+
+
+def holds(i: int) -> bool:
+    """Whether this process holds domain ``i``."""
+    return i in _held_locks
+
+
+def release_domain(i: int) -> None:
+    f = _held_locks.pop(i, None)
+    if f:
+        f.close()
+
+
+def domain_lock_fd(i: int) -> int:
+    """The descriptor of this process's lock on domain ``i``, for ``Popen(pass_fds=...)``: a child
+    holding it keeps the domain taken until it exits, so processes left behind by a killed session
+    or benchmark are never joined by the next run."""
+    return _held_locks[i].fileno()

@@ -1,0 +1,143 @@
+"""Message conversion and validation: JointState / WrenchStamped ↔ the core's 2-tuples, stamps ↔ ns.
+
+A message that is not finite, has the wrong joint count or an unknown joint name is rejected with
+the reason (:class:`Rejected`) and counted by the node; it is never integrated or commanded.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+
+class Rejected(ValueError):
+    """An input message that must not be used; the text says why."""
+
+
+def stamp_of(ns: int) -> Time:
+    """A ``builtin_interfaces/Time`` of ``ns`` nanoseconds (ticks: :meth:`aan_core.ticks.TickGrid.ns`)."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_of(stamp: Time) -> int:
+    """Nanoseconds of a ``builtin_interfaces/Time`` (its tick: :meth:`aan_core.ticks.TickGrid.tick`)."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def _finite(values, what):
+    for v in values:
+        if not math.isfinite(v):
+            raise Rejected(f"{what} holds a non-finite value {v!r}")
+
+
+_isfinite = math.isfinite
+
+
+def joint_vector(msg: JointState, names: tuple, field: str) -> tuple:
+    """``(x1, x2)`` of ``msg.<field>`` ordered by ``names``; raises :class:`Rejected`."""
+    # Fast path (every tick, several times): both joints in order, finite values.
+    got, data = msg.name, getattr(msg, field)
+    if len(got) == 2 == len(data) and got[0] == names[0] and got[1] == names[1]:
+        a, b = data
+        if _isfinite(a) and _isfinite(b):
+            return (a, b)
+    return _joint_vector_checked(msg, names, field)
+
+
+def _joint_vector_checked(msg: JointState, names: tuple, field: str) -> tuple:
+    if len(msg.name) != len(names):
+        raise Rejected(f"expected {len(names)} joints {list(names)}, got {len(msg.name)} {list(msg.name)}")
+    data = getattr(msg, field)
+    if len(data) != len(names):
+        raise Rejected(f"{field} has {len(data)} values for {len(names)} joints")
+    if tuple(msg.name) == names:
+        out = (float(data[0]), float(data[1]))
+    else:
+        idx = {n: i for i, n in enumerate(msg.name)}
+        unknown = [n for n in msg.name if n not in names]
+        if unknown:
+            raise Rejected(f"unknown joint name(s) {unknown}; expected {list(names)}")
+        out = (float(data[idx[names[0]]]), float(data[idx[names[1]]]))
+    _finite(out, field)
+    return out
+
+
+def joint_state(stamp: Time, names: tuple, position=None, velocity=None, effort=None, out=None) -> JointState:
+    """A JointState of two joints. ``out``: a message to fill instead of a new one (a publisher's own,
+    always given the same names and fields; publishing copies it, and building messages is the hot
+    path: its arrays are overwritten in place)."""
+    if out is not None and out.name:
+        out.header.stamp = stamp
+        if position is not None:
+            a = out.position
+            a[0], a[1] = position
+        if velocity is not None:
+            a = out.velocity
+            a[0], a[1] = velocity
+        if effort is not None:
+            a = out.effort
+            a[0], a[1] = effort
+        return out
+    m = JointState() if out is None else out
+    m.header.stamp = stamp
+    m.name = list(names)
+    if position is not None:
+        m.position = [float(position[0]), float(position[1])]
+    if velocity is not None:
+        m.velocity = [float(velocity[0]), float(velocity[1])]
+    if effort is not None:
+        m.effort = [float(effort[0]), float(effort[1])]
+    return m
+
+
+def wrench(stamp: Time, frame: str, force_xy, out=None) -> WrenchStamped:
+    """A planar force as WrenchStamped; ``out`` as for :func:`joint_state`."""
+    m = WrenchStamped() if out is None else out
+    m.header.stamp = stamp
+    if m.header.frame_id != frame:
+        m.header.frame_id = frame
+    f = m.wrench.force
+    f.x, f.y = float(force_xy[0]), float(force_xy[1])
+    return m
+
+
+def wrench_force(msg: WrenchStamped) -> tuple:
+    f = msg.wrench.force
+    out = (float(f.x), float(f.y))
+    _finite(out + (float(f.z),), "wrench force")
+    return out
+
+
+def stiffness(K, out=None) -> Float64MultiArray:
+    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out``: one this function made,
+    to overwrite in place (as for :func:`joint_state`)."""
+    if out is not None:
+        d = out.data
+        d[0], d[1], d[2], d[3] = K[0], K[1], K[1], K[2]
+        return out
+    m = Float64MultiArray()
+    m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4),
+                    MultiArrayDimension(label="col", size=2, stride=2)]
+    m.data = [float(K[0]), float(K[1]), float(K[1]), float(K[2])]
+    return m
+
+
+def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, hardware_id: str = "") -> DiagnosticStatus:
+    s = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+    s.values = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v)) for k, v in values.items()]
+    return s
+
+
+def status_values(s: DiagnosticStatus) -> dict:
+    out = {}
+    for kv in s.values:
+        try:
+            out[kv.key] = json.loads(kv.value)
+        except ValueError:
+            out[kv.key] = kv.value
+    return out

@@ -1,0 +1,126 @@
+"""Spin one or more graph nodes until they are done or one fails (the Jazzy ``main()`` idiom)."""
+from __future__ import annotations
+
+import argparse
+import faulthandler
+import signal
+import sys
+import traceback
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+
+from .teardown import participant_identity, teardown
+
+
+def make_executor(context=None):
+    """The EventsExecutor (several times faster than SingleThreaded here)."""
+    return EventsExecutor(context=context)
+
+
+def unacknowledged(node) -> list[str]:
+    """Topics of ``node``'s publishers with messages not yet acknowledged by every matched reader."""
+    return [p.topic_name for p in node.publishers if not p.wait_for_all_acked(Duration(seconds=0))]
+
+
+def spin_until_done(executor, nodes, context=None, deadline_s: float | None = None) -> int:
+    """Spin until every graph node is done (exit 0) or any has failed (exit 1), then linger.
+
+    Lingering (bounded by each node's ``graph.linger``) keeps the writers alive until their messages
+    are acknowledged, so the last trial summary reaches the session and the recorder.
+    ``deadline_s`` (wall seconds, steady clock) bounds the whole spin: past it, ``TimeoutError``.
+    The executor spins in C++ until a 20 ms steady timer sees the end: no Python per event (and not
+    ``executor.spin()``: rclpy 7.1.6's EventsExecutor busy-loops there, runs no timers and ignores
+    SIGTERM). Nodes without ``done`` (the recorder) spin until shutdown.
+    """
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    t0 = steady.now().nanoseconds
+    give_up = None if deadline_s is None else t0 + int(deadline_s * 1e9)
+    state = {"code": None, "linger_until": None}
+    finished = Future()
+
+    def check():
+        now = steady.now().nanoseconds
+        if give_up is not None and now > give_up:
+            finished.set_result("timeout")
+            return
+        if state["code"] is None:
+            if any(getattr(n, "error", None) for n in nodes):
+                state["code"] = 1
+            elif all(getattr(n, "done", False) for n in nodes):
+                state["code"] = 0
+            if state["code"] is None:
+                return
+            linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
+            state["linger_until"] = now + int(linger * 1e9)
+        if all(n.settled() for n in nodes if hasattr(n, "settled")):
+            finished.set_result("settled")
+        elif now > state["linger_until"]:
+            for n in nodes:
+                left = n.unsettled() if hasattr(n, "unsettled") else []
+                if left:
+                    n.get_logger().warning("graph.linger elapsed before every message was acknowledged: "
+                                           + "; ".join(left))
+            finished.set_result("linger elapsed")
+
+    timer = nodes[0].create_timer(0.02, check, clock=steady)
+    try:
+        while rclpy.ok(context=context) and not finished.done():
+            executor.spin_until_future_complete(finished, timeout_sec=1.0)
+    finally:
+        nodes[0].destroy_timer(timer)
+    if finished.done() and finished.result() == "timeout":
+        raise TimeoutError(f"the graph did not finish within {deadline_s} s")
+    return 0 if state["code"] is None else state["code"]
+
+
+def run(factories, args=None, executor_for=None) -> int:
+    """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node).
+
+    ``kill -USR1 <pid>`` prints the Python stack of every thread to stderr, even while the main
+    thread is blocked in C (the session uses it on a process that does not stop).
+    """
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    rclpy.init(args=args)
+    nodes, code, executor, identity = [], 0, None, None
+    try:
+        for f in factories:            # one by one: a failing constructor leaves the others to destroy
+            nodes.append(f())
+        identity = participant_identity(nodes)      # readable now, not after a SIGTERM
+        executor = executor_for(nodes) if executor_for else make_executor()
+        for n in nodes:
+            executor.add_node(n)
+        code = spin_until_done(executor, nodes)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as e:  # a bad parameter file: say why, exit non-zero (with the trace if it is a bug)
+        if not (nodes and not rclpy.ok()):     # else: a signal shut the context down mid-callback: a stop
+            if not isinstance(e, (ValueError, InvalidParameterValueException)):
+                traceback.print_exc()
+            print(f"error: {e}", file=sys.stderr)
+            code = 2
+    finally:
+        teardown(executor, nodes, identity, exit_on_hang=True)
+        rclpy.try_shutdown()
+    return code
+
+
+def run_composed(prog: str, description: str, lookup, default: str, args=None) -> int:
+    """``main()`` of an executable composing nodes named by ``--nodes a,b`` (``lookup(name)`` gives
+    the node class or raises ValueError naming the known ones); ROS arguments go to every node."""
+    argv = sys.argv if args is None else args
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    ap.add_argument("--nodes", default=default, help=f"comma-separated node names (default {default})")
+    a = ap.parse_args(remove_ros_args(argv)[1:])
+    try:
+        factories = [lookup(n.strip()) for n in a.nodes.split(",") if n.strip()]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return run(factories, argv)

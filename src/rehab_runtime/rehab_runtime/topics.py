@@ -1,0 +1,44 @@
+"""Topic names (relative: a namespace per robot works), types and QoS of the graph.
+
+Every graph topic is reliable and keeps a deep history, so that no tick is lost in lockstep and the
+recorder sees every message; ``TRANSIENT_LOCAL`` lets a node that joins late still get the first tick.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+JOINT_STATES = "joint_states"                  # plant → observer, controller, patient (JointState)
+PATIENT_TORQUE = "patient/joint_torque"        # patient → plant (JointState, effort)
+PATIENT_WRENCH = "patient/handle_wrench"       # patient → plant (WrenchStamped): patient.handle_force
+COMMAND = "torque_command"                     # controller → plant (JointState, effort)
+ESTIMATE = "interaction_torque_estimate"       # observer → controller (JointState, effort)
+INTERACTION = "interaction_torque"             # plant → controller (JointState, effort): measured τ_i
+HANDLE_WRENCH = "handle_wrench"                # plant (WrenchStamped): the handle F/T sensor
+STIFFNESS = "stiffness"                        # controller (std_msgs/Float64MultiArray, 2x2 row-major)
+TRIAL_SUMMARY = "trial_summary"                # controller (diagnostic_msgs/DiagnosticStatus), per trial
+TRIAL_EVENT = "trial_event"                    # plant (diagnostic_msgs/DiagnosticStatus): start/end/session_end
+DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
+CLOCK = "/clock"                               # plant (rosgraph_msgs/Clock): simulated time
+
+GRAPH_TOPICS = {
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    PATIENT_TORQUE: "sensor_msgs/msg/JointState",
+    PATIENT_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    COMMAND: "sensor_msgs/msg/JointState",
+    ESTIMATE: "sensor_msgs/msg/JointState",
+    INTERACTION: "sensor_msgs/msg/JointState",
+    HANDLE_WRENCH: "geometry_msgs/msg/WrenchStamped",
+    STIFFNESS: "std_msgs/msg/Float64MultiArray",
+    TRIAL_SUMMARY: "diagnostic_msgs/msg/DiagnosticStatus",
+    TRIAL_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+}
+
+# Deep enough that a burst never overwrites an unread sample (a session sends ~10 per tick).
+GRAPH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# /clock: rclpy's own time source subscribes with its default QoS (volatile); keep it compatible. As
+# deep as the rest: a reliable KEEP_LAST writer drops samples its slowest reader has not acknowledged.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
