@@ -1,21 +1,21 @@
 """Fixtures shared by the tests in this directory (test_recorder, test_graph, test_session).
 
-- ``ros_domain``: a machine-unique ROS_DOMAIN_ID (rehab_ros.session.allocate_domain, released after
+- ``ros_domain``: a machine-unique ROS_DOMAIN_ID (rehab_runtime.domains.allocate_domain, released after
   the test), ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a private ROS_LOG_DIR, set in os.environ
   before any Context is made (subprocesses inherit them); yields the id.
 - ``ros``: a :class:`RosEnv` in that domain: its own rclpy Context (init / try_shutdown) and the
-  project's executor (rehab_ros.runner.make_executor); nodes made by ``ros.node()`` or given to
+  project's executor (rehab_runtime.runner.make_executor); nodes made by ``ros.node()`` or given to
   ``ros.add()`` are destroyed at the end.
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import pytest
 import rclpy
 from rclpy.node import Node
 
-from rehab_ros import runner, session
+from rehab_runtime import domains, runner
+from rehab_runtime.teardown import teardown
 
 
 class RosEnv:
@@ -40,20 +40,20 @@ class RosEnv:
         self.executor.spin_once(timeout_sec=timeout)
 
     def close(self) -> None:
-        runner.teardown(self.executor, list(reversed(self.nodes)), {"domain": self.domain})
+        teardown(self.executor, list(reversed(self.nodes)), {"domain": self.domain})
         self.context.try_shutdown()
 
 
 @pytest.fixture
 def ros_domain(monkeypatch, tmp_path):
-    d = session.allocate_domain()
+    d = domains.allocate_domain()
     monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
     try:
         yield d
     finally:
-        session.release_domain(d)
+        domains.release_domain(d)
 
 
 @pytest.fixture

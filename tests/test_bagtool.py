@@ -1,4 +1,4 @@
-"""``python -m rehab_ros.bagtool`` (./rehab bag) on bags written by BagWriter with known contents (no DDS)."""
+"""``python -m rehab_bag.bagtool`` (./rehab bag) on bags written by BagWriter with known contents (no DDS)."""
 from __future__ import annotations
 
 import csv
@@ -7,14 +7,19 @@ import subprocess
 import sys
 
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import Writer
 from rosgraph_msgs.msg import Clock
 
-from aan_core import protocol
+from aan_core import offline
 from aan_core import scenario as S
-from rehab_ros import bagtool, mcap_bag, msgs, recorder, topics
-from rehab_ros.mcap_bag import BagWriter
-from test_mcap_bag import cdr, read_mcap, read_rosbags, type_name
+from rehab_bag import bagtool, mcap_bag, recorder
+from rehab_bag.mcap_bag import BagWriter
+from rehab_runtime import msgs, topics
+
+from helpers import cdr, read_mcap, read_rosbags, type_name
+
+pytestmark = pytest.mark.unit
 
 T0 = 1_700_000_000_000_000_000      # ns: log times of the synthetic bags start here
 
@@ -23,20 +28,20 @@ T0 = 1_700_000_000_000_000_000      # ns: log times of the synthetic bags start 
 def run():
     """A short compensated-law run (it uses the observer, so every topic matters), every tick traced."""
     sc = S.load("paper-3.3", {"dt": 0.01, "trial_period": 0.5, "trials": 2, "graph.mode": "lockstep"})
-    return sc, protocol.simulate(sc, traces=True, trace_stride=1)
+    return sc, offline.simulate(sc, traces=True, trace_stride=1)
 
 
 def session_bag(path, sc, res, summaries=None, namespace=""):
     """The bag a lockstep session of ``sc`` records, built from the offline run ``res`` (which the
     graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events."""
     tr, N = res.traces, sc.steps_per_trial
-    clock = msgs.TickClock(sc.dt, N)
+    ticks = sc.ticks
     names = tuple(sc["joint_names"])
     summaries = summaries if summaries is not None else [t.to_json() for t in res.trials]
     ns = namespace.rstrip("/")
     k = 0
     with BagWriter(path) as w:
-        w.add_metadata(recorder.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))
+        w.add_metadata(mcap_bag.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))
 
         def put(rel, m, qos=topics.GRAPH_QOS):
             nonlocal k
@@ -47,8 +52,8 @@ def session_bag(path, sc, res, summaries=None, namespace=""):
             k += 1
 
         for n in range(len(tr["t"])):
-            i, j = clock.trial_phase(n)
-            st = clock.stamp(n)
+            i, j = ticks.trial_phase(n)
+            st = msgs.stamp_of(ticks.ns(n))
             put(topics.CLOCK, Clock(clock=st), topics.CLOCK_QOS)
             if j == 0:
                 put(topics.TRIAL_EVENT, msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
@@ -71,8 +76,18 @@ def bag(*argv, capsys):
     return code, out, err
 
 
-def test_record_name_shared():
-    assert bagtool.SCENARIO_RECORD == recorder.SCENARIO_RECORD
+def test_the_recorded_scenario_reads_back_as_the_scenario(tmp_path):
+    """The recorder's ``rehab_scenario`` record, written into a bag, is read back by the bag tools
+    as the very scenario (every resolved value), overrides included; one that does not validate is
+    stored as given, with the reason."""
+    sc = S.load("paper-3.2", {"controller.gamma": 0.02, "initial.q": [2.5, 1.0], "trials": 3})
+    path = tmp_path / "scenario.mcap"
+    with BagWriter(path) as w:
+        w.add_metadata(mcap_bag.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))
+    back = bagtool.Bag(path).scenario()
+    assert back.name == "paper-3.2" and back.values == sc.values
+    bad = recorder.scenario_record("x", {"interaction_factor.initial": 1.5})
+    assert "interaction_factor.initial" in bad["error"] and "1.5" in bad["parameters_yaml"]
 
 
 def test_report_equals_the_summaries_put_in(tmp_path, run, capsys):
@@ -183,7 +198,6 @@ def test_recover_and_truncated_info(tmp_path, run, capsys):
     sc, res = run
     path = session_bag(tmp_path / "whole.mcap", sc, res)
     # a killed recorder: cut the file inside its summary section
-    from mcap.reader import make_reader
     with open(path, "rb") as f:
         data_end = max(c.chunk_start_offset + c.chunk_length for c in make_reader(f).get_summary().chunk_indexes)
     cut = tmp_path / "cut.mcap"
@@ -200,12 +214,12 @@ def test_recover_and_truncated_info(tmp_path, run, capsys):
 
 
 def test_module_entry_point(tmp_path, run):
-    """``./rehab bag`` runs ``python -m rehab_ros.bagtool``."""
+    """``./rehab bag`` runs ``python -m rehab_bag.bagtool``."""
     sc, res = run
     path = session_bag(tmp_path / "m.mcap", sc, res)
-    p = subprocess.run([sys.executable, "-m", "rehab_ros.bagtool", "info", str(path)], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "info", str(path)], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 0 and "/joint_states" in p.stdout, p.stderr
-    p = subprocess.run([sys.executable, "-m", "rehab_ros.bagtool", "frobnicate"], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "frobnicate"], capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2

@@ -7,34 +7,24 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from aan_controller.controller_node import AANControllerNode
+from aan_core import offline, scenario
 from aan_core import params as P
-from aan_core import protocol, scenario
-from rehab_ros import inprocess, msgs, runner, topics
+from aan_core.plant import DivergenceError
+from rehab_bench import callbacks as bench_callbacks
+from rehab_bench import ring
+from rehab_bringup import inprocess
+from rehab_runtime import msgs, runner, topics
 
-SHORT = {"trial_period": 0.5, "trials": 2}
-KEYS = ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
+from helpers import SHORT, assert_equal_to_offline
 
-
-def assert_equal_to_offline(summary: dict, sc, tol=1e-9):
-    want = protocol.simulate(sc).to_json()
-    assert len(summary["trials"]) == sc.trials == len(want["trials"])
-    for got, exp in zip(summary["trials"], want["trials"]):
-        assert got["index"] == exp["index"]
-        assert (got["w"] is None) == (exp["w"] is None)
-        if exp["w"] is not None:
-            assert got["w"] == pytest.approx(exp["w"], abs=tol)
-        for k in KEYS:
-            np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(exp[k], float), rtol=0, atol=tol,
-                                       err_msg=f"trial {exp['index']} {k}")
-
+pytestmark = pytest.mark.ros
 
 def spin_graph(ros, nodes, deadline_s=60.0) -> int:
     for n in nodes.values():
@@ -62,7 +52,6 @@ def test_graph_through_an_in_memory_queue_equals_offline(ros):
     """``bench callbacks``' delivery (serialised messages, in publish order, no DDS) runs the same
     session: the nodes' logic does not depend on the middleware's timing, and every subscription of
     the graph gets its share of the measured time."""
-    from rehab_ros import bench_callbacks
     sc = scenario.load("paper-3.3", SHORT)
     nodes = inprocess.build_graph(sc, context=ros.context)
     for n in nodes.values():
@@ -85,7 +74,7 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
                                                                   topics.JOINT_STATES)}
     pub_w = rogue.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
     names = ("joint1", "joint2")
-    stamp = plant.ticks.stamp(1)
+    stamp = plant.stamp(1)
     sent = []
 
     def inject():
@@ -102,10 +91,10 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
         pub_w.publish(msgs.wrench(stamp, "base", (math.nan, 0.0)))
         pub[topics.JOINT_STATES].publish(msgs.joint_state(stamp, names, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
         # well-formed but for a tick not due (a stray publisher), and past the session's last tick
-        ahead = plant.ticks.stamp(plant.n + 300)
+        ahead = plant.stamp(plant.n + 300)
         pub[topics.COMMAND].publish(msgs.joint_state(ahead, names, effort=(1.0, 2.0)))
         pub[topics.JOINT_STATES].publish(msgs.joint_state(ahead, names, (1.0, 0.0), (0.0, 0.0), (0.0, 0.0)))
-        beyond = plant.ticks.stamp(plant.total_ticks + 5)
+        beyond = plant.stamp(plant.total_ticks + 5)
         pub[topics.JOINT_STATES].publish(msgs.joint_state(beyond, names, (1.0, 0.0), (0.0, 0.0), (0.0, 0.0)))
 
     rogue.create_timer(0.001, inject)
@@ -115,28 +104,6 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     for name in (P.OBSERVER, P.CONTROLLER, P.PATIENT):
         assert nodes[name].rejected == {topics.JOINT_STATES: 3}, name
     assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
-
-
-def test_reject_reasons_name_the_fault():
-    names = ("joint1", "joint2")
-    st = msgs.TickClock(1e-3, 10).stamp(3)
-    one = JointState(name=["joint1"], effort=[1.0])
-    one.header.stamp = st
-    cases = [
-        (msgs.joint_state(st, names, effort=(math.nan, 0.0)), "non-finite"),
-        (one, "expected 2 joints"),
-        (msgs.joint_state(st, ("joint1", "wrist"), effort=(1.0, 2.0)), "wrist"),
-        (msgs.joint_state(st, names, position=(1.0, 2.0)), "effort has 0 values"),
-    ]
-    for m, why in cases:
-        with pytest.raises(msgs.Rejected, match=why):
-            msgs.joint_vector(m, names, "effort")
-    # joints in another order are fine: matched by name
-    assert msgs.joint_vector(msgs.joint_state(st, names[::-1], effort=(2.0, 1.0)), names, "effort") == (1.0, 2.0)
-    off_grid = msgs.joint_state(st, names, effort=(0.0, 0.0))
-    off_grid.header.stamp.nanosec += 1
-    with pytest.raises(msgs.Rejected, match="grid"):
-        msgs.TickClock(1e-3, 10).tick(off_grid.header.stamp)
 
 
 def test_a_missing_node_ends_the_session_with_an_error_naming_it(ros):
@@ -156,7 +123,7 @@ def test_a_node_that_stops_mid_run_is_named(ros):
     real = patient.state_callback
 
     def flaky(msg):
-        if patient.ticks.tick(msg.header.stamp) <= 100:
+        if patient.ticks.tick(msgs.ns_of(msg.header.stamp)) <= 100:
             real(msg)
     patient.state_callback = flaky
     # the subscription holds the bound method: swap the callback it calls
@@ -172,7 +139,6 @@ def test_a_node_that_stops_mid_run_is_named(ros):
 def test_parameters_are_refused_at_declaration_with_the_reason(ros):
     sc = scenario.load("paper-3.1a", SHORT)
     bad = inprocess.parameter_overrides(sc, P.CONTROLLER) + [Parameter("controller.gamma", value=-1.0)]
-    from aan_controller.controller_node import AANControllerNode
     with pytest.raises(InvalidParameterValueException, match="controller.gamma"):
         AANControllerNode(context=ros.context, parameter_overrides=bad)
 
@@ -204,7 +170,7 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
     pub = fake.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
 
     def on_state(m):
-        n = plant.ticks.tick(m.header.stamp)
+        n = plant.ticks.tick(msgs.ns_of(m.header.stamp))
         if n <= 20:
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
     fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.GRAPH_QOS)
@@ -230,15 +196,15 @@ def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
 
 
 def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
-    """dt = 25 ms is far too coarse (NOTES.md: >= 4 ms diverges): the plant reports what the core
-    raises offline, at once, rather than publishing a non-finite state."""
+    """dt = 25 ms is far too coarse (paper-3.1a diverges from about 4 ms): the plant reports what the
+    core raises offline, at once, rather than publishing a non-finite state."""
     sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025})
-    with pytest.raises(protocol.DivergenceError) as offline:
-        protocol.simulate(sc)
+    with pytest.raises(DivergenceError) as diverged:
+        offline.simulate(sc)
     nodes = inprocess.build_graph(sc, context=ros.context)
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
     # the same text, but for the scenario's name (a node names its scenario after itself)
-    assert nodes[P.PLANT].error.split(": ", 1)[1] == str(offline.value).split(": ", 1)[1]
+    assert nodes[P.PLANT].error.split(": ", 1)[1] == str(diverged.value).split(": ", 1)[1]
 
 
 def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
@@ -248,3 +214,12 @@ def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
     plant = nodes[P.PLANT]
     assert "non-finite" in plant.error
     assert plant.published["/diagnostics"] == 1
+
+
+def test_a_ring_node_left_alone_gives_up_at_its_timeout(ros):
+    """A ring plant whose partners never come (a benchmark killed mid-run) exits with an error
+    instead of waiting forever on a domain the next run may reuse."""
+    plant = ros.add(ring.RingPlant(context=ros.context, parameter_overrides=[Parameter("timeout", value=1.0)]))
+    assert runner.spin_until_done(ros.executor, [plant], ros.context, deadline_s=20.0) == 1
+    assert not plant.done and "timeout" in plant.error
+    assert plant.settled()                  # failed, nothing unsent: no linger

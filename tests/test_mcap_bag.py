@@ -1,129 +1,31 @@
-"""rehab_ros.mcap_bag without DDS: the files BagWriter writes are rosbag2 (Jazzy) MCAP bags that two
+"""rehab_bag.mcap_bag without DDS: the files BagWriter writes are rosbag2 (Jazzy) MCAP bags that two
 independent readers decode to exactly what was written, and a writer's death is recoverable.
 
-The helpers in the first section are shared with test_recorder and test_bagtool (imported from this
-module: a tests/conftest.py would shadow ``from conftest import cached_run`` of src/aan_core/test,
-since pytest puts both directories on sys.path under the module name ``conftest``):
-
-- ``cdr``: CDR bytes of an rclpy message without DDS. ``rclpy.serialization.serialize_message`` is
-  not used: with rmw_fastrtps (wheel 7.1.6) it returns the estimated-size buffer, i.e. trailing
-  uninitialised bytes after the CDR data, which ``rosbags`` rightly rejects ("CDR message size
-  mismatch"). The encoder of ``mcap-ros2-support`` built from our Schema text gives the exact bytes
-  DDS puts on the wire (checked in test_recorder).
-- ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
-  as plain Python values (:func:`plain`) that compare with the published rclpy messages.
+The bag readers and message helpers are in helpers.py.
 """
 from __future__ import annotations
 
-import array
-import dataclasses
 import json
 import shutil
 import warnings
-from pathlib import Path
 
 import pytest
 import yaml
 from builtin_interfaces.msg import Time
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import Reader
 
-from rehab_ros import mcap_bag, msgs, topics
-from rehab_ros.mcap_bag import BagWriter
+from aan_core import params as P
+from rehab_bag import mcap_bag
+from rehab_bag.mcap_bag import BagWriter
+from rehab_runtime import msgs, topics
 
-# ------------------------------------------------------------------------------------------------
-# Shared helpers
-# ------------------------------------------------------------------------------------------------
+from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name
 
-def type_name(msg) -> str:
-    """``pkg/msg/Type`` of an rclpy message instance or class."""
-    cls = msg if isinstance(msg, type) else type(msg)
-    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
-
-
-def plain(x):
-    """A message (rclpy, mcap_ros2 or rosbags object) as nested dicts/lists of Python scalars."""
-    import numpy as np
-    if isinstance(x, (bool, str)) or x is None:
-        return x
-    if isinstance(x, (bytes, bytearray)):       # rclpy 'byte' fields are 1-byte bytes
-        return x[0] if len(x) == 1 else list(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x)
-    if isinstance(x, (list, tuple, array.array, np.ndarray)):
-        return [plain(v) for v in x]
-    if hasattr(x, "get_fields_and_field_types"):  # rclpy
-        return {k: plain(getattr(x, k)) for k in x.get_fields_and_field_types()}
-    if dataclasses.is_dataclass(x):               # rosbags
-        return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)
-                if not (f.name.startswith("__") or f.name.isupper())}   # type name, constants
-    if hasattr(x, "__slots__"):                   # mcap_ros2 dynamic classes
-        return {k: plain(getattr(x, k)) for k in x.__slots__}
-    raise TypeError(f"cannot convert {type(x)}")
-
-
-_ENCODERS: dict = {}
-
-
-def cdr(msg) -> bytes:
-    from mcap_ros2._dynamic import serialize_dynamic
-    from rehab_ros import mcap_bag
-    t = type_name(msg)
-    if t not in _ENCODERS:
-        enc, text = mcap_bag.message_definition(t)
-        assert enc == "ros2msg", t
-        _ENCODERS[t] = serialize_dynamic(t, text)[t]
-    return bytes(_ENCODERS[t](plain(msg)))     # plain: rclpy 'byte' fields are bytes, not ints
-
-
-def read_mcap(path) -> list:
-    """``[(topic, schema name, log_time, publish_time, plain message)]`` in file order via the
-    ``mcap`` reader and ``mcap_ros2``'s decoder."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-    with open(path, "rb") as f:
-        r = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [(c.topic, s.name, m.log_time, m.publish_time, plain(d))
-                for s, c, m, d in r.iter_decoded_messages(log_time_order=False)]
-
-
-def read_rosbags(path) -> list:
-    """``[(topic, msgtype, log_time, plain message)]`` via ``rosbags`` parsing our schemas itself."""
-    from rosbags.highlevel import AnyReader
-    with AnyReader([Path(path)], default_typestore=None) as r:
-        return [(c.topic, c.msgtype, t, plain(r.deserialize(raw, c.msgtype))) for c, t, raw in r.messages()]
-
-
-def sample_messages(n: int) -> list:
-    """``[(absolute topic, msg)]``: n messages of each of the graph's six types, all fields non-trivial."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    from rosgraph_msgs.msg import Clock
-    from rehab_ros import msgs
-    out = []
-    for i in range(n):
-        st = Time(sec=i, nanosec=1000 * i + 7)
-        js = msgs.joint_state(st, ("joint1", "joint2"), (0.1 * i, -2.5), (1e-3 * i, 3.0), (i + 0.5, -i))
-        js.header.frame_id = "base"
-        out.append(("/joint_states", js))
-        w = msgs.wrench(st, "handle", (1.5 * i, -0.25))
-        w.wrench.torque.z = 1e-9 * i
-        out.append(("/handle_wrench", w))
-        out.append(("/stiffness", msgs.stiffness((10.0 + i, -0.5 * i, 3.25))))
-        s = msgs.status("trial_summary", f"trial {i + 1}",
-                        {"index": i + 1, "w": 0.4, "json": json.dumps({"index": i + 1, "cost": 1.0 / (i + 1)})},
-                        level=DiagnosticStatus.WARN, hardware_id="sim")
-        out.append(("/trial_summary", s))
-        a = DiagnosticArray()
-        a.header.stamp = st
-        a.status = [msgs.status("/robot_sim", "ok", {"rejected": {}}),
-                    msgs.status("/aan_controller", "h\u00e9llo \u2713", {"n": i}, level=DiagnosticStatus.ERROR)]
-        out.append(("/diagnostics", a))
-        out.append(("/clock", Clock(clock=st)))
-    return out
-
-
+pytestmark = pytest.mark.unit
 
 SHARE = mcap_bag.share_dirs()
 
@@ -181,8 +83,12 @@ def test_type_hash_from_json(t):
 # Round trips through both readers
 # ------------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
+RECORDER_COMPRESSIONS = next(p for p in P.RECORDER_PARAMS if p.name == "compression").choices
+
+
+@pytest.mark.parametrize("compression", RECORDER_COMPRESSIONS)
 def test_roundtrip_two_readers(tmp_path, compression):
+    """Every compression the recorder offers (its schema's choices) writes a bag both readers decode."""
     sent = sample_messages(30)
     path = tmp_path / f"rt_{compression}.mcap"
     counts = write_bag(path, sent, compression=compression, chunk_size=4096)   # several chunks
@@ -196,7 +102,6 @@ def test_roundtrip_two_readers(tmp_path, compression):
     assert [(t, s, d) for t, s, _, d in got2] == want
     assert [lt for _, _, lt, _ in got2] == [1000 + k for k in range(len(sent))]
 
-    from mcap.reader import make_reader
     with open(path, "rb") as f:
         r = make_reader(f)
         assert r.get_header().profile == "ros2"
@@ -211,7 +116,6 @@ def test_bag_metadata_v9_and_channel_metadata(tmp_path):
     sent = sample_messages(7)
     path = tmp_path / "meta.mcap"
     write_bag(path, sent, ros_distro="jazzy")
-    from mcap.reader import make_reader
     with open(path, "rb") as f:
         r = make_reader(f)
         records = [m for m in r.iter_metadata() if m.name == "rosbag2"]
@@ -244,7 +148,6 @@ def test_bag_metadata_v9_and_channel_metadata(tmp_path):
         assert mcap_bag.parse_offered_qos_profiles(ch.metadata["offered_qos_profiles"]) == tm["offered_qos_profiles"]
 
     # rosbags' rosbag2 directory reader parses the same YAML as metadata.yaml (its version-9 parser)
-    from rosbags.rosbag2 import Reader
     d = tmp_path / "as_dir"
     d.mkdir()
     shutil.copy(path, d / "meta.mcap")
@@ -334,7 +237,6 @@ def _write_chunked(path, batches: int, per: int):
 
 
 def _positions(records):
-    from mcap_ros2.decoder import DecoderFactory
     schemas, chans, out = {}, {}, []
     for r in records:
         if isinstance(r, mcap_bag.Schema):
@@ -352,7 +254,6 @@ def test_scan_truncated_file_gives_prefix(tmp_path):
     w, _ = _write_chunked(src, batches=4, per=5)
     w.close()
     data = src.read_bytes()
-    from mcap.reader import make_reader
     with open(src, "rb") as f:
         chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
     assert len(chunks) == 4
@@ -403,7 +304,6 @@ def test_recover_killed_writer(tmp_path):
     for got in (read_mcap(out), read_rosbags(out)):
         assert [m[-1]["position"][0] for m in got] == [float(n) for n in range(18)]
         assert [m[2] for m in got] == [10 + n for n in range(18)]
-    from mcap.reader import make_reader
     with open(out, "rb") as f:
         r = make_reader(f)
         meta = {m.name: m.metadata for m in r.iter_metadata()}

@@ -4,38 +4,31 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 import yaml
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rehab_ros import mcap_bag, msgs, session, topics
-from rehab_ros.recorder import SCENARIO_RECORD, BagRecorderNode
-from test_mcap_bag import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name
+from aan_core import scenario as S
+from rehab_bag import mcap_bag
+from rehab_bag.recorder import BagRecorderNode
+from rehab_bringup.processes import executable
+from rehab_runtime import msgs, topics
 
-pytestmark = pytest.mark.dds
-
+from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name, wait_until
 
 # The fixtures ``ros`` (own Context + executor) and ``ros_domain`` (private ROS_DOMAIN_ID) are in conftest.py.
-
-def wait_until(pred, timeout: float, spin=None, what: str = "condition"):
-    """Call ``spin()`` (or sleep 10 ms) until ``pred()`` is true; fail after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while not pred():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        if spin is not None:
-            spin()
-        else:
-            time.sleep(0.01)
-
 
 # ------------------------------------------------------------------------------------------------
 # In process
@@ -55,6 +48,7 @@ def _wait_matched(ros, pubs, what="the recorder's subscriptions", timeout=10.0):
     wait_until(lambda: all(p.get_subscription_count() >= 1 for p in pubs), timeout, ros.spin, what)
 
 
+@pytest.mark.ros
 def test_in_process_records_every_message(ros, tmp_path):
     out = tmp_path / "rec.mcap"
     rec = ros.add(BagRecorderNode(context=ros.context, namespace="/robot1",
@@ -84,7 +78,6 @@ def test_in_process_records_every_message(ros, tmp_path):
             assert mine == [plain(m) for t, m in sent if t == short], topic
             assert {m[1] for m in got if m[0] == topic} == {type_name(next(m for t, m in sent if t == short))}
     # what DDS delivered is byte for byte the CDR the tests' encoder writes (conftest's claim)
-    from mcap.reader import make_reader
     with open(out, "rb") as f:
         r = make_reader(f)
         raw = [(c.topic, m.data) for _, c, m in r.iter_messages(topics=["/robot1/joint_states"])]
@@ -99,13 +92,14 @@ def test_in_process_records_every_message(ros, tmp_path):
         == "volatile"
     md = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
     assert md["message_count"] == sum(info["topics"].values())
-    sc = meta[SCENARIO_RECORD]
+    sc = meta[mcap_bag.SCENARIO_RECORD]
     assert sc["scenario_name"] == "paper-3.1a" and "error" not in sc
     values = yaml.safe_load(sc["parameters_yaml"])["/**"]["ros__parameters"]
     assert values["dt"] == 0.01 and values["trials"] == 2 and values["graph.mode"] == "realtime"
     assert values["trial_period"] == 10.0          # resolved: defaults filled in
 
 
+@pytest.mark.ros
 def test_incompatible_publisher_is_resubscribed(ros, tmp_path):
     out = tmp_path / "be.mcap"
     rec = ros.add(BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out)))
@@ -123,9 +117,9 @@ def test_incompatible_publisher_is_resubscribed(ros, tmp_path):
     assert got == sorted(got) and len(got) >= 15
 
 
+@pytest.mark.ros
 def test_source_timestamps(ros, tmp_path):
     """publish_time from rmw's message info (SingleThreadedExecutor only, see recorder docstring)."""
-    from rclpy.executors import SingleThreadedExecutor
     out = tmp_path / "ts.mcap"
     rec = BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out, source_timestamps=True))
     src = ros.node("ts_pub")
@@ -138,7 +132,7 @@ def test_source_timestamps(ros, tmp_path):
         pub = src.create_publisher(JointState, topics.JOINT_STATES, topics.GRAPH_QOS)
         wait_until(lambda: pub.get_subscription_count() >= 1, 10.0, spin, "match")
         for i in range(5):
-            pub.publish(msgs.joint_state(msgs.TickClock(0.001, 10).stamp(i), ("a", "b"), (i, 0.0)))
+            pub.publish(msgs.joint_state(msgs.stamp_of(i * 1_000_000), ("a", "b"), (i, 0.0)))
         wait_until(lambda: rec.counts.get("/joint_states", 0) == 5, 5.0, spin, "5 messages")
         rec.close()
     finally:
@@ -150,6 +144,7 @@ def test_source_timestamps(ros, tmp_path):
     assert len(times) == 5 and all(0 < pt <= lt for lt, pt in times) and any(pt < lt for lt, pt in times)
 
 
+@pytest.mark.ros
 def test_bad_parameters(ros, tmp_path):
     with pytest.raises(ValueError, match="'output' is required"):
         BagRecorderNode(context=ros.context).destroy_node()
@@ -157,7 +152,7 @@ def test_bad_parameters(ros, tmp_path):
     existing.write_bytes(b"x")
     with pytest.raises(ValueError, match="exists already"):
         BagRecorderNode(context=ros.context, parameter_overrides=_overrides(existing))
-    with pytest.raises(ValueError, match="compression"):
+    with pytest.raises(InvalidParameterValueException, match="'compression': 'gz' is not allowed"):
         BagRecorderNode(context=ros.context, parameter_overrides=_overrides(tmp_path / "c.mcap", compression="gz"))
 
 
@@ -168,7 +163,6 @@ def test_bad_parameters(ros, tmp_path):
 def _clean_shm():
     """A SIGKILLed process leaves its Fast DDS shared-memory segments (~600 KB); remove such zombies
     (segments of live processes are untouched)."""
-    import shutil
     tool = shutil.which("fastdds")
     if tool:
         subprocess.run([tool, "shm", "clean"], capture_output=True, timeout=60)
@@ -176,14 +170,13 @@ def _clean_shm():
 
 def _start_recorder(tmp_path, *ros_args):
     log = open(tmp_path / "recorder.log", "w")
-    p = subprocess.Popen([session.executable("rehab_ros", "bag_recorder"), "--ros-args", *ros_args],
+    p = subprocess.Popen([executable("rehab_bag", "bag_recorder"), "--ros-args", *ros_args],
                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=dict(os.environ))
     return p, log
 
 
 def _scan_positions(path) -> list:
     """Joint-1 positions of the messages in complete chunks of a (possibly open) bag."""
-    from mcap_ros2.decoder import DecoderFactory
     if not Path(path).exists():
         return []
     schemas, chans, out = {}, {}, []
@@ -199,11 +192,11 @@ def _scan_positions(path) -> list:
 
 
 def _publish(pub, start, n):
-    clock = msgs.TickClock(0.001, 100)
     for i in range(start, start + n):
-        pub.publish(msgs.joint_state(clock.stamp(i), ("joint1", "joint2"), (float(i), 0.0), (0.0, 0.0), (0.0, 0.0)))
+        pub.publish(msgs.joint_state(msgs.stamp_of(i * 1_000_000), ("joint1", "joint2"), (float(i), 0.0), (0.0, 0.0), (0.0, 0.0)))
 
 
+@pytest.mark.system
 def test_sigkill_leaves_a_recoverable_prefix(ros, tmp_path):
     out = tmp_path / "killed.mcap"
     p, log = _start_recorder(tmp_path, "-p", f"output:={out}", "-p", "max_chunk_interval:=0.05")
@@ -236,9 +229,9 @@ def test_sigkill_leaves_a_recoverable_prefix(ros, tmp_path):
         assert [m[-1]["position"][0] for m in rows if m[0] == "/joint_states"] == got
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_closes_the_file(ros, tmp_path, sig):
-    from aan_core import scenario as S
     out = tmp_path / "term.mcap"
     sc = S.load("paper-3.1a")
     tree = sc.to_param_file()
@@ -272,13 +265,12 @@ def test_signal_closes_the_file(ros, tmp_path, sig):
     for rows in (read_mcap(out), read_rosbags(out)):
         assert [m[-1]["position"][0] for m in rows if m[0] == "/joint_states"] == [float(i) for i in range(300)]
         assert sum(1 for m in rows if m[0] == "/trial_summary") == 1
-    from mcap.reader import make_reader
     with open(out, "rb") as f:
         r = make_reader(f)
         assert {c.compression for c in r.get_summary().chunk_indexes} == {"lz4"}
         meta = {m.name: m.metadata for m in r.iter_metadata()}
     assert yaml.safe_load(meta["rosbag2"]["serialized_metadata"])["message_count"] == closed[-1]["messages"]
-    rec = meta[SCENARIO_RECORD]
+    rec = meta[mcap_bag.SCENARIO_RECORD]
     assert rec["scenario_name"] == "paper-3.1a" and "error" not in rec
     again = S.build("paper-3.1a", S.parse_param_file(rec["parameters_yaml"]))
     given = S.parse_param_file(yaml.safe_dump({"/**": tree["/**"]}))

@@ -1,7 +1,7 @@
 """The graph as separate processes: the installed executables (found as ``ros2 run`` finds them),
 each layout of ``./rehab session``, two sessions at once, and real time.
 
-Every session runs on a machine-unique ROS_DOMAIN_ID (rehab_ros.session.allocate_domain) with
+Every session runs on a machine-unique ROS_DOMAIN_ID (rehab_runtime.domains.allocate_domain) with
 LOCALHOST discovery; its results are checked against the offline core.
 """
 from __future__ import annotations
@@ -13,6 +13,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -20,21 +21,18 @@ import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix
 
-from aan_core import protocol, scenario
-from rehab_ros import runner, session
+from aan_core import scenario
+from rehab_bench import graph as bench_graph
+from rehab_bench import teardown as bench_teardown
+from rehab_bringup import session
+from rehab_bringup.processes import executable
 
-SHORT = {"trial_period": 0.5, "trials": 2}
+from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded
+
+pytestmark = pytest.mark.system
+
 EXECUTABLES = sorted({(pkg, exe) for procs in session.LAYOUTS.values() for pkg, exe, _ in procs}
-                     | {("rehab_ros", "bag_recorder")})
-
-
-def assert_equal_to_offline(summary: dict, sc, tol=1e-9):
-    want = protocol.simulate(sc).to_json()["trials"]
-    got = summary["trials"]
-    assert [t["index"] for t in got] == [t["index"] for t in want]
-    for g, w in zip(got, want):
-        for k in ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost"):
-            np.testing.assert_allclose(np.asarray(g[k], float), np.asarray(w[k], float), rtol=0, atol=tol)
+                     | {("rehab_bag", "bag_recorder")})
 
 
 @pytest.mark.parametrize("pkg, exe", EXECUTABLES)
@@ -43,7 +41,7 @@ def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe
     parameter: it exits non-zero at declaration time and names the parameter and its range."""
     path = os.path.join(get_package_prefix(pkg), "lib", pkg, exe)
     assert os.access(path, os.X_OK), path
-    assert session.executable(pkg, exe) == path
+    assert executable(pkg, exe) == path
     if exe == "bag_recorder":
         args = ["-p", f"output:={tmp_path / 'x.mcap'}", "-p", "chunk_size:=-5"]
         key = "chunk_size"
@@ -83,7 +81,7 @@ def test_a_process_that_outlives_the_session_is_named_with_its_stack(ros_domain,
     at once (not at its overall timeout), and the error carries that process's Python stack."""
     monkeypatch.setattr(session, "EXIT_GRACE_S", 0.0)
     # a node that never finishes, in its own namespace so that it touches none of the graph's topics
-    stuck = ("rehab_ros", "ring_bench", ["--nodes", "sink", "--ros-args", "-r", "__ns:=/elsewhere"])
+    stuck = ("rehab_bench", "ring_bench", ["--nodes", "sink", "--ros-args", "-r", "__ns:=/elsewhere"])
     monkeypatch.setitem(session.LAYOUTS, "stuck", session.LAYOUTS["single"] + [stuck])
     with pytest.raises(session.SessionError, match=r"ring_bench1 did not exit within 5 s of the end") as e:
         session.run_session("paper-3.1a", layout="stuck", overrides=SHORT, domain_id=ros_domain, quiet=True,
@@ -97,7 +95,6 @@ def test_session_processes_share_our_session_but_not_our_process_group(ros_domai
     """A terminal's Ctrl-C (SIGINT to the foreground process group) reaches the runner only, which
     stops the graph in order; yet the processes stay in the runner's session, so the kernel's
     scheduler autogroup is shared (one session each made CFS split the cores between them)."""
-    import threading
     seen = {}
     done = threading.Event()
 
@@ -130,7 +127,7 @@ def test_two_sessions_at_once_do_not_see_each_other(tmp_path):
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)          # each session allocates its own
     sets = [a for k, v in SHORT.items() for a in ("--set", f"{k}={v}")]
-    procs = {name: subprocess.Popen([sys.executable, "-m", "rehab_ros.session", name, "--no-bag", "--json",
+    procs = {name: subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", name, "--no-bag", "--json",
                                      str(out), *sets], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     text=True)
              for name, out in runs.items()}
@@ -157,7 +154,7 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
     """``kill <session>`` (not only Ctrl-C) stops the graph it started: no process is left running."""
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)
-    p = subprocess.Popen([sys.executable, "-m", "rehab_ros.session", "paper-3.1a", "--no-bag"], env=env,
+    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--no-bag"], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         end = time.monotonic() + 60
@@ -169,7 +166,7 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
         assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]
-        alive = {k for k in kids if os.path.exists(f"/proc/{k}") and _parent(k) is not None}
+        alive = {k for k in kids if os.path.exists(f"/proc/{k}") and parent_of(k) is not None}
         assert not alive, f"processes left running: {alive}"
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()
@@ -179,30 +176,32 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
             p.kill()
 
 
-def _parent(pid: int) -> int | None:
-    """The parent of a live (not zombie) process, from /proc; None if it is gone."""
-    try:
-        stat = open(f"/proc/{pid}/stat").read()
-    except OSError:
-        return None
-    fields = stat[stat.rindex(")") + 2:].split()
-    return None if fields[0] == "Z" else int(fields[1])
-
-
-def children_of(pid: int) -> set[int]:
-    return {int(d) for d in os.listdir("/proc") if d.isdigit() and _parent(int(d)) == pid}
-
-
-def test_realtime_session_reports_latency_and_deadlines(ros_domain):
+def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, tmp_path):
+    """Real time at 500 Hz, recorded. Truth from the bag alone (read with the mcap library): the
+    effort of state n + 1 is the torque the plant applied over step n, so step n met its deadline
+    iff that equals the command stamped n (no preset saturates). The plant's own count of missed
+    deadlines must agree, up to the reset ticks (one per trial), whose step applies no command; and
+    the run, paced by the wall clock, takes at least its steps' time on the supervisor's clock."""
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01}
-    res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over,
+    sc = scenario.load("paper-3.1a", over)
+    bag = tmp_path / "realtime.mcap"
+    res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),
                               domain_id=ros_domain, quiet=True, timeout=120)
-    assert res["mode"] == "realtime" and len(res["trials"]) == 2
+    assert res["mode"] == "realtime" and len(res["trials"]) == sc.trials
+    assert res["bag_check"]["ok"], res["bag_check"]["differences"]
     end = res["session_end"]
-    total = 2 * (250 + 1)
+    total, N, dt_ns = sc.total_ticks, sc.steps_per_trial, round(sc.dt * 1e9)
     assert end["steps"] == total
-    assert 0 <= end["missed"] <= total and end["missed_fraction"] == pytest.approx(end["missed"] / total)
+    tick = lambda m: (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // dt_ns      # noqa: E731
+    commands, applied = {}, {}
+    for _, channel, _, m in read_decoded(bag, ["/torque_command", "/joint_states"]):
+        (commands if channel.topic == "/torque_command" else applied)[tick(m)] = tuple(m.effort)
+    assert set(commands) == set(range(total)), "a command per tick"
+    checkable = [n for n in range(total - 1) if n % (N + 1) != N]          # not a reset, not the last
+    missed_in_bag = sum(applied[n + 1] != commands[n] for n in checkable)
+    assert missed_in_bag <= end["missed"] <= missed_in_bag + (total - len(checkable)), (missed_in_bag, end)
     assert end["latency_samples"] > 0 and 0 < end["latency_ms_p50"] <= end["latency_ms_p99"]
+    assert res["run_s"] >= 0.9 * (total - 1) * sc.dt, res["run_s"]
     for t in res["trials"]:
         assert np.all(np.isfinite(t["tracking_error"]))
 
@@ -210,7 +209,7 @@ def test_realtime_session_reports_latency_and_deadlines(ros_domain):
 def test_session_refuses_a_bad_scenario_before_starting_anything(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    interaction_factor.initial: 1.5\n")
-    p = subprocess.run([sys.executable, "-m", "rehab_ros.session", str(bad), "--no-bag"], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "rehab_bringup.session", str(bad), "--no-bag"], capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 1
     assert "'interaction_factor.initial': 1.5 is out of range (allowed: (0.0, 1.0))" in p.stderr, p.stderr
@@ -218,58 +217,18 @@ def test_session_refuses_a_bad_scenario_before_starting_anything(tmp_path):
 
 
 def test_bare_ring_of_the_benchmark_runs_its_steps(ros_domain):
-    """The middleware ceiling of ./rehab bench graph: two processes, a given number of steps."""
-    from rehab_ros import bench
-    assert bench.run_ring("sides", steps=300, timeout=60) > 0
+    """The middleware ceiling of ./rehab bench graph, two processes: the plant ran exactly the steps
+    asked for, every process exited 0, and the rate is those steps over the time they took."""
+    res = bench_graph.run_ring("sides", steps=300, timeout=60)
+    assert res["ring_steps"] == 300 and res["exit_codes"] == [0, 0]
+    assert res["seconds"] > 0 and res["steps_per_s"] == pytest.approx(300 / res["seconds"])
 
 
-def test_a_ring_node_left_alone_gives_up_at_its_timeout(ros):
-    """A ring plant whose partners never come (a benchmark killed mid-run) exits with an error
-    instead of waiting forever on a domain the next run may reuse."""
-    from rclpy.parameter import Parameter
-    from rehab_ros import ring
-    plant = ros.add(ring.RingPlant(context=ros.context, parameter_overrides=[Parameter("timeout", value=1.0)]))
-    assert runner.spin_until_done(ros.executor, [plant], ros.context, deadline_s=20.0) == 1
-    assert not plant.done and "timeout" in plant.error
-    assert plant.settled()                  # failed, nothing unsent: no linger
-
-
-def test_a_child_holding_the_domain_lock_keeps_the_domain_taken():
-    """Sessions and benchmarks pass their domain lock to the processes they start: after the parent
-    lets go (or dies), the domain stays taken until the last of them exits."""
-    d = session.allocate_domain()
-    child = subprocess.Popen([sys.executable, "-c", "input()"], stdin=subprocess.PIPE, text=True,
-                             pass_fds=(session.domain_lock_fd(d),))
-    try:
-        session.release_domain(d)
-        with pytest.raises(session.SessionError, match="held by another"):
-            session.allocate_domain(d)
-    finally:
-        child.communicate("\n", timeout=10)
-    assert session.allocate_domain(d) == d
-    session.release_domain(d)
-
-
-def test_an_explicit_domain_held_by_another_session_is_refused():
-    holder = subprocess.Popen([sys.executable, "-c", "from rehab_ros import session; "
-                               "print(session.allocate_domain(), flush=True); input()"],
-                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    try:
-        d = int(holder.stdout.readline())
-        with pytest.raises(session.SessionError, match=f"ROS_DOMAIN_ID {d} is held"):
-            session.allocate_domain(d)
-    finally:
-        holder.stdin.close()
-        holder.wait(timeout=30)
-    assert session.allocate_domain(d) == d          # free again once its holder is gone
-    session.release_domain(d)
-
-
-def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain):
-    got = set()
-    for _ in range(150):
-        d = session.allocate_domain()
-        got.add(d)
-        session.release_domain(d)
-    assert ros_domain not in got
-    assert session.allocate_domain(ros_domain) == ros_domain     # explicit: re-entrant for its holder
+def test_bench_teardown_runs_rounds_and_counts_them(tmp_path):
+    """One round of ``./rehab bench teardown`` in turn mode: every process exits, the turn warns
+    nothing (a round whose processes were late to discover each other is reported, not counted)."""
+    out = tmp_path / "t.json"
+    assert bench_teardown.main(["--rounds", "1", "--processes", "3", "--modes", "turn", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())["modes"]["turn"]
+    assert r["rounds"] == 1 and r["hung"] == 0 and r["failed"] == 0 and r["warned"] == 0
+    assert r["ok"] + r["late"] == 1 and (r["median_exit_s"] is not None) == (r["ok"] == 1)

@@ -4,14 +4,19 @@ a recorded patient can drive a new session (replay).
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from aan_core import protocol, scenario
-from rehab_ros import bagtool, session
-from test_mcap_bag import read_mcap, read_rosbags
+from aan_core import offline, scenario
+from rehab_bag import bagtool
+from rehab_bringup import session
 
-SHORT = {"trial_period": 0.5, "trials": 2}
+from helpers import SHORT, read_mcap, read_rosbags
+
+pytestmark = pytest.mark.system
+
 # not part of the experiment: wall-clock content (node diagnostics, the rcl log) and rclpy's own
 # start-up /parameter_events (volatile: in the bag only if the recorder discovered them in time)
 WALL_TOPICS = {"/diagnostics", "/rosout", "/parameter_events"}
@@ -54,7 +59,7 @@ def test_every_message_published_is_in_the_bag_and_both_readers_agree(recorded):
     assert types["/joint_states"] == "sensor_msgs/msg/JointState"
     assert types["/handle_wrench"] == "geometry_msgs/msg/WrenchStamped"
     # the recorded states are the offline run's (traces every tick)
-    off = protocol.simulate(scenario.load("paper-3.3", SHORT), traces=True, trace_stride=1)
+    off = offline.simulate(scenario.load("paper-3.3", SHORT), traces=True, trace_stride=1)
     q = np.array([m["position"] for m in per_topic(a)["/joint_states"]])
     np.testing.assert_array_equal(q, np.array(off.traces["q"], dtype=float))
 
@@ -62,7 +67,6 @@ def test_every_message_published_is_in_the_bag_and_both_readers_agree(recorded):
 def test_report_from_the_bag_alone_equals_the_session_summary(recorded, tmp_path):
     bag, res = recorded[0]
     assert bagtool.main(["report", str(bag), "--out", str(tmp_path), "--no-plots"]) == 0
-    import json
     rep = json.loads((tmp_path / "summary.json").read_text())
     assert rep["scenario"] == "paper-3.3" and rep["dt"] == res["dt"] and rep["trial_period"] == res["trial_period"]
     keys = ("index", "w", "tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
@@ -85,7 +89,7 @@ def test_a_recorded_patient_drives_a_new_session(recorded, tmp_path):
                     "controller.law": "proposed", "interaction_factor.initial": 0.6}
     out = tmp_path / "replayed.mcap"
     res = session.run_session("paper-3.1a", layout="single", overrides=over, bag=str(out), quiet=True, timeout=120)
-    want = protocol.simulate(scenario.load("paper-3.1a", over)).to_json()["trials"]
+    want = offline.simulate(scenario.load("paper-3.1a", over)).to_json()["trials"]
     for g, w in zip(res["trials"], want):
         for k in ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost"):
             np.testing.assert_allclose(np.asarray(g[k], float), np.asarray(w[k], float), rtol=0, atol=1e-9)

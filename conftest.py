@@ -1,0 +1,41 @@
+"""Test tiers (pytest.ini): every test is exactly one of ``unit``, ``ros`` or ``system``, so that
+``./rehab test -m unit`` (or ``-m "unit or ros"``) selects what it says. The core's tests
+(src/aan_core/test) are ``unit``; the modules under tests/ mark themselves. A ``unit`` test that
+starts DDS fails, naming its tier."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+try:                        # the core's tests also run where rclpy is not installed
+    import rclpy.context
+except ImportError:         # pragma: no cover - depends on the environment
+    rclpy = None
+
+TIERS = ("unit", "ros", "system")
+CORE_TESTS = Path(__file__).parent / "src" / "aan_core" / "test"
+
+
+@pytest.hookimpl(tryfirst=True)         # before -m deselects by these markers
+def pytest_collection_modifyitems(config, items):
+    wrong = []
+    for item in items:
+        tiers = {m.name for m in item.iter_markers() if m.name in TIERS}
+        if not tiers and CORE_TESTS in Path(str(item.path)).parents:
+            item.add_marker(pytest.mark.unit)
+            tiers = {"unit"}
+        if len(tiers) != 1:
+            wrong.append(f"{item.nodeid}: {sorted(tiers) or 'none'}")
+    if wrong:
+        raise pytest.UsageError("every test needs exactly one tier marker (" + ", ".join(TIERS) + "):\n  "
+                                + "\n  ".join(wrong))
+
+
+@pytest.fixture(autouse=True)
+def _unit_tests_start_no_dds(request, monkeypatch):
+    if rclpy is not None and request.node.get_closest_marker("unit") is not None:
+        def refuse(self, *args, **kwargs):
+            raise RuntimeError(f"{request.node.nodeid} is marked 'unit' but starts DDS (rclpy.init): "
+                               "mark it 'ros' or 'system'")
+        monkeypatch.setattr(rclpy.context.Context, "init", refuse)

@@ -1,0 +1,175 @@
+"""Helpers shared by the tests of the ROS side (imported as ``helpers``; pytest puts this directory on
+sys.path). They use the project's code only where a test says so: the bag readers are the two
+independent ones (``mcap`` + ``mcap_ros2``, ``rosbags``), and the oracle of every graph run is the
+offline core.
+
+- ``assert_equal_to_offline``: a graph's or session's summary equals ``./rehab offline`` of the
+  same scenario (every trial, w, the tracking error, means, cost) to ``tol``.
+- ``cdr``: CDR bytes of an rclpy message without DDS. ``rclpy.serialization.serialize_message`` is
+  not used: with rmw_fastrtps (wheel 7.1.6) it returns the estimated-size buffer, i.e. trailing
+  uninitialised bytes after the CDR data, which ``rosbags`` rightly rejects ("CDR message size
+  mismatch"). The encoder of ``mcap-ros2-support`` built from our Schema text gives the exact bytes
+  DDS puts on the wire (checked in test_recorder).
+- ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
+  as plain Python values (:func:`plain`) that compare with the published rclpy messages.
+- ``wait_until``: a deadline-bounded wait that spins (or polls) until a condition holds.
+- ``children_of``: the live child processes of a process, from /proc.
+"""
+from __future__ import annotations
+
+import array
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from mcap.reader import make_reader
+from mcap_ros2._dynamic import serialize_dynamic
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosgraph_msgs.msg import Clock
+
+from aan_core import offline
+from rehab_bag import mcap_bag
+from rehab_runtime import msgs
+
+#: a short experiment (2 trials of 0.5 s) for graph and session tests
+SHORT = {"trial_period": 0.5, "trials": 2}
+#: the per-trial keys compared with the offline run
+OFFLINE_KEYS = ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
+
+
+def assert_equal_to_offline(summary: dict, sc, tol: float = 1e-9) -> None:
+    """Every trial of ``summary`` (the JSON of a graph run or session) equals the offline run of
+    ``sc``: the same indices, w_i, and ``OFFLINE_KEYS`` to ``tol`` (absolute)."""
+    want = offline.simulate(sc).to_json()
+    got_trials = sorted(summary["trials"], key=lambda t: t["index"])
+    assert len(got_trials) == sc.trials == len(want["trials"]), (len(got_trials), sc.trials)
+    for got, exp in zip(got_trials, want["trials"]):
+        assert got["index"] == exp["index"]
+        assert (got["w"] is None) == (exp["w"] is None)
+        if exp["w"] is not None:
+            assert got["w"] == pytest.approx(exp["w"], abs=tol)
+        for k in OFFLINE_KEYS:
+            np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(exp[k], float), rtol=0, atol=tol,
+                                       err_msg=f"trial {exp['index']} {k}")
+
+
+def wait_until(pred, timeout: float, spin=None, what: str = "condition"):
+    """Call ``spin()`` (or sleep 10 ms) until ``pred()`` is true; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.01)
+
+
+def parent_of(pid: int) -> int | None:
+    """The parent of a live (not zombie) process, from /proc; None if it is gone."""
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else int(fields[1])
+
+
+def children_of(pid: int) -> set[int]:
+    return {int(d) for d in os.listdir("/proc") if d.isdigit() and parent_of(int(d)) == pid}
+
+
+
+def type_name(msg) -> str:
+    """``pkg/msg/Type`` of an rclpy message instance or class."""
+    cls = msg if isinstance(msg, type) else type(msg)
+    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+
+
+def plain(x):
+    """A message (rclpy, mcap_ros2 or rosbags object) as nested dicts/lists of Python scalars."""
+    if isinstance(x, (bool, str)) or x is None:
+        return x
+    if isinstance(x, (bytes, bytearray)):       # rclpy 'byte' fields are 1-byte bytes
+        return x[0] if len(x) == 1 else list(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x)
+    if isinstance(x, (list, tuple, array.array, np.ndarray)):
+        return [plain(v) for v in x]
+    if hasattr(x, "get_fields_and_field_types"):  # rclpy
+        return {k: plain(getattr(x, k)) for k in x.get_fields_and_field_types()}
+    if dataclasses.is_dataclass(x):               # rosbags
+        return {f.name: plain(getattr(x, f.name)) for f in dataclasses.fields(x)
+                if not (f.name.startswith("__") or f.name.isupper())}   # type name, constants
+    if hasattr(x, "__slots__"):                   # mcap_ros2 dynamic classes
+        return {k: plain(getattr(x, k)) for k in x.__slots__}
+    raise TypeError(f"cannot convert {type(x)}")
+
+
+_ENCODERS: dict = {}
+
+
+def cdr(msg) -> bytes:
+    t = type_name(msg)
+    if t not in _ENCODERS:
+        enc, text = mcap_bag.message_definition(t)
+        assert enc == "ros2msg", t
+        _ENCODERS[t] = serialize_dynamic(t, text)[t]
+    return bytes(_ENCODERS[t](plain(msg)))     # plain: rclpy 'byte' fields are bytes, not ints
+
+
+def read_mcap(path) -> list:
+    """``[(topic, schema name, log_time, publish_time, plain message)]`` in file order via the
+    ``mcap`` reader and ``mcap_ros2``'s decoder."""
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(c.topic, s.name, m.log_time, m.publish_time, plain(d))
+                for s, c, m, d in r.iter_decoded_messages(log_time_order=False)]
+
+
+def read_decoded(path, topics) -> list:
+    """``[(schema, channel, message record, decoded message)]`` of ``topics`` in file order (the
+    ``mcap`` reader with ``mcap_ros2``'s decoder: not the project's bag code)."""
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return list(r.iter_decoded_messages(topics=list(topics), log_time_order=False))
+
+
+def read_rosbags(path) -> list:
+    """``[(topic, msgtype, log_time, plain message)]`` via ``rosbags`` parsing our schemas itself."""
+    with AnyReader([Path(path)], default_typestore=None) as r:
+        return [(c.topic, c.msgtype, t, plain(r.deserialize(raw, c.msgtype))) for c, t, raw in r.messages()]
+
+
+def sample_messages(n: int) -> list:
+    """``[(absolute topic, msg)]``: n messages of each of the graph's six types, all fields non-trivial."""
+    out = []
+    for i in range(n):
+        st = Time(sec=i, nanosec=1000 * i + 7)
+        js = msgs.joint_state(st, ("joint1", "joint2"), (0.1 * i, -2.5), (1e-3 * i, 3.0), (i + 0.5, -i))
+        js.header.frame_id = "base"
+        out.append(("/joint_states", js))
+        w = msgs.wrench(st, "handle", (1.5 * i, -0.25))
+        w.wrench.torque.z = 1e-9 * i
+        out.append(("/handle_wrench", w))
+        out.append(("/stiffness", msgs.stiffness((10.0 + i, -0.5 * i, 3.25))))
+        s = msgs.status("trial_summary", f"trial {i + 1}",
+                        {"index": i + 1, "w": 0.4, "json": json.dumps({"index": i + 1, "cost": 1.0 / (i + 1)})},
+                        level=DiagnosticStatus.WARN, hardware_id="sim")
+        out.append(("/trial_summary", s))
+        a = DiagnosticArray()
+        a.header.stamp = st
+        a.status = [msgs.status("/robot_sim", "ok", {"rejected": {}}),
+                    msgs.status("/aan_controller", "h\u00e9llo \u2713", {"n": i}, level=DiagnosticStatus.ERROR)]
+        out.append(("/diagnostics", a))
+        out.append(("/clock", Clock(clock=st)))
+    return out

@@ -1,0 +1,53 @@
+"""The machine's domain lock (rehab_runtime.domains): a domain held by a session, a test or a child
+it started is never handed out again while the holder lives. No DDS: the lock is a file lock."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from rehab_runtime import domains
+
+pytestmark = pytest.mark.unit
+
+
+def test_a_child_holding_the_domain_lock_keeps_the_domain_taken():
+    """Sessions and benchmarks pass their domain lock to the processes they start: after the parent
+    lets go (or dies), the domain stays taken until the last of them exits."""
+    d = domains.allocate_domain()
+    child = subprocess.Popen([sys.executable, "-c", "input()"], stdin=subprocess.PIPE, text=True,
+                             pass_fds=(domains.domain_lock_fd(d),))
+    try:
+        domains.release_domain(d)
+        with pytest.raises(domains.DomainError, match="held by another"):
+            domains.allocate_domain(d)
+    finally:
+        child.communicate("\n", timeout=10)
+    assert domains.allocate_domain(d) == d
+    domains.release_domain(d)
+
+
+def test_an_explicit_domain_held_by_another_session_is_refused():
+    holder = subprocess.Popen([sys.executable, "-c", "from rehab_runtime import domains; "
+                               "print(domains.allocate_domain(), flush=True); input()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        d = int(holder.stdout.readline())
+        with pytest.raises(domains.DomainError, match=f"ROS_DOMAIN_ID {d} is held"):
+            domains.allocate_domain(d)
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+    assert domains.allocate_domain(d) == d          # free again once its holder is gone
+    domains.release_domain(d)
+
+
+def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain):
+    got = set()
+    for _ in range(150):
+        d = domains.allocate_domain()
+        got.add(d)
+        domains.release_domain(d)
+    assert ros_domain not in got
+    assert domains.allocate_domain(ros_domain) == ros_domain     # explicit: re-entrant for its holder

@@ -1,0 +1,34 @@
+"""rehab_runtime.msgs without DDS: what an input message must be to be used, and why it is not."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from sensor_msgs.msg import JointState
+
+from aan_core.ticks import OffGrid, TickGrid
+from rehab_runtime import msgs
+
+pytestmark = pytest.mark.unit
+
+
+def test_reject_reasons_name_the_fault():
+    names = ("joint1", "joint2")
+    st = msgs.stamp_of(3_000_000)
+    one = JointState(name=["joint1"], effort=[1.0])
+    one.header.stamp = st
+    cases = [
+        (msgs.joint_state(st, names, effort=(math.nan, 0.0)), "non-finite"),
+        (one, "expected 2 joints"),
+        (msgs.joint_state(st, ("joint1", "wrist"), effort=(1.0, 2.0)), "wrist"),
+        (msgs.joint_state(st, names, position=(1.0, 2.0)), "effort has 0 values"),
+    ]
+    for m, why in cases:
+        with pytest.raises(msgs.Rejected, match=why):
+            msgs.joint_vector(m, names, "effort")
+    # joints in another order are fine: matched by name
+    assert msgs.joint_vector(msgs.joint_state(st, names[::-1], effort=(2.0, 1.0)), names, "effort") == (1.0, 2.0)
+    off_grid = msgs.joint_state(st, names, effort=(0.0, 0.0))
+    off_grid.header.stamp.nanosec += 1
+    with pytest.raises(OffGrid, match="grid"):
+        TickGrid(1e-3, 10, 1).tick(msgs.ns_of(off_grid.header.stamp))
