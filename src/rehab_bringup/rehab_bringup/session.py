@@ -70,7 +70,7 @@ def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", fastdds_profile())
     # 2x2 models gain nothing from BLAS threads, but a worker that scipy's observer design woke
-    # spins on for ~0.1 s: a stolen core at the start of a run on a 2-core machine
+    # spins on at the start of a run, on a core the graph needs (README: the ROS-native path)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     if log_dir:
         env["ROS_LOG_DIR"] = log_dir
