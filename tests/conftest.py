@@ -9,7 +9,6 @@
 """
 from __future__ import annotations
 
-
 import pytest
 import rclpy
 from rclpy.node import Node

@@ -31,9 +31,10 @@ def run():
     return sc, offline.simulate(sc, traces=True, trace_stride=1)
 
 
-def session_bag(path, sc, res, summaries=None, namespace=""):
+def session_bag(path, sc, res, summaries=None, namespace="", drop=()):
     """The bag a lockstep session of ``sc`` records, built from the offline run ``res`` (which the
-    graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events."""
+    graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events;
+    without the ``(relative topic, tick)`` messages in ``drop`` (lost on the way)."""
     tr, N = res.traces, sc.steps_per_trial
     ticks = sc.ticks
     names = tuple(sc["joint_names"])
@@ -45,6 +46,8 @@ def session_bag(path, sc, res, summaries=None, namespace=""):
 
         def put(rel, m, qos=topics.GRAPH_QOS):
             nonlocal k
+            if (rel, n) in drop:
+                return
             topic = rel if rel.startswith("/") else f"{ns}/{rel}"
             if not w.has_topic(topic):
                 w.add_topic(topic, type_name(m), offered_qos_profiles=[qos])
@@ -110,6 +113,26 @@ def test_report_equals_the_summaries_put_in(tmp_path, run, capsys):
                                                          "interaction_torque"))
     assert all((out / p).stat().st_size > 5000 for p in pngs)
     assert "agrees" in text and "trial" in text
+
+
+def test_report_names_what_a_lossy_bag_is_missing_and_checks_the_rest(tmp_path, run, capsys):
+    """States and torques lost on the way: the report names each gap by trial, recomputes and
+    compares only what the recorded topics still determine, and still agrees on that."""
+    sc, res = run
+    N, stride = sc.steps_per_trial, sc.sample_stride
+    lost = {(topics.JOINT_STATES, sc.ticks.tick_at(0, N)),                  # trial 1's final state
+            (topics.INTERACTION, sc.ticks.tick_at(1, 0)), (topics.INTERACTION, sc.ticks.tick_at(1, 2 * stride))}
+    path = session_bag(tmp_path / "lossy.mcap", sc, res, drop=lost)
+    code, text, _ = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
+    assert code == 0
+    c = json.loads((tmp_path / "r" / "summary.json").read_text())["check"]
+    assert f"trial 1: joint_states of tick {N}" in c["missing"]
+    assert "trial 2: 2 interaction_torque samples" in c["missing"]
+    assert any("stiffness messages for" in m for m in c["missing"])     # K is matched to ticks by order
+    first, second = c["trials"]
+    assert "tracking_error" not in first and "cost" not in first and "mean_interaction_torque" in first
+    assert "mean_interaction_torque" not in second and "tracking_error" in second
+    assert c["ok"] is True and "incomplete: trial 1: joint_states" in text
 
 
 def test_report_flags_a_summary_the_raw_topics_contradict(tmp_path, run, capsys):

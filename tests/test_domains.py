@@ -43,11 +43,19 @@ def test_an_explicit_domain_held_by_another_session_is_refused():
     domains.release_domain(d)
 
 
-def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain):
-    got = set()
-    for _ in range(150):
-        d = domains.allocate_domain()
-        got.add(d)
+def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain, monkeypatch):
+    """Even when the held domain (the fixture's) is the first one tried, allocation passes it by; asked
+    for explicitly, it is re-entrant for its holder."""
+    class HeldFirst:
+        def __init__(self, seed):
+            pass
+
+        def shuffle(self, ids):
+            ids.sort(key=lambda i: i != ros_domain)
+    monkeypatch.setattr(domains.random, "Random", HeldFirst)
+    d = domains.allocate_domain()
+    try:
+        assert d != ros_domain and d in domains.DOMAINS
+    finally:
         domains.release_domain(d)
-    assert ros_domain not in got
-    assert domains.allocate_domain(ros_domain) == ros_domain     # explicit: re-entrant for its holder
+    assert domains.allocate_domain(ros_domain) == ros_domain

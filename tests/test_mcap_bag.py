@@ -86,6 +86,12 @@ def test_type_hash_from_json(t):
 RECORDER_COMPRESSIONS = next(p for p in P.RECORDER_PARAMS if p.name == "compression").choices
 
 
+def test_the_recorders_default_chunk_size_is_rosbag2s():
+    """The recorder's schema default and BagWriter's are rosbag2's chunk size, 768 KiB."""
+    spec = next(p for p in P.RECORDER_PARAMS if p.name == "chunk_size")
+    assert spec.default == mcap_bag.DEFAULT_CHUNK_SIZE == 768 * 1024
+
+
 @pytest.mark.parametrize("compression", RECORDER_COMPRESSIONS)
 def test_roundtrip_two_readers(tmp_path, compression):
     """Every compression the recorder offers (its schema's choices) writes a bag both readers decode."""

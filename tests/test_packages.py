@@ -4,6 +4,7 @@ nothing of the bag, bring-up or benchmark packages), and no package reaches into
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -65,3 +66,16 @@ def test_the_runtime_and_the_nodes_need_no_bag_bringup_or_benchmark_package():
     for pkg in ("rehab_runtime", "robot_sim_node", "aan_controller", "patient_emulator"):
         assert closure(pkg) <= {"aan_core", "rehab_runtime"}, (pkg, closure(pkg))
     assert closure("aan_core") == set()
+
+
+def test_a_node_process_loads_no_bag_bringup_benchmark_or_plotting_code():
+    """What a deployed node's process imports (a fresh interpreter): none of the packages it does not
+    depend on, and neither MCAP (only a replayed patient reads it) nor matplotlib."""
+    code = ("import sys\n"
+            "import aan_controller.controller_node, aan_controller.observer_node\n"
+            "import robot_sim_node.plant_node, patient_emulator.patient_node\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules}))")
+    loaded = set(ast.literal_eval(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                                 check=True, timeout=60).stdout))
+    assert not loaded & {"rehab_bag", "rehab_bringup", "rehab_bench", "mcap", "mcap_ros2", "matplotlib"}
+    assert {"aan_core", "rehab_runtime", "rclpy"} <= loaded

@@ -161,8 +161,8 @@ def test_bad_parameters(ros, tmp_path):
 # ------------------------------------------------------------------------------------------------
 
 def _clean_shm():
-    """A SIGKILLed process leaves its Fast DDS shared-memory segments (~600 KB); remove such zombies
-    (segments of live processes are untouched)."""
+    """A SIGKILLed process leaves its Fast DDS shared-memory segments; remove such zombies (segments of
+    live processes are untouched)."""
     tool = shutil.which("fastdds")
     if tool:
         subprocess.run([tool, "shm", "clean"], capture_output=True, timeout=60)

@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from rehab_bench import teardown as bench_teardown
 from rehab_bringup import session
 from rehab_bringup.processes import executable
 
-from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded
+from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded, wait_until
 
 pytestmark = pytest.mark.system
 
@@ -35,23 +34,27 @@ EXECUTABLES = sorted({(pkg, exe) for procs in session.LAYOUTS.values() for pkg, 
                      | {("rehab_bag", "bag_recorder")})
 
 
+@pytest.mark.parametrize("bad", ["range", "type"])
 @pytest.mark.parametrize("pkg, exe", EXECUTABLES)
-def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe, ros_domain, tmp_path):
-    """``<prefix>/lib/<pkg>/<exe>`` through the ament index (as ros2run does), started with a bad
-    parameter: it exits non-zero at declaration time and names the parameter and its range."""
+def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe, bad, ros_domain, tmp_path):
+    """``<prefix>/lib/<pkg>/<exe>`` through the ament index (as ros2run does), started with a value
+    out of range or of the wrong type: it exits 2 at declaration time with one line naming the
+    parameter (and the allowed range), no traceback."""
     path = os.path.join(get_package_prefix(pkg), "lib", pkg, exe)
     assert os.access(path, os.X_OK), path
     assert executable(pkg, exe) == path
-    if exe == "bag_recorder":
-        args = ["-p", f"output:={tmp_path / 'x.mcap'}", "-p", "chunk_size:=-5"]
-        key = "chunk_size"
-    else:
-        args, key = ["-p", "dt:=-0.001"], "dt"
+    key, value = ("chunk_size", {"range": "-5", "type": "big"}) if exe == "bag_recorder" else \
+        ("dt", {"range": "-0.001", "type": "fast"})
+    args = ["-p", f"output:={tmp_path / 'x.mcap'}"] if exe == "bag_recorder" else []
     extra = ["--nodes", "robot_sim"] if exe == "graph" else []
-    p = subprocess.run([path, *extra, "--ros-args", *args], capture_output=True, text=True, timeout=60)
-    assert p.returncode != 0
+    p = subprocess.run([path, *extra, "--ros-args", *args, "-p", f"{key}:={value[bad]}"], capture_output=True,
+                       text=True, timeout=60)
     out = p.stdout + p.stderr
-    assert key in out and ("range" in out or "must" in out or ">" in out), out[-2000:]
+    assert p.returncode == 2 and "Traceback" not in out, out[-2000:]
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and key in errors[0], out[-2000:]
+    # out of range: rclpy's descriptor check or the schema's, both name the bounds; a wrong type names it
+    assert ("out of range" in errors[0]) if bad == "range" else ("type" in errors[0]), errors[0]
 
 
 @pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
@@ -157,12 +160,10 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--no-bag"], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        end = time.monotonic() + 60
-        kids: set = set()
-        while len(kids) < len(session.LAYOUTS["nodes"]):
-            assert time.monotonic() < end and p.poll() is None, "the session never started its processes"
-            kids = children_of(p.pid)
-            time.sleep(0.05)
+        wait_until(lambda: p.poll() is not None or len(children_of(p.pid)) >= len(session.LAYOUTS["nodes"]), 60,
+                   what="the session's processes")
+        assert p.poll() is None, "the session ended before it started its processes"
+        kids = children_of(p.pid)
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
         assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]

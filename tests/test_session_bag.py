@@ -13,7 +13,7 @@ from aan_core import offline, scenario
 from rehab_bag import bagtool
 from rehab_bringup import session
 
-from helpers import SHORT, read_mcap, read_rosbags
+from helpers import SHORT, assert_equal_to_offline, read_mcap, read_rosbags
 
 pytestmark = pytest.mark.system
 
@@ -71,6 +71,10 @@ def test_report_from_the_bag_alone_equals_the_session_summary(recorded, tmp_path
     assert rep["scenario"] == "paper-3.3" and rep["dt"] == res["dt"] and rep["trial_period"] == res["trial_period"]
     keys = ("index", "w", "tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
     assert [{k: t[k] for k in keys} for t in rep["trials"]] == [{k: t[k] for k in keys} for t in res["trials"]]
+    # every metric recomputed from the raw topics (states, K, torques), not copied from the summaries
+    check = rep["check"]
+    assert check["ok"] is True and check["missing"] == [], check
+    assert set(check["max_abs_diff"]) == set(bagtool.CHECK_KEYS) and len(check["trials"]) == len(res["trials"])
 
 
 def test_two_lockstep_recordings_hold_the_same_messages_in_the_same_order(recorded):
@@ -89,10 +93,7 @@ def test_a_recorded_patient_drives_a_new_session(recorded, tmp_path):
                     "controller.law": "proposed", "interaction_factor.initial": 0.6}
     out = tmp_path / "replayed.mcap"
     res = session.run_session("paper-3.1a", layout="single", overrides=over, bag=str(out), quiet=True, timeout=120)
-    want = offline.simulate(scenario.load("paper-3.1a", over)).to_json()["trials"]
-    for g, w in zip(res["trials"], want):
-        for k in ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost"):
-            np.testing.assert_allclose(np.asarray(g[k], float), np.asarray(w[k], float), rtol=0, atol=1e-9)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", over))
     src = [m["effort"] for m in per_topic(read_mcap(bag))["/patient/joint_torque"]]
     new = [m["effort"] for m in per_topic(read_mcap(out))["/patient/joint_torque"]]
     assert new == src

@@ -15,6 +15,8 @@ from rclpy.node import Node
 
 from rehab_runtime import domains, teardown
 
+from helpers import wait_until
+
 pytestmark = pytest.mark.ros
 
 
@@ -101,10 +103,8 @@ def test_a_participant_waits_until_its_predecessor_has_left_the_graph(ros, ros_d
     node = Node("td_b", context=ros.context)
     destroyed = record_destruction(node)
     gone_prefix = teardown.participant_identity([ghost])["prefix"]
-    end = time.monotonic() + 10
-    while gone_prefix not in (teardown._prefixes_in_graph([node]) or set()):
-        assert time.monotonic() < end, "the ghost participant never appeared in the graph"
-        time.sleep(0.01)
+    wait_until(lambda: gone_prefix in (teardown._prefixes_in_graph([node]) or set()), 10,
+               what="the ghost participant in the graph")
     saw_ghost = threading.Event()
     look = teardown._prefixes_in_graph
 

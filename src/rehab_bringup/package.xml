@@ -3,7 +3,7 @@
 <package format="3">
   <name>rehab_bringup</name>
   <version>0.2.0</version>
-  <description>Bringing the AAN graph up: the composed-process executable and its node registry, sessions (domains, processes, the supervisor, the run), the demo and the graph's Fast DDS profile.</description>
+  <description>Bringing the AAN graph up: the composed-process executable and its node registry, sessions (processes, the supervisor node, the run), the demo and the graph's Fast DDS profile.</description>
   <maintainer email="rehab@example.org">Rehab AAN team</maintainer>
   <license>Apache-2.0</license>
 
@@ -17,7 +17,6 @@
   <exec_depend>patient_emulator</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>python3-mcap</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

@@ -15,7 +15,7 @@ setup(
     zip_safe=True,
     maintainer="Rehab AAN team",
     maintainer_email="rehab@example.org",
-    description="Bringing the AAN graph up: the composed-process executable and its node registry, sessions (domains, processes, the supervisor, the run), the demo and the graph's Fast DDS profile.",
+    description="Bringing the AAN graph up: the composed-process executable and its node registry, sessions (processes, the supervisor node, the run), the demo and the graph's Fast DDS profile.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={"console_scripts": ["graph = rehab_bringup.graph:main"]},

@@ -12,7 +12,6 @@ Symmetric matrices are ``(k11, k12, k22)`` in N·m/rad; vectors ``(x1, x2)`` (se
 """
 from __future__ import annotations
 
-
 from .ops import SCALAR
 from .robot import coriolis, gravity, mass_matrix
 

@@ -133,18 +133,18 @@ class AANController:
         """Close the trial: metrics, memory ``K(t − T)``, and ``w`` (or ``K_k``) of the next trial."""
         if not self.trial_complete:
             raise RuntimeError("finish_trial before the trial's last tick and interaction were seen")
-        ticks = self._new_memory
-        if None in ticks:
-            raise RuntimeError(f"finish_trial: phase {ticks.index(None)} of trial {self.trial + 1} was never "
-                               f"commanded")
+        K_by_phase = self._new_memory
+        if None in K_by_phase:
+            raise RuntimeError(f"finish_trial: phase {K_by_phase.index(None)} of trial {self.trial + 1} was "
+                               f"never commanded")
         ops, c = self.ops, self.cfg
         q, dq = self._end
         qd, dqd, _ = self.ref.at(self.N * self.dt)
         # K's cost integral and samples from this trial's K by phase, kept anyway as the next memory:
         # no per-tick work for them in command().
-        m = trial_metrics(self.link, q=q, dq=dq, qd=qd, dqd=dqd, K_end=ticks[self.N], K_samples=ticks[::self.stride],
-                          tau_samples=self._samples_tau, hat_samples=self._samples_hat, K_ticks=ticks,
-                          dt=self.dt, w=self.w, ops=ops)
+        m = trial_metrics(self.link, q=q, dq=dq, qd=qd, dqd=dqd, K_end=K_by_phase[self.N],
+                          K_samples=K_by_phase[::self.stride], tau_samples=self._samples_tau,
+                          hat_samples=self._samples_hat, K_ticks=K_by_phase, dt=self.dt, w=self.w, ops=ops)
         summary = TrialSummary(index=self.trial + 1, w=None if c.law == "minimal" else self.w, **m,
                                max_abs_torque=self._max_torque, stiffness_limited_ticks=self._limited,
                                velocity_fault=self.fault)

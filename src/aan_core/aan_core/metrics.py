@@ -78,11 +78,11 @@ def _mean(samples):
     return tuple(np.mean(np.asarray(samples, dtype=float), axis=0))
 
 
-def trial_metrics(k, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_samples=None, tau_samples=None,
+def trial_metrics(link, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_samples=None, tau_samples=None,
                   hat_samples=None, K_ticks=None, dt=None, w=None, ops=SCALAR) -> dict:
     """The metrics of one trial that can be computed from what is given (``None``: not known).
 
-    Inputs: ``k``: the robot's lumped constants (:func:`robot.link_constants`); ``q`` (rad), ``dq``
+    Inputs: ``link``: the robot's lumped constants (:func:`robot.link_constants`); ``q`` (rad), ``dq``
     (rad/s): the state at the trial's end, ``t = T``; ``qd`` (rad), ``dqd`` (rad/s): the desired
     trajectory there; ``K_end``: ``K(T) = (k11, k12, k22)`` (N·m/rad; default ``K_ticks[-1]``);
     ``K_samples``, ``tau_samples`` (τ_i, N·m), ``hat_samples`` (τ̂_i, N·m): the trial's samples
@@ -101,7 +101,7 @@ def trial_metrics(k, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_sample
             out["tracking_error"] = (q[0] - qd[0], q[1] - qd[1])
             if dq is not None and dqd is not None:
                 _, _, s = filtered_error(q, dq, qd, dqd)
-                m11, m12, m22 = mass_matrix(k, q[1], ops)
+                m11, m12, m22 = mass_matrix(link, q[1], ops)
                 out["cost_p"] = 0.5 * (s[0] * (m11 * s[0] + m12 * s[1]) + s[1] * (m12 * s[0] + m22 * s[1]))
     if tau_samples is not None and len(tau_samples):
         out["mean_interaction_torque"] = _mean(tau_samples)

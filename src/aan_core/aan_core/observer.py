@@ -126,8 +126,8 @@ class ForceObserver:
     actuator torque that was applied over it, and advances ``x̂`` to the end of that step.
     """
 
-    def __init__(self, k, params: ObserverParams, dt: float, ops=SCALAR, disc=None):
-        self.link, self.ops = k, ops
+    def __init__(self, link, params: ObserverParams, dt: float, ops=SCALAR, disc=None):
+        self.link, self.ops = link, ops
         self.disc = disc if disc is not None else DiscreteObserver.design(params, dt)
         self.x = (0.0, 0.0, 0.0, 0.0)
 

@@ -22,9 +22,10 @@ from .controller import AANController, needs_observer
 from .observer import ForceObserver
 from .ops import SCALAR
 from .patient import joint_torque
-from .plant import Plant, check_finite
+from .plant import Plant, check_finite, integrates_at
 from .robot import endpoint_force_to_torque
 from .scenario import Scenario
+from .ticks import seconds_to_ns
 
 
 @dataclass
@@ -101,7 +102,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
                 for key, v in zip(TRACE_KEYS, (n * dt, i, q, dq, s, K, tau_c, tau_i, hat)):
                     tr[key].append(v)
             ctl.observe_interaction(j, tau_i)
-            if j < N or not reset:
+            if integrates_at(j, N, reset):
                 applied, sat = plant.saturate(tau_c)
                 saturated = saturated + sat
                 fn = _stage_torque(ctl, plant, pat, i, j, dt, T, handle, hat, grid.ns(n)) if continuous else None
@@ -130,7 +131,7 @@ def _stage_torque(ctl: AANController, plant: Plant, pat, i, j, dt, T, handle, ha
         t = (j + c) * dt
         tau, _, _, _ = ctl.law(j, t, (q1, q2), (dq1, dq2), hat)
         applied, _ = plant.saturate(tau)
-        ti = joint_torque(pat, i, t, T, t0_ns + round(c * dt * 1e9))
+        ti = joint_torque(pat, i, t, T, t0_ns + seconds_to_ns(c * dt))
         if handle != (0.0, 0.0):
             e1, e2 = endpoint_force_to_torque(plant.robot, q1, q2, handle[0], handle[1])
             ti = (ti[0] + e1, ti[1] + e2)

@@ -23,6 +23,12 @@ def check_finite(plant, name: str, i: int, j: int, dt: float, finite=math.isfini
                               f"reduce dt or the gains")
 
 
+def integrates_at(j: int, N: int, reset_each_trial: bool) -> bool:
+    """Whether the plant integrates a step from phase ``j`` (of ``0 .. N``): always, but at a trial's
+    last tick with ``reset_each_trial``, when the robot is reset to its initial state instead."""
+    return j < N or not reset_each_trial
+
+
 class Plant:
     """The robot with its actuator: saturation at ``limits.torque``, RK4 with the torque held.
 

@@ -13,16 +13,14 @@ CSV: a header row; time from ``header.stamp.sec`` + ``header.stamp.nanosec`` (wh
 from __future__ import annotations
 
 import csv
-import math
 import os
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from . import params as P
+from .ticks import seconds_to_ns, stamp_ns
 
 DEFAULT_TOPIC = P.default("patient.replay.topic")
 
@@ -77,6 +75,10 @@ def match_topic(recorded, name: str, namespace: str | None = None) -> str | None
 
 
 def _from_mcap(path: str, topic: str) -> Recording:
+    # Imported here, not at the top: only a replay of a bag reads MCAP, and every process of the graph
+    # (a deployed controller too) imports this module through the scenario.
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:
@@ -96,7 +98,7 @@ def _from_mcap(path: str, topic: str) -> Recording:
         for _, _, _, m in reader.iter_decoded_messages(topics=[chosen], log_time_order=False):
             if len(m.effort) != 2:
                 raise ValueError(f"{path}: {chosen} has {len(m.effort)} efforts, expected 2")
-            t.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+            t.append(stamp_ns(m.header.stamp.sec, m.header.stamp.nanosec))
             tau.append(tuple(m.effort))
     return _check(t, tau, f"{path}:{chosen}")
 
@@ -108,9 +110,9 @@ def _from_csv(path: str) -> Recording:
         raise ValueError(f"{path}: no rows")
     cols = rows[0].keys()
     if {"header.stamp.sec", "header.stamp.nanosec"} <= cols:
-        t = [int(r["header.stamp.sec"]) * 1_000_000_000 + int(r["header.stamp.nanosec"]) for r in rows]
+        t = [stamp_ns(int(r["header.stamp.sec"]), int(r["header.stamp.nanosec"])) for r in rows]
     elif "time_s" in cols:
-        t = [int(round(float(r["time_s"]) * 1e9)) for r in rows]
+        t = [seconds_to_ns(float(r["time_s"])) for r in rows]
     else:
         raise ValueError(f"{path}: no time column (header.stamp.sec + header.stamp.nanosec, or time_s)")
     for a, b in (("effort[0]", "effort[1]"), ("tau1", "tau2")):
@@ -137,8 +139,3 @@ def load(path: str, topic: str = DEFAULT_TOPIC) -> Recording:
     except OSError as e:
         raise ValueError(f"cannot read {path!r}: {e.strerror}") from None
     return _load(os.path.abspath(path), topic, mtime)
-
-
-def stamp_ns(t: float) -> int:
-    """Seconds → integer nanoseconds, as stamps are."""
-    return int(math.floor(t * 1e9 + 0.5))

@@ -11,6 +11,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 
+def stamp_ns(sec: int, nanosec: int) -> int:
+    """Nanoseconds of a stamp given as whole seconds and nanoseconds (``builtin_interfaces/Time``)."""
+    return sec * 1_000_000_000 + nanosec
+
+
+def seconds_to_ns(t: float) -> int:
+    """Seconds → the nearest integer nanosecond (the float error of ``t * 1e9`` rounds away)."""
+    return round(t * 1e9)
+
+
 class OffGrid(ValueError):
     """A stamp that is not a whole multiple of ``dt``."""
 
@@ -19,8 +29,8 @@ class OffGrid(ValueError):
 class TickGrid:
     """Ticks of ``trials`` trials of ``N + 1`` ticks each, ``dt`` (s) apart; ``dt_ns`` = dt in ns (int).
 
-    ``dt`` must be a whole number of nanoseconds (the scenario loader checks it with a friendlier
-    message); the float ``dt`` is kept for phase times ``j * dt`` (s).
+    ``dt`` must be a whole number of nanoseconds (the scenario loader reports it naming the
+    parameter); the float ``dt`` is kept for phase times ``j * dt`` (s).
     """
 
     dt: float
@@ -29,7 +39,7 @@ class TickGrid:
     dt_ns: int = field(init=False)
 
     def __post_init__(self):
-        dt_ns = round(self.dt * 1e9)
+        dt_ns = seconds_to_ns(self.dt)
         # 1e-3 ns absorbs the float error of dt * 1e9 (6.5e-5 * 1e9 = 64999.99999999999)
         if dt_ns < 1 or abs(self.dt * 1e9 - dt_ns) > 1e-3:
             raise ValueError(f"dt = {self.dt!r} s is not a positive whole number of nanoseconds")

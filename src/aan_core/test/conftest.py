@@ -1,7 +1,7 @@
 """Shared fixtures of the aan_core unit tests.
 
-Full 4-trial runs take ~0.3-0.5 s each, so every (scenario, options) run is simulated once per
-session and shared by the test modules through :func:`run`.
+A full 4-trial run is the slowest step of these tests (40,004 ticks), so every (scenario, options)
+run is simulated once per session and shared by the test modules through :func:`run`.
 """
 from __future__ import annotations
 

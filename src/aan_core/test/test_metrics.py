@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aan_core import offline, scenario
+from aan_core import offline, plain, scenario
 from aan_core.controller import AANController
 from aan_core.metrics import stiffness_cost_integral, trial_metrics
 from aan_core.ops import ARRAY
@@ -44,6 +44,26 @@ def test_metrics_from_the_recorded_ticks_equal_the_controllers_summaries_exactly
         for key in KEYS:
             want = np.asarray(getattr(summary, key), dtype=float)
             assert np.array_equal(np.asarray(got[key], dtype=float), want), key
+
+
+@pytest.mark.parametrize("name", ["paper-3.1a", "paper-3.3", "paper-3.4-minimal"])
+def test_the_cost_terms_are_eq4_in_matrix_form(name):
+    """V_p = ½ sᵀ M(q) s at t = T with M of the plain matrix-form model, and V_c = ½ w² ∫ ‖vec K‖² dt
+    by numpy's trapezoid over every tick: an implementation independent of the component-form core."""
+    sc = scenario.load(name, SHORT)
+    res = offline.simulate(sc, traces=True, trace_stride=1)
+    tr, g = res.traces, sc.ticks
+    for i, summary in enumerate(res.trials):
+        ticks = np.arange(g.tick_at(i, 0), g.tick_at(i, g.N) + 1)
+        end = ticks[-1]
+        s = np.asarray(tr["s"][end])
+        vp = 0.5 * s @ plain._M(sc.robot, np.asarray(tr["q"][end])) @ s
+        K = np.asarray(tr["K"])[ticks]
+        w = sc.controller.w_initial if summary.w is None else summary.w      # eq. (31) runs with w_1
+        vc = 0.5 * w * w * np.trapezoid(K[:, 0] ** 2 + 2 * K[:, 1] ** 2 + K[:, 2] ** 2, dx=sc.dt)
+        assert summary.cost_p == pytest.approx(vp, rel=1e-12, abs=1e-12)
+        assert summary.cost_c == pytest.approx(vc, rel=1e-12)
+        assert summary.cost == pytest.approx(vp + vc, rel=1e-12)
 
 
 def test_partial_inputs_give_what_they_can():

@@ -1,7 +1,7 @@
 """Whole-scenario behaviour against the paper: reported numbers, equilibrium values of eq. (7)+(8),
 Lemma 1 along a run, the safety limits, sampled-data vs continuous mode, and the plain oracle.
 
-Runs are cached for the session (conftest.run); every full simulate takes ~0.4 s.
+Runs are cached for the session (conftest.run).
 """
 from __future__ import annotations
 

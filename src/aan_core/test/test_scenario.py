@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from aan_core import batch
+from aan_core import batch, patient, scenario
 from aan_core import params as P
-from aan_core import patient, scenario
 from aan_core.observer import ObserverParams
 from aan_core.robot import TwoLinkParams
 from aan_core.scenario import ScenarioError
@@ -225,10 +224,14 @@ def test_dataclass_defaults_are_the_schemas():
     assert patient.GROWTH == P.BY_NAME["patient.triangle.growth"].choices
 
 
-def test_structural_parameters_are_flagged_in_the_schema():
-    assert batch.STRUCTURAL == tuple(p.name for p in P.PARAMS if p.structural)
-    assert {"dt", "trials", "controller.law", "patient.profile", "joint_names"} <= set(batch.STRUCTURAL)
-    assert not {"controller.gamma", "interaction_factor.initial", "robot.m1"} & set(batch.STRUCTURAL)
+def test_structural_parameters_are_the_ones_that_shape_a_batch():
+    """Exactly the parameters that set a batch's shape or code path (the list batch.py kept by hand
+    before the schema flagged them): grids, trial counts, branches of the laws and profiles."""
+    assert set(batch.STRUCTURAL) == {
+        "dt", "trial_period", "trials", "reset_each_trial", "metrics.sample_period", "controller.law",
+        "interaction_factor.source", "interaction_factor.torque_signal", "interaction_factor.motion_signal",
+        "interaction_factor.joint", "minimal.exponent", "reference.kind", "patient.profile",
+        "patient.triangle.growth", "joint_names"}
 
 
 def test_recorder_parameters_are_a_table_apart_from_the_scenario():

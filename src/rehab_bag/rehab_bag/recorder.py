@@ -56,7 +56,7 @@ from std_msgs.msg import String
 
 from aan_core import params as P
 from aan_core import scenario as S
-from rehab_runtime import rosparams, runner, topics
+from rehab_runtime import msgs, rosparams, runner, topics
 
 from . import mcap_bag
 
@@ -64,8 +64,6 @@ NODE_NAME = P.RECORDER
 # The recorder's queues are 10x the graph's: its Python callback may fall seconds behind a 1 kHz
 # graph on a loaded machine, and a KEEP_LAST reader drops what overflows its queue.
 MIN_DEPTH = 10 * topics.GRAPH_QOS.depth     # 10000
-#: hidden topic (not recorded) where the recorder reports its per-topic counts (std_msgs/String, JSON)
-STATUS_TOPIC = "_bag_recorder/status"
 
 # Publishers of these graph topics are volatile (/clock: rclpy's TimeSource QoS, topics.CLOCK_QOS): a
 # transient-local subscription would be incompatible with them and receive nothing.
@@ -161,7 +159,7 @@ class BagRecorderNode(Node):
                 self._subscribe(self.resolve_topic_name(rel), type_name, early_qos(rel))
             self._discovery = self.create_timer(v["discovery_period"], self.discover, clock=steady)
             # what it has written so far, so a session can wait until every message published is in
-            self._status_pub = self.create_publisher(String, STATUS_TOPIC, 10)
+            self._status_pub = self.create_publisher(String, topics.RECORDER_STATUS, 10)
             self._status_timer = self.create_timer(0.1, self._publish_status, clock=steady)
             if v["max_chunk_interval"] > 0:
                 self._chunk_timer = self.create_timer(max(0.005, v["max_chunk_interval"] / 4),
@@ -262,7 +260,7 @@ class BagRecorderNode(Node):
         w.write(topic, data, now, source_ns if source_ns else now)
 
     def _publish_status(self) -> None:
-        self._status_pub.publish(String(data=json.dumps({"topics": self.counts})))
+        self._status_pub.publish(msgs.recorder_status(self.counts))
 
     @property
     def counts(self) -> dict:

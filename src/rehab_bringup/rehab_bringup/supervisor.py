@@ -2,14 +2,12 @@
 diagnostics and the recorder's progress, and tells the session when the graph is done."""
 from __future__ import annotations
 
-import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from rehab_bag.recorder import STATUS_TOPIC
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import SESSION_COMPLETE
 
@@ -35,7 +33,7 @@ class SessionSupervisor(Node):
         self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics_callback, topics.GRAPH_QOS)
         if with_recorder:
-            self.create_subscription(String, STATUS_TOPIC, self.recorder_callback, 10)
+            self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10)
 
     def summary_callback(self, m: DiagnosticStatus):
         self.summaries.append(msgs.status_values(m)["json"])
@@ -50,7 +48,7 @@ class SessionSupervisor(Node):
             self.diagnostics[st.name] = msgs.status_values(st) | {"message": st.message, "level": level_of(st.level)}
 
     def recorder_callback(self, m: String):
-        self.recorded = json.loads(m.data)["topics"]
+        self.recorded = msgs.recorded_counts(m)
 
     def final(self, names) -> bool:
         """Every node in ``names`` (fully qualified) has sent its end-of-session diagnostics."""

@@ -1,4 +1,4 @@
-"""Base class of the graph's nodes: parameters from the schema, tick clock, rejection counting,
+"""Base class of the graph's nodes: parameters from the schema, the tick grid, rejection counting,
 a steady-clock watchdog on missing inputs, diagnostics, and the end-of-session flag.
 
 Lockstep needs wall-clock watchdogs (simulated time stands still while an input is missing), so
@@ -25,9 +25,9 @@ class GraphNode(Node):
     #: which knows what is missing, reports first)
     timeout_factor = 2.0
 
-    def __init__(self, name: str, *, extra_params: tuple = (), **kwargs):
+    def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
-        self.values = rosparams.declare(self, rosparams.node_specs(name, extra_params))
+        self.values = rosparams.declare(self, rosparams.node_specs(name))
         self.scenario = rosparams.scenario_of(self, self.values)
         sc = self.scenario
         self.names = tuple(self.values["joint_names"])

@@ -12,7 +12,9 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+
+from aan_core.ticks import stamp_ns
 
 
 class Rejected(ValueError):
@@ -26,7 +28,7 @@ def stamp_of(ns: int) -> Time:
 
 def ns_of(stamp: Time) -> int:
     """Nanoseconds of a ``builtin_interfaces/Time`` (its tick: :meth:`aan_core.ticks.TickGrid.tick`)."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    return stamp_ns(stamp.sec, stamp.nanosec)
 
 
 def _finite(values, what):
@@ -131,6 +133,16 @@ def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, har
     s = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
     s.values = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v)) for k, v in values.items()]
     return s
+
+
+def recorder_status(counts: dict) -> String:
+    """The recorder's progress on ``topics.RECORDER_STATUS``: ``{topic: messages written}`` as JSON."""
+    return String(data=json.dumps({"topics": counts}))
+
+
+def recorded_counts(msg: String) -> dict:
+    """``{topic: messages written}`` of a :func:`recorder_status` message."""
+    return json.loads(msg.data)["topics"]
 
 
 def status_values(s: DiagnosticStatus) -> dict:

@@ -40,9 +40,9 @@ def to_ros(value):
     return list(value) if isinstance(value, tuple) else value
 
 
-def node_specs(name: str, extra: tuple = ()) -> list[P.Param]:
-    """The schema's parameters that graph node ``name`` reads, plus the ``extra`` names."""
-    return list(P.for_node(name)) + [P.BY_NAME[n] for n in extra]
+def node_specs(name: str) -> list[P.Param]:
+    """The schema's parameters that graph node ``name`` reads."""
+    return list(P.for_node(name))
 
 
 def declare(node: Node, specs) -> dict:

@@ -10,7 +10,7 @@ import traceback
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy.exceptions import InvalidParameterValueException
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.task import Future
@@ -20,7 +20,7 @@ from .teardown import participant_identity, teardown
 
 
 def make_executor(context=None):
-    """The EventsExecutor (several times faster than SingleThreaded here)."""
+    """The EventsExecutor, the fastest of rclpy 7.1.6's executors here (README: benchmarks)."""
     return EventsExecutor(context=context)
 
 
@@ -101,7 +101,7 @@ def run(factories, args=None, executor_for=None) -> int:
         pass
     except Exception as e:  # a bad parameter file: say why, exit non-zero (with the trace if it is a bug)
         if not (nodes and not rclpy.ok()):     # else: a signal shut the context down mid-callback: a stop
-            if not isinstance(e, (ValueError, InvalidParameterValueException)):
+            if not isinstance(e, (ValueError, ParameterException)):
                 traceback.print_exc()
             print(f"error: {e}", file=sys.stderr)
             code = 2

@@ -19,6 +19,9 @@ TRIAL_SUMMARY = "trial_summary"                # controller (diagnostic_msgs/Dia
 TRIAL_EVENT = "trial_event"                    # plant (diagnostic_msgs/DiagnosticStatus): start/end/session_end
 DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
 CLOCK = "/clock"                               # plant (rosgraph_msgs/Clock): simulated time
+#: hidden topic (not recorded) where the recorder reports what it has written (std_msgs/String,
+#: msgs.recorder_status / msgs.recorded_counts)
+RECORDER_STATUS = "_bag_recorder/status"
 
 GRAPH_TOPICS = {
     JOINT_STATES: "sensor_msgs/msg/JointState",

@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.plant import DivergenceError, Plant, check_finite
+from aan_core.plant import DivergenceError, Plant, check_finite, integrates_at
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
@@ -117,7 +117,7 @@ class RobotSimNode(GraphNode):
         n, stamp = self.n, self._stamp
         i, j = self.ticks.trial_phase(n)
         tau_i = self.plant.interaction(tau_joint, force)
-        if j < self.N or not self.reset_each_trial:
+        if integrates_at(j, self.N, self.reset_each_trial):
             applied, sat = self.plant.saturate(tau_c)
             self.saturated_steps += sat
             self.plant.step(applied, tau_i)
