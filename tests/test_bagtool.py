@@ -236,6 +236,34 @@ def test_recover_and_truncated_info(tmp_path, run, capsys):
     assert code == 0       # the scenario record survived recovery
 
 
+def test_a_cut_or_garbled_bag_gives_one_line_or_what_it_holds(tmp_path, run, capsys):
+    """A bag cut anywhere in its last 64 bytes (the footer and closing magic), at chunk boundaries
+    and in the middle, or with garbled bytes: info, report and export either read what the file
+    holds (a truncated bag says so and names ``recover``) or fail with one ``error:`` line: never a
+    traceback (an exception would escape bagtool.main and fail this test)."""
+    sc, res = run
+    whole = session_bag(tmp_path / "whole.mcap", sc, res).read_bytes()
+    n = len(whole)
+    cuts = sorted(set(range(n - 64, n)) | {8, 20, 100, n // 3, n // 2, 2 * n // 3})
+    rng = __import__("random").Random(7)
+    garbled = bytearray(whole)
+    for _ in range(10):
+        i = rng.randrange(100, n - 100)
+        garbled[i:i + 16] = bytes(rng.randrange(256) for _ in range(16))
+    variants = [(f"cut-{c}", whole[:c]) for c in cuts] + [("garbled", bytes(garbled))]
+    for name, data in variants:
+        path = tmp_path / f"{name}.mcap"
+        path.write_bytes(data)
+        for argv in (["info", path], ["report", path, "--out", tmp_path / f"r-{name}", "--no-plots"],
+                     ["export", path, "--topic", "joint_states", "--csv", tmp_path / f"{name}.csv"]):
+            code, out, err = bag(*argv, capsys=capsys)
+            assert code in (0, 1, 3), (name, argv[0], code)
+            if code == 1:
+                assert err.count("error:") == 1 and err.startswith("error:"), (name, argv[0], err)
+            elif name != "garbled" and len(data) < n:
+                assert "recover" in out or "truncated" in out, (name, argv[0], out[-500:])
+
+
 def test_module_entry_point(tmp_path, run):
     """``./rehab bag`` runs ``python -m rehab_bag.bagtool``."""
     sc, res = run

@@ -59,3 +59,10 @@ def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain, monk
     finally:
         domains.release_domain(d)
     assert domains.allocate_domain(ros_domain) == ros_domain
+
+
+@pytest.mark.parametrize("bad", [-1, 233, 999])
+def test_a_domain_ros_does_not_accept_is_refused_naming_the_range(bad):
+    with pytest.raises(domains.DomainError, match=rf"ROS_DOMAIN_ID {bad} is outside 0..232"):
+        domains.allocate_domain(bad)
+    assert not domains.holds(bad)

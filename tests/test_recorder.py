@@ -152,6 +152,10 @@ def test_bad_parameters(ros, tmp_path):
     existing.write_bytes(b"x")
     with pytest.raises(ValueError, match="exists already"):
         BagRecorderNode(context=ros.context, parameter_overrides=_overrides(existing))
+    reserved = tmp_path / "reserved.mcap"          # an empty file: a name ./rehab session reserved
+    reserved.touch()
+    BagRecorderNode(context=ros.context, parameter_overrides=_overrides(reserved)).destroy_node()
+    assert reserved.read_bytes().startswith(b"\x89MCAP0\r\n")
     with pytest.raises(InvalidParameterValueException, match="'compression': 'gz' is not allowed"):
         BagRecorderNode(context=ros.context, parameter_overrides=_overrides(tmp_path / "c.mcap", compression="gz"))
 

@@ -7,7 +7,6 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
 
 from . import batch, plain, report, scenario
 from .offline import simulate
@@ -28,7 +27,7 @@ def parse_overrides(items) -> dict:
         key, eq, val = text.partition("=")
         if not eq or not key:
             raise scenario.ScenarioError(f"--set expects NAME=VALUE, got {text!r}")
-        out[key.strip()] = yaml.safe_load(val)
+        out[key.strip()] = scenario.load_yaml(val, f"--set {key.strip()}")
     return out
 
 

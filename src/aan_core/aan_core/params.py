@@ -277,7 +277,8 @@ _REC = (RECORDER,)
 #: The bag recorder's own parameters (not part of a scenario: not in PARAMS, BY_NAME or defaults()).
 RECORDER_PARAMS: tuple[Param, ...] = (
     _p("output", "string", "", "",
-       "Path of the .mcap file to write (required; must not exist yet; parent directories are created)", _REC,
+       "Path of the .mcap file to write (required; must not exist yet, or be empty: a reserved name; parent "
+       "directories are created)", _REC,
        scenario=False),
     _p("compression", "string", "none", "", "Chunk compression (none is rosbag2's default)", _REC,
        choices=("none", "zstd", "lz4"), scenario=False),

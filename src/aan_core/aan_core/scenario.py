@@ -44,24 +44,57 @@ def resolve(name_or_path: str | Path) -> Path:
     return preset_path(str(name_or_path))
 
 
-def flatten(tree: dict, prefix: str = "") -> dict:
-    """``{'robot': {'m1': 1}}`` → ``{'robot.m1': 1}`` (how ROS names nested parameters)."""
-    out = {}
+#: the largest scenario text read (bytes): a scenario is a few KB; this refuses a runaway file at once,
+#: before parsing (PyYAML parses a long list slowly)
+MAX_TEXT_BYTES = 1 << 20
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, line: int):
+        super().__init__(f"key {key!r} is given twice (again on line {line})")
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+def load_yaml(text: str, source: str):
+    """Parse YAML text of a scenario (a parameter file or one ``--set`` value): at most
+    :data:`MAX_TEXT_BYTES`, no duplicate keys; :class:`ScenarioError` naming ``source`` otherwise."""
+    if len(text) > MAX_TEXT_BYTES:
+        raise ScenarioError(f"{source}: {len(text)} bytes is more than a scenario holds "
+                            f"(at most {MAX_TEXT_BYTES} bytes)")
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except _DuplicateKey as e:
+        raise ScenarioError(f"{source}: {e}") from None
+    except yaml.YAMLError as e:
+        raise ScenarioError(f"{source}: not valid YAML: {' '.join(str(e).split())}") from None
+
+
+def _flat_items(tree: dict, prefix: str = ""):
+    """``(ROS name, value)`` of a nested tree, every leaf (``robot: {m1: 1}`` and ``robot.m1: 1`` both
+    give ``robot.m1``)."""
     for k, v in tree.items():
-        key = f"{prefix}{k}"
         if isinstance(v, dict):
-            out.update(flatten(v, key + "."))
+            yield from _flat_items(v, f"{prefix}{k}.")
         else:
-            out[key] = v
-    return out
+            yield f"{prefix}{k}", v
 
 
 def parse_param_file(text: str, source: str = "<scenario>") -> dict:
-    """Flat ``{name: value}`` from a ROS 2 parameter file; refuses unknown keys and misplaced ones."""
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{source}: not valid YAML: {e}") from None
+    """Flat ``{name: value}`` from a ROS 2 parameter file; refuses unknown keys, misplaced ones and a
+    parameter given twice in one section."""
+    doc = load_yaml(text, source)
     if not isinstance(doc, dict):
         raise ScenarioError(f"{source}: expected '<node_name>: {{ros__parameters: ...}}' sections")
     values: dict = {}
@@ -72,7 +105,11 @@ def parse_param_file(text: str, source: str = "<scenario>") -> dict:
         node = str(section).rstrip("/").split("/")[-1]
         if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
             raise ScenarioError(f"{source}: section {section!r} must hold exactly 'ros__parameters'")
-        flat = flatten(body["ros__parameters"] or {})
+        flat = {}
+        for key, value in _flat_items(body["ros__parameters"] or {}):
+            if key in flat:
+                raise ScenarioError(f"{source}: parameter {key!r} is given twice in section {section!r}")
+            flat[key] = value
         for key, value in flat.items():
             spec = P.BY_NAME.get(key)
             if spec is None:

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from aan_core import batch, patient, scenario
+from aan_core import cli
 from aan_core import params as P
 from aan_core.observer import ObserverParams
 from aan_core.robot import TwoLinkParams
@@ -250,3 +251,28 @@ def test_recorder_parameters_are_a_table_apart_from_the_scenario():
     scenario_table, recorder_table = P.markdown_table().split("\n\nRecorder (bag_recorder) parameters:\n\n")
     assert "`robot.m1`" in scenario_table and "`output`" not in scenario_table
     assert recorder_table.count("\n") == len(names) + 1 and "`source_timestamps` | bool | `false`" in recorder_table
+
+
+def test_a_parameter_given_twice_is_refused_naming_it(tmp_path):
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("/**:\n  ros__parameters:\n    trials: 2\n    trials: 3\n")
+    with pytest.raises(ScenarioError, match=r"key 'trials' is given twice \(again on line 4\)"):
+        scenario.load(twice)
+    nested = tmp_path / "nested.yaml"
+    nested.write_text("/**:\n  ros__parameters:\n    robot:\n      m1: 2.0\n    robot.m1: 3.0\n")
+    with pytest.raises(ScenarioError, match=r"parameter 'robot.m1' is given twice in section '/\*\*'"):
+        scenario.load(nested)
+    # a node section may still override a shared value, as ROS does
+    both = tmp_path / "both.yaml"
+    both.write_text("/**:\n  ros__parameters:\n    trials: 2\naan_controller:\n  ros__parameters:\n"
+                    "    controller.gamma: 0.02\n")
+    assert scenario.load(both)["controller.gamma"] == 0.02
+
+
+def test_a_runaway_scenario_is_refused_before_it_is_parsed(tmp_path):
+    big = tmp_path / "big.yaml"
+    big.write_text("/**:\n  ros__parameters:\n    initial.q: [" + ", ".join(["1.0"] * 300_000) + "]\n")
+    with pytest.raises(ScenarioError, match=r"bytes is more than a scenario holds \(at most 1048576 bytes\)"):
+        scenario.load(big)
+    with pytest.raises(ScenarioError, match="initial.q: not valid YAML"):
+        cli.parse_overrides(["initial.q=[1,"])

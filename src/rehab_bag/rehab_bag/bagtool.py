@@ -41,7 +41,6 @@ from rehab_runtime import msgs, topics
 
 from . import mcap_bag
 
-_MAGIC = b"\x89MCAP0\r\n"
 
 
 class BagError(Exception):
@@ -82,7 +81,7 @@ class Bag:
         if self.path.is_dir():
             raise BagError(f"{self.path} is a directory; give the .mcap file")
         with open(self.path, "rb") as f:
-            if f.read(8) != _MAGIC:
+            if f.read(len(mcap_bag.MCAP_MAGIC)) != mcap_bag.MCAP_MAGIC:
                 raise BagError(f"{self.path} is not an MCAP file")
         self.size = self.path.stat().st_size
         self.scan = mcap_bag.RecoverReport(source=self.path)

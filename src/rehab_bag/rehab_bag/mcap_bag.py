@@ -55,6 +55,7 @@ DEFAULT_CHUNK_SIZE = 1024 * 768      # bytes of uncompressed chunk content: libm
 BAG_METADATA_VERSION = 9             # BagMetadata version of Jazzy (QoS enums as strings)
 INT64_MAX = 2 ** 63 - 1              # ns; rosbag2's "no message yet" starting_time and rmw's infinite duration
 SEPARATOR = "=" * 80
+MCAP_MAGIC = b"\x89MCAP0\r\n"      # opens and closes every MCAP file
 MAX_DEFINITION_DEPTH = 50            # rosbag2's ROSBAG2_CPP_LOCAL_MESSAGE_DEFINITION_SOURCE_MAX_RECURSION_DEPTH
 COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}
 
@@ -640,7 +641,12 @@ def scan_complete_records(path: PathLike, report: Optional[RecoverReport] = None
                 continue
             rep.valid_bytes = f.pos
             if isinstance(rec, Footer):
-                rep.complete = True
+                # complete only with the closing magic after the footer (a cut there loses nothing
+                # readable, but the summary cannot be found from the end of the file)
+                if f.read(len(MCAP_MAGIC)) == MCAP_MAGIC:
+                    rep.complete = True
+                else:
+                    rep.stopped_by = f"byte {rep.valid_bytes}: the closing magic after the footer is missing"
                 break
             if isinstance(rec, (Header, Schema, Channel, Message, Metadata, Attachment)):
                 yield rec

@@ -138,7 +138,8 @@ class BagRecorderNode(Node):
         self.output = Path(v["output"]) if v["output"] else None
         if self.output is None:
             raise ValueError("parameter 'output' is required (-p output:=PATH.mcap)")
-        if self.output.exists():
+        if self.output.exists() and (self.output.is_dir() or self.output.stat().st_size > 0):
+            # an empty file is a name reserved for this recording (./rehab session reserves its bag's)
             raise ValueError(f"output {self.output} exists already; remove it or choose another path")
         self.source_timestamps = bool(v["source_timestamps"])
         self.scenario_record = self._scenario_record(v["scenario_name"])

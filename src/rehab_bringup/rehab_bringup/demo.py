@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import sys
-import time
 from pathlib import Path
 
 from aan_core import scenario as S
@@ -14,9 +13,9 @@ from . import session
 
 
 def main(argv=None) -> int:
-    stem = f"paper-3.1a-{time.strftime('%Y%m%d-%H%M%S')}"
     bags = Path("bags")
-    bag = bags / f"{stem}.mcap"
+    bag = Path(session.reserve_bag("paper-3.1a", str(bags)))
+    stem = bag.stem
     print("paper-3.1a (Sect. 3.1, w = 0.4, 4 trials of 10 s, dt = 1 ms: 40,004 lockstep ticks) through the node "
           "graph: robot_sim, force_observer, aan_controller, patient_emulator and bag_recorder, one process each",
           flush=True)
@@ -24,6 +23,7 @@ def main(argv=None) -> int:
     try:
         res = session.run_session("paper-3.1a", bag=str(bag))
     except (session.SessionError, S.ScenarioError) as e:
+        session.release_bag(str(bag))
         print(f"error: {e}", file=sys.stderr)
         return 1
     (bags / f"{stem}-summary.json").write_text(json.dumps(res, indent=2) + "\n")

@@ -259,7 +259,8 @@ def stop_on_sigterm() -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab session", description=__doc__.split("\n\n")[0])
     ap.add_argument("scenario")
-    ap.add_argument("--bag", help="record every message to this .mcap file (default: bags/<scenario>-<time>.mcap)")
+    ap.add_argument("--bag", help="record every message to this .mcap file (default: bags/<scenario>-<time>.mcap, "
+                                  "-2, -3, ... added if another session took that name)")
     ap.add_argument("--no-bag", action="store_true")
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
@@ -270,13 +271,15 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=1800.0)
     a = ap.parse_args(argv)
     bag = None
-    if not a.no_bag and recorder_available():
-        bag = a.bag or str(Path("bags") / f"{Path(str(a.scenario)).stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     stop_on_sigterm()
     try:
+        if not a.no_bag and recorder_available():
+            bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set))
     except (SessionError, S.ScenarioError) as e:
+        if bag and not a.bag:
+            release_bag(bag)
         print(f"error: {e}", file=sys.stderr)
         return 1
     print(report.table(res))
@@ -294,6 +297,30 @@ def main(argv=None) -> int:
         print(f"recorded {bag}: {n} messages on {len(chk['topics'])} graph topics, "
               + ("every message published is in the bag" if chk["ok"] else f"DIFFERENCES {chk['differences']}"))
     return 0
+
+
+def reserve_bag(name: str, directory: str = "bags") -> str:
+    """A new bag path ``<directory>/<name>-<time>[-k].mcap``, reserved by creating it empty (O_EXCL):
+    two sessions started in the same second get two files (the recorder writes into an empty one)."""
+    Path(directory).mkdir(parents=True, exist_ok=True)
+    stem = f"{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    for k in range(1, 1000):
+        path = Path(directory) / (f"{stem}.mcap" if k == 1 else f"{stem}-{k}.mcap")
+        try:
+            os.close(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+            return str(path)
+        except FileExistsError:
+            continue
+    raise SessionError(f"no free bag name for {stem} in {directory}")
+
+
+def release_bag(path: str) -> None:
+    """Remove a reserved bag that nothing was written into (a session that did not start)."""
+    try:
+        if os.path.getsize(path) == 0:
+            os.remove(path)
+    except OSError:
+        pass
 
 
 def recorder_available() -> bool:

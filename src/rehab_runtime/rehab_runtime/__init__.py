@@ -1,1 +1,3 @@
-"""The runtime every node of the AAN graph needs and nothing more: the node base, message conversion and validation, the tick grid on stamps, topics and QoS, parameters declared from the core's schema, the Jazzy main() runner, the teardown turn and the machine's domain lock."""
+"""The runtime every node of the AAN graph needs and nothing more: the node base, message conversion
+and validation (stamps onto the core's tick grid), topics and QoS, parameters declared from the core's schema,
+the Jazzy main() runner, the teardown turn and the machine's domain lock."""

@@ -16,8 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-#: the domains a session may take (higher ones collide with the ephemeral port range)
+#: the domains a session is given (higher ones collide with Linux's ephemeral port range)
 DOMAINS = range(1, 102)
+#: the domain IDs ROS 2 accepts at all (DDS maps each to UDP ports; above this they overflow)
+ROS_DOMAINS = range(0, 233)
 
 _held_locks: dict = {}
 
@@ -51,6 +53,10 @@ def allocate_domain(prefer: int | None = None) -> int:
     """A ROS_DOMAIN_ID in 1..101 that no other session or test on this machine holds (``prefer``:
     that one, or :class:`DomainError` if another process holds it)."""
     if prefer is not None:
+        if prefer not in ROS_DOMAINS:
+            raise DomainError(f"ROS_DOMAIN_ID {prefer} is outside {ROS_DOMAINS.start}..{ROS_DOMAINS.stop - 1}, the "
+                              f"domains ROS 2 accepts ({DOMAINS.start}..{DOMAINS.stop - 1} also keep clear of "
+                              f"Linux's ephemeral ports)")
         if not _lock(prefer, reentrant=True):
             raise DomainError(f"ROS_DOMAIN_ID {prefer} is held by another session or test on this machine")
         return prefer
