@@ -13,7 +13,7 @@ from rosgraph_msgs.msg import Clock
 
 from aan_core import offline
 from aan_core import scenario as S
-from rehab_bag import bagtool, mcap_bag, recorder
+from rehab_bag import bagtool, check, mcap_bag, recorder
 from rehab_bag.mcap_bag import BagWriter
 from rehab_runtime import msgs, topics
 
@@ -274,3 +274,25 @@ def test_module_entry_point(tmp_path, run):
     p = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "frobnicate"], capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2
+
+
+def test_the_bag_check_tells_missing_from_extra_messages(tmp_path):
+    """Against the nodes' own counts: fewer in the bag is a loss, more is another publisher."""
+    path = tmp_path / "counted.mcap"
+    with BagWriter(path) as w:
+        for topic, n in (("/joint_states", 5), ("/torque_command", 7), ("/stiffness", 3)):
+            w.add_topic(topic, "std_msgs/msg/Float64MultiArray", offered_qos_profiles=[topics.GRAPH_QOS])
+            for k in range(n):
+                w.write(topic, cdr(msgs.stiffness((1.0, 0.0, 1.0))), T0 + k)
+    said = {"/robot_sim": {"published": {"/joint_states": 6, "/parameter_events": 9}},
+            "/aan_controller": {"published": {"/torque_command": 5, "/stiffness": 3}}}
+    chk = check.check_bag(str(path), said, strict=False, nodes=list(said))
+    assert not chk["ok"] and chk["topics"] == {"/joint_states": 5, "/stiffness": 3, "/torque_command": 7}
+    assert chk["verdict"] == ("missing 1 of /joint_states; "
+                              "extra (not sent by the graph's nodes) 2 on /torque_command")
+    with pytest.raises(check.BagCheckError, match="missing 1 of /joint_states; extra"):
+        check.check_bag(str(path), said, strict=True, nodes=list(said))
+    with pytest.raises(check.BagCheckError, match=r"no message counts from \['/patient_emulator'\]"):
+        check.check_bag(str(path), said, nodes=["/patient_emulator"])
+    exact = {"/n": {"published": {"/joint_states": 5, "/torque_command": 7, "/stiffness": 3}}}
+    assert check.check_bag(str(path), exact)["verdict"].startswith("every message published is in the bag")

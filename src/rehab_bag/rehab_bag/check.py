@@ -36,11 +36,26 @@ def published_counts(diagnostics: dict) -> dict:
     return sent
 
 
+def describe(differences: dict) -> str:
+    """``{topic: {"published", "recorded"}}`` in words: what is missing from the bag (lost on the way)
+    and what it holds beyond what the graph sent (another publisher on the topic)."""
+    missing = {t: d["published"] - d["recorded"] for t, d in differences.items() if d["recorded"] < d["published"]}
+    extra = {t: d["recorded"] - d["published"] for t, d in differences.items() if d["recorded"] > d["published"]}
+    parts = []
+    if missing:
+        parts.append("missing " + ", ".join(f"{n} of {t}" for t, n in sorted(missing.items())))
+    if extra:
+        parts.append("extra (not sent by the graph's nodes) "
+                     + ", ".join(f"{n} on {t}" for t, n in sorted(extra.items())))
+    return "; ".join(parts)
+
+
 def check_bag(path: str, diagnostics: dict, strict: bool = True, nodes=()) -> dict:
     """Compare, per graph topic, the messages the nodes say they sent with those in the bag.
 
     ``diagnostics``: ``{node: final diagnostics values}``; ``nodes``: the nodes whose counts must be
-    known. ``strict`` (lockstep): any difference raises :class:`BagCheckError` naming the topics.
+    known. ``strict`` (lockstep): any difference raises :class:`BagCheckError` saying which messages
+    are missing and which are extra. The result's ``verdict`` says the same in words.
     """
     unknown = [n for n in nodes if "published" not in diagnostics.get(n, {})]
     if unknown:
@@ -50,6 +65,7 @@ def check_bag(path: str, diagnostics: dict, strict: bool = True, nodes=()) -> di
     graph = sorted(sent)
     diff = {t: {"published": sent[t], "recorded": have.get(t, 0)} for t in graph if sent[t] != have.get(t, 0)}
     if strict and diff:
-        raise BagCheckError(f"the bag {path} does not hold every message published: {diff}")
+        raise BagCheckError(f"the bag {path} does not hold exactly what the graph published: {describe(diff)}")
     return {"ok": not diff, "topics": {t: have.get(t, 0) for t in graph}, "differences": diff,
+            "verdict": describe(diff) or "every message published is in the bag, nothing else on those topics",
             "extra_topics": {t: n for t, n in have.items() if t not in sent}}

@@ -294,8 +294,11 @@ def main(argv=None) -> int:
     if bag:
         chk = res["bag_check"]
         n = sum(chk["topics"].values())
-        print(f"recorded {bag}: {n} messages on {len(chk['topics'])} graph topics, "
-              + ("every message published is in the bag" if chk["ok"] else f"DIFFERENCES {chk['differences']}"))
+        print(f"recorded {bag}: {n} messages on {len(chk['topics'])} graph topics, {chk['verdict']}")
+        if not chk["ok"]:
+            print(f"error: the bag does not hold exactly what the graph published ({chk['verdict']}); logs in "
+                  f"{res.get('logs')}", file=sys.stderr)
+            return 1
     return 0
 
 
