@@ -13,7 +13,8 @@ offline core.
 - ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
   as plain Python values (:func:`plain`) that compare with the published rclpy messages.
 - ``wait_until``: a deadline-bounded wait that spins (or polls) until a condition holds.
-- ``children_of``: the live child processes of a process, from /proc.
+- ``children_of``: the live child processes of a process, from /proc; ``shm_in_use``: the /dev/shm
+  files live processes hold.
 """
 from __future__ import annotations
 
@@ -84,6 +85,24 @@ def parent_of(pid: int) -> int | None:
 
 def children_of(pid: int) -> set[int]:
     return {int(d) for d in os.listdir("/proc") if d.isdigit() and parent_of(int(d)) == pid}
+
+
+def shm_in_use() -> set[str]:
+    """Names of the /dev/shm files some live process has open or mapped (from /proc)."""
+    used = set()
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            for fd in os.listdir(f"/proc/{d}/fd"):
+                target = os.readlink(f"/proc/{d}/fd/{fd}")
+                if target.startswith("/dev/shm/"):
+                    used.add(target[len("/dev/shm/"):])
+            with open(f"/proc/{d}/maps") as f:
+                used.update(line.split("/dev/shm/", 1)[1].split()[0] for line in f if "/dev/shm/" in line)
+        except OSError:             # gone meanwhile, or not ours to read
+            continue
+    return used
 
 
 

@@ -23,10 +23,10 @@ from ament_index_python.packages import get_package_prefix
 from aan_core import scenario
 from rehab_bench import graph as bench_graph
 from rehab_bench import teardown as bench_teardown
-from rehab_bringup import session
+from rehab_bringup import processes, session
 from rehab_bringup.processes import executable
 
-from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded, wait_until
+from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded, shm_in_use, wait_until
 
 pytestmark = pytest.mark.system
 
@@ -175,6 +175,39 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
     finally:
         if p.poll() is None:
             p.kill()
+
+
+def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory_stays(tmp_path):
+    """``kill -9 <session>``: its processes (the four nodes and the recorder) stop on their own (they
+    get SIGTERM when their parent dies), the recorder closes its bag, and once the next session's
+    clean-up has run, every shared-memory segment that appeared is one a live process still holds."""
+    processes.clean_stale_shm()
+    before = set(os.listdir("/dev/shm"))
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    bag = tmp_path / "killed.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--bag", str(bag)], env=env,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        wanted = len(session.LAYOUTS["nodes"]) + 1
+        # killed mid-run: once the recorder writes (a chunk closes every 1 s once messages flow)
+        wait_until(lambda: p.poll() is not None or (len(children_of(p.pid)) >= wanted and bag.exists()
+                                                     and bag.stat().st_size > 100_000), 90, what="the graph to run")
+        kids = children_of(p.pid)
+        assert p.poll() is None and len(kids) == wanted
+    finally:
+        p.kill()
+        p.wait(timeout=30)
+    wait_until(lambda: not any(parent_of(k) is not None for k in kids), 60, what="the graph to stop with its session")
+    info = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "info", str(bag)], capture_output=True,
+                          text=True, timeout=60)
+    assert info.returncode == 0 and "Truncated" not in info.stdout, info.stdout[-1000:] + info.stderr[-1000:]
+    processes.clean_stale_shm()
+    # a participant's segment (~0.5 MB each) goes with it; Fast DDS keeps its small per-port channel
+    # files (fastrtps_port*) after any exit, clean or not, and reuses them: they are not counted
+    new = {f for f in set(os.listdir("/dev/shm")) - before if "fastrtps_port" not in f}
+    stale = new - shm_in_use()
+    assert not stale, f"left in /dev/shm: {sorted(stale)}"
 
 
 def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, tmp_path):

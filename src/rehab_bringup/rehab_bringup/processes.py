@@ -4,8 +4,10 @@ and stopped (SIGTERM, then SIGKILL)."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -24,6 +26,20 @@ def executable(pkg: str, exe: str) -> str:
     if not os.access(path, os.X_OK):
         raise SessionError(f"no executable {exe!r} in {path.parent}")
     return str(path)
+
+
+def clean_stale_shm() -> None:
+    """Remove the Fast DDS shared-memory segments and ports of dead processes (a process killed with
+    SIGKILL leaves its own in /dev/shm): ``fastdds shm clean``, which leaves those of live ones alone."""
+    tool = shutil.which("fastdds")
+    if tool is None:
+        return
+    try:
+        # own process group, as every process of a session: a terminal's Ctrl-C reaches only the runner
+        subprocess.run([tool, "shm", "clean"], stdin=subprocess.DEVNULL, capture_output=True, timeout=30, check=True,
+                       process_group=0)
+    except (OSError, subprocess.SubprocessError) as e:
+        print(f"warning: fastdds shm clean failed ({e}); stale shared memory may be left in /dev/shm", file=sys.stderr)
 
 
 def terminate(procs, grace_s: float = 10.0) -> None:

@@ -30,7 +30,7 @@ from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
 from .errors import SessionError
-from .processes import Processes, executable
+from .processes import Processes, clean_stale_shm, executable
 from .supervisor import SessionSupervisor
 
 __all__ = ["LAYOUTS", "SessionError", "run_session", "session_env", "fastdds_profile", "main"]
@@ -74,6 +74,7 @@ def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     if log_dir:
         env["ROS_LOG_DIR"] = log_dir
+    env[runner.PARENT_ENV] = str(os.getpid())      # they stop when this process dies, however it dies
     return env
 
 
@@ -178,6 +179,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
         env = session_env(dom, str(work / "log"))
         ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, bool(bag), work / "scenario.yaml"))]
+        clean_stale_shm()
         procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),))
         # the supervisor's own participant: same discovery range and profile as the processes
         for k in saved:

@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import faulthandler
+import os
 import signal
 import sys
 import traceback
@@ -80,6 +82,28 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
     return 0 if state["code"] is None else state["code"]
 
 
+#: set by a session (or benchmark) in its processes' environment: its pid, whose death stops them
+PARENT_ENV = "REHAB_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """In a process a session started (``REHAB_PARENT_PID`` set): SIGTERM this process when that
+    parent dies, however it dies (SIGKILL too), so that no node outlives its session (Linux
+    ``prctl(PR_SET_PDEATHSIG)``). SIGTERM stops a node as usual: its last messages, then exit."""
+    parent = os.environ.get(PARENT_ENV)
+    if not parent:
+        return
+    try:
+        if ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    except (OSError, AttributeError) as e:
+        print(f"warning: this process will not stop with its session ({e})", file=sys.stderr)
+        return
+    if str(os.getppid()) != parent:         # the session died before prctl took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def run(factories, args=None, executor_for=None) -> int:
     """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node).
 
@@ -87,6 +111,7 @@ def run(factories, args=None, executor_for=None) -> int:
     thread is blocked in C (the session uses it on a process that does not stop).
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    die_with_parent()
     rclpy.init(args=args)
     nodes, code, executor, identity = [], 0, None, None
     try:
