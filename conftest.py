@@ -4,6 +4,7 @@
 starts DDS fails, naming its tier."""
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,15 @@ except ImportError:         # pragma: no cover - depends on the environment
 
 TIERS = ("unit", "ros", "system")
 CORE_TESTS = Path(__file__).parent / "src" / "aan_core" / "test"
+
+
+def pytest_configure(config):
+    """``-m`` selects tiers: a word that names none is a mistake (pytest would just deselect all)."""
+    words = set(re.findall(r"[A-Za-z_]\w*", config.option.markexpr or "")) - {"and", "or", "not"}
+    unknown = sorted(words - set(TIERS))
+    if unknown:
+        raise pytest.UsageError(f"-m {config.option.markexpr!r}: {', '.join(map(repr, unknown))} is not a tier; "
+                                f"the tiers are {', '.join(TIERS)}")
 
 
 @pytest.hookimpl(tryfirst=True)         # before -m deselects by these markers

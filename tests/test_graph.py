@@ -223,3 +223,14 @@ def test_a_ring_node_left_alone_gives_up_at_its_timeout(ros):
     assert runner.spin_until_done(ros.executor, [plant], ros.context, deadline_s=20.0) == 1
     assert not plant.done and "timeout" in plant.error
     assert plant.settled()                  # failed, nothing unsent: no linger
+
+
+def test_a_misspelled_parameter_is_refused_by_the_node_naming_it(ros):
+    """Given straight to a node (the ROS-native path), a name the schema does not know is an error,
+    not a silently ignored value; a known parameter of another node (a shared file) is fine."""
+    sc = scenario.load("paper-3.1a", SHORT)
+    over = inprocess.parameter_overrides(sc, P.CONTROLLER)
+    with pytest.raises(ValueError, match=r"unknown parameter 'controller.gama' for aan_controller"):
+        AANControllerNode(context=ros.context, parameter_overrides=over + [Parameter("controller.gama", value=0.1)])
+    node = AANControllerNode(context=ros.context, parameter_overrides=over + [Parameter("initial.q", value=[1.0, 0.5])])
+    node.destroy_node()

@@ -261,6 +261,7 @@ def test_signal_closes_the_file(ros, tmp_path, sig):
             p.wait()
         log.close()
     text = (tmp_path / "recorder.log").read_text()
+    assert "ignoring unknown parameters ['unknown_key']" in text
     closed = [json.loads(line) for line in text.splitlines() if line.startswith("{") and '"bag_closed"' in line]
     assert closed and closed[-1]["topics"]["/joint_states"] == 300 and closed[-1]["topics"]["/trial_summary"] == 1
     rep = mcap_bag.RecoverReport(source=out)

@@ -34,27 +34,37 @@ EXECUTABLES = sorted({(pkg, exe) for procs in session.LAYOUTS.values() for pkg, 
                      | {("rehab_bag", "bag_recorder")})
 
 
-@pytest.mark.parametrize("bad", ["range", "type"])
-@pytest.mark.parametrize("pkg, exe", EXECUTABLES)
+# the recorder takes any parameter file: a name it does not know is only warned about (test_recorder)
+BAD_STARTS = [(pkg, exe, bad) for pkg, exe in EXECUTABLES for bad in ("range", "type", "unknown", "file")
+              if not (exe == "bag_recorder" and bad == "unknown")]
+
+
+@pytest.mark.parametrize("pkg, exe, bad", BAD_STARTS)
 def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe, bad, ros_domain, tmp_path):
     """``<prefix>/lib/<pkg>/<exe>`` through the ament index (as ros2run does), started with a value
-    out of range or of the wrong type: it exits 2 at declaration time with one line naming the
-    parameter (and the allowed range), no traceback."""
+    out of range or of the wrong type, a misspelled parameter, or a parameter file that is not there:
+    it exits 2 at start-up with one line naming the parameter or the file, no traceback."""
     path = os.path.join(get_package_prefix(pkg), "lib", pkg, exe)
     assert os.access(path, os.X_OK), path
     assert executable(pkg, exe) == path
     key, value = ("chunk_size", {"range": "-5", "type": "big"}) if exe == "bag_recorder" else \
         ("dt", {"range": "-0.001", "type": "fast"})
     args = ["-p", f"output:={tmp_path / 'x.mcap'}"] if exe == "bag_recorder" else []
+    if bad == "unknown":
+        key, given = "controller.gama", ["-p", "controller.gama:=0.1"]
+    elif bad == "file":
+        key, given = "missing.yaml", ["--params-file", str(tmp_path / "missing.yaml")]
+    else:
+        given = ["-p", f"{key}:={value[bad]}"]
     extra = ["--nodes", "robot_sim"] if exe == "graph" else []
-    p = subprocess.run([path, *extra, "--ros-args", *args, "-p", f"{key}:={value[bad]}"], capture_output=True,
-                       text=True, timeout=60)
+    p = subprocess.run([path, *extra, "--ros-args", *args, *given], capture_output=True, text=True, timeout=60)
     out = p.stdout + p.stderr
     assert p.returncode == 2 and "Traceback" not in out, out[-2000:]
     errors = [line for line in out.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and key in errors[0], out[-2000:]
     # out of range: rclpy's descriptor check or the schema's, both name the bounds; a wrong type names it
-    assert ("out of range" in errors[0]) if bad == "range" else ("type" in errors[0]), errors[0]
+    want = {"range": "out of range", "type": "type", "unknown": "unknown parameter", "file": "params file"}[bad]
+    assert want in errors[0], errors[0]
 
 
 @pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
@@ -63,6 +73,7 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path):
                               quiet=True, timeout=120, tmp_dir=str(tmp_path))
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    assert res["foreign_publishers"] == {} and res["rejected_by_supervisor"] == {}      # no stranger, none seen
     end = res["session_end"]
     assert end["rejected"] == {} and end["saturated_steps"] == 0
     assert res["warnings"] == []                             # e.g. a teardown turn past its bounds
@@ -266,3 +277,63 @@ def test_bench_teardown_runs_rounds_and_counts_them(tmp_path):
     r = json.loads(out.read_text())["modes"]["turn"]
     assert r["rounds"] == 1 and r["hung"] == 0 and r["failed"] == 0 and r["warned"] == 0
     assert r["ok"] + r["late"] == 1 and (r["median_exit_s"] is not None) == (r["ok"] == 1)
+
+
+class Stranger:
+    """A node written here (plain rclpy, none of the project's helpers) on a session's domain that
+    publishes ``summaries`` (each ``{key: value}``, sent as a DiagnosticStatus) on trial_summary,
+    over and over, from a thread, until stopped."""
+
+    def __init__(self, ros, summaries):
+        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.node = ros.node("stranger")
+        self.pub = self.node.create_publisher(DiagnosticStatus, "/trial_summary", qos)
+        self.msgs = [DiagnosticStatus(name="trial_summary", values=[KeyValue(key=k, value=v) for k, v in s.items()])
+                     for s in summaries]
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run)
+
+    def _run(self):
+        while not self.stop.is_set():
+            for m in self.msgs:
+                self.pub.publish(m)
+            self.stop.wait(0.05)            # its publishing rate
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join()
+
+
+def test_a_stranger_on_the_domain_is_named_and_its_forged_summaries_are_not_taken(ros, ros_domain):
+    """Garbled and out-of-range trial summaries from a publisher outside the graph: the session's
+    result is the offline run's all the same, the stranger is named, its messages are counted."""
+    forged = [{"index": "1"}, {"json": "not json"}, {"json": json.dumps({"index": 99, "tracking_error": [0, 0]})},
+              {"json": json.dumps({"index": True, "tracking_error": [0, 0]})}]
+    with Stranger(ros, forged):
+        res = session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
+                                  timeout=120)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    assert res["foreign_publishers"] == {"/trial_summary": ["/stranger"]}
+    assert res["rejected_by_supervisor"].get("not a trial summary", 0) >= 3
+    assert res["rejected_by_supervisor"].get("trial index outside 1..2", 0) >= 1
+
+
+@pytest.mark.parametrize("strict", [False, True], ids=["a-claim-on-trial-1", "strict"])
+def test_a_stranger_that_claims_a_trial_or_any_stranger_under_strict_ends_the_session(ros, ros_domain, strict):
+    """A plausible summary of trial 1 from outside the graph cannot be told from the controller's:
+    the session fails naming the conflict and the stranger, rather than report either. Under
+    --strict, any publisher outside the graph ends the session."""
+    claim = {"json": json.dumps({"index": 1, "w": 0.9, "tracking_error": [0.0, 0.0]})}
+    forged = [{"json": "not json"}] if strict else [claim]
+    with Stranger(ros, forged), pytest.raises(session.SessionError) as e:
+        session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
+                            timeout=120, strict=strict)
+    want = ("a publisher outside the graph (--strict): /trial_summary from /stranger" if strict
+            else "two different summaries of trial 1 arrived")
+    assert want in str(e.value) and "/stranger" in str(e.value), str(e.value)[:500]

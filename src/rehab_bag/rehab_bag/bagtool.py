@@ -21,6 +21,7 @@ import argparse
 import csv
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -625,6 +626,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         return a.func(a)
+    except BrokenPipeError:            # `... --csv - | head`: the reader has what it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())     # nothing more to flush at exit
+        return 0
     except (BagError, ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

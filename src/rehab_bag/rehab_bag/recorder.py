@@ -134,6 +134,9 @@ class BagRecorderNode(Node):
         self._pub_counts: dict = {}      # topic → publisher count at the last compatibility check
         self._skipped: set = set()       # topics warned about once
         self.closed_info: dict | None = None
+        unknown = rosparams.unknown_parameters(self, also=P.RECORDER_PARAMS)
+        if unknown:         # a recorder takes any parameter file; a misspelled setting is at least named
+            self.get_logger().warning(f"ignoring unknown parameters {unknown}")
         v = rosparams.declare(self, P.RECORDER_PARAMS)      # refused with the reason if out of range
         self.output = Path(v["output"]) if v["output"] else None
         if self.output is None:

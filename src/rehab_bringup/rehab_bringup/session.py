@@ -95,10 +95,16 @@ def _print_trial(t: dict, trials: int, elapsed_s: float) -> None:
           flush=True)
 
 
+def strangers(foreign: dict) -> str:
+    """``{topic: [node, ...]}`` of publishers outside the graph, in words."""
+    return "; ".join(f"{t} from {', '.join(names)}" for t, names in sorted(foreign.items()))
+
+
 def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: float, quiet: bool,
-                        t0: float) -> None:
+                        t0: float, strict: bool = False) -> None:
     """Spin the supervisor until every trial summary and every node's final status is in and the
-    graph's processes have exited; :class:`SessionError` naming the cause otherwise."""
+    graph's processes have exited; :class:`SessionError` naming the cause otherwise (``strict``:
+    also as soon as a publisher outside the graph shows up on a graph topic)."""
     shown = 0
     all_exited_at = complete_at = None
     # every result is in: a node then only lingers (graph.linger) until its messages are acknowledged
@@ -110,6 +116,11 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
             if not quiet:
                 _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0)
             shown += 1
+        if sup.conflicts:
+            raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
+                               f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
+        if strict and sup.foreign:
+            raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
         failed = procs.failed()
         if failed:
             tag, p = failed
@@ -155,13 +166,15 @@ def _drain_recorder(sup, spin, recorder) -> float:
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
-                overrides: dict | None = None, tmp_dir: str | None = None) -> dict:
+                overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
     goes; default the system's temporary directory. It is removed after a session that succeeded.
 
     ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
+    ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
+    in ``foreign_publishers`` and the warnings).
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
@@ -186,7 +199,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             os.environ[k] = env[k]
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
-        sup = SessionSupervisor(with_recorder=bool(bag), context=ctx)
+        sup = SessionSupervisor(trials=sc.trials, with_recorder=bool(bag), context=ctx)
         executor = runner.make_executor(ctx)
         executor.add_node(sup)
 
@@ -200,7 +213,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}")
         t0 = time.monotonic()
-        _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0)
+        _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
         ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "domain_id": dom,
@@ -209,7 +222,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "run_s": (ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),
                   "session_end": ev.get("session_end", (None, {}))[1],
                   "trials": sorted(sup.summaries, key=lambda t: t["index"]),
-                  "nodes": dict(sup.diagnostics)}
+                  "nodes": dict(sup.diagnostics), "foreign_publishers": dict(sup.foreign),
+                  "rejected_by_supervisor": dict(sup.rejected)}
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs.get(RECORDER_TAG))
             procs.stop(RECORDER_TAG)
@@ -271,6 +285,8 @@ def main(argv=None) -> int:
                     help="override one scenario parameter (repeatable), e.g. --set trials=2")
     ap.add_argument("--domain-id", type=int)
     ap.add_argument("--timeout", type=float, default=1800.0)
+    ap.add_argument("--strict", action="store_true",
+                    help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)
     bag = None
     stop_on_sigterm()
@@ -278,7 +294,7 @@ def main(argv=None) -> int:
         if not a.no_bag and recorder_available():
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
-                          timeout=a.timeout, overrides=cli.parse_overrides(a.set))
+                          timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict)
     except (SessionError, S.ScenarioError) as e:
         if bag and not a.bag:
             release_bag(bag)
@@ -289,6 +305,9 @@ def main(argv=None) -> int:
         print("plant:", json.dumps(res["session_end"]))
     for w in res.get("warnings", []):
         print(f"warning from {w}", file=sys.stderr)
+    if res["foreign_publishers"]:
+        print(f"warning: publishers outside the graph: {strangers(res['foreign_publishers'])} "
+              f"(--strict ends a session on them)", file=sys.stderr)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")

@@ -5,11 +5,18 @@ from __future__ import annotations
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import String
 
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import SESSION_COMPLETE
+
+
+#: what the graph API reports as the node of an endpoint discovered before its node's information
+_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+#: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
+UNNAMED_S = 2.0
 
 
 def level_of(level) -> int:
@@ -18,14 +25,24 @@ def level_of(level) -> int:
 
 
 class SessionSupervisor(Node):
-    """``summaries``: the trial summaries (``TrialSummary.to_json`` dicts) in arrival order;
-    ``events``: the first arrival of each trial event (steady seconds, values); ``diagnostics``:
-    each node's last status values (``message``, ``level`` included); ``recorded``: the recorder's
-    per-topic counts. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``)."""
+    """The session's observer of the graph. ``summaries``: the trial summaries
+    (``TrialSummary.to_json`` dicts), one per trial index in ``1..trials``, in arrival order;
+    ``events``: the first arrival of each trial event (steady seconds, values); ``diagnostics``: each
+    node's last status values (``message``, ``level`` included); ``recorded``: the recorder's
+    per-topic counts; ``rejected``: messages on trial_summary it did not take, by reason;
+    ``conflicts``: trial indices for which a second, different summary arrived (two publishers
+    claim that trial); ``foreign``: ``{topic: node names}`` of every publisher on a graph topic that
+    is not the graph's own (:data:`rehab_runtime.topics.PUBLISHERS`), as seen by a poll every
+    ``poll_s`` seconds. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``)."""
 
-    def __init__(self, *, with_recorder: bool, **kwargs):
+    def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, **kwargs):
         super().__init__("session_supervisor", **kwargs)
+        self.trials = trials
         self.summaries: list = []
+        self._by_index: dict = {}
+        self.rejected: dict = {}
+        self.conflicts: list = []
+        self.foreign: dict = {}
         self.events: dict = {}
         self.diagnostics: dict = {}
         self.recorded: dict = {}
@@ -34,9 +51,52 @@ class SessionSupervisor(Node):
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics_callback, topics.GRAPH_QOS)
         if with_recorder:
             self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10)
+        self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name
+        self._expected = {self.resolve_topic_name(t): {self._qualified(n) for n in names}
+                          for t, names in topics.PUBLISHERS.items()}
+        self.create_timer(poll_s, self.look_for_strangers, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _qualified(self, name: str, namespace: str | None = None) -> str:
+        ns = self.get_namespace() if namespace is None else namespace
+        return ns.rstrip("/") + "/" + name
+
+    def _reject(self, why: str) -> None:
+        self.rejected[why] = self.rejected.get(why, 0) + 1
 
     def summary_callback(self, m: DiagnosticStatus):
-        self.summaries.append(msgs.status_values(m)["json"])
+        summary = msgs.status_values(m).get("json")
+        index = summary.get("index") if isinstance(summary, dict) else None
+        if not isinstance(index, int) or isinstance(index, bool) or not isinstance(summary.get("tracking_error"), list):
+            self._reject("not a trial summary")
+        elif not 1 <= index <= self.trials:
+            self._reject(f"trial index outside 1..{self.trials}")
+        elif index in self._by_index:
+            self._reject("a second summary for a trial")
+            if summary != self._by_index[index] and index not in self.conflicts:
+                self.conflicts.append(index)
+        else:
+            self._by_index[index] = summary
+            self.summaries.append(summary)
+
+    def look_for_strangers(self) -> None:
+        """Record every publisher of a graph topic that is not the graph's own node for it. Discovery
+        can show an endpoint before the node that owns it: such an endpoint counts only if it stays
+        nameless for ``UNNAMED_S`` (a DDS writer outside ROS never gets a name)."""
+        now = time.monotonic()
+        for topic, own in self._expected.items():
+            for info in self.get_publishers_info_by_topic(topic):
+                if info.node_name == _UNKNOWN_NODE:
+                    gid = bytes(info.endpoint_gid).hex()
+                    if now - self._unnamed.setdefault(gid, now) < UNNAMED_S:
+                        continue
+                    who = f"(an endpoint without a ROS node, {gid[:24]})"
+                else:
+                    who = self._qualified(info.node_name, info.node_namespace)
+                if who not in own:
+                    names = self.foreign.setdefault(topic, [])
+                    if who not in names:
+                        names.append(who)
+                        self.get_logger().warning(f"a publisher outside the graph on {topic}: {who}")
 
     def event_callback(self, m: DiagnosticStatus):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock

@@ -27,6 +27,7 @@ class GraphNode(Node):
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
+        rosparams.refuse_unknown(self)
         self.values = rosparams.declare(self, rosparams.node_specs(name))
         self.scenario = rosparams.scenario_of(self, self.values)
         sc = self.scenario

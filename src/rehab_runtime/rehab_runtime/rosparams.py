@@ -72,6 +72,28 @@ def declare(node: Node, specs) -> dict:
     return {spec.name: node.get_parameter(spec.name).value for spec in specs}
 
 
+#: parameters rclpy itself reads from a node's overrides (``qos_overrides.*`` too)
+ROS_OWN = ("use_sim_time", "start_type_description_service", "start_parameter_event_publisher")
+
+
+def unknown_parameters(node: Node, also=()) -> list[str]:
+    """The parameters given to ``node`` (``-p``, ``--params-file``, overrides) that neither the schema
+    nor ``also`` (the node's own :class:`aan_core.params.Param`) knows. Known parameters of other
+    nodes (a shared ``/**`` section) are not among them."""
+    own = {p.name for p in also}
+    return sorted(n for n in node._parameter_overrides           # rclpy's merged overrides (7.1.6)
+                  if n not in P.BY_NAME and n not in own and n not in ROS_OWN and not n.startswith("qos_overrides."))
+
+
+def refuse_unknown(node: Node, also=()) -> None:
+    """ValueError naming every :func:`unknown_parameters` of ``node``: a misspelled name would
+    otherwise be ignored, and the node would run the default."""
+    unknown = unknown_parameters(node, also)
+    if unknown:
+        raise ValueError(f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(map(repr, unknown))} "
+                         f"for {node.get_name()} (a misspelling? `python -m aan_core.params` lists them all)")
+
+
 def scenario_of(node: Node, values: dict) -> scenario.Scenario:
     """The Scenario this node runs: its declared values over the schema defaults (validated)."""
     given = {k: (tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in values.items()

@@ -12,6 +12,7 @@ import traceback
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -112,7 +113,11 @@ def run(factories, args=None, executor_for=None) -> int:
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     die_with_parent()
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RCLError as e:               # e.g. a --params-file rcl cannot read or parse
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
     nodes, code, executor, identity = [], 0, None, None
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
@@ -142,7 +147,12 @@ def run_composed(prog: str, description: str, lookup, default: str, args=None) -
     argv = sys.argv if args is None else args
     ap = argparse.ArgumentParser(prog=prog, description=description)
     ap.add_argument("--nodes", default=default, help=f"comma-separated node names (default {default})")
-    a = ap.parse_args(remove_ros_args(argv)[1:])
+    try:
+        own = remove_ros_args(argv)[1:]
+    except RCLError as e:               # the ROS arguments do not parse (a --params-file rcl cannot read)
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+    a = ap.parse_args(own)
     try:
         factories = [lookup(n.strip()) for n in a.nodes.split(",") if n.strip()]
     except ValueError as e:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from aan_core import params as P
+
 JOINT_STATES = "joint_states"                  # plant → observer, controller, patient (JointState)
 PATIENT_TORQUE = "patient/joint_torque"        # patient → plant (JointState, effort)
 PATIENT_WRENCH = "patient/handle_wrench"       # patient → plant (WrenchStamped): patient.handle_force
@@ -36,6 +38,13 @@ GRAPH_TOPICS = {
     TRIAL_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
+}
+
+#: the graph's own publishers of each graph topic (node names): anyone else is a stranger on the graph
+PUBLISHERS = {
+    JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT,),
+    CLOCK: (P.PLANT,), PATIENT_TORQUE: (P.PATIENT,), PATIENT_WRENCH: (P.PATIENT,), ESTIMATE: (P.OBSERVER,),
+    COMMAND: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
 }
 
 # Deep enough that a burst never overwrites an unread sample (a session sends ~10 per tick).
