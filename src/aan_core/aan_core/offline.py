@@ -40,6 +40,7 @@ class Result:
     def to_json(self, mode: str = "offline") -> dict:
         return {"scenario": self.scenario.name, "mode": mode, "dt": self.scenario.dt,
                 "trial_period": self.scenario.trial_period,
+                "changed_from_preset": self.scenario.changed_from_preset(),
                 "saturated_steps": int(self.saturated_steps),
                 "trials": [t.to_json() for t in self.trials]}
 

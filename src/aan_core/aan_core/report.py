@@ -16,9 +16,13 @@ def _rel(ours: float, paper: float) -> str:
 
 def table(summary: dict) -> str:
     """Per-trial table beside the paper's numbers (relative difference, or absolute where the paper has 0)."""
-    ref = reported(summary["scenario"]) or {}
+    changed = summary.get("changed_from_preset")
+    ref = {} if changed else (reported(summary["scenario"]) or {})     # the paper's numbers are the preset's
     lines = [f"scenario {summary['scenario']}  mode {summary['mode']}  dt {summary['dt']} s  "
              f"T {summary['trial_period']} s"]
+    if changed:
+        lines.append(f"changed from the preset: {', '.join(changed)} (the paper's numbers, for the preset, are "
+                     f"not shown)")
     head = f"{'trial':>5} {'w':>6} | {'q_e1(T)':>8} {'paper':>7} {'diff':>7} | {'q_e2(T)':>8} {'paper':>7} {'diff':>7}" \
            f" | {'mean tau1':>9} {'paper':>6} | {'mean K11':>8} {'K12':>6} {'K22':>6} | {'cost V':>8}"
     lines += [head, "-" * len(head)]

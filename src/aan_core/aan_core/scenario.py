@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -266,6 +267,14 @@ class Scenario:
             vals[k.replace("__", ".")] = v
         return build(self.name, vals)
 
+    def changed_from_preset(self) -> list[str] | None:
+        """The experiment's parameters (not the runtime ``graph.*`` ones) whose values differ from the
+        preset of this name, or None if the name is no preset: the paper's numbers are the preset's."""
+        if self.name not in PRESETS:
+            return None
+        preset = _preset(self.name)
+        return [p.name for p in P.PARAMS if p.scenario and self.values[p.name] != preset.values[p.name]]
+
     def to_param_file(self) -> dict:
         """The scenario as a parameter-file tree (everything under ``/**``), for the nodes."""
         return {"/**": {"ros__parameters": {k: (list(v) if isinstance(v, tuple) else v)
@@ -327,6 +336,11 @@ def _check_observer(sc: Scenario) -> None:
         raise ValueError(f"observer parameters give no stabilising Kalman gain: {e}") from None
     if not np.all(np.isfinite(L)):
         raise ValueError("observer parameters give a non-finite Kalman gain")
+
+
+@lru_cache(maxsize=len(PRESETS))
+def _preset(name: str) -> Scenario:
+    return load(name)
 
 
 def load(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:

@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from aan_core import batch, patient, scenario
-from aan_core import cli
+from aan_core import cli, offline, report
 from aan_core import params as P
 from aan_core.observer import ObserverParams
 from aan_core.robot import TwoLinkParams
@@ -276,3 +276,18 @@ def test_a_runaway_scenario_is_refused_before_it_is_parsed(tmp_path):
         scenario.load(big)
     with pytest.raises(ScenarioError, match="initial.q: not valid YAML"):
         cli.parse_overrides(["initial.q=[1,"])
+
+
+def test_a_changed_preset_is_not_compared_with_the_paper(tmp_path):
+    """The paper's numbers are a preset's: a run with any experiment parameter changed says what
+    changed and shows no paper column or 'reproduced' verdict; runtime settings do not count."""
+    assert scenario.load("paper-3.1a").changed_from_preset() == []
+    assert scenario.load("paper-3.1a", {"graph.mode": "realtime"}).changed_from_preset() == []
+    sc = scenario.load("paper-3.1a", {"trials": 1, "trial_period": 1.0})
+    assert sc.changed_from_preset() == ["trial_period", "trials"]
+    text = report.table(offline.simulate(sc).to_json())
+    assert "changed from the preset: trial_period, trials" in text and "reproduced" not in text
+    assert "reproduced" in report.table(offline.simulate(scenario.load("paper-3.1a", {})).to_json())
+    own = tmp_path / "mine.yaml"
+    own.write_text("/**:\n  ros__parameters:\n    trials: 1\n    trial_period: 1.0\n")
+    assert scenario.load(own).changed_from_preset() is None

@@ -314,7 +314,8 @@ def _scenario_or_none(bag):
 def _trial_table(trials: list, sc) -> str:
     if sc is not None:
         return report.table({"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt,
-                             "trial_period": sc.trial_period, "trials": trials})
+                             "trial_period": sc.trial_period,
+                             "changed_from_preset": sc.changed_from_preset(), "trials": trials})
     rows = [f"{'trial':>5} {'w':>6} | {'q_e1(T)':>8} {'q_e2(T)':>8} | {'cost V':>8}"]
     for t in trials:
         w = "  -   " if t.get("w") is None else f"{t['w']:6.3f}"
@@ -496,6 +497,7 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
     events = bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []
     end = [msgs.status_values(m) for _, _, m in events if m.message == "session_end"]
     out = {"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt, "trial_period": sc.trial_period,
+           "changed_from_preset": sc.changed_from_preset(),
            "saturated_steps": end[-1].get("saturated_steps") if end else None,
            "trials": trials, "bag": str(bag.path), "complete": bag.complete, "check": check}
     if not bag.complete:

@@ -46,6 +46,7 @@ def summary(sc: Scenario, nodes: dict, mode: str) -> dict:
     """The ``./rehab offline --json`` summary from the controller node's per-trial summaries."""
     ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
     return {"scenario": sc.name, "mode": mode, "dt": sc.dt, "trial_period": sc.trial_period,
+            "changed_from_preset": sc.changed_from_preset(),
             "saturated_steps": plant.saturated_steps, "trials": list(ctl.summaries)}
 
 

@@ -216,7 +216,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
         ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
-                  "trial_period": sc.trial_period, "domain_id": dom,
+                  "trial_period": sc.trial_period, "changed_from_preset": sc.changed_from_preset(), "domain_id": dom,
                   "wall_time_s": time.monotonic() - t0,
                   "startup_s": ev["start"][0] - t0 if "start" in ev else None,
                   "run_s": (ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),
