@@ -63,8 +63,9 @@ def test_graph_through_an_in_memory_queue_equals_offline(ros):
 
 
 def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
-    """NaN/Inf, a wrong joint count and an unknown joint name, injected mid-run on every input topic:
-    each is rejected and counted by the node it reaches, and the run still equals offline."""
+    """NaN/Inf, a wrong joint count, an unknown joint name and physically implausible patient inputs,
+    injected mid-run on every input topic: each is rejected and counted by the node it reaches, and
+    the run still equals offline."""
     sc = scenario.load("paper-3.1a", SHORT)
     nodes = inprocess.build_graph(sc, context=ros.context)
     plant = nodes[P.PLANT]
@@ -88,7 +89,9 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
         pub[topics.COMMAND].publish(three)
         pub[topics.COMMAND].publish(msgs.joint_state(stamp, ("joint1", "wrist"), effort=(1.0, 2.0)))
         pub[topics.PATIENT_TORQUE].publish(msgs.joint_state(stamp, names, effort=(math.inf, 0.0)))
+        pub[topics.PATIENT_TORQUE].publish(msgs.joint_state(stamp, names, effort=(1e30, 0.0)))   # implausible
         pub_w.publish(msgs.wrench(stamp, "base", (math.nan, 0.0)))
+        pub_w.publish(msgs.wrench(stamp, "base", (0.0, -1e9)))
         pub[topics.JOINT_STATES].publish(msgs.joint_state(stamp, names, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
         # well-formed but for a tick not due (a stray publisher), and past the session's last tick
         ahead = plant.stamp(plant.n + 300)
@@ -100,7 +103,11 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     rogue.create_timer(0.001, inject)
     assert spin_graph(ros, nodes) == 0
     assert sent, "the bad messages were never sent"
-    assert plant.rejected == {topics.COMMAND: 4, topics.PATIENT_TORQUE: 1, topics.PATIENT_WRENCH: 1}
+    assert plant.rejected == {topics.COMMAND: 4, topics.PATIENT_TORQUE: 2, topics.PATIENT_WRENCH: 2}
+    with pytest.raises(msgs.Rejected, match=r"patient torque 1e\+30 N·m is beyond limits.patient_torque = 1000 N·m"):
+        plant.patient_torque(msgs.joint_state(stamp, names, effort=(1e30, 0.0)))
+    with pytest.raises(msgs.Rejected, match=r"handle force 1e\+09 N is beyond limits.handle_force = 2000 N"):
+        plant.handle_force(msgs.wrench(stamp, "base", (0.0, -1e9)))
     for name in (P.OBSERVER, P.CONTROLLER, P.PATIENT):
         assert nodes[name].rejected == {topics.JOINT_STATES: 3}, name
     assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)

@@ -224,7 +224,7 @@ def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory
 def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, tmp_path):
     """Real time at 500 Hz, recorded. Truth from the bag alone (read with the mcap library): the
     effort of state n + 1 is the torque the plant applied over step n, so step n met its deadline
-    iff that equals the command stamped n (no preset saturates). The plant's own count of missed
+    iff that equals the command stamped n, saturated at limits.torque. The plant's own count of missed
     deadlines must agree, up to the reset ticks (one per trial), whose step applies no command; and
     the run, paced by the wall clock, takes at least its steps' time on the supervisor's clock."""
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01}
@@ -243,7 +243,9 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
         (commands if channel.topic == "/torque_command" else applied)[tick(m)] = tuple(m.effort)
     assert set(commands) == set(range(total)), "a command per tick"
     checkable = [n for n in range(total - 1) if n % (N + 1) != N]          # not a reset, not the last
-    missed_in_bag = sum(applied[n + 1] != commands[n] for n in checkable)
+    limit = sc["limits.torque"]                     # the actuator saturates what it is commanded
+    clip = lambda tau: tuple(min(max(x, -limit), limit) for x in tau)      # noqa: E731
+    missed_in_bag = sum(applied[n + 1] != clip(commands[n]) for n in checkable)
     assert missed_in_bag <= end["missed"] <= missed_in_bag + (total - len(checkable)), (missed_in_bag, end)
     assert end["latency_samples"] > 0 and 0 < end["latency_ms_p50"] <= end["latency_ms_p99"]
     assert res["run_s"] >= 0.9 * (total - 1) * sc.dt, res["run_s"]

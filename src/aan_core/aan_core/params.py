@@ -208,6 +208,12 @@ PARAMS: tuple[Param, ...] = (
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
        lo=0.0, hi=1e6, lo_open=True),
+    _p("limits.patient_torque", "double", 1000.0, "N·m",
+       "Plausibility bound: a patient joint torque beyond +/- this on a joint is rejected and counted, like NaN "
+       "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),
+    _p("limits.handle_force", "double", 2000.0, "N",
+       "Plausibility bound: a patient handle force of a magnitude beyond this is rejected and counted, like NaN "
+       "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),
     # --- observer ---
     _p("observer.A", "double_array", (0.0, 0.0, 0.0, 0.0), "1/s",
        "A of the interaction-torque model eq. (19), row-major 2x2", (OBSERVER,), length=4, lo=-1e4, hi=1e4),

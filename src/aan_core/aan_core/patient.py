@@ -77,3 +77,20 @@ def joint_torque(p: PatientParams, trial: int, t_phase: float, T: float, t_ns: i
             f = -p.triangle_slope * c * (t_phase - half) + p.triangle_slope * c * half + p.triangle_offset
         return f * p.triangle_direction[0], f * p.triangle_direction[1]
     return 0.0, 0.0
+
+
+def peak_torque(p: PatientParams, trials: int, T: float) -> float:
+    """The largest joint torque magnitude (N·m, on either joint) the profile gives over ``trials``
+    trials of ``T`` s: what the plant's plausibility bound (``limits.patient_torque``) must allow."""
+    if p.profile == "constant":
+        return max(abs(p.torque[0]), abs(p.torque[1]))
+    if p.profile == "triangle":
+        first = 2 if p.triangle_growth == "trial_plus_one" else 1
+        # f is linear in t' between the ends (offset) and the middle (slope c T/2 + offset), and in c
+        ends = [abs(p.triangle_offset)] + [abs(p.triangle_slope * c * 0.5 * T + p.triangle_offset)
+                                           for c in (first, first + trials - 1)]
+        return max(ends) * max(abs(p.triangle_direction[0]), abs(p.triangle_direction[1]))
+    if p.profile == "replay":
+        return float(abs(p.recording.tau).max())
+    return 0.0
+

@@ -23,6 +23,20 @@ def check_finite(plant, name: str, i: int, j: int, dt: float, finite=math.isfini
                               f"reduce dt or the gains")
 
 
+def implausible_patient_torque(tau, limit: float) -> str | None:
+    """Why a patient joint torque ``tau`` (N·m, 2-tuple) is not physically plausible (beyond
+    ``+/- limit`` on a joint, ``limits.patient_torque``), or None if it is."""
+    worst = max(abs(tau[0]), abs(tau[1]))
+    return None if worst <= limit else f"patient torque {worst:g} N·m is beyond limits.patient_torque = {limit:g} N·m"
+
+
+def implausible_handle_force(force, limit: float) -> str | None:
+    """Why a patient handle force ``force`` (N, 2-tuple, base frame) is not physically plausible (a
+    magnitude beyond ``limit``, ``limits.handle_force``), or None if it is."""
+    size = math.hypot(force[0], force[1])
+    return None if size <= limit else f"handle force {size:g} N is beyond limits.handle_force = {limit:g} N"
+
+
 def integrates_at(j: int, N: int, reset_each_trial: bool) -> bool:
     """Whether the plant integrates a step from phase ``j`` (of ``0 .. N``): always, but at a trial's
     last tick with ``reset_each_trial``, when the robot is reset to its initial state instead."""

@@ -17,7 +17,7 @@ import yaml
 
 from . import params as P
 from .observer import ObserverParams, kalman_gain, matrix2
-from .patient import PatientParams
+from .patient import PatientParams, peak_torque
 from .robot import TwoLinkParams
 from .ticks import TickGrid
 
@@ -325,7 +325,22 @@ def build(name: str, given: dict) -> Scenario:
         _check_observer(sc)
     except ValueError as e:
         raise ScenarioError(str(e)) from None
+    _check_patient(sc)
     return sc
+
+
+def _check_patient(sc: Scenario) -> None:
+    """The scenario's own patient must pass the plant's plausibility bounds (else every message of
+    it would be rejected, and the session would wait for a torque that never comes)."""
+    v = sc.values
+    peak = peak_torque(sc.patient, sc.trials, sc.trial_period)
+    if peak > v["limits.patient_torque"]:
+        raise ScenarioError(f"parameter 'limits.patient_torque': {v['limits.patient_torque']!r} N·m is below the "
+                            f"patient's own peak torque, {peak:g} N·m (patient.profile {v['patient.profile']})")
+    force = math.hypot(*v["patient.handle_force"])
+    if force > v["limits.handle_force"]:
+        raise ScenarioError(f"parameter 'limits.handle_force': {v['limits.handle_force']!r} N is below the "
+                            f"patient's handle force, {force:g} N")
 
 
 def _check_observer(sc: Scenario) -> None:

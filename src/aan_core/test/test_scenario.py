@@ -291,3 +291,21 @@ def test_a_changed_preset_is_not_compared_with_the_paper(tmp_path):
     own = tmp_path / "mine.yaml"
     own.write_text("/**:\n  ros__parameters:\n    trials: 1\n    trial_period: 1.0\n")
     assert scenario.load(own).changed_from_preset() is None
+
+
+@pytest.mark.parametrize("growth", ["trial_plus_one", "floor"])
+def test_the_patients_peak_torque_is_the_largest_it_applies(growth):
+    """peak_torque against the profile sampled at every tick of every trial (independent of its
+    closed form), and a scenario whose patient exceeds the plant's plausibility bound is refused."""
+    sc = scenario.load("paper-3.2", {"patient.triangle.growth": growth, "patient.triangle.direction": [0.5, -1.0],
+                                     "dt": 0.01})
+    g = sc.ticks
+    sampled = max(max(abs(x) for x in patient.joint_torque(sc.patient, i, j * sc.dt, sc.trial_period))
+                  for i in range(g.trials) for j in range(g.N + 1))
+    assert patient.peak_torque(sc.patient, sc.trials, sc.trial_period) == pytest.approx(sampled, rel=1e-12)
+    with pytest.raises(ScenarioError, match=r"'limits.patient_torque': 5.0 N·m is below the patient's own peak"):
+        scenario.load("paper-3.2", {"limits.patient_torque": 5.0})
+    with pytest.raises(ScenarioError, match=r"'limits.handle_force': 2000.0 N is below the patient's handle force, "
+                                            r"2500 N"):
+        scenario.load("paper-3.1a", {"patient.handle_force": [1500.0, -2000.0]})
+

@@ -17,7 +17,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.plant import DivergenceError, Plant, check_finite, integrates_at
+from aan_core.plant import (DivergenceError, Plant, check_finite, implausible_handle_force, implausible_patient_torque,
+                            integrates_at)
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
@@ -182,10 +183,26 @@ class RobotSimNode(GraphNode):
         self._use_input(topics.COMMAND, msg, msgs.joint_vector, self.names, "effort")
 
     def patient_callback(self, msg: JointState):
-        self._use_input(topics.PATIENT_TORQUE, msg, msgs.joint_vector, self.names, "effort")
+        self._use_input(topics.PATIENT_TORQUE, msg, self.patient_torque)
 
     def wrench_callback(self, msg: WrenchStamped):
-        self._use_input(topics.PATIENT_WRENCH, msg, msgs.wrench_force)
+        self._use_input(topics.PATIENT_WRENCH, msg, self.handle_force)
+
+    def patient_torque(self, msg: JointState) -> tuple:
+        """The patient's joint torque (N·m) of ``msg``; :class:`msgs.Rejected` if malformed or implausible."""
+        tau = msgs.joint_vector(msg, self.names, "effort")
+        why = implausible_patient_torque(tau, self.values["limits.patient_torque"])
+        if why:
+            raise msgs.Rejected(why)
+        return tau
+
+    def handle_force(self, msg: WrenchStamped) -> tuple:
+        """The patient's handle force (N) of ``msg``; :class:`msgs.Rejected` if malformed or implausible."""
+        force = msgs.wrench_force(msg)
+        why = implausible_handle_force(force, self.values["limits.handle_force"])
+        if why:
+            raise msgs.Rejected(why)
+        return force
 
     # -- real time ------------------------------------------------------------------------------
     def realtime_step(self):
