@@ -178,8 +178,7 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
         p.send_signal(signal.SIGTERM)
         out, _ = p.communicate(timeout=60)
         assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]
-        alive = {k for k in kids if os.path.exists(f"/proc/{k}") and parent_of(k) is not None}
-        assert not alive, f"processes left running: {alive}"
+        wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graph to stop")
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()
         shutil.rmtree(logs)
