@@ -35,7 +35,7 @@ def write_bag(path, messages, **kw) -> dict:
     with BagWriter(path, **kw) as w:
         for k, (topic, m) in enumerate(messages):
             if not w.has_topic(topic):
-                qos = topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
+                qos = topics.qos_of(topic)
                 w.add_topic(topic, type_name(m), offered_qos_profiles=[qos])
             w.write(topic, cdr(m), 1000 + k, 500 + k)
         return dict(w.counts)
@@ -145,7 +145,7 @@ def test_bag_metadata_v9_and_channel_metadata(tmp_path):
         assert tm["type"] == type_name(m) and tm["serialization_format"] == "cdr"
         assert tm["type_description_hash"] == mcap_bag.type_hash(type_name(m))
         qos = tm["offered_qos_profiles"][0]
-        want_qos = topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
+        want_qos = topics.qos_of(topic)
         assert qos["reliability"] == "reliable" and qos["depth"] == want_qos.depth
         assert qos["durability"] == ("volatile" if topic == "/clock" else "transient_local")
         ch = channels[topic]

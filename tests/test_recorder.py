@@ -34,11 +34,6 @@ from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_n
 # In process
 # ------------------------------------------------------------------------------------------------
 
-def _pub_qos(topic: str):
-    """The QoS the graph's own publishers use."""
-    return topics.CLOCK_QOS if topic == "/clock" else topics.GRAPH_QOS
-
-
 def _overrides(out, **extra):
     values = {"output": str(out), "discovery_period": 0.05, "max_chunk_interval": 0.1} | extra
     return [Parameter(k, value=v) for k, v in values.items()]
@@ -59,7 +54,7 @@ def test_in_process_records_every_message(ros, tmp_path):
     # the graph topics as relative names in /robot1 (/clock stays absolute), plus one topic the
     # recorder only finds by discovery
     name = {t: t if t == "/clock" else t.lstrip("/") for t, _ in samples}
-    pubs = {t: src.create_publisher(type(m), name[t], _pub_qos(t)) for t, m in samples[:6]}
+    pubs = {t: src.create_publisher(type(m), name[t], topics.qos_of(t)) for t, m in samples[:6]}
     pubs["/extra"] = src.create_publisher(String, "extra/chatter", 10)
     _wait_matched(ros, pubs.values())
     sent = list(samples) + [("/extra", String(data=f"s{i}")) for i in range(40)]

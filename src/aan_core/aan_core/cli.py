@@ -7,7 +7,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from . import batch, plain, report, scenario
 from .offline import simulate
 from .plant import DivergenceError

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from aan_core import batch, patient, scenario
-from aan_core import cli, offline, report
+from aan_core import batch, cli, offline, patient, report, scenario
 from aan_core import params as P
 from aan_core.observer import ObserverParams
 from aan_core.robot import TwoLinkParams

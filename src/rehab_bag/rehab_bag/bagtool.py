@@ -43,7 +43,6 @@ from rehab_runtime import msgs, topics
 from . import mcap_bag
 
 
-
 class BagError(Exception):
     """A bag that cannot be used for the command; the text says why."""
 

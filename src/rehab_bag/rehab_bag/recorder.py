@@ -32,7 +32,6 @@
 """
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import time
@@ -65,21 +64,16 @@ NODE_NAME = P.RECORDER
 # graph on a loaded machine, and a KEEP_LAST reader drops what overflows its queue.
 MIN_DEPTH = 10 * topics.GRAPH_QOS.depth     # 10000
 
-# Publishers of these graph topics are volatile (/clock: rclpy's TimeSource QoS, topics.CLOCK_QOS): a
-# transient-local subscription would be incompatible with them and receive nothing.
-_VOLATILE_GRAPH_TOPICS = (topics.CLOCK,)
-
-
 def _deep(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL, depth=MIN_DEPTH):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(MIN_DEPTH, int(depth)),
                       reliability=reliability, durability=durability)
 
 
 def early_qos(relative_name: str) -> QoSProfile:
-    """QoS of the subscription to a graph topic made before its publishers exist."""
-    if relative_name in _VOLATILE_GRAPH_TOPICS:
-        return _deep(durability=DurabilityPolicy.VOLATILE)
-    return _deep()
+    """QoS of the subscription to a graph topic made before its publishers exist: the durability
+    its publisher offers (a transient-local reader would match no volatile writer, e.g. /clock's)."""
+    offered = topics.qos_of(relative_name)
+    return _deep(offered.reliability, offered.durability)
 
 
 def adapted_qos(publishers) -> QoSProfile:
@@ -91,15 +85,6 @@ def adapted_qos(publishers) -> QoSProfile:
     depth = max([MIN_DEPTH] + [q.depth for q in offered if q.history == HistoryPolicy.KEEP_LAST])
     return _deep(ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                  DurabilityPolicy.TRANSIENT_LOCAL if tl else DurabilityPolicy.VOLATILE, depth)
-
-
-def message_class(type_name: str):
-    """The rclpy class of ``pkg/msg/Type`` (None if it is not importable here)."""
-    try:
-        pkg, ns, name = type_name.split("/")
-        return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
-    except (ValueError, ImportError, AttributeError):
-        return None
 
 
 def scenario_record(name: str, given: dict) -> dict:
@@ -195,7 +180,7 @@ class BagRecorderNode(Node):
 
     # -- subscriptions ------------------------------------------------------------------------------
     def _subscribe(self, topic: str, type_name: str, qos: QoSProfile) -> bool:
-        cls = message_class(type_name)
+        cls = msgs.message_class(type_name)
         if cls is None:
             self._warn_once(topic, f"not recording {topic}: type {type_name} is not installed here")
             return False

@@ -9,7 +9,6 @@ JSON line ``{"ring_steps": N, "seconds": S, "steps_per_s": R}`` when done.
 """
 from __future__ import annotations
 
-import importlib
 import json
 
 from geometry_msgs.msg import WrenchStamped
@@ -182,11 +181,8 @@ class RingSink(RingNode):
         super().__init__("ring_sink", **kwargs)
         self.states = 0
         for rel, type_name in topics.GRAPH_TOPICS.items():
-            pkg, ns, name = type_name.split("/")
-            cls = getattr(importlib.import_module(f"{pkg}.{ns}"), name)
-            qos = topics.CLOCK_QOS if rel == topics.CLOCK else topics.GRAPH_QOS
             cb = self.on_state if rel == topics.JOINT_STATES else (lambda data: None)
-            self.create_subscription(cls, rel, cb, qos, raw=True)
+            self.create_subscription(msgs.message_class(type_name), rel, cb, topics.qos_of(rel), raw=True)
 
     def on_state(self, data):
         self.states += 1

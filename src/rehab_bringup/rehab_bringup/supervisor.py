@@ -12,7 +12,6 @@ from std_msgs.msg import String
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import SESSION_COMPLETE
 
-
 #: what the graph API reports as the node of an endpoint discovered before its node's information
 _UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 #: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
@@ -38,8 +37,7 @@ class SessionSupervisor(Node):
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, **kwargs):
         super().__init__("session_supervisor", **kwargs)
         self.trials = trials
-        self.summaries: list = []
-        self._by_index: dict = {}
+        self._by_index: dict = {}        # trial index → its summary, in arrival order
         self.rejected: dict = {}
         self.conflicts: list = []
         self.foreign: dict = {}
@@ -55,6 +53,10 @@ class SessionSupervisor(Node):
         self._expected = {self.resolve_topic_name(t): {self._qualified(n) for n in names}
                           for t, names in topics.PUBLISHERS.items()}
         self.create_timer(poll_s, self.look_for_strangers, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    @property
+    def summaries(self) -> list:
+        return list(self._by_index.values())
 
     def _qualified(self, name: str, namespace: str | None = None) -> str:
         ns = self.get_namespace() if namespace is None else namespace
@@ -76,7 +78,6 @@ class SessionSupervisor(Node):
                 self.conflicts.append(index)
         else:
             self._by_index[index] = summary
-            self.summaries.append(summary)
 
     def look_for_strangers(self) -> None:
         """Record every publisher of a graph topic that is not the graph's own node for it. Discovery

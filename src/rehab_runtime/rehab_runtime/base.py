@@ -32,9 +32,8 @@ class GraphNode(Node):
         self.scenario = rosparams.scenario_of(self, self.values)
         sc = self.scenario
         self.names = tuple(self.values["joint_names"])
-        self.N = sc.steps_per_trial
-        self.total_ticks = sc.total_ticks
         self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
+        self.N, self.total_ticks = self.ticks.N, self.ticks.total
         self.mode = self.values["graph.mode"]
         self.linger_s = self.values["graph.linger"]
         self.rejected: dict[str, int] = {}

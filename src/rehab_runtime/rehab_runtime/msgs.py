@@ -5,6 +5,7 @@ the reason (:class:`Rejected`) and counted by the node; it is never integrated o
 """
 from __future__ import annotations
 
+import importlib
 import json
 import math
 
@@ -19,6 +20,15 @@ from aan_core.ticks import stamp_ns
 
 class Rejected(ValueError):
     """An input message that must not be used; the text says why."""
+
+
+def message_class(type_name: str):
+    """The rclpy class of ``pkg/msg/Type`` (None if it is not importable here)."""
+    try:
+        pkg, ns, name = type_name.split("/")
+        return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+    except (ValueError, ImportError, AttributeError):
+        return None
 
 
 def stamp_of(ns: int) -> Time:

@@ -10,9 +10,9 @@ import sys
 import traceback
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
-from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -105,6 +105,12 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def _refused(e: RCLError) -> int:
+    """rcl refused the command line: its reason on one line, exit 2."""
+    print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+    return 2
+
+
 def run(factories, args=None, executor_for=None) -> int:
     """``main()`` of an executable hosting the nodes built by ``factories`` (callables → Node).
 
@@ -116,8 +122,7 @@ def run(factories, args=None, executor_for=None) -> int:
     try:
         rclpy.init(args=args)
     except RCLError as e:               # e.g. a --params-file rcl cannot read or parse
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
+        return _refused(e)
     nodes, code, executor, identity = [], 0, None, None
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
@@ -150,8 +155,7 @@ def run_composed(prog: str, description: str, lookup, default: str, args=None) -
     try:
         own = remove_ros_args(argv)[1:]
     except RCLError as e:               # the ROS arguments do not parse (a --params-file rcl cannot read)
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 2
+        return _refused(e)
     a = ap.parse_args(own)
     try:
         factories = [lookup(n.strip()) for n in a.nodes.split(",") if n.strip()]

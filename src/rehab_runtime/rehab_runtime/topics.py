@@ -54,3 +54,8 @@ GRAPH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 # deep as the rest: a reliable KEEP_LAST writer drops samples its slowest reader has not acknowledged.
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def qos_of(topic: str) -> QoSProfile:
+    """The QoS the graph's publisher of ``topic`` (a name of :data:`GRAPH_TOPICS`) offers."""
+    return CLOCK_QOS if topic == CLOCK else GRAPH_QOS

@@ -17,8 +17,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.plant import (DivergenceError, Plant, check_finite, implausible_handle_force, implausible_patient_torque,
-                            integrates_at)
+from aan_core.plant import (
+    DivergenceError,
+    Plant,
+    check_finite,
+    implausible_handle_force,
+    implausible_patient_torque,
+    integrates_at,
+)
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
