@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
@@ -63,7 +64,7 @@ def test_graph_through_an_in_memory_queue_equals_offline(ros):
 
 
 def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
-    """NaN/Inf, a wrong joint count, an unknown joint name and physically implausible patient inputs,
+    """NaN/Inf, a missing joint and physically implausible patient inputs,
     injected mid-run on every input topic: each is rejected and counted by the node it reaches, and
     the run still equals offline."""
     sc = scenario.load("paper-3.1a", SHORT)
@@ -166,27 +167,31 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
 
 
 def test_realtime_applies_zero_torque_on_a_stale_command(ros):
-    """Real time, a controller that falls silent after tick 20: the plant holds nothing stale past
-    graph.command_timeout, applies zero torque, and counts the stale steps."""
+    """Real time, a controller that falls silent after 20 states: the plant holds nothing stale past
+    graph.command_timeout, applies zero torque, and counts the stale steps; a trial manager's
+    session_end (a DiagnosticStatus on trial_event) stops the plant and the patient."""
     sc = scenario.load("paper-3.1a", {"trial_period": 0.2, "trials": 1, "dt": 2e-3, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.PATIENT),
                                   extra={"graph.mode": "realtime", "graph.command_timeout": 0.01,
-                                         "graph.state_subscribers": 2})
+                                         "graph.state_subscribers": 2, "graph.linger": 0.5})
     plant = nodes[P.PLANT]
     fake = ros.node("fake_controller")
-    pub = fake.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
+    pub = fake.create_publisher(JointState, topics.COMMAND, 10)
+    events = fake.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
+    answered = []
 
     def on_state(m):
-        n = plant.ticks.tick(msgs.ns_of(m.header.stamp))
-        if n <= 20:
+        if len(answered) < 20:
+            answered.append(msgs.ns_of(m.header.stamp))
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
-    fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.GRAPH_QOS)
+        elif plant.n >= 200 and not plant.done:
+            events.publish(DiagnosticStatus(name="trial_event", message="session_end"))
+    fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.input_qos("best_effort"))
     assert spin_graph(ros, nodes, deadline_s=30.0) == 0
     stats = plant.counters()
-    total = sc.trials * (sc.steps_per_trial + 1)
-    assert stats["steps"] == total
-    # every step more than 5 ticks (0.01 s) after the last command is stale
-    assert stats["stale_steps"] >= total - 21 - 5
+    assert len(answered) == 20 and stats["steps"] >= 200
+    # every step more than 5 steps (0.01 s) after the last command is stale
+    assert stats["stale_steps"] >= stats["steps"] - 21 - 5 - 2, stats
     assert plant.applied == (0.0, 0.0)
 
 
@@ -215,7 +220,9 @@ def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
 
 
 def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
-    sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025})
+    # the controller's velocity fault would otherwise end the run first, holding the robot
+    sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025,
+                                      "limits.velocity": 1e4})
     nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "graph.linger": 0.5})
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
     plant = nodes[P.PLANT]

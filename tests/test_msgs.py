@@ -19,15 +19,21 @@ def test_reject_reasons_name_the_fault():
     one.header.stamp = st
     cases = [
         (msgs.joint_state(st, names, effort=(math.nan, 0.0)), "non-finite"),
-        (one, "expected 2 joints"),
+        (one, r"joint\(s\) \['joint2'\] missing"),
         (msgs.joint_state(st, ("joint1", "wrist"), effort=(1.0, 2.0)), "wrist"),
         (msgs.joint_state(st, names, position=(1.0, 2.0)), "effort has 0 values"),
     ]
     for m, why in cases:
         with pytest.raises(msgs.Rejected, match=why):
             msgs.joint_vector(m, names, "effort")
-    # joints in another order are fine: matched by name
+    # joints in another order are fine: matched by name; other joints (a driver's full list) are ignored
     assert msgs.joint_vector(msgs.joint_state(st, names[::-1], effort=(2.0, 1.0)), names, "effort") == (1.0, 2.0)
+    three = JointState(name=["wrist", "joint2", "joint1"], effort=[9.0, 2.0, 1.0])
+    assert msgs.joint_vector(three, names, "effort") == (1.0, 2.0)
+    with pytest.raises(msgs.Rejected, match="not unique"):
+        msgs.joint_vector(JointState(name=["joint1", "joint1", "joint2"], effort=[1.0, 1.0, 2.0]), names, "effort")
+    with pytest.raises(msgs.Rejected, match="effort has 2 values for 3 joints"):
+        msgs.joint_vector(JointState(name=["wrist", "joint2", "joint1"], effort=[9.0, 2.0]), names, "effort")
     off_grid = msgs.joint_state(st, names, effort=(0.0, 0.0))
     off_grid.header.stamp.nanosec += 1
     with pytest.raises(OffGrid, match="grid"):

@@ -221,11 +221,12 @@ def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory
 
 
 def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, tmp_path):
-    """Real time at 500 Hz, recorded. Truth from the bag alone (read with the mcap library): the
-    effort of state n + 1 is the torque the plant applied over step n, so step n met its deadline
-    iff that equals the command stamped n, saturated at limits.torque. The plant's own count of missed
-    deadlines must agree, up to the reset ticks (one per trial), whose step applies no command; and
-    the run, paced by the wall clock, takes at least its steps' time on the supervisor's clock."""
+    """Real time at 500 Hz, recorded, trials run by the trial manager. Truth from the bag alone (read
+    with the mcap library): a command carries the stamp of the state it answers, and the effort of a
+    state is the torque the plant applied over the step that led to it, so that step met its deadline
+    iff the effort equals the command answering the state before, saturated at limits.torque. The
+    plant's own count of missed deadlines must agree, up to its reset steps (one per trial), which
+    apply no command; the trials, paced by the clock, take at least their period each."""
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01}
     sc = scenario.load("paper-3.1a", over)
     bag = tmp_path / "realtime.mcap"
@@ -233,21 +234,24 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
                               domain_id=ros_domain, quiet=True, timeout=120)
     assert res["mode"] == "realtime" and len(res["trials"]) == sc.trials
     assert res["bag_check"]["ok"], res["bag_check"]["differences"]
-    end = res["session_end"]
-    total, N, dt_ns = sc.total_ticks, sc.steps_per_trial, round(sc.dt * 1e9)
-    assert end["steps"] == total
-    tick = lambda m: (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // dt_ns      # noqa: E731
-    commands, applied = {}, {}
-    for _, channel, _, m in read_decoded(bag, ["/torque_command", "/joint_states"]):
-        (commands if channel.topic == "/torque_command" else applied)[tick(m)] = tuple(m.effort)
-    assert set(commands) == set(range(total)), "a command per tick"
-    checkable = [n for n in range(total - 1) if n % (N + 1) != N]          # not a reset, not the last
+    plant = res["nodes"]["/robot_sim"]
+    ns = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec      # noqa: E731
+    commands, applied, events = {}, {}, []
+    for _, channel, _, m in read_decoded(bag, ["/torque_command", "/joint_states", "/trial_event"]):
+        if channel.topic == "/trial_event":
+            events.append(m.message)
+        else:
+            (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
+    assert len(applied) == plant["steps"] and plant["resets"] == sc.trials
+    assert events == ["start", "end"] * sc.trials + ["session_end"]
+    assert set(commands) <= set(applied) and len(commands) >= 0.99 * len(applied), "a command per state"
     limit = sc["limits.torque"]                     # the actuator saturates what it is commanded
     clip = lambda tau: tuple(min(max(x, -limit), limit) for x in tau)      # noqa: E731
-    missed_in_bag = sum(applied[n + 1] != clip(commands[n]) for n in checkable)
-    assert missed_in_bag <= end["missed"] <= missed_in_bag + (total - len(checkable)), (missed_in_bag, end)
-    assert end["latency_samples"] > 0 and 0 < end["latency_ms_p50"] <= end["latency_ms_p99"]
-    assert res["run_s"] >= 0.9 * (total - 1) * sc.dt, res["run_s"]
+    stamps = sorted(applied)
+    missed_in_bag = sum(s not in commands or applied[t] != clip(commands[s]) for s, t in zip(stamps, stamps[1:]))
+    assert missed_in_bag - plant["resets"] <= plant["missed"] <= missed_in_bag, (missed_in_bag, plant)
+    assert plant["latency_samples"] > 0 and 0 < plant["latency_ms_p50"] <= plant["latency_ms_p99"]
+    assert res["run_s"] >= sc.trials * sc.trial_period, res["run_s"]
     for t in res["trials"]:
         assert np.all(np.isfinite(t["tracking_error"]))
 

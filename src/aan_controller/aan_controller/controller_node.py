@@ -20,29 +20,41 @@ from aan_core.controller import AANController, needs_observer
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
+from .trial_manager import RealtimeController
 
-class AANControllerNode(GraphNode):
-    observed_topics = (topics.DIAGNOSTICS, topics.TRIAL_SUMMARY,)
+
+class AANControllerNode(RealtimeController, GraphNode):
+    """The controller node; ``graph.mode: realtime`` runs :class:`trial_manager.RealtimeController`'s
+    loop (time by the clock, trials by the trial manager) instead of the lockstep one below."""
+
+    observed_topics = (topics.DIAGNOSTICS, topics.TRIAL_SUMMARY, topics.TRIAL_EVENT)
 
     def __init__(self, **kwargs):
         super().__init__(P.CONTROLLER, **kwargs)
-        self.ctl = AANController(self.scenario)
         self.use_estimate = needs_observer(self.scenario)
+        self.summaries: list = []
+        q = topics.GRAPH_QOS
+        self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
+        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
+        self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
+        if self.mode == "realtime":
+            self.init_realtime()
+            return
+        for name, lockstep in (("command.shape", "joint_state"), ("interaction_factor.measured_source", "joint_torque")):
+            if self.values[name] != lockstep:
+                raise ValueError(f"parameter '{name}': {self.values[name]!r} needs graph.mode realtime "
+                                 f"(lockstep takes {lockstep!r})")
+        self.ctl = AANController(self.scenario)
         self.next = 0                      # next tick to command
         self.states: dict = {}             # tick → (q, dq)
         self.estimates: dict = {}          # tick → τ̂
         self.interactions: dict = {}       # tick → τ_i (measured)
         self.next_interaction = 0          # next tick whose interaction the core has seen
-        self.summaries: list = []
-        q = topics.GRAPH_QOS
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, q)
         self._m_cmd = JointState()
-        self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
-        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
-        self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
-        self.create_subscription(JointState, topics.ESTIMATE, self.estimate_callback, q)
-        self.create_subscription(JointState, topics.INTERACTION, self.interaction_callback, q)
+        self.subscribe(JointState, topics.JOINT_STATES, self.state_callback)
+        self.subscribe(JointState, topics.ESTIMATE, self.estimate_callback)
+        self.subscribe(JointState, topics.INTERACTION, self.interaction_callback)
 
     # -- inputs ---------------------------------------------------------------------------------
     def _due_input(self, topic, msg, fields, store):
@@ -93,6 +105,8 @@ class AANControllerNode(GraphNode):
             self._advance()
 
     def waiting_for(self):
+        if self.mode == "realtime":
+            return self.realtime_waiting_for()
         if self.done:
             return []
         if self.next not in self.states:
@@ -133,18 +147,21 @@ class AANControllerNode(GraphNode):
             self.progressed()
 
     def _close_trial(self):
-        summary = self.ctl.finish_trial().to_json()
+        self.publish_summary(self.ctl.finish_trial().to_json())
+        if len(self.summaries) == self.scenario.trials:
+            self.finish()
+
+    def publish_summary(self, summary: dict) -> None:
+        """Log and publish a trial's summary (``TrialSummary.to_json``)."""
         self.summaries.append(summary)
         index = summary["index"]
         e = summary["tracking_error"]
-        self.get_logger().info(f"trial {index}/{self.scenario.trials}: w = {summary['w']}, "
-                               f"q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
+        of = f"/{self.scenario.trials}" if self.mode == "lockstep" or self.values["trial_manager.auto"] else ""
+        self.get_logger().info(f"trial {index}{of}: w = {summary['w']}, q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
         self.pub_summary.publish(msgs.status(
             "trial_summary", f"trial {index}",
             {"index": index, "w": summary["w"], "tracking_error": e,
              "mean_stiffness": summary["mean_stiffness"], "json": json.dumps(summary)}))
-        if index == self.scenario.trials:
-            self.finish()
 
 
 def main(args=None):

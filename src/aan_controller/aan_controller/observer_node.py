@@ -1,11 +1,17 @@
 """force_observer: the momentum-based Kalman interaction-torque observer (eqs. 17-24, corrected).
 
-On the plant's state of tick n (whose effort is the torque applied over the step n−1 → n) it
-advances the estimate with tick n−1's state and that torque, exactly as the offline runner does,
+Lockstep: on the plant's state of tick n (whose effort is the torque applied over the step n−1 → n)
+it advances the estimate with tick n−1's state and that torque, exactly as the offline runner does,
 and publishes τ̂_i of tick n. A robot reset at a trial start re-initialises the momentum estimate.
+
+Real time: the same on every state as a driver sends it (any joints, stamps on the node clock), over
+the step between the two states' stamps (their spacing jitters; a gap longer than ``inputs.max_age``
+restarts the momentum, as does the first state of a trial, from ``trial_event`` start's ``t0_ns``); the session's end is the
+trial manager's ``session_end`` event.
 """
 from __future__ import annotations
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
@@ -25,7 +31,12 @@ class ForceObserverNode(GraphNode):
         self.gaps = 0                     # real time: states skipped (lost or overtaken)
         self.pub = self.create_publisher(JointState, topics.ESTIMATE, topics.GRAPH_QOS)
         self._m = JointState()
-        self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, topics.GRAPH_QOS)
+        if self.mode == "realtime":
+            self.restart_at = None        # ns: the first state from then on restarts the momentum (a reset)
+            self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
+            self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
+        else:
+            self.subscribe(JointState, topics.JOINT_STATES, self.state_callback)
 
     def waiting_for(self):
         return [] if self.done else [topics.JOINT_STATES]
@@ -58,6 +69,41 @@ class ForceObserverNode(GraphNode):
         self.progressed()
         self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))
         if n + 1 >= self.total_ticks:
+            self.finish()
+
+    # -- real time ------------------------------------------------------------------------------
+    def rt_state(self, msg: JointState):
+        ns = msgs.ns_of(msg.header.stamp)
+        if self.done or not self.fresh(topics.JOINT_STATES, ns):
+            return
+        try:
+            q = msgs.joint_vector(msg, self.names, "position")
+            dq = msgs.joint_vector(msg, self.names, "velocity")
+            applied = msgs.joint_vector(msg, self.names, "effort")
+        except msgs.Rejected as e:
+            self.reject(topics.JOINT_STATES, str(e))
+            return
+        if self.prev is not None and ns <= self.prev[0]:
+            self.reject(topics.JOINT_STATES, f"stamp {ns} ns is not after the last state's ({self.prev[0]} ns)")
+            return
+        restart = self.restart_at is not None and ns >= self.restart_at
+        if self.prev is None or restart or ns - self.prev[0] > self._max_age_ns:
+            if self.prev is not None and not restart:
+                self.gaps += 1
+            self.obs.reset(q, dq, (0.0, 0.0) if self.prev is None else None)
+            self.restart_at = None
+        else:
+            # the effort of a state is the torque applied up to it: held over the step that led there
+            self.obs.update(self.prev[1], self.prev[2], applied, dt=(ns - self.prev[0]) / 1e9)
+        self.prev = (ns, q, dq)
+        self.progressed()
+        self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))
+
+    def rt_event(self, msg: DiagnosticStatus):
+        t0 = msgs.status_values(msg).get("t0_ns")
+        if msg.message == "start" and self.reset_each_trial and isinstance(t0, int):
+            self.restart_at = t0
+        elif msg.message == "session_end" and not self.done:
             self.finish()
 
     def counters(self) -> dict:

@@ -83,31 +83,49 @@ class AANController:
         Returns ``(tau, K, s, limited)``: ``τ_c`` (N·m), ``K = (k11, k12, k22)`` (N·m/rad), ``s``
         (rad/s, eq. 2), and whether the limit scaled K.
         """
+        return self.law_with_memory(t, q, dq, tau_hat, self.memory[j])
+
+    def law_with_memory(self, t: float, q, dq, tau_hat, K_prev):
+        """:meth:`law` with the memory ``K(t − T) = K_prev`` (``(k11, k12, k22)``, N·m/rad) given."""
         ops = self.ops
         qd, dqd, ddqd = self.ref.at(t)
         _, _, s = control.filtered_error(q, dq, qd, dqd)
         if self._gain_a is None:
             K = (self.K_k, 0.0 * s[0], self.K_k)
         else:
-            K = control.stiffness_update(self._gain_a, self._gain_b, s, self.memory[j])
+            K = control.stiffness_update(self._gain_a, self._gain_b, s, K_prev)
         K, limited = control.limit_stiffness(K, self.cfg.stiffness_limit, ops)
         comp = tau_hat if self._compensated else (0.0, 0.0)
         tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops)
         return tau, K, s, limited
+
+    def guarded(self, tau, q, dq):
+        """``tau`` unless the velocity limit has tripped (latched): then the safety hold, gravity
+        compensation plus damping (``limits.fault_damping``), whatever the impedance law asks; either
+        clipped per joint to ``limits.command_torque``."""
+        ops, c = self.ops, self.cfg
+        self.fault = self.fault | (ops.maximum(ops.fabs(dq[0]), ops.fabs(dq[1])) > c.velocity_limit)
+        if ops is not SCALAR or self.fault:
+            hold = self.hold(q, dq)
+            tau = (ops.where(self.fault, hold[0], tau[0]), ops.where(self.fault, hold[1], tau[1]))
+        L1, L2 = c.command_limit                  # the controller's own saturation, per joint
+        return ops.maximum(ops.minimum(tau[0], L1), -L1), ops.maximum(ops.minimum(tau[1], L2), -L2)
+
+    def hold(self, q, dq):
+        """Gravity compensation plus damping ``G(q) − d q̇`` (N·m; ``d`` = ``limits.fault_damping``):
+        the safety hold, and (real time) the command between trials."""
+        g1, g2 = gravity(self.link, q[0], q[1], self.ops)
+        d = self.cfg.fault_damping
+        return g1 - d * dq[0], g2 - d * dq[1]
 
     def command(self, j: int, q, dq, tau_hat=(0.0, 0.0)):
         """Control torque ``τ_c`` (N·m) at phase ``j`` for state ``q`` (rad), ``dq`` (rad/s).
 
         Returns ``(tau_c, K, s)``. Records ``K`` as this trial's memory at phase ``j``.
         """
-        ops, c = self.ops, self.cfg
+        ops = self.ops
         tau, K, s, limited = self.law(j, j * self.dt, q, dq, tau_hat)
-        self.fault = self.fault | (ops.maximum(ops.fabs(dq[0]), ops.fabs(dq[1])) > c.velocity_limit)
-        if ops is not SCALAR or self.fault:
-            # Safety state: hold against gravity and damp, whatever the impedance law asks.
-            g1, g2 = gravity(self.link, q[0], q[1], ops)
-            hold = (g1 - c.fault_damping * dq[0], g2 - c.fault_damping * dq[1])
-            tau = (ops.where(self.fault, hold[0], tau[0]), ops.where(self.fault, hold[1], tau[1]))
+        tau = self.guarded(tau, q, dq)
         self._new_memory[j] = K
         self._limited = self._limited + limited
         self._max_torque = ops.maximum(self._max_torque, ops.maximum(ops.fabs(tau[0]), ops.fabs(tau[1])))
@@ -137,7 +155,7 @@ class AANController:
         if None in K_by_phase:
             raise RuntimeError(f"finish_trial: phase {K_by_phase.index(None)} of trial {self.trial + 1} was "
                                f"never commanded")
-        ops, c = self.ops, self.cfg
+        ops = self.ops
         q, dq = self._end
         qd, dqd, _ = self.ref.at(self.N * self.dt)
         # K's cost integral and samples from this trial's K by phase, kept anyway as the next memory:
@@ -145,11 +163,17 @@ class AANController:
         m = trial_metrics(self.link, q=q, dq=dq, qd=qd, dqd=dqd, K_end=K_by_phase[self.N],
                           K_samples=K_by_phase[::self.stride], tau_samples=self._samples_tau,
                           hat_samples=self._samples_hat, K_ticks=K_by_phase, dt=self.dt, w=self.w, ops=ops)
+        return self._close(m, q, self._new_memory)
+
+    def _close(self, m: dict, q, memory) -> TrialSummary:
+        """The trial's summary from its metrics ``m``; then ``w`` (or ``K_k``) of the next trial from
+        them and ``q = q(T)``, and ``memory`` (this trial's K) as the next trial's ``K(t − T)``."""
+        ops, c = self.ops, self.cfg
         summary = TrialSummary(index=self.trial + 1, w=None if c.law == "minimal" else self.w, **m,
                                max_abs_torque=self._max_torque, stiffness_limited_ticks=self._limited,
                                velocity_fault=self.fault)
         # next trial
-        e, tau_m, hat_m = m["tracking_error"], m["mean_interaction_torque"], m["mean_estimated_torque"]
+        e, tau_m, hat_m = m["tracking_error"], m.get("mean_interaction_torque"), m.get("mean_estimated_torque")
         j = c.w_joint
         if c.law == "minimal":
             r = ops.sqrt(e[0] * e[0] + e[1] * e[1])        # r̄ = ‖q_e(T)‖ (reproduces K_4 = 12.501)
@@ -159,15 +183,148 @@ class AANController:
             self.r_hist.append(r)
         if c.w_source != "fixed":
             if c.w_source == "torque":
-                sig = (tau_m if c.torque_signal == "measured" else hat_m)[j]
-                w = control.interaction_factor(sig, c.torque_reference, ops)
+                means = tau_m if c.torque_signal == "measured" else hat_m
+                if means is None:
+                    raise RuntimeError(f"trial {self.trial + 1}: no {c.torque_signal} interaction torque was "
+                                       f"seen, so w_{self.trial + 2} is unknown")
+                w = control.interaction_factor(means[j], c.torque_reference, ops)
             else:
                 sig = (q if c.motion_signal == "joint_angle" else e)[j]
                 w = control.interaction_factor(sig, c.motion_reference, ops)
             self.w_prev, self.w = self.w, ops.minimum(ops.maximum(w, c.w_min), c.w_max)
         else:
             self.w_prev = self.w
-        self.memory = self._new_memory
+        self.memory = memory
         self.trial += 1
         self._begin()
         return summary
+
+
+class ClockedAANController(AANController):
+    """The same controller by the clock (``graph.mode: realtime``, a robot that is not ours).
+
+    Time is the phase ``t`` (s) since the trial started, as the caller measures it (the states'
+    stamps): samples come when they come, with jitter, some lost. What changes against the tick
+    version, and only that:
+
+    - the eq. (7) memory ``K(t − T)`` is the previous trial's K at phase ``t``, linearly interpolated
+      between the phases it was computed at (held beyond its ends; trial 1: ``initial_memory``). A
+      convex combination of symmetric PSD matrices is symmetric PSD, so Lemma 1 still holds;
+    - the trial ends at the first state with ``t >= T``: the state at ``T`` is interpolated between
+      it and the last one before ``T`` (for ``q_e(T)`` and ``V_p``), and ``K(T)`` computed there;
+    - the trial means are time-weighted and the cost integral runs over the phases that arrived
+      (:func:`metrics.trial_metrics` with times).
+
+    Calls: :meth:`start` (with the trial's period T, s), then :meth:`command_at` per state and
+    :meth:`observe_interaction_at` / :meth:`observe_estimate_at` per sensor reading, until
+    :meth:`command_at` returns ``ended=True``; then :meth:`finish_trial`. :meth:`abort` drops a trial.
+    """
+
+    def __init__(self, sc: Scenario):
+        self.period = None                    # T of the running trial (None: no trial running)
+        super().__init__(sc)
+
+    def _begin(self):
+        super()._begin()
+        self._t, self._K = [], []             # phase times (s) and K(t) of this trial's commands
+        self._tau_t, self._tau = [], []       # measured interaction torque samples
+        self._hat_t, self._hat = [], []       # estimated
+        self._last = None                     # (t, q, dq) of the last state commanded
+        self._cursor = 0                      # memory lookup position (phases increase)
+        self.period = None
+
+    @property
+    def running(self) -> bool:
+        return self.period is not None
+
+    def start(self, period: float) -> None:
+        """Begin trial ``self.trial + 1`` of duration ``period`` (s)."""
+        if not period > 0.0:
+            raise ValueError(f"a trial needs a period > 0 s, got {period!r}")
+        self._begin()
+        self.period = float(period)
+
+    def abort(self) -> None:
+        """Drop the running trial: its samples are discarded, w_i and the memory stay; the next
+        :meth:`start` runs the same trial index again."""
+        self._begin()
+
+    def memory_at(self, t: float):
+        """``K(t − T)`` (N·m/rad, ``(k11, k12, k22)``) at phase ``t`` (s): the previous trial's K
+        interpolated at ``t`` (:class:`ClockedAANController`)."""
+        mem = self.memory
+        if not isinstance(mem, tuple):        # trial 1: the initial memory (constant over phases)
+            return mem[0]
+        times, Ks = mem
+        i = self._cursor
+        if i >= len(times) or times[i] > t:   # phases went back (a new trial): search from the start
+            i = 0
+        while i + 1 < len(times) and times[i + 1] <= t:
+            i += 1
+        self._cursor = i
+        if t <= times[0]:
+            return Ks[0]
+        if i + 1 >= len(times):
+            return Ks[-1]
+        a = (t - times[i]) / (times[i + 1] - times[i])
+        K0, K1 = Ks[i], Ks[i + 1]
+        return (K0[0] + a * (K1[0] - K0[0]), K0[1] + a * (K1[1] - K0[1]), K0[2] + a * (K1[2] - K0[2]))
+
+    def command_at(self, t: float, q, dq, tau_hat=(0.0, 0.0)):
+        """Control torque for the state ``q`` (rad), ``dq`` (rad/s) at phase ``t`` (s) of the running
+        trial. Returns ``(tau_c, K, s, ended)``; ``ended``: ``t >= T``, the trial is over (call
+        :meth:`finish_trial`), and ``tau_c`` is the hold of :meth:`hold` (not recorded)."""
+        if self.period is None:
+            raise RuntimeError("command_at without a running trial (start it first)")
+        if self._last is not None and t <= self._last[0]:
+            raise ValueError(f"phase {t!r} s is not after the last one, {self._last[0]!r} s")
+        T = self.period
+        if t >= T:
+            if self._last is None:
+                raise ValueError(f"the trial's first state is at phase {t!r} s, past its end T = {T!r} s")
+            t0, q0, dq0 = self._last
+            a = (T - t0) / (t - t0)
+            lerp = lambda x0, x1: (x0[0] + a * (x1[0] - x0[0]), x0[1] + a * (x1[1] - x0[1]))
+            qT, dqT = lerp(q0, q), lerp(dq0, dq)
+            _, K, s, _ = self.law_with_memory(T, qT, dqT, tau_hat, self.memory_at(T))
+            self._t.append(T)
+            self._K.append(K)
+            self._end = (qT, dqT)
+            self._tau_done = True
+            return self.guarded(self.hold(q, dq), q, dq), K, s, True
+        tau, K, s, limited = self.law_with_memory(t, q, dq, tau_hat, self.memory_at(t))
+        tau = self.guarded(tau, q, dq)
+        self._t.append(t)
+        self._K.append(K)
+        self._last = (t, q, dq)
+        self._limited += limited
+        self._max_torque = max(self._max_torque, abs(tau[0]), abs(tau[1]))
+        return tau, K, s, False
+
+    def observe_interaction_at(self, t: float, tau_i) -> None:
+        """A measured joint interaction torque (N·m) at phase ``t`` (s) of the running trial."""
+        if self.period is not None and 0.0 <= t <= self.period and (not self._tau_t or t > self._tau_t[-1]):
+            self._tau_t.append(t)
+            self._tau.append(tuple(tau_i))
+
+    def observe_estimate_at(self, t: float, tau_hat) -> None:
+        """The observer's estimate τ̂_i (N·m) at phase ``t`` (s), for the trial's mean of it."""
+        if self.period is not None and 0.0 <= t <= self.period and (not self._hat_t or t > self._hat_t[-1]):
+            self._hat_t.append(t)
+            self._hat.append(tuple(tau_hat))
+
+    def finish_trial(self) -> TrialSummary:
+        if self._end is None:
+            raise RuntimeError("finish_trial before the trial reached its end T")
+        q, dq = self._end
+        qd, dqd, _ = self.ref.at(self.period)
+        m = trial_metrics(self.link, q=q, dq=dq, qd=qd, dqd=dqd, K_samples=self._K, K_ticks=self._K,
+                          K_times=self._t, tau_samples=self._tau, tau_times=self._tau_t,
+                          hat_samples=self._hat, hat_times=self._hat_t, w=self.w)
+        # a signal nothing used is not required (as in lockstep, its mean is then zero); a signal w_i
+        # needs raises in _close
+        needed = self.cfg.torque_signal if self.cfg.w_source == "torque" else None
+        for key, signal in (("mean_interaction_torque", "measured"), ("mean_estimated_torque", "estimated")):
+            if key not in m and signal != needed:
+                m[key] = (0.0, 0.0)
+        return self._close(m, q, (tuple(self._t), tuple(self._K)))

@@ -57,29 +57,39 @@ class TrialSummary:
                 "velocity_fault": bool(self.velocity_fault)}
 
 
-def stiffness_cost_integral(K_ticks, dt: float, ops=SCALAR):
+def stiffness_cost_integral(K_ticks, dt: float | None, ops=SCALAR, times=None):
     """``∫₀ᵀ ‖vec K(t)‖² dt`` in (N·m/rad)²·s by the trapezoid over ``K_ticks``, the trial's
-    ``K = (k11, k12, k22)`` (N·m/rad) at ticks ``j = 0 .. N``, ``dt`` (s) apart, summed in tick order.
+    ``K = (k11, k12, k22)`` (N·m/rad) at ticks ``j = 0 .. N``, ``dt`` (s) apart, summed in tick order;
+    or (real time) at the increasing phase times ``times`` (s), one per K.
 
     ``‖vec K‖² = k11² + 2 k12² + k22²``. Plain arithmetic, so ``ops`` is only there for the common
     signature: floats and (B,) arrays alike.
     """
     integral, last = 0.0, None
-    for K in K_ticks:
+    for n, K in enumerate(K_ticks):
         k2 = K[0] * K[0] + 2.0 * K[1] * K[1] + K[2] * K[2]
         if last is not None:
-            integral = integral + 0.5 * dt * (k2 + last)
+            h = dt if times is None else times[n] - times[n - 1]
+            integral = integral + 0.5 * h * (k2 + last)
         last = k2
     return integral
 
 
-def _mean(samples):
-    """Component-wise mean over the samples (each a tuple of floats or of (B,) arrays), as a tuple."""
-    return tuple(np.mean(np.asarray(samples, dtype=float), axis=0))
+def _mean(samples, times=None):
+    """Component-wise mean over the samples (each a tuple of floats or of (B,) arrays), as a tuple;
+    with ``times`` (s, increasing, one per sample) the time-weighted mean (trapezoid over the span;
+    samples that arrived irregularly, or not at all, weigh by the time they cover)."""
+    x = np.asarray(samples, dtype=float)
+    if times is None or len(samples) < 2 or times[-1] <= times[0]:
+        return tuple(np.mean(x, axis=0))
+    t = np.asarray(times, dtype=float)
+    h = np.diff(t).reshape((-1,) + (1,) * (x.ndim - 1))
+    return tuple(np.sum(0.5 * h * (x[1:] + x[:-1]), axis=0) / (t[-1] - t[0]))
 
 
 def trial_metrics(link, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_samples=None, tau_samples=None,
-                  hat_samples=None, K_ticks=None, dt=None, w=None, ops=SCALAR) -> dict:
+                  hat_samples=None, K_ticks=None, dt=None, w=None, ops=SCALAR, K_times=None, tau_times=None,
+                  hat_times=None) -> dict:
     """The metrics of one trial that can be computed from what is given (``None``: not known).
 
     Inputs: ``link``: the robot's lumped constants (:func:`robot.link_constants`); ``q`` (rad), ``dq``
@@ -88,6 +98,10 @@ def trial_metrics(link, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_sam
     ``K_samples``, ``tau_samples`` (τ_i, N·m), ``hat_samples`` (τ̂_i, N·m): the trial's samples
     (every ``metrics.sample_period``, both ends); ``K_ticks``: K at every tick ``j = 0 .. N`` in order,
     ``dt`` (s) apart; ``w``: the trial's interaction factor w_i.
+
+    Real time (samples where and when they arrived): ``K_times``, ``tau_times``, ``hat_times`` (s,
+    phase times, increasing) give ``K_samples``/``K_ticks``, ``tau_samples`` and ``hat_samples``
+    their times; the means are then time-weighted and the cost integral runs over those times.
 
     Returns a dict with the keys it can compute: ``tracking_error`` ``q_e(T) = q(T) − q_d(T)``;
     ``final_position`` ``q(T)``; ``cost_p`` ``V_p``; ``mean_interaction_torque``,
@@ -104,18 +118,18 @@ def trial_metrics(link, *, q=None, dq=None, qd=None, dqd=None, K_end=None, K_sam
                 m11, m12, m22 = mass_matrix(link, q[1], ops)
                 out["cost_p"] = 0.5 * (s[0] * (m11 * s[0] + m12 * s[1]) + s[1] * (m12 * s[0] + m22 * s[1]))
     if tau_samples is not None and len(tau_samples):
-        out["mean_interaction_torque"] = _mean(tau_samples)
+        out["mean_interaction_torque"] = _mean(tau_samples, tau_times)
     if hat_samples is not None and len(hat_samples):
-        out["mean_estimated_torque"] = _mean(hat_samples)
+        out["mean_estimated_torque"] = _mean(hat_samples, hat_times)
     if K_samples is not None and len(K_samples):
-        Km = _mean(K_samples)
+        Km = _mean(K_samples, K_times)
         out["mean_stiffness"] = ((Km[0], Km[1]), (Km[1], Km[2]))
     if K_end is None and K_ticks is not None and len(K_ticks):
         K_end = K_ticks[-1]
     if K_end is not None:
         out["final_stiffness"] = ((K_end[0], K_end[1]), (K_end[1], K_end[2]))
-    if K_ticks is not None and dt is not None and w is not None:
-        out["cost_c"] = 0.5 * w * w * stiffness_cost_integral(K_ticks, dt, ops)
+    if K_ticks is not None and (dt is not None or K_times is not None) and w is not None:
+        out["cost_c"] = 0.5 * w * w * stiffness_cost_integral(K_ticks, dt, ops, K_times)
         if "cost_p" in out:
             out["cost"] = out["cost_p"] + out["cost_c"]
     return out

@@ -78,9 +78,11 @@ class DiscreteObserver:
     dt: float
 
     @classmethod
-    def design(cls, params: ObserverParams, dt: float) -> "DiscreteObserver":
+    def design(cls, params: ObserverParams, dt: float, L: np.ndarray | None = None) -> "DiscreteObserver":
+        """The discretisation over ``dt`` (s); ``L``: the Kalman gain if already solved (eq. 22)."""
         Ae, Be, Ce, _ = augmented_model(params)
-        L, _ = kalman_gain(params)
+        if L is None:
+            L, _ = kalman_gain(params)
         F = Ae - L @ Ce
         G = np.hstack([Be, L])
         aug = np.zeros((8, 8))
@@ -127,8 +129,9 @@ class ForceObserver:
     """
 
     def __init__(self, link, params: ObserverParams, dt: float, ops=SCALAR, disc=None):
-        self.link, self.ops = link, ops
+        self.link, self.ops, self.params = link, ops, params
         self.disc = disc if disc is not None else DiscreteObserver.design(params, dt)
+        self._by_step = {round(dt * 1e6): self.disc}    # µs → discretisation (real time)
         self.x = (0.0, 0.0, 0.0, 0.0)
 
     def reset(self, q, dq, tau_hat=None):
@@ -137,10 +140,22 @@ class ForceObserver:
         t = tau_hat if tau_hat is not None else (self.x[2], self.x[3])
         self.x = (p[0], p[1], t[0], t[1])
 
-    def update(self, q, dq, tau_applied):
+    def update(self, q, dq, tau_applied, dt: float | None = None):
+        """Advance over one step from state ``q``, ``dq`` with ``tau_applied`` (N·m) held; ``dt`` (s):
+        that step's length when it is not the design's (real time: samples jitter, some are lost).
+        The gain L stays the steady-state one; only the exact ZOH discretisation follows ``dt``
+        (computed once per microsecond of step length)."""
+        disc = self.disc
+        if dt is not None:
+            key = round(dt * 1e6)
+            disc = self._by_step.get(key)
+            if disc is None:
+                if len(self._by_step) >= 4096:       # bounded: a long run of odd step lengths
+                    self._by_step = {}
+                disc = self._by_step[key] = DiscreteObserver.design(self.params, key * 1e-6, self.disc.L)
         u = momentum_input(self.link, q, dq, tau_applied, self.ops)
         y = momentum(self.link, q, dq, self.ops)
-        self.x = self.disc.step(self.x, (u[0], u[1], y[0], y[1]))
+        self.x = disc.step(self.x, (u[0], u[1], y[0], y[1]))
 
     @property
     def estimate(self):

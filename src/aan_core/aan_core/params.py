@@ -129,7 +129,8 @@ PARAMS: tuple[Param, ...] = (
     _p("reset_each_trial", "bool", True, "",
        "Reset the robot to initial.q, initial.dq at the start of every trial (as the paper's figures)", _ALL,
        structural=True),
-    _p("joint_names", "string_array", ("joint1", "joint2"), "", "Joint names carried by every JointState", _ALL,
+    _p("joint_names", "string_array", ("joint1", "joint2"), "", "The two joints the graph controls: a JointState may carry more joints, in any order (the "
+       "others are ignored); one without these two is rejected and counted", _ALL,
        length=2, structural=True),
     _p("metrics.sample_period", "double", 0.05, "s",
        "Sampling of trial means (interaction torque, stiffness): every sample_period from 0 to T, both ends",
@@ -205,6 +206,9 @@ PARAMS: tuple[Param, ...] = (
        (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
     _p("limits.fault_damping", "double", 5.0, "N·m·s/rad", "Damping commanded after a velocity fault",
        (CONTROLLER,), lo=0.0, hi=1e4),
+    _p("limits.command_torque", "double_array", (2000.0, 2000.0), "N·m",
+       "The controller's own saturation per joint: a command is clipped to +/- this before it is sent",
+       (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True),
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
        lo=0.0, hi=1e6, lo_open=True),
@@ -249,9 +253,42 @@ PARAMS: tuple[Param, ...] = (
        length=2, lo=-1e4, hi=1e4),
     # --- runtime (deployment) settings, not part of the experiment's numbers ---
     _p("graph.mode", "string", "lockstep", "",
-       "lockstep: the plant steps when every input of the step has arrived (deterministic); "
-       "realtime: the plant steps on the wall clock at 1/dt with the latest inputs", _ALL,
+       "lockstep: the plant steps when every input of the step has arrived (deterministic, equal to offline); "
+       "realtime: the deployment mode: time by the node clock (phase = time since the trial started), trials "
+       "started and ended by the trial manager, the latest inputs used", _ALL,
        choices=("lockstep", "realtime"), scenario=False),
+    _p("inputs.reliability", "string", "best_effort", "",
+       "Real time: reliability of the subscriptions to the robot's topics (volatile, depth 10); best_effort "
+       "matches both reliable and best-effort (sensor-data) publishers", _ALL,
+       choices=("best_effort", "reliable"), scenario=False),
+    _p("inputs.max_age", "double", 0.05, "s",
+       "Real time: a state (or sensor reading) stamped more than this before the node clock's now is rejected "
+       "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, lo_open=True, scenario=False),
+    _p("inputs.max_lead", "double", 0.005, "s",
+       "Real time: a state stamped more than this after the node clock's now (from the future) is rejected "
+       "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, scenario=False),
+    _p("interaction_factor.measured_source", "string", "joint_torque", "",
+       "The sensor behind a measured interaction torque: joint_torque (JointState effort on interaction_torque) "
+       "or handle_wrench (the handle F/T sensor's WrenchStamped, force in the base frame, mapped by J^T(q); "
+       "real time only)", (CONTROLLER,), choices=("joint_torque", "handle_wrench"), scenario=False),
+    _p("command.shape", "string", "joint_state", "",
+       "Torque command shape: joint_state (JointState effort on torque_command) or float64_multi_array "
+       "(std_msgs/Float64MultiArray on commands, in joint_names order: a ros2_control JointGroupEffortController; "
+       "real time only)", (PLANT, CONTROLLER), choices=("joint_state", "float64_multi_array"), scenario=False),
+    _p("trial_manager.auto", "bool", True, "",
+       "Real time: the controller runs the scenario's trials back to back and then ends the session; false: "
+       "trials start on the start_trial service and the session ends on end_session only", (CONTROLLER,),
+       scenario=False),
+    _p("trial_manager.rest", "double", 0.2, "s",
+       "Real time, auto: time between the end of a trial and the start of the next (the robot's return to the "
+       "start pose)", (CONTROLLER,), lo=0.0, hi=3600.0, scenario=False),
+    _p("trial_manager.lead", "double", 0.02, "s",
+       "Real time: a trial starts this long after it is started (trial_event start carries the instant, t0_ns), "
+       "so that the robot can return to its start pose exactly then (our plant resets at its first step from t0)",
+       (CONTROLLER,), lo=0.0, hi=10.0, scenario=False),
+    _p("trial_manager.period", "double", 0.0, "s",
+       "Real time: duration of the trials started from now on; 0 uses trial_period (takes effect at the next "
+       "trial start)", (CONTROLLER,), lo=0.0, hi=1e5, scenario=False, read_only=False),
     _p("graph.input_timeout", "double", 10.0, "s",
        "Lockstep: wall time an input may be missing before the session ends with an error naming it", _ALL,
        lo=0.0, hi=3600.0, lo_open=True, scenario=False),

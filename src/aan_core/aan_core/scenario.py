@@ -151,6 +151,7 @@ class ControllerParams:
     stiffness_limit: float = P.default("limits.stiffness")
     velocity_limit: float = P.default("limits.velocity")
     fault_damping: float = P.default("limits.fault_damping")
+    command_limit: tuple = P.default("limits.command_torque")
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,7 @@ class Scenario:
             minimal_initial_stiffness=v["minimal.initial_stiffness"],
             minimal_motion_reference=v["minimal.motion_reference"], minimal_exponent=v["minimal.exponent"],
             stiffness_limit=v["limits.stiffness"], velocity_limit=v["limits.velocity"],
-            fault_damping=v["limits.fault_damping"])
+            fault_damping=v["limits.fault_damping"], command_limit=v["limits.command_torque"])
 
     @property
     def observer(self) -> ObserverParams:

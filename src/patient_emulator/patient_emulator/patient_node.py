@@ -1,9 +1,14 @@
 """patient_emulator: publishes the patient's interaction — a joint torque (JointState effort) and a
 force on the fingertip handle (WrenchStamped, base frame) — for every tick of the plant's state,
 following the scenario's profile (constant, the Sect. 3.2 triangle, a replayed recording, or none).
+
+Lockstep: the profile at the state's tick. Real time: at the phase since the trial manager's last
+trial start (``trial_event``), on every state as it comes; between trials the next trial's profile
+at phase 0; the session's end is the trial manager's ``session_end``.
 """
 from __future__ import annotations
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
@@ -18,11 +23,16 @@ class PatientEmulatorNode(GraphNode):
         super().__init__(P.PATIENT, **kwargs)
         self.profile = self.scenario.patient
         self.next = 0                    # the tick whose state is due
-        q = topics.GRAPH_QOS
-        self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, q)
-        self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, q)
+        self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, topics.GRAPH_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, topics.GRAPH_QOS)
         self._m_torque, self._m_wrench = JointState(), WrenchStamped()
-        self.create_subscription(JointState, topics.JOINT_STATES, self.state_callback, q)
+        if self.mode == "realtime":
+            self.trial = 0                   # 0-based index of the running (or next) trial
+            self.t0_ns = None                # its start (node clock ns); None: between trials
+            self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
+            self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
+        else:
+            self.subscribe(JointState, topics.JOINT_STATES, self.state_callback)
 
     def waiting_for(self):
         return [] if self.done else [topics.JOINT_STATES]
@@ -49,6 +59,28 @@ class PatientEmulatorNode(GraphNode):
         self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau, out=self._m_torque))
         if n + 1 >= self.total_ticks:
             self.finish()
+
+
+    # -- real time ------------------------------------------------------------------------------
+    def rt_event(self, msg: DiagnosticStatus):
+        v = msgs.status_values(msg)
+        if msg.message == "start" and isinstance(v.get("trial"), int) and isinstance(v.get("t0_ns"), int):
+            self.trial, self.t0_ns = v["trial"] - 1, v["t0_ns"]
+        elif msg.message in ("end", "abort"):
+            self.trial += msg.message == "end"
+            self.t0_ns = None
+        elif msg.message == "session_end" and not self.done:
+            self.finish()
+
+    def rt_state(self, msg: JointState):
+        ns = msgs.ns_of(msg.header.stamp)
+        if self.done or not self.fresh(topics.JOINT_STATES, ns):
+            return
+        t = 0.0 if self.t0_ns is None else max(0.0, (ns - self.t0_ns) / 1e9)
+        tau = joint_torque(self.profile, self.trial, t, self.scenario.trial_period, ns)
+        self.progressed()
+        self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))
+        self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau, out=self._m_torque))
 
 
 def main(args=None):

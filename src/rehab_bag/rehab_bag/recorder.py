@@ -69,10 +69,11 @@ def _deep(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TR
                       reliability=reliability, durability=durability)
 
 
-def early_qos(relative_name: str) -> QoSProfile:
+def early_qos(relative_name: str, driver_shaped: bool = False) -> QoSProfile:
     """QoS of the subscription to a graph topic made before its publishers exist: the durability
-    its publisher offers (a transient-local reader would match no volatile writer, e.g. /clock's)."""
-    offered = topics.qos_of(relative_name)
+    its publisher offers (a transient-local reader would match no volatile writer, e.g. /clock's, or
+    joint_states of a plant in ros2_control shape: :func:`topics.qos_of`)."""
+    offered = topics.qos_of(relative_name, driver_shaped)
     return _deep(offered.reliability, offered.durability)
 
 
@@ -131,6 +132,8 @@ class BagRecorderNode(Node):
             raise ValueError(f"output {self.output} exists already; remove it or choose another path")
         self.source_timestamps = bool(v["source_timestamps"])
         self.scenario_record = self._scenario_record(v["scenario_name"])
+        driver = (self.get_parameter("graph.mode").value == "realtime"
+                  and self.get_parameter("command.shape").value == "float64_multi_array")
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._writer = mcap_bag.BagWriter(
@@ -145,7 +148,7 @@ class BagRecorderNode(Node):
             order = sorted(topics.GRAPH_TOPICS.items(),
                            key=lambda kv: (kv[0] == topics.JOINT_STATES, kv[0] != topics.CLOCK))
             for rel, type_name in order:
-                self._subscribe(self.resolve_topic_name(rel), type_name, early_qos(rel))
+                self._subscribe(self.resolve_topic_name(rel), type_name, early_qos(rel, driver))
             self._discovery = self.create_timer(v["discovery_period"], self.discover, clock=steady)
             # what it has written so far, so a session can wait until every message published is in
             self._status_pub = self.create_publisher(String, topics.RECORDER_STATUS, 10)

@@ -66,18 +66,40 @@ def handles_sigusr1(pid: int) -> bool:
     return False
 
 
-class Processes:
-    """The processes of one session, by tag, each logging to ``<work>/<tag>.log``."""
+def fifo_priority_error(priority: int) -> str | None:
+    """Why real-time priority ``priority`` (SCHED_FIFO, 1..99) cannot be given to a process here, or
+    None if it can (tried on a throwaway child: the caller's own scheduling is left alone)."""
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        return f"a SCHED_FIFO priority is {lo}..{hi}, got {priority}"
+    try:
+        subprocess.run([sys.executable, "-c", "pass"], preexec_fn=_fifo(priority), check=True, timeout=30,
+                       capture_output=True)
+    except (OSError, subprocess.SubprocessError):
+        return f"SCHED_FIFO priority {priority} is refused here (it needs root or CAP_SYS_NICE, and an RT budget)"
+    return None
 
-    def __init__(self, work: Path, env: dict, keep_fds: tuple = ()):
-        self.work, self.env, self.keep_fds = work, env, tuple(keep_fds)
+
+def _fifo(priority: int):
+    """A ``preexec_fn``: the child (and every thread it starts) runs SCHED_FIFO at ``priority``."""
+    def set_priority():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    return set_priority
+
+
+class Processes:
+    """The processes of one session, by tag, each logging to ``<work>/<tag>.log``. ``priority``: the
+    SCHED_FIFO priority of the processes started with ``realtime=True`` (None: the caller's)."""
+
+    def __init__(self, work: Path, env: dict, keep_fds: tuple = (), priority: int | None = None):
+        self.work, self.env, self.keep_fds, self.priority = work, env, tuple(keep_fds), priority
         self.procs: list = []          # (tag, Popen, log file)
 
     def log_path(self, tag: str) -> Path:
         return self.work / f"{tag}.log"
 
-    def start(self, pkg: str, exe: str, args: list, tag: str) -> subprocess.Popen:
-        """Start ``<pkg> <exe> args`` (resolved as ros2 run does).
+    def start(self, pkg: str, exe: str, args: list, tag: str, realtime: bool = False) -> subprocess.Popen:
+        """Start ``<pkg> <exe> args`` (resolved as ros2 run does); ``realtime``: at :attr:`priority`.
 
         Own process group, not own session: a terminal's Ctrl-C reaches only the runner (which stops
         the graph, then the drained recorder), while the processes stay in the caller's scheduler
@@ -86,8 +108,9 @@ class Processes:
         """
         path = executable(pkg, exe)
         log = open(self.log_path(tag), "w")
+        fifo = _fifo(self.priority) if realtime and self.priority else None
         p = subprocess.Popen([path, *args], env=self.env, stdin=subprocess.DEVNULL, stdout=log,
-                             stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds)
+                             stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds, preexec_fn=fifo)
         self.procs.append((tag, p, log))
         return p
 

@@ -30,7 +30,7 @@ from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
 from .errors import SessionError
-from .processes import Processes, clean_stale_shm, executable
+from .processes import Processes, clean_stale_shm, executable, fifo_priority_error
 from .supervisor import SessionSupervisor
 
 __all__ = ["LAYOUTS", "SessionError", "run_session", "session_env", "fastdds_profile", "main"]
@@ -166,7 +166,8 @@ def _drain_recorder(sup, spin, recorder) -> float:
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
-                overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False) -> dict:
+                overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
+                priority: int | None = None) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
@@ -175,10 +176,16 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
     ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
     in ``foreign_publishers`` and the warnings).
+    ``priority``: run the graph's processes (not the recorder) SCHED_FIFO at this priority (real
+    time: the graph then outranks everything else on the machine, the recorder included).
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     sc = S.load(S.resolve(scenario_ref), overrides)
+    if priority is not None:
+        why = fifo_priority_error(priority)
+        if why:
+            raise SessionError(f"--priority {priority}: {why}")
     nodes = ["/" + n for n in P.ALL_CORE]
     ours = domain_id is None or not domains.holds(domain_id)    # release only a lock taken here
     try:
@@ -193,7 +200,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         env = session_env(dom, str(work / "log"))
         ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, bool(bag), work / "scenario.yaml"))]
         clean_stale_shm()
-        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),))
+        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority)
         # the supervisor's own participant: same discovery range and profile as the processes
         for k in saved:
             os.environ[k] = env[k]
@@ -211,7 +218,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
                                     "-p", f"scenario_name:={sc.name}"], RECORDER_TAG)
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
-            procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}")
+            procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True)
         t0 = time.monotonic()
         _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
         ev = sup.events
@@ -285,6 +292,8 @@ def main(argv=None) -> int:
                     help="override one scenario parameter (repeatable), e.g. --set trials=2")
     ap.add_argument("--domain-id", type=int)
     ap.add_argument("--timeout", type=float, default=1800.0)
+    ap.add_argument("--priority", type=int, metavar="N",
+                    help="run the graph's processes SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)
@@ -294,7 +303,8 @@ def main(argv=None) -> int:
         if not a.no_bag and recorder_available():
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
-                          timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict)
+                          timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
+                          priority=a.priority)
     except (SessionError, S.ScenarioError) as e:
         if bag and not a.bag:
             release_bag(bag)

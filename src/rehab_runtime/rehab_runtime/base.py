@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.qos import qos_policy_name_from_kind
 
 from aan_core.ticks import OffGrid
 
@@ -37,6 +39,7 @@ class GraphNode(Node):
         self.mode = self.values["graph.mode"]
         self.linger_s = self.values["graph.linger"]
         self.rejected: dict[str, int] = {}
+        self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
         self.error: str | None = None
         self.done = False
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -44,6 +47,8 @@ class GraphNode(Node):
         self._seen_progress = -1
         self._last_progress = self.steady.now().nanoseconds
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
+        self._max_age_ns = int(self.values.get("inputs.max_age", 0.0) * 1e9)
+        self._max_lead_ns = int(self.values.get("inputs.max_lead", 0.0) * 1e9)
         timeout = self.values["graph.input_timeout"] * self.timeout_factor
         self._timeout_ns = int(timeout * 1e9)
         self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
@@ -64,6 +69,48 @@ class GraphNode(Node):
         return pub
 
     # -- inputs ---------------------------------------------------------------------------------
+    def input_qos(self, topic: str):
+        """The QoS of this node's subscription to graph topic ``topic``: the graph's own in lockstep
+        (every message, in order), a driver's in real time (``inputs.reliability``, volatile)."""
+        if self.mode == "realtime":
+            return topics.input_qos(self.values["inputs.reliability"])
+        return topics.GRAPH_QOS
+
+    def subscribe(self, msg_type, topic: str, callback, qos=None):
+        """``create_subscription`` (QoS default :meth:`input_qos`) that names a publisher whose QoS
+        is incompatible at once (rclpy's incompatible-QoS event): topic, policy, who offers what.
+        Such a publisher's messages never arrive; the watchdog's later message names it again."""
+        qos = self.input_qos(topic) if qos is None else qos
+
+        def refused(info):
+            policy = qos_policy_name_from_kind(info.last_policy_kind)
+            name = self.resolve_topic_name(topic)
+            self.incompatible[topic] = policy
+            offers = "; ".join(f"{p.node_name or '?'} offers {p.qos_profile.reliability.name.lower()}/"
+                               f"{p.qos_profile.durability.name.lower()}"
+                               for p in self.get_publishers_info_by_topic(name)) or "no publisher listed yet"
+            self.get_logger().error(
+                f"incompatible QoS on {name}: policy {policy}; this node requests "
+                f"{qos.reliability.name.lower()}/{qos.durability.name.lower()} ({offers}); its messages are "
+                f"not received (graph.mode {self.mode}; inputs.reliability sets real time's)")
+        return self.create_subscription(msg_type, topic, callback, qos,
+                                        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=refused))
+
+    def fresh(self, topic: str, stamp_ns: int) -> bool:
+        """Real time: whether an input stamped ``stamp_ns`` (node clock, ns) is recent enough to use:
+        not older than ``inputs.max_age`` nor ahead of now by more than ``inputs.max_lead``;
+        otherwise it is rejected and counted."""
+        age = self.get_clock().now().nanoseconds - stamp_ns
+        if age > self._max_age_ns:
+            self.reject(topic, f"stamp {age / 1e9:.3f} s old (inputs.max_age = {self._max_age_ns / 1e9:g} s; "
+                               f"a stalled driver, or a clock that differs: use_sim_time?)")
+            return False
+        if -age > self._max_lead_ns:
+            self.reject(topic, f"stamp {-age / 1e9:.3f} s in the future (inputs.max_lead = "
+                               f"{self._max_lead_ns / 1e9:g} s; a clock that differs: use_sim_time?)")
+            return False
+        return True
+
     def reject(self, topic: str, reason: str) -> None:
         """Count and log a rejected input message (throttled); it is not used."""
         n = self.rejected.get(topic, 0) + 1
@@ -112,9 +159,14 @@ class GraphNode(Node):
         if idle > self._timeout_ns:
             parts = []
             for t in missing:
+                if t not in topics.GRAPH_TOPICS:        # not a topic: what the node waits for, in words
+                    parts.append(t)
+                    continue
                 pubs = sorted({p.node_name for p in self.get_publishers_info_by_topic(self.resolve_topic_name(t))})
                 who = ", ".join(pubs) if pubs else "no publisher"
                 extra = f", {self.rejected[t]} rejected" if self.rejected.get(t) else ""
+                if t in self.incompatible:
+                    extra += f", a publisher with incompatible QoS ({self.incompatible[t]})"
                 parts.append(f"{self.resolve_topic_name(t)} (from {who}{extra})")
             self.fail(f"no input for {idle / 1e9:.1f} s: waiting for " + "; ".join(parts))
 
@@ -151,7 +203,8 @@ class GraphNode(Node):
 
     def counters(self) -> dict:
         """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""
-        return {"rejected": dict(self.rejected)}
+        return {"rejected": dict(self.rejected)} | (
+            {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {})
 
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""

@@ -1,7 +1,7 @@
 """Message conversion and validation: JointState / WrenchStamped ↔ the core's 2-tuples, stamps ↔ ns.
 
-A message that is not finite, has the wrong joint count or an unknown joint name is rejected with
-the reason (:class:`Rejected`) and counted by the node; it is never integrated or commanded.
+A message that is not finite or lacks one of the graph's joints is rejected with the reason
+(:class:`Rejected`) and counted by the node; it is never integrated or commanded. Other joints are ignored.
 """
 from __future__ import annotations
 
@@ -62,19 +62,18 @@ def joint_vector(msg: JointState, names: tuple, field: str) -> tuple:
 
 
 def _joint_vector_checked(msg: JointState, names: tuple, field: str) -> tuple:
-    if len(msg.name) != len(names):
-        raise Rejected(f"expected {len(names)} joints {list(names)}, got {len(msg.name)} {list(msg.name)}")
+    # A driver publishes every joint it has, in its own order (joint_state_broadcaster): the two of
+    # ``names`` are picked by name, the others ignored.
     data = getattr(msg, field)
-    if len(data) != len(names):
-        raise Rejected(f"{field} has {len(data)} values for {len(names)} joints")
-    if tuple(msg.name) == names:
-        out = (float(data[0]), float(data[1]))
-    else:
-        idx = {n: i for i, n in enumerate(msg.name)}
-        unknown = [n for n in msg.name if n not in names]
-        if unknown:
-            raise Rejected(f"unknown joint name(s) {unknown}; expected {list(names)}")
-        out = (float(data[idx[names[0]]]), float(data[idx[names[1]]]))
+    if len(data) != len(msg.name):
+        raise Rejected(f"{field} has {len(data)} values for {len(msg.name)} joints {list(msg.name)}")
+    if len(set(msg.name)) != len(msg.name):
+        raise Rejected(f"joint names {list(msg.name)} are not unique")
+    idx = {n: i for i, n in enumerate(msg.name)}
+    missing = [n for n in names if n not in idx]
+    if missing:
+        raise Rejected(f"joint(s) {missing} missing; got {list(msg.name)} (joint_names = {list(names)})")
+    out = (float(data[idx[names[0]]]), float(data[idx[names[1]]]))
     _finite(out, field)
     return out
 

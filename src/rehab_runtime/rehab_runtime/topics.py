@@ -13,12 +13,15 @@ JOINT_STATES = "joint_states"                  # plant → observer, controller,
 PATIENT_TORQUE = "patient/joint_torque"        # patient → plant (JointState, effort)
 PATIENT_WRENCH = "patient/handle_wrench"       # patient → plant (WrenchStamped): patient.handle_force
 COMMAND = "torque_command"                     # controller → plant (JointState, effort)
+COMMANDS = "commands"                          # controller → robot (Float64MultiArray): command.shape float64_multi_array
 ESTIMATE = "interaction_torque_estimate"       # observer → controller (JointState, effort)
 INTERACTION = "interaction_torque"             # plant → controller (JointState, effort): measured τ_i
 HANDLE_WRENCH = "handle_wrench"                # plant (WrenchStamped): the handle F/T sensor
 STIFFNESS = "stiffness"                        # controller (std_msgs/Float64MultiArray, 2x2 row-major)
 TRIAL_SUMMARY = "trial_summary"                # controller (diagnostic_msgs/DiagnosticStatus), per trial
-TRIAL_EVENT = "trial_event"                    # plant (diagnostic_msgs/DiagnosticStatus): start/end/session_end
+TRIAL_EVENT = "trial_event"                    # lockstep: plant, real time: controller (DiagnosticStatus): start/end/...
+TRIAL_COMMAND = "trial_manager/command"         # operator → controller, real time (std_msgs/String): start [T]/abort/end
+TRIAL_STATUS = "trial_status"                  # controller, real time (DiagnosticStatus, 10 Hz): the trial manager's state
 DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
 CLOCK = "/clock"                               # plant (rosgraph_msgs/Clock): simulated time
 #: hidden topic (not recorded) where the recorder reports what it has written (std_msgs/String,
@@ -30,21 +33,24 @@ GRAPH_TOPICS = {
     PATIENT_TORQUE: "sensor_msgs/msg/JointState",
     PATIENT_WRENCH: "geometry_msgs/msg/WrenchStamped",
     COMMAND: "sensor_msgs/msg/JointState",
+    COMMANDS: "std_msgs/msg/Float64MultiArray",
     ESTIMATE: "sensor_msgs/msg/JointState",
     INTERACTION: "sensor_msgs/msg/JointState",
     HANDLE_WRENCH: "geometry_msgs/msg/WrenchStamped",
     STIFFNESS: "std_msgs/msg/Float64MultiArray",
     TRIAL_SUMMARY: "diagnostic_msgs/msg/DiagnosticStatus",
     TRIAL_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
+    TRIAL_STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
+    TRIAL_COMMAND: "std_msgs/msg/String",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
 }
 
 #: the graph's own publishers of each graph topic (node names): anyone else is a stranger on the graph
 PUBLISHERS = {
-    JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT,),
+    JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT, P.CONTROLLER),
     CLOCK: (P.PLANT,), PATIENT_TORQUE: (P.PATIENT,), PATIENT_WRENCH: (P.PATIENT,), ESTIMATE: (P.OBSERVER,),
-    COMMAND: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
+    COMMAND: (P.CONTROLLER,), COMMANDS: (P.CONTROLLER,), TRIAL_STATUS: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
 }
 
 # Deep enough that a burst never overwrites an unread sample (a session sends ~10 per tick).
@@ -56,6 +62,33 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
-def qos_of(topic: str) -> QoSProfile:
-    """The QoS the graph's publisher of ``topic`` (a name of :data:`GRAPH_TOPICS`) offers."""
-    return CLOCK_QOS if topic == CLOCK else GRAPH_QOS
+#: Real time, the plant in ros2_control shape: joint_states as joint_state_broadcaster offers it
+#: (reliable, volatile). Deeper than rclcpp's default 10: a reliable KEEP_LAST writer drops what a slow
+#: reader (the recorder) has not acknowledged yet. Every other graph publisher offers GRAPH_QOS in both
+#: modes: transient local serves a reader of any durability (a volatile one gets no history).
+DRIVER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+#: trial manager commands: reliable, volatile (an old command must not replay to a restarted controller)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def input_qos(reliability: str) -> QoSProfile:
+    """Real time: the QoS of a subscription to a robot's topic: volatile, depth 10, ``reliability``
+    (``inputs.reliability``: best_effort matches reliable and best-effort publishers alike)."""
+    rel = ReliabilityPolicy.BEST_EFFORT if reliability == "best_effort" else ReliabilityPolicy.RELIABLE
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=rel,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def qos_of(topic: str, driver_shaped: bool = False) -> QoSProfile:
+    """The QoS the graph's publisher of ``topic`` (a name of :data:`GRAPH_TOPICS`) offers;
+    ``driver_shaped``: the plant stands in for a ros2_control robot (real time, ``command.shape``
+    float64_multi_array)."""
+    if topic == CLOCK:
+        return CLOCK_QOS
+    if topic == TRIAL_COMMAND:
+        return COMMAND_QOS
+    return DRIVER_QOS if driver_shaped and topic == JOINT_STATES else GRAPH_QOS

@@ -3,18 +3,25 @@ time (publishes /clock), resets the robot at trial starts and publishes its stat
 
 Lockstep (``graph.mode: lockstep``): tick n's state is published, then the plant waits for tick n's
 torque command and patient inputs, steps, and publishes tick n + 1: deterministic under any load.
-Real time: from the first command on, a steady-clock timer steps at 1/dt with the latest inputs
-(zero-order hold); a command older than ``graph.command_timeout`` is stale and zero torque is
-applied. Latency of the state → command loop and missed deadlines are measured.
+
+Real time: the plant stands in for a robot with a driver. A steady-clock timer steps at 1/dt with the
+latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_broadcaster does
+(volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
+(JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``); a command
+older than ``graph.command_timeout`` is stale and zero torque is applied. The robot returns to its
+start pose when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``) and
+stops at its ``session_end``. Latency of the state → command loop and missed deadlines are measured.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 from aan_core import params as P
 from aan_core.plant import (
@@ -41,17 +48,28 @@ class RobotSimNode(GraphNode):
         self.reset_each_trial = sc["reset_each_trial"]
         self.command_timeout = self.values["graph.command_timeout"]
         q = topics.GRAPH_QOS
+        driver = self.mode == "realtime" and self.values["command.shape"] == "float64_multi_array"
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
-        self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, q)
+        self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, topics.qos_of(topics.JOINT_STATES, driver))
         self.pub_interaction = self.create_publisher(JointState, topics.INTERACTION, q)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.HANDLE_WRENCH, q)
-        self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, q)
         self._m_state, self._m_inter, self._m_wrench = JointState(), JointState(), WrenchStamped()
         self._m_clock = ClockMsg()
         self._stamp = None               # stamp of tick self.n (one Time per tick, shared by its messages)
-        self._inputs_subs = (self.create_subscription(JointState, topics.COMMAND, self.command_callback, q),
-                             self.create_subscription(JointState, topics.PATIENT_TORQUE, self.patient_callback, q),
-                             self.create_subscription(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback, q))
+        if self.values["command.shape"] == "joint_state":
+            cmd_sub = self.subscribe(JointState, topics.COMMAND, self.command_callback)
+        elif self.mode == "realtime":
+            cmd_sub = self.subscribe(Float64MultiArray, topics.COMMANDS, self.array_command_callback)
+        else:
+            raise ValueError("parameter 'command.shape': 'float64_multi_array' needs graph.mode realtime "
+                             "(lockstep takes 'joint_state')")
+        self._inputs_subs = (cmd_sub, self.subscribe(JointState, topics.PATIENT_TORQUE, self.patient_callback),
+                             self.subscribe(WrenchStamped, topics.PATIENT_WRENCH, self.wrench_callback))
+        if self.mode == "realtime":
+            # the trial manager (the controller) owns the trial events in real time
+            self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
+        else:
+            self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
         # post-set: runs only once the schema's check (an on-set callback) has accepted the value
         self.add_post_set_parameters_callback(self._on_limits)
         self.n = -1                      # tick whose state was last published (-1: not started)
@@ -62,7 +80,11 @@ class RobotSimNode(GraphNode):
         self.stale_steps = 0
         self.missed = 0
         self.latency_ns: list[int] = []
-        self._sent_at: deque = deque(maxlen=1000)   # (tick, steady ns) of published states
+        self._sent_at: deque = deque(maxlen=1000)   # (tick or stamp ns, steady ns) of published states
+        self.resets = 0
+        self._reset_at = None            # real time: node-clock ns from which the next step resets the robot
+        self._command = None             # real time: (stamp ns it answers or None, tau, steady ns of arrival)
+        self._last_sent = None           # real time: (stamp ns, steady ns) of the last state published
         self._start = self.create_timer(0.02, self._try_start, clock=self.steady)
         self._start_after = None
         self._t_start = None             # steady ns when tick 0 was published
@@ -73,7 +95,8 @@ class RobotSimNode(GraphNode):
         # matched subscriptions (DDS), not the graph cache: a counted reader may not be matched yet
         if (any(sub.get_publisher_count() == 0 for sub in self._inputs_subs)
                 or self.pub_state.get_subscription_count() < max(1, self.values["graph.state_subscribers"])
-                or self.pub_event.get_subscription_count() < self.values["graph.observers"]
+                or (self.mode == "lockstep"
+                    and self.pub_event.get_subscription_count() < self.values["graph.observers"])
                 or self.pub_clock.get_subscription_count() < self.values["graph.recorders"]):
             return
         now = self.steady.now().nanoseconds
@@ -90,13 +113,18 @@ class RobotSimNode(GraphNode):
         self._start.cancel()
         self.progressed()
         self._t_start = self.steady.now().nanoseconds
+        if self.mode == "realtime":
+            self.n = 0
+            self.publish_state()
+            self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
+            return
         self.publish_tick(0)
 
     def waiting_for(self) -> list[str]:
         if self.done:
             return []
         if self.mode != "lockstep" and self.n >= 0:
-            return [topics.COMMAND] if self._rt_timer is None else []
+            return []
         if self.n < 0:
             return [t for t in (topics.COMMAND, topics.PATIENT_TORQUE, topics.PATIENT_WRENCH)
                     if self.count_publishers(t) == 0] or [topics.JOINT_STATES + " / " + topics.TRIAL_EVENT
@@ -113,8 +141,6 @@ class RobotSimNode(GraphNode):
             self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                               out=self._m_state))
-        if self.mode == "realtime":
-            self._sent_at.append((n, self.steady.now().nanoseconds))
         self._m_clock.clock = stamp
         self.pub_clock.publish(self._m_clock)
 
@@ -144,7 +170,7 @@ class RobotSimNode(GraphNode):
         last = n + 1 >= self.total_ticks
         if not last:
             self.publish_tick(n + 1)
-        self.pub_wrench.publish(msgs.wrench(stamp, "handle", force, out=self._m_wrench))
+        self.pub_wrench.publish(msgs.wrench(stamp, "base", force, out=self._m_wrench))
         self.pub_interaction.publish(msgs.joint_state(stamp, self.names, effort=tau_i, out=self._m_inter))
         if last:
             self.pub_event.publish(msgs.status("trial_event", "session_end", self.counters() | {"tick": n}))
@@ -156,6 +182,9 @@ class RobotSimNode(GraphNode):
     def _use_input(self, topic, msg, value_fn, *args):
         """Take one input message: its tick and ``value_fn(msg, *args)``, or reject and count it.
         Lockstep keeps it for the step of the current tick; real time keeps the latest."""
+        if self.mode == "realtime":
+            self._use_latest(topic, msg, value_fn, *args)
+            return
         tick = self.input_tick(topic, msg)
         if tick is None:
             return
@@ -163,17 +192,6 @@ class RobotSimNode(GraphNode):
             value = value_fn(msg, *args)
         except msgs.Rejected as e:
             self.reject(topic, str(e))
-            return
-        if self.mode == "realtime":
-            if topic == topics.COMMAND:
-                for t, sent in self._sent_at:
-                    if t == tick:
-                        self.latency_ns.append(self.steady.now().nanoseconds - sent)
-                        break
-            self.latest[topic] = (tick, value)
-            if self._rt_timer is None and topic == topics.COMMAND and self.n >= 0:
-                self.progressed()
-                self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
             return
         if tick != self.n or self.done or topic in self.inputs:
             self.reject(topic, f"a second message for tick {tick}" if topic in self.inputs and tick == self.n
@@ -211,24 +229,104 @@ class RobotSimNode(GraphNode):
         return force
 
     # -- real time ------------------------------------------------------------------------------
+    def _use_latest(self, topic, msg, value_fn, *args):
+        try:
+            value = value_fn(msg, *args)
+        except msgs.Rejected as e:
+            self.reject(topic, str(e))
+            return
+        now = self.steady.now().nanoseconds
+        if topic == topics.COMMAND:
+            answers = msgs.ns_of(msg.header.stamp)
+            for stamp, sent in reversed(self._sent_at):
+                if stamp == answers:
+                    self.latency_ns.append(now - sent)
+                    break
+            self._command = (answers, value, now)
+        else:
+            self.latest[topic] = (None, value)
+
+    def array_command_callback(self, msg: Float64MultiArray):
+        """A ros2_control-shaped command: one effort per joint, in ``joint_names`` order, no stamp."""
+        data = msg.data
+        if len(data) != len(self.names):
+            self.reject(topics.COMMANDS, f"{len(data)} values for {len(self.names)} joints {list(self.names)}")
+            return
+        tau = (float(data[0]), float(data[1]))
+        if not all(map(math.isfinite, tau)):
+            self.reject(topics.COMMANDS, f"a non-finite value in {list(tau)}")
+            return
+        now = self.steady.now().nanoseconds
+        if self._last_sent is not None:
+            self.latency_ns.append(now - self._last_sent[1])
+        self._command = (None, tau, now)
+
+    def event_callback(self, msg: DiagnosticStatus):
+        """The trial manager's events: a trial start returns the robot to its start pose (the
+        homing a real robot does); the session's end stops the plant."""
+        t0 = msgs.status_values(msg).get("t0_ns")
+        if msg.message == "start" and self.reset_each_trial and isinstance(t0, int):
+            self._reset_at = t0
+        elif msg.message == "session_end" and not self.done:
+            if self._rt_timer:
+                self._rt_timer.cancel()
+            self.finish()
+
+    def publish_state(self, stamp=None):
+        """Real time: the state, stamped ``stamp`` (default now, node clock), as a driver publishes it."""
+        stamp = self.get_clock().now().to_msg() if stamp is None else stamp
+        self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
+                                                out=self._m_state))
+        sent = (msgs.ns_of(stamp), self.steady.now().nanoseconds)
+        self._sent_at.append(sent)
+        self._last_sent = sent
+        return stamp
+
     def realtime_step(self):
         if self.done or self.error:
             return
-        n = self.n
-        cmd = self.latest[topics.COMMAND]
-        if cmd is None or cmd[0] != n:
+        now = self.steady.now().nanoseconds
+        cmd, last = self._command, self._last_sent
+        # a deadline is met when a command answering the last state is in by the next step
+        if cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1]):
             self.missed += 1
-        limit_ticks = self.command_timeout / self.scenario.dt
-        if cmd is None or n - cmd[0] > limit_ticks:
+        if cmd is None or now - cmd[2] > self.command_timeout * 1e9:
             tau_c = (0.0, 0.0)
             self.stale_steps += 1
             if cmd is not None:
-                self.get_logger().warning(f"stale torque command (tick {cmd[0]} at tick {n}): applying zero torque",
-                                          throttle_duration_sec=1.0)
+                self.get_logger().warning(f"stale torque command ({(now - cmd[2]) / 1e6:.1f} ms old): applying "
+                                          f"zero torque", throttle_duration_sec=1.0)
         else:
             tau_c = cmd[1]
         pt, pw = self.latest[topics.PATIENT_TORQUE], self.latest[topics.PATIENT_WRENCH]
-        self._step(tau_c, pt[1] if pt else (0.0, 0.0), pw[1] if pw else (0.0, 0.0))
+        tau_joint, force = (pt[1] if pt else (0.0, 0.0)), (pw[1] if pw else (0.0, 0.0))
+        tau_i = self.plant.interaction(tau_joint, force)
+        stamp = self.get_clock().now().to_msg()
+        late = None if self._reset_at is None else msgs.ns_of(stamp) - self._reset_at
+        if late is not None and late >= 0:
+            if late > 2 * self.scenario.dt * 1e9:
+                self.get_logger().warning(f"trial start arrived {late / 1e6:.1f} ms after its t0: the robot reset "
+                                          f"late (trial_manager.lead too short?)")
+            self._reset_at = None
+            self.plant.reset()
+            self.applied = (0.0, 0.0)
+            self.resets += 1
+        else:
+            applied, sat = self.plant.saturate(tau_c)
+            self.saturated_steps += sat
+            self.plant.step(applied, tau_i)
+            self.applied = applied
+            try:
+                check_finite(self.plant, self.scenario.name, self.resets, self.n, self.scenario.dt)
+            except DivergenceError as e:
+                self._rt_timer.cancel()
+                self.fail(str(e))
+                return
+        self.n += 1
+        self.publish_state(stamp)
+        self.pub_wrench.publish(msgs.wrench(stamp, "base", force, out=self._m_wrench))
+        self.pub_interaction.publish(msgs.joint_state(stamp, self.names, effort=tau_i, out=self._m_inter))
+        self.progressed()
 
     def realtime_stats(self) -> dict:
         lat = sorted(self.latency_ns)
@@ -241,7 +339,7 @@ class RobotSimNode(GraphNode):
     def counters(self) -> dict:
         c = super().counters() | {"saturated_steps": self.saturated_steps, "steps": self.n + 1}
         if self.mode == "realtime":
-            c |= self.realtime_stats()
+            c |= self.realtime_stats() | {"resets": self.resets}
         return c
 
     def wall_stats(self) -> dict:

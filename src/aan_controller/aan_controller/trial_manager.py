@@ -1,0 +1,309 @@
+"""The controller node in real time (``graph.mode: realtime``): the deployment mode, for a robot that is
+not ours as much as for our plant.
+
+- Inputs as drivers send them: ``joint_states`` (volatile, ``inputs.reliability``, any joints in any
+  order, stamps on the node clock: wall or sim time), the observer's estimate, and a measured
+  interaction torque from the sensor the robot has (``interaction_factor.measured_source``). Each
+  input only if the law and ``w_i`` use it. A state older than ``inputs.max_age`` or ahead of the
+  clock by more than ``inputs.max_lead`` is rejected and counted, as is one not newer than the last.
+- Time by the clock: a trial's phase is the state's stamp minus the trial's start ``t0`` (the node
+  clock when it was started, plus ``trial_manager.lead``: ``trial_event`` start carries ``t0_ns``, so a
+  robot can be at its start pose exactly then); states before ``t0`` get the hold. The core's
+  :class:`aan_core.controller.ClockedAANController` does the rest.
+- Trials by events, the trial manager: the services ``~/start_trial``, ``~/abort_trial`` and
+  ``~/end_session`` (``std_srvs/Trigger``, served from a thread of their own, carried out by the control
+  loop between two states; a trial's duration is ``trial_manager.period``, settable
+  between trials), feedback on ``trial_status`` (10 Hz) and every boundary on ``trial_event``. With
+  ``trial_manager.auto`` the node runs the scenario's trials itself and then ends the session;
+  otherwise it never stops by itself.
+- Commands as robots take them (``command.shape``): JointState effort on ``torque_command``, stamped
+  with the state's stamp, or ``std_msgs/Float64MultiArray`` on ``commands`` in ``joint_names`` order
+  (a ros2_control JointGroupEffortController). Between trials it commands the hold (gravity
+  compensation and damping); the robot's return to the start pose is the robot's.
+"""
+from __future__ import annotations
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from rclpy.clock import Clock, ClockType
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from aan_core import params as P
+
+from aan_core.controller import ClockedAANController
+from aan_core.robot import endpoint_force_to_torque
+from rehab_runtime import msgs, topics
+
+#: period of the trial manager's feedback on trial_status (s, steady clock)
+STATUS_PERIOD_S = 0.1
+class RealtimeController:
+    """Mixin of :class:`controller_node.AANControllerNode`: its real-time loop and trial manager."""
+
+    def init_realtime(self) -> None:
+        sc, v = self.scenario, self.values
+        self.ctl = ClockedAANController(sc)
+        c = sc.controller
+        self.shape = v["command.shape"]
+        self.auto = v["trial_manager.auto"]
+        self.rest_ns = int(v["trial_manager.rest"] * 1e9)
+        self.lead_ns = int(v["trial_manager.lead"] * 1e9)
+        wants_measured = c.w_source == "torque" and c.torque_signal == "measured"
+        self.measured_source = v["interaction_factor.measured_source"] if wants_measured else None
+        if self.shape == "joint_state":
+            self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
+        else:
+            self.pub_cmd = self.create_publisher(Float64MultiArray, topics.COMMANDS, topics.GRAPH_QOS)
+        self._m_cmd = JointState() if self.shape == "joint_state" else Float64MultiArray(data=[0.0, 0.0])
+        self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
+        self.pub_status = self.create_publisher(DiagnosticStatus, topics.TRIAL_STATUS,
+                                                topics.GRAPH_QOS)
+        self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
+        if self.use_estimate:
+            self.subscribe(JointState, topics.ESTIMATE, self.rt_estimate)
+        if self.measured_source == "joint_torque":
+            self.subscribe(JointState, topics.INTERACTION, self.rt_interaction)
+        elif self.measured_source == "handle_wrench":
+            self.subscribe(WrenchStamped, topics.HANDLE_WRENCH, self.rt_wrench)
+        for name, action in (("start_trial", self.start_trial), ("abort_trial", self.abort_trial),
+                             ("end_session", self.end_session)):
+            self.create_service(Trigger, f"~/{name}", self._service(action))
+        self.subscribe(String, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
+        self.t0_ns = None              # node-clock ns at which the running trial started
+        self.last_stamp = None         # ns of the last state used
+        self.last_state = None         # (q, dq) of it
+        self.last_error = None         # q_e of it (running trial)
+        self.hat = (0.0, 0.0)          # the latest estimate τ̂_i (zero-order hold)
+        self.ended_at = None           # steady ns of the last trial's end (auto: the rest starts)
+        self.commands = 0
+        self.aborted = 0
+        self.fault_at = None           # (stamp ns, |dq| rad/s) of the state that latched the velocity fault
+        self.create_timer(STATUS_PERIOD_S, self.publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if self.auto:
+            self.create_timer(0.01, self._auto_step, clock=self.steady)
+
+    # -- the trial manager --------------------------------------------------------------------------
+    @property
+    def period(self) -> float:
+        """T of the next trial (s): ``trial_manager.period``, or ``trial_period`` if that is 0."""
+        T = self.get_parameter("trial_manager.period").value
+        return T if T > 0.0 else self.scenario.trial_period
+
+    def event(self, kind: str, values: dict) -> None:
+        self.pub_event.publish(msgs.status("trial_event", kind, values | {"stamp_ns": self.get_clock().now().nanoseconds}))
+
+    def start_trial(self, period: float | None = None) -> str:
+        """Start the next trial now (node clock), of ``period`` s (default :attr:`period`); returns what
+        happened, raises ValueError why not."""
+        if period is not None and not (math.isfinite(period) and 0.0 < period <= P.BY_NAME["trial_period"].hi):
+            raise ValueError(f"a trial period must be a number of seconds in (0, {P.BY_NAME['trial_period'].hi:g}]")
+        if self.done:
+            raise ValueError("the session has ended")
+        if self.ctl.running:
+            raise ValueError(f"trial {self.ctl.trial + 1} is running")
+        if self.ctl.fault:
+            raise ValueError(self.fault_text())
+        T = self.period if period is None else period
+        self.ctl.start(T)
+        # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
+        self.t0_ns = self.get_clock().now().nanoseconds + self.lead_ns
+        self.event("start", {"trial": self.ctl.trial + 1, "period": T, "t0_ns": self.t0_ns})
+        self.progressed()
+        return f"trial {self.ctl.trial + 1} started (T = {T:g} s)"
+
+    def abort_trial(self) -> str:
+        if not self.ctl.running:
+            raise ValueError("no trial is running")
+        index = self.ctl.trial + 1
+        self.ctl.abort()
+        self.aborted += 1
+        self.event("abort", {"trial": index})
+        self.ended_at = self.steady.now().nanoseconds
+        return f"trial {index} aborted; the next start runs it again"
+
+    def end_session(self) -> str:
+        if self.done:
+            raise ValueError("the session has ended already")
+        said = self.abort_trial() + "; " if self.ctl.running else ""
+        self.event("session_end", self.counters())
+        self.publish_status("ended")        # the last one: the final diagnostics count it
+        self.finish()
+        return said + f"session ended after {len(self.summaries)} trial(s)"
+
+    def fault_text(self) -> str:
+        ns, v = self.fault_at or (None, float("nan"))
+        return (f"velocity fault latched: |dq| = {v:.3g} rad/s > limits.velocity = {self.scenario.controller.velocity_limit:g} "
+                f"rad/s (state stamped {ns} ns); the controller holds (gravity compensation and damping) and "
+                f"starts no trial until it is restarted")
+
+    def _do(self, action, *args) -> tuple[bool, str]:
+        try:
+            ok, text = True, action(*args)
+        except ValueError as e:
+            ok, text = False, str(e)
+        self.get_logger().info(f"trial manager: {text}")
+        return ok, text
+
+    def _service(self, action):
+        def serve(request, response):
+            response.success, response.message = self._do(action)
+            return response
+        return serve
+
+    def on_command(self, msg: String) -> None:
+        """``trial_manager/command``: ``start`` (optionally ``start <T in s>``), ``abort`` or ``end``;
+        what cannot be done is refused on ``trial_event`` (``refused``, with the reason) and counted."""
+        words = msg.data.split()
+        verb, rest = (words[0], words[1:]) if words else ("", [])
+        if verb == "start" and len(rest) <= 1:
+            try:
+                period = float(rest[0]) if rest else None
+            except ValueError:
+                period = math.nan
+            ok, text = self._do(self.start_trial, period)
+        elif verb in ("abort", "end") and not rest:
+            ok, text = self._do(self.abort_trial if verb == "abort" else self.end_session)
+        else:
+            ok, text = False, f"unknown trial manager command {msg.data!r} (start [T], abort, end)"
+            self.get_logger().warning(text)
+        if not ok:
+            self.reject(topics.TRIAL_COMMAND, text)
+            if not self.done:
+                self.event("refused", {"command": msg.data, "reason": text})
+
+    def _auto_step(self) -> None:
+        """``trial_manager.auto``: the scenario's trials back to back (``trial_manager.rest`` apart),
+        once the robot's states flow; then the end of the session."""
+        if self.done or self.error or self.ctl.running or self.last_stamp is None:
+            return
+        if self.ctl.fault:
+            self.fail(self.fault_text())
+        elif len(self.summaries) >= self.scenario.trials:
+            self.end_session()
+        elif self.ended_at is None or self.steady.now().nanoseconds - self.ended_at >= self.rest_ns:
+            self.start_trial()
+
+    def publish_status(self, state: str | None = None) -> None:
+        """The trial manager's feedback: state, trial, phase and elapsed time, the running error."""
+        if self.done:
+            return
+        running = self.ctl.running
+        phase = None
+        if running and self.last_stamp is not None:
+            phase = max(0.0, (self.last_stamp - self.t0_ns) / 1e9)
+        vals = {"state": state or ("running" if running else "idle"),
+                "trial": self.ctl.trial + 1, "trials_done": len(self.summaries), "phase_s": phase,
+                "period_s": self.ctl.period if running else self.period,
+                "elapsed_s": (self.get_clock().now().nanoseconds - self.t0_ns) / 1e9 if running else None,
+                "tracking_error": list(self.last_error) if running and self.last_error else None,
+                "commands": self.commands}
+        self.pub_status.publish(msgs.status("trial_status", vals["state"], vals))
+
+    # -- inputs -------------------------------------------------------------------------------------
+    def _stamp_ok(self, topic: str, msg) -> int | None:
+        ns = msgs.ns_of(msg.header.stamp)
+        return ns if self.fresh(topic, ns) else None
+
+    def rt_state(self, msg: JointState) -> None:
+        ns = self._stamp_ok(topics.JOINT_STATES, msg)
+        if ns is None or self.done:
+            return
+        if self.last_stamp is not None and ns <= self.last_stamp:
+            self.reject(topics.JOINT_STATES, f"stamp {ns} ns is not after the last state's ({self.last_stamp} ns)")
+            return
+        try:
+            q = msgs.joint_vector(msg, self.names, "position")
+            dq = msgs.joint_vector(msg, self.names, "velocity")
+        except msgs.Rejected as e:
+            self.reject(topics.JOINT_STATES, str(e))
+            return
+        self.last_stamp, self.last_state = ns, (q, dq)
+        ctl = self.ctl
+        K = None
+        if ctl.running and ns >= self.t0_ns:
+            t = (ns - self.t0_ns) / 1e9
+            tau, K, s, ended = ctl.command_at(t, q, dq, self.hat)
+            qd = ctl.ref.at(min(t, ctl.period))[0]
+            self.last_error = (q[0] - qd[0], q[1] - qd[1])
+            if ended:
+                index = ctl.trial + 1
+                self.publish_summary(ctl.finish_trial().to_json())
+                self.event("end", {"trial": index})
+                self.ended_at = self.steady.now().nanoseconds
+        else:
+            tau = ctl.guarded(ctl.hold(q, dq), q, dq)
+        if ctl.fault and self.fault_at is None:
+            self.fault_at = (ns, max(abs(dq[0]), abs(dq[1])))
+            self.get_logger().error(self.fault_text())
+            self.event("fault", {"trial": ctl.trial + 1, "stamp_ns": ns, "velocity": self.fault_at[1]})
+        self.send(msg.header.stamp, tau)
+        if K is not None:
+            self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
+        self.progressed()
+
+    def send(self, stamp, tau) -> None:
+        """Publish ``tau`` (N·m) in the robot's shape (``command.shape``)."""
+        if self.shape == "joint_state":
+            self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau, out=self._m_cmd))
+        else:
+            d = self._m_cmd.data
+            d[0], d[1] = float(tau[0]), float(tau[1])
+            self.pub_cmd.publish(self._m_cmd)
+        self.commands += 1
+
+    def _phase(self, ns: int) -> float | None:
+        return (ns - self.t0_ns) / 1e9 if self.ctl.running and ns >= self.t0_ns else None
+
+    def rt_estimate(self, msg: JointState) -> None:
+        ns = self._stamp_ok(topics.ESTIMATE, msg)
+        if ns is None:
+            return
+        try:
+            self.hat = msgs.joint_vector(msg, self.names, "effort")
+        except msgs.Rejected as e:
+            self.reject(topics.ESTIMATE, str(e))
+            return
+        t = self._phase(ns)
+        if t is not None:
+            self.ctl.observe_estimate_at(t, self.hat)
+
+    def rt_interaction(self, msg: JointState) -> None:
+        ns = self._stamp_ok(topics.INTERACTION, msg)
+        if ns is None:
+            return
+        try:
+            tau_i = msgs.joint_vector(msg, self.names, "effort")
+        except msgs.Rejected as e:
+            self.reject(topics.INTERACTION, str(e))
+            return
+        t = self._phase(ns)
+        if t is not None:
+            self.ctl.observe_interaction_at(t, tau_i)
+
+    def rt_wrench(self, msg: WrenchStamped) -> None:
+        """The handle F/T sensor: ``τ_i = Jᵀ(q) F`` with ``q`` the latest state (force in the base frame)."""
+        ns = self._stamp_ok(topics.HANDLE_WRENCH, msg)
+        if ns is None or self.last_state is None:
+            return
+        try:
+            fx, fy = msgs.wrench_force(msg)
+        except msgs.Rejected as e:
+            self.reject(topics.HANDLE_WRENCH, str(e))
+            return
+        t = self._phase(ns)
+        if t is not None:
+            q = self.last_state[0]
+            self.ctl.observe_interaction_at(t, endpoint_force_to_torque(self.scenario.robot, q[0], q[1], fx, fy))
+
+    def realtime_waiting_for(self) -> list[str]:
+        # a robot that stops publishing is noticed by the watchdog (graph.input_timeout)
+        return [] if self.done else [topics.JOINT_STATES]
+
+    def counters(self) -> dict:
+        c = super().counters()
+        if self.mode == "realtime":
+            c |= {"commands": self.commands, "aborted": self.aborted}
+        return c

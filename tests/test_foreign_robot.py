@@ -1,0 +1,267 @@
+"""The project's observer and controller, started through their executables, drive a robot written
+here: a stand-in for a ros2_control robot that uses none of the project's code. It integrates the
+two-link dynamics itself (textbook M, C, G from the physical parameters; scipy's odeint), publishes
+``joint_states`` as joint_state_broadcaster does (volatile, reliable, three joints of which the
+controller uses two, in its own order, node-clock stamps at 500 Hz with ±20 % period jitter and 1 %
+of the samples dropped) and takes ``std_msgs/Float64MultiArray`` efforts on
+``/effort_controller/commands``. The patient's push (paper-3.1a: 10 N·m on joint 1) is part of its
+physics. Trials are started by calling the trial manager's services, as a therapist's UI would.
+
+The oracle is ``./rehab offline paper-3.1a --set dt=0.002``.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import math
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from scipy.integrate import odeint
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from aan_core import offline, scenario
+from rehab_bringup.processes import executable, fifo_priority_error
+
+from helpers import wait_until
+
+pytestmark = pytest.mark.system
+
+#: the robot's joints, in the order its driver publishes them; the controller uses MCP and PIP
+ROBOT_JOINTS = ["dip", "mcp", "pip"]
+CONTROLLED = ["mcp", "pip"]
+PATIENT_TORQUE = np.array([10.0, 0.0])           # paper-3.1a's constant push, N·m
+#: SCHED_FIFO priority of the observer and controller (the robot's driver runs above them)
+GRAPH_PRIORITY = 40
+
+
+def _needs_realtime_priority():
+    """This law, with K(0) of tens of N·m/rad on a 0.1 kg·m² link, does not survive a few ms of
+    stale commands at a trial's start (README: the real-time figures); on 2 shared cores that takes
+    SCHED_FIFO, as a ros2_control deployment would have."""
+    why = fifo_priority_error(GRAPH_PRIORITY + 5)
+    if why:
+        pytest.skip(f"needs real-time priority: {why}")
+
+
+class ForeignFinger(Node):
+    """A two-link finger robot with a driver, independent of the project. Angles from the downward
+    vertical; link 1 of mass m1, length l1 (COM at lc1, inertia J1), link 2 likewise."""
+
+    def __init__(self, robot: dict, q0, dq0, period_s: float, seed: int, **kwargs):
+        super().__init__("finger_driver", **kwargs)
+        self.p = robot
+        self.q0, self.dq0 = np.array(q0, float), np.array(dq0, float)
+        self.x = np.concatenate([self.q0, self.dq0])
+        self.period = period_s
+        self.rng = np.random.default_rng(seed)
+        self.effort = np.zeros(2)                 # the command held (N·m)
+        self.lock = threading.Lock()
+        self.reset_at = None                      # ns: return to the start pose at the first step from then
+        self.published = self.dropped = self.commands = self.longest_step = 0
+        self.pub = self.create_publisher(JointState, "/joint_states", 10)      # rclcpp's default QoS
+        self.create_subscription(Float64MultiArray, "/effort_controller/commands", self.on_command, 10)
+        # the trial manager's event: a trial starts at t0_ns; a real robot would home (here: at once)
+        self.create_subscription(DiagnosticStatus, "/trial_event", self.on_event,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                            durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        self.stop = threading.Event()
+
+    def on_command(self, msg: Float64MultiArray):
+        if len(msg.data) == 2 and all(math.isfinite(v) for v in msg.data):
+            with self.lock:
+                self.effort = np.array(msg.data, float)
+                self.commands += 1
+
+    def on_event(self, msg: DiagnosticStatus):
+        values = {kv.key: kv.value for kv in msg.values}
+        if msg.message == "start" and "t0_ns" in values:
+            with self.lock:
+                self.reset_at = int(json.loads(values["t0_ns"]))
+
+    def dynamics(self, x, t, tau):
+        p = self.p
+        q1, q2, dq1, dq2 = x
+        m11 = (p["m1"] * p["lc1"] ** 2 + p["J1"] + p["m2"] * (p["l1"] ** 2 + p["lc2"] ** 2
+               + 2 * p["l1"] * p["lc2"] * math.cos(q2)) + p["J2"])
+        m12 = p["m2"] * (p["lc2"] ** 2 + p["l1"] * p["lc2"] * math.cos(q2)) + p["J2"]
+        m22 = p["m2"] * p["lc2"] ** 2 + p["J2"]
+        h = p["m2"] * p["l1"] * p["lc2"] * math.sin(q2)
+        coriolis = np.array([[-h * dq2, -h * (dq1 + dq2)], [h * dq1, 0.0]])
+        gravity = np.array([(p["m1"] * p["lc1"] + p["m2"] * p["l1"]) * p["g"] * math.sin(q1)
+                            + p["m2"] * p["lc2"] * p["g"] * math.sin(q1 + q2),
+                            p["m2"] * p["lc2"] * p["g"] * math.sin(q1 + q2)])
+        r = tau - coriolis @ np.array([dq1, dq2]) - gravity
+        det = m11 * m22 - m12 * m12
+        return [dq1, dq2, (m22 * r[0] - m12 * r[1]) / det, (m11 * r[1] - m12 * r[0]) / det]
+
+    def loop(self):
+        """The driver's loop, in its own thread with its own executor: take commands until the next
+        (jittered) period is due, then read the hardware (integrate up to now) and publish."""
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self)
+        clock = self.get_clock()
+        last = clock.now().nanoseconds
+        due = time.monotonic()
+        while not self.stop.is_set():
+            due = max(due + self.period * (1.0 + self.rng.uniform(-0.2, 0.2)), time.monotonic())
+            executor.spin_once(timeout_sec=0.0)          # a command that came in meanwhile
+            while (left := due - time.monotonic()) > 0:
+                executor.spin_once(timeout_sec=left)
+            now = clock.now().nanoseconds
+            with self.lock:
+                effort, reset_at = self.effort.copy(), self.reset_at
+                if reset_at is not None and now >= reset_at:
+                    self.reset_at = None
+            if reset_at is not None and now >= reset_at:
+                self.x = np.concatenate([self.q0, self.dq0])
+                effort[:] = 0.0
+            elif not self.commands:    # the brakes hold the pose until the first command
+                self.x[2:] = 0.0
+            else:
+                self.x = odeint(self.dynamics, self.x, [0.0, (now - last) / 1e9], args=(effort + PATIENT_TORQUE,),
+                                rtol=1e-8, atol=1e-8)[-1]
+            self.longest_step = max(self.longest_step, now - last)
+            last = now
+            if self.rng.random() < 0.01:
+                self.dropped += 1
+                continue
+            m = JointState()
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(now, 1_000_000_000)
+            m.name = ROBOT_JOINTS
+            q1, q2, dq1, dq2 = (float(v) for v in self.x)
+            m.position, m.velocity = [0.1, q1, q2], [0.0, dq1, dq2]
+            m.effort = [0.0, float(effort[0]), float(effort[1])]
+            self.pub.publish(m)
+            self.published += 1
+        executor.remove_node(self)
+        executor.shutdown()
+
+
+def run_robot(robot: dict, q0, dq0, period_s: float, seed: int, stop, report) -> None:
+    """The robot's own process (a driver is not a thread of the test's: sharing the GIL with the
+    test's callbacks would delay its loop by the interpreter's switch interval)."""
+    import rclpy
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(GRAPH_PRIORITY + 5))    # a driver's RT thread
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = ForeignFinger(robot, q0, dq0, period_s, seed, context=context)
+    node.stop = stop
+    node.loop()
+    report.put({"published": node.published, "dropped": node.dropped, "commands": node.commands,
+                "longest_step_ms": node.longest_step / 1e6})
+    node.destroy_node()
+    context.try_shutdown()
+
+
+def _start(pkg: str, exe: str, args: list, log) -> subprocess.Popen:
+    env = dict(os.environ, REHAB_PARENT_PID=str(os.getpid()), OPENBLAS_NUM_THREADS="1")
+    set_priority = lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(GRAPH_PRIORITY))  # noqa: E731
+    return subprocess.Popen([executable(pkg, exe), "--ros-args", *args], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, text=True, preexec_fn=set_priority)
+
+
+def _stop(procs) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_path):
+    _needs_realtime_priority()
+    over = {"dt": 0.002}
+    sc = scenario.load("paper-3.1a", over)
+    want = offline.simulate(sc).to_json()["trials"]
+    tree = sc.to_param_file()
+    tree["/**"]["ros__parameters"] |= {"graph.mode": "realtime", "joint_names": CONTROLLED,
+                                     "command.shape": "float64_multi_array", "trial_manager.auto": False}
+    params = tmp_path / "finger.yaml"
+    params.write_text(yaml.safe_dump(tree))
+    args = ["--params-file", str(params), "-r", "commands:=/effort_controller/commands"]
+    log = (tmp_path / "graph.log").open("w")
+    procs = [_start("aan_controller", "force_observer", args, log),
+             _start("aan_controller", "aan_controller", args, log)]
+    v = sc.values
+    spawn = multiprocessing.get_context("spawn")
+    stop, report = spawn.Event(), spawn.Queue()
+    robot = spawn.Process(target=run_robot, daemon=True, args=(
+        {k: v[f"robot.{k}"] for k in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")},
+        v["initial.q"], v["initial.dq"], sc.dt, 7, stop, report))
+    robot.start()
+    ui = ros.node("therapist_ui")
+    summaries, estimates, stiffness, commands = [], [], [], []
+    ui.create_subscription(Float64MultiArray, "/effort_controller/commands", lambda m: commands.append(1), 10)
+    ui.create_subscription(DiagnosticStatus, "/trial_summary",
+                           lambda m: summaries.append(json.loads({kv.key: kv.value for kv in m.values}["json"])),
+                           QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                      durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    ui.create_subscription(JointState, "/interaction_torque_estimate",
+                           lambda m: estimates.append(dict(zip(m.name, m.effort))), 1000)
+    ui.create_subscription(Float64MultiArray, "/stiffness", lambda m: stiffness.append(tuple(m.data)), 1000)
+    events = []
+    ui.create_subscription(DiagnosticStatus, "/trial_event", lambda m: events.append(m.message),
+                           QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                      durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    # trials are driven on the trial manager's topic (a service's first answer to a new client
+    # stalls the controller's process while Fast DDS matches it: README); the session ends by service
+    command = ui.create_publisher(String, "/trial_manager/command", 10)
+    end = ui.create_client(Trigger, "/aan_controller/end_session")
+
+    def call(client) -> Trigger.Response:
+        fut = client.call_async(Trigger.Request())
+        wait_until(fut.done, 10.0, ros.spin, "a trial manager reply")
+        return fut.result()
+
+    try:
+        # a second of commands first: a trial started while the controller is still warming up meets
+        # stalls of tens of ms, which this stiff law does not survive (nor would a real robot)
+        wait_until(lambda: command.get_subscription_count() > 0 and end.service_is_ready()
+                   and len(commands) > 1.0 / sc.dt, 30.0, ros.spin, "the trial manager and a second of commands")
+        for i in range(sc.trials):
+            command.publish(String(data="start"))
+            command.publish(String(data="start"))     # a second start while the trial runs is refused
+            wait_until(lambda: len(summaries) > i, sc.trial_period + 20.0, ros.spin, f"trial {i + 1}'s summary")
+        reply = call(end)
+        assert reply.success and "4 trial" in reply.message, reply.message
+        wait_until(lambda: "session_end" in events, 5.0, ros.spin, "session_end on trial_event")
+        wait_until(lambda: all(p.poll() is not None for p in procs), 20.0, ros.spin, "the nodes to exit")
+    finally:
+        stop.set()
+        stats = report.get(timeout=10) if robot.is_alive() or not report.empty() else {}
+        robot.join(timeout=10)
+        _stop(procs)
+        log.close()
+    assert [p.returncode for p in procs] == [0, 0], (tmp_path / "graph.log").read_text()[-3000:]
+    assert stats["dropped"] > 0 and stats["published"] > 4 * sc.trial_period / sc.dt * 0.9, stats
+    for got, exp in zip(summaries, want):
+        e, e_off = np.array(got["tracking_error"]), np.array(exp["tracking_error"])
+        assert np.linalg.norm(e - e_off) <= 0.03 * np.linalg.norm(e_off), (got["index"], e, e_off)
+        assert got["w"] == exp["w"]
+    assert [s["index"] for s in summaries] == [1, 2, 3, 4]
+    assert events == ["start", "refused", "end"] * sc.trials + ["session_end"]
+    # K(t) symmetric positive semi-definite at every command (Lemma 1, and the stiffness limit keeps it)
+    K = np.array(stiffness).reshape(-1, 2, 2)
+    assert len(K) > 0.9 * sc.trials * sc.trial_period / sc.dt
+    assert np.array_equal(K, K.transpose(0, 2, 1))
+    assert np.linalg.eigvalsh(K).min() >= -1e-12
+    # the observer sees the patient's push through the robot's own driver data
+    tau_hat = np.array([[e["mcp"], e["pip"]] for e in estimates[len(estimates) // 2:]])
+    np.testing.assert_allclose(tau_hat.mean(axis=0), PATIENT_TORQUE, atol=0.5)
