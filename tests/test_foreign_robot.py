@@ -265,3 +265,36 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     # the observer sees the patient's push through the robot's own driver data
     tau_hat = np.array([[e["mcp"], e["pip"]] for e in estimates[len(estimates) // 2:]])
     np.testing.assert_allclose(tau_hat.mean(axis=0), PATIENT_TORQUE, atol=0.5)
+
+
+@pytest.mark.parametrize("mode, reliability, offered, policy", [
+    # lockstep keeps every message: a volatile driver's writer cannot serve its transient-local reader
+    ("lockstep", "best_effort", QoSProfile(depth=10), "DURABILITY"),
+    # real time with inputs.reliability reliable: a sensor-data (best-effort) driver is refused
+    ("realtime", "reliable", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT), "RELIABILITY"),
+])
+def test_a_qos_mismatch_is_named_at_once(ros, tmp_path, mode, reliability, offered, policy):
+    """The controller, as an executable, and a driver whose joint_states QoS it cannot match: its
+    output names the topic and the policy within 2 s of the driver's appearance."""
+    sc = scenario.load("paper-3.1a", {"dt": 0.002})
+    tree = sc.to_param_file()
+    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "inputs.reliability": reliability}
+    params = tmp_path / "qos.yaml"
+    params.write_text(yaml.safe_dump(tree))
+    env = dict(os.environ, REHAB_PARENT_PID=str(os.getpid()), PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([executable("aan_controller", "aan_controller"), "--ros-args", "--params-file", str(params)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), ln) for ln in proc.stdout), daemon=True)
+    reader.start()
+    driver = ros.node("driver")
+    try:
+        wait_until(lambda: driver.count_subscribers("/joint_states") > 0, 30.0, ros.spin, "the controller's subscription")
+        appeared = time.monotonic()
+        driver.create_publisher(JointState, "/joint_states", offered)
+        said = lambda: [t for t, ln in list(lines) if "incompatible QoS on /joint_states" in ln and policy in ln]  # noqa: E731
+        wait_until(said, 10.0, ros.spin, f"the controller naming {policy}")
+        assert said()[0] - appeared < 2.0
+    finally:
+        _stop([proc])
+        reader.join(timeout=5)

@@ -13,6 +13,8 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from aan_controller.controller_node import AANControllerNode
 from aan_core import offline, scenario
@@ -23,7 +25,7 @@ from rehab_bench import ring
 from rehab_bringup import inprocess
 from rehab_runtime import msgs, runner, topics
 
-from helpers import SHORT, assert_equal_to_offline
+from helpers import SHORT, assert_equal_to_offline, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -248,3 +250,48 @@ def test_a_misspelled_parameter_is_refused_by_the_node_naming_it(ros):
         AANControllerNode(context=ros.context, parameter_overrides=over + [Parameter("controller.gama", value=0.1)])
     node = AANControllerNode(context=ros.context, parameter_overrides=over + [Parameter("initial.q", value=[1.0, 0.5])])
     node.destroy_node()
+
+
+def test_the_trial_manager_runs_trials_on_command(ros):
+    """Real time, trial_manager.auto false: nothing starts by itself; the operator's commands on
+    trial_manager/command start trials (with a duration, or trial_manager.period set at run time),
+    refuse what cannot be done (named on trial_event, counted), and end_session (a service) ends the
+    session; trial_status reports the running trial."""
+    sc = scenario.load("paper-3.1a", {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "trial_manager.auto": False,
+                                                                  "graph.linger": 0.5})
+    ctl = nodes[P.CONTROLLER]
+    for n in nodes.values():
+        ros.add(n)
+    op = ros.node("operator")
+    events, status = [], []
+    op.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT,
+                           lambda m: events.append((m.message, msgs.status_values(m))), topics.GRAPH_QOS)
+    op.create_subscription(DiagnosticStatus, topics.TRIAL_STATUS, lambda m: status.append(msgs.status_values(m)), 100)
+    cmd = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    end = op.create_client(Trigger, "/aan_controller/end_session")
+    wait_until(lambda: cmd.get_subscription_count() > 0 and ctl.last_stamp is not None and end.service_is_ready(),
+               20.0, ros.spin, "the trial manager and the robot's states")
+    cmd.publish(String(data="abort"))
+    cmd.publish(String(data="start 0.2"))
+    cmd.publish(String(data="start"))                     # refused: trial 1 runs
+    wait_until(lambda: len(ctl.summaries) == 1, 10.0, ros.spin, "trial 1")
+    assert ctl.set_parameters([Parameter("trial_manager.period", value=0.4)])[0].successful
+    cmd.publish(String(data="start"))
+    wait_until(lambda: any(s["state"] == "running" and s["trial"] == 2 for s in status), 10.0, ros.spin, "trial 2 running")
+    cmd.publish(String(data="frobnicate"))
+    wait_until(lambda: len(ctl.summaries) == 2, 10.0, ros.spin, "trial 2")
+    fut = end.call_async(Trigger.Request())
+    assert runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=20.0) == 0
+    wait_until(fut.done, 5.0, ros.spin, "end_session's reply")
+    assert fut.result().success and "2 trial(s)" in fut.result().message
+    kinds = [k for k, _ in events]
+    assert kinds == ["refused", "start", "refused", "end", "start", "refused", "end", "session_end"], kinds
+    starts = [v for k, v in events if k == "start"]
+    assert [v["period"] for v in starts] == [0.2, 0.4] and [v["trial"] for v in starts] == [1, 2]
+    reasons = [v["reason"] for k, v in events if k == "refused"]
+    assert "no trial is running" in reasons[0] and "trial 1 is running" in reasons[1] and "unknown" in reasons[2]
+    assert ctl.rejected[topics.TRIAL_COMMAND] == 3
+    running = [s for s in status if s["state"] == "running" and s["trial"] == 2 and s["phase_s"] is not None]
+    assert running and all(0.0 <= s["phase_s"] <= 0.4 + 0.05 and s["period_s"] == 0.4 for s in running)
+    assert [s["index"] for s in ctl.summaries] == [1, 2] and status[-1]["state"] == "ended"

@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix
+from mcap.reader import make_reader
 
-from aan_core import scenario
+from aan_core import offline, scenario
 from rehab_bench import graph as bench_graph
 from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session
@@ -254,6 +255,45 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     assert res["run_s"] >= sc.trials * sc.trial_period, res["run_s"]
     for t in res["trials"]:
         assert np.all(np.isfinite(t["tracking_error"]))
+
+
+#: a push on the handle (base frame, N): joint torques of about 6 N·m, w_i from their trial mean
+HANDLE_PUSH = {"dt": 0.002, "trial_period": 3.0, "trials": 3, "patient.profile": "none",
+               "patient.handle_force": [0.0, 8.0], "interaction_factor.source": "torque"}
+
+
+def test_our_plant_in_ros2_control_shape_with_w_from_the_handle_sensor_follows_offline(ros_domain, tmp_path):
+    """Real time, the plant standing in for a ros2_control robot (volatile joint_states, commands as
+    Float64MultiArray on /commands) and w_i from the handle F/T sensor (WrenchStamped mapped with
+    Jᵀ(q) by the controller): each trial's q_e(T) within 3 % of offline (the norm), w_i within 0.02
+    (time-weighted against sampled means). The bag, read with the mcap library, shows the shapes."""
+    why = processes.fifo_priority_error(40)
+    if why:
+        pytest.skip(f"needs real-time priority: {why}")
+    over = HANDLE_PUSH | {"command.shape": "float64_multi_array", "interaction_factor.measured_source": "handle_wrench"}
+    sc = scenario.load("paper-3.1a", over)
+    want = scenario_offline(sc)
+    bag = tmp_path / "shaped.mcap"
+    res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),
+                              domain_id=ros_domain, quiet=True, timeout=120, priority=40)
+    assert res["bag_check"]["ok"], res["bag_check"]["differences"]
+    for got, exp in zip(sorted(res["trials"], key=lambda t: t["index"]), want):
+        e, e_off = np.array(got["tracking_error"]), np.array(exp["tracking_error"])
+        assert np.linalg.norm(e - e_off) <= 0.03 * np.linalg.norm(e_off), (got["index"], e, e_off)
+        assert got["w"] == pytest.approx(exp["w"], abs=0.02)
+    assert want[1]["w"] > 0.8                  # the sensor's torque did move w_i (the preset's is fixed 0.4)
+    with open(bag, "rb") as f:
+        summary = make_reader(f).get_summary()
+    by_topic = {c.topic: (summary.schemas[c.schema_id].name, c.metadata) for c in summary.channels.values()}
+    assert by_topic["/commands"][0] == "std_msgs/msg/Float64MultiArray" and "/torque_command" not in by_topic
+    assert "durability: volatile" in by_topic["/joint_states"][1]["offered_qos_profiles"]
+    counts = summary.statistics.channel_message_counts
+    channel = {c.topic: c.id for c in summary.channels.values()}
+    assert counts[channel["/commands"]] >= 0.99 * counts[channel["/joint_states"]]
+
+
+def scenario_offline(sc) -> list:
+    return offline.simulate(sc).to_json()["trials"]
 
 
 def test_session_refuses_a_bad_scenario_before_starting_anything(tmp_path):

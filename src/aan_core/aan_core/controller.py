@@ -173,7 +173,7 @@ class AANController:
                                max_abs_torque=self._max_torque, stiffness_limited_ticks=self._limited,
                                velocity_fault=self.fault)
         # next trial
-        e, tau_m, hat_m = m["tracking_error"], m.get("mean_interaction_torque"), m.get("mean_estimated_torque")
+        e, tau_m, hat_m = m["tracking_error"], m["mean_interaction_torque"], m["mean_estimated_torque"]
         j = c.w_joint
         if c.law == "minimal":
             r = ops.sqrt(e[0] * e[0] + e[1] * e[1])        # r̄ = ‖q_e(T)‖ (reproduces K_4 = 12.501)
@@ -184,9 +184,6 @@ class AANController:
         if c.w_source != "fixed":
             if c.w_source == "torque":
                 means = tau_m if c.torque_signal == "measured" else hat_m
-                if means is None:
-                    raise RuntimeError(f"trial {self.trial + 1}: no {c.torque_signal} interaction torque was "
-                                       f"seen, so w_{self.trial + 2} is unknown")
                 w = control.interaction_factor(means[j], c.torque_reference, ops)
             else:
                 sig = (q if c.motion_signal == "joint_angle" else e)[j]
@@ -325,6 +322,10 @@ class ClockedAANController(AANController):
         # needs raises in _close
         needed = self.cfg.torque_signal if self.cfg.w_source == "torque" else None
         for key, signal in (("mean_interaction_torque", "measured"), ("mean_estimated_torque", "estimated")):
-            if key not in m and signal != needed:
-                m[key] = (0.0, 0.0)
+            if key in m:
+                continue
+            if signal == needed:
+                raise RuntimeError(f"trial {self.trial + 1}: no {signal} interaction torque was seen, so "
+                                   f"w_{self.trial + 2} is unknown")
+            m[key] = (0.0, 0.0)
         return self._close(m, q, (tuple(self._t), tuple(self._K)))
