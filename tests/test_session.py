@@ -227,8 +227,13 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     state is the torque the plant applied over the step that led to it, so that step met its deadline
     iff the effort equals the command answering the state before, saturated at limits.torque. The
     plant's own count of missed deadlines must agree, up to its reset steps (one per trial), which
-    apply no command; the trials, paced by the clock, take at least their period each."""
-    over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01}
+    apply no command; the trials, paced by the clock, take at least their period each. The plant counts
+    the trials' steps only (the windows [t0, t0 + T) of trial_event start), as the bag is read here."""
+    # a gentle start (near the goal, at rest): paper-3.1a's own start does not survive stale commands
+    # on a loaded machine without real-time priority (the velocity fault ends the session), and the
+    # figures here are about counting, not the paper's numbers
+    over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01,
+            "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0]}
     sc = scenario.load("paper-3.1a", over)
     bag = tmp_path / "realtime.mcap"
     res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),
@@ -237,10 +242,13 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     assert res["bag_check"]["ok"], res["bag_check"]["differences"]
     plant = res["nodes"]["/robot_sim"]
     ns = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec      # noqa: E731
-    commands, applied, events = {}, {}, []
+    commands, applied, events, windows = {}, {}, [], []
     for _, channel, _, m in read_decoded(bag, ["/torque_command", "/joint_states", "/trial_event"]):
         if channel.topic == "/trial_event":
             events.append(m.message)
+            v = {kv.key: json.loads(kv.value) for kv in m.values}
+            if m.message == "start":
+                windows.append((v["t0_ns"], v["t0_ns"] + round(v["period"] * 1e9)))
         else:
             (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
     assert len(applied) == plant["steps"] and plant["resets"] == sc.trials
@@ -249,7 +257,10 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     limit = sc["limits.torque"]                     # the actuator saturates what it is commanded
     clip = lambda tau: tuple(min(max(x, -limit), limit) for x in tau)      # noqa: E731
     stamps = sorted(applied)
-    missed_in_bag = sum(s not in commands or applied[t] != clip(commands[s]) for s, t in zip(stamps, stamps[1:]))
+    in_trial = lambda s: any(a <= s < b for a, b in windows)      # noqa: E731  (the plant counts trials only)
+    assert sum(map(in_trial, stamps[:-1])) == plant["trial_steps"] > 0
+    missed_in_bag = sum(in_trial(s) and (s not in commands or applied[t] != clip(commands[s]))
+                        for s, t in zip(stamps, stamps[1:]))
     assert missed_in_bag - plant["resets"] <= plant["missed"] <= missed_in_bag, (missed_in_bag, plant)
     assert plant["latency_samples"] > 0 and 0 < plant["latency_ms_p50"] <= plant["latency_ms_p99"]
     assert res["run_s"] >= sc.trials * sc.trial_period, res["run_s"]

@@ -2,7 +2,8 @@
 layout, beside a bare rclpy ring of the same shape (ring_bench: same topics and messages, empty
 callbacks) measured in the same run; the cost of recording, beside the cost of one more process
 that subscribes to every topic and does nothing (ring + sink: the middleware's share); and
-real-time mode at 500 Hz.
+real time at 500 Hz and 1 kHz in each layout, with and without the recorder, beside the bare ring at
+the same rate (the ceiling).
 
 Figures are side by side in one run because these machines are shared and noisy: quote the ratios.
 Each round runs every layout's ring and graph back to back; a ratio is the median over rounds of
@@ -20,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 from rehab_bringup import session
-from rehab_bringup.processes import executable, terminate
+from rehab_bringup.processes import executable, fifo_preexec, terminate
 from rehab_runtime import domains
 
 RING_LAYOUTS = {
@@ -30,10 +31,12 @@ RING_LAYOUTS = {
 }
 
 
-def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False) -> dict:
+def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False, rate: float = 0.0,
+             priority: int | None = None) -> dict:
     """The bare ring in ``layout`` (its own domain): the plant's ``{"ring_steps", "seconds",
     "steps_per_s"}`` and every process's ``"exit_codes"``; ``sink``: plus a process subscribed to
-    every topic with empty callbacks, as the recorder is. RuntimeError if a process failed."""
+    every topic with empty callbacks, as the recorder is; ``rate`` > 0: in real time at that rate (the
+    plant's missed steps and latency too). RuntimeError if a process failed."""
     exe = executable("rehab_bench", "ring_bench")
     dom = domains.allocate_domain()
     logs = tempfile.TemporaryDirectory(prefix="rehab-ring-log-")
@@ -41,9 +44,10 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         env = session.session_env(dom, logs.name)
         layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
         ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
-               "-p", f"timeout:={float(timeout)}"]
+               "-p", f"timeout:={float(timeout)}", "-p", f"rate:={float(rate)}"]
         procs = [subprocess.Popen([exe, *args, *ros], env=env, pass_fds=(domains.domain_lock_fd(dom),),
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                  preexec_fn=fifo_preexec(priority) if priority else None)
                  for args in layout_args]
         outs = []
         try:
@@ -61,11 +65,38 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         logs.cleanup()
 
 
-def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep") -> dict:
+def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep",
+              priority: int | None = None) -> dict:
     res = session.run_session(scenario, layout=layout, overrides=over, bag=bag, quiet=True, mode=mode,
-                              timeout=600)
+                              timeout=600, priority=priority)
     end = res["session_end"] | res["nodes"]["/robot_sim"]
     return {"steps_per_s": end["steps"] / end["run_wall_s"], **end}
+
+
+def realtime_rows(scenario: str, seconds: float, rates, layouts, record: bool, priority: int | None) -> list:
+    """Real time: for each rate and layout, the bare ring at that rate (the ceiling) and the graph
+    running one trial of ``seconds``, without and with the recorder: missed deadlines (in the trial)
+    and p50/p99 state → command latency."""
+    rows = []
+    for rate in rates:
+        dt = 1.0 / rate
+        over = {"dt": dt, "trial_period": seconds, "trials": 1, "metrics.sample_period": 10 * dt}
+        for lay in layouts:
+            ring = run_ring(lay, int(seconds * rate), rate=rate, priority=priority)
+            row = {"rate_hz": rate, "layout": lay, "priority": priority,
+                   "ring": {k: ring[k] for k in ("missed_fraction", "latency_ms_p50", "latency_ms_p99")}}
+            for col, bag in (("graph", None), ("graph+bag", "rt")) if record else (("graph", None),):
+                with tempfile.TemporaryDirectory(prefix="rehab-bench-rt-") as d:
+                    end = run_graph(lay, scenario, over, bag=str(Path(d) / "rt.mcap") if bag else None,
+                                    mode="realtime", priority=priority)
+                row[col] = {k: end[k] for k in ("missed_fraction", "latency_ms_p50", "latency_ms_p99", "trial_steps",
+                                                "stale_steps", "overruns")}
+            rows.append(row)
+            cell = lambda r: (f"{100 * r['missed_fraction']:6.2f} % {r['latency_ms_p50']:6.3f} "  # noqa: E731
+                              f"{r['latency_ms_p99']:7.3f}")
+            print(f"  {rate:5.0f} Hz {lay:6s} ring {cell(row['ring'])} | " + " | ".join(
+                f"{c} {cell(row[c])}" for c in ("graph", "graph+bag") if c in row), flush=True)
+    return rows
 
 
 def paired(num: list, den: list) -> dict:
@@ -81,8 +112,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
     ap.add_argument("--layouts", default="single,sides,nodes")
     ap.add_argument("--no-recorder", action="store_true", help="skip the with-recorder column")
-    ap.add_argument("--realtime-seconds", type=float, default=20.0, help="0 skips the 500 Hz real-time run")
-    ap.add_argument("--realtime-layout", default="sides")
+    ap.add_argument("--realtime-seconds", type=float, default=10.0, help="seconds per real-time run; 0 skips them")
+    ap.add_argument("--realtime-rates", default="500,1000", help="rates of the real-time rows (Hz)")
+    ap.add_argument("--priority", type=int, metavar="N",
+                    help="also run the real-time rows with the graph at SCHED_FIFO priority N")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args(argv)
     session.stop_on_sigterm()       # a killed benchmark still stops its sessions' processes
@@ -129,16 +162,13 @@ def main(argv=None) -> int:
         print(line)
     print("(ratios: median over rounds of the ratio within each round, and its range)")
     if a.realtime_seconds > 0:
-        rt_over = {"dt": 2e-3, "trial_period": a.realtime_seconds, "trials": 1, "metrics.sample_period": 0.01}
-        print(f"\nreal time: 500 Hz for {a.realtime_seconds:g} s, layout {a.realtime_layout}", flush=True)
-        end = run_graph(a.realtime_layout, a.scenario, rt_over, mode="realtime")
-        rt = {k: end[k] for k in ("steps", "missed", "missed_fraction", "stale_steps", "latency_ms_p50",
-                                  "latency_ms_p99", "latency_samples", "run_wall_s")}
-        out["realtime"] = rt | {"rate_hz": 500, "layout": a.realtime_layout}
-        print(f"  missed deadlines {rt['missed']}/{rt['steps']} = {100 * rt['missed_fraction']:.2f} %, "
-              f"stale steps {rt['stale_steps']}, state->command latency p50 {rt['latency_ms_p50']:.3f} ms, "
-              f"p99 {rt['latency_ms_p99']:.3f} ms ({rt['latency_samples']} samples), "
-              f"wall {rt['run_wall_s']:.1f} s")
+        rates = [float(x) for x in a.realtime_rates.split(",") if x.strip()]
+        for prio in [None] + ([a.priority] if a.priority else []):
+            print(f"\nreal time, {a.realtime_seconds:g} s per run, "
+                  f"{'SCHED_FIFO ' + str(prio) if prio else 'default scheduling'}: missed deadlines, "
+                  f"state->command latency p50 / p99 (ms)", flush=True)
+            out.setdefault("realtime", []).extend(
+                realtime_rows(a.scenario, a.realtime_seconds, rates, layouts, record, prio))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(out, indent=2) + "\n")

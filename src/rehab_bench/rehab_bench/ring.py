@@ -27,6 +27,10 @@ NAMES = ["joint1", "joint2"]
 STEPS = Param("steps", "int", 2000, "", "Ticks to run (one tick = one plant step)", ("ring",), lo=1, hi=10**8)
 TIMEOUT = Param("timeout", "double", 300.0, "s", "Steady-clock time to be done in, from start-up", ("ring",),
                 lo=1.0, hi=1e6)
+RATE = Param("rate", "double", 0.0, "Hz",
+             "0: lockstep (a step as soon as the step's inputs are in); > 0: real time, the plant steps on a "
+             "steady-clock timer at this rate and counts the steps whose command was not in by the next",
+             ("ring",), lo=0.0, hi=10000.0)
 STATE_SUBSCRIBERS = Param("state_subscribers", "int", 3, "",
                           "Start once joint_states has this many subscriptions (3; 4 with the sink)", ("ring",),
                           lo=1, hi=100)
@@ -75,7 +79,12 @@ class RingNode(Node):
 class RingPlant(RingNode):
     def __init__(self, **kwargs):
         super().__init__("ring_plant", **kwargs)
-        self.state_subscribers = rosparams.declare(self, (STATE_SUBSCRIBERS,))["state_subscribers"]
+        v = rosparams.declare(self, (STATE_SUBSCRIBERS, RATE))
+        self.state_subscribers, self.rate = v["state_subscribers"], v["rate"]
+        self.missed = 0
+        self.latency_ns: list = []
+        self._sent_ns = None              # real time: steady ns when tick self.n was published
+        self._answered = False            # real time: tick self.n's command is in
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
         self.pub_state = self.create_publisher(JointState, topics.JOINT_STATES, self.q)
         self.pub_inter = self.create_publisher(JointState, topics.INTERACTION, self.q)
@@ -100,15 +109,47 @@ class RingPlant(RingNode):
         self._start.cancel()
         self.t0 = self.steady.now().nanoseconds
         self.publish_tick(0)
+        if self.rate > 0:
+            self._timer = self.create_timer(1.0 / self.rate, self.realtime_step, clock=self.steady)
 
     def publish_tick(self, n):
         self.n = n
         s = _state(n)
         self.pub_state.publish(s)          # the graph's plant's order: state first
         self.pub_clock.publish(ClockMsg(clock=s.header.stamp))
+        self._sent_ns, self._answered = self.steady.now().nanoseconds, False
+
+    def realtime_step(self):
+        if self.done:
+            return
+        self.missed += not self._answered
+        s = _state(self.n)
+        self.pub_wrench.publish(WrenchStamped(header=s.header))
+        self.pub_inter.publish(s)
+        if self.n + 1 >= self.steps:
+            self._timer.cancel()
+            self.report()
+        else:
+            self.publish_tick(self.n + 1)
+
+    def report(self):
+        secs = (self.steady.now().nanoseconds - self.t0) / 1e9
+        out = {"ring_steps": self.steps, "seconds": secs, "steps_per_s": self.steps / secs}
+        if self.rate > 0:
+            lat = sorted(self.latency_ns)
+            pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None  # noqa: E731
+            out |= {"rate_hz": self.rate, "missed": self.missed, "missed_fraction": self.missed / self.steps,
+                    "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99)}
+        print(json.dumps(out), flush=True)
+        self.done = True
 
     def on_input(self, topic, msg):
         if _tick(msg.header.stamp) != self.n or self.done:
+            return
+        if self.rate > 0:
+            if topic == topics.COMMAND and not self._answered:
+                self._answered = True
+                self.latency_ns.append(self.steady.now().nanoseconds - self._sent_ns)
             return
         self.have.add(topic)
         if len(self.have) < 3:
@@ -121,10 +162,7 @@ class RingPlant(RingNode):
         self.pub_wrench.publish(WrenchStamped(header=s.header))
         self.pub_inter.publish(s)
         if last:
-            secs = (self.steady.now().nanoseconds - self.t0) / 1e9
-            print(json.dumps({"ring_steps": self.steps, "seconds": secs, "steps_per_s": self.steps / secs}),
-                  flush=True)
-            self.done = True
+            self.report()
 
 
 class RingPatient(RingNode):

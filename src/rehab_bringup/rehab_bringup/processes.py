@@ -73,14 +73,14 @@ def fifo_priority_error(priority: int) -> str | None:
     if not lo <= priority <= hi:
         return f"a SCHED_FIFO priority is {lo}..{hi}, got {priority}"
     try:
-        subprocess.run([sys.executable, "-c", "pass"], preexec_fn=_fifo(priority), check=True, timeout=30,
+        subprocess.run([sys.executable, "-c", "pass"], preexec_fn=fifo_preexec(priority), check=True, timeout=30,
                        capture_output=True)
     except (OSError, subprocess.SubprocessError):
         return f"SCHED_FIFO priority {priority} is refused here (it needs root or CAP_SYS_NICE, and an RT budget)"
     return None
 
 
-def _fifo(priority: int):
+def fifo_preexec(priority: int):
     """A ``preexec_fn``: the child (and every thread it starts) runs SCHED_FIFO at ``priority``."""
     def set_priority():
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -108,7 +108,7 @@ class Processes:
         """
         path = executable(pkg, exe)
         log = open(self.log_path(tag), "w")
-        fifo = _fifo(self.priority) if realtime and self.priority else None
+        fifo = fifo_preexec(self.priority) if realtime and self.priority else None
         p = subprocess.Popen([path, *args], env=self.env, stdin=subprocess.DEVNULL, stdout=log,
                              stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds, preexec_fn=fifo)
         self.procs.append((tag, p, log))

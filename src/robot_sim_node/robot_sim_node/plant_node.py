@@ -83,6 +83,10 @@ class RobotSimNode(GraphNode):
         self._sent_at: deque = deque(maxlen=1000)   # (tick or stamp ns, steady ns) of published states
         self.resets = 0
         self._reset_at = None            # real time: node-clock ns from which the next step resets the robot
+        self._window = None              # real time: (t0, t0 + T) of the last trial started, node-clock ns
+        self.trial_steps = 0             # real time: steps whose state lies in a trial (what the figures count)
+        self.overruns = 0                # real time: periods in trials in which the plant did not step (it ran late)
+        self._last_step = None
         self._command = None             # real time: (stamp ns it answers or None, tau, steady ns of arrival)
         self._last_sent = None           # real time: (stamp ns, steady ns) of the last state published
         self._start = self.create_timer(0.02, self._try_start, clock=self.steady)
@@ -240,7 +244,8 @@ class RobotSimNode(GraphNode):
             answers = msgs.ns_of(msg.header.stamp)
             for stamp, sent in reversed(self._sent_at):
                 if stamp == answers:
-                    self.latency_ns.append(now - sent)
+                    if self.in_trial(stamp):
+                        self.latency_ns.append(now - sent)
                     break
             self._command = (answers, value, now)
         else:
@@ -257,16 +262,26 @@ class RobotSimNode(GraphNode):
             self.reject(topics.COMMANDS, f"a non-finite value in {list(tau)}")
             return
         now = self.steady.now().nanoseconds
-        if self._last_sent is not None:
+        if self._last_sent is not None and self.in_trial(self._last_sent[0]):
             self.latency_ns.append(now - self._last_sent[1])
         self._command = (None, tau, now)
+
+    def in_trial(self, stamp_ns: int) -> bool:
+        """Whether a state stamped ``stamp_ns`` lies in the last trial started (real time)."""
+        w = self._window
+        return w is not None and w[0] <= stamp_ns < w[1]
 
     def event_callback(self, msg: DiagnosticStatus):
         """The trial manager's events: a trial start returns the robot to its start pose (the
         homing a real robot does); the session's end stops the plant."""
-        t0 = msgs.status_values(msg).get("t0_ns")
-        if msg.message == "start" and self.reset_each_trial and isinstance(t0, int):
-            self._reset_at = t0
+        v = msgs.status_values(msg)
+        t0, period = v.get("t0_ns"), v.get("period")
+        if msg.message == "start" and isinstance(t0, int) and isinstance(period, (int, float)):
+            self._window = (t0, t0 + round(period * 1e9))
+            if self.reset_each_trial:
+                self._reset_at = t0
+        elif msg.message == "abort":
+            self._window = None
         elif msg.message == "session_end" and not self.done:
             if self._rt_timer:
                 self._rt_timer.cancel()
@@ -287,12 +302,17 @@ class RobotSimNode(GraphNode):
             return
         now = self.steady.now().nanoseconds
         cmd, last = self._command, self._last_sent
+        counted = self.in_trial(last[0])           # the figures are the trials' (not start-up, not rests)
+        self.trial_steps += counted
+        if counted and self._last_step is not None:   # the plant's own lateness: periods with no step
+            self.overruns += max(0, round((now - self._last_step) / (self.scenario.dt * 1e9)) - 1)
+        self._last_step = now
         # a deadline is met when a command answering the last state is in by the next step
-        if cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1]):
+        if counted and (cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1])):
             self.missed += 1
         if cmd is None or now - cmd[2] > self.command_timeout * 1e9:
             tau_c = (0.0, 0.0)
-            self.stale_steps += 1
+            self.stale_steps += counted
             if cmd is not None:
                 self.get_logger().warning(f"stale torque command ({(now - cmd[2]) / 1e6:.1f} ms old): applying "
                                           f"zero torque", throttle_duration_sec=1.0)
@@ -331,8 +351,9 @@ class RobotSimNode(GraphNode):
     def realtime_stats(self) -> dict:
         lat = sorted(self.latency_ns)
         pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None
-        steps = max(1, self.n + 1)
-        return {"missed": self.missed, "missed_fraction": self.missed / steps,
+        steps = max(1, self.trial_steps)
+        return {"trial_steps": self.trial_steps, "overruns": self.overruns,
+                "missed": self.missed, "missed_fraction": self.missed / steps,
                 "stale_steps": self.stale_steps, "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99),
                 "latency_samples": len(lat)}
 
