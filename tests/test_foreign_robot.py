@@ -12,11 +12,11 @@ The oracle is ``./rehab offline paper-3.1a --set dt=0.002``.
 from __future__ import annotations
 
 import json
-import multiprocessing
 import math
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 
@@ -150,18 +150,19 @@ class ForeignFinger(Node):
         executor.shutdown()
 
 
-def run_robot(robot: dict, q0, dq0, period_s: float, seed: int, stop, report) -> None:
+def run_robot(args: dict) -> None:
     """The robot's own process (a driver is not a thread of the test's: sharing the GIL with the
-    test's callbacks would delay its loop by the interpreter's switch interval)."""
+    test's callbacks would delay its loop by the interpreter's switch interval). It runs until its
+    stdin closes, then prints its figures as one JSON line."""
     import rclpy
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(GRAPH_PRIORITY + 5))    # a driver's RT thread
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = ForeignFinger(robot, q0, dq0, period_s, seed, context=context)
-    node.stop = stop
+    node = ForeignFinger(args["robot"], args["q0"], args["dq0"], args["period"], args["seed"], context=context)
+    threading.Thread(target=lambda: (sys.stdin.read(), node.stop.set()), daemon=True).start()
     node.loop()
-    report.put({"published": node.published, "dropped": node.dropped, "commands": node.commands,
-                "longest_step_ms": node.longest_step / 1e6})
+    print(json.dumps({"published": node.published, "dropped": node.dropped, "commands": node.commands,
+                      "longest_step_ms": node.longest_step / 1e6}), flush=True)
     node.destroy_node()
     context.try_shutdown()
 
@@ -200,12 +201,10 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     procs = [_start("aan_controller", "force_observer", args, log),
              _start("aan_controller", "aan_controller", args, log)]
     v = sc.values
-    spawn = multiprocessing.get_context("spawn")
-    stop, report = spawn.Event(), spawn.Queue()
-    robot = spawn.Process(target=run_robot, daemon=True, args=(
-        {k: v[f"robot.{k}"] for k in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")},
-        v["initial.q"], v["initial.dq"], sc.dt, 7, stop, report))
-    robot.start()
+    robot_args = {"robot": {k: v[f"robot.{k}"] for k in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g")},
+                  "q0": list(v["initial.q"]), "dq0": list(v["initial.dq"]), "period": sc.dt, "seed": 7}
+    robot = subprocess.Popen([sys.executable, __file__, json.dumps(robot_args)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, env=dict(os.environ, REHAB_PARENT_PID=str(os.getpid())))
     ui = ros.node("therapist_ui")
     summaries, estimates, stiffness, commands = [], [], [], []
     ui.create_subscription(Float64MultiArray, "/effort_controller/commands", lambda m: commands.append(1), 10)
@@ -244,9 +243,12 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         wait_until(lambda: "session_end" in events, 5.0, ros.spin, "session_end on trial_event")
         wait_until(lambda: all(p.poll() is not None for p in procs), 20.0, ros.spin, "the nodes to exit")
     finally:
-        stop.set()
-        stats = report.get(timeout=10) if robot.is_alive() or not report.empty() else {}
-        robot.join(timeout=10)
+        try:
+            out, _ = robot.communicate(input="", timeout=15)     # stdin closed: the driver stops
+        except subprocess.TimeoutExpired:
+            robot.kill()
+            out, _ = robot.communicate()
+        stats = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
         _stop(procs)
         log.close()
     assert [p.returncode for p in procs] == [0, 0], (tmp_path / "graph.log").read_text()[-3000:]
@@ -298,3 +300,7 @@ def test_a_qos_mismatch_is_named_at_once(ros, tmp_path, mode, reliability, offer
     finally:
         _stop([proc])
         reader.join(timeout=5)
+
+
+if __name__ == "__main__":          # the robot's process (run_robot)
+    run_robot(json.loads(sys.argv[1]))

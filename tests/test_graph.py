@@ -183,6 +183,9 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
     answered = []
 
     def on_state(m):
+        if not answered:        # a trial from this state on (the plant counts the trials' steps only)
+            t0 = msgs.ns_of(m.header.stamp)
+            events.publish(msgs.status("trial_event", "start", {"trial": 1, "period": 60.0, "t0_ns": t0}))
         if len(answered) < 20:
             answered.append(msgs.ns_of(m.header.stamp))
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
@@ -191,9 +194,11 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
     fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.input_qos("best_effort"))
     assert spin_graph(ros, nodes, deadline_s=30.0) == 0
     stats = plant.counters()
-    assert len(answered) == 20 and stats["steps"] >= 200
+    assert len(answered) == 20 and stats["steps"] >= 200 and stats["trial_steps"] >= stats["steps"] - 10
     # every step more than 5 steps (0.01 s) after the last command is stale
-    assert stats["stale_steps"] >= stats["steps"] - 21 - 5 - 2, stats
+    assert stats["stale_steps"] >= stats["trial_steps"] - 21 - 5 - 10, stats
+    assert plant.resets == 1         # reset_each_trial: at the first step from the trial's t0
+
     assert plant.applied == (0.0, 0.0)
 
 

@@ -263,7 +263,10 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
                         for s, t in zip(stamps, stamps[1:]))
     assert missed_in_bag - plant["resets"] <= plant["missed"] <= missed_in_bag, (missed_in_bag, plant)
     assert plant["latency_samples"] > 0 and 0 < plant["latency_ms_p50"] <= plant["latency_ms_p99"]
-    assert res["run_s"] >= sc.trials * sc.trial_period, res["run_s"]
+    ends = [(m.message, {kv.key: json.loads(kv.value) for kv in m.values})
+            for _, _, _, m in read_decoded(bag, ["/trial_event"]) if m.message in ("start", "end")]
+    for (_, start), (_, end) in zip(ends[::2], ends[1::2]):      # paced by the clock: at least T each
+        assert end["stamp_ns"] - start["t0_ns"] >= sc.trial_period * 1e9
     for t in res["trials"]:
         assert np.all(np.isfinite(t["tracking_error"]))
 

@@ -33,7 +33,6 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from aan_core import params as P
-
 from aan_core.controller import ClockedAANController
 from aan_core.robot import endpoint_force_to_torque
 from rehab_runtime import msgs, topics

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aan_core import scenario
-from aan_core.controller import AANController, ClockedAANController
+from aan_core.controller import ClockedAANController
 from aan_core.metrics import _mean, stiffness_cost_integral
 from aan_core.observer import DiscreteObserver, ForceObserver
 from aan_core.offline import simulate

@@ -80,20 +80,30 @@ def realtime_rows(scenario: str, seconds: float, rates, layouts, record: bool, p
     rows = []
     for rate in rates:
         dt = 1.0 / rate
-        over = {"dt": dt, "trial_period": seconds, "trials": 1, "metrics.sample_period": 10 * dt}
+        # a gentle start (near the goal, at rest): the figures are the loop's timing, and the paper's
+        # starts end a late loop's trial in the velocity fault (bench delay)
+        over = {"dt": dt, "trial_period": seconds, "trials": 1, "metrics.sample_period": 10 * dt,
+                "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0]}
         for lay in layouts:
             ring = run_ring(lay, int(seconds * rate), rate=rate, priority=priority)
             row = {"rate_hz": rate, "layout": lay, "priority": priority,
                    "ring": {k: ring[k] for k in ("missed_fraction", "latency_ms_p50", "latency_ms_p99")}}
             for col, bag in (("graph", None), ("graph+bag", "rt")) if record else (("graph", None),):
                 with tempfile.TemporaryDirectory(prefix="rehab-bench-rt-") as d:
-                    end = run_graph(lay, scenario, over, bag=str(Path(d) / "rt.mcap") if bag else None,
-                                    mode="realtime", priority=priority)
+                    try:
+                        end = run_graph(lay, scenario, over, bag=str(Path(d) / "rt.mcap") if bag else None,
+                                        mode="realtime", priority=priority)
+                    except session.SessionError as e:          # a row that failed says why; the rest go on
+                        row[col] = {"error": str(e).splitlines()[0]}
+                        continue
                 row[col] = {k: end[k] for k in ("missed_fraction", "latency_ms_p50", "latency_ms_p99", "trial_steps",
                                                 "stale_steps", "overruns")}
             rows.append(row)
-            cell = lambda r: (f"{100 * r['missed_fraction']:6.2f} % {r['latency_ms_p50']:6.3f} "  # noqa: E731
-                              f"{r['latency_ms_p99']:7.3f}")
+
+            def cell(r):
+                if "error" in r:
+                    return "failed: " + r["error"][:60]
+                return f"{100 * r['missed_fraction']:6.2f} % {r['latency_ms_p50']:6.3f} {r['latency_ms_p99']:7.3f}"
             print(f"  {rate:5.0f} Hz {lay:6s} ring {cell(row['ring'])} | " + " | ".join(
                 f"{c} {cell(row[c])}" for c in ("graph", "graph+bag") if c in row), flush=True)
     return rows
@@ -109,7 +119,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab bench graph", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper-3.3", help="observer in the loop: the full ring")
     ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per run (dt = 1 ms)")
-    ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5)")
+    ap.add_argument("--repeat", type=int, default=5, help="rounds (default 5; 0: the real-time rows only)")
     ap.add_argument("--layouts", default="single,sides,nodes")
     ap.add_argument("--no-recorder", action="store_true", help="skip the with-recorder column")
     ap.add_argument("--realtime-seconds", type=float, default=10.0, help="seconds per real-time run; 0 skips them")
@@ -142,9 +152,13 @@ def main(argv=None) -> int:
             print(f"  round {r + 1}: {lay:6s} " + "  ".join(f"{c} {runs[lay][c][-1]:7.0f}" for c in cols)
                   + " steps/s", flush=True)
     out = {"scenario": a.scenario, "dt": dt, "steps": steps, "repeat": a.repeat, "layouts": {}}
-    print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>16s}"
-          + (f" {'+bag steps/s':>12s} {'bag ratio':>16s} {'sink ratio':>16s}" if record else ""))
-    for lay in layouts:
+    if a.repeat < 1:
+        layouts_shown = []
+    else:
+        layouts_shown = layouts
+        print(f"\n{'layout':8s} {'ring steps/s':>12s} {'graph steps/s':>13s} {'RTF':>6s} {'graph/ring':>16s}"
+              + (f" {'+bag steps/s':>12s} {'bag ratio':>16s} {'sink ratio':>16s}" if record else ""))
+    for lay in layouts_shown:
         r = runs[lay]
         med = {c: statistics.median(r[c]) for c in cols}
         ratio = {"graph_over_ring": paired(r["graph"], r["ring"])}
@@ -160,7 +174,8 @@ def main(argv=None) -> int:
             line += f" {med['graph+bag']:12.0f} {show('recording_ratio'):>16s} {show('sink_ratio'):>16s}"
         out["layouts"][lay] = row
         print(line)
-    print("(ratios: median over rounds of the ratio within each round, and its range)")
+    if layouts_shown:
+        print("(ratios: median over rounds of the ratio within each round, and its range)")
     if a.realtime_seconds > 0:
         rates = [float(x) for x in a.realtime_rates.split(",") if x.strip()]
         for prio in [None] + ([a.priority] if a.priority else []):

@@ -29,7 +29,8 @@ TIMEOUT = Param("timeout", "double", 300.0, "s", "Steady-clock time to be done i
                 lo=1.0, hi=1e6)
 RATE = Param("rate", "double", 0.0, "Hz",
              "0: lockstep (a step as soon as the step's inputs are in); > 0: real time, the plant steps on a "
-             "steady-clock timer at this rate and counts the steps whose command was not in by the next",
+             "steady-clock timer at this rate and counts the steps whose command was not in by the next (after "
+             "the first tenth: start-up)",
              ("ring",), lo=0.0, hi=10000.0)
 STATE_SUBSCRIBERS = Param("state_subscribers", "int", 3, "",
                           "Start once joint_states has this many subscriptions (3; 4 with the sink)", ("ring",),
@@ -122,7 +123,8 @@ class RingPlant(RingNode):
     def realtime_step(self):
         if self.done:
             return
-        self.missed += not self._answered
+        warm = self.n >= self.steps // 10          # the first tenth is start-up (as the graph's rest before a trial)
+        self.missed += warm and not self._answered
         s = _state(self.n)
         self.pub_wrench.publish(WrenchStamped(header=s.header))
         self.pub_inter.publish(s)
@@ -138,7 +140,8 @@ class RingPlant(RingNode):
         if self.rate > 0:
             lat = sorted(self.latency_ns)
             pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None  # noqa: E731
-            out |= {"rate_hz": self.rate, "missed": self.missed, "missed_fraction": self.missed / self.steps,
+            counted = self.steps - self.steps // 10
+            out |= {"rate_hz": self.rate, "missed": self.missed, "missed_fraction": self.missed / counted,
                     "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99)}
         print(json.dumps(out), flush=True)
         self.done = True
@@ -149,7 +152,8 @@ class RingPlant(RingNode):
         if self.rate > 0:
             if topic == topics.COMMAND and not self._answered:
                 self._answered = True
-                self.latency_ns.append(self.steady.now().nanoseconds - self._sent_ns)
+                if self.n >= self.steps // 10:
+                    self.latency_ns.append(self.steady.now().nanoseconds - self._sent_ns)
             return
         self.have.add(topic)
         if len(self.have) < 3:
@@ -192,6 +196,7 @@ class RingObserver(RingNode):
 class RingController(RingNode):
     def __init__(self, **kwargs):
         super().__init__("ring_controller", **kwargs)
+        self.rate = rosparams.declare(self, (RATE,))["rate"]      # real time: answer each state at once
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, self.q)
         self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, self.q)
         self.states: set = set()
@@ -203,6 +208,8 @@ class RingController(RingNode):
     def on(self, box, m):
         n = _tick(m.header.stamp)
         box.add(n)
+        if self.rate > 0 and box is self.states:        # real time: the latest estimate, not tick n's
+            self.estimates.add(n)
         if n in self.states and n in self.estimates:
             self.states.discard(n)
             self.estimates.discard(n)

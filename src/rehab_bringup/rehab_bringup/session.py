@@ -176,8 +176,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
     ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
     in ``foreign_publishers`` and the warnings).
-    ``priority``: run the graph's processes (not the recorder) SCHED_FIFO at this priority (real
-    time: the graph then outranks everything else on the machine, the recorder included).
+    ``priority``: run the graph's processes and the recorder SCHED_FIFO at this priority (real time:
+    they then outrank everything else on the machine; all at one priority, because a participant
+    starved by the others stalls them in turn).
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
@@ -215,8 +216,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
 
         if bag:
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
+            # at the graph's priority too: a starved participant stalls the graph (README: real-time priority)
             procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
-                                    "-p", f"scenario_name:={sc.name}"], RECORDER_TAG)
+                                    "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True)
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True)
         t0 = time.monotonic()
@@ -293,7 +295,7 @@ def main(argv=None) -> int:
     ap.add_argument("--domain-id", type=int)
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--priority", type=int, metavar="N",
-                    help="run the graph's processes SCHED_FIFO at priority N (1-99; needs root or CAP_SYS_NICE)")
+                    help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)
@@ -311,7 +313,11 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     print(report.table(res))
-    if res.get("session_end"):
+    if a.mode == "realtime":
+        plant = res["nodes"].get("/robot_sim", {})
+        keys = ("trial_steps", "missed", "missed_fraction", "overruns", "stale_steps", "latency_ms_p50", "latency_ms_p99")
+        print("real time (the trials' steps):", json.dumps({k: plant.get(k) for k in keys}))
+    elif res.get("session_end"):
         print("plant:", json.dumps(res["session_end"]))
     for w in res.get("warnings", []):
         print(f"warning from {w}", file=sys.stderr)
