@@ -103,6 +103,8 @@ class ForceObserverNode(GraphNode):
         t0 = msgs.status_values(msg).get("t0_ns")
         if msg.message == "start" and self.reset_each_trial and isinstance(t0, int):
             self.restart_at = t0
+        elif msg.message in ("end", "abort"):
+            self.between_trials()
         elif msg.message == "session_end" and not self.done:
             self.finish()
 

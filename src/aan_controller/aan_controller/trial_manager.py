@@ -120,6 +120,7 @@ class RealtimeController:
         self.ctl.abort()
         self.aborted += 1
         self.event("abort", {"trial": index})
+        self.between_trials()
         self.ended_at = self.steady.now().nanoseconds
         return f"trial {index} aborted; the next start runs it again"
 
@@ -231,7 +232,11 @@ class RealtimeController:
                 index = ctl.trial + 1
                 self.publish_summary(ctl.finish_trial().to_json())
                 self.event("end", {"trial": index})
+                self.send(msg.header.stamp, tau)         # the hold first, then the collector
+                self.between_trials()
                 self.ended_at = self.steady.now().nanoseconds
+                self.progressed()
+                return
         else:
             tau = ctl.guarded(ctl.hold(q, dq), q, dq)
         if ctl.fault and self.fault_at is None:

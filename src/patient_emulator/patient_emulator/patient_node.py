@@ -69,6 +69,7 @@ class PatientEmulatorNode(GraphNode):
         elif msg.message in ("end", "abort"):
             self.trial += msg.message == "end"
             self.t0_ns = None
+            self.between_trials()
         elif msg.message == "session_end" and not self.done:
             self.finish()
 

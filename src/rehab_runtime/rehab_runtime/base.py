@@ -6,6 +6,8 @@ the watchdog runs on a STEADY_TIME clock; control logic itself runs on the ticks
 """
 from __future__ import annotations
 
+import gc
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -52,6 +54,23 @@ class GraphNode(Node):
         timeout = self.values["graph.input_timeout"] * self.timeout_factor
         self._timeout_ns = int(timeout * 1e9)
         self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+        if self.mode == "realtime":
+            # Python's cyclic collector stops the process for tens of ms when it sweeps the old
+            # generation, at any moment of a trial; real time collects between trials instead
+            # (between_trials), the objects built so far set aside for good
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+
+    def destroy_node(self):
+        if self.mode == "realtime":
+            gc.enable()           # the process may go on (a test's, a composed one): hand the collector back
+        return super().destroy_node()
+
+    def between_trials(self) -> None:
+        """Real time: collect the cyclic garbage now, while no trial runs (the collector is off)."""
+        gc.collect()
+        gc.freeze()
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         """A publisher that counts what it sends (``self.published``, by resolved topic name): the

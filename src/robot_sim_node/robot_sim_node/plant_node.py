@@ -280,8 +280,10 @@ class RobotSimNode(GraphNode):
             self._window = (t0, t0 + round(period * 1e9))
             if self.reset_each_trial:
                 self._reset_at = t0
-        elif msg.message == "abort":
-            self._window = None
+        elif msg.message in ("end", "abort"):
+            if msg.message == "abort":
+                self._window = None
+            self.between_trials()
         elif msg.message == "session_end" and not self.done:
             if self._rt_timer:
                 self._rt_timer.cancel()
