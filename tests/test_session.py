@@ -249,11 +249,16 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
             v = {kv.key: json.loads(kv.value) for kv in m.values}
             if m.message == "start":
                 windows.append((v["t0_ns"], v["t0_ns"] + round(v["period"] * 1e9)))
+            elif m.message == "session_end":
+                end_ns = v["stamp_ns"]
         else:
             (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
     assert len(applied) == plant["steps"] and plant["resets"] == sc.trials
     assert events == ["start", "end"] * sc.trials + ["session_end"]
-    assert set(commands) <= set(applied) and len(commands) >= 0.99 * len(applied), "a command per state"
+    # a command for every state up to the controller's end, but those it rejected (too old: overload)
+    rejected = res["nodes"]["/aan_controller"]["rejected"].get("joint_states", 0)
+    unanswered = [t for t in applied if t < end_ns - 50_000_000 and t not in commands]   # 50 ms: in flight at the end
+    assert set(commands) <= set(applied) and len(unanswered) <= rejected, (len(unanswered), rejected)
     limit = sc["limits.torque"]                     # the actuator saturates what it is commanded
     clip = lambda tau: tuple(min(max(x, -limit), limit) for x in tau)      # noqa: E731
     stamps = sorted(applied)
