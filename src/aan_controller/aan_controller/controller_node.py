@@ -64,14 +64,11 @@ class AANControllerNode(RealtimeController, GraphNode):
         n = self.input_tick(topic, msg)
         if n is None:
             return None, None
-        try:
-            if len(fields) == 1:
-                vals = msgs.joint_vector(msg, self.names, fields[0])
-            else:
-                vals = (msgs.joint_vector(msg, self.names, fields[0]), msgs.joint_vector(msg, self.names, fields[1]))
-        except msgs.Rejected as e:
-            self.reject(topic, str(e))
+        vals = self.joint_vectors(topic, msg, *fields)
+        if vals is None:
             return None, None
+        if len(fields) == 1:
+            vals = vals[0]
         if topic == topics.INTERACTION:
             first, last = self.next_interaction, self.next - 1
         else:

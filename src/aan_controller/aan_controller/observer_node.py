@@ -45,13 +45,10 @@ class ForceObserverNode(GraphNode):
         n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
-        try:
-            q = msgs.joint_vector(msg, self.names, "position")
-            dq = msgs.joint_vector(msg, self.names, "velocity")
-            applied = msgs.joint_vector(msg, self.names, "effort")
-        except msgs.Rejected as e:
-            self.reject(topics.JOINT_STATES, str(e))
+        state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity", "effort")
+        if state is None:
             return
+        q, dq, applied = state
         expected = 0 if self.prev is None else self.prev[0] + 1
         if not self.is_due(n, expected) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {expected} was due")
@@ -76,13 +73,10 @@ class ForceObserverNode(GraphNode):
         ns = msgs.ns_of(msg.header.stamp)
         if self.done or not self.fresh(topics.JOINT_STATES, ns):
             return
-        try:
-            q = msgs.joint_vector(msg, self.names, "position")
-            dq = msgs.joint_vector(msg, self.names, "velocity")
-            applied = msgs.joint_vector(msg, self.names, "effort")
-        except msgs.Rejected as e:
-            self.reject(topics.JOINT_STATES, str(e))
+        state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity", "effort")
+        if state is None:
             return
+        q, dq, applied = state
         if self.prev is not None and ns <= self.prev[0]:
             self.reject(topics.JOINT_STATES, f"stamp {ns} ns is not after the last state's ({self.prev[0]} ns)")
             return

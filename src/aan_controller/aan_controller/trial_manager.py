@@ -214,12 +214,10 @@ class RealtimeController:
         if self.last_stamp is not None and ns <= self.last_stamp:
             self.reject(topics.JOINT_STATES, f"stamp {ns} ns is not after the last state's ({self.last_stamp} ns)")
             return
-        try:
-            q = msgs.joint_vector(msg, self.names, "position")
-            dq = msgs.joint_vector(msg, self.names, "velocity")
-        except msgs.Rejected as e:
-            self.reject(topics.JOINT_STATES, str(e))
+        state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity")
+        if state is None:
             return
+        q, dq = state
         self.last_stamp, self.last_state = ns, (q, dq)
         ctl = self.ctl
         K = None
@@ -265,11 +263,10 @@ class RealtimeController:
         ns = self._stamp_ok(topics.ESTIMATE, msg)
         if ns is None:
             return
-        try:
-            self.hat = msgs.joint_vector(msg, self.names, "effort")
-        except msgs.Rejected as e:
-            self.reject(topics.ESTIMATE, str(e))
+        hat = self.joint_vectors(topics.ESTIMATE, msg, "effort")
+        if hat is None:
             return
+        self.hat = hat[0]
         t = self._phase(ns)
         if t is not None:
             self.ctl.observe_estimate_at(t, self.hat)
@@ -278,14 +275,12 @@ class RealtimeController:
         ns = self._stamp_ok(topics.INTERACTION, msg)
         if ns is None:
             return
-        try:
-            tau_i = msgs.joint_vector(msg, self.names, "effort")
-        except msgs.Rejected as e:
-            self.reject(topics.INTERACTION, str(e))
+        tau_i = self.joint_vectors(topics.INTERACTION, msg, "effort")
+        if tau_i is None:
             return
         t = self._phase(ns)
         if t is not None:
-            self.ctl.observe_interaction_at(t, tau_i)
+            self.ctl.observe_interaction_at(t, tau_i[0])
 
     def rt_wrench(self, msg: WrenchStamped) -> None:
         """The handle F/T sensor: ``τ_i = Jᵀ(q) F`` with ``q`` the latest state (force in the base frame)."""

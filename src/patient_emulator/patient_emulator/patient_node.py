@@ -41,10 +41,7 @@ class PatientEmulatorNode(GraphNode):
         n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
-        try:
-            msgs.joint_vector(msg, self.names, "position")
-        except msgs.Rejected as e:
-            self.reject(topics.JOINT_STATES, str(e))
+        if self.joint_vectors(topics.JOINT_STATES, msg, "position") is None:
             return
         if not self.is_due(n, self.next) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {self.next} was due")

@@ -88,9 +88,9 @@ class GraphNode(Node):
         return pub
 
     # -- inputs ---------------------------------------------------------------------------------
-    def input_qos(self, topic: str):
-        """The QoS of this node's subscription to graph topic ``topic``: the graph's own in lockstep
-        (every message, in order), a driver's in real time (``inputs.reliability``, volatile)."""
+    def input_qos(self):
+        """The QoS of this node's subscriptions to graph topics: the graph's own in lockstep (every
+        message, in order), a driver's in real time (``inputs.reliability``, volatile)."""
         if self.mode == "realtime":
             return topics.input_qos(self.values["inputs.reliability"])
         return topics.GRAPH_QOS
@@ -99,7 +99,7 @@ class GraphNode(Node):
         """``create_subscription`` (QoS default :meth:`input_qos`) that names a publisher whose QoS
         is incompatible at once (rclpy's incompatible-QoS event): topic, policy, who offers what.
         Such a publisher's messages never arrive; the watchdog's later message names it again."""
-        qos = self.input_qos(topic) if qos is None else qos
+        qos = self.input_qos() if qos is None else qos
 
         def refused(info):
             policy = qos_policy_name_from_kind(info.last_policy_kind)
@@ -129,6 +129,15 @@ class GraphNode(Node):
                                f"{self._max_lead_ns / 1e9:g} s; a clock that differs: use_sim_time?)")
             return False
         return True
+
+    def joint_vectors(self, topic: str, msg, *fields):
+        """``(x1, x2)`` of each of ``msg``'s ``fields`` in ``joint_names`` order, as a tuple; or None,
+        the message rejected and counted (:func:`msgs.joint_vector` says why)."""
+        try:
+            return tuple([msgs.joint_vector(msg, self.names, f) for f in fields])
+        except msgs.Rejected as e:
+            self.reject(topic, str(e))
+            return None
 
     def reject(self, topic: str, reason: str) -> None:
         """Count and log a rejected input message (throttled); it is not used."""
