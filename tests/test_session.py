@@ -255,14 +255,15 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
             (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
     assert len(applied) == plant["steps"] and plant["resets"] == sc.trials
     assert events == ["start", "end"] * sc.trials + ["session_end"]
-    # a command for every state up to the controller's end, but those it rejected (too old: overload)
+    # a command for every state of a trial, but those the controller rejected (too old: overload); before
+    # the first trial a state can also be overwritten in its depth-10 queue while it starts up
     rejected = res["nodes"]["/aan_controller"]["rejected"].get("joint_states", 0)
-    unanswered = [t for t in applied if t < end_ns - 50_000_000 and t not in commands]   # 50 ms: in flight at the end
+    in_trial = lambda s: any(a <= s < b for a, b in windows)      # noqa: E731  (the plant counts trials only)
+    unanswered = [t for t in applied if in_trial(t) and t < end_ns and t not in commands]
     assert set(commands) <= set(applied) and len(unanswered) <= rejected, (len(unanswered), rejected)
     limit = sc["limits.torque"]                     # the actuator saturates what it is commanded
     clip = lambda tau: tuple(min(max(x, -limit), limit) for x in tau)      # noqa: E731
     stamps = sorted(applied)
-    in_trial = lambda s: any(a <= s < b for a, b in windows)      # noqa: E731  (the plant counts trials only)
     assert sum(map(in_trial, stamps[:-1])) == plant["trial_steps"] > 0
     missed_in_bag = sum(in_trial(s) and (s not in commands or applied[t] != clip(commands[s]))
                         for s, t in zip(stamps, stamps[1:]))
