@@ -36,6 +36,7 @@ from std_srvs.srv import Trigger
 
 from aan_core import offline, scenario
 from rehab_bringup.processes import executable, fifo_priority_error
+from rehab_bringup.rt_guard import RealtimeGuard
 
 from helpers import wait_until
 
@@ -207,6 +208,9 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                   "q0": list(v["initial.q"]), "dq0": list(v["initial.dq"]), "period": sc.dt, "seed": 7}
     robot = subprocess.Popen([sys.executable, __file__, json.dumps(robot_args)], stdin=subprocess.PIPE,
                              stdout=subprocess.PIPE, text=True, env=dict(os.environ, REHAB_PARENT_PID=str(os.getpid())))
+    guard = RealtimeGuard(tmp_path, deadline_s=600)   # a graph at SCHED_FIFO that hangs is demoted, not waited on
+    for p in [*procs, robot]:
+        guard.watch(p.pid)
     ui = ros.node("therapist_ui")
     summaries, estimates, stiffness, commands = [], [], [], []
     ui.create_subscription(Float64MultiArray, "/effort_controller/commands", lambda m: commands.append(1), 10)
@@ -255,6 +259,8 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         stats = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
         _stop(procs)
         log.close()
+        verdict = guard.close()["verdict"]
+    assert verdict is None, verdict
     assert [p.returncode for p in procs] == [0, 0], (tmp_path / "graph.log").read_text()[-3000:]
     assert stats["dropped"] > 0 and stats["published"] > len(summaries) * sc.trial_period / sc.dt * 0.9, stats
     # A trial whose start met late commands can run away (README: real-time priority, bench delay);

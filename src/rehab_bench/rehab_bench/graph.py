@@ -22,6 +22,7 @@ from pathlib import Path
 
 from rehab_bringup import session
 from rehab_bringup.processes import executable, fifo_preexec, terminate
+from rehab_bringup.rt_guard import RealtimeGuard
 from rehab_runtime import domains
 
 RING_LAYOUTS = {
@@ -45,6 +46,7 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         layout_args = RING_LAYOUTS[layout] + ([["--nodes", "sink"]] if sink else [])
         ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
                "-p", f"timeout:={float(timeout)}", "-p", f"rate:={float(rate)}"]
+        guard = RealtimeGuard(Path(logs.name), deadline_s=timeout + 30) if priority else None   # README: real-time priority
         procs = [subprocess.Popen([exe, *args, *ros], env=env, pass_fds=(domains.domain_lock_fd(dom),),
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                   preexec_fn=fifo_preexec(priority) if priority else None)
@@ -52,11 +54,17 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         outs = []
         try:
             for p in procs:
+                if guard:
+                    guard.watch(p.pid)
+            for p in procs:
                 outs.append(p.communicate(timeout=timeout)[0])
         finally:
             terminate(procs)
+            verdict = guard.close()["verdict"] if guard else None
         codes = [p.returncode for p in procs]
         results = [json.loads(line) for line in "".join(outs).splitlines() if line.startswith("{")]
+        if verdict:
+            raise RuntimeError(f"ring {layout}: {verdict}")
         if any(codes) or len(results) != 1:
             raise RuntimeError(f"ring {layout}: exit codes {codes}, {len(results)} results printed (one expected)")
         return results[0] | {"exit_codes": codes}

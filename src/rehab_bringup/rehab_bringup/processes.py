@@ -14,6 +14,7 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
 from .errors import SessionError
+from .rt_guard import RealtimeGuard
 
 
 def executable(pkg: str, exe: str) -> str:
@@ -89,11 +90,18 @@ def fifo_preexec(priority: int):
 
 class Processes:
     """The processes of one session, by tag, each logging to ``<work>/<tag>.log``. ``priority``: the
-    SCHED_FIFO priority of the processes started with ``realtime=True`` (None: the caller's)."""
+    SCHED_FIFO priority of the processes started with ``realtime=True`` (None: the caller's); those
+    run under a :class:`~rehab_bringup.rt_guard.RealtimeGuard`, which demotes them if they starve the
+    runner or outlive ``deadline_s`` (seconds from the first of them; :meth:`raise_if_starved` then
+    fails the session)."""
 
-    def __init__(self, work: Path, env: dict, keep_fds: tuple = (), priority: int | None = None):
+    def __init__(self, work: Path, env: dict, keep_fds: tuple = (), priority: int | None = None,
+                 deadline_s: float | None = None):
         self.work, self.env, self.keep_fds, self.priority = work, env, tuple(keep_fds), priority
+        self.deadline_s = deadline_s
         self.procs: list = []          # (tag, Popen, log file)
+        self.guard: RealtimeGuard | None = None
+        self.guard_figures: dict | None = None
 
     def log_path(self, tag: str) -> Path:
         return self.work / f"{tag}.log"
@@ -107,12 +115,34 @@ class Processes:
         then shares the cores between them as between users (README, bench graph).
         """
         path = executable(pkg, exe)
-        log = open(self.log_path(tag), "w")
         fifo = fifo_preexec(self.priority) if realtime and self.priority else None
+        if fifo and self.guard is None:
+            try:
+                self.guard = RealtimeGuard(self.work, self.deadline_s)
+            except (OSError, subprocess.SubprocessError) as e:
+                raise SessionError(f"the real-time guard could not start above priority {self.priority} ({e}); "
+                                   f"a graph at SCHED_FIFO does not run without it") from None
+        log = open(self.log_path(tag), "w")
         p = subprocess.Popen([path, *args], env=self.env, stdin=subprocess.DEVNULL, stdout=log,
                              stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds, preexec_fn=fifo)
         self.procs.append((tag, p, log))
+        if fifo:
+            self.guard.watch(p.pid)
         return p
+
+    def raise_if_starved(self) -> None:
+        """:class:`SessionError` with the guard's verdict if it had to demote the real-time processes."""
+        verdict = self.guard.fault() if self.guard else None
+        if verdict:
+            raise SessionError(f"{verdict}, and the session failed ({self.states()}; logs in {self.work}); "
+                               f"stacks:\n{self.stacks()}")
+
+    def close_guard(self) -> dict | None:
+        """End the real-time guard; its figures (None if nothing ran at real-time priority)."""
+        if self.guard is not None:
+            self.guard_figures = self.guard.close()
+            self.guard = None
+        return self.guard_figures
 
     def get(self, tag: str) -> subprocess.Popen:
         return next(p for t, p, _ in self.procs if t == tag)
@@ -182,3 +212,4 @@ class Processes:
         terminate([p for _, p, _ in self.procs])
         for _, _, log in self.procs:
             log.close()
+        self.close_guard()

@@ -54,6 +54,8 @@ EXIT_GRACE_S = 10.0
 EXITED_WITHOUT_RESULTS_S = 3.0
 #: wall seconds the recorder's counts may stand still (and in all) while it drains its queues
 DRAIN_STILL_S, DRAIN_MAX_S = 3.0, 120.0
+#: s beyond the session's own bounds after which the real-time guard demotes a graph the runner could not stop
+GUARD_GRACE_S = 60.0
 
 
 def fastdds_profile() -> str:
@@ -112,6 +114,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
     graph = procs.tags(exclude=(RECORDER_TAG,))
     while True:
         spin()
+        procs.raise_if_starved()
         while shown < len(sup.summaries):
             if not quiet:
                 _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0)
@@ -148,15 +151,17 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
                                f"stacks:\n{procs.stacks()}")
 
 
-def _drain_recorder(sup, spin, recorder) -> float:
+def _drain_recorder(sup, spin, procs) -> float:
     """Let the recorder catch up with the graph (it may lag) before it is stopped: until it has
     written every message the nodes report, or its counts stand still; returns the seconds taken
     (what is missing then is lost, and the bag check says what)."""
     want = published_counts(sup.diagnostics)
     t_drain = last_change = time.monotonic()
     seen = None
+    recorder = procs.get(RECORDER_TAG)
     while any(sup.recorded.get(t, 0) < n for t, n in want.items()) and recorder.poll() is None:
         spin()
+        procs.raise_if_starved()
         if sup.recorded != seen:
             seen, last_change = dict(sup.recorded), time.monotonic()
         elif time.monotonic() - last_change > DRAIN_STILL_S or time.monotonic() - t_drain > DRAIN_MAX_S:
@@ -201,7 +206,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         env = session_env(dom, str(work / "log"))
         ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, bool(bag), work / "scenario.yaml"))]
         clean_stale_shm()
-        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority)
+        # a graph at real-time priority is demoted by a guard above it if it outlives every bound here
+        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
+                          deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
         # the supervisor's own participant: same discovery range and profile as the processes
         for k in saved:
             os.environ[k] = env[k]
@@ -234,8 +241,13 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "nodes": dict(sup.diagnostics), "foreign_publishers": dict(sup.foreign),
                   "rejected_by_supervisor": dict(sup.rejected)}
         if bag:
-            result["recorder_drain_s"] = _drain_recorder(sup, spin, procs.get(RECORDER_TAG))
+            result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)
+        if priority is not None:    # nothing runs at real-time priority now: the guard's largest figures
+            result["realtime_guard"] = procs.close_guard()
+            if result["realtime_guard"]["verdict"]:
+                raise SessionError(f"{result['realtime_guard']['verdict']}, and the session failed (logs in {work})")
+        if bag:
             result["bag"] = bag
             try:
                 result["bag_check"] = check_bag(bag, sup.diagnostics, strict=(mode == "lockstep"), nodes=nodes)
@@ -256,7 +268,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             procs.close()
         if sup is not None:
             try:
-                teardown(executor, [sup], {"domain": dom})
+                # every process of the session has ended: their departures are in before ours goes
+                teardown(executor, [sup], {"domain": dom}, alone_within=5.0)
             except Exception as e:      # the rest of this cleanup must still run
                 print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
         if ctx is not None:

@@ -1,0 +1,93 @@
+"""The real-time guard (rehab_bringup.rt_guard): a graph at SCHED_FIFO that takes every core is
+demoted and named, and one that leaves the machine a share is left alone. The processes here are
+written in the test; the scheduler's own answer (``os.sched_getscheduler``) is the truth."""
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import pytest
+
+from rehab_bringup.processes import fifo_priority_error
+from rehab_bringup.rt_guard import RealtimeGuard
+
+from helpers import wait_until
+
+pytestmark = pytest.mark.system
+
+PRIORITY = 40
+
+
+def _fifo_with_a_kernel_backstop():
+    # if the guard failed, the kernel ends the spinner after 10 s of real-time CPU (SIGXCPU), and the
+    # test fails on the missing verdict instead of taking the machine
+    resource.setrlimit(resource.RLIMIT_RTTIME, (10_000_000, 12_000_000))
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PRIORITY))
+
+
+def _start(code: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-c", code], preexec_fn=_fifo_with_a_kernel_backstop)
+
+
+def _policies(pid: int) -> set:
+    return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
+
+
+@pytest.fixture
+def realtime():
+    why = fifo_priority_error(PRIORITY)
+    if why:
+        pytest.skip(f"needs real-time priority: {why}")
+
+
+def _demoted_and_named(guard, spinners, words: str) -> str:
+    wait_until(lambda: guard.fault() is not None, 30.0, what="the guard's verdict")
+    verdict = guard.fault()
+    assert words in verdict and "demoted to SCHED_OTHER" in verdict, verdict
+    for p in spinners:
+        assert p.poll() is None                      # demoted, not killed: its stack can still be read
+        assert _policies(p.pid) == {os.SCHED_OTHER}, p.pid
+    # the runner has a CPU again: this loop's 10 ms polls are not starved
+    gaps, last = [], time.monotonic()
+    for _ in range(20):
+        time.sleep(0.01)
+        gaps.append(time.monotonic() - last)
+        last = time.monotonic()
+    assert max(gaps) < 0.5, gaps
+    return verdict
+
+
+@pytest.mark.parametrize("rule, words", [
+    ({"deadline_s": 3.0}, "did not end the real-time graph within its deadline of 3 s"),
+    # a kernel that throttles real time (kernel.sched_rt_runtime_us) leaves the runner a share (it
+    # waited a third of the time here): a short window and a low waiting share show the rule
+    ({"window_s": 2.0, "wait_limit": 0.05}, "took every core"),
+])
+def test_a_graph_that_takes_every_core_is_demoted_and_named(realtime, tmp_path, rule, words):
+    """A busy loop at SCHED_FIFO on every core: the runner gets (nearly) no CPU and could enforce no
+    timeout; the guard above it demotes the loops and says why."""
+    spinners = [_start("while True: pass") for _ in os.sched_getaffinity(0)]
+    try:
+        with RealtimeGuard(tmp_path, **rule) as guard:
+            for p in spinners:
+                guard.watch(p.pid)
+            print(_demoted_and_named(guard, spinners, words))
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+
+
+def test_a_graph_that_blocks_every_period_is_left_alone(realtime, tmp_path):
+    # a 1 kHz loop that sleeps between its steps, as a control loop does
+    loop = _start("import time\nend = time.monotonic() + 3\nwhile time.monotonic() < end: time.sleep(0.001)")
+    with RealtimeGuard(tmp_path) as guard:
+        guard.watch(loop.pid)
+        assert _policies(loop.pid) == {os.SCHED_FIFO}
+        assert loop.wait(timeout=20) == 0
+        figures = guard.close()
+    assert figures["verdict"] is None, figures
+    assert figures["worst"]["graph_share"] < 0.3, figures
