@@ -18,7 +18,8 @@ import time
 from .domains import lock_dir
 
 
-def teardown(executor, nodes, identity: dict | None = None, exit_on_hang: bool = False) -> None:
+def teardown(executor, nodes, identity: dict | None = None, exit_on_hang: bool = False,
+             alone_within: float | None = None) -> None:
     """Stop ``executor`` (it releases every callback and in-use handle), then destroy ``nodes``:
     in this order the entities go while the context is up, not later from the executor's destructor.
 
@@ -27,7 +28,12 @@ def teardown(executor, nodes, identity: dict | None = None, exit_on_hang: bool =
     :func:`participant_identity`, taken while the context was up (after SIGTERM it is not).
     ``exit_on_hang``: a destruction still going after ``TURN_DESTROY_S`` ends the process (an
     executable's choice; elsewhere the stack is printed and the wait goes on).
+    ``alone_within``: first wait up to that many seconds until no other participant is left in the
+    graph (a caller that has ended every other process of the domain: a departure still on its way
+    would be a discovery callback in flight), then the margin; past it, go ahead.
     """
+    if alone_within is not None:
+        wait_until_alone(nodes, identity, alone_within)
     if executor is not None:
         if not executor.shutdown(timeout_sec=10.0):
             print("warning: the executor did not stop within 10 s", file=sys.stderr)
@@ -57,6 +63,23 @@ def participant_identity(nodes) -> dict:
         except Exception:         # destroyed, or its context shut down
             continue
     return out
+
+
+def wait_until_alone(nodes, identity: dict | None, timeout: float) -> bool:
+    """Wait up to ``timeout`` s until the graph ``nodes`` see holds no endpoint of another
+    participant, then :data:`TURN_MARGIN_S`; whether it came to that."""
+    mine = (identity or {}).get("prefix") or participant_identity(nodes).get("prefix")
+    end = time.monotonic() + timeout
+    while True:
+        seen = _prefixes_in_graph(nodes)
+        if seen is None:
+            return False
+        if not seen - {mine}:
+            time.sleep(TURN_MARGIN_S)     # the last departure's own callback
+            return True
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.005)
 
 
 def _prefixes_in_graph(nodes) -> set | None:
