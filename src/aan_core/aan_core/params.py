@@ -212,6 +212,20 @@ PARAMS: tuple[Param, ...] = (
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
        lo=0.0, hi=1e6, lo_open=True),
+    _p("protective_stop.stiffness", "double_array", (500.0, 100.0), "N·m/rad",
+       "Protective stop (a category 2 stop): stiffness of the hold on the pose where the stop began, per "
+       "joint; with gravity compensated, a patient's push tau settles the joint tau/stiffness from it",
+       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
+    _p("protective_stop.damping", "double_array", (50.0, 6.0), "N·m·s/rad",
+       "Protective stop: damping of the hold, per joint (about critical for the default robot and stiffness)",
+       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, scenario=False),
+    _p("protective_stop.max_offset", "double_array", (0.1, 0.1), "rad",
+       "Protective stop: the held pose begins bumpless (the hold applies the torque being applied when it "
+       "engages), at most this far from the pose at engagement, per joint",
+       (PLANT, CONTROLLER), length=2, lo=0.0, hi=10.0, scenario=False),
+    _p("protective_stop.standstill_velocity", "double", 0.05, "rad/s",
+       "Protective stop: standstill is |dq| below this on both joints (monitored and reported)",
+       (PLANT, CONTROLLER), lo=0.0, hi=100.0, lo_open=True, scenario=False),
     _p("limits.patient_torque", "double", 1000.0, "N·m",
        "Plausibility bound: a patient joint torque beyond +/- this on a joint is rejected and counted, like NaN "
        "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),
@@ -267,6 +281,10 @@ PARAMS: tuple[Param, ...] = (
     _p("inputs.max_lead", "double", 0.005, "s",
        "Real time: a state stamped more than this after the node clock's now (from the future) is rejected "
        "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, scenario=False),
+    _p("inputs.stale_after", "double", 0.05, "s",
+       "Real time: the controller latches its protective stop (and an automatic session fails) when no state, or "
+       "no estimate the law uses, has arrived for this long once they flowed; the robot's own check is "
+       "graph.command_timeout", (CONTROLLER,), lo=0.0, hi=3600.0, lo_open=True, scenario=False),
     _p("interaction_factor.measured_source", "string", "joint_torque", "",
        "The sensor behind a measured interaction torque: joint_torque (JointState effort on interaction_torque) "
        "or handle_wrench (the handle F/T sensor's WrenchStamped, force in the base frame, mapped by J^T(q); "
@@ -292,8 +310,13 @@ PARAMS: tuple[Param, ...] = (
     _p("graph.input_timeout", "double", 10.0, "s",
        "Lockstep: wall time an input may be missing before the session ends with an error naming it", _ALL,
        lo=0.0, hi=3600.0, lo_open=True, scenario=False),
+    _p("graph.max_missed_fraction", "double", 0.01, "",
+       "Real time: a session whose plant missed more than this fraction of its trials' deadlines fails (as one "
+       "with a stale step or a protective stop does), its figures in the verdict", (PLANT,),
+       lo=0.0, hi=1.0, scenario=False),
     _p("graph.command_timeout", "double", 0.02, "s",
-       "Real time: a torque command older than this is stale and the plant applies zero torque", (PLANT,),
+       "Real time: no new torque command for this long (in the plant's own steps) is stale, and the plant "
+       "latches its protective stop", (PLANT,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
     _p("graph.state_subscribers", "int", 1, "",
        "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
