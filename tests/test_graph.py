@@ -13,7 +13,7 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Bool, Empty, String
 from std_srvs.srv import Trigger
 
 from aan_controller.controller_node import AANControllerNode
@@ -168,10 +168,19 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
     assert "N" in d.description and d.floating_point_range
 
 
-def test_realtime_applies_zero_torque_on_a_stale_command(ros):
-    """Real time, a controller that falls silent after 20 states: the plant holds nothing stale past
-    graph.command_timeout, applies zero torque, and counts the stale steps; a trial manager's
-    session_end (a DiagnosticStatus on trial_event) stops the plant and the patient."""
+def _safety_events(node) -> list:
+    got = []
+    node.create_subscription(DiagnosticStatus, topics.SAFETY_EVENT,
+                             lambda m: got.append((m.message, msgs.status_values(m))), topics.GRAPH_QOS)
+    return got
+
+
+def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_against_the_push(ros):
+    """Real time, a controller that falls silent after 20 states while paper-3.1a's patient pushes
+    10 N·m: past graph.command_timeout the plant latches its protective stop (not zero torque), is at
+    standstill within a second, at the closed form's pose (the pose it stopped at plus the push over
+    the hold's stiffness), and says so on safety_event; safety_reset releases it, and with the
+    commands still stale it engages again. A session_end on trial_event stops the plant."""
     sc = scenario.load("paper-3.1a", {"trial_period": 0.2, "trials": 1, "dt": 2e-3, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.PATIENT),
                                   extra={"graph.mode": "realtime", "graph.command_timeout": 0.01,
@@ -180,7 +189,9 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
     fake = ros.node("fake_controller")
     pub = fake.create_publisher(JointState, topics.COMMAND, 10)
     events = fake.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
-    answered = []
+    reset = fake.create_publisher(Empty, topics.SAFETY_RESET, topics.COMMAND_QOS)
+    safety = _safety_events(fake)
+    answered, seen = [], {}
 
     def on_state(m):
         if not answered:        # a trial from this state on (the plant counts the trials' steps only)
@@ -189,17 +200,69 @@ def test_realtime_applies_zero_torque_on_a_stale_command(ros):
         if len(answered) < 20:
             answered.append(msgs.ns_of(m.header.stamp))
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
-        elif plant.n >= 200 and not plant.done:
+        elif plant.stop.standstill_at is not None and "at_rest" not in seen:
+            seen["at_rest"] = (tuple(m.position), tuple(m.velocity), plant.n)
+        elif "at_rest" in seen and plant.n > seen["at_rest"][2] + 250 and "reset" not in seen:
+            seen["reset"] = (tuple(m.position), tuple(m.velocity))
+            reset.publish(Empty())
+        elif "reset" in seen and plant.stop.count >= 2 and not plant.done:
             events.publish(DiagnosticStatus(name="trial_event", message="session_end"))
     fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.input_qos("best_effort"))
     assert spin_graph(ros, nodes, deadline_s=30.0) == 0
     stats = plant.counters()
-    assert len(answered) == 20 and stats["steps"] >= 200 and stats["trial_steps"] >= stats["steps"] - 10
-    # every step more than 5 steps (0.01 s) after the last command is stale
-    assert stats["stale_steps"] >= stats["trial_steps"] - 21 - 5 - 10, stats
-    assert plant.resets == 1         # reset_each_trial: at the first step from the trial's t0
+    assert len(answered) == 20 and plant.resets == 1
+    kinds = [k for k, _ in safety]
+    assert kinds[:3] == ["protective_stop", "standstill", "reset"] and kinds.count("protective_stop") == 2, kinds
+    first = safety[0][1]
+    assert "stale" in first["reason"] and "graph.command_timeout = 10 ms" in first["reason"]
+    assert safety[1][1]["after_s"] < 1.0                          # standstill within a second
+    q_rest, dq_rest = seen["reset"]                               # 0.5 s after standstill, still there
+    assert max(abs(v) for v in dq_rest) < 0.05
+    k = sc.values["protective_stop.stiffness"]
+    push = sc.values["patient.torque"]
+    want = [first["pose"][j] + push[j] / k[j] for j in range(2)]        # the pose held, bumpless from (5, 5) N·m
+    assert q_rest == pytest.approx(want, abs=2e-3), (q_rest, want)
+    assert stats["protective_stops"] == 2 and stats["protective_stop"] and "stale" in stats["protective_stop_reason"]
+    assert stats["stale_steps"] > 0 and plant.applied != (0.0, 0.0)
 
-    assert plant.applied == (0.0, 0.0)
+
+def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releases_it(ros):
+    """Real time, the whole graph in-process, trials by hand: an e-stop (std_msgs/Bool true) from a
+    node written here latches in all four nodes (their diagnostics say so); the plant and the
+    controller engage their protective stop; the controller refuses a trial while it holds; false
+    on e_stop releases nothing; safety_reset releases every node, and a trial starts again."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={
+        "graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5, "graph.command_timeout": 1.0,
+                                         "inputs.stale_after": 1.0})
+    stranger = ros.node("e_stop_button")
+    button = stranger.create_publisher(Bool, topics.E_STOP, 10)
+    reset = stranger.create_publisher(Empty, topics.SAFETY_RESET, 10)
+    trial = stranger.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    safety = _safety_events(stranger)
+    ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
+    for n in nodes.values():
+        ros.add(n)
+    spin = ros.spin
+    wait_until(lambda: ctl.last_stamp is not None and button.get_subscription_count() >= 4, 20.0, spin, "states")
+    button.publish(Bool(data=True))
+    wait_until(lambda: all(n.e_stopped for n in nodes.values()), 5.0, spin, "the e-stop in every node")
+    wait_until(lambda: plant.stop.engaged and ctl.stop.engaged, 5.0, spin, "both protective stops")
+    assert all(n.counters()["e_stop"] is True for n in nodes.values())
+    trial.publish(String(data="start"))
+    wait_until(lambda: ctl.rejected.get(topics.TRIAL_COMMAND), 5.0, spin, "the refused start")
+    assert not ctl.ctl.running
+    button.publish(Bool(data=False))                   # a button's idle state: not a reset
+    wait_until(lambda: all(n.e_stop_messages == 2 for n in nodes.values()), 5.0, spin, "the false heard")
+    assert plant.stop.engaged and all(n.e_stopped for n in nodes.values())
+    reset.publish(Empty())
+    wait_until(lambda: not any(n.e_stopped for n in nodes.values()) and not plant.stop.engaged
+               and not ctl.stop.engaged, 5.0, spin, "the reset in every node")
+    trial.publish(String(data="start"))
+    wait_until(lambda: ctl.ctl.running, 5.0, spin, "a trial after the reset")
+    kinds = [(k, v["node"]) for k, v in safety]
+    assert ("protective_stop", "/robot_sim") in kinds and ("protective_stop", "/aan_controller") in kinds
+    assert ("reset", "/robot_sim") in kinds and ("reset", "/aan_controller") in kinds
 
 
 def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
@@ -230,7 +293,9 @@ def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
     # the controller's velocity fault would otherwise end the run first, holding the robot
     sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025,
                                       "limits.velocity": 1e4})
-    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "graph.linger": 0.5})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "graph.linger": 0.5,
+                                                                  "graph.command_timeout": 1.0,
+                                         "inputs.stale_after": 1.0})
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
     plant = nodes[P.PLANT]
     assert "non-finite" in plant.error
@@ -264,7 +329,8 @@ def test_the_trial_manager_runs_trials_on_command(ros):
     session; trial_status reports the running trial."""
     sc = scenario.load("paper-3.1a", {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.mode": "realtime", "trial_manager.auto": False,
-                                                                  "graph.linger": 0.5})
+                                                                  "graph.linger": 0.5, "graph.command_timeout": 1.0,
+                                         "inputs.stale_after": 1.0})
     ctl = nodes[P.CONTROLLER]
     for n in nodes.values():
         ros.add(n)

@@ -20,6 +20,11 @@ not ours as much as for our plant.
   with the state's stamp, or ``std_msgs/Float64MultiArray`` on ``commands`` in ``joint_names`` order
   (a ros2_control JointGroupEffortController). Between trials it commands the hold (gravity
   compensation and damping); the robot's return to the start pose is the robot's.
+- The protective stop (``aan_core.safety``: the pose held against gravity and the patient's push):
+  commanded on its velocity fault, an e-stop, another node's protective stop (``safety_event``: the
+  running trial is aborted), and as its last command when it is stopped (SIGINT, SIGTERM,
+  ``runner.run``'s stop); latched until ``safety_reset``, trials refused meanwhile. Its last command at
+  the session's end holds the pose it ended at (a ros2_control effort controller keeps it).
 """
 from __future__ import annotations
 
@@ -35,6 +40,7 @@ from std_srvs.srv import Trigger
 from aan_core import params as P
 from aan_core.controller import ClockedAANController
 from aan_core.robot import endpoint_force_to_torque
+from aan_core.safety import ProtectiveStop, StopGains, stop_torque
 from rehab_runtime import msgs, topics
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
@@ -71,16 +77,23 @@ class RealtimeController:
                              ("end_session", self.end_session)):
             self.create_service(Trigger, f"~/{name}", self._service(action))
         self.subscribe(String, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
+        self.stop = ProtectiveStop(self.ctl.link, StopGains.from_values(v, v["limits.command_torque"]))
+        self.subscribe(DiagnosticStatus, topics.SAFETY_EVENT, self.on_safety_event, topics.GRAPH_QOS)
         self.t0_ns = None              # node-clock ns at which the running trial started
         self.last_stamp = None         # ns of the last state used
         self.last_state = None         # (q, dq) of it
         self.last_error = None         # q_e of it (running trial)
         self.hat = (0.0, 0.0)          # the latest estimate τ̂_i (zero-order hold)
+        self.last_tau = None           # the last command sent (N·m): a protective stop begins bumpless from it
         self.ended_at = None           # steady ns of the last trial's end (auto: the rest starts)
         self.commands = 0
         self.aborted = 0
         self.fault_at = None           # (stamp ns, |dq| rad/s) of the state that latched the velocity fault
         self.create_timer(STATUS_PERIOD_S, self.publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # its inputs' watchdog: robot time scale, not graph.input_timeout's (steady ns of arrival by topic)
+        self.stale_after_ns = int(v["inputs.stale_after"] * 1e9)
+        self.arrived: dict = {}
+        self.create_timer(min(0.01, v["inputs.stale_after"] / 2), self._watch_inputs, clock=self.steady)
         if self.auto:
             self.create_timer(0.01, self._auto_step, clock=self.steady)
 
@@ -105,6 +118,8 @@ class RealtimeController:
             raise ValueError(f"trial {self.ctl.trial + 1} is running")
         if self.ctl.fault:
             raise ValueError(self.fault_text())
+        if self.stop.engaged:
+            raise ValueError(f"the protective stop is engaged ({self.stop.reason}); safety_reset releases it")
         T = self.period if period is None else period
         self.ctl.start(T)
         # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
@@ -128,6 +143,9 @@ class RealtimeController:
         if self.done:
             raise ValueError("the session has ended already")
         said = self.abort_trial() + "; " if self.ctl.running else ""
+        if self.last_state is not None:      # the last command: hold the pose (a driver keeps it)
+            q, dq = self.last_state
+            self.send(msgs.stamp_of(self.last_stamp), stop_torque(self.ctl.link, self.stop.gains, q, q, dq))
         self.event("session_end", self.counters())
         self.publish_status("ended")        # the last one: the final diagnostics count it
         self.finish()
@@ -136,8 +154,67 @@ class RealtimeController:
     def fault_text(self) -> str:
         ns, v = self.fault_at or (None, float("nan"))
         return (f"velocity fault latched: |dq| = {v:.3g} rad/s > limits.velocity = {self.scenario.controller.velocity_limit:g} "
-                f"rad/s (state stamped {ns} ns); the controller holds (gravity compensation and damping) and "
+                f"rad/s (state stamped {ns} ns); the controller commands the protective stop and "
                 f"starts no trial until it is restarted")
+
+    # -- the protective stop ------------------------------------------------------------------------
+    def engage_stop(self, reason: str, abort: bool = True) -> None:
+        """Latch the protective stop at the last state's pose; a running trial is aborted (``abort``;
+        not on the velocity fault, whose trial runs to its end and is summarised as faulted)."""
+        q, dq = self.last_state if self.last_state else self.scenario.initial_state
+        if not self.stop.engage(reason, q, self.get_clock().now().nanoseconds, dq, self.last_tau):
+            return
+        q = self.stop.pose
+        self.get_logger().error(f"protective stop: {reason}")
+        self.safety_event("protective_stop", {"reason": reason, "pose": list(q), "q": list(self.last_state[0])
+                                              if self.last_state else None})
+        if abort and self.ctl.running:
+            index = self.ctl.trial + 1
+            self.ctl.abort()
+            self.aborted += 1
+            self.event("abort", {"trial": index, "reason": reason})
+            self.ended_at = self.steady.now().nanoseconds
+
+    def _watch_inputs(self) -> None:
+        """An input that flowed and stopped for ``inputs.stale_after``: the protective stop, its command
+        at the last state (the robot's own check takes over from there)."""
+        if self.done or self.error or self.stop.engaged:
+            return
+        now = self.steady.now().nanoseconds
+        for topic, at in self.arrived.items():
+            if now - at > self.stale_after_ns:
+                self.engage_stop(f"{self.resolve_topic_name(topic)} stale: none for {(now - at) / 1e6:.0f} ms "
+                                 f"(inputs.stale_after = {self.stale_after_ns / 1e6:g} ms)")
+                if self.last_state is not None:
+                    q, dq = self.last_state
+                    self.send(msgs.stamp_of(self.last_stamp), self.stop.torque(q, dq))
+                return
+
+    def on_e_stop(self) -> None:
+        if self.mode == "realtime":       # in lockstep the plant applies it
+            self.engage_stop("e-stop")
+
+    def on_safety_event(self, msg: DiagnosticStatus) -> None:
+        """Another node's protective stop: the trial cannot go on; command the stop too."""
+        v = msgs.status_values(msg)
+        if msg.message == "protective_stop" and v.get("node") != self.get_fully_qualified_name():
+            self.engage_stop(f"{v.get('node', '?')}: {v.get('reason', '?')}")
+
+    def on_safety_reset(self) -> bool:
+        if self.mode != "realtime":
+            return False
+        reason = self.stop.reset()
+        if reason is not None:
+            self.safety_event("reset", {"released": reason})
+        return reason is not None
+
+    def on_stop_request(self) -> None:
+        """Stopped from outside (SIGINT, SIGTERM): the protective stop is the last command sent."""
+        if self.mode == "realtime" and self.last_state is not None and not self.done:
+            self.engage_stop("the controller was stopped (SIGINT/SIGTERM)")
+            q, dq = self.last_state
+            self.send(msgs.stamp_of(self.last_stamp), self.stop.torque(q, dq))
+        super().on_stop_request()
 
     def _do(self, action, *args) -> tuple[bool, str]:
         try:
@@ -181,6 +258,8 @@ class RealtimeController:
             return
         if self.ctl.fault:
             self.fail(self.fault_text())
+        elif self.stop.engaged:       # unattended: no one to reset it, the session fails naming it
+            self.fail(f"protective stop in an automatic session: {self.stop.reason}")
         elif len(self.summaries) >= self.scenario.trials:
             self.end_session()
         elif self.ended_at is None or self.steady.now().nanoseconds - self.ended_at >= self.rest_ns:
@@ -219,13 +298,20 @@ class RealtimeController:
             return
         q, dq = state
         self.last_stamp, self.last_state = ns, (q, dq)
+        self.arrived[topics.JOINT_STATES] = self.steady.now().nanoseconds
         ctl = self.ctl
         K = None
+        if self.stop.engaged and not ctl.running:
+            self.send(msg.header.stamp, self.stop.torque(q, dq, ns))
+            self.progressed()
+            return
         if ctl.running and ns >= self.t0_ns:
             t = (ns - self.t0_ns) / 1e9
             tau, K, s, ended = ctl.command_at(t, q, dq, self.hat)
             qd = ctl.ref.at(min(t, ctl.period))[0]
             self.last_error = (q[0] - qd[0], q[1] - qd[1])
+            if self.stop.engaged:      # its velocity fault: the trial runs to its end (its summary says so)
+                tau = self.stop.torque(q, dq, ns)
             if ended:
                 index = ctl.trial + 1
                 self.publish_summary(ctl.finish_trial().to_json())
@@ -241,6 +327,10 @@ class RealtimeController:
             self.fault_at = (ns, max(abs(dq[0]), abs(dq[1])))
             self.get_logger().error(self.fault_text())
             self.event("fault", {"trial": ctl.trial + 1, "stamp_ns": ns, "velocity": self.fault_at[1]})
+            self.engage_stop(self.fault_text(), abort=False)
+            tau = self.stop.torque(q, dq, ns)
+        elif self.stop.engaged:
+            tau = self.stop.torque(q, dq, ns)
         self.send(msg.header.stamp, tau)
         if K is not None:
             self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
@@ -248,6 +338,7 @@ class RealtimeController:
 
     def send(self, stamp, tau) -> None:
         """Publish ``tau`` (N·m) in the robot's shape (``command.shape``)."""
+        self.last_tau = tau
         if self.shape == "joint_state":
             self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau, out=self._m_cmd))
         else:
@@ -267,6 +358,7 @@ class RealtimeController:
         if hat is None:
             return
         self.hat = hat[0]
+        self.arrived[topics.ESTIMATE] = self.steady.now().nanoseconds
         t = self._phase(ns)
         if t is not None:
             self.ctl.observe_estimate_at(t, self.hat)

@@ -13,6 +13,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import qos_policy_name_from_kind
+from std_msgs.msg import Bool, Empty
 
 from aan_core.ticks import OffGrid
 
@@ -54,7 +55,17 @@ class GraphNode(Node):
         timeout = self.values["graph.input_timeout"] * self.timeout_factor
         self._timeout_ns = int(timeout * 1e9)
         self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+        # the e-stop: any node or operator may trigger it, every node latches and reports it
+        self.e_stopped = False
+        self.e_stops = 0
+        self.e_stop_messages = 0           # every message heard on e_stop, true or false
+        self._safety_pub = self.create_publisher(DiagnosticStatus, topics.SAFETY_EVENT, topics.GRAPH_QOS)
+        self.create_subscription(Bool, topics.E_STOP, self._on_e_stop, topics.COMMAND_QOS)
+        self.create_subscription(Empty, topics.SAFETY_RESET, self._on_safety_reset, topics.COMMAND_QOS)
         if self.mode == "realtime":
+            # the first log call of a process costs tens of ms (measured: 24 ms in the controller, at a
+            # trial's end: a stale command); made here, before any trial
+            self.get_logger().info(f"{name}: real time, dt = {sc.dt:g} s")
             # Python's cyclic collector stops the process for tens of ms when it sweeps the old
             # generation, at any moment of a trial; real time collects between trials instead
             # (between_trials), the objects built so far set aside for good
@@ -68,8 +79,11 @@ class GraphNode(Node):
         return super().destroy_node()
 
     def between_trials(self) -> None:
-        """Real time: collect the cyclic garbage now, while no trial runs (the collector is off)."""
-        gc.collect()
+        """Real time: collect the young generations' cyclic garbage now, while no trial runs (the
+        collector is off). Young only: a full sweep of what a process built since its start took
+        over 20 ms in the controller, a stale command (the plant's protective stop); the runner
+        sweeps and freezes everything once the nodes are built (:func:`runner.run`)."""
+        gc.collect(1)
         gc.freeze()
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
@@ -86,6 +100,42 @@ class GraphNode(Node):
             counts[name] += 1
         pub.publish = publish
         return pub
+
+    # -- safety -------------------------------------------------------------------------------
+    def safety_event(self, kind: str, values: dict) -> None:
+        """One event on ``safety_event`` (reliable, transient local: the bag and a late reader have it)."""
+        self._safety_pub.publish(msgs.status("safety_event", kind, values | {
+            "node": self.get_fully_qualified_name(), "stamp_ns": self.get_clock().now().nanoseconds}))
+
+    def _on_e_stop(self, msg: Bool) -> None:
+        self.e_stop_messages += 1
+        if not msg.data or self.e_stopped:          # false is a button's idle state: only reset releases
+            return
+        self.e_stopped = True
+        self.e_stops += 1
+        self.get_logger().error("e-stop: latched until safety_reset")
+        self.on_e_stop()
+
+    def _on_safety_reset(self, msg: Empty) -> None:
+        was = self.e_stopped
+        self.e_stopped = False
+        if self.on_safety_reset() or was:
+            self.get_logger().warning("safety reset: e-stop and protective stop released")
+
+    def on_e_stop(self) -> None:
+        """A node's reaction to the e-stop (the plant and the controller engage their protective stop)."""
+
+    def on_safety_reset(self) -> bool:
+        """A node's release of its protective stop on ``safety_reset``; whether it had one engaged."""
+        return False
+
+    def on_stop_request(self) -> None:
+        """Stopped by SIGINT/SIGTERM (``runner.spin_until_done``): before the end of its session, say
+        so in its last diagnostics (the session names the node); subclasses send their last commands."""
+        if not (self.done or self.error):
+            why = f"stopped by {runner.stop_requested() or 'a signal'} before the end of its session"
+            self.get_logger().warning(why)
+            self.publish_diagnostics(DiagnosticStatus.WARN, why)
 
     # -- inputs ---------------------------------------------------------------------------------
     def input_qos(self):
@@ -232,7 +282,8 @@ class GraphNode(Node):
     def counters(self) -> dict:
         """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""
         return {"rejected": dict(self.rejected)} | (
-            {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {})
+            {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {}) | (
+            {"e_stop": self.e_stopped, "e_stops": self.e_stops} if self.e_stops else {})
 
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import faulthandler
+import gc
 import os
 import signal
 import sys
@@ -16,6 +17,7 @@ from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
@@ -32,6 +34,23 @@ def unacknowledged(node) -> list[str]:
     return [p.topic_name for p in node.publishers if not p.wait_for_all_acked(Duration(seconds=0))]
 
 
+#: the signal that asked this process to stop (SIGINT, SIGTERM), once one has: see :func:`run`
+_stop = {"signal": None}
+
+
+def _request_stop(signum, frame) -> None:
+    """SIGINT/SIGTERM: ask the spin to stop. A further one is ignored: the stop is bounded already
+    (``graph.linger``, the teardown turn), and interrupting it would lose what it still has to do (the
+    recorder's bag footer; measured: a process that got SIGTERM twice when its session was killed)."""
+    if _stop["signal"] is None:
+        _stop["signal"] = signal.Signals(signum).name
+
+
+def stop_requested() -> str | None:
+    """The name of the signal that asked this process to stop, or None."""
+    return _stop["signal"]
+
+
 def spin_until_done(executor, nodes, context=None, deadline_s: float | None = None) -> int:
     """Spin until every graph node is done (exit 0) or any has failed (exit 1), then linger.
 
@@ -41,6 +60,10 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
     The executor spins in C++ until a 20 ms steady timer sees the end: no Python per event (and not
     ``executor.spin()``: rclpy 7.1.6's EventsExecutor busy-loops there, runs no timers and ignores
     SIGTERM). Nodes without ``done`` (the recorder) spin until shutdown.
+
+    A stop asked by SIGINT or SIGTERM (:func:`run` installs the handlers) ends the spin the same
+    way: each node's ``on_stop_request()`` first (the controller sends its protective stop), with the
+    context still up, so those last messages go out and are acknowledged; exit 0.
     """
     steady = Clock(clock_type=ClockType.STEADY_TIME)
     t0 = steady.now().nanoseconds
@@ -53,6 +76,14 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
         if give_up is not None and now > give_up:
             finished.set_result("timeout")
             return
+        if state["code"] is None and _stop["signal"] is not None:
+            for n in nodes:
+                hook = getattr(n, "on_stop_request", None)
+                if hook is not None:
+                    hook()
+            state["code"] = 0
+            linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
+            state["linger_until"] = now + int(linger * 1e9)
         if state["code"] is None:
             if any(getattr(n, "error", None) for n in nodes):
                 state["code"] = 1
@@ -118,9 +149,13 @@ def run(factories, args=None, executor_for=None) -> int:
     thread is blocked in C (the session uses it on a process that does not stop).
     """
     faulthandler.register(signal.SIGUSR1, all_threads=True)
+    # our own SIGINT/SIGTERM handling: rclpy's would shut the context down under a running callback
+    # (a publisher's "context is invalid", a FATAL line) before the last command could be sent
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _request_stop)
     die_with_parent()
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RCLError as e:               # e.g. a --params-file rcl cannot read or parse
         return _refused(e)
     nodes, code, executor, identity = [], 0, None, None
@@ -128,6 +163,9 @@ def run(factories, args=None, executor_for=None) -> int:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
             nodes.append(f())
         identity = participant_identity(nodes)      # readable now, not after a SIGTERM
+        if any(getattr(n, "mode", None) == "realtime" for n in nodes):
+            gc.collect()      # real time: what was built so far is set aside for good, before any trial
+            gc.freeze()
         executor = executor_for(nodes) if executor_for else make_executor()
         for n in nodes:
             executor.add_node(n)

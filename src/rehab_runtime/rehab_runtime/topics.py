@@ -23,6 +23,9 @@ TRIAL_EVENT = "trial_event"                    # lockstep: plant, real time: con
 TRIAL_COMMAND = "trial_manager/command"         # operator → controller, real time (std_msgs/String): start [T]/abort/end
 TRIAL_STATUS = "trial_status"                  # controller, real time (DiagnosticStatus, 10 Hz): the trial manager's state
 DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
+E_STOP = "e_stop"                              # anyone → every node (std_msgs/Bool): true latches the e-stop
+SAFETY_RESET = "safety_reset"                  # operator → every node (std_msgs/Empty): releases e-stop and protective stop
+SAFETY_EVENT = "safety_event"                  # plant, controller (DiagnosticStatus): protective_stop/standstill/e_stop/reset
 CLOCK = "/clock"                               # plant (rosgraph_msgs/Clock): simulated time
 #: hidden topic (not recorded) where the recorder reports what it has written (std_msgs/String,
 #: msgs.recorder_status / msgs.recorded_counts)
@@ -44,6 +47,9 @@ GRAPH_TOPICS = {
     TRIAL_COMMAND: "std_msgs/msg/String",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
+    E_STOP: "std_msgs/msg/Bool",
+    SAFETY_RESET: "std_msgs/msg/Empty",
+    SAFETY_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
 }
 
 #: the graph's own publishers of each graph topic (node names): anyone else is a stranger on the graph
@@ -51,7 +57,10 @@ PUBLISHERS = {
     JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT, P.CONTROLLER),
     CLOCK: (P.PLANT,), PATIENT_TORQUE: (P.PATIENT,), PATIENT_WRENCH: (P.PATIENT,), ESTIMATE: (P.OBSERVER,),
     COMMAND: (P.CONTROLLER,), COMMANDS: (P.CONTROLLER,), TRIAL_STATUS: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
+    SAFETY_EVENT: P.ALL_CORE,
 }
+#: operators' topics: anyone may publish (an e-stop button, a therapist's UI); the graph only listens
+OPERATOR_TOPICS = (TRIAL_COMMAND, E_STOP, SAFETY_RESET)
 
 # Deep enough that a burst never overwrites an unread sample (a session sends ~10 per tick).
 GRAPH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
@@ -70,7 +79,8 @@ DRIVER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
-#: trial manager commands: reliable, volatile (an old command must not replay to a restarted controller)
+#: trial manager commands, e-stop and reset: reliable, volatile (an old command must not replay to a
+#: restarted node; a volatile reader matches publishers of either durability)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
@@ -89,6 +99,6 @@ def qos_of(topic: str, driver_shaped: bool = False) -> QoSProfile:
     float64_multi_array)."""
     if topic == CLOCK:
         return CLOCK_QOS
-    if topic == TRIAL_COMMAND:
+    if topic in OPERATOR_TOPICS:
         return COMMAND_QOS
     return DRIVER_QOS if driver_shaped and topic == JOINT_STATES else GRAPH_QOS

@@ -7,10 +7,13 @@ torque command and patient inputs, steps, and publishes tick n + 1: deterministi
 Real time: the plant stands in for a robot with a driver. A steady-clock timer steps at 1/dt with the
 latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_broadcaster does
 (volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
-(JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``); a command
-older than ``graph.command_timeout`` is stale and zero torque is applied. The robot returns to its
-start pose when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``) and
-stops at its ``session_end``. Latency of the state → command loop and missed deadlines are measured.
+(JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``). Until the
+first command the robot holds its pose (the protective stop's law, as brakes would). No new command for
+``graph.command_timeout`` (counted in the plant's own steps) latches the protective stop (``aan_core.safety``: the pose held against
+gravity and the patient's push), as does an e-stop (both modes); it holds until ``safety_reset``, and
+every engagement, standstill and reset goes on ``safety_event``. The robot returns to its start pose
+when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``; not while stopped)
+and stops at its ``session_end``. Latency of the state → command loop and missed deadlines are measured.
 """
 from __future__ import annotations
 
@@ -32,6 +35,7 @@ from aan_core.plant import (
     implausible_patient_torque,
     integrates_at,
 )
+from aan_core.safety import ProtectiveStop, StopGains, stop_torque
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
@@ -45,6 +49,8 @@ class RobotSimNode(GraphNode):
         sc = self.scenario
         q0, dq0 = sc.initial_state
         self.plant = Plant(sc.robot, q0, dq0, sc.dt, self.values["limits.torque"])
+        self.stop = ProtectiveStop(self.plant.link, StopGains.from_values(self.values, self.values["limits.torque"]))
+        self.stop_steps = 0              # real time: steps under the protective stop
         self.reset_each_trial = sc["reset_each_trial"]
         self.command_timeout = self.values["graph.command_timeout"]
         q = topics.GRAPH_QOS
@@ -93,6 +99,33 @@ class RobotSimNode(GraphNode):
         self._start_after = None
         self._t_start = None             # steady ns when tick 0 was published
         self._rt_timer = None
+        self._brake_pose = None          # real time: the pose held until the first command
+        self._steps_without_command = 0  # real time: steps since the last command arrived
+
+    # -- the protective stop ------------------------------------------------------------------------
+    def engage_stop(self, reason: str) -> None:
+        """Latch the protective stop at the current pose (until safety_reset), and say so."""
+        if self.stop.engage(reason, self.plant.q, self.steady.now().nanoseconds, self.plant.dq, self.applied):
+            self.get_logger().error(f"protective stop: {reason}")
+            self.safety_event("protective_stop", {"reason": reason, "pose": list(self.stop.pose), "q": list(self.plant.q),
+                                                  "dq": list(self.plant.dq)})
+
+    def _stop_torque(self):
+        was = self.stop.standstill_at
+        tau = self.stop.torque(self.plant.q, self.plant.dq, self.steady.now().nanoseconds)
+        if was is None and self.stop.standstill_at is not None:
+            self.safety_event("standstill", {"after_s": self.stop.figures()["standstill_after_s"],
+                                             "q": list(self.plant.q)})
+        return tau
+
+    def on_e_stop(self) -> None:
+        self.engage_stop("e-stop")
+
+    def on_safety_reset(self) -> bool:
+        reason = self.stop.reset()
+        if reason is not None:
+            self.safety_event("reset", {"released": reason})
+        return reason is not None
 
     # -- start ----------------------------------------------------------------------------------
     def _try_start(self):
@@ -154,7 +187,9 @@ class RobotSimNode(GraphNode):
         n, stamp = self.n, self._stamp
         i, j = self.ticks.trial_phase(n)
         tau_i = self.plant.interaction(tau_joint, force)
-        if integrates_at(j, self.N, self.reset_each_trial):
+        if integrates_at(j, self.N, self.reset_each_trial) or self.stop.engaged:
+            if self.stop.engaged:
+                tau_c = self._stop_torque()
             applied, sat = self.plant.saturate(tau_c)
             self.saturated_steps += sat
             self.plant.step(applied, tau_i)
@@ -248,6 +283,7 @@ class RobotSimNode(GraphNode):
                         self.latency_ns.append(now - sent)
                     break
             self._command = (answers, value, now)
+            self._steps_without_command = 0
         else:
             self.latest[topic] = (None, value)
 
@@ -265,6 +301,7 @@ class RobotSimNode(GraphNode):
         if self._last_sent is not None and self.in_trial(self._last_sent[0]):
             self.latency_ns.append(now - self._last_sent[1])
         self._command = (None, tau, now)
+        self._steps_without_command = 0
 
     def in_trial(self, stamp_ns: int) -> bool:
         """Whether a state stamped ``stamp_ns`` lies in the last trial started (real time)."""
@@ -312,12 +349,20 @@ class RobotSimNode(GraphNode):
         # a deadline is met when a command answering the last state is in by the next step
         if counted and (cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1])):
             self.missed += 1
-        if cmd is None or now - cmd[2] > self.command_timeout * 1e9:
-            tau_c = (0.0, 0.0)
+        # stale: steps of the robot's own without a new command, not the command's wall age (a pause
+        # of this process, its collector's say, would age a command still waiting in its queue)
+        self._steps_without_command += 1
+        if cmd is not None and self._steps_without_command * self.scenario.dt > self.command_timeout + 1e-12:
             self.stale_steps += counted
-            if cmd is not None:
-                self.get_logger().warning(f"stale torque command ({(now - cmd[2]) / 1e6:.1f} ms old): applying "
-                                          f"zero torque", throttle_duration_sec=1.0)
+            self.engage_stop(f"torque commands stale: none for {self._steps_without_command} steps "
+                             f"({(now - cmd[2]) / 1e6:.1f} ms; graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+        if self.stop.engaged:
+            tau_c = self._stop_torque()
+            self.stop_steps += 1
+        elif cmd is None:                 # no controller yet: hold the pose, as brakes would
+            q = self.plant.q
+            tau_c = stop_torque(self.plant.link, self.stop.gains, self._brake_pose or q, q, self.plant.dq)
+            self._brake_pose = self._brake_pose or q
         else:
             tau_c = cmd[1]
         pt, pw = self.latest[topics.PATIENT_TORQUE], self.latest[topics.PATIENT_WRENCH]
@@ -325,7 +370,10 @@ class RobotSimNode(GraphNode):
         tau_i = self.plant.interaction(tau_joint, force)
         stamp = self.get_clock().now().to_msg()
         late = None if self._reset_at is None else msgs.ns_of(stamp) - self._reset_at
-        if late is not None and late >= 0:
+        if late is not None and late >= 0 and self.stop.engaged:
+            self.get_logger().warning("a trial start while the protective stop is engaged: the robot holds")
+            self._reset_at = None
+        elif late is not None and late >= 0:
             if late > 2 * self.scenario.dt * 1e9:
                 self.get_logger().warning(f"trial start arrived {late / 1e6:.1f} ms after its t0: the robot reset "
                                           f"late (trial_manager.lead too short?)")
@@ -363,6 +411,8 @@ class RobotSimNode(GraphNode):
         c = super().counters() | {"saturated_steps": self.saturated_steps, "steps": self.n + 1}
         if self.mode == "realtime":
             c |= self.realtime_stats() | {"resets": self.resets}
+        if self.stop.count:
+            c |= self.stop.figures() | {"protective_stop_steps": self.stop_steps}
         return c
 
     def wall_stats(self) -> dict:
