@@ -232,8 +232,10 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     # a gentle start (near the goal, at rest): paper-3.1a's own start does not survive stale commands
     # on a loaded machine without real-time priority (the velocity fault ends the session), and the
     # figures here are about counting, not the paper's numbers
+    # figures, not the paper's numbers: also no protective stop on a late command, no verdict on them
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01,
-            "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0]}
+            "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0], "graph.command_timeout": 5.0,
+            "graph.max_missed_fraction": 1.0}
     sc = scenario.load("paper-3.1a", over)
     bag = tmp_path / "realtime.mcap"
     res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),
@@ -290,7 +292,8 @@ def test_our_plant_in_ros2_control_shape_with_w_from_the_handle_sensor_follows_o
     why = processes.fifo_priority_error(40)
     if why:
         pytest.skip(f"needs real-time priority: {why}")
-    over = HANDLE_PUSH | {"command.shape": "float64_multi_array", "interaction_factor.measured_source": "handle_wrench"}
+    over = HANDLE_PUSH | {"command.shape": "float64_multi_array", "interaction_factor.measured_source": "handle_wrench",
+                          "graph.max_missed_fraction": 0.2}     # the law's result is the subject here
     sc = scenario.load("paper-3.1a", over)
     want = scenario_offline(sc)
     bag = tmp_path / "shaped.mcap"

@@ -21,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 from rehab_bringup import session
+from rehab_bringup.errors import VerdictError
 from rehab_bringup.processes import executable, fifo_preexec, terminate
 from rehab_bringup.rt_guard import RealtimeGuard
 from rehab_runtime import domains
@@ -75,8 +76,11 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
 
 def run_graph(layout: str, scenario: str, over: dict, bag: str | None = None, mode: str = "lockstep",
               priority: int | None = None) -> dict:
-    res = session.run_session(scenario, layout=layout, overrides=over, bag=bag, quiet=True, mode=mode,
-                              timeout=600, priority=priority)
+    try:
+        res = session.run_session(scenario, layout=layout, overrides=over, bag=bag, quiet=True, mode=mode,
+                                  timeout=600, priority=priority)
+    except VerdictError as e:           # a benchmark reports the figures of a failed verdict too
+        res = e.result
     end = res["session_end"] | res["nodes"]["/robot_sim"]
     return {"steps_per_s": end["steps"] / end["run_wall_s"], **end}
 

@@ -4,3 +4,17 @@ from __future__ import annotations
 
 class SessionError(RuntimeError):
     pass
+
+
+class GraphFault(SessionError):
+    """A process of the graph ended (or failed) before the session's end: the rest were kept in their
+    safe state for a while, recorded, then stopped."""
+
+
+class VerdictError(SessionError):
+    """A real-time session that ran to its end but fails its verdict (missed deadlines, stale steps,
+    a protective stop); ``result`` is the session's summary, with ``"verdict"``."""
+
+    def __init__(self, text: str, result: dict):
+        super().__init__(text)
+        self.result = result

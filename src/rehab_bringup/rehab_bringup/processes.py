@@ -207,6 +207,10 @@ class Processes:
             except subprocess.TimeoutExpired:
                 raise SessionError(f"{tag} did not stop within {timeout} s of SIGTERM") from None
 
+    def terminate(self, exclude: tuple = ()) -> None:
+        """Stop the processes still running but those tagged ``exclude`` (SIGTERM, then SIGKILL)."""
+        terminate([p for t, p, _ in self.procs if t not in exclude])
+
     def close(self) -> None:
         """Stop every process still running and close the logs."""
         terminate([p for _, p, _ in self.procs])

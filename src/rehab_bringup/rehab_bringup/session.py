@@ -26,10 +26,11 @@ from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag, published_counts
 from rehab_runtime import domains, runner
+from rehab_runtime.base import SESSION_COMPLETE
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
-from .errors import SessionError
+from .errors import GraphFault, SessionError, VerdictError
 from .processes import Processes, clean_stale_shm, executable, fifo_priority_error
 from .supervisor import SessionSupervisor
 
@@ -54,6 +55,8 @@ EXIT_GRACE_S = 10.0
 EXITED_WITHOUT_RESULTS_S = 3.0
 #: wall seconds the recorder's counts may stand still (and in all) while it drains its queues
 DRAIN_STILL_S, DRAIN_MAX_S = 3.0, 120.0
+#: s the rest of the graph runs on in its safe state after a process of it ended early (recorded)
+FAULT_HOLD_S = 2.0
 #: s beyond the session's own bounds after which the real-time guard demotes a graph the runner could not stop
 GUARD_GRACE_S = 60.0
 
@@ -108,7 +111,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
     graph's processes have exited; :class:`SessionError` naming the cause otherwise (``strict``:
     also as soon as a publisher outside the graph shows up on a graph topic)."""
     shown = 0
-    all_exited_at = complete_at = None
+    all_exited_at = complete_at = early_at = None
     # every result is in: a node then only lingers (graph.linger) until its messages are acknowledged
     exit_within = sc.values["graph.linger"] + EXIT_GRACE_S
     graph = procs.tags(exclude=(RECORDER_TAG,))
@@ -124,14 +127,21 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
         if strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
-        failed = procs.failed()
-        if failed:
-            tag, p = failed
-            raise SessionError(f"process {tag} exited with {p.returncode} ({procs.states()}); its log "
-                               f"({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
         complete = len(sup.summaries) >= sc.trials and sup.final(nodes)
         if complete:
             complete_at = complete_at or time.monotonic()
+        failed = procs.failed()
+        early = None if complete else next((t for t in graph if procs.get(t).poll() == 0), None)
+        if early is not None:
+            early_at = early_at or time.monotonic()
+        if failed or (early is not None and time.monotonic() - early_at > EXITED_WITHOUT_RESULTS_S
+                      and not all(procs.get(t).poll() == 0 for t in graph)):
+            tag, p = failed or (early, procs.get(early))
+            how = f"exited with {p.returncode}" if p.returncode else "exited before the session's end"
+            sup.e_stop(f"process {tag} {how}")       # whatever it was, the rest of the graph stops
+            hold_safe_state(sup, spin, FAULT_HOLD_S)
+            raise GraphFault(f"process {tag} {how} ({procs.states()}); {node_words(sup, nodes)}its log "
+                             f"({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
         if all(procs.get(t).poll() == 0 for t in graph):
             if complete:
                 return
@@ -149,6 +159,45 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
             raise SessionError(f"session did not finish within {timeout} s ({procs.states()}; "
                                f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {procs.work}); "
                                f"stacks:\n{procs.stacks()}")
+
+
+def hold_safe_state(sup, spin, seconds: float) -> None:
+    """After a process of the graph ended early (and the session's e-stop): the others go on in their
+    safe state (the plant in its protective stop) for ``seconds``, recorded, so the bag shows the
+    stop; spinning the supervisor."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        spin()
+
+
+def node_words(sup, nodes) -> str:
+    """What the nodes' last diagnostics say of an error or an early stop, as words for an error."""
+    said = [f"{n}: {d['message']}" for n in nodes if (d := sup.diagnostics.get(n))
+            and d.get("message") not in (None, "", SESSION_COMPLETE)]
+    return ("; ".join(said) + "; ") if said else ""
+
+
+def realtime_verdict(sc, res: dict) -> dict:
+    """The verdict of a real-time session on its figures: ``{"ok", "reasons", ...figures}``. It fails
+    when the plant missed more than ``graph.max_missed_fraction`` of its trials' deadlines, any
+    step of a trial went stale, or a protective stop engaged anywhere."""
+    plant = res["nodes"].get("/" + P.PLANT, {})
+    limit = sc.values["graph.max_missed_fraction"]
+    reasons = []
+    frac = plant.get("missed_fraction")
+    if frac is None:
+        reasons.append("the plant reported no real-time figures")
+    elif frac > limit:
+        reasons.append(f"{frac:.1%} of the trials' deadlines missed ({plant.get('missed')} of "
+                       f"{plant.get('trial_steps')} steps; graph.max_missed_fraction = {limit:.1%})")
+    if plant.get("stale_steps"):
+        reasons.append(f"{plant['stale_steps']} stale step(s) in the trials (graph.command_timeout)")
+    stops = {n: d.get("protective_stop_reason") or "engaged" for n, d in res["nodes"].items() if d.get("protective_stops")}
+    if stops:
+        reasons.append("protective stop: " + "; ".join(f"{n}: {r}" for n, r in stops.items()))
+    return {"ok": not reasons, "reasons": reasons, "missed_fraction": frac, "max_missed_fraction": limit,
+            "stale_steps": plant.get("stale_steps"), "protective_stops": sorted(stops),
+            "latency_ms_p99": plant.get("latency_ms_p99")}
 
 
 def _drain_recorder(sup, spin, procs) -> float:
@@ -229,7 +278,17 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True)
         t0 = time.monotonic()
-        _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
+        try:
+            _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
+        except GraphFault as e:
+            # the graph's processes first (SIGTERM: the controller's last command is its protective
+            # stop), then the recorder once it has caught up: the bag holds the fault and the stop
+            procs.terminate(exclude=(RECORDER_TAG,))
+            if bag:
+                _drain_recorder(sup, spin, procs)
+                procs.stop(RECORDER_TAG)
+                raise GraphFault(f"{e}\nthe bag, up to the fault and the stop: {bag}") from None
+            raise
         ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "changed_from_preset": sc.changed_from_preset(), "domain_id": dom,
@@ -254,14 +313,20 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             except BagCheckError as e:
                 raise SessionError(str(e)) from None
         result["warnings"] = procs.warnings()
-        if result.get("bag_check", {"ok": True})["ok"]:
+        if mode == "realtime":
+            result["verdict"] = realtime_verdict(sc, result)
+        if result.get("bag_check", {"ok": True})["ok"] and result.get("verdict", {"ok": True})["ok"]:
             keep_logs = False       # a failed session keeps them: its error names the directory
         else:
             result["logs"] = str(work)
+        if not result.get("verdict", {"ok": True})["ok"]:
+            raise VerdictError("real-time verdict: " + "; ".join(result["verdict"]["reasons"]), result)
         return result
+    except VerdictError:
+        raise                   # its summary names the logs ("logs")
     except SessionError as e:
         if work is not None and str(work) not in str(e):    # e.g. stopped by SIGTERM: say where the logs are
-            raise SessionError(f"{e} (logs in {work})") from e
+            raise type(e)(f"{e} (logs in {work})") from e
         raise
     finally:
         if procs is not None:
@@ -320,8 +385,14 @@ def main(argv=None) -> int:
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
                           priority=a.priority)
+    except VerdictError as e:           # it ran to its end: the summary and the bag stay
+        if a.json:
+            Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(a.json).write_text(json.dumps(e.result, indent=2) + "\n")
+        print(f"error: {e}" + (f" (bag: {bag})" if bag else ""), file=sys.stderr)
+        return 1
     except (SessionError, S.ScenarioError) as e:
-        if bag and not a.bag:
+        if bag and not a.bag and not isinstance(e, GraphFault):    # a fault's bag holds the fault
             release_bag(bag)
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -7,7 +7,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from std_msgs.msg import String
+from std_msgs.msg import Bool, String
 
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import SESSION_COMPLETE
@@ -49,6 +49,8 @@ class SessionSupervisor(Node):
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics_callback, topics.GRAPH_QOS)
         if with_recorder:
             self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10)
+        # the session's e-stop: a process of the graph lost, every other node stops (README: safety)
+        self._e_stop = self.create_publisher(Bool, topics.E_STOP, topics.COMMAND_QOS)
         self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name
         self._expected = {self.resolve_topic_name(t): {self._qualified(n) for n in names}
                           for t, names in topics.PUBLISHERS.items()}
@@ -110,6 +112,11 @@ class SessionSupervisor(Node):
 
     def recorder_callback(self, m: String):
         self.recorded = msgs.recorded_counts(m)
+
+    def e_stop(self, why: str) -> None:
+        """Trigger the e-stop on the graph (every node latches it)."""
+        self.get_logger().error(f"e-stop: {why}")
+        self._e_stop.publish(Bool(data=True))
 
     def final(self, names) -> bool:
         """Every node in ``names`` (fully qualified) has sent its end-of-session diagnostics."""

@@ -1,0 +1,156 @@
+"""A controller killed (SIGKILL) or stopped (SIGINT), or the observer killed, mid-trial in a real-time
+session, one process per node, paper-3.1a's patient still pushing: the robot is in a protective stop
+(its joint velocities below 0.05 rad/s from a second after the fault on, read from the bag), the
+session fails naming the process, the bag holds the fault and the stop; stopped by SIGINT, the controller's
+last command is its protective stop (the closed form G(q) + K_s (q_s − q) − D_s q̇, q_s the pose it
+latched) and its log has no traceback and no FATAL line."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from aan_core import scenario
+from rehab_bringup import session
+from rehab_bringup.errors import GraphFault
+from rehab_runtime import msgs, topics
+
+from helpers import wait_until
+
+pytestmark = pytest.mark.system
+
+#: generous enough that a loaded machine's scheduling gap is not a stale command; the kill is
+OVER = {"dt": 0.002, "trial_period": 3.0, "trials": 2, "graph.command_timeout": 0.1,
+        "graph.max_missed_fraction": 1.0}
+
+
+def _child(exe: str) -> int:
+    """The pid of this process's child running the installed executable ``exe``."""
+    me = os.getpid()
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            stat = open(f"/proc/{pid}/stat").read()
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == me and any(a.endswith(exe.encode()) for a in cmd):
+            return int(pid)
+    raise AssertionError(f"no child process runs {exe}")
+
+
+def _read(bag):
+    with open(bag, "rb") as f:
+        for _, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            yield channel.topic, message.log_time, m
+
+
+@pytest.mark.parametrize("exe, sig", [("aan_controller", signal.SIGKILL), ("aan_controller", signal.SIGINT),
+                                      ("force_observer", signal.SIGKILL)],
+                         ids=["controller-SIGKILL", "controller-SIGINT", "observer-SIGKILL"])
+def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
+    sc = scenario.load("paper-3.1a", OVER)
+    bag = tmp_path / "fault.mcap"
+    out: dict = {}
+
+    def run():
+        try:
+            out["result"] = session.run_session("paper-3.1a", mode="realtime", layout="nodes", overrides=OVER,
+                                                bag=str(bag), domain_id=ros.domain, quiet=True, timeout=120)
+        except Exception as e:          # the session's verdict is the subject
+            out["error"] = e
+    runner = threading.Thread(target=run)
+    runner.start()
+    status = []
+    ui = ros.node("therapist_ui")
+    ui.create_subscription(DiagnosticStatus, "/trial_status", lambda m: status.append(msgs.status_values(m)), 10)
+    try:
+        wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
+                   or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
+        assert runner.is_alive(), out
+        os.kill(_child(f"lib/aan_controller/{exe}"), sig)
+        fault_ns = time.time_ns()                # the node clock is the system clock here
+    finally:
+        runner.join(timeout=150)
+    assert not runner.is_alive()
+    err = out.get("error")
+    assert isinstance(err, GraphFault), out
+    text = str(err)
+    assert f"process {exe}" in text and str(bag) in text, text
+    if sig == signal.SIGINT:
+        assert "exited before the session's end" in text and "stopped by SIGINT" in text, text
+        assert "Traceback" not in text and "FATAL" not in text, text
+    else:
+        assert "exited with -9" in text, text
+
+    states, commands, safety, e_stops = [], [], [], []
+    for topic, log_ns, m in _read(bag):
+        if topic == "/joint_states":
+            states.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, tuple(m.position), tuple(m.velocity)))
+        elif topic == "/torque_command":
+            commands.append((log_ns, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, tuple(m.effort)))
+        elif topic == "/" + topics.SAFETY_EVENT:
+            safety.append((m.message, msgs.status_values(m)))
+        elif topic == "/" + topics.E_STOP:
+            e_stops.append(m.data)
+    after = [s for s in states if s[0] >= fault_ns + 10**9]
+    assert len(after) > 0.5 / sc.dt, "the bag ends less than 1.5 s after the fault"
+    assert max(abs(v) for s in after for v in s[2]) < 0.05, "not at standstill 1 s after the fault"
+    stops = {v["node"]: v for k, v in reversed(safety) if k == "protective_stop"}      # the first of each node
+    assert e_stops, "the session's e-stop is not in the bag"
+    if exe == "force_observer":
+        # paper-3.1a's law does not use the estimate: the session's e-stop stops the robot
+        assert stops["/robot_sim"]["reason"] == "e-stop" and stops["/robot_sim"]["stamp_ns"] - fault_ns < 0.5e9
+    elif sig == signal.SIGKILL:
+        # the plant's own check (graph.command_timeout, 0.1 s here) or the session's e-stop, whichever is first
+        reason = stops["/robot_sim"]["reason"]
+        assert "stale" in reason or reason == "e-stop", safety
+        assert stops["/robot_sim"]["stamp_ns"] - fault_ns < 0.5e9
+    else:
+        assert stops["/aan_controller"]["stamp_ns"] - fault_ns < 0.5e9 and "/robot_sim" in stops, safety
+    assert any(k == "standstill" and v["node"] == "/robot_sim" and v["after_s"] < 1.0 for k, v in safety), safety
+    print("standstill after", [v["after_s"] for k, v in safety if k == "standstill"], "s")
+    if sig == signal.SIGINT:
+        # its own stop on safety_event, with the pose it holds; its last command is that hold at the
+        # last state it answered: G(q) + K_s (q_s − q) − D_s q̇
+        own = stops["/aan_controller"]
+        assert "SIGINT" in own["reason"], safety
+        q_s, last_cmd = own["pose"], commands[-1]
+        q, dq = next((s[1], s[2]) for s in reversed(states) if s[0] == last_cmd[1])
+        p = sc.robot
+        g = ((p.m1 * p.lc1 + p.m2 * p.l1) * p.g * math.sin(q[0]) + p.m2 * p.lc2 * p.g * math.sin(q[0] + q[1]),
+             p.m2 * p.lc2 * p.g * math.sin(q[0] + q[1]))
+        k, d = sc.values["protective_stop.stiffness"], sc.values["protective_stop.damping"]
+        want = [g[j] + k[j] * (q_s[j] - q[j]) - d[j] * dq[j] for j in range(2)]
+        assert last_cmd[2] == pytest.approx(want, abs=1e-9)
+
+
+def test_a_real_time_session_that_cannot_keep_its_deadlines_fails_with_the_verdict(tmp_path):
+    """A forced overload: 5 kHz, one process per node, default scheduling, far past what this
+    machine's rclpy does (README: real-time benchmarks). The session runs to its end (no stale step:
+    graph.command_timeout 1 s; a gentle start: no runaway), then fails on one line naming the missed
+    deadlines, and its JSON holds the verdict with its figures."""
+    out = tmp_path / "verdict.json"
+    sets = ["dt=0.0002", "trial_period=0.3", "trials=1", "metrics.sample_period=0.01", "initial.q=[1.3, 0.2]",
+            "initial.dq=[0.0, 0.0]", "graph.command_timeout=1.0"]
+    p = subprocess.run([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--mode", "realtime", "--no-bag",
+                        "--json", str(out), "--timeout", "120", *[a for s in sets for a in ("--set", s)]],
+                       capture_output=True, text=True, timeout=180, env={k: v for k, v in os.environ.items()
+                                                                         if k != "ROS_DOMAIN_ID"})
+    assert p.returncode == 1, p.stdout[-2000:] + p.stderr[-2000:]
+    errors = [line for line in p.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: real-time verdict: ") and "deadlines missed" in errors[0], \
+        p.stderr[-2000:]
+    assert "Traceback" not in p.stderr
+    verdict = json.loads(out.read_text())["verdict"]
+    assert verdict["ok"] is False and verdict["missed_fraction"] > verdict["max_missed_fraction"] == 0.01
+    assert verdict["stale_steps"] == 0 and verdict["protective_stops"] == []
