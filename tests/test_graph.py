@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
@@ -263,6 +263,50 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     kinds = [(k, v["node"]) for k, v in safety]
     assert ("protective_stop", "/robot_sim") in kinds and ("protective_stop", "/aan_controller") in kinds
     assert ("reset", "/robot_sim") in kinds and ("reset", "/aan_controller") in kinds
+
+
+def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them(ros):
+    """Real time, the whole graph in-process: each node publishes /diagnostics once a second with
+    its hardware_id and flat key/value pairs (no JSON objects); a malformed state from a stranger
+    makes the next one WARN naming the rejections; an e-stop makes it ERROR with e_stop true."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={
+        "graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5, "graph.command_timeout": 1.0,
+        "inputs.stale_after": 1.0})
+    for n in nodes.values():
+        ros.add(n)
+    ui = ros.node("diagnostics_viewer")
+    seen: list = []
+    ui.create_subscription(DiagnosticArray, "/diagnostics", lambda a: seen.extend(a.status), topics.GRAPH_QOS)
+    stranger = ros.node("stranger")
+    bad_state = stranger.create_publisher(JointState, topics.JOINT_STATES, 10)
+    button = stranger.create_publisher(Bool, topics.E_STOP, 10)
+    names = {"/" + n for n in (P.PLANT, P.OBSERVER, P.CONTROLLER, P.PATIENT)}
+    as_int = lambda v: int.from_bytes(v, "little") if isinstance(v, bytes) else int(v)  # noqa: E731
+    level = lambda st: as_int(st.level)  # noqa: E731
+    WARN, ERROR = as_int(DiagnosticStatus.WARN), as_int(DiagnosticStatus.ERROR)
+
+    def from_each(pred) -> bool:
+        return all(any(st.name == n and pred(st) for st in seen) for n in names)
+    wait_until(lambda: from_each(lambda st: "rate_hz" in {kv.key for kv in st.values}), 10.0, ros.spin,
+               "periodic diagnostics from every node")
+    for st in seen:
+        assert st.hardware_id == "/joint1+joint2" and st.message
+        assert not any(kv.value.startswith(("{", "[")) for kv in st.values), [(kv.key, kv.value) for kv in st.values]
+    plant = next(st for st in seen if st.name == "/robot_sim")
+    keys = {kv.key for kv in plant.values}
+    assert {"rate_hz", "missed", "latency_ms_p99", "e_stop", "protective_stop", "rejected"} <= keys
+    seen.clear()
+    bad_state.publish(JointState(name=["elbow"], position=[0.0], velocity=[0.0], effort=[0.0]))    # not our joints
+    wait_until(lambda: any(st.name == "/force_observer" and level(st) == WARN
+                           and "rejected/joint_states" in {kv.key for kv in st.values} for st in seen),
+               5.0, ros.spin, "a WARN naming the rejected state")
+    seen.clear()
+    button.publish(Bool(data=True))
+    wait_until(lambda: from_each(lambda st: level(st) == ERROR
+                                 and {kv.key: kv.value for kv in st.values}.get("e_stop") == "true"),
+               5.0, ros.spin, "ERROR with e_stop true from every node")
+    assert any("robot held" in st.message for st in seen if st.name == "/robot_sim")
 
 
 def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):

@@ -389,6 +389,11 @@ class RealtimeController:
             q = self.last_state[0]
             self.ctl.observe_interaction_at(t, endpoint_force_to_torque(self.scenario.robot, q[0], q[1], fx, fy))
 
+    def periodic_values(self, since_ns: int) -> dict:
+        return {"commands": self.commands, "trial": self.ctl.trial + (1 if self.ctl.running else 0),
+                "running": self.ctl.running, "trials_done": len(self.summaries), "aborted": self.aborted,
+                "velocity_fault": bool(self.ctl.fault)}
+
     def realtime_waiting_for(self) -> list[str]:
         # a robot that stops publishing is noticed by the watchdog (graph.input_timeout)
         return [] if self.done else [topics.JOINT_STATES]

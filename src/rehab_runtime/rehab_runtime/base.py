@@ -21,6 +21,8 @@ from . import msgs, rosparams, runner, topics
 
 #: the status message of a node's last diagnostics when it ended its session without an error
 SESSION_COMPLETE = "session complete"
+#: real time: every node's period of diagnostics (steady s), as diagnostic_aggregator and rqt expect
+DIAGNOSTICS_PERIOD_S = 1.0
 
 
 class GraphNode(Node):
@@ -62,6 +64,9 @@ class GraphNode(Node):
         self._safety_pub = self.create_publisher(DiagnosticStatus, topics.SAFETY_EVENT, topics.GRAPH_QOS)
         self.create_subscription(Bool, topics.E_STOP, self._on_e_stop, topics.COMMAND_QOS)
         self.create_subscription(Empty, topics.SAFETY_RESET, self._on_safety_reset, topics.COMMAND_QOS)
+        self._period_mark = None             # (steady ns, progress, rejected total) at the last periodic diagnostics
+        if self.mode == "realtime":
+            self.create_timer(DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
         if self.mode == "realtime":
             # the first log call of a process costs tens of ms (measured: 24 ms in the controller, at a
             # trial's end: a stale command); made here, before any trial
@@ -288,6 +293,52 @@ class GraphNode(Node):
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""
         return {}
+
+    # -- periodic diagnostics (real time) ---------------------------------------------------------
+    def hardware_id(self) -> str:
+        """The robot this node serves: its namespace and the joints it controls."""
+        return f"{self.get_namespace().rstrip('/')}/{'+'.join(self.names)}"
+
+    def periodic_values(self, since_ns: int) -> dict:
+        """A node's own figures for its periodic diagnostics (flat: a key, a number or a word)."""
+        return {}
+
+    def _periodic_diagnostics(self) -> None:
+        """Real time, every second until its end: level and message as ROS tools read them, and flat
+        key/value pairs. ERROR: an error, or the robot held (an e-stop, a protective stop); STALE: an
+        input it waits for made no progress over the period; WARN: inputs rejected over the period, or a
+        node's own figure out of bounds (``periodic_values``' ``_warn``); OK otherwise."""
+        if self.done or self.error:
+            return
+        now = self.steady.now().nanoseconds
+        rejected = sum(self.rejected.values())
+        prev = self._period_mark or (now - int(DIAGNOSTICS_PERIOD_S * 1e9), self._progress, 0)
+        self._period_mark = (now, self._progress, rejected)
+        span = max(1e-9, (now - prev[0]) / 1e9)
+        values = {"rate_hz": round((self._progress - prev[1]) / span, 1), "rejected": rejected}
+        values |= {f"rejected/{t}": n for t, n in sorted(self.rejected.items())}
+        stop = getattr(self, "stop", None)
+        values |= {"e_stop": self.e_stopped, "e_stops": self.e_stops,
+                   "protective_stop": bool(stop and stop.engaged),
+                   "protective_stop_reason": (stop.reason or "") if stop else ""}
+        own = self.periodic_values(prev[0])
+        warn = own.pop("_warn", "")
+        values |= own
+        waiting = self.waiting_for()
+        if self.e_stopped or (stop and stop.engaged):
+            level, message = DiagnosticStatus.ERROR, f"robot held: {'e-stop' if self.e_stopped else stop.reason}"
+        elif waiting and self._progress == prev[1]:
+            level, message = DiagnosticStatus.STALE, f"no input over the last {span:.1f} s: {', '.join(waiting)}"
+        elif rejected > prev[2] or warn:
+            level = DiagnosticStatus.WARN
+            message = warn or f"{rejected - prev[2]} input(s) rejected over the last {span:.1f} s"
+        else:
+            level, message = DiagnosticStatus.OK, "running"
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [msgs.status(self.get_fully_qualified_name(), message, values, level=level,
+                                  hardware_id=self.hardware_id())]
+        self._diag_pub.publish(arr)
 
     def publish_diagnostics(self, level=DiagnosticStatus.OK, message: str = "") -> None:
         """Counters (rejected inputs, messages sent, this one included) as a DiagnosticArray."""

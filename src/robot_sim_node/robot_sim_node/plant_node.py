@@ -101,6 +101,7 @@ class RobotSimNode(GraphNode):
         self._rt_timer = None
         self._brake_pose = None          # real time: the pose held until the first command
         self._steps_without_command = 0  # real time: steps since the last command arrived
+        self._period_latency = self._period_missed = self._period_steps = 0   # marks of the periodic diagnostics
 
     # -- the protective stop ------------------------------------------------------------------------
     def engage_stop(self, reason: str) -> None:
@@ -406,6 +407,23 @@ class RobotSimNode(GraphNode):
                 "missed": self.missed, "missed_fraction": self.missed / steps,
                 "stale_steps": self.stale_steps, "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99),
                 "latency_samples": len(lat)}
+
+    def periodic_values(self, since_ns: int) -> dict:
+        """Over the last period: missed deadlines and the state → command latency; totals too."""
+        lat = sorted(self.latency_ns[self._period_latency:])
+        self._period_latency = len(self.latency_ns)
+        missed, self._period_missed = self.missed - self._period_missed, self.missed
+        steps, self._period_steps = self.trial_steps - self._period_steps, self.trial_steps
+        pick = lambda q: round(lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6, 3) if lat else ""  # noqa: E731
+        limit = self.values["graph.max_missed_fraction"]
+        out = {"steps": self.n + 1, "trial_steps": self.trial_steps, "missed": self.missed,
+               "missed_last_period": missed, "missed_fraction_last_period": round(missed / steps, 4) if steps else 0.0,
+               "stale_steps": self.stale_steps, "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99),
+               "saturated_steps": self.saturated_steps}
+        if steps and missed / steps > limit:
+            out["_warn"] = (f"{missed / steps:.1%} of the deadlines missed over the last period "
+                            f"(graph.max_missed_fraction = {limit:.1%})")
+        return out
 
     def counters(self) -> dict:
         c = super().counters() | {"saturated_steps": self.saturated_steps, "steps": self.n + 1}
