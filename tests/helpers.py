@@ -45,10 +45,11 @@ SHORT = {"trial_period": 0.5, "trials": 2}
 OFFLINE_KEYS = ("tracking_error", "mean_interaction_torque", "mean_stiffness", "cost")
 
 
-def assert_equal_to_offline(summary: dict, sc, tol: float = 1e-9) -> None:
+def assert_equal_to_offline(summary: dict, sc, tol: float = 1e-9, changes: dict | None = None) -> None:
     """Every trial of ``summary`` (the JSON of a graph run or session) equals the offline run of
-    ``sc``: the same indices, w_i, and ``OFFLINE_KEYS`` to ``tol`` (absolute)."""
-    want = offline.simulate(sc).to_json()
+    ``sc`` (with ``changes`` at trial starts, ``offline.simulate``'s): the same indices, w_i, and
+    ``OFFLINE_KEYS`` to ``tol`` (absolute)."""
+    want = offline.simulate(sc, changes=changes).to_json()
     got_trials = sorted(summary["trials"], key=lambda t: t["index"])
     assert len(got_trials) == sc.trials == len(want["trials"]), (len(got_trials), sc.trials)
     for got, exp in zip(got_trials, want["trials"]):

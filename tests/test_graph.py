@@ -309,6 +309,65 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     assert any("robot held" in st.message for st in seen if st.name == "/robot_sim")
 
 
+def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predicts(ros):
+    """Lockstep, the whole graph: γ and w₁ set on the controller once trial 1 is summarised take
+    effect at the start of the trial the controller reaches next (it says which), and every trial
+    equals offline with the same change at that trial, to 1e-9; the result differs from the run
+    without it. A structural parameter stays read-only."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 0.5, "trials": 4})
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    ctl = nodes[P.CONTROLLER]
+    for n in nodes.values():
+        ros.add(n)
+    wait_until(lambda: len(ctl.summaries) >= 1, 60.0, ros.spin, "trial 1's summary")
+    r = ctl.set_parameters([Parameter("controller.gamma", value=0.25), Parameter("interaction_factor.initial",
+                                                                                  value=0.8)])
+    assert all(x.successful for x in r), [x.reason for x in r]
+    assert not ctl.set_parameters([Parameter("controller.law", value="minimal")])[0].successful
+    # within the parameter's own range (0, 1) but not the scenario's [min, max]: refused now, not later
+    r = ctl.set_parameters([Parameter("interaction_factor.initial", value=0.995)])[0]
+    assert not r.successful and "interaction_factor" in r.reason, r.reason
+    wait_until(lambda: len(ctl.summaries) >= 2, 60.0, ros.spin, "trial 2's summary")
+    assert ctl.set_parameters([Parameter("minimal.motion_reference", value=0.5),
+                               Parameter("limits.stiffness", value=800.0)])[0].successful
+    wait_until(lambda: ctl.done, 60.0, ros.spin, "the session's end")
+    changes = ctl.parameter_changes
+    first = min(changes)
+    assert first in (2, 3) and changes[first]["controller.gamma"] == 0.25, changes
+    got = inprocess.summary(sc, nodes, "lockstep")
+    assert_equal_to_offline(got, sc, changes=changes)          # the later change too, where it landed
+    assert got["trials"][first - 1]["w"] == 0.8
+    assert got["trials"][first - 1] != offline.simulate(sc).to_json()["trials"][first - 1]
+
+
+def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(ros):
+    sc = scenario.load("paper-3.1a", {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01})
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={
+        "graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5, "graph.command_timeout": 1.0,
+        "inputs.stale_after": 1.0})
+    ctl = nodes[P.CONTROLLER]
+    for n in nodes.values():
+        ros.add(n)
+    op = ros.node("therapist")
+    trial = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    starts = []
+    op.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, lambda m: starts.append(msgs.status_values(m))
+                           if m.message == "start" else None, topics.GRAPH_QOS)
+    wait_until(lambda: ctl.last_stamp is not None and trial.get_subscription_count() > 0, 20.0, ros.spin, "states")
+    trial.publish(String(data="start"))
+    wait_until(lambda: ctl.ctl.running, 5.0, ros.spin, "trial 1 running")
+    r = ctl.set_parameters([Parameter("controller.gamma", value=0.3)])[0]
+    assert not r.successful and "trial 1 is running" in r.reason and "between trials" in r.reason, r.reason
+    assert ctl.ctl.cfg.gamma == sc.controller.gamma
+    wait_until(lambda: len(ctl.summaries) == 1 and not ctl.ctl.running, 10.0, ros.spin, "trial 1's end")
+    assert ctl.set_parameters([Parameter("controller.gamma", value=0.3)])[0].successful
+    assert ctl.ctl.cfg.gamma == sc.controller.gamma         # queued: the running core is not touched
+    trial.publish(String(data="start"))
+    wait_until(lambda: len(starts) == 2, 5.0, ros.spin, "trial 2's start")
+    assert ctl.ctl.cfg.gamma == 0.3 and starts[1]["changed"] == {"controller.gamma": 0.3}
+    assert ctl.parameter_changes == {2: {"controller.gamma": 0.3}}
+
+
 def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
     """Relative topic names: /finger1 and /finger2 graphs in one process and one domain, different w;
     each equals its own offline run."""

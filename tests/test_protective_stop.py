@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from aan_core import scenario
-from rehab_bringup import session
+from rehab_bringup import processes, session
 from rehab_bringup.errors import GraphFault
 from rehab_runtime import msgs, topics
 
@@ -30,8 +30,11 @@ from helpers import wait_until
 pytestmark = pytest.mark.system
 
 #: generous enough that a loaded machine's scheduling gap is not a stale command; the kill is
-OVER = {"dt": 0.002, "trial_period": 3.0, "trials": 2, "graph.command_timeout": 0.1,
+OVER = {"dt": 0.002, "trial_period": 3.0, "trials": 2, "graph.command_timeout": 0.1, "inputs.stale_after": 0.2,
         "graph.max_missed_fraction": 1.0}
+#: the graph at real-time priority where the machine gives it, as a deployment runs: paper-3.1a's start
+#: does not survive stale commands at default scheduling on a loaded machine (its velocity fault)
+PRIORITY = None if processes.fifo_priority_error(40) else 40
 
 
 def _child(exe: str) -> int:
@@ -65,7 +68,8 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
     def run():
         try:
             out["result"] = session.run_session("paper-3.1a", mode="realtime", layout="nodes", overrides=OVER,
-                                                bag=str(bag), domain_id=ros.domain, quiet=True, timeout=120)
+                                                bag=str(bag), domain_id=ros.domain, quiet=True, timeout=120,
+                                                priority=PRIORITY)
         except Exception as e:          # the session's verdict is the subject
             out["error"] = e
     runner = threading.Thread(target=run)

@@ -84,10 +84,10 @@ def test_a_graph_that_takes_every_core_is_demoted_and_named(realtime, tmp_path, 
 def test_a_graph_that_blocks_every_period_is_left_alone(realtime, tmp_path):
     # a 1 kHz loop that sleeps between its steps, as a control loop does
     loop = _start("import time\nend = time.monotonic() + 3\nwhile time.monotonic() < end: time.sleep(0.001)")
-    with RealtimeGuard(tmp_path) as guard:
+    with RealtimeGuard(tmp_path, window_s=2.0, wait_limit=0.05) as guard:      # the rules as the spinners met them
         guard.watch(loop.pid)
         assert _policies(loop.pid) == {os.SCHED_FIFO}
         assert loop.wait(timeout=20) == 0
         figures = guard.close()
     assert figures["verdict"] is None, figures
-    assert figures["worst"]["graph_share"] < 0.3, figures
+    assert 0.0 < figures["worst"]["graph_share"] < 0.3, figures        # a whole window was judged

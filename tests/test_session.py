@@ -257,9 +257,10 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
             (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
     assert len(applied) == plant["steps"] and plant["resets"] == sc.trials
     assert events == ["start", "end"] * sc.trials + ["session_end"]
-    # a command for every state of a trial, but those the controller rejected (too old: overload); before
-    # the first trial a state can also be overwritten in its depth-10 queue while it starts up
-    rejected = res["nodes"]["/aan_controller"]["rejected"].get("joint_states", 0)
+    # a command for every state of a trial, but those the controller rejected (too old: overload) or
+    # never got (overwritten in its depth-10 queue while it stalled: counted from the stamps' gaps)
+    ctl = res["nodes"]["/aan_controller"]
+    rejected = ctl["rejected"].get("joint_states", 0) + ctl["states_lost"]
     in_trial = lambda s: any(a <= s < b for a, b in windows)      # noqa: E731  (the plant counts trials only)
     unanswered = [t for t in applied if in_trial(t) and t < end_ns and t not in commands]
     assert set(commands) <= set(applied) and len(unanswered) <= rejected, (len(unanswered), rejected)

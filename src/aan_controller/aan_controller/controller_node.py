@@ -9,14 +9,18 @@ the end of every trial.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from aan_core import params as P
+from aan_core import scenario
 from aan_core.controller import AANController, needs_observer
+from aan_core.offline import between_trials
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
@@ -37,6 +41,11 @@ class AANControllerNode(RealtimeController, GraphNode):
         self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
         self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
         self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
+        # a therapist's parameters (params.BETWEEN_TRIALS): queued, applied at the next trial's start
+        self.pending: dict = {}
+        self.parameter_changes: dict = {}          # trial index (1-based) → what changed at its start
+        self.add_on_set_parameters_callback(self._refuse_mid_trial)
+        self.add_post_set_parameters_callback(self._queue_changes)
         if self.mode == "realtime":
             self.init_realtime()
             return
@@ -55,6 +64,51 @@ class AANControllerNode(RealtimeController, GraphNode):
         self.subscribe(JointState, topics.JOINT_STATES, self.state_callback)
         self.subscribe(JointState, topics.ESTIMATE, self.estimate_callback)
         self.subscribe(JointState, topics.INTERACTION, self.interaction_callback)
+
+    # -- parameters between trials --------------------------------------------------------------
+    def _refuse_mid_trial(self, params) -> SetParametersResult:
+        """Real time: a therapist's parameter set while a trial runs is refused, saying why (lockstep
+        queues it: the plant paces the trials, not the operator)."""
+        mine = {p.name: (tuple(p.value) if isinstance(p.value, (list, tuple)) else p.value)
+                for p in params if p.name in P.BETWEEN_TRIALS}
+        if not mine:
+            return SetParametersResult(successful=True)
+        if self.mode == "realtime" and getattr(self, "ctl", None) is not None and self.ctl.running:
+            return SetParametersResult(successful=False, reason=(
+                f"trial {self.ctl.trial + 1} is running: {', '.join(mine)} can be set between trials "
+                f"(it takes effect at the next trial's start)"))
+        try:        # the scenario's own cross-checks (w_1 within [min, max], ...), now, not at the next start
+            self.scenario.replace(**(self.pending | mine))
+        except (ValueError, scenario.ScenarioError) as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        return SetParametersResult(successful=True)
+
+    def _queue_changes(self, params) -> None:
+        for prm in params:
+            if prm.name in P.BETWEEN_TRIALS:
+                v = prm.value
+                self.pending[prm.name] = tuple(v) if isinstance(v, (list, tuple)) else v
+                self.get_logger().info(f"{prm.name} = {self.pending[prm.name]}: from the next trial's start")
+
+    def apply_pending(self) -> dict:
+        """At a trial's start: the queued parameters into the core (``offline.between_trials``, as
+        ``offline.simulate(changes=)`` applies them); returns them (recorded by trial index)."""
+        if not self.pending:
+            return {}
+        changed, self.pending = self.pending, {}
+        self.scenario = between_trials(self.scenario, self.ctl, changed)
+        # an aborted trial started again keeps what changed at its first start
+        self.parameter_changes.setdefault(self.ctl.trial + 1, {}).update(changed)
+        if self.mode == "realtime" and "limits.command_torque" in changed:
+            self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=changed["limits.command_torque"])
+        self.get_logger().info(f"trial {self.ctl.trial + 1} runs with {changed}")
+        return changed
+
+    def counters(self) -> dict:
+        c = super().counters()
+        if self.parameter_changes:
+            c["parameter_changes"] = {str(k): v for k, v in self.parameter_changes.items()}
+        return c
 
     # -- inputs ---------------------------------------------------------------------------------
     def _due_input(self, topic, msg, fields, store):
@@ -135,6 +189,8 @@ class AANControllerNode(RealtimeController, GraphNode):
             i, j = trial_phase(n)
             if j == 0 and i > 0 and ctl.trial != i:
                 return              # previous trial not closed yet: w_i unknown
+            if j == 0:
+                self.apply_pending()
             q, dq, stamp = states.pop(n)
             hat = estimates.pop(n) if self.use_estimate else (0.0, 0.0)
             tau, K, s = ctl.command(j, q, dq, hat)

@@ -78,7 +78,8 @@ class RealtimeController:
             self.create_service(Trigger, f"~/{name}", self._service(action))
         self.subscribe(String, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
         self.stop = ProtectiveStop(self.ctl.link, StopGains.from_values(v, v["limits.command_torque"]))
-        self.subscribe(DiagnosticStatus, topics.SAFETY_EVENT, self.on_safety_event, topics.GRAPH_QOS)
+        # volatile: a stop that is history (released since) must not reach a controller that starts late
+        self.subscribe(DiagnosticStatus, topics.SAFETY_EVENT, self.on_safety_event, topics.COMMAND_QOS)
         self.t0_ns = None              # node-clock ns at which the running trial started
         self.last_stamp = None         # ns of the last state used
         self.last_state = None         # (q, dq) of it
@@ -88,6 +89,8 @@ class RealtimeController:
         self.ended_at = None           # steady ns of the last trial's end (auto: the rest starts)
         self.commands = 0
         self.aborted = 0
+        self.states_lost = 0           # estimated from the stamps' gaps at dt (a robot's period)
+        self.dt_ns = sc.dt * 1e9
         self.fault_at = None           # (stamp ns, |dq| rad/s) of the state that latched the velocity fault
         self.create_timer(STATUS_PERIOD_S, self.publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # its inputs' watchdog: robot time scale, not graph.input_timeout's (steady ns of arrival by topic)
@@ -121,10 +124,12 @@ class RealtimeController:
         if self.stop.engaged:
             raise ValueError(f"the protective stop is engaged ({self.stop.reason}); safety_reset releases it")
         T = self.period if period is None else period
+        changed = self.apply_pending()
         self.ctl.start(T)
         # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
         self.t0_ns = self.get_clock().now().nanoseconds + self.lead_ns
-        self.event("start", {"trial": self.ctl.trial + 1, "period": T, "t0_ns": self.t0_ns})
+        self.event("start", {"trial": self.ctl.trial + 1, "period": T, "t0_ns": self.t0_ns}
+                   | ({"changed": changed} if changed else {}))
         self.progressed()
         return f"trial {self.ctl.trial + 1} started (T = {T:g} s)"
 
@@ -145,7 +150,8 @@ class RealtimeController:
         said = self.abort_trial() + "; " if self.ctl.running else ""
         if self.last_state is not None:      # the last command: hold the pose (a driver keeps it)
             q, dq = self.last_state
-            self.send(msgs.stamp_of(self.last_stamp), stop_torque(self.ctl.link, self.stop.gains, q, q, dq))
+            hold = self.stop.torque(q, dq) if self.stop.engaged else stop_torque(self.ctl.link, self.stop.gains, q, q, dq)
+            self.send(msgs.stamp_of(self.last_stamp), hold)
         self.event("session_end", self.counters())
         self.publish_status("ended")        # the last one: the final diagnostics count it
         self.finish()
@@ -202,6 +208,9 @@ class RealtimeController:
 
     def on_safety_reset(self) -> bool:
         if self.mode != "realtime":
+            return False
+        if self.ctl.fault:           # latched until the controller is restarted: the stop stays
+            self.get_logger().error(f"safety_reset refused: {self.fault_text()}")
             return False
         reason = self.stop.reset()
         if reason is not None:
@@ -297,6 +306,8 @@ class RealtimeController:
         if state is None:
             return
         q, dq = state
+        if self.last_stamp is not None:     # states that never reached this callback (a full queue, the network)
+            self.states_lost += max(0, round((ns - self.last_stamp) / self.dt_ns) - 1)
         self.last_stamp, self.last_state = ns, (q, dq)
         self.arrived[topics.JOINT_STATES] = self.steady.now().nanoseconds
         ctl = self.ctl
@@ -390,7 +401,8 @@ class RealtimeController:
             self.ctl.observe_interaction_at(t, endpoint_force_to_torque(self.scenario.robot, q[0], q[1], fx, fy))
 
     def periodic_values(self, since_ns: int) -> dict:
-        return {"commands": self.commands, "trial": self.ctl.trial + (1 if self.ctl.running else 0),
+        return {"commands": self.commands, "states_lost": self.states_lost,
+                "trial": self.ctl.trial + (1 if self.ctl.running else 0),
                 "running": self.ctl.running, "trials_done": len(self.summaries), "aborted": self.aborted,
                 "velocity_fault": bool(self.ctl.fault)}
 
@@ -401,5 +413,7 @@ class RealtimeController:
     def counters(self) -> dict:
         c = super().counters()
         if self.mode == "realtime":
-            c |= {"commands": self.commands, "aborted": self.aborted}
+            c |= {"commands": self.commands, "aborted": self.aborted, "states_lost": self.states_lost}
+            if self.stop.count:
+                c |= self.stop.figures()
         return c

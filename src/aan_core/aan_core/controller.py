@@ -60,6 +60,24 @@ class AANController:
         self.fault = False
         self._begin()
 
+    # -- between trials ------------------------------------------------------------------------
+    def at_trial_start(self) -> bool:
+        """Nothing of the current trial has been commanded yet (a trial boundary)."""
+        return self._end is None and all(K is None for K in self._new_memory)
+
+    def reconfigure(self, cfg, w=None) -> None:
+        """Between trials: the controller's parameters ``cfg`` (:class:`scenario.ControllerParams`)
+        from the next trial on; ``w``: the interaction factor of the next trial, the update restarting
+        from it (w_{i−1} = w_i, as at trial 1). ValueError during a trial."""
+        if not self.at_trial_start():
+            raise ValueError(f"trial {self.trial + 1} is running: parameters change between trials")
+        if cfg.law != self.cfg.law:
+            raise ValueError("controller.law is structural: it cannot change between trials")
+        self.cfg = cfg
+        if w is not None:
+            self.w = self.w_prev = self.ops.minimum(self.ops.maximum(w, cfg.w_min), cfg.w_max)
+        self._begin()
+
     # -- per trial ---------------------------------------------------------------------------
     def _begin(self):
         c = self.cfg
@@ -240,6 +258,9 @@ class ClockedAANController(AANController):
             raise ValueError(f"a trial needs a period > 0 s, got {period!r}")
         self._begin()
         self.period = float(period)
+
+    def at_trial_start(self) -> bool:
+        return self.period is None
 
     def abort(self) -> None:
         """Drop the running trial: its samples are discarded, w_i and the memory stay; the next

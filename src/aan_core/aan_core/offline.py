@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import params as P
 from .controller import AANController, needs_observer
 from .observer import ForceObserver
 from .ops import SCALAR
@@ -51,12 +52,14 @@ TRACE_KEYS = ("t", "trial", "q", "dq", "s", "K", "tau_c", "tau_i", "tau_hat")
 
 
 def simulate(sc: Scenario, *, traces: bool = False, trace_stride: int | None = None,
-             continuous: bool = False, observer: bool | None = None) -> Result:
+             continuous: bool = False, observer: bool | None = None, changes: dict | None = None) -> Result:
     """Run a scenario offline, tick by tick in the order of the node graph (module docstring).
 
     ``continuous``: evaluate the controller and patient at every RK4 stage (ode4 on a continuous
     model) instead of holding them over the step. ``observer``: run the force observer (default:
-    when the law or w_i needs it, or when traces are asked for). Raises :class:`plant.DivergenceError`.
+    when the law or w_i needs it, or when traces are asked for). ``changes``: ``{trial (1-based):
+    {parameter: value}}``, the run-time parameters (:data:`params.BETWEEN_TRIALS`) set at that trial's
+    start, as a therapist sets them on the controller node. Raises :class:`plant.DivergenceError`.
     """
     need = needs_observer(sc)
     if observer is None:
@@ -69,14 +72,28 @@ def simulate(sc: Scenario, *, traces: bool = False, trace_stride: int | None = N
     obs = ForceObserver(plant.link, sc.observer, sc.dt) if observer else None
     stride = trace_stride or max(1, int(round(0.01 / sc.dt)))
     tr = {k: [] for k in TRACE_KEYS} if traces else None
-    summaries, saturated = run_trials(sc, plant, ctl, obs, sc.patient, SCALAR, tr, stride, continuous)
+    summaries, saturated = run_trials(sc, plant, ctl, obs, sc.patient, SCALAR, tr, stride, continuous,
+                                      changes=changes)
     res = Result(sc, summaries, saturated_steps=saturated)
     if tr is not None:
         res.traces = {k: np.asarray(v, dtype=float) for k, v in tr.items()}
     return res
 
 
-def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=False, progress=None):
+def between_trials(sc: Scenario, ctl: AANController, changes: dict) -> Scenario:
+    """Apply run-time parameter ``changes`` (``{name: value}``, :data:`params.BETWEEN_TRIALS`) at a
+    trial boundary: checked by the schema, then the controller reconfigured (``interaction_factor.initial``
+    sets the next trial's w_i); returns the scenario with them. ValueError naming what cannot change."""
+    bad = sorted(set(changes) - set(P.BETWEEN_TRIALS))
+    if bad:
+        raise ValueError(f"{', '.join(bad)}: not settable between trials (those are: {', '.join(P.BETWEEN_TRIALS)})")
+    new = sc.replace(**changes)
+    w = new["interaction_factor.initial"] if "interaction_factor.initial" in changes else None
+    ctl.reconfigure(new.controller, w=w)
+    return new
+
+
+def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=False, progress=None, changes=None):
     """The tick loop shared by :func:`simulate` (floats) and :mod:`batch` ((B,) arrays).
 
     Returns ``(summaries, saturated_steps)``.
@@ -90,7 +107,10 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
     hat = (0.0, 0.0)
     handle = tuple(pat.handle_force)
     summaries, saturated = [], 0
+    running = sc                                        # with the changes made so far
     for i in range(grid.trials):
+        if changes and i + 1 in changes:
+            running = between_trials(running, ctl, changes[i + 1])
         n0 = grid.tick_at(i, 0)
         for j in range(N + 1):
             n = n0 + j                                  # global tick, stamped grid.ns(n)

@@ -165,7 +165,7 @@ PARAMS: tuple[Param, ...] = (
        "proposed: eq. (3); compensated: eq. (25) with the observer's estimate; minimal: the AAN baseline eq. (31)",
        (CONTROLLER,), choices=("proposed", "compensated", "minimal"), structural=True),
     _p("controller.gamma", "double", 0.01, "", "Forgetting factor gamma of eqs. (5)-(7)", (CONTROLLER,),
-       lo=0.0, hi=100.0, lo_open=True),
+       lo=0.0, hi=100.0, lo_open=True, read_only=False),
     _p("controller.initial_memory", "double_array", (1.0, 0.0, 0.0, 1.0), "N·m/rad",
        "K(t - T) used during trial 1, row-major 2x2 symmetric PSD (identity reproduces the paper; "
        "zeros is the printed K(0) = 0)", (CONTROLLER,), length=4, lo=-1e4, hi=1e4),
@@ -174,14 +174,14 @@ PARAMS: tuple[Param, ...] = (
        "interaction torque minus tau*, Sect. 2.2), motion (sigmoid of the previous trial's motion minus r*, "
        "Sect. 3.4)", (CONTROLLER,), choices=("fixed", "torque", "motion"), structural=True),
     _p("interaction_factor.initial", "double", 0.4, "", "w_1, the factor of trial 1 (and of every trial if fixed)",
-       (CONTROLLER,), lo=0.0, hi=1.0, lo_open=True, hi_open=True),
+       (CONTROLLER,), lo=0.0, hi=1.0, lo_open=True, hi_open=True, read_only=False),
     _p("interaction_factor.torque_reference", "double", 4.0, "N·m",
-       "tau*, the desired interaction torque (not given in the paper)", (CONTROLLER,), lo=-1e4, hi=1e4),
+       "tau*, the desired interaction torque (not given in the paper)", (CONTROLLER,), lo=-1e4, hi=1e4, read_only=False),
     _p("interaction_factor.torque_signal", "string", "measured", "",
        "Interaction torque behind w_i: measured (the plant's interaction sensor) or estimated (the observer)",
        (CONTROLLER,), choices=("measured", "estimated"), structural=True),
     _p("interaction_factor.motion_reference", "double", 0.8, "rad", "r*, the allowable motion (Sect. 3.4)",
-       (CONTROLLER,), lo=-100.0, hi=100.0),
+       (CONTROLLER,), lo=-100.0, hi=100.0, read_only=False),
     _p("interaction_factor.motion_signal", "string", "joint_angle", "",
        "Motion behind w_i: joint_angle q(T) (reproduces Sect. 3.4) or tracking_error q_e(T), of the previous trial",
        (CONTROLLER,), choices=("joint_angle", "tracking_error"), structural=True),
@@ -194,21 +194,21 @@ PARAMS: tuple[Param, ...] = (
     _p("minimal.initial_stiffness", "double", 1.0, "N·m/rad", "K_1 = k I of the minimal AAN baseline",
        (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
     _p("minimal.motion_reference", "double", 0.8, "rad", "r*, allowable motion error of eq. (31)", (CONTROLLER,),
-       lo=0.0, hi=100.0, lo_open=True),
+       lo=0.0, hi=100.0, lo_open=True, read_only=False),
     _p("minimal.exponent", "string", "corrected", "",
        "Exponent of eq. (31): corrected sign(r_bar - r*) (reproduces the paper) or printed sign(r* - r_bar)",
        (CONTROLLER,), choices=("corrected", "printed"), structural=True),
     _p("limits.stiffness", "double", 1000.0, "N·m/rad",
        "Safety limit on the largest eigenvalue of K(t); K is scaled down (stays SPD) above it", (CONTROLLER,),
-       lo=0.0, hi=1e6, lo_open=True),
+       lo=0.0, hi=1e6, lo_open=True, read_only=False),
     _p("limits.velocity", "double", 50.0, "rad/s",
        "Safety limit on |dq|; above it the controller latches a fault and commands gravity hold plus damping",
-       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
+       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True, read_only=False),
     _p("limits.fault_damping", "double", 5.0, "N·m·s/rad", "Damping commanded after a velocity fault",
        (CONTROLLER,), lo=0.0, hi=1e4),
     _p("limits.command_torque", "double_array", (2000.0, 2000.0), "N·m",
        "The controller's own saturation per joint: a command is clipped to +/- this before it is sent",
-       (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True),
+       (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True, read_only=False),
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
        lo=0.0, hi=1e6, lo_open=True),
@@ -218,7 +218,7 @@ PARAMS: tuple[Param, ...] = (
        (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
     _p("protective_stop.damping", "double_array", (50.0, 6.0), "N·m·s/rad",
        "Protective stop: damping of the hold, per joint (about critical for the default robot and stiffness)",
-       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, scenario=False),
+       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
     _p("protective_stop.max_offset", "double_array", (0.1, 0.1), "rad",
        "Protective stop: the held pose begins bumpless (the hold applies the torque being applied when it "
        "engages), at most this far from the pose at engagement, per joint",
@@ -335,6 +335,12 @@ PARAMS: tuple[Param, ...] = (
        "Wall time the plant waits after every input has a publisher before the first step", (PLANT,),
        lo=0.0, hi=60.0, scenario=False),
 )
+
+#: the parameters a therapist adjusts during a session: settable at run time on the controller, taking
+#: effect at the next trial's start (``offline.simulate(changes=)`` predicts the same)
+BETWEEN_TRIALS = ("controller.gamma", "interaction_factor.initial", "interaction_factor.torque_reference",
+                  "interaction_factor.motion_reference", "minimal.motion_reference", "limits.stiffness",
+                  "limits.velocity", "limits.command_torque")
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
 

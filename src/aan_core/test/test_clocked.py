@@ -161,3 +161,55 @@ def test_observer_steps_of_another_length_are_exact_discretisations():
     a.x = c.x                                                # from the same state, c's design equals b's step
     assert isinstance(b.disc, DiscreteObserver)
     np.testing.assert_allclose(b._by_step[2300].Phi, c.disc.Phi, rtol=1e-12)
+
+
+# -- parameters between trials (offline.simulate(changes=), AANController.reconfigure) ----------------
+
+def test_a_change_at_trial_1_equals_a_scenario_that_had_it_from_the_start():
+    """The reconfigure path against the construction path: γ and w₁ set at trial 1's start give the
+    scenario loaded with them, bit for bit; set at trial 2's start, trial 1 is unchanged and trial 2
+    differs."""
+    base = scenario.load("paper-3.1a", {"trials": 3, "trial_period": 2.0, "dt": 0.002})
+    for name, value in (("controller.gamma", 0.2), ("interaction_factor.initial", 0.7)):
+        got = simulate(base, changes={1: {name: value}}).to_json()["trials"]
+        want = simulate(base.replace(**{name.replace(".", "__"): value})).to_json()["trials"]
+        assert got == want, name
+        later = simulate(base, changes={2: {name: value}}).to_json()["trials"]
+        plain = simulate(base).to_json()["trials"]
+        assert later[0] == plain[0] and later[1] != plain[1], name
+        if name == "interaction_factor.initial":
+            assert later[1]["w"] == value
+
+
+def test_a_change_mid_trial_or_of_a_structural_parameter_is_refused():
+    from aan_core.controller import AANController
+    from aan_core.offline import between_trials
+    ctl = AANController(SC)
+    ctl.command(0, SC.initial_state[0], SC.initial_state[1])
+    with pytest.raises(ValueError, match="trial 1 is running"):
+        between_trials(SC, ctl, {"controller.gamma": 0.2})
+    with pytest.raises(ValueError, match="dt: not settable between trials"):
+        between_trials(SC, AANController(SC), {"dt": 0.001})
+    clocked = ClockedAANController(SC)
+    clocked.start(1.0)
+    with pytest.raises(ValueError, match="running"):
+        clocked.reconfigure(SC.replace(controller__gamma=0.3).controller)
+    clocked.abort()
+    clocked.reconfigure(SC.replace(controller__gamma=0.3).controller)
+    assert clocked.cfg.gamma == 0.3
+
+
+def test_changes_at_two_trials_accumulate():
+    """γ at trial 2 and w₁ at trial 3: trial 3 runs with both (the second change is made on the
+    scenario the first one left), as a node that keeps its scenario across changes does."""
+    base = scenario.load("paper-3.1a", {"trials": 3, "trial_period": 2.0, "dt": 0.002})
+    both = simulate(base, changes={2: {"controller.gamma": 0.25}, 3: {"interaction_factor.initial": 0.8}})
+    gamma_only = simulate(base, changes={2: {"controller.gamma": 0.25}})
+    from_2 = simulate(base, changes={2: {"controller.gamma": 0.25, "interaction_factor.initial": 0.8}})
+    got = both.to_json()["trials"]
+    assert got[:2] == gamma_only.to_json()["trials"][:2] and got[2]["w"] == 0.8
+    # with γ reverted at trial 3 the result would differ: γ stays 0.25 in trial 3
+    reverted = simulate(base, changes={2: {"controller.gamma": 0.25},
+                                       3: {"interaction_factor.initial": 0.8, "controller.gamma": base["controller.gamma"]}})
+    assert got[2] != reverted.to_json()["trials"][2]
+    assert from_2.to_json()["trials"][1]["w"] == 0.8

@@ -48,15 +48,14 @@ def run_ring(layout: str, steps: int, timeout: float = 300.0, sink: bool = False
         ros = ["--ros-args", "-p", f"steps:={steps}", "-p", f"state_subscribers:={4 if sink else 3}",
                "-p", f"timeout:={float(timeout)}", "-p", f"rate:={float(rate)}"]
         guard = RealtimeGuard(Path(logs.name), deadline_s=timeout + 30) if priority else None   # README: real-time priority
-        procs = [subprocess.Popen([exe, *args, *ros], env=env, pass_fds=(domains.domain_lock_fd(dom),),
-                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                                  preexec_fn=fifo_preexec(priority) if priority else None)
-                 for args in layout_args]
-        outs = []
+        procs, outs = [], []
         try:
-            for p in procs:
+            for args in layout_args:
+                procs.append(subprocess.Popen([exe, *args, *ros], env=env, pass_fds=(domains.domain_lock_fd(dom),),
+                                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                              preexec_fn=fifo_preexec(priority) if priority else None))
                 if guard:
-                    guard.watch(p.pid)
+                    guard.watch(procs[-1].pid)
             for p in procs:
                 outs.append(p.communicate(timeout=timeout)[0])
         finally:

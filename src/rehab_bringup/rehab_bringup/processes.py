@@ -70,9 +70,10 @@ def handles_sigusr1(pid: int) -> bool:
 def fifo_priority_error(priority: int) -> str | None:
     """Why real-time priority ``priority`` (SCHED_FIFO, 1..99) cannot be given to a process here, or
     None if it can (tried on a throwaway child: the caller's own scheduling is left alone)."""
-    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO) - 2
     if not lo <= priority <= hi:
-        return f"a SCHED_FIFO priority is {lo}..{hi}, got {priority}"
+        return (f"a graph's SCHED_FIFO priority is {lo}..{hi}, got {priority} (the real-time guard runs at "
+                f"{hi + 1}, above any graph)")
     try:
         subprocess.run([sys.executable, "-c", "pass"], preexec_fn=fifo_preexec(priority), check=True, timeout=30,
                        capture_output=True)
@@ -127,7 +128,11 @@ class Processes:
                              stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds, preexec_fn=fifo)
         self.procs.append((tag, p, log))
         if fifo:
-            self.guard.watch(p.pid)
+            try:
+                self.guard.watch(p.pid)
+            except OSError as e:
+                raise SessionError(f"the real-time guard is gone ({e}); a graph at SCHED_FIFO does not run "
+                                   f"without it") from None
         return p
 
     def raise_if_starved(self) -> None:

@@ -321,6 +321,11 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             result["logs"] = str(work)
         if not result.get("verdict", {"ok": True})["ok"]:
             raise VerdictError("real-time verdict: " + "; ".join(result["verdict"]["reasons"]), result)
+        held = {n: d.get("protective_stop_reason") or "e-stop" for n, d in result["nodes"].items()
+                if d.get("protective_stops") or d.get("e_stops")}
+        if held:            # lockstep: the robot was held, the trials are not the experiment's
+            raise SessionError("the robot was held during the session (" + "; ".join(
+                f"{n}: {r}" for n, r in held.items()) + f"): its trials are not the scenario's (logs in {work})")
         return result
     except VerdictError:
         raise                   # its summary names the logs ("logs")
@@ -373,7 +378,7 @@ def main(argv=None) -> int:
     ap.add_argument("--domain-id", type=int)
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--priority", type=int, metavar="N",
-                    help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-99; root or CAP_SYS_NICE)")
+                    help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-97: the real-time guard runs at 98; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)

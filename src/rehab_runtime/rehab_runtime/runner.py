@@ -35,15 +35,18 @@ def unacknowledged(node) -> list[str]:
 
 
 #: the signal that asked this process to stop (SIGINT, SIGTERM), once one has: see :func:`run`
-_stop = {"signal": None}
+_stop = {"signal": None, "spinning": False}
 
 
 def _request_stop(signum, frame) -> None:
-    """SIGINT/SIGTERM: ask the spin to stop. A further one is ignored: the stop is bounded already
-    (``graph.linger``, the teardown turn), and interrupting it would lose what it still has to do (the
-    recorder's bag footer; measured: a process that got SIGTERM twice when its session was killed)."""
+    """SIGINT/SIGTERM: ask the spin to stop (before it runs, as while nodes are built: interrupt at
+    once). A further one is ignored: the stop is bounded already (``graph.linger``, the teardown
+    turn), and interrupting it would lose what it still has to do (the recorder's bag footer;
+    measured: a process that got SIGTERM twice when its session was killed)."""
     if _stop["signal"] is None:
         _stop["signal"] = signal.Signals(signum).name
+        if not _stop["spinning"]:
+            raise KeyboardInterrupt
 
 
 def stop_requested() -> str | None:
@@ -104,6 +107,7 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
             finished.set_result("linger elapsed")
 
     timer = nodes[0].create_timer(0.02, check, clock=steady)
+    _stop["spinning"] = True
     try:
         while rclpy.ok(context=context) and not finished.done():
             executor.spin_until_future_complete(finished, timeout_sec=1.0)
