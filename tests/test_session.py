@@ -313,7 +313,11 @@ def test_our_plant_in_ros2_control_shape_with_w_from_the_handle_sensor_follows_o
     assert "durability: volatile" in by_topic["/joint_states"][1]["offered_qos_profiles"]
     counts = summary.statistics.channel_message_counts
     channel = {c.topic: c.id for c in summary.channels.values()}
-    assert counts[channel["/commands"]] >= 0.99 * counts[channel["/joint_states"]]
+    # a command per state, but for those the controller never got (its queue overwritten while it
+    # stalled: counted from the stamps' gaps) or rejected
+    ctl = res["nodes"]["/aan_controller"]
+    missed = ctl["states_lost"] + ctl["rejected"].get("joint_states", 0)
+    assert counts[channel["/commands"]] + missed >= 0.99 * counts[channel["/joint_states"]], (counts, missed)
 
 
 def scenario_offline(sc) -> list:
