@@ -45,6 +45,8 @@ from rehab_runtime import msgs, topics
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
 STATUS_PERIOD_S = 0.1
+#: after end_session, the longest the controller goes on holding a robot that still publishes (s)
+ENDING_S = 0.5
 class RealtimeController:
     """Mixin of :class:`controller_node.AANControllerNode`: its real-time loop and trial manager."""
 
@@ -78,6 +80,8 @@ class RealtimeController:
             self.create_service(Trigger, f"~/{name}", self._service(action))
         self.subscribe(String, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
         self.stop = ProtectiveStop(self.ctl.link, StopGains.from_values(v, v["limits.command_torque"]))
+        self.ending_at = None          # steady ns of end_session: holding until the robot stops
+        self.end_pose = None           # the pose held from then on
         # volatile: a stop that is history (released since) must not reach a controller that starts late
         self.subscribe(DiagnosticStatus, topics.SAFETY_EVENT, self.on_safety_event, topics.COMMAND_QOS)
         self.t0_ns = None              # node-clock ns at which the running trial started
@@ -115,7 +119,7 @@ class RealtimeController:
         happened, raises ValueError why not."""
         if period is not None and not (math.isfinite(period) and 0.0 < period <= P.BY_NAME["trial_period"].hi):
             raise ValueError(f"a trial period must be a number of seconds in (0, {P.BY_NAME['trial_period'].hi:g}]")
-        if self.done:
+        if self.done or self.ending_at is not None:
             raise ValueError("the session has ended")
         if self.ctl.running:
             raise ValueError(f"trial {self.ctl.trial + 1} is running")
@@ -145,17 +149,24 @@ class RealtimeController:
         return f"trial {index} aborted; the next start runs it again"
 
     def end_session(self) -> str:
-        if self.done:
+        """End the session: ``session_end`` on trial_event, then go on holding the robot (answering its
+        states) until it stops publishing or :data:`ENDING_S` has passed, and only then finish: a
+        robot that took a little longer to hear the end never meets a silent controller."""
+        if self.done or self.ending_at is not None:
             raise ValueError("the session has ended already")
         said = self.abort_trial() + "; " if self.ctl.running else ""
-        if self.last_state is not None:      # the last command: hold the pose (a driver keeps it)
-            q, dq = self.last_state
-            hold = self.stop.torque(q, dq) if self.stop.engaged else stop_torque(self.ctl.link, self.stop.gains, q, q, dq)
-            self.send(msgs.stamp_of(self.last_stamp), hold)
+        if self.last_state is not None:
+            self.end_pose = self.stop.pose if self.stop.engaged else self.last_state[0]
+            self._send_end_hold(self.last_stamp, *self.last_state)
         self.event("session_end", self.counters())
-        self.publish_status("ended")        # the last one: the final diagnostics count it
-        self.finish()
+        self.ending_at = self.steady.now().nanoseconds
+        self.publish_status("ended")
         return said + f"session ended after {len(self.summaries)} trial(s)"
+
+    def _send_end_hold(self, stamp_ns: int, q, dq) -> None:
+        """After the session's end: hold the pose it ended at (a driver keeps the last command)."""
+        self.end_pose = self.end_pose or q
+        self.send(msgs.stamp_of(stamp_ns), stop_torque(self.ctl.link, self.stop.gains, self.end_pose, q, dq))
 
     def fault_text(self) -> str:
         ns, v = self.fault_at or (None, float("nan"))
@@ -184,9 +195,16 @@ class RealtimeController:
     def _watch_inputs(self) -> None:
         """An input that flowed and stopped for ``inputs.stale_after``: the protective stop, its command
         at the last state (the robot's own check takes over from there)."""
-        if self.done or self.error or self.stop.engaged:
+        if self.done or self.error:
             return
         now = self.steady.now().nanoseconds
+        if self.ending_at is not None:     # the robot stopped publishing (it heard the end), or enough
+            last = self.arrived.get(topics.JOINT_STATES, 0)
+            if now - last > max(3 * self.dt_ns, 5e6) or now - self.ending_at > ENDING_S * 1e9:
+                self.finish()
+            return
+        if self.stop.engaged:
+            return
         for topic, at in self.arrived.items():
             if now - at > self.stale_after_ns:
                 self.engage_stop(f"{self.resolve_topic_name(topic)} stale: none for {(now - at) / 1e6:.0f} ms "
@@ -263,7 +281,7 @@ class RealtimeController:
     def _auto_step(self) -> None:
         """``trial_manager.auto``: the scenario's trials back to back (``trial_manager.rest`` apart),
         once the robot's states flow; then the end of the session."""
-        if self.done or self.error or self.ctl.running or self.last_stamp is None:
+        if self.done or self.error or self.ctl.running or self.last_stamp is None or self.ending_at is not None:
             return
         if self.ctl.fault:
             self.fail(self.fault_text())
@@ -282,6 +300,8 @@ class RealtimeController:
         phase = None
         if running and self.last_stamp is not None:
             phase = max(0.0, (self.last_stamp - self.t0_ns) / 1e9)
+        if self.ending_at is not None:
+            state = "ended"
         vals = {"state": state or ("running" if running else "idle"),
                 "trial": self.ctl.trial + 1, "trials_done": len(self.summaries), "phase_s": phase,
                 "period_s": self.ctl.period if running else self.period,
@@ -310,6 +330,9 @@ class RealtimeController:
             self.states_lost += max(0, round((ns - self.last_stamp) / self.dt_ns) - 1)
         self.last_stamp, self.last_state = ns, (q, dq)
         self.arrived[topics.JOINT_STATES] = self.steady.now().nanoseconds
+        if self.ending_at is not None:
+            self._send_end_hold(ns, q, dq)
+            return
         ctl = self.ctl
         K = None
         if self.stop.engaged and not ctl.running:
