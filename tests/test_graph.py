@@ -309,6 +309,10 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     assert any("robot held" in st.message for st in seen if st.name == "/robot_sim")
 
 
+#: an actuator limit that saturates paper-3.1a's commands (N·m): a change of it shows in the result
+LIMIT = 60.0
+
+
 def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predicts(ros):
     """Lockstep, the whole graph: γ and w₁ set on the controller once trial 1 is summarised take
     effect at the start of the trial the controller reaches next (it says which), and every trial
@@ -330,14 +334,21 @@ def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predic
     wait_until(lambda: len(ctl.summaries) >= 2, 60.0, ros.spin, "trial 2's summary")
     assert ctl.set_parameters([Parameter("minimal.motion_reference", value=0.5),
                                Parameter("limits.stiffness", value=800.0)])[0].successful
-    wait_until(lambda: ctl.done, 60.0, ros.spin, "the session's end")
-    changes = ctl.parameter_changes
+    plant = nodes[P.PLANT]                              # the actuator's limit, on the plant
+    assert plant.set_parameters([Parameter("limits.torque", value=LIMIT)])[0].successful
+    wait_until(lambda: ctl.done and plant.done, 60.0, ros.spin, "the session's end")
+    changes = {t: ctl.parameter_changes.get(t, {}) | plant.parameter_changes.get(t, {})
+               for t in set(ctl.parameter_changes) | set(plant.parameter_changes)}
     first = min(changes)
     assert first in (2, 3) and changes[first]["controller.gamma"] == 0.25, changes
     got = inprocess.summary(sc, nodes, "lockstep")
     assert_equal_to_offline(got, sc, changes=changes)          # the later change too, where it landed
     assert got["trials"][first - 1]["w"] == 0.8
     assert got["trials"][first - 1] != offline.simulate(sc).to_json()["trials"][first - 1]
+    limited = [t for t, c in changes.items() if "limits.torque" in c]
+    if limited:     # the plant reached a trial start after the set: the limit bit there, as offline says
+        without = {t: {k: v for k, v in c.items() if k != "limits.torque"} for t, c in changes.items()}
+        assert offline.simulate(sc, changes=without).to_json() != offline.simulate(sc, changes=changes).to_json()
 
 
 def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(ros):

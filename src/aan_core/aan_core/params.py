@@ -70,13 +70,13 @@ class Param:
         def num(x):
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 bad(f"expected a number, got {x!r}")
-            x = float(x)
+            given, x = x, float(x)
             if not math.isfinite(x):
-                bad(f"must be finite, got {x!r}")
+                bad(f"must be finite, got {given!r}")
             if self.lo is not None and (x < self.lo or (self.lo_open and x == self.lo)):
-                bad(f"{x!r} is out of range")
+                bad(f"{given!r} is out of range")
             if self.hi is not None and (x > self.hi or (self.hi_open and x == self.hi)):
-                bad(f"{x!r} is out of range")
+                bad(f"{given!r} is out of range")
             return x
 
         if self.kind == "double":
@@ -211,7 +211,7 @@ PARAMS: tuple[Param, ...] = (
        (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True, read_only=False),
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
-       lo=0.0, hi=1e6, lo_open=True),
+       lo=0.0, hi=1e6, lo_open=True, read_only=False),
     _p("protective_stop.stiffness", "double_array", (500.0, 100.0), "N·m/rad",
        "Protective stop (a category 2 stop): stiffness of the hold on the pose where the stop began, per "
        "joint; with gravity compensated, a patient's push tau settles the joint tau/stiffness from it",
@@ -336,11 +336,12 @@ PARAMS: tuple[Param, ...] = (
        lo=0.0, hi=60.0, scenario=False),
 )
 
-#: the parameters a therapist adjusts during a session: settable at run time on the controller, taking
-#: effect at the next trial's start (``offline.simulate(changes=)`` predicts the same)
+#: the parameters a therapist adjusts during a session: settable at run time on the controller (and
+#: limits.torque on the plant), taking effect at the next trial's start (``offline.simulate(changes=)``
+#: predicts the same)
 BETWEEN_TRIALS = ("controller.gamma", "interaction_factor.initial", "interaction_factor.torque_reference",
                   "interaction_factor.motion_reference", "minimal.motion_reference", "limits.stiffness",
-                  "limits.velocity", "limits.command_torque")
+                  "limits.velocity", "limits.command_torque", "limits.torque")
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
 

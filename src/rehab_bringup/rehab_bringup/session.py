@@ -140,7 +140,8 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
             how = f"exited with {p.returncode}" if p.returncode else "exited before the session's end"
             sup.e_stop(f"process {tag} {how}")       # whatever it was, the rest of the graph stops
             hold_safe_state(sup, spin, FAULT_HOLD_S)
-            raise GraphFault(f"process {tag} {how} ({procs.states()}); {node_words(sup, nodes)}its log "
+            said = node_words(sup, nodes)
+            raise GraphFault(f"{said}process {tag} {how} ({procs.states()}); its log "
                              f"({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
         if all(procs.get(t).poll() == 0 for t in graph):
             if complete:
@@ -323,8 +324,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             raise VerdictError("real-time verdict: " + "; ".join(result["verdict"]["reasons"]), result)
         held = {n: d.get("protective_stop_reason") or "e-stop" for n, d in result["nodes"].items()
                 if d.get("protective_stops") or d.get("e_stops")}
-        if held:            # lockstep: the robot was held, the trials are not the experiment's
-            raise SessionError("the robot was held during the session (" + "; ".join(
+        if held:            # lockstep: a stop or an e-stop engaged, the trials are not the experiment's
+            raise SessionError("an e-stop or protective stop engaged during the session (" + "; ".join(
                 f"{n}: {r}" for n, r in held.items()) + f"): its trials are not the scenario's (logs in {work})")
         return result
     except VerdictError:

@@ -308,8 +308,8 @@ class GraphNode(Node):
         key/value pairs. ERROR: an error, or the robot held (an e-stop, a protective stop); STALE: an
         input it waits for made no progress over the period; WARN: inputs rejected over the period, or a
         node's own figure out of bounds (``periodic_values``' ``_warn``); OK otherwise."""
-        if self.done or self.error:
-            return
+        if self.done or self.error or runner.stop_requested():
+            return              # its last diagnostics are said: a stop's, the end's or the error's
         now = self.steady.now().nanoseconds
         rejected = sum(self.rejected.values())
         prev = self._period_mark or (now - int(DIAGNOSTICS_PERIOD_S * 1e9), self._progress, 0)

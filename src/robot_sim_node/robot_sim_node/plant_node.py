@@ -17,16 +17,19 @@ and stops at its ``session_end``. Latency of the state → command loop and miss
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from aan_core import params as P
+from aan_core.offline import between_trials
 from aan_core.plant import (
     DivergenceError,
     Plant,
@@ -78,6 +81,9 @@ class RobotSimNode(GraphNode):
             self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
         # post-set: runs only once the schema's check (an on-set callback) has accepted the value
         self.add_post_set_parameters_callback(self._on_limits)
+        self.add_on_set_parameters_callback(self._refuse_mid_trial)
+        self.pending: dict = {}          # limits.torque set at run time: applied at the next trial's start
+        self.parameter_changes: dict = {}   # trial index (1-based) → what changed at its start
         self.n = -1                      # tick whose state was last published (-1: not started)
         self.applied = (0.0, 0.0)        # actuator torque over the step that led to the current state
         self.inputs: dict = {}           # lockstep: tick n's inputs by topic
@@ -176,6 +182,7 @@ class RobotSimNode(GraphNode):
         i, j = self.ticks.trial_phase(n)
         self._stamp = stamp = self.stamp(n)
         if j == 0:
+            self.apply_pending(i + 1)
             self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                               out=self._m_state))
@@ -315,6 +322,7 @@ class RobotSimNode(GraphNode):
         v = msgs.status_values(msg)
         t0, period = v.get("t0_ns"), v.get("period")
         if msg.message == "start" and isinstance(t0, int) and isinstance(period, (int, float)):
+            self.apply_pending(v.get("trial", self.resets + 1))
             self._window = (t0, t0 + round(period * 1e9))
             if self.reset_each_trial:
                 self._reset_at = t0
@@ -431,6 +439,8 @@ class RobotSimNode(GraphNode):
             c |= self.realtime_stats() | {"resets": self.resets}
         if self.stop.count:
             c |= self.stop.figures() | {"protective_stop_steps": self.stop_steps}
+        if self.parameter_changes:
+            c["parameter_changes"] = {str(k): v for k, v in self.parameter_changes.items()}
         return c
 
     def wall_stats(self) -> dict:
@@ -440,6 +450,27 @@ class RobotSimNode(GraphNode):
         for p in params:
             if p.name == "graph.command_timeout":
                 self.command_timeout = p.value
+            elif p.name in P.BETWEEN_TRIALS:
+                self.pending[p.name] = p.value
+                self.get_logger().info(f"{p.name} = {p.value}: from the next trial's start")
+
+    def _refuse_mid_trial(self, params):
+        """Real time: the actuator limit is not changed while a trial runs (lockstep queues it)."""
+        if self.mode == "realtime" and any(p.name in P.BETWEEN_TRIALS for p in params) and self._window \
+                and self._window[0] <= self.get_clock().now().nanoseconds < self._window[1]:
+            return SetParametersResult(successful=False, reason="a trial is running: limits.torque can be set "
+                                                                "between trials (it takes effect at the next start)")
+        return SetParametersResult(successful=True)
+
+    def apply_pending(self, trial: int) -> None:
+        """At trial ``trial``'s start (1-based): the queued limits into the plant (``offline.between_trials``)."""
+        if self.pending:
+            changed, self.pending = self.pending, {}
+            self.scenario = between_trials(self.scenario, None, changed, self.plant)
+            self.parameter_changes.setdefault(trial, {}).update(changed)
+            lim = self.scenario["limits.torque"]
+            self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=(lim, lim))
+            self.get_logger().info(f"trial {trial} runs with {changed}")
 
 
 def main(args=None):
