@@ -41,11 +41,8 @@ class AANControllerNode(RealtimeController, GraphNode):
         self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
         self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
         self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
-        # a therapist's parameters (params.BETWEEN_TRIALS): queued, applied at the next trial's start
-        self.pending: dict = {}
-        self.parameter_changes: dict = {}          # trial index (1-based) → what changed at its start
+        # a therapist's parameters (params.BETWEEN_TRIALS): queued by GraphNode, applied at a trial's start
         self.add_on_set_parameters_callback(self._refuse_mid_trial)
-        self.add_post_set_parameters_callback(self._queue_changes)
         if self.mode == "realtime":
             self.init_realtime()
             return
@@ -83,32 +80,15 @@ class AANControllerNode(RealtimeController, GraphNode):
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
 
-    def _queue_changes(self, params) -> None:
-        for prm in params:
-            if prm.name in P.BETWEEN_TRIALS:
-                v = prm.value
-                self.pending[prm.name] = tuple(v) if isinstance(v, (list, tuple)) else v
-                self.get_logger().info(f"{prm.name} = {self.pending[prm.name]}: from the next trial's start")
-
     def apply_pending(self) -> dict:
         """At a trial's start: the queued parameters into the core (``offline.between_trials``, as
         ``offline.simulate(changes=)`` applies them); returns them (recorded by trial index)."""
-        if not self.pending:
-            return {}
-        changed, self.pending = self.pending, {}
-        self.scenario = between_trials(self.scenario, self.ctl, changed)
-        # an aborted trial started again keeps what changed at its first start
-        self.parameter_changes.setdefault(self.ctl.trial + 1, {}).update(changed)
-        if self.mode == "realtime" and "limits.command_torque" in changed:
-            self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=changed["limits.command_torque"])
-        self.get_logger().info(f"trial {self.ctl.trial + 1} runs with {changed}")
+        changed = self.take_pending(self.ctl.trial + 1)
+        if changed:
+            self.scenario = between_trials(self.scenario, self.ctl, changed)
+            if self.mode == "realtime" and "limits.command_torque" in changed:
+                self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=changed["limits.command_torque"])
         return changed
-
-    def counters(self) -> dict:
-        c = super().counters()
-        if self.parameter_changes:
-            c["parameter_changes"] = {str(k): v for k, v in self.parameter_changes.items()}
-        return c
 
     # -- inputs ---------------------------------------------------------------------------------
     def _due_input(self, topic, msg, fields, store):

@@ -423,7 +423,7 @@ class RealtimeController:
             q = self.last_state[0]
             self.ctl.observe_interaction_at(t, endpoint_force_to_torque(self.scenario.robot, q[0], q[1], fx, fy))
 
-    def periodic_values(self, since_ns: int) -> dict:
+    def periodic_values(self) -> dict:
         return {"commands": self.commands, "states_lost": self.states_lost,
                 "trial": self.ctl.trial + (1 if self.ctl.running else 0),
                 "running": self.ctl.running, "trials_done": len(self.summaries), "aborted": self.aborted,

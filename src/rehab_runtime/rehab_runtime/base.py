@@ -15,6 +15,7 @@ from rclpy.node import Node
 from rclpy.qos import qos_policy_name_from_kind
 from std_msgs.msg import Bool, Empty
 
+from aan_core import params as P
 from aan_core.ticks import OffGrid
 
 from . import msgs, rosparams, runner, topics
@@ -64,6 +65,11 @@ class GraphNode(Node):
         self._safety_pub = self.create_publisher(DiagnosticStatus, topics.SAFETY_EVENT, topics.GRAPH_QOS)
         self.create_subscription(Bool, topics.E_STOP, self._on_e_stop, topics.COMMAND_QOS)
         self.create_subscription(Empty, topics.SAFETY_RESET, self._on_safety_reset, topics.COMMAND_QOS)
+        # a therapist's parameters (params.BETWEEN_TRIALS) this node declares: queued when set, taken at
+        # the next trial's start (take_pending), recorded by trial index
+        self.pending: dict = {}
+        self.parameter_changes: dict = {}
+        self.add_post_set_parameters_callback(self._queue_between_trials)
         self._period_mark = None             # (steady ns, progress, rejected total) at the last periodic diagnostics
         if self.mode == "realtime":
             self.create_timer(DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
@@ -141,6 +147,23 @@ class GraphNode(Node):
             why = f"stopped by {runner.stop_requested() or 'a signal'} before the end of its session"
             self.get_logger().warning(why)
             self.publish_diagnostics(DiagnosticStatus.WARN, why)
+
+    # -- parameters between trials ----------------------------------------------------------------
+    def _queue_between_trials(self, params) -> None:
+        for prm in params:
+            if prm.name in P.BETWEEN_TRIALS:
+                v = prm.value
+                self.pending[prm.name] = tuple(v) if isinstance(v, (list, tuple)) else v
+                self.get_logger().info(f"{prm.name} = {self.pending[prm.name]}: from the next trial's start")
+
+    def take_pending(self, trial: int) -> dict:
+        """At trial ``trial``'s start (1-based): the queued parameters, now recorded as changed there
+        (an aborted trial started again keeps what changed at its first start); empty if none."""
+        changed, self.pending = self.pending, {}
+        if changed:
+            self.parameter_changes.setdefault(trial, {}).update(changed)
+            self.get_logger().info(f"trial {trial} runs with {changed}")
+        return changed
 
     # -- inputs ---------------------------------------------------------------------------------
     def input_qos(self):
@@ -288,7 +311,9 @@ class GraphNode(Node):
         """What the node counted (deterministic in lockstep: it also goes into the bag's trial_event)."""
         return {"rejected": dict(self.rejected)} | (
             {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {}) | (
-            {"e_stop": self.e_stopped, "e_stops": self.e_stops} if self.e_stops else {})
+            {"e_stop": self.e_stopped, "e_stops": self.e_stops} if self.e_stops else {}) | (
+            {"parameter_changes": {str(k): v for k, v in self.parameter_changes.items()}}
+            if self.parameter_changes else {})
 
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""
@@ -299,7 +324,7 @@ class GraphNode(Node):
         """The robot this node serves: its namespace and the joints it controls."""
         return f"{self.get_namespace().rstrip('/')}/{'+'.join(self.names)}"
 
-    def periodic_values(self, since_ns: int) -> dict:
+    def periodic_values(self) -> dict:
         """A node's own figures for its periodic diagnostics (flat: a key, a number or a word)."""
         return {}
 
@@ -321,7 +346,7 @@ class GraphNode(Node):
         values |= {"e_stop": self.e_stopped, "e_stops": self.e_stops,
                    "protective_stop": bool(stop and stop.engaged),
                    "protective_stop_reason": (stop.reason or "") if stop else ""}
-        own = self.periodic_values(prev[0])
+        own = self.periodic_values()
         warn = own.pop("_warn", "")
         values |= own
         waiting = self.waiting_for()

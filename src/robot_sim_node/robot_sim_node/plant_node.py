@@ -82,8 +82,6 @@ class RobotSimNode(GraphNode):
         # post-set: runs only once the schema's check (an on-set callback) has accepted the value
         self.add_post_set_parameters_callback(self._on_limits)
         self.add_on_set_parameters_callback(self._refuse_mid_trial)
-        self.pending: dict = {}          # limits.torque set at run time: applied at the next trial's start
-        self.parameter_changes: dict = {}   # trial index (1-based) → what changed at its start
         self.n = -1                      # tick whose state was last published (-1: not started)
         self.applied = (0.0, 0.0)        # actuator torque over the step that led to the current state
         self.inputs: dict = {}           # lockstep: tick n's inputs by topic
@@ -416,7 +414,7 @@ class RobotSimNode(GraphNode):
                 "stale_steps": self.stale_steps, "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99),
                 "latency_samples": len(lat)}
 
-    def periodic_values(self, since_ns: int) -> dict:
+    def periodic_values(self) -> dict:
         """Over the last period: missed deadlines and the state → command latency; totals too."""
         lat = sorted(self.latency_ns[self._period_latency:])
         self._period_latency = len(self.latency_ns)
@@ -439,8 +437,6 @@ class RobotSimNode(GraphNode):
             c |= self.realtime_stats() | {"resets": self.resets}
         if self.stop.count:
             c |= self.stop.figures() | {"protective_stop_steps": self.stop_steps}
-        if self.parameter_changes:
-            c["parameter_changes"] = {str(k): v for k, v in self.parameter_changes.items()}
         return c
 
     def wall_stats(self) -> dict:
@@ -450,9 +446,6 @@ class RobotSimNode(GraphNode):
         for p in params:
             if p.name == "graph.command_timeout":
                 self.command_timeout = p.value
-            elif p.name in P.BETWEEN_TRIALS:
-                self.pending[p.name] = p.value
-                self.get_logger().info(f"{p.name} = {p.value}: from the next trial's start")
 
     def _refuse_mid_trial(self, params):
         """Real time: the actuator limit is not changed while a trial runs (lockstep queues it)."""
@@ -464,13 +457,11 @@ class RobotSimNode(GraphNode):
 
     def apply_pending(self, trial: int) -> None:
         """At trial ``trial``'s start (1-based): the queued limits into the plant (``offline.between_trials``)."""
-        if self.pending:
-            changed, self.pending = self.pending, {}
+        changed = self.take_pending(trial)
+        if changed:
             self.scenario = between_trials(self.scenario, None, changed, self.plant)
-            self.parameter_changes.setdefault(trial, {}).update(changed)
             lim = self.scenario["limits.torque"]
             self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=(lim, lim))
-            self.get_logger().info(f"trial {trial} runs with {changed}")
 
 
 def main(args=None):
