@@ -75,6 +75,14 @@ def stiffness_cost_integral(K_ticks, dt: float | None, ops=SCALAR, times=None):
     return integral
 
 
+def nearest_rank(sorted_values, q: float):
+    """The ``q``-quantile (0..1) of ascending ``sorted_values`` by nearest rank (the value at index
+    ⌊q n⌋, the last at most), or None if there are none: the latency figures' p50 and p99."""
+    if not sorted_values:
+        return None
+    return sorted_values[min(len(sorted_values) - 1, int(q * len(sorted_values)))]
+
+
 def _mean(samples, times=None):
     """Component-wise mean over the samples (each a tuple of floats or of (B,) arrays), as a tuple;
     with ``times`` (s, increasing, one per sample) the time-weighted mean (trapezoid over the span;

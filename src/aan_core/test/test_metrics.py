@@ -7,7 +7,7 @@ import pytest
 
 from aan_core import offline, plain, scenario
 from aan_core.controller import AANController
-from aan_core.metrics import stiffness_cost_integral, trial_metrics
+from aan_core.metrics import nearest_rank, stiffness_cost_integral, trial_metrics
 from aan_core.ops import ARRAY
 from aan_core.robot import link_constants
 
@@ -124,3 +124,9 @@ def test_batch_constructor_makes_the_controllers_state_arrays():
     assert all(m.shape == (3,) for m in ctl.memory[0])
     with pytest.raises(ValueError, match="ARRAY"):
         AANController(sc, batch=3)
+
+
+def test_nearest_rank_is_the_value_at_floor_q_n():
+    xs = list(range(10, 110, 10))                  # 10 values
+    assert nearest_rank(xs, 0.5) == 60 and nearest_rank(xs, 0.99) == 100 and nearest_rank(xs, 0.0) == 10
+    assert nearest_rank([7], 0.99) == 7 and nearest_rank([], 0.5) is None

@@ -18,6 +18,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from aan_core.metrics import nearest_rank
 from aan_core.params import Param
 from rehab_runtime import msgs, rosparams, runner, topics
 
@@ -139,7 +140,7 @@ class RingPlant(RingNode):
         out = {"ring_steps": self.steps, "seconds": secs, "steps_per_s": self.steps / secs}
         if self.rate > 0:
             lat = sorted(self.latency_ns)
-            pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None  # noqa: E731
+            pick = lambda q: None if not lat else nearest_rank(lat, q) / 1e6  # noqa: E731
             counted = self.steps - self.steps // 10
             out |= {"rate_hz": self.rate, "missed": self.missed, "missed_fraction": self.missed / counted,
                     "latency_ms_p50": pick(0.5), "latency_ms_p99": pick(0.99)}

@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from aan_core import params as P
+from aan_core.metrics import nearest_rank
 from aan_core.offline import between_trials
 from aan_core.plant import (
     DivergenceError,
@@ -407,7 +408,7 @@ class RobotSimNode(GraphNode):
 
     def realtime_stats(self) -> dict:
         lat = sorted(self.latency_ns)
-        pick = lambda q: lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6 if lat else None
+        pick = lambda q: None if not lat else nearest_rank(lat, q) / 1e6  # noqa: E731
         steps = max(1, self.trial_steps)
         return {"trial_steps": self.trial_steps, "overruns": self.overruns,
                 "missed": self.missed, "missed_fraction": self.missed / steps,
@@ -420,7 +421,7 @@ class RobotSimNode(GraphNode):
         self._period_latency = len(self.latency_ns)
         missed, self._period_missed = self.missed - self._period_missed, self.missed
         steps, self._period_steps = self.trial_steps - self._period_steps, self.trial_steps
-        pick = lambda q: round(lat[min(len(lat) - 1, int(q * len(lat)))] / 1e6, 3) if lat else ""  # noqa: E731
+        pick = lambda q: "" if not lat else round(nearest_rank(lat, q) / 1e6, 3)  # noqa: E731
         limit = self.values["graph.max_missed_fraction"]
         out = {"steps": self.n + 1, "trial_steps": self.trial_steps, "missed": self.missed,
                "missed_last_period": missed, "missed_fraction_last_period": round(missed / steps, 4) if steps else 0.0,
