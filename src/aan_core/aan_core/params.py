@@ -315,7 +315,7 @@ PARAMS: tuple[Param, ...] = (
        "with a stale step or a protective stop does), its figures in the verdict", (PLANT,),
        lo=0.0, hi=1.0, scenario=False),
     _p("graph.command_timeout", "double", 0.02, "s",
-       "Real time: no new torque command for this long (in the plant's own steps) is stale, and the plant "
+       "Real time: no new torque command for this long (in the plant's own steps, and in time) is stale, and the plant "
        "latches its protective stop", (PLANT,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
     _p("graph.state_subscribers", "int", 1, "",

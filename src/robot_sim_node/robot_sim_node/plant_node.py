@@ -9,7 +9,7 @@ latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_br
 (volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
 (JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``). Until the
 first command the robot holds its pose (the protective stop's law, as brakes would). No new command for
-``graph.command_timeout`` (counted in the plant's own steps) latches the protective stop (``aan_core.safety``: the pose held against
+``graph.command_timeout`` (in the plant's own steps and in time) latches the protective stop (``aan_core.safety``: the pose held against
 gravity and the patient's push), as does an e-stop (both modes); it holds until ``safety_reset``, and
 every engagement, standstill and reset goes on ``safety_event``. The robot returns to its start pose
 when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``; not while stopped)
@@ -357,10 +357,12 @@ class RobotSimNode(GraphNode):
         # a deadline is met when a command answering the last state is in by the next step
         if counted and (cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1])):
             self.missed += 1
-        # stale: steps of the robot's own without a new command, not the command's wall age (a pause
-        # of this process, its collector's say, would age a command still waiting in its queue)
+        # stale: steps of the robot's own without a new command *and* that much time: the wall age alone
+        # counts a pause of this process (a command still in its queue), the steps alone the burst of
+        # steps its timer fires to catch up after one (seen: 11 steps in 18.8 ms)
         self._steps_without_command += 1
-        if cmd is not None and self._steps_without_command * self.scenario.dt > self.command_timeout + 1e-12:
+        if (cmd is not None and self._steps_without_command * self.scenario.dt > self.command_timeout + 1e-12
+                and now - cmd[2] > self.command_timeout * 1e9):
             self.stale_steps += counted
             self.engage_stop(f"torque commands stale: none for {self._steps_without_command} steps "
                              f"({(now - cmd[2]) / 1e6:.1f} ms; graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
