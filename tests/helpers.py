@@ -12,6 +12,7 @@ offline core.
   DDS puts on the wire (checked in test_recorder).
 - ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
   as plain Python values (:func:`plain`) that compare with the published rclpy messages.
+- ``gravity``: G(q) of the two-link finger, in closed form (a protective stop's hold is checked on it).
 - ``wait_until``: a deadline-bounded wait that spins (or polls) until a condition holds.
 - ``children_of``: the live child processes of a process, from /proc; ``shm_in_use``: the /dev/shm
   files live processes hold.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import array
 import dataclasses
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -60,6 +62,13 @@ def assert_equal_to_offline(summary: dict, sc, tol: float = 1e-9, changes: dict 
         for k in OFFLINE_KEYS:
             np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(exp[k], float), rtol=0, atol=tol,
                                        err_msg=f"trial {exp['index']} {k}")
+
+
+def gravity(p, q) -> tuple:
+    """G(q) of the two-link finger (N·m), written out here from the robot's parameters ``p``
+    (``Scenario.robot``): the closed form a protective stop's hold is checked against."""
+    g2 = p.m2 * p.lc2 * p.g * math.sin(q[0] + q[1])
+    return ((p.m1 * p.lc1 + p.m2 * p.l1) * p.g * math.sin(q[0]) + g2, g2)
 
 
 def wait_until(pred, timeout: float, spin=None, what: str = "condition"):

@@ -1,13 +1,12 @@
-"""A controller killed (SIGKILL) or stopped (SIGINT), or the observer killed, mid-trial in a real-time
-session, one process per node, paper-3.1a's patient still pushing: the robot is in a protective stop
-(its joint velocities below 0.05 rad/s from a second after the fault on, read from the bag), the
-session fails naming the process, the bag holds the fault and the stop; stopped by SIGINT, the controller's
+"""Each node of the graph killed (SIGKILL) or stopped (SIGINT) mid-trial in a real-time session, one
+process per node, paper-3.1a's patient still pushing: the session fails naming the process and the
+bag holds the fault and the stops; while the plant lives, the robot is in a protective stop (its
+joint velocities below 0.05 rad/s from a second after the fault on, read from the bag); stopped by SIGINT, the controller's
 last command is its protective stop (the closed form G(q) + K_s (q_s − q) − D_s q̇, q_s the pose it
 latched) and its log has no traceback and no FATAL line."""
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -25,7 +24,7 @@ from rehab_bringup import processes, session
 from rehab_bringup.errors import GraphFault
 from rehab_runtime import msgs, topics
 
-from helpers import wait_until
+from helpers import gravity, wait_until
 
 pytestmark = pytest.mark.system
 
@@ -57,9 +56,14 @@ def _read(bag):
             yield channel.topic, message.log_time, m
 
 
-@pytest.mark.parametrize("exe, sig", [("aan_controller", signal.SIGKILL), ("aan_controller", signal.SIGINT),
-                                      ("force_observer", signal.SIGKILL)],
-                         ids=["controller-SIGKILL", "controller-SIGINT", "observer-SIGKILL"])
+#: the executables of the graph, by package
+EXES = {"robot_sim_node": "robot_sim_node", "force_observer": "aan_controller", "aan_controller": "aan_controller",
+        "patient_emulator": "patient_emulator"}
+CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emulator", "robot_sim_node")
+         for sig in (signal.SIGKILL, signal.SIGINT)]
+
+
+@pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
 def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
     sc = scenario.load("paper-3.1a", OVER)
     bag = tmp_path / "fault.mcap"
@@ -81,7 +85,7 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
                    or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
         assert runner.is_alive(), out
-        os.kill(_child(f"lib/aan_controller/{exe}"), sig)
+        os.kill(_child(f"lib/{EXES[exe]}/{exe}"), sig)
         fault_ns = time.time_ns()                # the node clock is the system clock here
     finally:
         runner.join(timeout=150)
@@ -106,33 +110,42 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
             safety.append((m.message, msgs.status_values(m)))
         elif topic == "/" + topics.E_STOP:
             e_stops.append(m.data)
-    after = [s for s in states if s[0] >= fault_ns + 10**9]
-    assert len(after) > 0.5 / sc.dt, "the bag ends less than 1.5 s after the fault"
-    assert max(abs(v) for s in after for v in s[2]) < 0.05, "not at standstill 1 s after the fault"
     stops = {v["node"]: v for k, v in reversed(safety) if k == "protective_stop"}      # the first of each node
     assert e_stops, "the session's e-stop is not in the bag"
+    if exe == "robot_sim_node":
+        # the robot itself is gone (its own stop first when it could: SIGINT); the controller holds what it can
+        if sig == signal.SIGINT:
+            assert "stopped" in stops["/robot_sim"]["reason"] and stops["/robot_sim"]["stamp_ns"] - fault_ns < 0.5e9
+        assert stops["/aan_controller"]["stamp_ns"] - fault_ns < 1e9, safety
+        assert states and states[-1][0] - fault_ns < 0.5e9, "states after the plant was lost"
+        return
+    after = [s for s in states if s[0] >= fault_ns + 10**9]
+    assert len(after) > 0.5 / sc.dt, "the bag ends less than 1.5 s after the fault"
+    assert max(abs(v) for s in after for v in s[2]) < 0.05, ("not at standstill 1 s after the fault", fault_ns, safety)
+    first = stops["/robot_sim"]
     if exe == "force_observer":
         # paper-3.1a's law does not use the estimate: the session's e-stop stops the robot
-        assert stops["/robot_sim"]["reason"] == "e-stop" and stops["/robot_sim"]["stamp_ns"] - fault_ns < 0.5e9
+        assert first["reason"] == "e-stop" and first["stamp_ns"] - fault_ns < 0.5e9, first
+    elif exe == "patient_emulator":
+        # the plant's own check on its patient inputs (graph.command_timeout), or the session's e-stop
+        assert "patient inputs stale" in first["reason"] or first["reason"] == "e-stop", first
+        assert first["stamp_ns"] - fault_ns < 0.5e9, first
     elif sig == signal.SIGKILL:
         # the plant's own check (graph.command_timeout, 0.1 s here) or the session's e-stop, whichever is first
-        reason = stops["/robot_sim"]["reason"]
-        assert "stale" in reason or reason == "e-stop", safety
-        assert stops["/robot_sim"]["stamp_ns"] - fault_ns < 0.5e9
+        assert "torque commands stale" in first["reason"] or first["reason"] == "e-stop", safety
+        assert first["stamp_ns"] - fault_ns < 0.5e9
     else:
         assert stops["/aan_controller"]["stamp_ns"] - fault_ns < 0.5e9 and "/robot_sim" in stops, safety
     assert any(k == "standstill" and v["node"] == "/robot_sim" and v["after_s"] < 1.0 for k, v in safety), safety
     print("standstill after", [v["after_s"] for k, v in safety if k == "standstill"], "s")
-    if sig == signal.SIGINT:
+    if exe == "aan_controller" and sig == signal.SIGINT:
         # its own stop on safety_event, with the pose it holds; its last command is that hold at the
         # last state it answered: G(q) + K_s (q_s − q) − D_s q̇
         own = stops["/aan_controller"]
         assert "SIGINT" in own["reason"], safety
         q_s, last_cmd = own["pose"], commands[-1]
         q, dq = next((s[1], s[2]) for s in reversed(states) if s[0] == last_cmd[1])
-        p = sc.robot
-        g = ((p.m1 * p.lc1 + p.m2 * p.l1) * p.g * math.sin(q[0]) + p.m2 * p.lc2 * p.g * math.sin(q[0] + q[1]),
-             p.m2 * p.lc2 * p.g * math.sin(q[0] + q[1]))
+        g = gravity(sc.robot, q)
         k, d = sc.values["protective_stop.stiffness"], sc.values["protective_stop.damping"]
         want = [g[j] + k[j] * (q_s[j] - q[j]) - d[j] * dq[j] for j in range(2)]
         assert last_cmd[2] == pytest.approx(want, abs=1e-9)

@@ -20,12 +20,14 @@ import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix
 from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
 from aan_core import offline, scenario
 from rehab_bench import graph as bench_graph
 from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session
 from rehab_bringup.processes import executable
+from rehab_runtime import msgs
 
 from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded, shm_in_use, wait_until
 
@@ -79,6 +81,11 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path):
     assert end["rejected"] == {} and end["saturated_steps"] == 0
     assert res["warnings"] == []                             # e.g. a teardown turn past its bounds
     assert list(tmp_path.glob("rehab-session-*")) == []     # one that succeeded leaves no logs behind
+    # the lifecycle: every node configured, then activated in the safe order (the plant last)
+    order = ["/force_observer", "/patient_emulator", "/aan_controller", "/robot_sim"]
+    assert [(t["transition"], t["node"]) for t in res["lifecycle"]] == \
+        [("configure", n) for n in order] + [("activate", n) for n in order]
+    assert all(t["ok"] for t in res["lifecycle"])
 
 
 def test_a_failed_session_keeps_the_logs_its_error_names(ros_domain, tmp_path):
@@ -165,20 +172,29 @@ def test_two_sessions_at_once_do_not_see_each_other(tmp_path):
         assert {t["w"] for t in res["trials"]} == {0.4 if name.endswith("a") else 0.6}
 
 
-def test_sigterm_to_a_session_stops_its_processes(tmp_path):
-    """``kill <session>`` (not only Ctrl-C) stops the graph it started: no process is left running."""
-    env = dict(os.environ)
-    env.pop("ROS_DOMAIN_ID", None)
-    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--no-bag"], env=env,
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_processes(tmp_path, sig):
+    """``kill <session>`` or Ctrl-C mid-trial: one line naming the signal, no traceback; the graph is
+    deactivated in reverse order (the plant first, holding the robot; the controller next), as its
+    recording shows, and no process of it is left running."""
+    bag = tmp_path / "stopped.mcap"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "paper-3.1a", "--bag", str(bag),
+                          "--set", "trial_period=1.0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
+    lines: list = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
-        wait_until(lambda: p.poll() is not None or len(children_of(p.pid)) >= len(session.LAYOUTS["nodes"]), 60,
-                   what="the session's processes")
-        assert p.poll() is None, "the session ended before it started its processes"
+        wait_until(lambda: p.poll() is not None or any(x.startswith("trial 1/") for x in lines), 90,
+                   what="trial 1's end")
+        assert p.poll() is None, "the session ended before its first trial"
         kids = children_of(p.pid)
-        p.send_signal(signal.SIGTERM)
-        out, _ = p.communicate(timeout=60)
-        assert p.returncode == 1 and "stopped by SIGTERM" in out, out[-2000:]
+        p.send_signal(sig)
+        p.wait(timeout=60)
+        reader.join(timeout=10)
+        out = "".join(lines)
+        assert p.returncode == 1 and f"stopped by {sig.name}" in out and "Traceback" not in out, out[-2000:]
         wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graph to stop")
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()
@@ -186,6 +202,16 @@ def test_sigterm_to_a_session_stops_its_processes(tmp_path):
     finally:
         if p.poll() is None:
             p.kill()
+    deactivated, stops = {}, {}
+    for _, channel, message, m in make_reader(open(bag, "rb"), decoder_factories=[DecoderFactory()]
+                                              ).iter_decoded_messages():
+        if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
+            deactivated[channel.topic.split("/")[1]] = message.log_time
+        elif channel.topic == "/safety_event" and m.message == "protective_stop":
+            stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
+    assert sorted(deactivated, key=deactivated.get) == ["robot_sim", "aan_controller", "patient_emulator",
+                                                        "force_observer"], deactivated
+    assert stops["/robot_sim"] == "the plant was deactivated (lifecycle)", stops
 
 
 def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory_stays(tmp_path):

@@ -12,6 +12,7 @@ import pytest
 from aan_core import offline, scenario
 from rehab_bag import bagtool
 from rehab_bringup import session
+from rehab_runtime import topics
 
 from helpers import SHORT, assert_equal_to_offline, read_mcap, read_rosbags
 
@@ -78,11 +79,20 @@ def test_report_from_the_bag_alone_equals_the_session_summary(recorded, tmp_path
 
 
 def test_two_lockstep_recordings_hold_the_same_messages_in_the_same_order(recorded):
+    """The graph's topics, message for message; the lifecycle's transition_event topics carry the
+    wall clock (``timestamp``), so of those only the order of the transitions is the same."""
     (bag0, _), (bag1, _) = recorded
     a, b = per_topic(read_mcap(bag0)), per_topic(read_mcap(bag1))
-    assert sorted(a) == sorted(b)
-    for topic in a:
+    lifecycle = {"/" + t for t in topics.TRANSITION_EVENTS}
+    assert sorted(set(a) - lifecycle) == sorted(set(b) - lifecycle)
+    for topic in set(a) - lifecycle:
         assert a[topic] == b[topic], topic
+    want = [("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
+            ("activating", "active")]
+    for run in (a, b):
+        for topic in lifecycle & set(run):
+            seen = [(m["start_state"]["label"], m["goal_state"]["label"]) for m in run[topic]]
+            assert seen == want[len(want) - len(seen):], (topic, seen)     # what was recorded, in order
 
 
 def test_a_recorded_patient_drives_a_new_session(recorded, tmp_path):

@@ -35,14 +35,14 @@ class AANControllerNode(RealtimeController, GraphNode):
 
     def __init__(self, **kwargs):
         super().__init__(P.CONTROLLER, **kwargs)
+
+    def configure(self):
         self.use_estimate = needs_observer(self.scenario)
         self.summaries: list = []
         q = topics.GRAPH_QOS
         self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
         self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, q)
         self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, q)
-        # a therapist's parameters (params.BETWEEN_TRIALS): queued by GraphNode, applied at a trial's start
-        self.add_on_set_parameters_callback(self._refuse_mid_trial)
         if self.mode == "realtime":
             self.init_realtime()
             return
@@ -63,7 +63,7 @@ class AANControllerNode(RealtimeController, GraphNode):
         self.subscribe(JointState, topics.INTERACTION, self.interaction_callback)
 
     # -- parameters between trials --------------------------------------------------------------
-    def _refuse_mid_trial(self, params) -> SetParametersResult:
+    def check_set(self, params) -> SetParametersResult:
         """Real time: a therapist's parameter set while a trial runs is refused, saying why (lockstep
         queues it: the plant paces the trials, not the operator)."""
         mine = {p.name: (tuple(p.value) if isinstance(p.value, (list, tuple)) else p.value)

@@ -24,6 +24,8 @@ from rehab_runtime.base import GraphNode
 class ForceObserverNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__(P.OBSERVER, **kwargs)
+
+    def configure(self):
         sc = self.scenario
         self.obs = ForceObserver(link_constants(sc.robot), sc.observer, sc.dt)
         self.reset_each_trial = sc["reset_each_trial"]

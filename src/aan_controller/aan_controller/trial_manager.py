@@ -235,13 +235,13 @@ class RealtimeController:
             self.safety_event("reset", {"released": reason})
         return reason is not None
 
-    def on_stop_request(self) -> None:
-        """Stopped from outside (SIGINT, SIGTERM): the protective stop is the last command sent."""
+    def deactivate(self) -> None:
+        """Deactivated (lifecycle, or stopped by SIGINT/SIGTERM): the protective stop is its last
+        command; then it is silent."""
         if self.mode == "realtime" and self.last_state is not None and not self.done:
-            self.engage_stop("the controller was stopped (SIGINT/SIGTERM)")
+            self.engage_stop(f"the controller was {self.stop_cause()}")
             q, dq = self.last_state
             self.send(msgs.stamp_of(self.last_stamp), self.stop.torque(q, dq))
-        super().on_stop_request()
 
     def _do(self, action, *args) -> tuple[bool, str]:
         try:

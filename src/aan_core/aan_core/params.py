@@ -307,6 +307,9 @@ PARAMS: tuple[Param, ...] = (
     _p("trial_manager.period", "double", 0.0, "s",
        "Real time: duration of the trials started from now on; 0 uses trial_period (takes effect at the next "
        "trial start)", (CONTROLLER,), lo=0.0, hi=1e5, scenario=False, read_only=False),
+    _p("graph.autostart", "bool", True, "",
+       "The node configures and activates itself when it starts; false: it waits, unconfigured, for a lifecycle "
+       "manager (./rehab session, or the lifecycle_msgs services ~/change_state)", _ALL, scenario=False),
     _p("graph.input_timeout", "double", 10.0, "s",
        "Lockstep: wall time an input may be missing before the session ends with an error naming it", _ALL,
        lo=0.0, hi=3600.0, lo_open=True, scenario=False),

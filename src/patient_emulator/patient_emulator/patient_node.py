@@ -21,6 +21,8 @@ from rehab_runtime.base import GraphNode
 class PatientEmulatorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__(P.PATIENT, **kwargs)
+
+    def configure(self):
         self.profile = self.scenario.patient
         self.next = 0                    # the tick whose state is due
         self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, topics.GRAPH_QOS)

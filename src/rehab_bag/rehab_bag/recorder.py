@@ -2,7 +2,8 @@
 
     bag_recorder --ros-args [--params-file scenario.yaml] -p output:=run.mcap [-p compression:=zstd] ...
 
-- Subscribes right away to every topic of :data:`topics.GRAPH_TOPICS` (relative names resolved in
+- Subscribes right away to every topic of :data:`topics.GRAPH_TOPICS` and to the graph nodes'
+  lifecycle ``transition_event`` topics (relative names resolved in
   the node's namespace), so that the plant, which waits for ``graph.state_subscribers`` matched
   ``joint_states`` subscriptions, does not start before the recorder listens. Every other topic is
   subscribed once it shows up in the graph with a publisher (polled every ``discovery_period`` s);
@@ -149,6 +150,9 @@ class BagRecorderNode(Node):
                            key=lambda kv: (kv[0] == topics.JOINT_STATES, kv[0] != topics.CLOCK))
             for rel, type_name in order:
                 self._subscribe(self.resolve_topic_name(rel), type_name, early_qos(rel, driver))
+            # the nodes' lifecycle transitions: volatile, published while the graph is brought up
+            for rel, type_name in topics.TRANSITION_EVENTS.items():
+                self._subscribe(self.resolve_topic_name(rel), type_name, _deep(durability=DurabilityPolicy.VOLATILE))
             self._discovery = self.create_timer(v["discovery_period"], self.discover, clock=steady)
             # what it has written so far, so a session can wait until every message published is in
             self._status_pub = self.create_publisher(String, topics.RECORDER_STATUS, 10)

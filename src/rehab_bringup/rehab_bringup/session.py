@@ -26,11 +26,12 @@ from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag, published_counts
 from rehab_runtime import domains, runner
-from rehab_runtime.base import SESSION_COMPLETE
+from rehab_runtime.base import SESSION_COMPLETE, STOPPED_EARLY
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
 from .errors import GraphFault, SessionError, VerdictError
+from .lifecycle import LifecycleManager
 from .processes import Processes, clean_stale_shm, executable, fifo_priority_error
 from .supervisor import SessionSupervisor
 
@@ -59,6 +60,8 @@ DRAIN_STILL_S, DRAIN_MAX_S = 3.0, 120.0
 FAULT_HOLD_S = 2.0
 #: s beyond the session's own bounds after which the real-time guard demotes a graph the runner could not stop
 GUARD_GRACE_S = 60.0
+#: s the graph's processes may take to offer their lifecycle services, and each node to answer a transition
+BRING_UP_S = 120.0
 
 
 def fastdds_profile() -> str:
@@ -85,9 +88,11 @@ def session_env(domain_id: int, log_dir: str | None = None) -> dict:
 
 def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
     """Write the scenario as the nodes read it, every value resolved (overrides included), with the
-    session's runtime settings: who must be subscribed before the plant starts."""
+    session's runtime settings: who must be subscribed before the plant starts, and that the nodes
+    wait for the session's lifecycle manager."""
     tree = sc.to_param_file()
-    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.state_subscribers": 3 + int(recorded),
+    tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.autostart": False,
+                                     "graph.state_subscribers": 3 + int(recorded),
                                      "graph.observers": 1 + int(recorded), "graph.recorders": int(recorded)}
     path.write_text(yaml.safe_dump(tree, sort_keys=True))
     return path
@@ -134,13 +139,20 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         early = None if complete else next((t for t in graph if procs.get(t).poll() == 0), None)
         if early is not None:
             early_at = early_at or time.monotonic()
-        if failed or (early is not None and time.monotonic() - early_at > EXITED_WITHOUT_RESULTS_S
-                      and not all(procs.get(t).poll() == 0 for t in graph)):
-            tag, p = failed or (early, procs.get(early))
-            how = f"exited with {p.returncode}" if p.returncode else "exited before the session's end"
-            sup.e_stop(f"process {tag} {how}")       # whatever it was, the rest of the graph stops
-            hold_safe_state(sup, spin, FAULT_HOLD_S)
+        # a node that said it stops before the end (a signal, a shutdown) is a fault at once, not 3 s after its exit
+        quitting = not complete and any(STOPPED_EARLY in sup.diagnostics.get(n, {}).get("message", "") for n in nodes)
+        if (failed or quitting or (early is not None and time.monotonic() - early_at > EXITED_WITHOUT_RESULTS_S)) \
+                and not all(procs.get(t).poll() == 0 for t in graph):
+            sup.e_stop("a process of the graph ended or its node stopped before the session's end")
+            tag = _cause(sup, spin, procs, graph, quitting)
+            p = procs.get(tag) if tag else None
+            how = ("did not exit" if p is None else f"exited with {p.returncode}" if p.returncode
+                   else "exited before the session's end")
+            hold_safe_state(sup, spin, FAULT_HOLD_S)        # whatever it was, the rest of the graph holds
             said = node_words(sup, nodes)
+            if tag is None:
+                raise GraphFault(f"{said}a node stopped before the session's end and its process {how} "
+                                 f"({procs.states()}; logs in {procs.work})")
             raise GraphFault(f"{said}process {tag} {how} ({procs.states()}); its log "
                              f"({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
         if all(procs.get(t).poll() == 0 for t in graph):
@@ -160,6 +172,22 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
             raise SessionError(f"session did not finish within {timeout} s ({procs.states()}; "
                                f"{len(sup.summaries)}/{sc.trials} trial summaries received; logs in {procs.work}); "
                                f"stacks:\n{procs.stacks()}")
+
+
+def _cause(sup, spin, procs, graph, quitting: bool) -> str | None:
+    """The process whose loss is the fault: when a node said it stops before the end, the process
+    that then exits 0 (a neighbour it takes with it may fail first: a controller that fails on the
+    plant's stop); otherwise the first that failed, or one that exited 0 early. Waits at most
+    ``EXITED_WITHOUT_RESULTS_S`` for it; None if none exited."""
+    give_up = time.monotonic() + EXITED_WITHOUT_RESULTS_S
+    while True:
+        early = next((t for t in graph if procs.get(t).poll() == 0), None)
+        failed = procs.failed()
+        if early is not None and (quitting or failed is None):
+            return early
+        if time.monotonic() > give_up or (failed is not None and not quitting):
+            return failed[0] if failed else early
+        spin()
 
 
 def hold_safe_state(sup, spin, seconds: float) -> None:
@@ -248,7 +276,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         dom = domains.allocate_domain(domain_id)
     except DomainError as e:
         raise SessionError(str(e)) from None
-    procs = ctx = sup = executor = None
+    procs = ctx = sup = executor = manager = None
+    ended = False                 # the graph ended its session (or a fault took it down): nothing to deactivate
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
     work, keep_logs = None, True
     try:
@@ -279,9 +308,25 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True)
         t0 = time.monotonic()
+
+        def lost():
+            procs.raise_if_starved()
+            if failed := procs.failed():
+                tag, p = failed
+                raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
+                                   f"log ({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
+        manager = LifecycleManager(sup, spin, lost)
+        try:
+            manager.bring_up(min(BRING_UP_S, timeout))
+        except SessionError as e:
+            if time.monotonic() - t0 < timeout:
+                raise
+            raise SessionError(f"session did not finish within {timeout} s: {e}") from None
         try:
             _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
+            ended = True
         except GraphFault as e:
+            ended = True
             # the graph's processes first (SIGTERM: the controller's last command is its protective
             # stop), then the recorder once it has caught up: the bag holds the fault and the stop
             procs.terminate(exclude=(RECORDER_TAG,))
@@ -299,7 +344,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "session_end": ev.get("session_end", (None, {}))[1],
                   "trials": sorted(sup.summaries, key=lambda t: t["index"]),
                   "nodes": dict(sup.diagnostics), "foreign_publishers": dict(sup.foreign),
-                  "rejected_by_supervisor": dict(sup.rejected)}
+                  "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)
@@ -335,8 +380,19 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             raise type(e)(f"{e} (logs in {work})") from e
         raise
     finally:
-        if procs is not None:
-            procs.close()
+        try:
+            if manager is not None and not ended:    # stopped (Ctrl-C, SIGTERM, an error): the graph's safe way down
+                for why in manager.take_down():
+                    print(f"warning: {why}", file=sys.stderr)
+                if bag:                   # the recording ends after the graph: it holds the way down
+                    procs.terminate(exclude=(RECORDER_TAG,))
+                    _drain_recorder(sup, spin, procs)
+                    procs.stop(RECORDER_TAG)
+        except Exception as e:
+            print(f"warning: deactivating the graph: {e!r}", file=sys.stderr)
+        finally:
+            if procs is not None:
+                procs.close()
         if sup is not None:
             try:
                 # every process of the session has ended: their departures are in before ours goes
@@ -357,12 +413,14 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
 
 
 def stop_on_sigterm() -> None:
-    """Make SIGTERM raise :class:`SessionError` in the main thread (as Ctrl-C raises
-    KeyboardInterrupt), so that a session that is told to stop still stops its processes: by
-    default SIGTERM ends Python at once and leaves them running. For the command-line entry points."""
+    """Make SIGTERM and SIGINT (Ctrl-C) raise :class:`SessionError` in the main thread, so that a
+    session that is told to stop still takes its graph down (deactivated in reverse, then its
+    processes stopped) and says so on one line: by default SIGTERM ends Python at once and leaves
+    them running, and Ctrl-C ends in a traceback. For the command-line entry points."""
     def stop(signum, frame):
-        raise SessionError("stopped by SIGTERM")
+        raise SessionError(f"stopped by {signal.Signals(signum).name}")
     signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
 
 
 def main(argv=None) -> int:

@@ -1,5 +1,16 @@
-"""Base class of the graph's nodes: parameters from the schema, the tick grid, rejection counting,
-a steady-clock watchdog on missing inputs, diagnostics, and the end-of-session flag.
+"""Base class of the graph's nodes: managed (lifecycle) nodes with parameters from the schema, the
+tick grid, rejection counting, a steady-clock watchdog on missing inputs, diagnostics, the e-stop,
+and the end-of-session flag.
+
+The lifecycle (``rclpy.lifecycle``, the ``lifecycle_msgs`` services ``~/change_state`` and
+``~/get_state``): constructed, a node has declared its parameters and hears the e-stop (unconfigured);
+**configure** checks them (the scenario's cross-checks, the node's own), builds the core's objects
+and creates its publishers and subscriptions (a refusal names the parameter, in the log and on
+``/diagnostics``, and leaves the node unconfigured); **activate** makes its inputs count and its
+outputs flow; **deactivate** is a node's protective stop (the plant and the controller hold the
+robot), then silence; **cleanup** destroys what configure made; **shutdown** ends the node's process.
+Inputs that arrive while a node is not active are ignored and counted (``ignored``). With
+``graph.autostart`` (the default) a node configures and activates itself as it is built.
 
 Lockstep needs wall-clock watchdogs (simulated time stands still while an input is missing), so
 the watchdog runs on a STEADY_TIME clock; control logic itself runs on the ticks' stamps (sim time).
@@ -7,27 +18,38 @@ the watchdog runs on a STEADY_TIME clock; control logic itself runs on the ticks
 from __future__ import annotations
 
 import gc
+import traceback
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import qos_policy_name_from_kind
 from std_msgs.msg import Bool, Empty
 
 from aan_core import params as P
+from aan_core import scenario as S
 from aan_core.ticks import OffGrid
 
 from . import msgs, rosparams, runner, topics
 
 #: the status message of a node's last diagnostics when it ended its session without an error
 SESSION_COMPLETE = "session complete"
+#: in the status message of a node that stops before the end of its session (a signal, a shutdown)
+STOPPED_EARLY = "before the end of its session"
+#: the start of the status message of a node that refused a lifecycle transition (its reason follows)
+REFUSED = "refused to"
 #: real time: every node's period of diagnostics (steady s), as diagnostic_aggregator and rqt expect
 DIAGNOSTICS_PERIOD_S = 1.0
 
+_OK, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
 
-class GraphNode(Node):
-    """A node of the AAN graph. Subclasses call ``super().__init__(name, **kwargs)`` first."""
+
+class GraphNode(LifecycleNode):
+    """A node of the AAN graph. Subclasses call ``super().__init__(name, **kwargs)`` and nothing more:
+    what they build goes in :meth:`configure` (run by the lifecycle's configure transition, at once
+    with ``graph.autostart``); :meth:`activate` and :meth:`deactivate` are their hooks for the others."""
 
     #: how much longer than ``graph.input_timeout`` this node waits before it gives up (the plant,
     #: which knows what is missing, reports first)
@@ -35,30 +57,24 @@ class GraphNode(Node):
 
     def __init__(self, name: str, **kwargs):
         super().__init__(name, **kwargs)
-        rosparams.refuse_unknown(self)
-        self.values = rosparams.declare(self, rosparams.node_specs(name))
-        self.scenario = rosparams.scenario_of(self, self.values)
-        sc = self.scenario
-        self.names = tuple(self.values["joint_names"])
-        self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
-        self.N, self.total_ticks = self.ticks.N, self.ticks.total
+        self.graph_name = name
+        self._specs = rosparams.node_specs(name)
+        # a value outside its range (a parameter file's) is refused here, naming the key
+        self.values = rosparams.declare(self, self._specs)
         self.mode = self.values["graph.mode"]
         self.linger_s = self.values["graph.linger"]
-        self.rejected: dict[str, int] = {}
-        self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
         self.error: str | None = None
         self.done = False
+        self.active = False                # inputs count and outputs flow (the lifecycle's active state)
+        self.configured = False
+        self.refusal: str | None = None    # why the last transition was refused
+        self.transitions: list[str] = []   # the transitions this node went through, in order
+        self.ignored: dict[str, int] = {}  # inputs heard while not active, by topic
+        self.rejected: dict[str, int] = {}
+        self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
-        self._seen_progress = -1
-        self._last_progress = self.steady.now().nanoseconds
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
-        self._max_age_ns = int(self.values.get("inputs.max_age", 0.0) * 1e9)
-        self._max_lead_ns = int(self.values.get("inputs.max_lead", 0.0) * 1e9)
-        timeout = self.values["graph.input_timeout"] * self.timeout_factor
-        self._timeout_ns = int(timeout * 1e9)
-        self._watchdog = self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
-        # the e-stop: any node or operator may trigger it, every node latches and reports it
+        # the e-stop, in every state: any node or operator may trigger it, every node latches and reports it
         self.e_stopped = False
         self.e_stops = 0
         self.e_stop_messages = 0           # every message heard on e_stop, true or false
@@ -70,19 +86,159 @@ class GraphNode(Node):
         self.pending: dict = {}
         self.parameter_changes: dict = {}
         self.add_post_set_parameters_callback(self._queue_between_trials)
-        self._period_mark = None             # (steady ns, progress, rejected total) at the last periodic diagnostics
+        self.add_on_set_parameters_callback(lambda prms: self.check_set(prms) if self.configured
+                                            else SetParametersResult(successful=True))
+        self.add_post_set_parameters_callback(lambda prms: self.after_set(prms) if self.configured else None)
+        self._configuring = False
+        self._built: tuple = ()            # what existed before configure: cleanup destroys the rest
+        if self.values["graph.autostart"]:
+            for step in (self.trigger_configure, self.trigger_activate):
+                if step() != _OK:
+                    raise ValueError(self.refusal or f"{name}: the lifecycle transition {step.__name__} failed")
+
+    # -- the lifecycle ----------------------------------------------------------------------------
+    def _entities(self) -> set:
+        return {*self.publishers, *self.subscriptions, *self.timers, *self.services, *self.clients}
+
+    def _refuse(self, transition: str, e: Exception) -> TransitionCallbackReturn:
+        """A transition refused: its reason (a bad parameter names it) in the log and on /diagnostics."""
+        if not isinstance(e, (ValueError, S.ScenarioError)):
+            self.get_logger().error(traceback.format_exc())        # a bug, not a bad parameter
+        self.refusal = f"{self.graph_name}: {REFUSED} {transition}: {e}"
+        self.get_logger().error(self.refusal)
+        self.publish_diagnostics(DiagnosticStatus.ERROR, self.refusal)
+        return _FAILURE
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        self._built = tuple(self._entities())
+        self._configuring = True
+        try:
+            rosparams.refuse_unknown(self)
+            self.values = rosparams.values(self, self._specs)   # set since construction: now in force
+            self.pending = {}
+            self._configure_graph()
+            self.configure()
+        except Exception as e:
+            self._configuring = False
+            self._destroy_built()
+            return self._refuse("configure", e)
+        self._configuring = False
+        self.configured = True
+        self.transitions.append("configure")
+        if self.e_stopped:                  # latched before: the node starts held
+            self.on_e_stop()
         if self.mode == "realtime":
-            self.create_timer(DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
-        if self.mode == "realtime":
-            # the first log call of a process costs tens of ms (measured: 24 ms in the controller, at a
-            # trial's end: a stale command); made here, before any trial
-            self.get_logger().info(f"{name}: real time, dt = {sc.dt:g} s")
             # Python's cyclic collector stops the process for tens of ms when it sweeps the old
             # generation, at any moment of a trial; real time collects between trials instead
             # (between_trials), the objects built so far set aside for good
             gc.collect()
             gc.freeze()
             gc.disable()
+        return super().on_configure(state)
+
+    def _configure_graph(self) -> None:
+        sc = self.scenario = rosparams.scenario_of(self, self.values)
+        self.names = tuple(self.values["joint_names"])
+        self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
+        self.N, self.total_ticks = self.ticks.N, self.ticks.total
+        self.rejected, self.incompatible = {}, {}
+        self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
+        self._seen_progress = -1
+        self._last_progress = self.steady.now().nanoseconds
+        self._max_age_ns = int(self.values.get("inputs.max_age", 0.0) * 1e9)
+        self._max_lead_ns = int(self.values.get("inputs.max_lead", 0.0) * 1e9)
+        timeout = self.values["graph.input_timeout"] * self.timeout_factor
+        self._timeout_ns = int(timeout * 1e9)
+        self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
+        self._period_mark = None             # (steady ns, progress, rejected total) at the last periodic diagnostics
+        if self.mode == "realtime":
+            self.create_timer(DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
+            # the first log call of a process costs tens of ms (measured: 24 ms in the controller, at a
+            # trial's end: a stale command); made here, before any trial
+            self.get_logger().info(f"{self.graph_name}: real time, dt = {sc.dt:g} s")
+
+    def configure(self) -> None:
+        """A node's own configure: its core objects, publishers, subscriptions and timers (publishers
+        made here are lifecycle publishers, timers and ``subscribe``'s inputs act only while active).
+        ValueError (naming the parameter) refuses the transition."""
+
+    def check_set(self, params) -> SetParametersResult:
+        """A configured node's check of a parameter set (after the schema's): refuse with a reason."""
+        return SetParametersResult(successful=True)
+
+    def after_set(self, params) -> None:
+        """A configured node's reaction to parameters set (and accepted)."""
+
+    def activate(self) -> None:
+        """A node's own part of activate, once its inputs count and its outputs flow."""
+
+    def deactivate(self) -> None:
+        """A node's own part of deactivate, while its outputs still flow: its last messages (the
+        plant's and the controller's protective stop)."""
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        ret = super().on_activate(state)       # the lifecycle publishers first: activate() may publish
+        self.active = True
+        self.transitions.append("activate")
+        try:
+            self.activate()
+        except Exception as e:
+            self.active = False
+            super().on_deactivate(state)
+            return self._refuse("activate", e)
+        return ret
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        try:
+            self.deactivate()
+        except Exception as e:                 # silent all the same: the robot's own stop takes over
+            self._refuse("deactivate", e)
+        self.active = False
+        self.transitions.append("deactivate")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self._destroy_built()
+        self.configured = False
+        self.transitions.append("cleanup")
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        """Shutdown from any state: deactivate first if active (the protective stop), then the node's
+        process ends (before the end of its session: said in its last diagnostics)."""
+        if self.active:
+            self.on_deactivate(state)
+        self.transitions.append("shutdown")
+        if not (self.done or self.error):
+            why = f"shut down (lifecycle) {STOPPED_EARLY}"
+            self.get_logger().warning(why)
+            self.publish_diagnostics(DiagnosticStatus.WARN, why)
+            self.done = True
+        return super().on_shutdown(state)
+
+    def on_error(self, state) -> TransitionCallbackReturn:
+        self.transitions.append("error")
+        return super().on_error(state)
+
+    def _destroy_built(self) -> None:
+        built = set(self._built)
+        for e in self._entities() - built:
+            for kind, destroy in ((self.publishers, self.destroy_lifecycle_publisher),
+                                  (self.subscriptions, self.destroy_subscription), (self.timers, self.destroy_timer),
+                                  (self.services, self.destroy_service), (self.clients, self.destroy_client)):
+                if e in set(kind):
+                    destroy(e)
+                    break
+
+    def create_timer(self, period, callback, *args, **kwargs):
+        """A timer; one made by :meth:`configure` acts only while the node is active."""
+        if self.__dict__.get("_configuring"):
+            inner = callback
+
+            def callback():
+                if self.active:
+                    inner()
+        return super().create_timer(period, callback, *args, **kwargs)
 
     def destroy_node(self):
         if self.mode == "realtime":
@@ -99,8 +255,11 @@ class GraphNode(Node):
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         """A publisher that counts what it sends (``self.published``, by resolved topic name): the
-        session compares these counts with the bag's after every lockstep run."""
-        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        session compares these counts with the bag's after every lockstep run. One made by
+        :meth:`configure` is a lifecycle publisher: it sends only while the node is active."""
+        managed = self.__dict__.get("_configuring", False)
+        pub = (self.create_lifecycle_publisher if managed else super().create_publisher)(
+            msg_type, topic, qos_profile, **kwargs)
         counts = self.__dict__.setdefault("published", {})
         name = pub.topic_name
         counts.setdefault(name, 0)
@@ -109,7 +268,12 @@ class GraphNode(Node):
         def publish(msg):
             send(msg)
             counts[name] += 1
-        pub.publish = publish
+
+        def publish_when_active(msg):         # a lifecycle publisher drops it while the node is not active
+            if pub.is_activated:
+                send(msg)
+                counts[name] += 1
+        pub.publish = publish_when_active if managed else publish
         return pub
 
     # -- safety -------------------------------------------------------------------------------
@@ -125,12 +289,13 @@ class GraphNode(Node):
         self.e_stopped = True
         self.e_stops += 1
         self.get_logger().error("e-stop: latched until safety_reset")
-        self.on_e_stop()
+        if self.configured:
+            self.on_e_stop()
 
     def _on_safety_reset(self, msg: Empty) -> None:
         was = self.e_stopped
         self.e_stopped = False
-        if self.on_safety_reset() or was:
+        if (self.configured and self.on_safety_reset()) or was:
             self.get_logger().warning("safety reset: e-stop and protective stop released")
 
     def on_e_stop(self) -> None:
@@ -141,12 +306,21 @@ class GraphNode(Node):
         return False
 
     def on_stop_request(self) -> None:
-        """Stopped by SIGINT/SIGTERM (``runner.spin_until_done``): before the end of its session, say
-        so in its last diagnostics (the session names the node); subclasses send their last commands."""
+        """Stopped by SIGINT/SIGTERM (``runner.spin_until_done``) before the end of its session: it
+        deactivates (the plant's and the controller's protective stop, then silence: what is left is
+        to see its last messages acknowledged) and says so in its last diagnostics (the session names
+        the node)."""
         if not (self.done or self.error):
-            why = f"stopped by {runner.stop_requested() or 'a signal'} before the end of its session"
+            if self.active:
+                self.trigger_deactivate()
+            why = f"stopped by {runner.stop_requested() or 'a signal'} {STOPPED_EARLY}"
             self.get_logger().warning(why)
             self.publish_diagnostics(DiagnosticStatus.WARN, why)
+
+    def stop_cause(self) -> str:
+        """Why the node is deactivating, in words: a signal's stop, or the lifecycle's."""
+        sig = runner.stop_requested()
+        return f"stopped by {sig}" if sig else "deactivated (lifecycle)"
 
     # -- parameters between trials ----------------------------------------------------------------
     def _queue_between_trials(self, params) -> None:
@@ -174,7 +348,8 @@ class GraphNode(Node):
         return topics.GRAPH_QOS
 
     def subscribe(self, msg_type, topic: str, callback, qos=None):
-        """``create_subscription`` (QoS default :meth:`input_qos`) that names a publisher whose QoS
+        """``create_subscription`` (QoS default :meth:`input_qos`), acting only while the node is
+        active (what comes otherwise is ignored and counted), that names a publisher whose QoS
         is incompatible at once (rclpy's incompatible-QoS event): topic, policy, who offers what.
         Such a publisher's messages never arrive; the watchdog's later message names it again."""
         qos = self.input_qos() if qos is None else qos
@@ -190,7 +365,14 @@ class GraphNode(Node):
                 f"incompatible QoS on {name}: policy {policy}; this node requests "
                 f"{qos.reliability.name.lower()}/{qos.durability.name.lower()} ({offers}); its messages are "
                 f"not received (graph.mode {self.mode}; inputs.reliability sets real time's)")
-        return self.create_subscription(msg_type, topic, callback, qos,
+        ignored = self.ignored
+
+        def take(msg):
+            if self.active:
+                callback(msg)
+            else:                            # a node that is not active ignores its inputs, counted
+                ignored[topic] = ignored.get(topic, 0) + 1
+        return self.create_subscription(msg_type, topic, take, qos,
                                         event_callbacks=SubscriptionEventCallbacks(incompatible_qos=refused))
 
     def fresh(self, topic: str, stamp_ns: int) -> bool:
@@ -313,7 +495,7 @@ class GraphNode(Node):
             {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {}) | (
             {"e_stop": self.e_stopped, "e_stops": self.e_stops} if self.e_stops else {}) | (
             {"parameter_changes": {str(k): v for k, v in self.parameter_changes.items()}}
-            if self.parameter_changes else {})
+            if self.parameter_changes else {}) | ({"ignored_inactive": dict(self.ignored)} if self.ignored else {})
 
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""
@@ -371,6 +553,7 @@ class GraphNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         sent = dict(self.published)
         sent[self._diag_pub.topic_name] += 1
-        vals = self.counters() | self.wall_stats() | {"published": sent}
+        own = (self.counters() | self.wall_stats()) if self.configured else GraphNode.counters(self)
+        vals = own | {"published": sent}
         arr.status = [msgs.status(self.get_fully_qualified_name(), message, vals, level=level)]
         self._diag_pub.publish(arr)

@@ -72,6 +72,11 @@ def declare(node: Node, specs) -> dict:
     return {spec.name: node.get_parameter(spec.name).value for spec in specs}
 
 
+def values(node: Node, specs) -> dict:
+    """``{name: value}`` of ``specs``' parameters on ``node`` now (those set since :func:`declare` too)."""
+    return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+
+
 #: parameters rclpy itself reads from a node's overrides (``qos_overrides.*`` too)
 ROS_OWN = ("use_sim_time", "start_type_description_service", "start_parameter_event_publisher")
 

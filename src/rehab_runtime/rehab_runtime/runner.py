@@ -96,7 +96,9 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
                 return
             linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
             state["linger_until"] = now + int(linger * 1e9)
-        if all(n.settled() for n in nodes if hasattr(n, "settled")):
+        # stopped by a signal, a node is not done: it has only its last messages to see acknowledged
+        stopping = _stop["signal"] is not None
+        if all((not n.unsettled()) if stopping else n.settled() for n in nodes if hasattr(n, "settled")):
             finished.set_result("settled")
         elif now > state["linger_until"]:
             for n in nodes:

@@ -52,6 +52,9 @@ GRAPH_TOPICS = {
     SAFETY_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
 }
 
+#: each managed node's lifecycle transitions (rcl_lifecycle's ``~/transition_event``: reliable, volatile)
+TRANSITION_EVENTS = {f"{n}/transition_event": "lifecycle_msgs/msg/TransitionEvent" for n in P.ALL_CORE}
+
 #: the graph's own publishers of each graph topic (node names): anyone else is a stranger on the graph
 PUBLISHERS = {
     JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT, P.CONTROLLER),

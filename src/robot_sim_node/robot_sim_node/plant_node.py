@@ -9,7 +9,8 @@ latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_br
 (volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
 (JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``). Until the
 first command the robot holds its pose (the protective stop's law, as brakes would). No new command for
-``graph.command_timeout`` (in the plant's own steps and in time) latches the protective stop (``aan_core.safety``: the pose held against
+``graph.command_timeout`` (in the plant's own steps and in time), or no patient input for as long once
+they flowed (the emulated patient lost), latches the protective stop (``aan_core.safety``: the pose held against
 gravity and the patient's push), as does an e-stop (both modes); it holds until ``safety_reset``, and
 every engagement, standstill and reset goes on ``safety_event``. The robot returns to its start pose
 when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``; not while stopped)
@@ -50,6 +51,8 @@ class RobotSimNode(GraphNode):
 
     def __init__(self, **kwargs):
         super().__init__(P.PLANT, **kwargs)
+
+    def configure(self):
         sc = self.scenario
         q0, dq0 = sc.initial_state
         self.plant = Plant(sc.robot, q0, dq0, sc.dt, self.values["limits.torque"])
@@ -80,9 +83,6 @@ class RobotSimNode(GraphNode):
             self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
         else:
             self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
-        # post-set: runs only once the schema's check (an on-set callback) has accepted the value
-        self.add_post_set_parameters_callback(self._on_limits)
-        self.add_on_set_parameters_callback(self._refuse_mid_trial)
         self.n = -1                      # tick whose state was last published (-1: not started)
         self.applied = (0.0, 0.0)        # actuator torque over the step that led to the current state
         self.inputs: dict = {}           # lockstep: tick n's inputs by topic
@@ -106,6 +106,7 @@ class RobotSimNode(GraphNode):
         self._rt_timer = None
         self._brake_pose = None          # real time: the pose held until the first command
         self._steps_without_command = 0  # real time: steps since the last command arrived
+        self._patient_heard = None       # real time: (steps since, steady ns) of the patient's last input
         self._period_latency = self._period_missed = self._period_steps = 0   # marks of the periodic diagnostics
 
     # -- the protective stop ------------------------------------------------------------------------
@@ -126,6 +127,12 @@ class RobotSimNode(GraphNode):
 
     def on_e_stop(self) -> None:
         self.engage_stop("e-stop")
+
+    def deactivate(self) -> None:
+        """Deactivated (lifecycle, or stopped by SIGINT/SIGTERM): the protective stop, latched (the
+        robot holds; commands are ignored until it is active again, and the stop until
+        safety_reset); then its topics fall silent."""
+        self.engage_stop(f"the plant was {self.stop_cause()}")
 
     def on_safety_reset(self) -> bool:
         reason = self.stop.reset()
@@ -293,6 +300,7 @@ class RobotSimNode(GraphNode):
             self._steps_without_command = 0
         else:
             self.latest[topic] = (None, value)
+            self._patient_heard = (0, now)
 
     def array_command_callback(self, msg: Float64MultiArray):
         """A ros2_control-shaped command: one effort per joint, in ``joint_names`` order, no stamp."""
@@ -366,6 +374,13 @@ class RobotSimNode(GraphNode):
             self.stale_steps += counted
             self.engage_stop(f"torque commands stale: none for {self._steps_without_command} steps "
                              f"({(now - cmd[2]) / 1e6:.1f} ms; graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+        heard = self._patient_heard      # the patient emulator lost: the simulation cannot go on truthfully
+        if heard is not None:
+            self._patient_heard = heard = (heard[0] + 1, heard[1])
+            if (heard[0] * self.scenario.dt > self.command_timeout + 1e-12
+                    and now - heard[1] > self.command_timeout * 1e9 and not self.stop.engaged):
+                self.engage_stop(f"patient inputs stale: none for {heard[0]} steps ({(now - heard[1]) / 1e6:.1f} ms; "
+                                 f"graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
         if self.stop.engaged:
             tau_c = self._stop_torque()
             self.stop_steps += 1
@@ -445,12 +460,12 @@ class RobotSimNode(GraphNode):
     def wall_stats(self) -> dict:
         return {} if self._t_start is None else {"run_wall_s": (self.steady.now().nanoseconds - self._t_start) / 1e9}
 
-    def _on_limits(self, params):
+    def after_set(self, params):
         for p in params:
             if p.name == "graph.command_timeout":
                 self.command_timeout = p.value
 
-    def _refuse_mid_trial(self, params):
+    def check_set(self, params):
         """Real time: the actuator limit is not changed while a trial runs (lockstep queues it)."""
         if self.mode == "realtime" and any(p.name in P.BETWEEN_TRIALS for p in params) and self._window \
                 and self._window[0] <= self.get_clock().now().nanoseconds < self._window[1]:
