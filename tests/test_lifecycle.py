@@ -13,6 +13,7 @@ from lifecycle_msgs.msg import Transition, TransitionEvent
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from aan_core import params as P
 from aan_core import scenario
@@ -36,11 +37,13 @@ class Manager:
         self.change = {n: self.node.create_client(ChangeState, f"/{n}/change_state") for n in names}
         self.get = {n: self.node.create_client(GetState, f"/{n}/get_state") for n in names}
         self.events: dict = {n: [] for n in names}
-        for n in names:
-            self.node.create_subscription(TransitionEvent, f"/{n}/transition_event",
-                                          lambda m, n=n: self.events[n].append((m.start_state.label,
-                                                                                m.goal_state.label)), 10)
-        wait_until(lambda: all(c.service_is_ready() for c in self.change.values()), 10.0, ros.spin, "services")
+        subs = [self.node.create_subscription(TransitionEvent, f"/{n}/transition_event",
+                                              lambda m, n=n: self.events[n].append((m.start_state.label,
+                                                                                    m.goal_state.label)), 10)
+                for n in names]
+        # volatile: the events are heard only once this subscription has matched each node's publisher
+        wait_until(lambda: all(c.service_is_ready() for c in self.change.values())
+                   and all(s.get_publisher_count() for s in subs), 10.0, ros.spin, "services and transition_event")
 
     def call(self, client, req):
         fut = client.call_async(req)
@@ -124,9 +127,8 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
     ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
     probe = ros.node("probe")
     states, commands, safety, status = {}, [], [], []
-    best = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
-    probe.create_subscription(JointState, "/joint_states", lambda s: states.setdefault(
-        msgs.ns_of(s.header.stamp), (tuple(s.position), tuple(s.velocity))), best)
+    probe.create_subscription(JointState, "/joint_states", lambda s: states.setdefault(      # reliable: every state
+        msgs.ns_of(s.header.stamp), (tuple(s.position), tuple(s.velocity))), 1000)
     probe.create_subscription(JointState, "/torque_command",
                               lambda c: commands.append((msgs.ns_of(c.header.stamp), tuple(c.effort))), 100)
     probe.create_subscription(DiagnosticStatus, "/safety_event",
@@ -156,6 +158,7 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
     assert "stale" in plant_stop["reason"], plant_stop
     # its last command: the hold G(q) + K_s (q_s − q) − D_s q̇ at the last state it answered
     stamp, tau = commands[-1]
+    assert stamp in states, "the state the last command answers was not heard"
     q, dq = states[stamp]
     g = gravity(sc.robot, q)
     k, d = sc.values["protective_stop.stiffness"], sc.values["protective_stop.damping"]
@@ -207,3 +210,33 @@ def test_an_inactive_plant_ignores_commands_and_holds_the_robot(ros):
     q, dq = states[-1]
     assert max(abs(q[j] - pose[j]) for j in range(2)) < 1e-3 and max(map(abs, dq)) < 0.01, (q, pose, dq)
     assert math.isfinite(q[0]) and plant.stop.engaged, "the stop is latched until safety_reset"
+
+
+def test_a_transition_not_offered_is_answered_false_and_cleanup_keeps_what_it_did_not_make(ros):
+    """A repeated activate is refused, not fatal (rclpy 7.1.6 raises out of ~/change_state on it);
+    cleanup destroys what configure made and nothing else (a runner's timer made after it stays), and
+    a protective stop latched before the cleanup holds again after the next configure; the trial
+    manager's services refuse while the controller is not active."""
+    sc = scenario.load("paper-3.1a", RT)
+    nodes = _build(ros, sc, RT_RUN | {"graph.autostart": True}, nodes=(P.PLANT, P.CONTROLLER))
+    plant = nodes[P.PLANT]
+    ticks = []
+    outside = plant.create_timer(0.01, lambda: ticks.append(1))      # made after configure, as runner.run does
+    m = Manager(ros, nodes)
+    assert m.state(P.PLANT) == "active"
+    assert not m.transition(P.PLANT, ACTIVATE) and m.state(P.PLANT) == "active"
+    assert m.transition(P.PLANT, DEACTIVATE) and plant.stop.engaged
+    made = {id(e) for e in (*plant.publishers, *plant.subscriptions, *plant.timers)}
+    assert m.transition(P.PLANT, Transition.TRANSITION_CLEANUP) and m.state(P.PLANT) == "unconfigured"
+    assert outside in list(plant.timers) and not any(t.topic_name.endswith("/joint_states") for t in plant.publishers)
+    n = len(ticks)
+    wait_until(lambda: len(ticks) > n, 5.0, ros.spin, "the outside timer after the cleanup")
+    assert m.transition(P.PLANT, CONFIGURE)
+    assert plant.stop.engaged and "latched before a cleanup" in plant.stop.reason
+    assert {id(e) for e in (*plant.publishers, *plant.subscriptions, *plant.timers)} != made
+    assert m.transition(P.CONTROLLER, DEACTIVATE)
+    start = ros.node("therapist").create_client(Trigger, "/aan_controller/start_trial")
+    wait_until(start.service_is_ready, 10.0, ros.spin, "the start_trial service")
+    fut = start.call_async(Trigger.Request())
+    wait_until(fut.done, 10.0, ros.spin, "start_trial's answer")
+    assert not fut.result().success and "not active" in fut.result().message

@@ -90,9 +90,11 @@ def test_two_lockstep_recordings_hold_the_same_messages_in_the_same_order(record
     want = [("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
             ("activating", "active")]
     for run in (a, b):
-        for topic in lifecycle & set(run):
-            seen = [(m["start_state"]["label"], m["goal_state"]["label"]) for m in run[topic]]
-            assert seen == want[len(want) - len(seen):], (topic, seen)     # what was recorded, in order
+        # volatile, and the session does not wait for the recorder to match them: the configure pair
+        # may be missed; by the activation every node has long been matched
+        for topic in lifecycle:
+            seen = [(m["start_state"]["label"], m["goal_state"]["label"]) for m in run.get(topic, [])]
+            assert len(seen) >= 2 and seen == want[len(want) - len(seen):], (topic, seen)
 
 
 def test_a_recorded_patient_drives_a_new_session(recorded, tmp_path):

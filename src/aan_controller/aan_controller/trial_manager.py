@@ -245,6 +245,8 @@ class RealtimeController:
 
     def _do(self, action, *args) -> tuple[bool, str]:
         try:
+            if not self.active:           # the services are served in every state: the lifecycle says no
+                raise ValueError("the controller is not active (lifecycle): activate it first")
             ok, text = True, action(*args)
         except ValueError as e:
             ok, text = False, str(e)

@@ -70,9 +70,11 @@ class LifecycleManager:
 
         An answer can be lost (Fast DDS drops a service response when the client's response reader
         is not matched yet at the server; seen here with two sessions starting at once): after
-        :data:`ATTEMPT_S` without one, the node's state says whether it was carried out, and if not,
-        the request goes again; a refusal after a repeat is checked the same way (the first may
-        have been carried out after all)."""
+        :data:`ATTEMPT_S` without one, the node's state says whether it was carried out; the request
+        goes again only once the state is known and still the one it was asked from (a node answers
+        a transition it does not offer with false: ``GraphNode``), and a refusal after a repeat is
+        checked the same way (the first may have been carried out after all). All of it within
+        ``timeout`` s."""
         ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
                "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
         req = ChangeState.Request()
@@ -82,19 +84,23 @@ class LifecycleManager:
             req.transition.label = label            # e.g. shutdown: its id depends on the state
         t0 = time.monotonic()
         deadline, attempts, ok = t0 + timeout, 0, None
+        fut = state = None
         while ok is None:
-            attempts += 1
-            fut = self.change[name].call_async(req)
-            self._until(fut.done, min(deadline, time.monotonic() + ATTEMPT_S), "", quiet=True)
+            if fut is None or state is not None:      # never asked, or known not to be carried out: ask
+                attempts += 1
+                fut = self.change[name].call_async(req)
+            left = lambda: max(0.0, deadline - time.monotonic())        # noqa: E731
+            self._until(fut.done, time.monotonic() + min(ATTEMPT_S, left()), "", quiet=True)
             if fut.done() and (fut.result().success or attempts == 1):
                 ok = bool(fut.result().success)
                 break
-            state = self.state(name, ATTEMPT_S, quiet=True)       # no answer, or a refused repeat
+            # no answer yet, or a repeat refused: the node's state says what happened
+            state = self.state(name, min(ATTEMPT_S, left()), quiet=True)
             if state == GOAL[label]:
                 ok = True
-            elif fut.done():
-                ok = False
-            elif time.monotonic() > deadline:
+            elif fut.done() and state is not None:
+                ok = bool(fut.result().success)
+            elif time.monotonic() >= deadline:
                 raise SessionError(f"{self.fqn[name]} did not answer {label} within {timeout:g} s "
                                    f"({attempts} request(s); its state: {state or 'no answer'}) (lifecycle)")
         self.log.append({"node": self.fqn[name], "transition": label, "ok": ok, "s": round(time.monotonic() - t0, 4)}

@@ -143,7 +143,8 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         quitting = not complete and any(STOPPED_EARLY in sup.diagnostics.get(n, {}).get("message", "") for n in nodes)
         if (failed or quitting or (early is not None and time.monotonic() - early_at > EXITED_WITHOUT_RESULTS_S)) \
                 and not all(procs.get(t).poll() == 0 for t in graph):
-            sup.e_stop("a process of the graph ended or its node stopped before the session's end")
+            sup.e_stop(f"process {failed[0]} exited with {failed[1].returncode}" if failed else
+                       node_words(sup, nodes).rstrip("; ") or f"process {early} exited before the session's end")
             tag = _cause(sup, spin, procs, graph, quitting)
             p = procs.get(tag) if tag else None
             how = ("did not exit" if p is None else f"exited with {p.returncode}" if p.returncode

@@ -90,11 +90,33 @@ class GraphNode(LifecycleNode):
                                             else SetParametersResult(successful=True))
         self.add_post_set_parameters_callback(lambda prms: self.after_set(prms) if self.configured else None)
         self._configuring = False
-        self._built: tuple = ()            # what existed before configure: cleanup destroys the rest
+        self._made: list = []              # what configure made (and the node later, for it): cleanup destroys it
+        self._carried: str | None = None   # a protective stop latched before a cleanup: engaged again at configure
+        self._answer_only_available_transitions()
         if self.values["graph.autostart"]:
             for step in (self.trigger_configure, self.trigger_activate):
                 if step() != _OK:
-                    raise ValueError(self.refusal or f"{name}: the lifecycle transition {step.__name__} failed")
+                    why = self.refusal or f"{name}: the lifecycle transition {step.__name__} failed"
+                    self.destroy_node()
+                    raise ValueError(why)
+
+    def _answer_only_available_transitions(self) -> None:
+        """rclpy 7.1.6's ``~/change_state`` raises out of its callback on a transition the state
+        machine does not offer from the current state (rclpy issue 1209: a repeated ``activate``
+        ends the node's process); such a request is answered ``success: false`` here instead."""
+        srv, machine = self._service_change_state, self._state_machine
+        serve = srv.callback
+
+        def change_state(req, resp):
+            offered = {t[0]: t[1] for t in machine.available_transitions}
+            wanted = req.transition.label or req.transition.id
+            if wanted not in (set(offered.values()) if req.transition.label else set(offered)):
+                self.get_logger().warning(f"lifecycle: transition {wanted!r} is not available from "
+                                          f"{machine.current_state[1]} (available: {', '.join(offered.values())})")
+                resp.success = False
+                return resp
+            return serve(req, resp)
+        srv.callback = change_state
 
     # -- the lifecycle ----------------------------------------------------------------------------
     def _entities(self) -> set:
@@ -110,7 +132,7 @@ class GraphNode(LifecycleNode):
         return _FAILURE
 
     def on_configure(self, state) -> TransitionCallbackReturn:
-        self._built = tuple(self._entities())
+        before = self._entities()
         self._configuring = True
         try:
             rosparams.refuse_unknown(self)
@@ -120,13 +142,18 @@ class GraphNode(LifecycleNode):
             self.configure()
         except Exception as e:
             self._configuring = False
-            self._destroy_built()
+            self._made = list(self._entities() - before)
+            self._destroy_made()
             return self._refuse("configure", e)
         self._configuring = False
+        self._made = list(self._entities() - before)
         self.configured = True
         self.transitions.append("configure")
         if self.e_stopped:                  # latched before: the node starts held
             self.on_e_stop()
+        if self._carried:                   # a stop latched before a cleanup is not released by it
+            self.engage_stop(f"{self._carried} (latched before a cleanup)")
+            self._carried = None
         if self.mode == "realtime":
             # Python's cyclic collector stops the process for tens of ms when it sweeps the old
             # generation, at any moment of a trial; real time collects between trials instead
@@ -151,8 +178,8 @@ class GraphNode(LifecycleNode):
         self._timeout_ns = int(timeout * 1e9)
         self.create_timer(min(0.5, timeout / 4), self._watch, clock=self.steady)
         self._period_mark = None             # (steady ns, progress, rejected total) at the last periodic diagnostics
-        if self.mode == "realtime":
-            self.create_timer(DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
+        if self.mode == "realtime":          # in every state once configured: an inactive node holding the robot says so
+            LifecycleNode.create_timer(self, DIAGNOSTICS_PERIOD_S, self._periodic_diagnostics, clock=self.steady)
             # the first log call of a process costs tens of ms (measured: 24 ms in the controller, at a
             # trial's end: a stale command); made here, before any trial
             self.get_logger().info(f"{self.graph_name}: real time, dt = {sc.dt:g} s")
@@ -191,14 +218,17 @@ class GraphNode(LifecycleNode):
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         try:
             self.deactivate()
-        except Exception as e:                 # silent all the same: the robot's own stop takes over
-            self._refuse("deactivate", e)
+        except Exception as e:                 # its protective stop did not go out: it stays active, and says so
+            self.get_logger().error(traceback.format_exc())
+            return self._refuse("deactivate (its protective stop failed)", e)
         self.active = False
         self.transitions.append("deactivate")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
-        self._destroy_built()
+        stop = getattr(self, "stop", None)
+        self._carried = stop.reason if stop is not None and stop.engaged else None
+        self._destroy_made()
         self.configured = False
         self.transitions.append("cleanup")
         return super().on_cleanup(state)
@@ -217,12 +247,17 @@ class GraphNode(LifecycleNode):
         return super().on_shutdown(state)
 
     def on_error(self, state) -> TransitionCallbackReturn:
+        """An exception escaped a transition: back to unconfigured with nothing of configure left (a
+        later configure must not build everything twice)."""
         self.transitions.append("error")
+        self.get_logger().error("lifecycle: a transition failed with an error; the node is unconfigured again")
+        self._configuring = self.configured = self.active = False
+        self._destroy_made()
         return super().on_error(state)
 
-    def _destroy_built(self) -> None:
-        built = set(self._built)
-        for e in self._entities() - built:
+    def _destroy_made(self) -> None:
+        made, self._made = set(self._made), []
+        for e in made & self._entities():
             for kind, destroy in ((self.publishers, self.destroy_lifecycle_publisher),
                                   (self.subscriptions, self.destroy_subscription), (self.timers, self.destroy_timer),
                                   (self.services, self.destroy_service), (self.clients, self.destroy_client)):
@@ -531,9 +566,12 @@ class GraphNode(LifecycleNode):
         own = self.periodic_values()
         warn = own.pop("_warn", "")
         values |= own
+        values["lifecycle"] = "active" if self.active else "inactive"
         waiting = self.waiting_for()
         if self.e_stopped or (stop and stop.engaged):
             level, message = DiagnosticStatus.ERROR, f"robot held: {'e-stop' if self.e_stopped else stop.reason}"
+        elif not self.active:
+            level, message = DiagnosticStatus.OK, "inactive (lifecycle): its inputs are ignored, its outputs silent"
         elif waiting and self._progress == prev[1]:
             level, message = DiagnosticStatus.STALE, f"no input over the last {span:.1f} s: {', '.join(waiting)}"
         elif rejected > prev[2] or warn:

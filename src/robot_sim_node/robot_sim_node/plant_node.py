@@ -9,8 +9,8 @@ latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_br
 (volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
 (JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``). Until the
 first command the robot holds its pose (the protective stop's law, as brakes would). No new command for
-``graph.command_timeout`` (in the plant's own steps and in time), or no patient input for as long once
-they flowed (the emulated patient lost), latches the protective stop (``aan_core.safety``: the pose held against
+``graph.command_timeout`` (in the plant's own steps and in time), or no patient input for as long in
+a trial once they flowed (the emulated patient lost), latches the protective stop (``aan_core.safety``: the pose held against
 gravity and the patient's push), as does an e-stop (both modes); it holds until ``safety_reset``, and
 every engagement, standstill and reset goes on ``safety_event``. The robot returns to its start pose
 when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``; not while stopped)
@@ -166,7 +166,9 @@ class RobotSimNode(GraphNode):
         if self.mode == "realtime":
             self.n = 0
             self.publish_state()
+            # not gated by the lifecycle: an inactive plant's robot goes on existing, held by its stop
             self._rt_timer = self.create_timer(self.scenario.dt, self.realtime_step, clock=self.steady)
+            self._made.append(self._rt_timer)        # cleanup destroys it with what configure made
             return
         self.publish_tick(0)
 
@@ -374,8 +376,8 @@ class RobotSimNode(GraphNode):
             self.stale_steps += counted
             self.engage_stop(f"torque commands stale: none for {self._steps_without_command} steps "
                              f"({(now - cmd[2]) / 1e6:.1f} ms; graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
-        heard = self._patient_heard      # the patient emulator lost: the simulation cannot go on truthfully
-        if heard is not None:
+        heard = self._patient_heard      # the patient emulator lost in a trial: its result would not be the experiment's
+        if heard is not None and counted:
             self._patient_heard = heard = (heard[0] + 1, heard[1])
             if (heard[0] * self.scenario.dt > self.command_timeout + 1e-12
                     and now - heard[1] > self.command_timeout * 1e9 and not self.stop.engaged):
