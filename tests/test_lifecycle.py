@@ -240,3 +240,12 @@ def test_a_transition_not_offered_is_answered_false_and_cleanup_keeps_what_it_di
     fut = start.call_async(Trigger.Request())
     wait_until(fut.done, 10.0, ros.spin, "start_trial's answer")
     assert not fut.result().success and "not active" in fut.result().message
+
+
+def test_a_node_is_not_refused_on_a_default_it_does_not_read(ros):
+    """dt = 4 ms: metrics.sample_period's default (50 ms) is no multiple of it, and only the controller
+    reads it (the session gives it 12 ms); the other nodes configure all the same (they were refused)."""
+    sc = scenario.load("paper-3.1a", {"dt": 0.004, "trial_period": 0.6, "trials": 1, "metrics.sample_period": 0.012})
+    nodes = _build(ros, sc, {}, nodes=(P.PLANT, P.OBSERVER, P.PATIENT))
+    m = Manager(ros, nodes)
+    assert all(m.transition(n, CONFIGURE) for n in nodes), {n: node.refusal for n, node in nodes.items()}

@@ -103,4 +103,8 @@ def scenario_of(node: Node, values: dict) -> scenario.Scenario:
     """The Scenario this node runs: its declared values over the schema defaults (validated)."""
     given = {k: (tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in values.items()
              if P.BY_NAME[k].scenario}
+    if "metrics.sample_period" not in given and "dt" in given:
+        # a node that does not read it must not be refused on its default (0.05 s is no multiple of
+        # dt = 0.004 s): dt itself passes the cross-checks whatever the scenario's
+        given["metrics.sample_period"] = given["dt"]
     return scenario.build(node.get_name(), given)
