@@ -249,3 +249,20 @@ def test_a_node_is_not_refused_on_a_default_it_does_not_read(ros):
     nodes = _build(ros, sc, {}, nodes=(P.PLANT, P.OBSERVER, P.PATIENT))
     m = Manager(ros, nodes)
     assert all(m.transition(n, CONFIGURE) for n in nodes), {n: node.refusal for n, node in nodes.items()}
+
+
+def test_a_lockstep_node_deactivated_mid_session_is_not_activated_again(ros):
+    """Its tick's inputs were ignored while it was inactive: activated again, the graph would wait
+    for them forever (a new user's trial); the activate is refused, saying how to start again."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 2.0, "trials": 2})
+    nodes = _build(ros, sc, {})
+    m = Manager(ros, nodes)
+    for n in nodes:
+        assert m.transition(n, CONFIGURE), n
+    for n in (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.PLANT):
+        assert m.transition(n, ACTIVATE), n
+    wait_until(lambda: nodes[P.PLANT].n > 100, 30.0, ros.spin, "the session under way")
+    assert m.transition(P.PLANT, DEACTIVATE)
+    assert not nodes[P.PLANT].done
+    assert not m.transition(P.PLANT, ACTIVATE) and m.state(P.PLANT) == "inactive"
+    assert "cannot resume" in nodes[P.PLANT].refusal

@@ -6,6 +6,7 @@ last command is its protective stop (the closed form G(q) + K_s (q_s − q) − 
 latched) and its log has no traceback and no FATAL line."""
 from __future__ import annotations
 
+import collections
 import json
 import os
 import signal
@@ -19,6 +20,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from aan_core import params as P
 from aan_core import scenario
 from rehab_bringup import processes, session
 from rehab_bringup.errors import GraphFault
@@ -101,7 +103,12 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         assert "exited with -9" in text, text
 
     states, commands, safety, e_stops = [], [], [], []
+    counts, sent = collections.Counter(), {}
     for topic, log_ns, m in _read(bag):
+        counts[topic] += 1
+        if topic == "/" + topics.DIAGNOSTICS:          # a node's last counters: what it sent, all told
+            sent |= {st.name: msgs.status_values(st)["published"] for st in m.status
+                     if "published" in msgs.status_values(st)}
         if topic == "/joint_states":
             states.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, tuple(m.position), tuple(m.velocity)))
         elif topic == "/torque_command":
@@ -112,6 +119,19 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
             e_stops.append(m.data)
     stops = {v["node"]: v for k, v in reversed(safety) if k == "protective_stop"}      # the first of each node
     assert e_stops, "the session's e-stop is not in the bag"
+    # the bag holds every message the nodes that lived on (and one stopped by SIGINT) say they sent
+    lost = {"robot_sim_node": "robot_sim"}.get(exe, exe)
+    if sig == signal.SIGKILL:           # what a killed node said before is not all it sent
+        sent.pop("/" + lost, None)
+    told = {n.lstrip("/") for n in sent}
+    assert told >= set(topics.PUBLISHERS[topics.JOINT_STATES] + (P.OBSERVER, P.CONTROLLER, P.PATIENT)) - {lost}, told
+    for rel, own in topics.PUBLISHERS.items():
+        topic = rel if rel.startswith("/") else "/" + rel
+        says = sum(c.get(topic, 0) for c in sent.values())
+        if set(own) <= told:
+            assert counts[topic] == says, (topic, counts[topic], says)
+        else:
+            assert counts[topic] >= says, (topic, counts[topic], says)
     if exe == "robot_sim_node":
         # the robot itself is gone (its own stop first when it could: SIGINT); the controller holds what it can
         if sig == signal.SIGINT:

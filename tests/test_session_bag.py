@@ -90,11 +90,12 @@ def test_two_lockstep_recordings_hold_the_same_messages_in_the_same_order(record
     want = [("unconfigured", "configuring"), ("configuring", "inactive"), ("inactive", "activating"),
             ("activating", "active")]
     for run in (a, b):
-        # volatile, and the session does not wait for the recorder to match them: the configure pair
-        # may be missed; by the activation every node has long been matched
+        # volatile (rcl_lifecycle's QoS), and published within milliseconds of the nodes' discovery: a
+        # recorder may miss the first ones (seen: all four of a node, once in a full run); what it has
+        # is in order (the session's JSON "lifecycle" has every transition)
         for topic in lifecycle:
             seen = [(m["start_state"]["label"], m["goal_state"]["label"]) for m in run.get(topic, [])]
-            assert len(seen) >= 2 and seen == want[len(want) - len(seen):], (topic, seen)
+            assert seen == want[len(want) - len(seen):], (topic, seen)
 
 
 def test_a_recorded_patient_drives_a_new_session(recorded, tmp_path):

@@ -92,6 +92,7 @@ class GraphNode(LifecycleNode):
         self._configuring = False
         self._made: list = []              # what configure made (and the node later, for it): cleanup destroys it
         self._carried: str | None = None   # a protective stop latched before a cleanup: engaged again at configure
+        self._resumed_lockstep = False     # deactivated mid-session in lockstep: it cannot be activated again
         self._answer_only_available_transitions()
         if self.values["graph.autostart"]:
             for step in (self.trigger_configure, self.trigger_activate):
@@ -111,7 +112,9 @@ class GraphNode(LifecycleNode):
             offered = {t[0]: t[1] for t in machine.available_transitions}
             wanted = req.transition.label or req.transition.id
             if wanted not in (set(offered.values()) if req.transition.label else set(offered)):
-                self.get_logger().warning(f"lifecycle: transition {wanted!r} is not available from "
+                name = wanted if req.transition.label else next(
+                    (f"{t[1]} (id {t[0]})" for t in machine.transition_graph if t[0] == wanted), f"id {wanted}")
+                self.get_logger().warning(f"lifecycle: transition {name} is not available from "
                                           f"{machine.current_state[1]} (available: {', '.join(offered.values())})")
                 resp.success = False
                 return resp
@@ -204,9 +207,17 @@ class GraphNode(LifecycleNode):
         plant's and the controller's protective stop)."""
 
     def on_activate(self, state) -> TransitionCallbackReturn:
+        if self._resumed_lockstep:
+            return self._refuse("activate", ValueError(
+                "lockstep cannot resume after a deactivation mid-session: the inputs of the tick it was at were "
+                "ignored while it was inactive (nothing would move); cleanup and configure the graph to start again"))
         ret = super().on_activate(state)       # the lifecycle publishers first: activate() may publish
         self.active = True
         self.transitions.append("activate")
+        stop = getattr(self, "stop", None)
+        if stop is not None and stop.engaged:
+            self.get_logger().warning(f"activated with its protective stop latched ({stop.reason}): the robot holds "
+                                      f"until safety_reset, and a lockstep session's trials are not the scenario's")
         try:
             self.activate()
         except Exception as e:
@@ -223,13 +234,14 @@ class GraphNode(LifecycleNode):
             return self._refuse("deactivate (its protective stop failed)", e)
         self.active = False
         self.transitions.append("deactivate")
+        self._resumed_lockstep = self.mode == "lockstep" and self._progress > 0 and not self.done
         return super().on_deactivate(state)
 
     def on_cleanup(self, state) -> TransitionCallbackReturn:
         stop = getattr(self, "stop", None)
         self._carried = stop.reason if stop is not None and stop.engaged else None
         self._destroy_made()
-        self.configured = False
+        self.configured = self._resumed_lockstep = False
         self.transitions.append("cleanup")
         return super().on_cleanup(state)
 
@@ -344,13 +356,17 @@ class GraphNode(LifecycleNode):
         """Stopped by SIGINT/SIGTERM (``runner.spin_until_done``) before the end of its session: it
         deactivates (the plant's and the controller's protective stop, then silence: what is left is
         to see its last messages acknowledged) and says so in its last diagnostics (the session names
-        the node)."""
-        if not (self.done or self.error):
-            if self.active:
-                self.trigger_deactivate()
-            why = f"stopped by {runner.stop_requested() or 'a signal'} {STOPPED_EARLY}"
-            self.get_logger().warning(why)
-            self.publish_diagnostics(DiagnosticStatus.WARN, why)
+        the node); one that had failed repeats its error there, with its counters now final."""
+        if self.done:
+            return
+        if self.active:
+            self.trigger_deactivate()
+        if self.error:          # it failed and went on holding the robot: its counters, now final
+            self.publish_diagnostics(DiagnosticStatus.ERROR, self.error)
+            return
+        why = f"stopped by {runner.stop_requested() or 'a signal'} {STOPPED_EARLY}"
+        self.get_logger().warning(why)
+        self.publish_diagnostics(DiagnosticStatus.WARN, why)
 
     def stop_cause(self) -> str:
         """Why the node is deactivating, in words: a signal's stop, or the lifecycle's."""
@@ -494,8 +510,12 @@ class GraphNode(LifecycleNode):
             self.fail(f"no input for {idle / 1e9:.1f} s: waiting for " + "; ".join(parts))
 
     def fail(self, reason: str) -> None:
+        """The node's session failed: it deactivates (its protective stop is its last command, then
+        silence: its counters are final) and says why in its last diagnostics."""
         self.error = reason
         self.get_logger().error(reason)
+        if self.active:
+            self.trigger_deactivate()
         self.publish_diagnostics(DiagnosticStatus.ERROR, reason)
 
     def finish(self) -> None:

@@ -79,12 +79,14 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
         if give_up is not None and now > give_up:
             finished.set_result("timeout")
             return
-        if state["code"] is None and _stop["signal"] is not None:
+        if _stop["signal"] is not None and not state.get("hooked"):
+            state["hooked"] = True         # once, lingering after an error too (its node still holds the robot)
             for n in nodes:
                 hook = getattr(n, "on_stop_request", None)
                 if hook is not None:
                     hook()
-            state["code"] = 0
+            if state["code"] is None:
+                state["code"] = 0
             linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
             state["linger_until"] = now + int(linger * 1e9)
         if state["code"] is None:
@@ -187,6 +189,11 @@ def run(factories, args=None, executor_for=None) -> int:
     finally:
         teardown(executor, nodes, identity, exit_on_hang=True)
         rclpy.try_shutdown()
+        if _stop["signal"] is not None:
+            # stopped by a signal, the process now exits: Python's finalization puts SIGINT/SIGTERM back
+            # to their default (death: exit 130) while DDS still tears down; ignored ones stay ignored
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, signal.SIG_IGN)
     return code
 
 

@@ -132,7 +132,8 @@ class RobotSimNode(GraphNode):
         """Deactivated (lifecycle, or stopped by SIGINT/SIGTERM): the protective stop, latched (the
         robot holds; commands are ignored until it is active again, and the stop until
         safety_reset); then its topics fall silent."""
-        self.engage_stop(f"the plant was {self.stop_cause()}")
+        if all(map(math.isfinite, self.plant.q + self.plant.dq)):      # not on a state that diverged
+            self.engage_stop(f"the plant was {self.stop_cause()}")
 
     def on_safety_reset(self) -> bool:
         reason = self.stop.reset()
