@@ -480,3 +480,22 @@ def test_the_trial_manager_runs_trials_on_command(ros):
     running = [s for s in status if s["state"] == "running" and s["trial"] == 2 and s["phase_s"] is not None]
     assert running and all(0.0 <= s["phase_s"] <= 0.4 + 0.05 and s["period_s"] == 0.4 for s in running)
     assert [s["index"] for s in ctl.summaries] == [1, 2] and status[-1]["state"] == "ended"
+
+
+def test_a_lockstep_graph_held_mid_session_ends_in_an_error_not_a_result(ros):
+    """An e-stop from a stranger mid-session: the plant holds the robot to the end (lockstep still
+    steps), and then fails naming the stop instead of ending its session "complete": whoever runs
+    the graph (a session, or nodes by hand) is told its trials are not the scenario's."""
+    sc = scenario.load("paper-3.1a", {"trial_period": 1.0, "trials": 2})
+    nodes = inprocess.build_graph(sc, context=ros.context)
+    stranger = ros.node("stranger")
+    button = stranger.create_publisher(Bool, "/e_stop", 10)
+    for n in nodes.values():
+        ros.add(n)
+    wait_until(lambda: button.get_subscription_count() >= len(nodes) and nodes[P.PLANT].n > 200, 30.0, ros.spin,
+               "every node matched, the session under way")
+    button.publish(Bool(data=True))
+    code = runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=60.0)
+    plant = nodes[P.PLANT]
+    assert code == 1 and plant.error and "held during the session" in plant.error, plant.error
+    assert "e-stop" in plant.error and not plant.done

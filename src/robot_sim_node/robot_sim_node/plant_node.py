@@ -230,7 +230,11 @@ class RobotSimNode(GraphNode):
         self.pub_interaction.publish(msgs.joint_state(stamp, self.names, effort=tau_i, out=self._m_inter))
         if last:
             self.pub_event.publish(msgs.status("trial_event", "session_end", self.counters() | {"tick": n}))
-            self.finish()
+            if self.stop.count:      # lockstep: held trials are not the scenario's, whoever runs the graph
+                self.fail(f"the robot was held during the session ({self.stop.count} protective stop(s), the "
+                          f"last: {self.stop.reason or 'released since'}): its trials are not the scenario's")
+            else:
+                self.finish()
             if self._rt_timer:
                 self._rt_timer.cancel()
 
