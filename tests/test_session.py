@@ -195,6 +195,10 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
         reader.join(timeout=10)
         out = "".join(lines)
         assert p.returncode == 1 and f"stopped by {sig.name}" in out and "Traceback" not in out, out[-2000:]
+        # its first line says how to attach to its domain
+        dom = re.fullmatch(r"domain (\d+): to attach, export ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST\n",
+                           lines[0])
+        assert dom and dom.group(1) == dom.group(2), lines[0]
         wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graph to stop")
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()

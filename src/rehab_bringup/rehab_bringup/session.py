@@ -277,6 +277,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         dom = domains.allocate_domain(domain_id)
     except DomainError as e:
         raise SessionError(str(e)) from None
+    if not quiet:               # what a user needs to watch the graph with tools of their own
+        print(f"domain {dom}: to attach, export ROS_DOMAIN_ID={dom} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST",
+              flush=True)
     procs = ctx = sup = executor = manager = None
     ended = False                 # the graph ended its session (or a fault took it down): nothing to deactivate
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
