@@ -85,11 +85,11 @@ class LifecycleManager:
         t0 = time.monotonic()
         deadline, attempts, ok = t0 + timeout, 0, None
         fut = state = None
+        left = lambda: max(0.0, deadline - time.monotonic())            # noqa: E731
         while ok is None:
             if fut is None or state is not None:      # never asked, or known not to be carried out: ask
                 attempts += 1
                 fut = self.change[name].call_async(req)
-            left = lambda: max(0.0, deadline - time.monotonic())        # noqa: E731
             self._until(fut.done, time.monotonic() + min(ATTEMPT_S, left()), "", quiet=True)
             if fut.done() and (fut.result().success or attempts == 1):
                 ok = bool(fut.result().success)

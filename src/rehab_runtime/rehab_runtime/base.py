@@ -49,7 +49,7 @@ _OK, _FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILU
 class GraphNode(LifecycleNode):
     """A node of the AAN graph. Subclasses call ``super().__init__(name, **kwargs)`` and nothing more:
     what they build goes in :meth:`configure` (run by the lifecycle's configure transition, at once
-    with ``graph.autostart``); :meth:`activate` and :meth:`deactivate` are their hooks for the others."""
+    with ``graph.autostart``); :meth:`deactivate` sends their last messages."""
 
     #: how much longer than ``graph.input_timeout`` this node waits before it gives up (the plant,
     #: which knows what is missing, reports first)
@@ -68,7 +68,6 @@ class GraphNode(LifecycleNode):
         self.active = False                # inputs count and outputs flow (the lifecycle's active state)
         self.configured = False
         self.refusal: str | None = None    # why the last transition was refused
-        self.transitions: list[str] = []   # the transitions this node went through, in order
         self.ignored: dict[str, int] = {}  # inputs heard while not active, by topic
         self.rejected: dict[str, int] = {}
         self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
@@ -128,7 +127,7 @@ class GraphNode(LifecycleNode):
     def _refuse(self, transition: str, e: Exception) -> TransitionCallbackReturn:
         """A transition refused: its reason (a bad parameter names it) in the log and on /diagnostics."""
         if not isinstance(e, (ValueError, S.ScenarioError)):
-            self.get_logger().error(traceback.format_exc())        # a bug, not a bad parameter
+            self.get_logger().error("".join(traceback.format_exception(e)))     # a bug, not a bad parameter
         self.refusal = f"{self.graph_name}: {REFUSED} {transition}: {e}"
         self.get_logger().error(self.refusal)
         self.publish_diagnostics(DiagnosticStatus.ERROR, self.refusal)
@@ -137,6 +136,7 @@ class GraphNode(LifecycleNode):
     def on_configure(self, state) -> TransitionCallbackReturn:
         before = self._entities()
         self._configuring = True
+        error = None
         try:
             rosparams.refuse_unknown(self)
             self.values = rosparams.values(self, self._specs)   # set since construction: now in force
@@ -144,14 +144,13 @@ class GraphNode(LifecycleNode):
             self._configure_graph()
             self.configure()
         except Exception as e:
-            self._configuring = False
-            self._made = list(self._entities() - before)
-            self._destroy_made()
-            return self._refuse("configure", e)
+            error = e
         self._configuring = False
         self._made = list(self._entities() - before)
+        if error is not None:
+            self._destroy_made()
+            return self._refuse("configure", error)
         self.configured = True
-        self.transitions.append("configure")
         if self.e_stopped:                  # latched before: the node starts held
             self.on_e_stop()
         if self._carried:                   # a stop latched before a cleanup is not released by it
@@ -199,9 +198,6 @@ class GraphNode(LifecycleNode):
     def after_set(self, params) -> None:
         """A configured node's reaction to parameters set (and accepted)."""
 
-    def activate(self) -> None:
-        """A node's own part of activate, once its inputs count and its outputs flow."""
-
     def deactivate(self) -> None:
         """A node's own part of deactivate, while its outputs still flow: its last messages (the
         plant's and the controller's protective stop)."""
@@ -211,29 +207,19 @@ class GraphNode(LifecycleNode):
             return self._refuse("activate", ValueError(
                 "lockstep cannot resume after a deactivation mid-session: the inputs of the tick it was at were "
                 "ignored while it was inactive (nothing would move); cleanup and configure the graph to start again"))
-        ret = super().on_activate(state)       # the lifecycle publishers first: activate() may publish
         self.active = True
-        self.transitions.append("activate")
         stop = getattr(self, "stop", None)
         if stop is not None and stop.engaged:
             self.get_logger().warning(f"activated with its protective stop latched ({stop.reason}): the robot holds "
                                       f"until safety_reset, and a lockstep session's trials are not the scenario's")
-        try:
-            self.activate()
-        except Exception as e:
-            self.active = False
-            super().on_deactivate(state)
-            return self._refuse("activate", e)
-        return ret
+        return super().on_activate(state)       # its lifecycle publishers
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
         try:
             self.deactivate()
         except Exception as e:                 # its protective stop did not go out: it stays active, and says so
-            self.get_logger().error(traceback.format_exc())
             return self._refuse("deactivate (its protective stop failed)", e)
         self.active = False
-        self.transitions.append("deactivate")
         self._resumed_lockstep = self.mode == "lockstep" and self._progress > 0 and not self.done
         return super().on_deactivate(state)
 
@@ -242,7 +228,6 @@ class GraphNode(LifecycleNode):
         self._carried = stop.reason if stop is not None and stop.engaged else None
         self._destroy_made()
         self.configured = self._resumed_lockstep = False
-        self.transitions.append("cleanup")
         return super().on_cleanup(state)
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
@@ -250,7 +235,6 @@ class GraphNode(LifecycleNode):
         process ends (before the end of its session: said in its last diagnostics)."""
         if self.active:
             self.on_deactivate(state)
-        self.transitions.append("shutdown")
         if not (self.done or self.error):
             why = f"shut down (lifecycle) {STOPPED_EARLY}"
             self.get_logger().warning(why)
@@ -261,7 +245,6 @@ class GraphNode(LifecycleNode):
     def on_error(self, state) -> TransitionCallbackReturn:
         """An exception escaped a transition: back to unconfigured with nothing of configure left (a
         later configure must not build everything twice)."""
-        self.transitions.append("error")
         self.get_logger().error("lifecycle: a transition failed with an error; the node is unconfigured again")
         self._configuring = self.configured = self.active = False
         self._destroy_made()
@@ -269,13 +252,11 @@ class GraphNode(LifecycleNode):
 
     def _destroy_made(self) -> None:
         made, self._made = set(self._made), []
-        for e in made & self._entities():
-            for kind, destroy in ((self.publishers, self.destroy_lifecycle_publisher),
-                                  (self.subscriptions, self.destroy_subscription), (self.timers, self.destroy_timer),
-                                  (self.services, self.destroy_service), (self.clients, self.destroy_client)):
-                if e in set(kind):
-                    destroy(e)
-                    break
+        for kind, destroy in ((self.publishers, self.destroy_lifecycle_publisher),
+                              (self.subscriptions, self.destroy_subscription), (self.timers, self.destroy_timer),
+                              (self.services, self.destroy_service), (self.clients, self.destroy_client)):
+            for e in made.intersection(kind):
+                destroy(e)
 
     def create_timer(self, period, callback, *args, **kwargs):
         """A timer; one made by :meth:`configure` acts only while the node is active."""

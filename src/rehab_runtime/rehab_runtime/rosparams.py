@@ -69,7 +69,7 @@ def declare(node: Node, specs) -> dict:
     node.add_on_set_parameters_callback(check)
     for spec in specs:
         node.declare_parameter(spec.name, to_ros(spec.default), descriptor(spec))
-    return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+    return values(node, specs)
 
 
 def values(node: Node, specs) -> dict:

@@ -74,6 +74,10 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
     state = {"code": None, "linger_until": None}
     finished = Future()
 
+    def linger_from(now):
+        linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
+        state["linger_until"] = now + int(linger * 1e9)
+
     def check():
         now = steady.now().nanoseconds
         if give_up is not None and now > give_up:
@@ -87,8 +91,7 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
                     hook()
             if state["code"] is None:
                 state["code"] = 0
-            linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
-            state["linger_until"] = now + int(linger * 1e9)
+            linger_from(now)
         if state["code"] is None:
             if any(getattr(n, "error", None) for n in nodes):
                 state["code"] = 1
@@ -96,8 +99,7 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
                 state["code"] = 0
             if state["code"] is None:
                 return
-            linger = max((getattr(n, "linger_s", 0.0) for n in nodes), default=0.0)
-            state["linger_until"] = now + int(linger * 1e9)
+            linger_from(now)
         # stopped by a signal, a node is not done: it has only its last messages to see acknowledged
         stopping = _stop["signal"] is not None
         if all((not n.unsettled()) if stopping else n.settled() for n in nodes if hasattr(n, "settled")):
