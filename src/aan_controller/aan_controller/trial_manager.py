@@ -209,9 +209,7 @@ class RealtimeController:
             if now - at > self.stale_after_ns:
                 self.engage_stop(f"{self.resolve_topic_name(topic)} stale: none for {(now - at) / 1e6:.0f} ms "
                                  f"(inputs.stale_after = {self.stale_after_ns / 1e6:g} ms)")
-                if self.last_state is not None:
-                    q, dq = self.last_state
-                    self.send(msgs.stamp_of(self.last_stamp), self.stop.torque(q, dq))
+                self._send_stop()
                 return
 
     def on_e_stop(self) -> None:
@@ -240,6 +238,11 @@ class RealtimeController:
         command; then it is silent."""
         if self.mode == "realtime" and self.last_state is not None and not self.done:
             self.engage_stop(f"the controller was {self.stop_cause()}")
+            self._send_stop()
+
+    def _send_stop(self) -> None:
+        """The protective stop's command at the last state (stamped as it), if there is one."""
+        if self.last_state is not None:
             q, dq = self.last_state
             self.send(msgs.stamp_of(self.last_stamp), self.stop.torque(q, dq))
 

@@ -139,7 +139,7 @@ def main(argv=None) -> int:
                     help="also run the real-time rows with the graph at SCHED_FIFO priority N")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args(argv)
-    session.stop_on_sigterm()       # a killed benchmark still stops its sessions' processes
+    session.stop_on_signals()       # a killed benchmark still stops its sessions' processes
     dt = 1e-3
     over = {"dt": dt, "trial_period": a.seconds / 2, "trials": 2, "metrics.sample_period": 0.01}
     steps = int(round(a.seconds / dt)) + 2

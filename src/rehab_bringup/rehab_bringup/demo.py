@@ -19,7 +19,7 @@ def main(argv=None) -> int:
     print("paper-3.1a (Sect. 3.1, w = 0.4, 4 trials of 10 s, dt = 1 ms: 40,004 lockstep ticks) through the node "
           "graph: robot_sim, force_observer, aan_controller, patient_emulator and bag_recorder, one process each",
           flush=True)
-    session.stop_on_sigterm()
+    session.stop_on_signals()
     try:
         res = session.run_session("paper-3.1a", bag=str(bag))
     except (session.SessionError, S.ScenarioError) as e:

@@ -248,6 +248,15 @@ def _drain_recorder(sup, spin, procs) -> float:
     return time.monotonic() - t_drain
 
 
+def _stop_graph_then_recorder(sup, spin, procs, recorded: bool) -> None:
+    """Stop the graph's processes (SIGTERM: each node's stop, then silence), then, ``recorded``, the
+    recorder once it has caught up with them: the bag holds their way down."""
+    procs.terminate(exclude=(RECORDER_TAG,))
+    if recorded:
+        _drain_recorder(sup, spin, procs)
+        procs.stop(RECORDER_TAG)
+
+
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
@@ -331,12 +340,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             ended = True
         except GraphFault as e:
             ended = True
-            # the graph's processes first (SIGTERM: the controller's last command is its protective
-            # stop), then the recorder once it has caught up: the bag holds the fault and the stop
-            procs.terminate(exclude=(RECORDER_TAG,))
+            _stop_graph_then_recorder(sup, spin, procs, bool(bag))
             if bag:
-                _drain_recorder(sup, spin, procs)
-                procs.stop(RECORDER_TAG)
                 raise GraphFault(f"{e}\nthe bag, up to the fault and the stop: {bag}") from None
             raise
         ev = sup.events
@@ -389,9 +394,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 for why in manager.take_down():
                     print(f"warning: {why}", file=sys.stderr)
                 if bag:                   # the recording ends after the graph: it holds the way down
-                    procs.terminate(exclude=(RECORDER_TAG,))
-                    _drain_recorder(sup, spin, procs)
-                    procs.stop(RECORDER_TAG)
+                    _stop_graph_then_recorder(sup, spin, procs, True)
         except Exception as e:
             print(f"warning: deactivating the graph: {e!r}", file=sys.stderr)
         finally:
@@ -416,7 +419,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             shutil.rmtree(work, ignore_errors=True)
 
 
-def stop_on_sigterm() -> None:
+def stop_on_signals() -> None:
     """Make SIGTERM and SIGINT (Ctrl-C) raise :class:`SessionError` in the main thread, so that a
     session that is told to stop still takes its graph down (deactivated in reverse, then its
     processes stopped) and says so on one line: by default SIGTERM ends Python at once and leaves
@@ -446,7 +449,7 @@ def main(argv=None) -> int:
                     help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)
     bag = None
-    stop_on_sigterm()
+    stop_on_signals()
     try:
         if not a.no_bag and recorder_available():
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)

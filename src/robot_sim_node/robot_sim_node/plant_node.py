@@ -359,6 +359,16 @@ class RobotSimNode(GraphNode):
         self._last_sent = sent
         return stamp
 
+    def _stale(self, steps: int, heard_ns: int, now: int) -> str | None:
+        """Whether an input last heard ``steps`` steps and ``heard_ns`` (steady ns) ago is stale, in
+        words: both graph.command_timeout's worth of the robot's own steps and of time (the wall age
+        alone counts a pause of this process, an input still in its queue; the steps alone the burst
+        its timer fires to catch up after one: seen, 11 steps in 18.8 ms); None if not."""
+        if steps * self.scenario.dt > self.command_timeout + 1e-12 and now - heard_ns > self.command_timeout * 1e9:
+            return (f"none for {steps} steps ({(now - heard_ns) / 1e6:.1f} ms; "
+                    f"graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+        return None
+
     def realtime_step(self):
         if self.done or self.error:
             return
@@ -372,22 +382,17 @@ class RobotSimNode(GraphNode):
         # a deadline is met when a command answering the last state is in by the next step
         if counted and (cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1])):
             self.missed += 1
-        # stale: steps of the robot's own without a new command *and* that much time: the wall age alone
-        # counts a pause of this process (a command still in its queue), the steps alone the burst of
-        # steps its timer fires to catch up after one (seen: 11 steps in 18.8 ms)
         self._steps_without_command += 1
-        if (cmd is not None and self._steps_without_command * self.scenario.dt > self.command_timeout + 1e-12
-                and now - cmd[2] > self.command_timeout * 1e9):
+        stale = cmd is not None and self._stale(self._steps_without_command, cmd[2], now)
+        if stale:
             self.stale_steps += counted
-            self.engage_stop(f"torque commands stale: none for {self._steps_without_command} steps "
-                             f"({(now - cmd[2]) / 1e6:.1f} ms; graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+            self.engage_stop(f"torque commands stale: {stale}")
         heard = self._patient_heard      # the patient emulator lost in a trial: its result would not be the experiment's
         if heard is not None and counted:
             self._patient_heard = heard = (heard[0] + 1, heard[1])
-            if (heard[0] * self.scenario.dt > self.command_timeout + 1e-12
-                    and now - heard[1] > self.command_timeout * 1e9 and not self.stop.engaged):
-                self.engage_stop(f"patient inputs stale: none for {heard[0]} steps ({(now - heard[1]) / 1e6:.1f} ms; "
-                                 f"graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+            stale = self._stale(*heard, now)
+            if stale and not self.stop.engaged:
+                self.engage_stop(f"patient inputs stale: {stale}")
         if self.stop.engaged:
             tau_c = self._stop_torque()
             self.stop_steps += 1
