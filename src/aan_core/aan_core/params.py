@@ -321,6 +321,11 @@ PARAMS: tuple[Param, ...] = (
        "Real time: no new torque command for this long (in the plant's own steps, and in time) is stale, and the plant "
        "latches its protective stop", (PLANT,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
+    _p("graph.patient_timeout", "double", 0.2, "s",
+       "Real time: no patient input for this long in a trial, once they flowed (in the plant's own steps, and in "
+       "time), is the emulated patient lost: the plant latches its protective stop (a live emulator was seen "
+       "silent for 109 ms on a loaded machine)", (PLANT,),
+       lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
     _p("graph.state_subscribers", "int", 1, "",
        "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
        "recorder: a session sets it)", (PLANT,), lo=0, hi=1000, scenario=False),

@@ -9,8 +9,8 @@ latest inputs (zero-order hold) and publishes ``joint_states`` as joint_state_br
 (volatile, stamped with the node clock: wall, or sim time); commands come as ``command.shape`` says
 (JointState on ``torque_command`` or a ros2_control Float64MultiArray on ``commands``). Until the
 first command the robot holds its pose (the protective stop's law, as brakes would). No new command for
-``graph.command_timeout`` (in the plant's own steps and in time), or no patient input for as long in
-a trial once they flowed (the emulated patient lost), latches the protective stop (``aan_core.safety``: the pose held against
+``graph.command_timeout`` (in the plant's own steps and in time), or no patient input for
+``graph.patient_timeout`` in a trial once they flowed (the emulated patient lost), latches the protective stop (``aan_core.safety``: the pose held against
 gravity and the patient's push), as does an e-stop (both modes); it holds until ``safety_reset``, and
 every engagement, standstill and reset goes on ``safety_event``. The robot returns to its start pose
 when the trial manager starts a trial (``trial_event`` start, ``reset_each_trial``; not while stopped)
@@ -60,6 +60,7 @@ class RobotSimNode(GraphNode):
         self.stop_steps = 0              # real time: steps under the protective stop
         self.reset_each_trial = sc["reset_each_trial"]
         self.command_timeout = self.values["graph.command_timeout"]
+        self.patient_timeout = self.values["graph.patient_timeout"]
         q = topics.GRAPH_QOS
         driver = self.mode == "realtime" and self.values["command.shape"] == "float64_multi_array"
         self.pub_clock = self.create_publisher(ClockMsg, topics.CLOCK, topics.CLOCK_QOS)
@@ -359,14 +360,13 @@ class RobotSimNode(GraphNode):
         self._last_sent = sent
         return stamp
 
-    def _stale(self, steps: int, heard_ns: int, now: int) -> str | None:
+    def _stale(self, steps: int, heard_ns: int, now: int, name: str, timeout: float) -> str | None:
         """Whether an input last heard ``steps`` steps and ``heard_ns`` (steady ns) ago is stale, in
-        words: both graph.command_timeout's worth of the robot's own steps and of time (the wall age
-        alone counts a pause of this process, an input still in its queue; the steps alone the burst
-        its timer fires to catch up after one: seen, 11 steps in 18.8 ms); None if not."""
-        if steps * self.scenario.dt > self.command_timeout + 1e-12 and now - heard_ns > self.command_timeout * 1e9:
-            return (f"none for {steps} steps ({(now - heard_ns) / 1e6:.1f} ms; "
-                    f"graph.command_timeout = {self.command_timeout * 1e3:g} ms)")
+        words: both ``timeout`` s (parameter ``name``) worth of the robot's own steps and of time (the
+        wall age alone counts a pause of this process, an input still in its queue; the steps alone
+        the burst its timer fires to catch up after one: seen, 11 steps in 18.8 ms); None if not."""
+        if steps * self.scenario.dt > timeout + 1e-12 and now - heard_ns > timeout * 1e9:
+            return f"none for {steps} steps ({(now - heard_ns) / 1e6:.1f} ms; {name} = {timeout * 1e3:g} ms)"
         return None
 
     def realtime_step(self):
@@ -383,14 +383,15 @@ class RobotSimNode(GraphNode):
         if counted and (cmd is None or (cmd[0] != last[0] if cmd[0] is not None else cmd[2] < last[1])):
             self.missed += 1
         self._steps_without_command += 1
-        stale = cmd is not None and self._stale(self._steps_without_command, cmd[2], now)
+        stale = cmd is not None and self._stale(self._steps_without_command, cmd[2], now, "graph.command_timeout",
+                                                self.command_timeout)
         if stale:
             self.stale_steps += counted
             self.engage_stop(f"torque commands stale: {stale}")
         heard = self._patient_heard      # the patient emulator lost in a trial: its result would not be the experiment's
         if heard is not None and counted:
             self._patient_heard = heard = (heard[0] + 1, heard[1])
-            stale = self._stale(*heard, now)
+            stale = self._stale(*heard, now, "graph.patient_timeout", self.patient_timeout)
             if stale and not self.stop.engaged:
                 self.engage_stop(f"patient inputs stale: {stale}")
         if self.stop.engaged:
@@ -476,6 +477,8 @@ class RobotSimNode(GraphNode):
         for p in params:
             if p.name == "graph.command_timeout":
                 self.command_timeout = p.value
+            elif p.name == "graph.patient_timeout":
+                self.patient_timeout = p.value
 
     def check_set(self, params):
         """Real time: the actuator limit is not changed while a trial runs (lockstep queues it)."""
