@@ -70,7 +70,8 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     injected mid-run on every input topic: each is rejected and counted by the node it reaches, and
     the run still equals offline."""
     sc = scenario.load("paper-3.1a", SHORT)
-    nodes = inprocess.build_graph(sc, context=ros.context)
+    # the rogue is in this process, inside the graph's partition: allowed, so that validation is what is tested
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.extra_publishers": 1})
     plant = nodes[P.PLANT]
     rogue = ros.node("rogue")
     q = topics.GRAPH_QOS
@@ -114,6 +115,29 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     for name in (P.OBSERVER, P.CONTROLLER, P.PATIENT):
         assert nodes[name].rejected == {topics.JOINT_STATES: 3}, name
     assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
+
+
+@pytest.mark.parametrize("allowed", [0, 1])
+def test_a_publisher_beyond_the_graphs_own_on_an_input_fails_the_node_naming_it(ros, allowed):
+    """A second publisher of torque commands that reaches the plant (here in the test's own process,
+    so inside the graph's partition) fails the plant's session naming the topic and the stranger,
+    its robot held; the controller's commands cannot be told from its own. ``graph.extra_publishers``
+    admits a known one: the run then goes on and equals offline (the stranger stays silent)."""
+    sc = scenario.load("paper-3.1a", SHORT)
+    nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.extra_publishers": allowed})
+    stranger = ros.node("second_controller")
+    stranger.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
+    code = spin_graph(ros, nodes)
+    plant = nodes[P.PLANT]
+    if allowed:
+        assert code == 0 and plant.error is None
+        assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
+        return
+    assert code == 1
+    assert plant.error.startswith("a publisher outside the graph reaches its inputs: /torque_command: 1 "
+                                  "publisher(s) beyond the graph's own (/second_controller)"), plant.error
+    assert plant.counters()["intruders"] == {topics.COMMAND: 1}
+    assert plant.stop.engaged           # its deactivation: the robot is held
 
 
 def test_a_missing_node_ends_the_session_with_an_error_naming_it(ros):
@@ -272,7 +296,7 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     sc = scenario.load("paper-3.1a", {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, extra={
         "graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5, "graph.command_timeout": 1.0,
-        "inputs.stale_after": 1.0})
+        "inputs.stale_after": 1.0, "graph.extra_publishers": 1})
     for n in nodes.values():
         ros.add(n)
     ui = ros.node("diagnostics_viewer")
@@ -355,7 +379,7 @@ def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(
     sc = scenario.load("paper-3.1a", {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, extra={
         "graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5, "graph.command_timeout": 1.0,
-        "inputs.stale_after": 1.0})
+        "inputs.stale_after": 1.0, "graph.extra_publishers": 1})
     ctl = nodes[P.CONTROLLER]
     for n in nodes.values():
         ros.add(n)

@@ -38,3 +38,28 @@ def test_reject_reasons_name_the_fault():
     off_grid.header.stamp.nanosec += 1
     with pytest.raises(OffGrid, match="grid"):
         TickGrid(1e-3, 10, 1).tick(msgs.ns_of(off_grid.header.stamp))
+
+
+def test_the_graphs_fast_dds_profile_puts_it_in_its_partition(tmp_path):
+    """The shipped fastdds.xml: every default reader and writer in partition "rehab"; a profile
+    without one (or with a writer-only partition) is open; an unreadable one is named."""
+    from ament_index_python.packages import get_package_share_directory
+
+    from rehab_runtime import trust
+    shipped = f"{get_package_share_directory('rehab_bringup')}/config/fastdds.xml"
+    assert trust.partition_of(shipped) == "rehab"
+    ns = 'xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"'
+    prop = "<propertiesPolicy><properties><property><name>partitions</name><value>p</value></property>" \
+           "</properties></propertiesPolicy>"
+    writer_only = tmp_path / "w.xml"
+    writer_only.write_text(f'<profiles {ns}><data_writer profile_name="w" is_default_profile="true">{prop}'
+                           f'</data_writer></profiles>')
+    assert trust.partition_of(str(writer_only)) is None
+    both = tmp_path / "b.xml"
+    both.write_text(f'<profiles {ns}><data_writer profile_name="w" is_default_profile="true">{prop}</data_writer>'
+                    f'<data_reader profile_name="r" is_default_profile="true">{prop}</data_reader></profiles>')
+    assert trust.partition_of(str(both)) == "p"
+    bad = tmp_path / "bad.xml"
+    bad.write_text("<profiles")
+    with pytest.raises(ValueError, match="bad.xml"):
+        trust.partition_of(str(bad))

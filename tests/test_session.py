@@ -196,9 +196,10 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
         out = "".join(lines)
         assert p.returncode == 1 and f"stopped by {sig.name}" in out and "Traceback" not in out, out[-2000:]
         # its first line says how to attach to its domain
-        dom = re.fullmatch(r"domain (\d+): to attach, export ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST\n",
-                           lines[0])
+        dom = re.fullmatch(r"domain (\d+): to attach, export ROS_DOMAIN_ID=(\d+) ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+                           r"FASTRTPS_DEFAULT_PROFILES_FILE=(\S+)\n", lines[0])
         assert dom and dom.group(1) == dom.group(2), lines[0]
+        assert dom.group(3) == os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]     # the graph's partition with it
         wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graph to stop")
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()
@@ -380,63 +381,3 @@ def test_bench_teardown_runs_rounds_and_counts_them(tmp_path):
     r = json.loads(out.read_text())["modes"]["turn"]
     assert r["rounds"] == 1 and r["hung"] == 0 and r["failed"] == 0 and r["warned"] == 0
     assert r["ok"] + r["late"] == 1 and (r["median_exit_s"] is not None) == (r["ok"] == 1)
-
-
-class Stranger:
-    """A node written here (plain rclpy, none of the project's helpers) on a session's domain that
-    publishes ``summaries`` (each ``{key: value}``, sent as a DiagnosticStatus) on trial_summary,
-    over and over, from a thread, until stopped."""
-
-    def __init__(self, ros, summaries):
-        from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.node = ros.node("stranger")
-        self.pub = self.node.create_publisher(DiagnosticStatus, "/trial_summary", qos)
-        self.msgs = [DiagnosticStatus(name="trial_summary", values=[KeyValue(key=k, value=v) for k, v in s.items()])
-                     for s in summaries]
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run)
-
-    def _run(self):
-        while not self.stop.is_set():
-            for m in self.msgs:
-                self.pub.publish(m)
-            self.stop.wait(0.05)            # its publishing rate
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join()
-
-
-def test_a_stranger_on_the_domain_is_named_and_its_forged_summaries_are_not_taken(ros, ros_domain):
-    """Garbled and out-of-range trial summaries from a publisher outside the graph: the session's
-    result is the offline run's all the same, the stranger is named, its messages are counted."""
-    forged = [{"index": "1"}, {"json": "not json"}, {"json": json.dumps({"index": 99, "tracking_error": [0, 0]})},
-              {"json": json.dumps({"index": True, "tracking_error": [0, 0]})}]
-    with Stranger(ros, forged):
-        res = session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
-                                  timeout=120)
-    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
-    assert res["foreign_publishers"] == {"/trial_summary": ["/stranger"]}
-    assert res["rejected_by_supervisor"].get("not a trial summary", 0) >= 3
-    assert res["rejected_by_supervisor"].get("trial index outside 1..2", 0) >= 1
-
-
-@pytest.mark.parametrize("strict", [False, True], ids=["a-claim-on-trial-1", "strict"])
-def test_a_stranger_that_claims_a_trial_or_any_stranger_under_strict_ends_the_session(ros, ros_domain, strict):
-    """A plausible summary of trial 1 from outside the graph cannot be told from the controller's:
-    the session fails naming the conflict and the stranger, rather than report either. Under
-    --strict, any publisher outside the graph ends the session."""
-    claim = {"json": json.dumps({"index": 1, "w": 0.9, "tracking_error": [0.0, 0.0]})}
-    forged = [{"json": "not json"}] if strict else [claim]
-    with Stranger(ros, forged), pytest.raises(session.SessionError) as e:
-        session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
-                            timeout=120, strict=strict)
-    want = ("a publisher outside the graph (--strict): /trial_summary from /stranger" if strict
-            else "two different summaries of trial 1 arrived")
-    assert want in str(e.value) and "/stranger" in str(e.value), str(e.value)[:500]

@@ -326,6 +326,10 @@ PARAMS: tuple[Param, ...] = (
        "time), is the emulated patient lost: the plant latches its protective stop (a live emulator was seen "
        "silent for 109 ms on a loaded machine)", (PLANT,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False, read_only=False),
+    _p("graph.extra_publishers", "int", 0, "",
+       "Publishers beyond the graph's own that may reach one of a node's inputs (inside the graph's partition: their "
+       "messages count, and no message says whose it is) before the node fails naming them; 0 in a deployment, "
+       "1 for a test harness that injects inputs (README: trust on the graph)", _ALL, lo=0, hi=100, scenario=False),
     _p("graph.state_subscribers", "int", 1, "",
        "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
        "recorder: a session sets it)", (PLANT,), lo=0, hi=1000, scenario=False),

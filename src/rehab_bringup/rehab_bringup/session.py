@@ -25,7 +25,7 @@ from aan_core import cli, report
 from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag, published_counts
-from rehab_runtime import domains, runner
+from rehab_runtime import domains, runner, trust
 from rehab_runtime.base import SESSION_COMPLETE, STOPPED_EARLY
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
@@ -130,6 +130,11 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
+        if sup.intruders:           # its summaries and events would count as the graph's
+            raise SessionError("a publisher outside the graph reaches the session's own subscriptions, inside the "
+                               "graph's partition: " + "; ".join(f"{t} ({n} beyond the graph's own)" for t, n in
+                                                                 sorted(sup.intruders.items()))
+                               + f" ({strangers(sup.foreign) or 'not named by the graph API yet'})")
         if strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
         complete = len(sup.summaries) >= sc.trials and sup.final(nodes)
@@ -286,9 +291,19 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         dom = domains.allocate_domain(domain_id)
     except DomainError as e:
         raise SessionError(str(e)) from None
+    profile = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or fastdds_profile()
+    try:
+        partition = trust.partition_of(profile)
+    except ValueError as e:
+        if ours:
+            domains.release_domain(dom)
+        raise SessionError(str(e)) from None
+    if partition is None:
+        print(f"warning: the Fast DDS profile {profile} puts the graph in no partition of its own: any ROS 2 "
+              f"process on domain {dom} reaches it (README: trust on the graph)", file=sys.stderr)
     if not quiet:               # what a user needs to watch the graph with tools of their own
-        print(f"domain {dom}: to attach, export ROS_DOMAIN_ID={dom} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST",
-              flush=True)
+        print(f"domain {dom}: to attach, export ROS_DOMAIN_ID={dom} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
+              f"FASTRTPS_DEFAULT_PROFILES_FILE={profile}", flush=True)
     procs = ctx = sup = executor = manager = None
     ended = False                 # the graph ended its session (or a fault took it down): nothing to deactivate
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
@@ -347,6 +362,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         ev = sup.events
         result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "changed_from_preset": sc.changed_from_preset(), "domain_id": dom,
+                  "partition": partition,
                   "wall_time_s": time.monotonic() - t0,
                   "startup_s": ev["start"][0] - t0 if "start" in ev else None,
                   "run_s": (ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),

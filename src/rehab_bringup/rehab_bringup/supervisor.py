@@ -9,11 +9,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, trust
 from rehab_runtime.base import SESSION_COMPLETE
 
-#: what the graph API reports as the node of an endpoint discovered before its node's information
-_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 #: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
 UNNAMED_S = 2.0
 
@@ -32,7 +30,9 @@ class SessionSupervisor(Node):
     ``conflicts``: trial indices for which a second, different summary arrived (two publishers
     claim that trial); ``foreign``: ``{topic: node names}`` of every publisher on a graph topic that
     is not the graph's own (:data:`rehab_runtime.topics.PUBLISHERS`), as seen by a poll every
-    ``poll_s`` seconds. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``)."""
+    ``poll_s`` seconds; ``intruders``: ``{topic: how many}`` publishers beyond the graph's own that
+    reach the supervisor's own subscriptions (inside the graph's partition: their summaries and events
+    would count). ``kwargs`` go to :class:`rclpy.node.Node` (``context=``)."""
 
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, **kwargs):
         super().__init__("session_supervisor", **kwargs)
@@ -41,28 +41,27 @@ class SessionSupervisor(Node):
         self.rejected: dict = {}
         self.conflicts: list = []
         self.foreign: dict = {}
+        self.intruders: dict = {}
         self.events: dict = {}
         self.diagnostics: dict = {}
         self.recorded: dict = {}
-        self.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY, self.summary_callback, topics.GRAPH_QOS)
-        self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
+        # what the session trusts: no stranger may reach these (look_for_strangers)
+        self._trusted = {
+            topics.TRIAL_SUMMARY: self.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY,
+                                                           self.summary_callback, topics.GRAPH_QOS),
+            topics.TRIAL_EVENT: self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback,
+                                                         topics.GRAPH_QOS)}
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics_callback, topics.GRAPH_QOS)
         if with_recorder:
             self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10)
         # the session's e-stop: a process of the graph lost, every other node stops (README: safety)
         self._e_stop = self.create_publisher(Bool, topics.E_STOP, topics.COMMAND_QOS)
         self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name
-        self._expected = {self.resolve_topic_name(t): {self._qualified(n) for n in names}
-                          for t, names in topics.PUBLISHERS.items()}
         self.create_timer(poll_s, self.look_for_strangers, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     @property
     def summaries(self) -> list:
         return list(self._by_index.values())
-
-    def _qualified(self, name: str, namespace: str | None = None) -> str:
-        ns = self.get_namespace() if namespace is None else namespace
-        return ns.rstrip("/") + "/" + name
 
     def _reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
@@ -82,24 +81,22 @@ class SessionSupervisor(Node):
             self._by_index[index] = summary
 
     def look_for_strangers(self) -> None:
-        """Record every publisher of a graph topic that is not the graph's own node for it. Discovery
-        can show an endpoint before the node that owns it: such an endpoint counts only if it stays
-        nameless for ``UNNAMED_S`` (a DDS writer outside ROS never gets a name)."""
+        """Record every publisher of a graph topic that is not the graph's own node for it
+        (:func:`rehab_runtime.trust.strangers`; a nameless endpoint counts once it has stayed so for
+        ``UNNAMED_S``), and every publisher beyond the graph's own that reaches the supervisor's own
+        subscriptions (``intruders``)."""
         now = time.monotonic()
-        for topic, own in self._expected.items():
-            for info in self.get_publishers_info_by_topic(topic):
-                if info.node_name == _UNKNOWN_NODE:
-                    gid = bytes(info.endpoint_gid).hex()
-                    if now - self._unnamed.setdefault(gid, now) < UNNAMED_S:
-                        continue
-                    who = f"(an endpoint without a ROS node, {gid[:24]})"
-                else:
-                    who = self._qualified(info.node_name, info.node_namespace)
-                if who not in own:
-                    names = self.foreign.setdefault(topic, [])
-                    if who not in names:
-                        names.append(who)
-                        self.get_logger().warning(f"a publisher outside the graph on {topic}: {who}")
+        for topic in topics.PUBLISHERS:
+            name = self.resolve_topic_name(topic)
+            for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S):
+                names = self.foreign.setdefault(name, [])
+                if who not in names:
+                    names.append(who)
+                    self.get_logger().warning(f"a publisher outside the graph on {name}: {who}")
+        for topic, sub in self._trusted.items():
+            if extra := trust.matched_beyond_own(sub, topic):
+                name = self.resolve_topic_name(topic)
+                self.intruders[name] = max(extra, self.intruders.get(name, 0))
 
     def event_callback(self, m: DiagnosticStatus):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock

@@ -32,7 +32,7 @@ from aan_core import params as P
 from aan_core import scenario as S
 from aan_core.ticks import OffGrid
 
-from . import msgs, rosparams, runner, topics
+from . import msgs, rosparams, runner, topics, trust
 
 #: the status message of a node's last diagnostics when it ended its session without an error
 SESSION_COMPLETE = "session complete"
@@ -40,6 +40,8 @@ SESSION_COMPLETE = "session complete"
 STOPPED_EARLY = "before the end of its session"
 #: the start of the status message of a node that refused a lifecycle transition (its reason follows)
 REFUSED = "refused to"
+#: the start of the error of a node that a publisher outside the graph reaches
+INTRUDER = "a publisher outside the graph reaches its inputs: "
 #: real time: every node's period of diagnostics (steady s), as diagnostic_aggregator and rqt expect
 DIAGNOSTICS_PERIOD_S = 1.0
 
@@ -71,6 +73,8 @@ class GraphNode(LifecycleNode):
         self.ignored: dict[str, int] = {}  # inputs heard while not active, by topic
         self.rejected: dict[str, int] = {}
         self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
+        self._inputs: dict = {}            # graph topic → the subscription of it (subscribe), for trust checks
+        self.intruded: dict[str, int] = {}     # graph topic → most publishers matched beyond the graph's own
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
         # the e-stop, in every state: any node or operator may trigger it, every node latches and reports it
@@ -170,7 +174,7 @@ class GraphNode(LifecycleNode):
         self.names = tuple(self.values["joint_names"])
         self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
         self.N, self.total_ticks = self.ticks.N, self.ticks.total
-        self.rejected, self.incompatible = {}, {}
+        self.rejected, self.incompatible, self._inputs, self.intruded = {}, {}, {}, {}
         self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
         self._seen_progress = -1
         self._last_progress = self.steady.now().nanoseconds
@@ -404,8 +408,25 @@ class GraphNode(LifecycleNode):
                 callback(msg)
             else:                            # a node that is not active ignores its inputs, counted
                 ignored[topic] = ignored.get(topic, 0) + 1
-        return self.create_subscription(msg_type, topic, take, qos,
-                                        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=refused))
+        sub = self.create_subscription(msg_type, topic, take, qos,
+                                       event_callbacks=SubscriptionEventCallbacks(incompatible_qos=refused))
+        if topic in topics.PUBLISHERS:
+            self._inputs[topic] = sub
+        return sub
+
+    def intruders(self) -> list[str]:
+        """The inputs that more publishers reach than the graph has for them (a stranger inside the
+        graph's partition: its messages would mix with the graph's, and no message says whose it is),
+        each with the publishers the graph API names; counted in ``intruded``."""
+        out = []
+        allowed = self.values["graph.extra_publishers"]
+        for topic, sub in self._inputs.items():
+            extra = trust.matched_beyond_own(sub, topic)
+            if extra > allowed:
+                self.intruded[topic] = max(extra, self.intruded.get(topic, 0))
+                who = ", ".join(trust.strangers(self, topic)) or "not named by the graph API yet"
+                out.append(f"{self.resolve_topic_name(topic)}: {extra} publisher(s) beyond the graph's own ({who})")
+        return out
 
     def fresh(self, topic: str, stamp_ns: int) -> bool:
         """Real time: whether an input stamped ``stamp_ns`` (node clock, ns) is recent enough to use:
@@ -469,6 +490,10 @@ class GraphNode(LifecycleNode):
     def _watch(self) -> None:
         if self.done or self.error:
             return
+        if intruders := self.intruders():
+            self.fail(INTRUDER + "; ".join(intruders) + " (its results cannot be told from a stranger's: "
+                      "README, trust on the graph)")
+            return
         now = self.steady.now().nanoseconds
         missing = self.waiting_for()
         if not missing or self._progress != self._seen_progress:
@@ -500,6 +525,9 @@ class GraphNode(LifecycleNode):
         self.publish_diagnostics(DiagnosticStatus.ERROR, reason)
 
     def finish(self) -> None:
+        if intruders := self.intruders():      # one that joined since the last watch
+            self.fail(INTRUDER + "; ".join(intruders))
+            return
         self.done = True
         self.get_logger().info(SESSION_COMPLETE)
         self.publish_diagnostics(DiagnosticStatus.OK, SESSION_COMPLETE)
@@ -531,7 +559,8 @@ class GraphNode(LifecycleNode):
             {"incompatible_qos": dict(self.incompatible)} if self.incompatible else {}) | (
             {"e_stop": self.e_stopped, "e_stops": self.e_stops} if self.e_stops else {}) | (
             {"parameter_changes": {str(k): v for k, v in self.parameter_changes.items()}}
-            if self.parameter_changes else {}) | ({"ignored_inactive": dict(self.ignored)} if self.ignored else {})
+            if self.parameter_changes else {}) | ({"ignored_inactive": dict(self.ignored)} if self.ignored else {}) | (
+            {"intruders": dict(self.intruded)} if self.intruded else {})
 
     def wall_stats(self) -> dict:
         """Wall-clock figures, reported in diagnostics only."""

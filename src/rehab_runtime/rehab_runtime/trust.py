@@ -1,0 +1,83 @@
+"""Who publishes on the graph's topics: the graph's own publishers against everyone else.
+
+Two views, because this stack gives no publisher identity with a message (rclpy 7.1.6's message info
+has no GID, README: trust on the graph):
+- the graph API (``get_publishers_info_by_topic``): every publisher on the domain, named by node,
+  whether or not it is in the graph's partition (``fastdds.xml``);
+- a subscription's matched publishers (``get_publisher_count``): only those whose messages reach it,
+  i.e. inside the partition. More than the graph's own there is a stranger whose messages count.
+"""
+from __future__ import annotations
+
+from . import topics
+
+#: what the graph API reports as the node of an endpoint discovered before its node's information
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+def qualified(name: str, namespace: str) -> str:
+    """``/ns/name`` of a node."""
+    return namespace.rstrip("/") + "/" + name
+
+
+def own_publishers(node, topic: str) -> tuple[str, ...]:
+    """The fully qualified names of the graph's own publishers of ``topic`` (relative to ``node``'s
+    namespace): :data:`topics.PUBLISHERS`."""
+    return tuple(qualified(n, node.get_namespace()) for n in topics.PUBLISHERS.get(topic, ()))
+
+
+def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, grace_s: float = 0.0) -> list[str]:
+    """Publishers of ``topic`` that are not the graph's own, as the graph API shows them: a node not
+    among the graph's publishers of it, a second endpoint of one of them ("a second /aan_controller":
+    a copy of a graph node), or an endpoint without a ROS node. Discovery can show an endpoint before
+    its node's name: with ``unnamed`` (endpoint GID → when first seen nameless, kept by the caller) such
+    an endpoint counts only once it has stayed nameless for ``grace_s`` (a DDS writer outside ROS
+    never gets a name)."""
+    own = own_publishers(node, topic)
+    seen: dict = {}
+    out = []
+    for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic)):
+        if info.node_name == UNKNOWN_NODE:
+            gid = bytes(info.endpoint_gid).hex()
+            if unnamed is not None and now - unnamed.setdefault(gid, now) < grace_s:
+                continue
+            out.append(f"(an endpoint without a ROS node, {gid[:24]})")
+            continue
+        who = qualified(info.node_name, info.node_namespace)
+        seen[who] = seen.get(who, 0) + 1
+        if who not in own:
+            out.append(who)
+        elif seen[who] > 1:
+            out.append(f"a second {who}")
+    return out
+
+
+def matched_beyond_own(subscription, topic: str) -> int:
+    """How many more publishers are matched to ``subscription`` (inside the partition: their messages
+    arrive) than the graph has for ``topic``; 0 when none."""
+    return max(0, subscription.get_publisher_count() - len(topics.PUBLISHERS.get(topic, ())))
+
+
+def partition_of(profile_path: str) -> str | None:
+    """The partition(s) a Fast DDS XML profile puts every default reader and writer in (the
+    ``partitions`` property of its default ``data_writer`` and ``data_reader`` profiles, ';'-separated),
+    or None when either is missing: the graph is then open to any process on the domain. Raises
+    ValueError naming the file if it cannot be read as XML."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(profile_path).getroot()
+    except (OSError, ET.ParseError) as e:
+        raise ValueError(f"cannot read the Fast DDS profile {profile_path}: {e}") from None
+    found = {}
+    for el in root.iter():
+        kind = el.tag.rsplit("}", 1)[-1]
+        if kind in ("data_writer", "data_reader", "publisher", "subscriber") and el.get("is_default_profile") == "true":
+            for prop in el.iter():
+                if prop.tag.rsplit("}", 1)[-1] == "property":
+                    name = next((c.text for c in prop if c.tag.rsplit("}", 1)[-1] == "name"), None)
+                    value = next((c.text for c in prop if c.tag.rsplit("}", 1)[-1] == "value"), None)
+                    if name == "partitions" and value:
+                        found["writer" if kind in ("data_writer", "publisher") else "reader"] = value
+    if found.get("writer") and found.get("writer") == found.get("reader"):
+        return found["writer"]
+    return None

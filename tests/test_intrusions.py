@@ -1,0 +1,174 @@
+"""Strangers on a session's domain (issue: trust on the graph).
+
+A stranger here is a separate process written in this file with plain rclpy and the message
+packages, none of the project's code: it publishes plausible and garbage messages on the graph's
+topics as fast as a Python publisher can. Outside the graph's partition (started without the graph's
+Fast DDS profile, as any ROS 2 process on the domain is) it must change nothing: the session equals
+the offline run to 1e-9 and every stranger is named. Inside it (started with the profile) it cannot
+be told apart from the graph by any message, so the session must fail, naming the topic and the
+stranger, and end in its safe state.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from aan_core import scenario
+from rehab_bringup import session
+from rehab_bringup.processes import executable
+
+from helpers import SHORT, assert_equal_to_offline
+
+pytestmark = pytest.mark.system
+
+PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+STRANGER = textwrap.dedent('''
+    import json, math, signal, sys
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.signals import SignalHandlerOptions
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    what, dt = set(sys.argv[1].split(",")), float(sys.argv[2])
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(a))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("stranger")
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    def joint_state(field, values, k):
+        m = JointState(name=["joint1", "joint2"])
+        setattr(m, field, values)
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(round(k * dt * 1e9), 1_000_000_000)
+        return m
+
+    def status(values):
+        return DiagnosticStatus(name="x", values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    makers = []             # (publisher, message for tick k)
+    def add(msg_type, topic, make):
+        makers.append((node.create_publisher(msg_type, topic, qos), make))
+    if "torque" in what:    # plausible torque commands at every tick of the first trials
+        add(JointState, "torque_command", lambda k: joint_state("effort", [5.0, -5.0], k))
+    if "state" in what:     # a robot that is not there, stamped on the grid
+        add(JointState, "joint_states", lambda k: (lambda m: (setattr(m, "velocity", [0.0, 0.0]),
+                                                              setattr(m, "effort", [0.0, 0.0]), m)[-1])(
+            joint_state("position", [0.3, 0.2], k)))
+    if "patient" in what:
+        add(JointState, "patient/joint_torque", lambda k: joint_state("effort", [3.0, 3.0], k))
+        add(WrenchStamped, "patient/handle_wrench", lambda k: WrenchStamped())
+    if "nan" in what:       # a flood of garbage on the observer's output
+        add(JointState, "interaction_torque_estimate", lambda k: joint_state("effort", [math.nan, math.nan], k))
+    if "summary" in what:   # a plausible claim on trial 1, and a session end
+        claim = json.dumps({"index": 1, "w": 0.9, "tracking_error": [0.0, 0.0]})
+        add(DiagnosticStatus, "trial_summary", lambda k: status({"json": claim}))
+        add(DiagnosticStatus, "trial_event", lambda k: (lambda m: (setattr(m, "message", "session_end"), m)[-1])(
+            status({"tick": str(k)})))
+    if "type" in what:      # the wrong type on a graph topic
+        add(String, "joint_states", lambda k: String(data="hello"))
+    print("ready", flush=True)
+    sent = 0
+    while not stop:
+        for pub, make in makers:
+            pub.publish(make(sent % 1000))
+        sent += 1
+        rclpy.spin_once(node, timeout_sec=0)
+    print(json.dumps({"rounds": sent, "topics": len(makers)}), flush=True)
+''')
+
+
+class Strangers:
+    """Stranger processes on the test's domain: ``inside`` starts them with the graph's Fast DDS
+    profile (its partition), otherwise without it. ``kinds``: what each publishes (see STRANGER), one
+    process per ``;``-separated part (a participant takes one type per topic);
+    ``controller``: also a second copy of the graph's ``aan_controller`` executable (w1 = 0.9)."""
+
+    def __init__(self, tmp_path, kinds: str, inside: bool = False, controller: bool = False):
+        env = dict(os.environ)
+        if not inside:
+            env.pop(PROFILE_ENV)
+        script = tmp_path / "stranger.py"
+        script.write_text(STRANGER)
+        dt = scenario.load("paper-3.1a", SHORT).dt
+        self.strangers = [subprocess.Popen([sys.executable, str(script), part, str(dt)], env=env, text=True,
+                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE) for part in kinds.split(";")]
+        self.procs = list(self.strangers)
+        if controller:
+            self.procs.append(subprocess.Popen(
+                [executable("aan_controller", "aan_controller"), "--ros-args", "-p",
+                 "interaction_factor.initial:=0.9", "-p", "graph.input_timeout:=120.0"], env=env,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        self.report = self.reports = None
+
+    def __enter__(self):
+        for p in self.strangers:
+            first = p.stdout.readline()       # blocks until its publishers exist (or it died)
+            assert first.strip() == "ready", (first, p.stderr.read())
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.terminate()
+        self.reports = []
+        for p in self.strangers:
+            out, err = p.communicate(timeout=30)
+            assert "Traceback" not in err, err[-2000:]
+            self.reports.append(json.loads(out.strip().splitlines()[-1]))
+        for p in self.procs:
+            p.wait(timeout=30)
+        self.report = self.reports[0]
+
+
+def run(tmp_path, ros_domain, **kw):
+    return session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
+                               timeout=120, tmp_dir=str(tmp_path), **kw)
+
+
+def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain, tmp_path):
+    """Plausible torque commands, robot states and patient torques, a NaN flood, forged summaries and
+    events, a wrong type on a graph topic, and a second aan_controller (w1 = 0.9): the session equals
+    the offline run to 1e-9, no node heard any of it, and each stranger is named on its topics."""
+    with Strangers(tmp_path, "torque,state,patient,nan,summary;type", controller=True) as s:
+        res = run(tmp_path, ros_domain)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    assert s.report["rounds"] > 100, s.report            # it did publish, all along the session
+    assert res["rejected_by_supervisor"] == {}           # no forged summary reached the supervisor
+    for node, diag in res["nodes"].items():              # nor any message a node
+        assert diag.get("rejected") == {} and "intruders" not in diag, (node, diag)
+    foreign = res["foreign_publishers"]
+    for topic in ("/torque_command", "/joint_states", "/patient/joint_torque", "/patient/handle_wrench",
+                  "/interaction_torque_estimate", "/trial_summary", "/trial_event"):
+        assert "/stranger" in foreign.get(topic, []), (topic, foreign)
+    # the copy of the controller is named as such on what the controller publishes
+    assert "a second /aan_controller" in foreign["/torque_command"], foreign
+
+
+def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_domain, tmp_path):
+    with Strangers(tmp_path, "summary"), pytest.raises(session.SessionError) as e:
+        run(tmp_path, ros_domain, strict=True)
+    assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("kinds, want", [
+    ("torque", "a publisher outside the graph reaches its inputs: /torque_command: 1 publisher(s) beyond the "
+               "graph's own (/stranger"),
+    ("summary", "a publisher outside the graph reaches the session's own subscriptions, inside the graph's "
+                "partition: "),
+], ids=["torque-command", "trial-summary"])
+def test_a_stranger_inside_the_partition_fails_the_session_naming_it(ros_domain, tmp_path, kinds, want):
+    """A stranger started with the graph's profile: its messages would mix with the graph's, so the
+    node it reaches (or the session's supervisor) ends the session, naming the topic and the stranger;
+    the plant's failure is its protective stop."""
+    with Strangers(tmp_path, kinds, inside=True), pytest.raises(session.SessionError) as e:
+        run(tmp_path, ros_domain)
+    text = str(e.value)
+    assert want in text and "/stranger" in text, text[:3000]
