@@ -191,3 +191,49 @@ def test_a_real_time_session_that_cannot_keep_its_deadlines_fails_with_the_verdi
     verdict = json.loads(out.read_text())["verdict"]
     assert verdict["ok"] is False and verdict["missed_fraction"] > verdict["max_missed_fraction"] == 0.01
     assert verdict["stale_steps"] == 0 and verdict["protective_stops"] == []
+
+
+@pytest.mark.parametrize("scenario_name", ["paper-3.3", "paper-3.1a"], ids=["observer-in-the-loop", "observer-aside"])
+def test_a_node_paused_3_s_fails_the_verdict_naming_it(ros, scenario_name):
+    """The force observer stopped (SIGSTOP) for 3 s mid-trial, then continued (SIGCONT), in real time.
+    With its estimate in the loop (paper-3.3) the controller's protective stop names the stale topic
+    and its publisher, and the session fails naming it; with the observer beside the loop
+    (paper-3.1a) the session runs to its end but its verdict fails, naming the silent node. Either
+    way the graph ends: no hang, the result says why."""
+    over = OVER | {"trials": 3, "trial_period": 2.0}
+    out: dict = {}
+
+    def run():
+        try:
+            out["result"] = session.run_session(scenario_name, mode="realtime", layout="nodes", overrides=over,
+                                                domain_id=ros.domain, quiet=True, timeout=120, priority=PRIORITY)
+        except Exception as e:          # the session's verdict is the subject
+            out["error"] = e
+    runner = threading.Thread(target=run)
+    runner.start()
+    status = []
+    ui = ros.node("therapist_ui")
+    ui.create_subscription(DiagnosticStatus, "/trial_status", lambda m: status.append(msgs.status_values(m)), 10)
+    try:
+        wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
+                   or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
+        assert runner.is_alive(), out
+        pid = _child("lib/aan_controller/force_observer")
+        os.kill(pid, signal.SIGSTOP)
+        try:        # the pause is the fault itself (3 s of a stopped process), not a wait for anything
+            resume = time.monotonic() + 3.0
+            wait_until(lambda: time.monotonic() >= resume, 10.0, ros.spin, "3 s of the pause")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+    finally:
+        runner.join(timeout=150)
+    assert not runner.is_alive()
+    err = out.get("error")
+    text = str(err)
+    if scenario_name == "paper-3.3":
+        assert isinstance(err, GraphFault), out
+        assert "/interaction_torque_estimate stale" in text and "from /force_observer" in text, text[:2000]
+    else:
+        assert isinstance(err, session.VerdictError), out
+        assert "/force_observer was silent for" in text, text[:2000]
+        assert err.result["silent_nodes"]["/force_observer"] >= 2.5

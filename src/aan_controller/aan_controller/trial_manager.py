@@ -41,7 +41,7 @@ from aan_core import params as P
 from aan_core.controller import ClockedAANController
 from aan_core.robot import endpoint_force_to_torque
 from aan_core.safety import ProtectiveStop, StopGains, stop_torque
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, trust
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
 STATUS_PERIOD_S = 0.1
@@ -208,6 +208,7 @@ class RealtimeController:
         for topic, at in self.arrived.items():
             if now - at > self.stale_after_ns:
                 self.engage_stop(f"{self.resolve_topic_name(topic)} stale: none for {(now - at) / 1e6:.0f} ms "
+                                 f"from {trust.publishers_of(self, topic)} "
                                  f"(inputs.stale_after = {self.stale_after_ns / 1e6:g} ms)")
                 self._send_stop()
                 return

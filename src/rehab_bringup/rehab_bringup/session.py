@@ -215,7 +215,8 @@ def node_words(sup, nodes) -> str:
 def realtime_verdict(sc, res: dict) -> dict:
     """The verdict of a real-time session on its figures: ``{"ok", "reasons", ...figures}``. It fails
     when the plant missed more than ``graph.max_missed_fraction`` of its trials' deadlines, any
-    step of a trial went stale, or a protective stop engaged anywhere."""
+    step of a trial went stale, a protective stop engaged anywhere, or a node fell silent (its
+    periodic diagnostics paused for more than ``supervisor.SILENT_S``)."""
     plant = res["nodes"].get("/" + P.PLANT, {})
     limit = sc.values["graph.max_missed_fraction"]
     reasons = []
@@ -230,6 +231,8 @@ def realtime_verdict(sc, res: dict) -> dict:
     stops = {n: d.get("protective_stop_reason") or "engaged" for n, d in res["nodes"].items() if d.get("protective_stops")}
     if stops:
         reasons.append("protective stop: " + "; ".join(f"{n}: {r}" for n, r in stops.items()))
+    for n, gap in sorted(res.get("silent_nodes", {}).items()):
+        reasons.append(f"{n} was silent for {gap:.1f} s (no periodic diagnostics: its process stalled or stopped)")
     return {"ok": not reasons, "reasons": reasons, "missed_fraction": frac, "max_missed_fraction": limit,
             "stale_steps": plant.get("stale_steps"), "protective_stops": sorted(stops),
             "latency_ms_p99": plant.get("latency_ms_p99")}
@@ -321,7 +324,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             os.environ[k] = env[k]
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
-        sup = SessionSupervisor(trials=sc.trials, with_recorder=bool(bag), context=ctx)
+        sup = SessionSupervisor(trials=sc.trials, with_recorder=bool(bag), periodic=(mode == "realtime"),
+                                nodes=nodes, context=ctx)
         executor = runner.make_executor(ctx)
         executor.add_node(sup)
 
@@ -370,6 +374,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "trials": sorted(sup.summaries, key=lambda t: t["index"]),
                   "nodes": dict(sup.diagnostics), "foreign_publishers": dict(sup.foreign),
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
+        if mode == "realtime":
+            result["silent_nodes"] = dict(sup.silent)
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)

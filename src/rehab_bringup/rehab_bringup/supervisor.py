@@ -14,6 +14,9 @@ from rehab_runtime.base import SESSION_COMPLETE
 
 #: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
 UNNAMED_S = 2.0
+#: real time: how long (steady s) a node's 1 Hz diagnostics may pause before it counts as silent (a
+#: stalled or stopped process)
+SILENT_S = 2.5
 
 
 def level_of(level) -> int:
@@ -32,9 +35,13 @@ class SessionSupervisor(Node):
     is not the graph's own (:data:`rehab_runtime.topics.PUBLISHERS`), as seen by a poll every
     ``poll_s`` seconds; ``intruders``: ``{topic: how many}`` publishers beyond the graph's own that
     reach the supervisor's own subscriptions (inside the graph's partition: their summaries and events
-    would count). ``kwargs`` go to :class:`rclpy.node.Node` (``context=``)."""
+    would count); ``silent``: real time (``periodic``), ``{node: longest pause s}`` of the nodes whose
+    periodic diagnostics paused for more than ``SILENT_S`` before their end (``nodes``: those that send
+    them; one not heard since the first of them began counts as well). ``kwargs`` go to
+    :class:`rclpy.node.Node` (``context=``)."""
 
-    def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, **kwargs):
+    def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, periodic: bool = False,
+                 nodes=(), **kwargs):
         super().__init__("session_supervisor", **kwargs)
         self.trials = trials
         self._by_index: dict = {}        # trial index → its summary, in arrival order
@@ -42,6 +49,11 @@ class SessionSupervisor(Node):
         self.conflicts: list = []
         self.foreign: dict = {}
         self.intruders: dict = {}
+        self.silent: dict = {}
+        self._periodic = periodic
+        self._periodic_nodes = set(nodes)   # fully qualified: those expected to send periodic diagnostics
+        self._heard: dict = {}            # node → steady s of its last periodic diagnostics (None: it has ended)
+        self._first_periodic = None       # steady s of the first periodic diagnostics of any node
         self.events: dict = {}
         self.diagnostics: dict = {}
         self.recorded: dict = {}
@@ -93,6 +105,12 @@ class SessionSupervisor(Node):
                 if who not in names:
                     names.append(who)
                     self.get_logger().warning(f"a publisher outside the graph on {name}: {who}")
+        for name, at in self._heard.items():
+            if at is not None:
+                self._silence(name, now - at)
+        if self._first_periodic is not None:    # a node silent since the others began (configured together)
+            for name in self._periodic_nodes - set(self._heard):
+                self._silence(name, now - self._first_periodic)
         for topic, sub in self._trusted.items():
             if extra := trust.matched_beyond_own(sub, topic):
                 name = self.resolve_topic_name(topic)
@@ -102,10 +120,26 @@ class SessionSupervisor(Node):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock
         self.events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
 
+    def _silence(self, name: str, gap: float) -> None:
+        if gap > SILENT_S and gap > self.silent.get(name, 0.0):
+            if name not in self.silent:
+                self.get_logger().warning(f"{name} silent for {gap:.1f} s (no periodic diagnostics: its process "
+                                          f"stalled or stopped)")
+            self.silent[name] = round(gap, 2)
+
     def diagnostics_callback(self, arr: DiagnosticArray):
         # a node's final status (session complete, or its error) is the last it sends
+        now = time.monotonic()
         for st in arr.status:
-            self.diagnostics[st.name] = msgs.status_values(st) | {"message": st.message, "level": level_of(st.level)}
+            values = msgs.status_values(st)
+            self.diagnostics[st.name] = values | {"message": st.message, "level": level_of(st.level)}
+            if self._periodic and self._heard.get(st.name, 0.0) is not None:
+                if "rate_hz" in values:          # a periodic one (real time, 1 Hz)
+                    self._first_periodic = self._first_periodic or now
+                    self._silence(st.name, now - self._heard.get(st.name, self._first_periodic))
+                    self._heard[st.name] = now
+                else:                            # its last: its end, its error or its stop
+                    self._heard[st.name] = None
 
     def recorder_callback(self, m: String):
         self.recorded = msgs.recorded_counts(m)

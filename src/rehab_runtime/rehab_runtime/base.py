@@ -507,8 +507,7 @@ class GraphNode(LifecycleNode):
                 if t not in topics.GRAPH_TOPICS:        # not a topic: what the node waits for, in words
                     parts.append(t)
                     continue
-                pubs = sorted({p.node_name for p in self.get_publishers_info_by_topic(self.resolve_topic_name(t))})
-                who = ", ".join(pubs) if pubs else "no publisher"
+                who = trust.publishers_of(self, t)
                 extra = f", {self.rejected[t]} rejected" if self.rejected.get(t) else ""
                 if t in self.incompatible:
                     extra += f", a publisher with incompatible QoS ({self.incompatible[t]})"

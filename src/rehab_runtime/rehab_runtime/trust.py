@@ -52,6 +52,13 @@ def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, g
     return out
 
 
+def publishers_of(node, topic: str) -> str:
+    """The nodes publishing ``topic`` (relative to ``node``), as the graph API names them, in words."""
+    pubs = sorted({qualified(p.node_name, p.node_namespace) if p.node_name != UNKNOWN_NODE else "(no ROS node)"
+                   for p in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))})
+    return ", ".join(pubs) if pubs else "no publisher"
+
+
 def matched_beyond_own(subscription, topic: str) -> int:
     """How many more publishers are matched to ``subscription`` (inside the partition: their messages
     arrive) than the graph has for ``topic``; 0 when none."""
