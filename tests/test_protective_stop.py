@@ -58,24 +58,17 @@ def _read(bag):
             yield channel.topic, message.log_time, m
 
 
-#: the executables of the graph, by package
-EXES = {"robot_sim_node": "robot_sim_node", "force_observer": "aan_controller", "aan_controller": "aan_controller",
-        "patient_emulator": "patient_emulator"}
-CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emulator", "robot_sim_node")
-         for sig in (signal.SIGKILL, signal.SIGINT)]
-
-
-@pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
-def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
-    sc = scenario.load("paper-3.1a", OVER)
-    bag = tmp_path / "fault.mcap"
+def _session_in_a_thread(ros, scenario_name: str, over: dict, **kw):
+    """A real-time session of ``scenario_name`` run by ``session.run_session`` in a thread (its
+    verdict is the subject: ``out["result"]`` or ``out["error"]``), and the test's wait until trial 1
+    is half a second in, spinning a therapist UI's view of /trial_status. Returns (thread, out)."""
     out: dict = {}
 
     def run():
         try:
-            out["result"] = session.run_session("paper-3.1a", mode="realtime", layout="nodes", overrides=OVER,
-                                                bag=str(bag), domain_id=ros.domain, quiet=True, timeout=120,
-                                                priority=PRIORITY)
+            out["result"] = session.run_session(scenario_name, mode="realtime", layout="nodes", overrides=over,
+                                                domain_id=ros.domain, quiet=True, timeout=120, priority=PRIORITY,
+                                                **kw)
         except Exception as e:          # the session's verdict is the subject
             out["error"] = e
     runner = threading.Thread(target=run)
@@ -87,6 +80,25 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
                    or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
         assert runner.is_alive(), out
+    except BaseException:
+        runner.join(timeout=150)
+        raise
+    return runner, out
+
+
+#: the executables of the graph, by package
+EXES = {"robot_sim_node": "robot_sim_node", "force_observer": "aan_controller", "aan_controller": "aan_controller",
+        "patient_emulator": "patient_emulator"}
+CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emulator", "robot_sim_node")
+         for sig in (signal.SIGKILL, signal.SIGINT)]
+
+
+@pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
+def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
+    sc = scenario.load("paper-3.1a", OVER)
+    bag = tmp_path / "fault.mcap"
+    runner, out = _session_in_a_thread(ros, "paper-3.1a", OVER, bag=str(bag))
+    try:
         os.kill(_child(f"lib/{EXES[exe]}/{exe}"), sig)
         fault_ns = time.time_ns()                # the node clock is the system clock here
     finally:
@@ -200,24 +212,8 @@ def test_a_node_paused_3_s_fails_the_verdict_naming_it(ros, scenario_name):
     and its publisher, and the session fails naming it; with the observer beside the loop
     (paper-3.1a) the session runs to its end but its verdict fails, naming the silent node. Either
     way the graph ends: no hang, the result says why."""
-    over = OVER | {"trials": 3, "trial_period": 2.0}
-    out: dict = {}
-
-    def run():
-        try:
-            out["result"] = session.run_session(scenario_name, mode="realtime", layout="nodes", overrides=over,
-                                                domain_id=ros.domain, quiet=True, timeout=120, priority=PRIORITY)
-        except Exception as e:          # the session's verdict is the subject
-            out["error"] = e
-    runner = threading.Thread(target=run)
-    runner.start()
-    status = []
-    ui = ros.node("therapist_ui")
-    ui.create_subscription(DiagnosticStatus, "/trial_status", lambda m: status.append(msgs.status_values(m)), 10)
+    runner, out = _session_in_a_thread(ros, scenario_name, OVER | {"trials": 3, "trial_period": 2.0})
     try:
-        wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
-                   or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
-        assert runner.is_alive(), out
         pid = _child("lib/aan_controller/force_observer")
         os.kill(pid, signal.SIGSTOP)
         try:        # the pause is the fault itself (3 s of a stopped process), not a wait for anything
