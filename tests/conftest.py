@@ -9,12 +9,23 @@
 """
 from __future__ import annotations
 
+import os
+
 import pytest
 import rclpy
+from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from rclpy.node import Node
 
 from rehab_runtime import domains, runner
 from rehab_runtime.teardown import teardown
+
+# the graph's Fast DDS profile (its partition) for every participant of the tests, as ./rehab test
+# sets it: before any participant, since Fast DDS reads it once per process
+try:
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE",
+                          f"{get_package_share_directory('rehab_bringup')}/config/fastdds.xml")
+except PackageNotFoundError:
+    pass
 
 
 class RosEnv:

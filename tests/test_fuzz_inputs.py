@@ -22,7 +22,9 @@ from rehab_runtime import msgs
 pytestmark = pytest.mark.unit
 
 NAMES = ("joint1", "joint2")
-SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomized: the same 400 examples on every run (CI reproducible); the database is not kept
+SETTINGS = settings(max_examples=400, deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.too_slow])
 
 values = st.floats(allow_nan=True, allow_infinity=True, width=64)
 joint_names = st.lists(st.sampled_from(["joint1", "joint2", "joint3", "wrist", "", "Joint1"]), max_size=5)

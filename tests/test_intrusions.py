@@ -31,7 +31,7 @@ PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 STRANGER = textwrap.dedent('''
     import json, math, signal, sys
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import WrenchStamped
     from rclpy.signals import SignalHandlerOptions
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -68,11 +68,16 @@ STRANGER = textwrap.dedent('''
         add(WrenchStamped, "patient/handle_wrench", lambda k: WrenchStamped())
     if "nan" in what:       # a flood of garbage on the observer's output
         add(JointState, "interaction_torque_estimate", lambda k: joint_state("effort", [math.nan, math.nan], k))
-    if "summary" in what:   # a plausible claim on trial 1, and a session end
+    if "summary" in what:   # a plausible claim on trial 1
         claim = json.dumps({"index": 1, "w": 0.9, "tracking_error": [0.0, 0.0]})
         add(DiagnosticStatus, "trial_summary", lambda k: status({"json": claim}))
+    if "event" in what:     # a session end, over and over
         add(DiagnosticStatus, "trial_event", lambda k: (lambda m: (setattr(m, "message", "session_end"), m)[-1])(
             status({"tick": str(k)})))
+    if "diagnostics" in what:   # the plant's end, with perfect figures
+        fake = DiagnosticArray(status=[DiagnosticStatus(name="/robot_sim", message="session complete", values=[
+            KeyValue(key="missed_fraction", value="0.0")])])
+        add(DiagnosticArray, "diagnostics", lambda k: fake)
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -94,8 +99,8 @@ class Strangers:
 
     def __init__(self, tmp_path, kinds: str, inside: bool = False, controller: bool = False):
         env = dict(os.environ)
-        if not inside:
-            env.pop(PROFILE_ENV)
+        if not inside:          # a ROS 2 process as any other on the domain
+            env.pop(PROFILE_ENV, None)
         script = tmp_path / "stranger.py"
         script.write_text(STRANGER)
         dt = scenario.load("paper-3.1a", SHORT).dt
@@ -128,16 +133,16 @@ class Strangers:
         self.report = self.reports[0]
 
 
-def run(tmp_path, ros_domain, **kw):
+def run(tmp_path, ros_domain, mode="lockstep", **kw):
     return session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
-                               timeout=120, tmp_dir=str(tmp_path), **kw)
+                               timeout=120, tmp_dir=str(tmp_path), mode=mode, **kw)
 
 
 def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain, tmp_path):
     """Plausible torque commands, robot states and patient torques, a NaN flood, forged summaries and
     events, a wrong type on a graph topic, and a second aan_controller (w1 = 0.9): the session equals
     the offline run to 1e-9, no node heard any of it, and each stranger is named on its topics."""
-    with Strangers(tmp_path, "torque,state,patient,nan,summary;type", controller=True) as s:
+    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics;type", controller=True) as s:
         res = run(tmp_path, ros_domain)
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     assert s.report["rounds"] > 100, s.report            # it did publish, all along the session
@@ -158,17 +163,25 @@ def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_doma
     assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
 
 
-@pytest.mark.parametrize("kinds, want", [
-    ("torque", "a publisher outside the graph reaches its inputs: /torque_command: 1 publisher(s) beyond the "
-               "graph's own (/stranger"),
-    ("summary", "a publisher outside the graph reaches the session's own subscriptions, inside the graph's "
-                "partition: "),
-], ids=["torque-command", "trial-summary"])
-def test_a_stranger_inside_the_partition_fails_the_session_naming_it(ros_domain, tmp_path, kinds, want):
+NODE_SAYS = "a publisher outside the graph reaches its inputs: "
+SUPERVISOR_SAYS = "a publisher outside the graph reaches the session's own subscriptions, inside the graph's partition: "
+
+
+@pytest.mark.parametrize("kinds, mode, want", [
+    ("torque", "lockstep", NODE_SAYS + "/torque_command: 1 publisher(s) beyond the graph's own (/stranger"),
+    ("summary", "lockstep", SUPERVISOR_SAYS + "/trial_summary"),
+    # the supervisor hears trial_event too: whichever of it and the nodes counts first ends the session
+    ("event", "lockstep", (NODE_SAYS + "/trial_event: 1 publisher(s) beyond", SUPERVISOR_SAYS + "/trial_event")),
+    ("event", "realtime", (NODE_SAYS + "/trial_event: 1 publisher(s) beyond", SUPERVISOR_SAYS + "/trial_event")),
+    ("diagnostics", "lockstep", SUPERVISOR_SAYS + "/diagnostics"),
+], ids=["torque-command", "trial-summary", "trial-event", "trial-event-realtime", "diagnostics"])
+def test_a_stranger_inside_the_partition_fails_the_session_naming_it(ros_domain, tmp_path, kinds, mode, want):
     """A stranger started with the graph's profile: its messages would mix with the graph's, so the
-    node it reaches (or the session's supervisor) ends the session, naming the topic and the stranger;
-    the plant's failure is its protective stop."""
+    node it reaches (or the session's supervisor) refuses to start or ends the session, naming the
+    topic and the stranger; a node's failure is its deactivation (the plant's protective stop). On
+    trial_event the graph's own publisher is one node per mode (the plant in lockstep, the controller
+    in real time): one stranger is one too many in either."""
     with Strangers(tmp_path, kinds, inside=True), pytest.raises(session.SessionError) as e:
-        run(tmp_path, ros_domain)
+        run(tmp_path, ros_domain, mode=mode)
     text = str(e.value)
-    assert want in text and "/stranger" in text, text[:3000]
+    assert any(w in text for w in ((want,) if isinstance(want, str) else want)) and "/stranger" in text, text[:3000]

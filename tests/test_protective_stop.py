@@ -232,4 +232,5 @@ def test_a_node_paused_3_s_fails_the_verdict_naming_it(ros, scenario_name):
     else:
         assert isinstance(err, session.VerdictError), out
         assert "/force_observer was silent for" in text, text[:2000]
-        assert err.result["silent_nodes"]["/force_observer"] >= 2.5
+        silent = err.result["silent_nodes"]
+        assert set(silent) == {"/force_observer"} and silent["/force_observer"] >= 2.5, silent

@@ -226,6 +226,10 @@ PARAMS: tuple[Param, ...] = (
     _p("protective_stop.standstill_velocity", "double", 0.05, "rad/s",
        "Protective stop: standstill is |dq| below this on both joints (monitored and reported)",
        (PLANT, CONTROLLER), lo=0.0, hi=100.0, lo_open=True, scenario=False),
+    _p("limits.max_ticks", "int", 100_000_000, "",
+       "A run of more ticks than this (trials x (trial_period / dt + 1)) is refused before it starts, naming its "
+       "size (a typo in trials or trial_period otherwise runs for days); raise it to run one that long", _ALL,
+       lo=1, hi=10**15),
     _p("limits.patient_torque", "double", 1000.0, "N·m",
        "Plausibility bound: a patient joint torque beyond +/- this on a joint is rejected and counted, like NaN "
        "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),

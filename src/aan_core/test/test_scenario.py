@@ -38,6 +38,15 @@ def test_unknown_key():
     _fails({"controller.gama": 0.1}, "controller.gama", "unknown")
 
 
+def test_a_run_beyond_the_tick_bound_is_refused_at_once_unless_the_bound_is_raised():
+    """trials 99999 x trial_period 1e5 s at 1 ms is 1e13 ticks: refused before any work, naming the
+    bound; raising limits.max_ticks admits it (built, not run)."""
+    big = {"trials": 99999, "trial_period": 1e5}
+    with pytest.raises(ScenarioError, match=r"9,999,900,099,999 ticks .* beyond limits\.max_ticks = 100,000,000"):
+        scenario.load("paper-3.1a", big)
+    assert scenario.load("paper-3.1a", big | {"limits.max_ticks": 10**14}).trials == 99999
+
+
 def test_trial_period_not_a_multiple_of_dt():
     _fails({"trial_period": 10.0005}, "trial_period", "dt", "0.001")
 

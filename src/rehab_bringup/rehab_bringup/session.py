@@ -110,6 +110,16 @@ def strangers(foreign: dict) -> str:
     return "; ".join(f"{t} from {', '.join(names)}" for t, names in sorted(foreign.items()))
 
 
+def _refuse_intruders(sup) -> None:
+    """:class:`SessionError` if a publisher beyond the graph's own reaches the supervisor's own
+    subscriptions: its summaries, events or counts would pass for the graph's."""
+    if sup.intruders:
+        raise SessionError("a publisher outside the graph reaches the session's own subscriptions, inside the "
+                           "graph's partition: " + "; ".join(f"{t} ({n} beyond the graph's own)" for t, n in
+                                                             sorted(sup.intruders.items()))
+                           + f" ({strangers(sup.foreign) or 'not named by the graph API yet'})")
+
+
 def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: float, quiet: bool,
                         t0: float, strict: bool = False) -> None:
     """Spin the supervisor until every trial summary and every node's final status is in and the
@@ -130,11 +140,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
-        if sup.intruders:           # its summaries and events would count as the graph's
-            raise SessionError("a publisher outside the graph reaches the session's own subscriptions, inside the "
-                               "graph's partition: " + "; ".join(f"{t} ({n} beyond the graph's own)" for t, n in
-                                                                 sorted(sup.intruders.items()))
-                               + f" ({strangers(sup.foreign) or 'not named by the graph API yet'})")
+        _refuse_intruders(sup)
         if strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
         complete = len(sup.summaries) >= sc.trials and sup.final(nodes)
@@ -325,7 +331,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
         sup = SessionSupervisor(trials=sc.trials, with_recorder=bool(bag), periodic=(mode == "realtime"),
-                                nodes=nodes, context=ctx)
+                                mode=mode, context=ctx)
         executor = runner.make_executor(ctx)
         executor.add_node(sup)
 
@@ -343,6 +349,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
 
         def lost():
             procs.raise_if_starved()
+            _refuse_intruders(sup)
             if failed := procs.failed():
                 tag, p = failed
                 raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
@@ -354,6 +361,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             if time.monotonic() - t0 < timeout:
                 raise
             raise SessionError(f"session did not finish within {timeout} s: {e}") from None
+        if mode == "realtime":
+            sup.expect_periodic(nodes)
         try:
             _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
             ended = True
@@ -376,6 +385,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if mode == "realtime":
             result["silent_nodes"] = dict(sup.silent)
+        if sup.unheard:
+            result["unheard_publishers"] = dict(sup.unheard)
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)
@@ -501,6 +512,9 @@ def main(argv=None) -> int:
     if res["foreign_publishers"]:
         print(f"warning: publishers outside the graph: {strangers(res['foreign_publishers'])} "
               f"(--strict ends a session on them)", file=sys.stderr)
+    if res.get("unheard_publishers"):
+        print(f"warning: publishers the graph cannot hear (outside its partition): "
+              f"{strangers(res['unheard_publishers'])}", file=sys.stderr)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")

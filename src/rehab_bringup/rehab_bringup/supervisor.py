@@ -7,10 +7,10 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool, Empty, String
 
 from rehab_runtime import msgs, topics, trust
-from rehab_runtime.base import SESSION_COMPLETE
+from rehab_runtime.base import REFUSED, SESSION_COMPLETE
 
 #: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
 UNNAMED_S = 2.0
@@ -33,43 +33,67 @@ class SessionSupervisor(Node):
     ``conflicts``: trial indices for which a second, different summary arrived (two publishers
     claim that trial); ``foreign``: ``{topic: node names}`` of every publisher on a graph topic that
     is not the graph's own (:data:`rehab_runtime.topics.PUBLISHERS`), as seen by a poll every
-    ``poll_s`` seconds; ``intruders``: ``{topic: how many}`` publishers beyond the graph's own that
-    reach the supervisor's own subscriptions (inside the graph's partition: their summaries and events
-    would count); ``silent``: real time (``periodic``), ``{node: longest pause s}`` of the nodes whose
-    periodic diagnostics paused for more than ``SILENT_S`` before their end (``nodes``: those that send
-    them; one not heard since the first of them began counts as well). ``kwargs`` go to
+    ``poll_s`` seconds (``mode``: the graph's, for the publishers that are its own in one mode only);
+    ``intruders``: ``{topic: how many}`` publishers beyond the graph's own that reach the
+    supervisor's own subscriptions (inside the graph's partition: their summaries, events, diagnostics
+    or recorder counts would count); ``unheard``: ``{operator topic: node names}`` of publishers the
+    graph cannot hear (outside its partition: an e-stop button without the profile); ``silent``: real
+    time (``periodic``), ``{node: longest pause s}`` of the nodes whose periodic diagnostics paused for
+    more than ``SILENT_S`` before their end, timed by their own stamps, and for a node not heard at
+    all since :meth:`expect_periodic`, by this node's steady clock. ``kwargs`` go to
     :class:`rclpy.node.Node` (``context=``)."""
 
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, periodic: bool = False,
-                 nodes=(), **kwargs):
+                 mode: str | None = None, **kwargs):
         super().__init__("session_supervisor", **kwargs)
         self.trials = trials
+        self.mode = mode
+        self._poll_s = poll_s
         self._by_index: dict = {}        # trial index → its summary, in arrival order
         self.rejected: dict = {}
         self.conflicts: list = []
         self.foreign: dict = {}
         self.intruders: dict = {}
+        self.unheard: dict = {}
         self.silent: dict = {}
         self._periodic = periodic
-        self._periodic_nodes = set(nodes)   # fully qualified: those expected to send periodic diagnostics
-        self._heard: dict = {}            # node → steady s of its last periodic diagnostics (None: it has ended)
-        self._first_periodic = None       # steady s of the first periodic diagnostics of any node
+        self._heard: dict = {}            # node → (steady s received, its stamp ns) of its last periodic diagnostics
+        self._ended: set = set()          # nodes whose last diagnostics (end, error, stop) are in
+        self._since: dict = {}            # node → steady s from which it is expected to send them
+        self._last_poll = None
         self.events: dict = {}
         self.diagnostics: dict = {}
         self.recorded: dict = {}
-        # what the session trusts: no stranger may reach these (look_for_strangers)
+        own = lambda t: len(topics.own_publishers(t, mode))  # noqa: E731
+        # what the session trusts, with how many publishers it takes: no stranger may reach these
         self._trusted = {
-            topics.TRIAL_SUMMARY: self.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY,
-                                                           self.summary_callback, topics.GRAPH_QOS),
-            topics.TRIAL_EVENT: self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback,
-                                                         topics.GRAPH_QOS)}
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.diagnostics_callback, topics.GRAPH_QOS)
+            topics.TRIAL_SUMMARY: (self.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY,
+                                                            self.summary_callback, topics.GRAPH_QOS),
+                                   own(topics.TRIAL_SUMMARY)),
+            topics.TRIAL_EVENT: (self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback,
+                                                          topics.GRAPH_QOS), own(topics.TRIAL_EVENT)),
+            topics.DIAGNOSTICS: (self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
+                                                          self.diagnostics_callback, topics.GRAPH_QOS),
+                                 own(topics.DIAGNOSTICS))}
         if with_recorder:
-            self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10)
+            self._trusted[topics.RECORDER_STATUS] = (
+                self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10), 1)
+        # operators' topics: whoever publishes them must be heard (listened to here only to count matches)
+        self._operators = {t: self.create_subscription(ty, t, lambda m: None, topics.COMMAND_QOS)
+                           for t, ty in ((topics.E_STOP, Bool), (topics.SAFETY_RESET, Empty),
+                                         (topics.TRIAL_COMMAND, String))}
         # the session's e-stop: a process of the graph lost, every other node stops (README: safety)
         self._e_stop = self.create_publisher(Bool, topics.E_STOP, topics.COMMAND_QOS)
         self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name
+        self._unheard_at: dict = {}       # operator topic → since when it has publishers it does not hear
         self.create_timer(poll_s, self.look_for_strangers, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def expect_periodic(self, names) -> None:
+        """Real time: the nodes ``names`` (fully qualified) are up (configured and active) from now on:
+        one that sends no periodic diagnostics for ``SILENT_S`` from here is silent."""
+        now = time.monotonic()
+        for n in names:
+            self._since.setdefault(n, now)
 
     @property
     def summaries(self) -> list:
@@ -95,26 +119,48 @@ class SessionSupervisor(Node):
     def look_for_strangers(self) -> None:
         """Record every publisher of a graph topic that is not the graph's own node for it
         (:func:`rehab_runtime.trust.strangers`; a nameless endpoint counts once it has stayed so for
-        ``UNNAMED_S``), and every publisher beyond the graph's own that reaches the supervisor's own
-        subscriptions (``intruders``)."""
+        ``UNNAMED_S``), every publisher beyond the graph's own that reaches the supervisor's own
+        subscriptions (``intruders``), every publisher of an operator's topic the graph cannot hear for
+        ``UNNAMED_S`` (``unheard``), and every node silent for ``SILENT_S`` (``silent``; not judged after a
+        poll of its own that came late: this node was not served, and cannot tell)."""
         now = time.monotonic()
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
-            for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S):
+            for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
                 names = self.foreign.setdefault(name, [])
                 if who not in names:
                     names.append(who)
                     self.get_logger().warning(f"a publisher outside the graph on {name}: {who}")
-        for name, at in self._heard.items():
-            if at is not None:
-                self._silence(name, now - at)
-        if self._first_periodic is not None:    # a node silent since the others began (configured together)
-            for name in self._periodic_nodes - set(self._heard):
-                self._silence(name, now - self._first_periodic)
-        for topic, sub in self._trusted.items():
-            if extra := trust.matched_beyond_own(sub, topic):
+        late = self._last_poll is not None and now - self._last_poll > max(1.0, 5 * self._poll_s)
+        self._last_poll = now
+        for name, since in list(self._since.items()):
+            if name in self._ended:
+                continue
+            last = self._heard[name][0] if name in self._heard else since
+            if late:        # this node itself was not served: it cannot tell who was silent
+                self._since[name] = now
+                if name in self._heard:
+                    self._heard[name] = (now, self._heard[name][1])
+            else:
+                self._silence(name, now - last)
+        for topic, (sub, allowed) in self._trusted.items():
+            if extra := max(0, sub.get_publisher_count() - allowed):
                 name = self.resolve_topic_name(topic)
                 self.intruders[name] = max(extra, self.intruders.get(name, 0))
+        for topic, sub in self._operators.items():
+            name = self.resolve_topic_name(topic)
+            listed = self.get_publishers_info_by_topic(name)
+            if len(listed) <= sub.get_publisher_count():
+                self._unheard_at.pop(topic, None)
+            elif now - self._unheard_at.setdefault(topic, now) >= UNNAMED_S:    # not a match still under way
+                names = self.unheard.setdefault(name, [])
+                for info in listed:
+                    who = trust.qualified(info.node_name, info.node_namespace)
+                    if info.node_name != trust.UNKNOWN_NODE and who != self.get_fully_qualified_name() \
+                            and who not in names:
+                        names.append(who)
+                        self.get_logger().warning(f"{who} publishes {name}, but the graph may not hear it (outside "
+                                                  f"its partition: start it with the graph's Fast DDS profile)")
 
     def event_callback(self, m: DiagnosticStatus):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock
@@ -130,16 +176,18 @@ class SessionSupervisor(Node):
     def diagnostics_callback(self, arr: DiagnosticArray):
         # a node's final status (session complete, or its error) is the last it sends
         now = time.monotonic()
+        stamp = msgs.ns_of(arr.header.stamp)
         for st in arr.status:
             values = msgs.status_values(st)
             self.diagnostics[st.name] = values | {"message": st.message, "level": level_of(st.level)}
-            if self._periodic and self._heard.get(st.name, 0.0) is not None:
-                if "rate_hz" in values:          # a periodic one (real time, 1 Hz)
-                    self._first_periodic = self._first_periodic or now
-                    self._silence(st.name, now - self._heard.get(st.name, self._first_periodic))
-                    self._heard[st.name] = now
-                else:                            # its last: its end, its error or its stop
-                    self._heard[st.name] = None
+            if not self._periodic or st.name in self._ended:
+                continue
+            if "rate_hz" in values:          # a periodic one (real time, 1 Hz), stamped by its node's clock
+                if st.name in self._heard:
+                    self._silence(st.name, (stamp - self._heard[st.name][1]) / 1e9)
+                self._heard[st.name] = (now, stamp)
+            elif REFUSED not in st.message:  # its last: its end, its error or its stop (a refusal is not)
+                self._ended.add(st.name)
 
     def recorder_callback(self, m: String):
         self.recorded = msgs.recorded_counts(m)

@@ -74,6 +74,7 @@ class GraphNode(LifecycleNode):
         self.rejected: dict[str, int] = {}
         self.incompatible: dict[str, str] = {}     # topic → the last QoS policy a publisher was refused on
         self._inputs: dict = {}            # graph topic → the subscription of it (subscribe), for trust checks
+        self._matched_peak: dict = {}      # graph topic → most publishers matched at once (its matched events)
         self.intruded: dict[str, int] = {}     # graph topic → most publishers matched beyond the graph's own
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.GRAPH_QOS)
@@ -174,7 +175,7 @@ class GraphNode(LifecycleNode):
         self.names = tuple(self.values["joint_names"])
         self.ticks = sc.ticks                  # stamp ↔ tick ↔ (trial, phase)
         self.N, self.total_ticks = self.ticks.N, self.ticks.total
-        self.rejected, self.incompatible, self._inputs, self.intruded = {}, {}, {}, {}
+        self.rejected, self.incompatible, self._inputs, self._matched_peak = {}, {}, {}, {}
         self._progress = 0                 # bumped per handled tick (cheap: no clock read on the hot path)
         self._seen_progress = -1
         self._last_progress = self.steady.now().nanoseconds
@@ -211,6 +212,8 @@ class GraphNode(LifecycleNode):
             return self._refuse("activate", ValueError(
                 "lockstep cannot resume after a deactivation mid-session: the inputs of the tick it was at were "
                 "ignored while it was inactive (nothing would move); cleanup and configure the graph to start again"))
+        if intruders := self.intruders():      # a stranger already there: refused before anything flows
+            return self._refuse("activate", ValueError(INTRUDER + "; ".join(intruders)))
         self.active = True
         stop = getattr(self, "stop", None)
         if stop is not None and stop.engaged:
@@ -408,9 +411,17 @@ class GraphNode(LifecycleNode):
                 callback(msg)
             else:                            # a node that is not active ignores its inputs, counted
                 ignored[topic] = ignored.get(topic, 0) + 1
-        sub = self.create_subscription(msg_type, topic, take, qos,
-                                       event_callbacks=SubscriptionEventCallbacks(incompatible_qos=refused))
-        if topic in topics.PUBLISHERS:
+        checked = topic in topics.PUBLISHERS
+
+        def matched(info):
+            # the most publishers ever matched at once: one that matched and left between two checks counts
+            if checked and info.current_count > self._matched_peak.get(topic, 0):
+                self._matched_peak[topic] = info.current_count
+                if self.active and not (self.done or self.error) and (intruders := self.intruders()):
+                    self.fail(INTRUDER + "; ".join(intruders))
+        sub = self.create_subscription(msg_type, topic, take, qos, event_callbacks=SubscriptionEventCallbacks(
+            incompatible_qos=refused, matched=matched))
+        if checked:
             self._inputs[topic] = sub
         return sub
 
@@ -421,10 +432,11 @@ class GraphNode(LifecycleNode):
         out = []
         allowed = self.values["graph.extra_publishers"]
         for topic, sub in self._inputs.items():
-            extra = trust.matched_beyond_own(sub, topic)
+            matched = max(sub.get_publisher_count(), self._matched_peak.get(topic, 0))
+            extra = trust.beyond_own(matched, topic, self.mode)
             if extra > allowed:
                 self.intruded[topic] = max(extra, self.intruded.get(topic, 0))
-                who = ", ".join(trust.strangers(self, topic)) or "not named by the graph API yet"
+                who = ", ".join(trust.strangers(self, topic, mode=self.mode)) or "not named by the graph API yet"
                 out.append(f"{self.resolve_topic_name(topic)}: {extra} publisher(s) beyond the graph's own ({who})")
         return out
 

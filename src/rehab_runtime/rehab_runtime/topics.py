@@ -62,6 +62,17 @@ PUBLISHERS = {
     COMMAND: (P.CONTROLLER,), COMMANDS: (P.CONTROLLER,), TRIAL_STATUS: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
     SAFETY_EVENT: P.ALL_CORE,
 }
+#: of those, the publisher that is the graph's own only in one graph.mode (the other's stays silent)
+MODE_PUBLISHERS = {TRIAL_EVENT: {"lockstep": (P.PLANT,), "realtime": (P.CONTROLLER,)}}
+
+
+def own_publishers(topic: str, mode: str | None = None) -> tuple:
+    """The graph's own publishers (node names) of ``topic`` in ``mode`` (None: in either mode)."""
+    if mode is not None and topic in MODE_PUBLISHERS:
+        return MODE_PUBLISHERS[topic][mode]
+    return PUBLISHERS.get(topic, ())
+
+
 #: operators' topics: anyone may publish (an e-stop button, a therapist's UI); the graph only listens
 OPERATOR_TOPICS = (TRIAL_COMMAND, E_STOP, SAFETY_RESET)
 

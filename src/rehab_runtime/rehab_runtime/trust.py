@@ -20,20 +20,21 @@ def qualified(name: str, namespace: str) -> str:
     return namespace.rstrip("/") + "/" + name
 
 
-def own_publishers(node, topic: str) -> tuple[str, ...]:
+def own_publishers(node, topic: str, mode: str | None = None) -> tuple[str, ...]:
     """The fully qualified names of the graph's own publishers of ``topic`` (relative to ``node``'s
-    namespace): :data:`topics.PUBLISHERS`."""
-    return tuple(qualified(n, node.get_namespace()) for n in topics.PUBLISHERS.get(topic, ()))
+    namespace) in ``mode``: :func:`topics.own_publishers`."""
+    return tuple(qualified(n, node.get_namespace()) for n in topics.own_publishers(topic, mode))
 
 
-def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, grace_s: float = 0.0) -> list[str]:
+def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, grace_s: float = 0.0,
+              mode: str | None = None) -> list[str]:
     """Publishers of ``topic`` that are not the graph's own, as the graph API shows them: a node not
     among the graph's publishers of it, a second endpoint of one of them ("a second /aan_controller":
     a copy of a graph node), or an endpoint without a ROS node. Discovery can show an endpoint before
     its node's name: with ``unnamed`` (endpoint GID → when first seen nameless, kept by the caller) such
     an endpoint counts only once it has stayed nameless for ``grace_s`` (a DDS writer outside ROS
     never gets a name)."""
-    own = own_publishers(node, topic)
+    own = own_publishers(node, topic, mode)
     seen: dict = {}
     out = []
     for info in node.get_publishers_info_by_topic(node.resolve_topic_name(topic)):
@@ -59,10 +60,15 @@ def publishers_of(node, topic: str) -> str:
     return ", ".join(pubs) if pubs else "no publisher"
 
 
-def matched_beyond_own(subscription, topic: str) -> int:
-    """How many more publishers are matched to ``subscription`` (inside the partition: their messages
-    arrive) than the graph has for ``topic``; 0 when none."""
-    return max(0, subscription.get_publisher_count() - len(topics.PUBLISHERS.get(topic, ())))
+def beyond_own(matched: int, topic: str, mode: str | None = None) -> int:
+    """How many of ``matched`` publishers (matched to a subscription of ``topic``: inside the
+    partition, their messages arrive) are beyond the graph's own in ``mode``; 0 when none."""
+    return max(0, matched - len(topics.own_publishers(topic, mode)))
+
+
+def matched_beyond_own(subscription, topic: str, mode: str | None = None) -> int:
+    """:func:`beyond_own` of ``subscription``'s matched publishers now."""
+    return beyond_own(subscription.get_publisher_count(), topic, mode)
 
 
 def partition_of(profile_path: str) -> str | None:
