@@ -320,6 +320,9 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     plant = next(st for st in seen if st.name == "/robot_sim")
     keys = {kv.key for kv in plant.values}
     assert {"rate_hz", "missed", "latency_ms_p99", "e_stop", "protective_stop", "rejected"} <= keys
+    # who reaches its inputs, live: the controller's commands and the patient's torque, one each
+    pubs = {kv.key: kv.value for kv in plant.values if kv.key.startswith("publishers/")}
+    assert pubs["publishers/torque_command"] == "1" and pubs["publishers/patient/joint_torque"] == "1", pubs
     seen.clear()
     bad_state.publish(JointState(name=["elbow"], position=[0.0], velocity=[0.0], effort=[0.0]))    # not our joints
     wait_until(lambda: any(st.name == "/force_observer" and level(st) == WARN

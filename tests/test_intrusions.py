@@ -78,6 +78,9 @@ STRANGER = textwrap.dedent('''
         fake = DiagnosticArray(status=[DiagnosticStatus(name="/robot_sim", message="session complete", values=[
             KeyValue(key="missed_fraction", value="0.0")])])
         add(DiagnosticArray, "diagnostics", lambda k: fake)
+    if "estop" in what:     # an e-stop button: outside the partition, the graph cannot hear it
+        from std_msgs.msg import Bool
+        add(Bool, "e_stop", lambda k: Bool(data=True))
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -133,8 +136,12 @@ class Strangers:
         self.report = self.reports[0]
 
 
-def run(tmp_path, ros_domain, mode="lockstep", **kw):
-    return session.run_session("paper-3.1a", layout="sides", overrides=SHORT, domain_id=ros_domain, quiet=True,
+#: long enough (about 3 s) that an unheard publisher outlasts the supervisor's 2 s grace
+LONGER = SHORT | {"trials": 5}
+
+
+def run(tmp_path, ros_domain, mode="lockstep", overrides=SHORT, **kw):
+    return session.run_session("paper-3.1a", layout="sides", overrides=overrides, domain_id=ros_domain, quiet=True,
                                timeout=120, tmp_dir=str(tmp_path), mode=mode, **kw)
 
 
@@ -142,9 +149,9 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
     """Plausible torque commands, robot states and patient torques, a NaN flood, forged summaries and
     events, a wrong type on a graph topic, and a second aan_controller (w1 = 0.9): the session equals
     the offline run to 1e-9, no node heard any of it, and each stranger is named on its topics."""
-    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics;type", controller=True) as s:
-        res = run(tmp_path, ros_domain)
-    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics,estop;type", controller=True) as s:
+        res = run(tmp_path, ros_domain, overrides=LONGER)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", LONGER))
     assert s.report["rounds"] > 100, s.report            # it did publish, all along the session
     assert res["rejected_by_supervisor"] == {}           # no forged summary reached the supervisor
     for node, diag in res["nodes"].items():              # nor any message a node
@@ -155,6 +162,8 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
         assert "/stranger" in foreign.get(topic, []), (topic, foreign)
     # the copy of the controller is named as such on what the controller publishes
     assert "a second /aan_controller" in foreign["/torque_command"], foreign
+    # an e-stop the graph cannot hear is said to be so (its button needs the graph's profile)
+    assert res["unheard_publishers"] == {"/e_stop": ["/stranger"]}, res.get("unheard_publishers")
 
 
 def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_domain, tmp_path):

@@ -600,6 +600,8 @@ class GraphNode(LifecycleNode):
         span = max(1e-9, (now - prev[0]) / 1e9)
         values = {"rate_hz": round((self._progress - prev[1]) / span, 1), "rejected": rejected}
         values |= {f"rejected/{t}": n for t, n in sorted(self.rejected.items())}
+        # who reaches each input, live (more than the graph's own ends the node: intruders)
+        values |= {f"publishers/{t}": sub.get_publisher_count() for t, sub in sorted(self._inputs.items())}
         stop = getattr(self, "stop", None)
         values |= {"e_stop": self.e_stopped, "e_stops": self.e_stops,
                    "protective_stop": bool(stop and stop.engaged),
