@@ -135,7 +135,7 @@ def test_a_publisher_beyond_the_graphs_own_on_an_input_fails_the_node_naming_it(
         return
     assert code == 1
     assert plant.error.startswith("a publisher outside the graph reaches its inputs: /torque_command: 1 "
-                                  "publisher(s) beyond the graph's own (/second_controller)"), plant.error
+                                  "publisher(s) beyond the graph's own: /second_controller"), plant.error
     assert plant.counters()["intruders"] == {topics.COMMAND: 1}
     assert plant.stop.engaged           # its deactivation: the robot is held
 

@@ -23,7 +23,7 @@ from mcap_ros2.decoder import DecoderFactory
 from aan_core import params as P
 from aan_core import scenario
 from rehab_bringup import processes, session
-from rehab_bringup.errors import GraphFault
+from rehab_bringup.errors import GraphFault, SessionError
 from rehab_runtime import msgs, topics
 
 from helpers import gravity, wait_until
@@ -205,16 +205,20 @@ def test_a_real_time_session_that_cannot_keep_its_deadlines_fails_with_the_verdi
     assert verdict["stale_steps"] == 0 and verdict["protective_stops"] == []
 
 
-@pytest.mark.parametrize("scenario_name", ["paper-3.3", "paper-3.1a"], ids=["observer-in-the-loop", "observer-aside"])
-def test_a_node_paused_3_s_fails_the_verdict_naming_it(ros, scenario_name):
-    """The force observer stopped (SIGSTOP) for 3 s mid-trial, then continued (SIGCONT), in real time.
-    With its estimate in the loop (paper-3.3) the controller's protective stop names the stale topic
-    and its publisher, and the session fails naming it; with the observer beside the loop
-    (paper-3.1a) the session runs to its end but its verdict fails, naming the silent node. Either
+PAUSES = [("force_observer", "paper-3.3"), ("force_observer", "paper-3.1a"), ("patient_emulator", "paper-3.1a")]
+
+
+@pytest.mark.parametrize("exe, scenario_name", PAUSES, ids=["observer-in-the-loop", "observer-aside", "patient"])
+def test_a_node_paused_3_s_fails_the_session_naming_it(ros, exe, scenario_name):
+    """A node stopped (SIGSTOP) for 3 s mid-trial, then continued (SIGCONT), in real time. The force
+    observer with its estimate in the loop (paper-3.3): the controller's protective stop names the
+    stale topic and its publisher, and the session fails naming it; beside the loop (paper-3.1a): the
+    session runs to its end but its verdict fails, naming the silent node alone. The patient
+    emulator: the plant's protective stop names the patient's stale inputs and their publisher. Either
     way the graph ends: no hang, the result says why."""
     runner, out = _session_in_a_thread(ros, scenario_name, OVER | {"trials": 3, "trial_period": 2.0})
     try:
-        pid = _child("lib/aan_controller/force_observer")
+        pid = _child(f"lib/{EXES[exe]}/{exe}")
         os.kill(pid, signal.SIGSTOP)
         try:        # the pause is the fault itself (3 s of a stopped process), not a wait for anything
             resume = time.monotonic() + 3.0
@@ -226,7 +230,10 @@ def test_a_node_paused_3_s_fails_the_verdict_naming_it(ros, scenario_name):
     assert not runner.is_alive()
     err = out.get("error")
     text = str(err)
-    if scenario_name == "paper-3.3":
+    if exe == "patient_emulator":
+        assert isinstance(err, SessionError), out
+        assert "patient inputs stale" in text and "from /patient_emulator" in text, text[:2000]
+    elif scenario_name == "paper-3.3":
         assert isinstance(err, GraphFault), out
         assert "/interaction_torque_estimate stale" in text and "from /force_observer" in text, text[:2000]
     else:

@@ -308,8 +308,8 @@ def build(name: str, given: dict) -> Scenario:
                             f"and divide trial_period = {T!r} s")
     ticks = values["trials"] * (round(T / dt) + 1)
     if ticks > values["limits.max_ticks"]:
-        raise ScenarioError(f"the run has {ticks:,} ticks (trials = {values['trials']} x (trial_period / dt + 1) = "
-                            f"{round(T / dt) + 1:,}), beyond limits.max_ticks = {values['limits.max_ticks']:,}: "
+        raise ScenarioError(f"the run has {ticks:,} ticks ({values['trials']} trials x {round(T / dt) + 1:,} ticks "
+                            f"each: trial_period / dt + 1), beyond limits.max_ticks = {values['limits.max_ticks']:,}: "
                             f"set limits.max_ticks to run one that long")
     # Stamps are n * dt in integer nanoseconds (the tick grid refuses a dt that is not a whole number of them).
     try:

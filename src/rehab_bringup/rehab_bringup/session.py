@@ -162,6 +162,8 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
                    else "exited before the session's end")
             hold_safe_state(sup, spin, FAULT_HOLD_S)        # whatever it was, the rest of the graph holds
             said = node_words(sup, nodes)
+            if sup.foreign:     # named by now, where a node that failed at its first match could not yet
+                said += f"publishers outside the graph: {strangers(sup.foreign)}; "
             if tag is None:
                 raise GraphFault(f"{said}a node stopped before the session's end and its process {how} "
                                  f"({procs.states()}; logs in {procs.work})")
@@ -385,8 +387,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if mode == "realtime":
             result["silent_nodes"] = dict(sup.silent)
-        if sup.unheard:
-            result["unheard_publishers"] = dict(sup.unheard)
+        result["unheard_publishers"] = dict(sup.unheard)
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)

@@ -194,7 +194,7 @@ class SessionSupervisor(Node):
 
     def e_stop(self, why: str) -> None:
         """Trigger the e-stop on the graph (every node latches it)."""
-        self.get_logger().error(f"e-stop: {why}")
+        self.get_logger().error(f"the session triggers the e-stop: {why}")
         self._e_stop.publish(Bool(data=True))
 
     def final(self, names) -> bool:

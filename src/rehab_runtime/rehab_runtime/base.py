@@ -436,8 +436,8 @@ class GraphNode(LifecycleNode):
             extra = trust.beyond_own(matched, topic, self.mode)
             if extra > allowed:
                 self.intruded[topic] = max(extra, self.intruded.get(topic, 0))
-                who = ", ".join(trust.strangers(self, topic, mode=self.mode)) or "not named by the graph API yet"
-                out.append(f"{self.resolve_topic_name(topic)}: {extra} publisher(s) beyond the graph's own ({who})")
+                who = "; ".join(trust.strangers(self, topic, mode=self.mode)) or "none named by the graph API yet"
+                out.append(f"{self.resolve_topic_name(topic)}: {extra} publisher(s) beyond the graph's own: {who}")
         return out
 
     def fresh(self, topic: str, stamp_ns: int) -> bool:

@@ -30,7 +30,7 @@ def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, g
               mode: str | None = None) -> list[str]:
     """Publishers of ``topic`` that are not the graph's own, as the graph API shows them: a node not
     among the graph's publishers of it, a second endpoint of one of them ("a second /aan_controller":
-    a copy of a graph node), or an endpoint without a ROS node. Discovery can show an endpoint before
+    a copy of a graph node), or an endpoint without a ROS node name. Discovery can show an endpoint before
     its node's name: with ``unnamed`` (endpoint GID → when first seen nameless, kept by the caller) such
     an endpoint counts only once it has stayed nameless for ``grace_s`` (a DDS writer outside ROS
     never gets a name)."""
@@ -42,7 +42,7 @@ def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, g
             gid = bytes(info.endpoint_gid).hex()
             if unnamed is not None and now - unnamed.setdefault(gid, now) < grace_s:
                 continue
-            out.append(f"(an endpoint without a ROS node, {gid[:24]})")
+            out.append(f"an endpoint not (yet) named by any ROS node, GID {gid[:24]}")
             continue
         who = qualified(info.node_name, info.node_namespace)
         seen[who] = seen.get(who, 0) + 1

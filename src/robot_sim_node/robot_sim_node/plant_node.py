@@ -41,7 +41,7 @@ from aan_core.plant import (
     integrates_at,
 )
 from aan_core.safety import ProtectiveStop, StopGains, stop_torque
-from rehab_runtime import msgs, runner, topics
+from rehab_runtime import msgs, runner, topics, trust
 from rehab_runtime.base import GraphNode
 
 
@@ -387,13 +387,16 @@ class RobotSimNode(GraphNode):
                                                 self.command_timeout)
         if stale:
             self.stale_steps += counted
-            self.engage_stop(f"torque commands stale: {stale}")
+            if not self.stop.engaged:       # named once (a graph query), as the stop latches
+                topic = self._inputs_subs[0].topic_name
+                self.engage_stop(f"torque commands stale: {stale} on {topic} from {trust.publishers_of(self, topic)}")
         heard = self._patient_heard      # the patient emulator lost in a trial: its result would not be the experiment's
         if heard is not None and counted:
             self._patient_heard = heard = (heard[0] + 1, heard[1])
             stale = self._stale(*heard, now, "graph.patient_timeout", self.patient_timeout)
             if stale and not self.stop.engaged:
-                self.engage_stop(f"patient inputs stale: {stale}")
+                self.engage_stop(f"patient inputs stale: {stale} from "
+                                 f"{trust.publishers_of(self, topics.PATIENT_TORQUE)}")
         if self.stop.engaged:
             tau_c = self._stop_torque()
             self.stop_steps += 1
