@@ -51,16 +51,16 @@ def test_in_process_records_every_message(ros, tmp_path):
                                                                  trials=2, **{"graph.mode": "realtime"})))
     src = ros.node("publishers", namespace="/robot1")
     samples = sample_messages(40)
-    # the graph topics as relative names in /robot1 (/clock stays absolute), plus one topic the
-    # recorder only finds by discovery
-    name = {t: t if t == "/clock" else t.lstrip("/") for t, _ in samples}
+    # the graph topics as relative names in /robot1 (its clock too), plus one topic the recorder only
+    # finds by discovery
+    name = {t: t.lstrip("/") for t, _ in samples}
     pubs = {t: src.create_publisher(type(m), name[t], topics.qos_of(t)) for t, m in samples[:6]}
     pubs["/extra"] = src.create_publisher(String, "extra/chatter", 10)
     _wait_matched(ros, pubs.values())
     sent = list(samples) + [("/extra", String(data=f"s{i}")) for i in range(40)]
     for t, m in sent:
         pubs[t].publish(m)
-    full = {(t if t == "/clock" else "/robot1" + t): t for t in pubs if t != "/extra"}   # recorded name → key
+    full = {"/robot1" + t: t for t in pubs if t != "/extra"}   # recorded name → key
     full["/robot1/extra/chatter"] = "/extra"
     want = {topic: sum(1 for t, _ in sent if t == short) for topic, short in full.items()}
     wait_until(lambda: all(rec.counts.get(t, 0) >= n for t, n in want.items()), 10.0, ros.spin,
@@ -83,8 +83,8 @@ def test_in_process_records_every_message(ros, tmp_path):
     assert js.metadata["topic_type_hash"] == mcap_bag.type_hash("sensor_msgs/msg/JointState")
     offered = mcap_bag.parse_offered_qos_profiles(js.metadata["offered_qos_profiles"])
     assert len(offered) == 1 and offered[0]["durability"] == "transient_local" and offered[0]["reliability"] == "reliable"
-    assert mcap_bag.parse_offered_qos_profiles(chans["/clock"].metadata["offered_qos_profiles"])[0]["durability"] \
-        == "volatile"
+    assert mcap_bag.parse_offered_qos_profiles(chans["/robot1/clock"].metadata["offered_qos_profiles"])[0][
+        "durability"] == "volatile"
     md = yaml.safe_load(meta["rosbag2"]["serialized_metadata"])
     assert md["message_count"] == sum(info["topics"].values())
     sc = meta[mcap_bag.SCENARIO_RECORD]

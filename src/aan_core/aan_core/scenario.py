@@ -7,6 +7,7 @@ that configures both the node graph and the offline runner.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -90,6 +91,28 @@ def _flat_items(tree: dict, prefix: str = ""):
             yield from _flat_items(v, f"{prefix}{k}.")
         else:
             yield f"{prefix}{k}", v
+
+
+def section_pattern(section: str) -> re.Pattern:
+    """The fully qualified node names a parameter file's section key reaches, as rcl matches them: a
+    key without a leading '/' is under the root namespace; ``*`` is one name token, ``**`` any number
+    of them (none included): ``/**`` reaches every node, ``/**/aan_controller`` an aan_controller in
+    any namespace, ``aan_controller`` only ``/aan_controller``."""
+    out = []
+    for token in str(section).strip("/").split("/"):
+        out.append("(?:/[^/]+)*" if token == "**" else "/[^/]+" if token == "*" else "/" + re.escape(token))
+    return re.compile("^" + "".join(out) + "$")
+
+
+def sections_reaching_no_node(sections, nodes) -> list[str]:
+    """The section keys of ``sections`` that reach none of ``nodes`` (fully qualified names)."""
+    return [s for s in sections if not any(section_pattern(s).match(n) for n in nodes)]
+
+
+def sections_of(path: str | Path) -> list[str]:
+    """The section keys (node names or patterns) of a parameter file."""
+    doc = load_yaml(Path(path).read_text(), str(path))
+    return [str(k) for k in doc] if isinstance(doc, dict) else []
 
 
 def parse_param_file(text: str, source: str = "<scenario>") -> dict:

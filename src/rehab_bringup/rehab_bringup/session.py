@@ -292,11 +292,15 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     sc = S.load(S.resolve(scenario_ref), overrides)
+    nodes = ["/" + n for n in P.ALL_CORE]
+    # a section that reaches none of the graph's nodes would be applied to nothing, without a word
+    if stray := S.sections_reaching_no_node(S.sections_of(S.resolve(scenario_ref)), nodes):
+        raise SessionError(f"{scenario_ref}: section {stray[0]!r} reaches no node of the graph ({', '.join(nodes)}); "
+                           f"its parameters would not be applied (a node in any namespace: '/**/<node>')")
     if priority is not None:
         why = fifo_priority_error(priority)
         if why:
             raise SessionError(f"--priority {priority}: {why}")
-    nodes = ["/" + n for n in P.ALL_CORE]
     ours = domain_id is None or not domains.holds(domain_id)    # release only a lock taken here
     try:
         dom = domains.allocate_domain(domain_id)

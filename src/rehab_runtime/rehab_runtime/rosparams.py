@@ -108,3 +108,37 @@ def scenario_of(node: Node, values: dict) -> scenario.Scenario:
         # dt = 0.004 s): dt itself passes the cross-checks whatever the scenario's
         given["metrics.sample_period"] = given["dt"]
     return scenario.build(node.get_name(), given)
+
+
+def params_files(argv) -> list[str]:
+    """The ``--params-file`` paths among the ROS arguments of ``argv`` (after ``--ros-args``)."""
+    out, ros = [], False
+    it = iter(argv or ())
+    for a in it:
+        if a == "--ros-args":
+            ros = True
+        elif a == "--":
+            ros = False
+        elif ros and a == "--params-file":
+            out.append(next(it, ""))
+    return out
+
+
+def refuse_sections_for_no_node(argv, nodes) -> None:
+    """ValueError naming a section of a ``--params-file`` meant for one of ``nodes`` (this process's:
+    its last name is one of theirs) that reaches none of them, as rcl matches sections: e.g.
+    ``aan_controller:`` for a node run as ``/finger2/aan_controller`` (under ``-r __ns:=``) reaches only
+    ``/aan_controller``, and the node would run the defaults without a word. Sections for the nodes
+    of other processes are theirs to check."""
+    names = [n.get_fully_qualified_name() for n in nodes]
+    base = {n.get_name() for n in nodes}
+    for path in params_files(argv):
+        try:
+            sections = scenario.sections_of(path)
+        except (OSError, scenario.ScenarioError):
+            continue                    # rcl read it; a file of its own that is not ours to judge
+        for sec in scenario.sections_reaching_no_node(sections, names):
+            if sec.rstrip("/").split("/")[-1] in base:
+                raise ValueError(f"parameter file {path}: section {sec!r} reaches no node here ({', '.join(names)}): "
+                                 f"its parameters would not be applied; name the node as it runs, or any "
+                                 f"namespace with '/**/{sec.rstrip('/').split('/')[-1]}'")

@@ -21,6 +21,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
+from . import rosparams
 from .teardown import participant_identity, teardown
 
 
@@ -172,6 +173,7 @@ def run(factories, args=None, executor_for=None) -> int:
     try:
         for f in factories:            # one by one: a failing constructor leaves the others to destroy
             nodes.append(f())
+        rosparams.refuse_sections_for_no_node(sys.argv if args is None else args, nodes)
         identity = participant_identity(nodes)      # readable now, not after a SIGTERM
         if any(getattr(n, "mode", None) == "realtime" for n in nodes):
             gc.collect()      # real time: what was built so far is set aside for good, before any trial

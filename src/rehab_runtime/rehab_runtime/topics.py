@@ -1,4 +1,4 @@
-"""Topic names (relative: a namespace per robot works), types and QoS of the graph.
+"""Topic names (all relative: a namespace per robot works, its clock included), types and QoS of the graph.
 
 Every graph topic is reliable and keeps a deep history, so that no tick is lost in lockstep and the
 recorder sees every message; ``TRANSIENT_LOCAL`` lets a node that joins late still get the first tick.
@@ -26,7 +26,9 @@ DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/Dia
 E_STOP = "e_stop"                              # anyone → every node (std_msgs/Bool): true latches the e-stop
 SAFETY_RESET = "safety_reset"                  # operator → every node (std_msgs/Empty): releases e-stop and protective stop
 SAFETY_EVENT = "safety_event"                  # plant, controller (DiagnosticStatus): protective_stop/standstill/e_stop/reset
-CLOCK = "/clock"                               # plant (rosgraph_msgs/Clock): simulated time
+CLOCK = "clock"                                # plant (rosgraph_msgs/Clock): simulated time, one per robot
+#                                                 (/clock in the root namespace; a use_sim_time node of a
+#                                                 namespaced robot remaps /clock to it: -r /clock:=/finger1/clock)
 #: hidden topic (not recorded) where the recorder reports what it has written (std_msgs/String,
 #: msgs.recorder_status / msgs.recorded_counts)
 RECORDER_STATUS = "_bag_recorder/status"
@@ -110,7 +112,8 @@ def input_qos(reliability: str) -> QoSProfile:
 def qos_of(topic: str, driver_shaped: bool = False) -> QoSProfile:
     """The QoS the graph's publisher of ``topic`` (a name of :data:`GRAPH_TOPICS`) offers;
     ``driver_shaped``: the plant stands in for a ros2_control robot (real time, ``command.shape``
-    float64_multi_array)."""
+    float64_multi_array). A leading '/' (the name in the root namespace) is the same topic."""
+    topic = topic.lstrip("/")
     if topic == CLOCK:
         return CLOCK_QOS
     if topic in OPERATOR_TOPICS:

@@ -1,6 +1,7 @@
 # Sect. 3.4, Fig. 7 (dotted): the minimal assist-as-needed baseline of ref. [28], eq. (31), K_1 = I, r* = 0.8 rad.
 # ROS 2 parameter file: the same file configures the node graph (ros2 run ... --params-file) and
-# ./rehab offline. Values shared by several nodes are under /**; every other key is read by its node.
+# ./rehab offline. Values shared by several nodes are under /**; every other key is read by its node, in
+# any namespace (/**/<node>: -r __ns:=/finger1 runs the same experiment).
 # Parameters not set here take the defaults listed in the README (src/aan_core/aan_core/params.py).
 /**:
   ros__parameters:
@@ -8,15 +9,15 @@
     trial_period: 10.0
     trials: 4
     reset_each_trial: true
-robot_sim:
+/**/robot_sim:
   ros__parameters:
     initial:
       q: [3.0, 2.0]
       dq: [1.0, 0.0]
-aan_controller:
+/**/aan_controller:
   ros__parameters:
     controller: {law: minimal}
     minimal: {initial_stiffness: 1.0, motion_reference: 0.8, exponent: corrected}
-patient_emulator:
+/**/patient_emulator:
   ros__parameters:
     patient: {profile: constant, torque: [10.0, 0.0]}

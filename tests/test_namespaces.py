@@ -1,0 +1,107 @@
+"""A graph's nodes under a namespace (``-r __ns:=/finger2``), configured by the same preset files:
+the sections that reach them (rcl's matching), and a loud refusal of one that reaches none."""
+from __future__ import annotations
+
+import subprocess
+
+import pytest
+from rcl_interfaces.srv import GetParameters
+
+from aan_core import scenario
+from rehab_bringup import session
+from rehab_bringup.processes import executable
+
+from helpers import wait_until
+
+PRESET_3_1B = str(scenario.resolve("paper-3.1b"))
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("section, node, reaches", [
+    ("/**", "/aan_controller", True), ("/**", "/finger2/aan_controller", True),
+    ("/**/aan_controller", "/aan_controller", True), ("/**/aan_controller", "/a/b/aan_controller", True),
+    ("aan_controller", "/aan_controller", True), ("aan_controller", "/finger2/aan_controller", False),
+    ("/finger2/aan_controller", "/finger2/aan_controller", True), ("/finger2/aan_controller", "/aan_controller", False),
+    ("/*/aan_controller", "/finger2/aan_controller", True), ("/*/aan_controller", "/aan_controller", False),
+    ("/**/aan_controller", "/finger2/robot_sim", False), ("aan_control", "/aan_controller", False),
+])
+def test_a_section_reaches_the_nodes_rcl_would_apply_it_to(section, node, reaches):
+    assert bool(scenario.section_pattern(section).match(node)) is reaches
+    assert scenario.sections_reaching_no_node([section], [node]) == ([] if reaches else [section])
+
+
+@pytest.mark.system
+def test_a_namespaced_node_takes_the_presets_values(ros, tmp_path):
+    """paper-3.1b's controller section (``/**/aan_controller``) reaches ``/finger2/aan_controller``: it
+    holds w1 = 0.6, not the default 0.4 (read over its parameter service by a client of the test)."""
+    p = subprocess.Popen([executable("aan_controller", "aan_controller"), "--ros-args", "-r", "__ns:=/finger2",
+                          "--params-file", PRESET_3_1B, "-p", "graph.autostart:=false"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        client = ros.node("parameter_reader").create_client(GetParameters, "/finger2/aan_controller/get_parameters")
+        wait_until(lambda: client.service_is_ready() or p.poll() is not None, 30.0, ros.spin, "its parameter service")
+        assert p.poll() is None, p.stdout.read()
+        future = client.call_async(GetParameters.Request(names=["interaction_factor.initial", "trials"]))
+        wait_until(future.done, 10.0, ros.spin, "the answer")
+        w, trials = [v.double_value if v.type == 3 else v.integer_value for v in future.result().values]
+        assert (w, trials) == (0.6, 4)
+    finally:
+        p.terminate()
+        p.wait(timeout=30)
+
+
+@pytest.mark.system
+def test_a_section_that_reaches_no_node_is_refused_naming_it(ros_domain, tmp_path):
+    """A section for the node under the root namespace, given to it under /finger2: the executable
+    exits 2 at start-up with one line naming the section and the node as it runs; ./rehab session
+    refuses a scenario with a section that reaches none of its graph's nodes, before starting any."""
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters: {trials: 2}\naan_controller:\n  ros__parameters:\n"
+                   "    interaction_factor: {initial: 0.6}\n")
+    p = subprocess.run([executable("aan_controller", "aan_controller"), "--ros-args", "-r", "__ns:=/finger2",
+                        "--params-file", str(bad), "-p", "graph.autostart:=false"], capture_output=True, text=True,
+                       timeout=60)
+    out = p.stdout + p.stderr
+    errors = [line for line in out.splitlines() if line.startswith("error:")]
+    assert p.returncode == 2 and "Traceback" not in out, out[-2000:]
+    assert len(errors) == 1 and "section 'aan_controller' reaches no node here (/finger2/aan_controller)" in errors[0]
+    stray = tmp_path / "stray.yaml"
+    stray.write_text(bad.read_text().replace("aan_controller:", "/finger2/aan_controller:"))
+    with pytest.raises(session.SessionError, match=r"section '/finger2/aan_controller' reaches no node of the graph"):
+        session.run_session(str(stray), domain_id=ros_domain, quiet=True, timeout=60, tmp_dir=str(tmp_path))
+    assert list(tmp_path.glob("rehab-session-*")) == []         # refused before anything started
+
+
+@pytest.mark.ros
+def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_own_clocks(ros):
+    """/finger1 on paper-3.1a and /finger2 on paper-3.1b, lockstep, in one process on one domain: each
+    controller summarises its own experiment, equal to its offline run to 1e-9, and a use_sim_time
+    node of /finger1 (its /clock remapped to the robot's) sees that robot's time only: it never goes
+    back, while the other robot's clock runs too."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from aan_core import params as P
+    from rehab_bringup import inprocess
+    from rehab_runtime import runner
+
+    from helpers import assert_equal_to_offline
+
+    short = {"trial_period": 0.5, "trials": 2}
+    graphs = {ns: (sc := scenario.load(name, short), inprocess.build_graph(sc, context=ros.context, namespace=ns))
+              for ns, name in (("/finger1", "paper-3.1a"), ("/finger2", "paper-3.1b"))}
+    probe = ros.add(Node("time_probe", namespace="/finger1", context=ros.context,
+                         parameter_overrides=[Parameter("use_sim_time", value=True)],
+                         cli_args=["--ros-args", "-r", "/clock:=/finger1/clock"]))
+    seen = []
+    probe.create_timer(0.001, lambda: seen.append(probe.get_clock().now().nanoseconds), clock=None)
+    nodes = [n for _, g in graphs.values() for n in g.values()]
+    for n in nodes:
+        ros.add(n)
+    assert runner.spin_until_done(ros.executor, nodes, ros.context, deadline_s=120.0) == 0
+    for ns, (sc, g) in graphs.items():
+        assert_equal_to_offline(inprocess.summary(sc, g, "lockstep"), sc)
+        assert g[P.CONTROLLER].get_fully_qualified_name() == f"{ns}/aan_controller"
+    stamps = [t for t in seen if t > 0]
+    assert stamps, "the probe never got the robot's time"
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])), "the probe's time went back"
