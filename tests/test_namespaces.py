@@ -73,19 +73,25 @@ def test_a_section_that_reaches_no_node_is_refused_naming_it(ros_domain, tmp_pat
 
 
 @pytest.mark.ros
-def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_own_clocks(ros):
+def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_own_clocks(ros, tmp_path):
     """/finger1 on paper-3.1a and /finger2 on paper-3.1b, lockstep, in one process on one domain: each
-    controller summarises its own experiment, equal to its offline run to 1e-9, and a use_sim_time
-    node of /finger1 (its /clock remapped to the robot's) sees that robot's time only: it never goes
-    back, while the other robot's clock runs too."""
+    controller summarises its own experiment, equal to its offline run to 1e-9; a use_sim_time node of
+    /finger1 (its /clock remapped to the robot's) sees that robot's time only: it never goes back,
+    while the other robot's clock runs too; a recorder in /finger1 records /finger1's topics only."""
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
     from aan_core import params as P
+    from rehab_bag.check import bag_counts
+    from rehab_bag.recorder import BagRecorderNode
     from rehab_bringup import inprocess
     from rehab_runtime import runner
 
     from helpers import assert_equal_to_offline
+
+    bag = tmp_path / "finger1.mcap"
+    recorder = ros.add(BagRecorderNode(context=ros.context, namespace="/finger1", parameter_overrides=[
+        Parameter("output", value=str(bag)), Parameter("discovery_period", value=0.05)]))
 
     short = {"trial_period": 0.5, "trials": 2}
     graphs = {ns: (sc := scenario.load(name, short), inprocess.build_graph(sc, context=ros.context, namespace=ns))
@@ -102,6 +108,10 @@ def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_
     for ns, (sc, g) in graphs.items():
         assert_equal_to_offline(inprocess.summary(sc, g, "lockstep"), sc)
         assert g[P.CONTROLLER].get_fully_qualified_name() == f"{ns}/aan_controller"
+    recorder.close()
+    recorded = bag_counts(str(bag))
+    assert recorded.get("/finger1/joint_states", 0) > 0 and recorded.get("/finger1/clock", 0) > 0, recorded
+    assert all(t.startswith("/finger1/") for t in recorded), sorted(recorded)
     stamps = [t for t in seen if t > 0]
     assert stamps, "the probe never got the robot's time"
     assert all(b >= a for a, b in zip(stamps, stamps[1:])), "the probe's time went back"

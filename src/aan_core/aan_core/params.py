@@ -378,6 +378,9 @@ RECORDER_PARAMS: tuple[Param, ...] = (
        "about this much; 0: by size only", _REC, lo=0.0, hi=3600.0, scenario=False),
     _p("discovery_period", "double", 0.2, "s", "Period of the poll for new topics and publishers", _REC,
        lo=0.01, hi=60.0, scenario=False),
+    _p("all_namespaces", "bool", False, "",
+       "Also record the topics discovered outside the recorder's own namespace (another robot's graph); by default "
+       "a recorder in /finger1 records /finger1/... only (in the root namespace: everything)", _REC, scenario=False),
     _p("scenario_name", "string", "", "", "Name of the scenario stored with its parameters (e.g. paper-3.1a)", _REC,
        scenario=False),
     _p("source_timestamps", "bool", False, "",

@@ -6,8 +6,9 @@
   lifecycle ``transition_event`` topics (relative names resolved in
   the node's namespace), so that the plant, which waits for ``graph.state_subscribers`` matched
   ``joint_states`` subscriptions, does not start before the recorder listens. Every other topic is
-  subscribed once it shows up in the graph with a publisher (polled every ``discovery_period`` s);
-  hidden topics (a name part starting with ``_``) are skipped.
+  subscribed once it shows up in the graph with a publisher (polled every ``discovery_period`` s),
+  if it is in the recorder's namespace (another robot's graph is not; ``all_namespaces`` records
+  them too); hidden topics (a name part starting with ``_``) are skipped.
 - QoS: reliable and ``KEEP_LAST`` with depth ≥ 1000 (as :data:`topics.GRAPH_QOS`), so that a burst
   never overwrites an unread sample. Early graph topics use the QoS their publishers are built
   with (transient local, except ``/clock``, which is volatile); discovered
@@ -125,6 +126,7 @@ class BagRecorderNode(Node):
         if unknown:         # a recorder takes any parameter file; a misspelled setting is at least named
             self.get_logger().warning(f"ignoring unknown parameters {unknown}")
         v = rosparams.declare(self, P.RECORDER_PARAMS)      # refused with the reason if out of range
+        self._all_namespaces = v["all_namespaces"]
         self.output = Path(v["output"]) if v["output"] else None
         if self.output is None:
             raise ValueError("parameter 'output' is required (-p output:=PATH.mcap)")
@@ -206,7 +208,7 @@ class BagRecorderNode(Node):
             if topic in self._subs:
                 self._check_compatible(topic)
                 continue
-            if topic_or_service_is_hidden(topic) or topic in self._skipped:
+            if topic_or_service_is_hidden(topic) or topic in self._skipped or not self._ours(topic):
                 continue
             if len(types) != 1:
                 self._warn_once(topic, f"not recording {topic}: it has several types {types}")
@@ -215,6 +217,12 @@ class BagRecorderNode(Node):
             if pubs and self._subscribe(topic, types[0], adapted_qos(pubs)):
                 self._pub_counts[topic] = len(pubs)
                 self.get_logger().info(f"recording {topic} ({types[0]})")
+
+    def _ours(self, topic: str) -> bool:
+        """Whether a discovered ``topic`` is this recorder's to record: in its namespace (another
+        robot's graph is not), or any with ``all_namespaces``."""
+        ns = self.get_namespace().rstrip("/")
+        return self._all_namespaces or not ns or topic.startswith(ns + "/")
 
     def _check_compatible(self, topic: str) -> None:
         n = self.count_publishers(topic)
