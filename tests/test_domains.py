@@ -66,3 +66,30 @@ def test_a_domain_ros_does_not_accept_is_refused_naming_the_range(bad):
     with pytest.raises(domains.DomainError, match=rf"ROS_DOMAIN_ID {bad} is outside 0..232"):
         domains.allocate_domain(bad)
     assert not domains.holds(bad)
+
+
+def test_a_shell_takes_a_domain_for_the_processes_it_starts():
+    """``eval "$(./rehab domain N)"``: the shell holds N's lock (on a descriptor its children
+    inherit) and exports it; no session or test takes N while the shell lives; N is free once it exits."""
+    d = domains.allocate_domain()
+    domains.release_domain(d)
+    p = subprocess.Popen(["bash", "-c", f'eval "$("{sys.executable}" -m rehab_runtime.domains {d})" && '
+                                        f'echo "held $ROS_DOMAIN_ID $ROS_AUTOMATIC_DISCOVERY_RANGE" && read line'],
+                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == f"held {d} LOCALHOST"
+        with pytest.raises(domains.DomainError, match=f"ROS_DOMAIN_ID {d} is held"):
+            domains.allocate_domain(d)
+    finally:
+        p.stdin.close()
+        p.wait(timeout=30)
+    assert domains.allocate_domain(d) == d
+    domains.release_domain(d)
+
+
+def test_a_shell_asking_for_a_domain_ros_refuses_gets_one_error_line():
+    p = subprocess.run(["bash", "-c", f'eval "$("{sys.executable}" -m rehab_runtime.domains 500)" && echo taken'],
+                       capture_output=True, text=True, timeout=30)
+    assert p.returncode != 0 and "taken" not in p.stdout
+    assert p.stderr.strip().splitlines() == ["error: ROS_DOMAIN_ID 500 is outside 0..232, the domains ROS 2 accepts "
+                                             "(1..101 also keep clear of Linux's ephemeral ports)"], p.stderr

@@ -84,3 +84,42 @@ def domain_lock_fd(i: int) -> int:
     holding it keeps the domain taken until it exits, so processes left behind by a killed session
     or benchmark are never joined by the next run."""
     return _held_locks[i].fileno()
+
+
+#: the descriptor a shell holds its domain lock on (``./rehab domain``): high, out of a user's way
+SHELL_FD = 199
+
+
+def shell_code(i: int) -> str:
+    """Shell code that takes domain ``i``'s lock for the shell that evaluates it (on descriptor
+    :data:`SHELL_FD`, which every process the shell starts inherits: the domain stays taken while the
+    shell or any of them lives) and exports it, or fails naming the domain."""
+    import shlex
+    path = shlex.quote(str(lock_dir() / f"{i}.lock"))
+    why = shlex.quote(f"error: ROS_DOMAIN_ID {i} is held by another session or test on this machine")
+    return (f"exec {SHELL_FD}>{path} && flock -n {SHELL_FD} && export ROS_DOMAIN_ID={i} "
+            f"ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST || {{ echo {why} >&2; false; }}")
+
+
+def main(argv=None) -> int:
+    """``./rehab domain [N]``: print the shell code that takes a free domain (or ``N``) for the
+    calling shell, the way a session does for its processes (``eval "$(./rehab domain)"``)."""
+    import argparse
+    import sys
+    ap = argparse.ArgumentParser(prog="rehab domain", description='print the shell code that takes a free '
+                                 'ROS_DOMAIN_ID (or DOMAIN) for the calling shell: eval "$(./rehab domain)"')
+    ap.add_argument("domain", nargs="?", type=int, help="this ROS_DOMAIN_ID (default: a free one)")
+    a = ap.parse_args(argv)
+    try:
+        i = allocate_domain(a.domain)
+    except DomainError as e:
+        print("false")          # what the shell evaluates: the error itself is said once, here
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    release_domain(i)          # the shell takes it next (flock -n: it fails, naming it, if someone came between)
+    print(shell_code(i))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
