@@ -177,7 +177,9 @@ SUPERVISOR_SAYS = "a publisher outside the graph reaches the session's own subsc
 
 
 @pytest.mark.parametrize("kinds, mode, want", [
-    ("torque", "lockstep", NODE_SAYS + "/torque_command: 1 publisher(s) beyond the graph's own: /stranger"),
+    # a node counts it at activation or at its first match, maybe before discovery has its name: the
+    # session's error then names it from the supervisor's view
+    ("torque", "lockstep", NODE_SAYS + "/torque_command: 1 publisher(s) beyond the graph's own: "),
     ("summary", "lockstep", SUPERVISOR_SAYS + "/trial_summary"),
     # the supervisor hears trial_event too: whichever of it and the nodes counts first ends the session
     ("event", "lockstep", (NODE_SAYS + "/trial_event: 1 publisher(s) beyond", SUPERVISOR_SAYS + "/trial_event")),
