@@ -296,3 +296,30 @@ def test_the_bag_check_tells_missing_from_extra_messages(tmp_path):
         check.check_bag(str(path), said, nodes=["/patient_emulator"])
     exact = {"/n": {"published": {"/joint_states": 5, "/torque_command": 7, "/stiffness": 3}}}
     assert check.check_bag(str(path), exact)["verdict"].startswith("every message published is in the bag")
+
+
+def test_info_shows_one_trial_table_per_robot_when_a_bag_holds_several(tmp_path, capsys):
+    """Two robots' summaries in one bag (/finger1 on paper-3.1a, /finger2 on paper-3.1b): ``bag info``
+    prints a table for each, with each one's w, and its JSON has them by namespace."""
+    runs = {ns: offline.simulate(S.load(name, {"trial_period": 0.5, "trials": 2})).to_json()["trials"]
+            for ns, name in (("/finger1", "paper-3.1a"), ("/finger2", "paper-3.1b"))}
+    path = tmp_path / "two.mcap"
+    k = 0
+    with BagWriter(path) as w:
+        for ns, trials in runs.items():
+            topic = f"{ns}/{topics.TRIAL_SUMMARY}"
+            for s in trials:
+                m = msgs.status("trial_summary", f"trial {s['index']}", {"index": s["index"], "json": json.dumps(s)})
+                if not w.has_topic(topic):
+                    w.add_topic(topic, type_name(m), offered_qos_profiles=[topics.GRAPH_QOS])
+                w.write(topic, cdr(m), T0 + 1000 * k)
+                k += 1
+    code, text, _ = bag("info", path, capsys=capsys)
+    assert code == 0
+    for ns, w1 in (("/finger1", "0.400"), ("/finger2", "0.600")):
+        part = text.split(f"robot {ns}: 2 trial(s)")[1].split("robot /")[0]
+        assert part.count(w1) == 2, (ns, part)
+    code, out, _ = bag("info", path, "--json", capsys=capsys)
+    d = json.loads(out)
+    assert {ns: [t["w"] for t in ts] for ns, ts in d["robots"].items()} == {"/finger1": [0.4, 0.4],
+                                                                             "/finger2": [0.6, 0.6]}

@@ -258,16 +258,23 @@ def info_dict(bag: Bag) -> dict:
     return d
 
 
+def robots_of(bag: Bag) -> dict:
+    """``{namespace: its trial_summary topic}`` of every robot whose summaries the bag holds ("" for
+    the root namespace)."""
+    suffix = "/" + topics.TRIAL_SUMMARY
+    return {t[: -len(suffix)]: t for t in sorted(bag.stats) if t.endswith(suffix)}
+
+
 def cmd_info(a) -> int:
     bag = Bag(a.bag, decode=(topics.TRIAL_SUMMARY,))
-    try:
-        ts_topic = find_topic(bag.stats, topics.TRIAL_SUMMARY)
-    except BagError:            # several robots: info lists them all, the table needs one
-        ts_topic = None
+    robots = robots_of(bag)
     d = info_dict(bag)
-    trials = trial_summaries(bag, ts_topic)
+    per_robot = {ns: trial_summaries(bag, t) for ns, t in robots.items()}
+    trials = next(iter(per_robot.values())) if len(per_robot) == 1 else []
     if a.json:
         d["trials"] = trials
+        if len(per_robot) > 1:          # several robots: one list of trials each
+            d["robots"] = per_robot
         print(json.dumps(d, indent=2))
         return 0
     lines = [f"Files:             {bag.path.name}",
@@ -300,6 +307,11 @@ def cmd_info(a) -> int:
         sc = _scenario_or_none(bag)
         print()
         print(_trial_table(trials, sc))
+    elif len(per_robot) > 1:    # the bag's scenario record is its recorder's, not each robot's: plain tables
+        for ns, its in per_robot.items():
+            print(f"\nrobot {ns or '/'}: {len(its)} trial(s) (bag report --namespace {ns or '/'} for its report)")
+            if its:
+                print(_trial_table(its, None))
     return 0
 
 
