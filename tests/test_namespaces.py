@@ -6,12 +6,18 @@ import subprocess
 
 import pytest
 from rcl_interfaces.srv import GetParameters
+from rclpy.node import Node
+from rclpy.parameter import Parameter
 
+from aan_core import params as P
 from aan_core import scenario
-from rehab_bringup import session
+from rehab_bag.check import bag_counts
+from rehab_bag.recorder import BagRecorderNode
+from rehab_bringup import inprocess, session
 from rehab_bringup.processes import executable
+from rehab_runtime import runner
 
-from helpers import wait_until
+from helpers import assert_equal_to_offline, wait_until
 
 PRESET_3_1B = str(scenario.resolve("paper-3.1b"))
 
@@ -78,17 +84,6 @@ def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_
     controller summarises its own experiment, equal to its offline run to 1e-9; a use_sim_time node of
     /finger1 (its /clock remapped to the robot's) sees that robot's time only: it never goes back,
     while the other robot's clock runs too; a recorder in /finger1 records /finger1's topics only."""
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-
-    from aan_core import params as P
-    from rehab_bag.check import bag_counts
-    from rehab_bag.recorder import BagRecorderNode
-    from rehab_bringup import inprocess
-    from rehab_runtime import runner
-
-    from helpers import assert_equal_to_offline
-
     bag = tmp_path / "finger1.mcap"
     recorder = ros.add(BagRecorderNode(context=ros.context, namespace="/finger1", parameter_overrides=[
         Parameter("output", value=str(bag)), Parameter("discovery_period", value=0.05)]))

@@ -291,10 +291,11 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
-    sc = S.load(S.resolve(scenario_ref), overrides)
+    scenario_file = S.resolve(scenario_ref)
+    sc = S.load(scenario_file, overrides)
     nodes = ["/" + n for n in P.ALL_CORE]
     # a section that reaches none of the graph's nodes would be applied to nothing, without a word
-    if stray := S.sections_reaching_no_node(S.sections_of(S.resolve(scenario_ref)), nodes):
+    if stray := S.sections_reaching_no_node(S.sections_of(scenario_file), nodes):
         raise SessionError(f"{scenario_ref}: section {stray[0]!r} reaches no node of the graph ({', '.join(nodes)}); "
                            f"its parameters would not be applied (a node in any namespace: '/**/<node>')")
     if priority is not None:

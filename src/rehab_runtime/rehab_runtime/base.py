@@ -212,8 +212,8 @@ class GraphNode(LifecycleNode):
             return self._refuse("activate", ValueError(
                 "lockstep cannot resume after a deactivation mid-session: the inputs of the tick it was at were "
                 "ignored while it was inactive (nothing would move); cleanup and configure the graph to start again"))
-        if intruders := self.intruders():      # a stranger already there: refused before anything flows
-            return self._refuse("activate", ValueError(INTRUDER + "; ".join(intruders)))
+        if why := self.intrusion():            # a stranger already there: refused before anything flows
+            return self._refuse("activate", ValueError(why))
         self.active = True
         stop = getattr(self, "stop", None)
         if stop is not None and stop.engaged:
@@ -417,18 +417,19 @@ class GraphNode(LifecycleNode):
             # the most publishers ever matched at once: one that matched and left between two checks counts
             if checked and info.current_count > self._matched_peak.get(topic, 0):
                 self._matched_peak[topic] = info.current_count
-                if self.active and not (self.done or self.error) and (intruders := self.intruders()):
-                    self.fail(INTRUDER + "; ".join(intruders))
+                if self.active and not (self.done or self.error) and (why := self.intrusion()):
+                    self.fail(why)
         sub = self.create_subscription(msg_type, topic, take, qos, event_callbacks=SubscriptionEventCallbacks(
             incompatible_qos=refused, matched=matched))
         if checked:
             self._inputs[topic] = sub
         return sub
 
-    def intruders(self) -> list[str]:
-        """The inputs that more publishers reach than the graph has for them (a stranger inside the
-        graph's partition: its messages would mix with the graph's, and no message says whose it is),
-        each with the publishers the graph API names; counted in ``intruded``."""
+    def intrusion(self) -> str | None:
+        """Why this node cannot trust its inputs, or None: the inputs that more publishers reach than
+        the graph has for them (a stranger inside the graph's partition: its messages would mix with
+        the graph's, and no message says whose it is), each with the publishers the graph API names;
+        counted in ``intruded``."""
         out = []
         allowed = self.values["graph.extra_publishers"]
         for topic, sub in self._inputs.items():
@@ -438,7 +439,8 @@ class GraphNode(LifecycleNode):
                 self.intruded[topic] = max(extra, self.intruded.get(topic, 0))
                 who = "; ".join(trust.strangers(self, topic, mode=self.mode)) or "none named by the graph API yet"
                 out.append(f"{self.resolve_topic_name(topic)}: {extra} publisher(s) beyond the graph's own: {who}")
-        return out
+        return (INTRUDER + "; ".join(out) + " (its results cannot be told from a stranger's: README, trust on "
+                "the graph)") if out else None
 
     def fresh(self, topic: str, stamp_ns: int) -> bool:
         """Real time: whether an input stamped ``stamp_ns`` (node clock, ns) is recent enough to use:
@@ -502,9 +504,8 @@ class GraphNode(LifecycleNode):
     def _watch(self) -> None:
         if self.done or self.error:
             return
-        if intruders := self.intruders():
-            self.fail(INTRUDER + "; ".join(intruders) + " (its results cannot be told from a stranger's: "
-                      "README, trust on the graph)")
+        if why := self.intrusion():
+            self.fail(why)
             return
         now = self.steady.now().nanoseconds
         missing = self.waiting_for()
@@ -536,8 +537,8 @@ class GraphNode(LifecycleNode):
         self.publish_diagnostics(DiagnosticStatus.ERROR, reason)
 
     def finish(self) -> None:
-        if intruders := self.intruders():      # one that joined since the last watch
-            self.fail(INTRUDER + "; ".join(intruders))
+        if why := self.intrusion():            # one that joined since the last watch
+            self.fail(why)
             return
         self.done = True
         self.get_logger().info(SESSION_COMPLETE)

@@ -138,7 +138,8 @@ def refuse_sections_for_no_node(argv, nodes) -> None:
         except (OSError, scenario.ScenarioError):
             continue                    # rcl read it; a file of its own that is not ours to judge
         for sec in scenario.sections_reaching_no_node(sections, names):
-            if sec.rstrip("/").split("/")[-1] in base:
+            node = sec.rstrip("/").split("/")[-1]
+            if node in base:
                 raise ValueError(f"parameter file {path}: section {sec!r} reaches no node here ({', '.join(names)}): "
                                  f"its parameters would not be applied; name the node as it runs, or any "
-                                 f"namespace with '/**/{sec.rstrip('/').split('/')[-1]}'")
+                                 f"namespace with '/**/{node}'")

@@ -66,31 +66,28 @@ def beyond_own(matched: int, topic: str, mode: str | None = None) -> int:
     return max(0, matched - len(topics.own_publishers(topic, mode)))
 
 
-def matched_beyond_own(subscription, topic: str, mode: str | None = None) -> int:
-    """:func:`beyond_own` of ``subscription``'s matched publishers now."""
-    return beyond_own(subscription.get_publisher_count(), topic, mode)
-
-
 def partition_of(profile_path: str) -> str | None:
     """The partition(s) a Fast DDS XML profile puts every default reader and writer in (the
     ``partitions`` property of its default ``data_writer`` and ``data_reader`` profiles, ';'-separated),
     or None when either is missing: the graph is then open to any process on the domain. Raises
     ValueError naming the file if it cannot be read as XML."""
     import xml.etree.ElementTree as ET
+
+    def kind(el) -> str:            # a tag without its XML namespace
+        return el.tag.rsplit("}", 1)[-1]
     try:
         root = ET.parse(profile_path).getroot()
     except (OSError, ET.ParseError) as e:
         raise ValueError(f"cannot read the Fast DDS profile {profile_path}: {e}") from None
     found = {}
     for el in root.iter():
-        kind = el.tag.rsplit("}", 1)[-1]
-        if kind in ("data_writer", "data_reader", "publisher", "subscriber") and el.get("is_default_profile") == "true":
-            for prop in el.iter():
-                if prop.tag.rsplit("}", 1)[-1] == "property":
-                    name = next((c.text for c in prop if c.tag.rsplit("}", 1)[-1] == "name"), None)
-                    value = next((c.text for c in prop if c.tag.rsplit("}", 1)[-1] == "value"), None)
-                    if name == "partitions" and value:
-                        found["writer" if kind in ("data_writer", "publisher") else "reader"] = value
+        if kind(el) not in ("data_writer", "data_reader", "publisher", "subscriber") \
+                or el.get("is_default_profile") != "true":
+            continue
+        for prop in (p for p in el.iter() if kind(p) == "property"):
+            fields = {kind(c): c.text for c in prop}
+            if fields.get("name") == "partitions" and fields.get("value"):
+                found["writer" if kind(el) in ("data_writer", "publisher") else "reader"] = fields["value"]
     if found.get("writer") and found.get("writer") == found.get("reader"):
         return found["writer"]
     return None
