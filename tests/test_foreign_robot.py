@@ -5,7 +5,10 @@ two-link dynamics itself (textbook M, C, G from the physical parameters; scipy's
 controller uses two, in its own order, node-clock stamps at 500 Hz with ±20 % period jitter and 1 %
 of the samples dropped) and takes ``std_msgs/Float64MultiArray`` efforts on
 ``/effort_controller/commands``. The patient's push (paper-3.1a: 10 N·m on joint 1) is part of its
-physics. Trials are started by calling the trial manager's services, as a therapist's UI would.
+physics. Trials are started on the trial manager's topic, as a therapist's UI would. The driver
+stalls once (SIGSTOP) in trial 1: the controller's protective stop names it, the test releases it on
+``safety_reset`` as a therapist would, and the trial runs again from its start, as offline. A stall of
+these shared cores (a driver's message late by ``inputs.stale_after``) is met the same way, twice at most.
 
 The oracle is ``./rehab offline paper-3.1a --set dt=0.002``. On these 2 shared cores a trial's start
 sometimes meets late commands, which this law does not survive (``./rehab bench delay``): such a trial
@@ -31,7 +34,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.integrate import odeint
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Empty, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from aan_core import offline, scenario
@@ -221,10 +224,15 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     ui.create_subscription(JointState, "/interaction_torque_estimate",
                            lambda m: estimates.append(dict(zip(m.name, m.effort))), 1000)
     ui.create_subscription(Float64MultiArray, "/stiffness", lambda m: stiffness.append(tuple(m.data)), 1000)
-    events = []
-    ui.create_subscription(DiagnosticStatus, "/trial_event", lambda m: events.append(m.message),
+    events, reasons, resets = [], [], []
+    ui.create_subscription(DiagnosticStatus, "/trial_event",
+                           lambda m: (events.append(m.message),
+                                      reasons.append({kv.key: kv.value for kv in m.values}.get("reason"))),
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    ui.create_subscription(DiagnosticStatus, "/safety_event",
+                           lambda m: resets.append(1) if m.message == "reset" else None, 10)
+    reset = ui.create_publisher(Empty, "/safety_reset", 10)
     # trials are driven on the trial manager's topic (a service's first answer to a new client
     # stalls the controller's process while Fast DDS matches it: README); the session ends by service
     command = ui.create_publisher(String, "/trial_manager/command", 10)
@@ -235,21 +243,54 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         wait_until(fut.done, 10.0, ros.spin, "a trial manager reply")
         return fut.result()
 
+    stalls, outcomes = [], []
     try:
         # a second of commands first: a trial started while the controller is still warming up meets
         # stalls of tens of ms, which this stiff law does not survive (nor would a real robot)
         wait_until(lambda: command.get_subscription_count() > 0 and end.service_is_ready()
                    and len(commands) > 1.0 / sc.dt, 30.0, ros.spin, "the trial manager and a second of commands")
         for i in range(sc.trials):
-            command.publish(String(data="start"))
-            command.publish(String(data="start"))     # a second start while the trial runs is refused
-            wait_until(lambda: len(summaries) > i, sc.trial_period + 20.0, ros.spin, f"trial {i + 1}'s summary")
+            while True:
+                seen = len(events)
+                command.publish(String(data="start"))
+                command.publish(String(data="start"))     # a second start while the trial runs is refused
+                if not outcomes:
+                    # the driver stalls (SIGSTOP) a second into trial 1, until the controller stops
+                    wait_until(lambda: "start" in events, 10.0, ros.spin, "trial 1's start")
+                    at = len(commands)
+                    wait_until(lambda: len(commands) > at + 1.0 / sc.dt, 10.0, ros.spin, "a second of trial 1")
+                    robot.send_signal(signal.SIGSTOP)
+                    try:
+                        wait_until(lambda: "abort" in events, 5.0, ros.spin, "the stop on the driver's stall")
+                    finally:
+                        robot.send_signal(signal.SIGCONT)
+                wait_until(lambda: len(summaries) > i or "abort" in events[seen:], sc.trial_period + 20.0,
+                           ros.spin, f"trial {i + 1}'s summary")
+                if len(summaries) > i:
+                    outcomes.append("end")
+                    break
+                outcomes.append("abort")
+                # the stall (that one, or one of the machine's: a driver's message ~100 ms late on these
+                # shared cores) is the controller's protective stop, naming the input and its publisher;
+                # as a therapist would: release it, and the trial runs again from its start
+                stall = reasons[seen + events[seen:].index("abort")]
+                assert "/joint_states stale" in stall and "/finger_driver" in stall, stall
+                stalls.append(stall)
+                assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
+                wait_until(lambda: reset.get_subscription_count() > 0, 5.0, ros.spin, "safety_reset's subscriber")
+                reset.publish(Empty())
+                wait_until(lambda: resets, 5.0, ros.spin, "the stop's release on safety_event")
+                resets.clear()
             if summaries[-1]["velocity_fault"]:
                 break                                 # the controller holds and starts no more trials
         reply = call(end)
         assert reply.success and f"{len(summaries)} trial" in reply.message, reply.message
         wait_until(lambda: "session_end" in events, 5.0, ros.spin, "session_end on trial_event")
         wait_until(lambda: all(p.poll() is not None for p in procs), 20.0, ros.spin, "the nodes to exit")
+    except BaseException:
+        log.flush()     # a timeout says what it waited for; the graph's own log says why
+        print(f"events: {events}\nthe graph's log, its end:\n{(tmp_path / 'graph.log').read_text()[-4000:]}")
+        raise
     finally:
         try:
             out, _ = robot.communicate(input="", timeout=15)     # stdin closed: the driver stops
@@ -277,7 +318,10 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         print(f"trial {faulted[0]} ran away at its start and was reported (fault); trials 1-{faulted[0] - 1} as offline")
         assert "fault" in events and events[-1] == "session_end"
     else:
-        assert events == ["start", "refused", "end"] * sc.trials + ["session_end"]
+        assert events == [e for outcome in outcomes for e in ("start", "refused", outcome)] + ["session_end"]
+    assert outcomes[0] == "abort"          # the injected stall
+    if len(stalls) > 1:
+        print(f"the machine stalled the driver's messages {len(stalls) - 1} more time(s): {stalls[1:]}")
     # K(t) symmetric positive semi-definite at every command (Lemma 1, and the stiffness limit keeps it)
     K = np.array(stiffness).reshape(-1, 2, 2)
     assert len(K) > 0.9 * len(summaries) * sc.trial_period / sc.dt
