@@ -2,9 +2,18 @@
 the sections that reach them (rcl's matching), and a loud refusal of one that reaches none."""
 from __future__ import annotations
 
+import json
+import os
+import re
+import shutil
+import signal
 import subprocess
+import sys
+import threading
 
 import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -15,9 +24,9 @@ from rehab_bag.check import bag_counts
 from rehab_bag.recorder import BagRecorderNode
 from rehab_bringup import inprocess, session
 from rehab_bringup.processes import executable
-from rehab_runtime import runner
+from rehab_runtime import msgs, runner
 
-from helpers import assert_equal_to_offline, wait_until
+from helpers import assert_equal_to_offline, children_of, parent_of, wait_until
 
 PRESET_3_1B = str(scenario.resolve("paper-3.1b"))
 
@@ -110,3 +119,104 @@ def test_two_namespaced_graphs_on_one_domain_run_their_own_experiments_on_their_
     stamps = [t for t in seen if t > 0]
     assert stamps, "the probe never got the robot's time"
     assert all(b >= a for a, b in zip(stamps, stamps[1:])), "the probe's time went back"
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("specs, error", [
+    (["finger1"], "give NAME=SCENARIO"), (["finger1="], "give NAME=SCENARIO"),
+    (["1finger=paper-3.1a"], "not a namespace name"), (["fin/ger=paper-3.1a"], "not a namespace name"),
+    (["a=paper-3.1a", "a=paper-3.1b"], "robot 'a' is given twice"),
+])
+def test_robots_are_named_once_each_as_namespaces(specs, error):
+    with pytest.raises(session.SessionError, match=error):
+        session.parse_robots(specs)
+    assert session.parse_robots(["finger1=paper-3.1a", "finger_2=x.yaml"]) == [("finger1", "paper-3.1a"),
+                                                                              ("finger_2", "x.yaml")]
+
+
+@pytest.mark.system
+def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_domain, tmp_path):
+    """``./rehab session --robot finger1=paper-3.1a --robot finger2=paper-3.1b``: a line per trial per
+    robot, each robot's summary equal to its own offline run (1e-9), one bag in which each robot's
+    part holds only its own topics, exactly what its nodes sent, and its own scenario (read with the
+    mcap library itself); ``bag report`` reports both robots, each equal to offline."""
+    out, bag = tmp_path / "two.json", tmp_path / "two.mcap"
+    p = subprocess.run([sys.executable, "-m", "rehab_bringup.session", "--robot", "finger1=paper-3.1a",
+                        "--robot", "finger2=paper-3.1b", "--set", "trials=2", "--layout", "sides",
+                        "--bag", str(bag), "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0 and "Traceback" not in p.stderr, p.stdout[-3000:] + p.stderr[-3000:]
+    lines = [ln.split(" w = ")[0] for ln in p.stdout.splitlines() if ": trial " in ln]
+    assert sorted(lines) == sorted(f"{r}: trial {i}/2:" for r in ("finger1", "finger2") for i in (1, 2))
+    res = json.loads(out.read_text())
+    assert res["errors"] == {} and set(res["robots"]) == {"finger1", "finger2"}
+    for robot, ref in (("finger1", "paper-3.1a"), ("finger2", "paper-3.1b")):
+        r = res["robots"][robot]
+        assert r["namespace"] == f"/{robot}" and r["scenario"] == ref
+        assert_equal_to_offline(r, scenario.load(ref, {"trials": 2}))
+        assert res["bag_check"][robot]["ok"] and res["bag_check"][robot]["differences"] == {}
+    # the bag, read with the mcap library alone: every graph topic under one robot, each robot's record
+    with open(bag, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+        records = {m.name: m.metadata for m in reader.iter_metadata()}
+    graph = [t for t in counts if t.rsplit("/", 1)[-1] in ("joint_states", "torque_command", "trial_summary")]
+    assert sorted(graph) == sorted(f"/{r}/{t}" for r in ("finger1", "finger2")
+                                   for t in ("joint_states", "torque_command", "trial_summary"))
+    ticks = scenario.load("paper-3.1a", {"trials": 2}).total_ticks
+    assert counts["/finger1/joint_states"] == counts["/finger2/joint_states"] == ticks    # a state per tick
+    assert {records[f"rehab_scenario/{r}"]["scenario_name"] for r in ("finger1", "finger2")} == {"paper-3.1a",
+                                                                                                  "paper-3.1b"}
+    rep = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "report", str(bag), "--no-plots",
+                          "--json", str(tmp_path / "report.json"), "--out", str(tmp_path / "report")],
+                         capture_output=True, text=True, timeout=300)
+    assert rep.returncode == 0, rep.stdout[-2000:] + rep.stderr[-2000:]
+    reports = json.loads((tmp_path / "report.json").read_text())["robots"]
+    for robot, ref in (("finger1", "paper-3.1a"), ("finger2", "paper-3.1b")):
+        assert reports[f"/{robot}"]["check"]["ok"] is True
+        assert_equal_to_offline(reports[f"/{robot}"], scenario.load(ref, {"trials": 2}))
+        assert (tmp_path / "report" / robot / "summary.json").exists()
+
+
+@pytest.mark.system
+def test_ctrl_c_of_a_session_of_two_robots_takes_each_graph_down_the_safe_way(tmp_path):
+    """Ctrl-C of a two-robot session mid-trial: one line naming the signal, no traceback; each robot's
+    graph is deactivated in reverse order (its plant first, holding its robot), as the one bag
+    shows, and no process of the session is left running."""
+    bag = tmp_path / "stopped.mcap"
+    env = {k: v for k, v in os.environ.items() if k != "ROS_DOMAIN_ID"}
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "--robot", "finger1=paper-3.1a",
+                          "--robot", "finger2=paper-3.1b", "--bag", str(bag), "--set", "trial_period=1.0"],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True)
+    reader.start()
+    try:
+        wait_until(lambda: p.poll() is not None or any(": trial 1/" in x for x in lines), 120, what="a trial's end")
+        assert p.poll() is None, "".join(lines)[-2000:]
+        kids = children_of(p.pid)
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
+        reader.join(timeout=10)
+        out = "".join(lines)
+        errors = [x for x in lines if x.startswith("error:")]
+        assert p.returncode == 1 and "Traceback" not in out and "warning" not in out, out[-3000:]
+        assert len(errors) == 1 and "stopped by SIGINT" in errors[0], out[-3000:]
+        wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graphs to stop")
+        shutil.rmtree(re.search(r"logs in (/\S+?)\)", out).group(1), ignore_errors=True)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    deactivated, stops = {}, {}
+    for _, channel, message, m in make_reader(open(bag, "rb"), decoder_factories=[DecoderFactory()]
+                                              ).iter_decoded_messages():
+        robot = channel.topic.split("/")[1]
+        if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
+            deactivated.setdefault(robot, {})[channel.topic.split("/")[2]] = message.log_time
+        elif channel.topic.endswith("/safety_event") and m.message == "protective_stop":
+            stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
+    for robot in ("finger1", "finger2"):
+        order = deactivated.get(robot, {})
+        assert sorted(order, key=order.get) == ["robot_sim", "aan_controller", "patient_emulator",
+                                                "force_observer"], deactivated
+        assert stops[f"/{robot}/robot_sim"] == "the plant was deactivated (lifecycle)", stops

@@ -383,6 +383,10 @@ RECORDER_PARAMS: tuple[Param, ...] = (
        "a recorder in /finger1 records /finger1/... only (in the root namespace: everything)", _REC, scenario=False),
     _p("scenario_name", "string", "", "", "Name of the scenario stored with its parameters (e.g. paper-3.1a)", _REC,
        scenario=False),
+    _p("robots_file", "string", "", "",
+       "A YAML file {namespace: {scenario_name, parameters}} of several robots recorded into one bag (./rehab session "
+       "--robot writes it): each robot's scenario is stored as its own rehab_scenario/<namespace> record", _REC,
+       scenario=False),
     _p("source_timestamps", "bool", False, "",
        "publish_time from the publisher's source timestamp (rmw message info) instead of the receive time; "
        "needs the SingleThreadedExecutor (several times slower than the EventsExecutor)", _REC, scenario=False),

@@ -246,7 +246,7 @@ def test_structural_parameters_are_the_ones_that_shape_a_batch():
 def test_recorder_parameters_are_a_table_apart_from_the_scenario():
     names = [p.name for p in P.RECORDER_PARAMS]
     assert names == ["output", "compression", "chunk_size", "max_chunk_interval", "discovery_period",
-                     "all_namespaces", "scenario_name", "source_timestamps"]
+                     "all_namespaces", "scenario_name", "robots_file", "source_timestamps"]
     assert not set(names) & (set(P.BY_NAME) | set(P.defaults()))
     for p in P.RECORDER_PARAMS:
         assert p.nodes == (P.RECORDER,) and not p.scenario

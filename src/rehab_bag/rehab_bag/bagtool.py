@@ -167,14 +167,19 @@ class Bag:
         except yaml.YAMLError:
             return None
 
-    def scenario(self):
-        """The resolved Scenario of the ``rehab_scenario`` record (None if the bag has none)."""
-        rec = self.metadata.get(mcap_bag.SCENARIO_RECORD)
+    def scenario(self, namespace: str | None = None):
+        """The resolved Scenario of the ``rehab_scenario`` record, or with ``namespace`` of that robot's
+        own (``rehab_scenario/<namespace>``: several robots in one bag) where the bag has one; None if
+        the bag has none."""
+        key = mcap_bag.SCENARIO_RECORD
+        if namespace is not None and mcap_bag.robot_record_name(namespace) in self.metadata:
+            key = mcap_bag.robot_record_name(namespace)
+        rec = self.metadata.get(key)
         if not rec or "parameters_yaml" not in rec:
             return None
         name = rec.get("scenario_name") or self.path.stem
         try:
-            return S.build(name, S.parse_param_file(rec["parameters_yaml"], f"{self.path}:{mcap_bag.SCENARIO_RECORD}"))
+            return S.build(name, S.parse_param_file(rec["parameters_yaml"], f"{self.path}:{key}"))
         except S.ScenarioError as e:
             raise BagError(f"{self.path}: the recorded scenario does not validate: {e}") from None
 
@@ -307,17 +312,19 @@ def cmd_info(a) -> int:
         sc = _scenario_or_none(bag)
         print()
         print(_trial_table(trials, sc))
-    elif len(per_robot) > 1:    # the bag's scenario record is its recorder's, not each robot's: plain tables
-        for ns, its in per_robot.items():
-            print(f"\nrobot {ns or '/'}: {len(its)} trial(s) (bag report --namespace {ns or '/'} for its report)")
+    elif len(per_robot) > 1:    # with each robot's own scenario record where the bag has one (the bag's
+        for ns, its in per_robot.items():       # own is its recorder's): plain tables otherwise
+            own = mcap_bag.robot_record_name(ns) in bag.metadata
+            print(f"\nrobot {ns or '/'}: {len(its)} trial(s)" + ("" if own else
+                  f" (bag report --namespace {ns or '/'} for its report)"))
             if its:
-                print(_trial_table(its, None))
+                print(_trial_table(its, _scenario_or_none(bag, ns) if own else None))
     return 0
 
 
-def _scenario_or_none(bag):
+def _scenario_or_none(bag, namespace: str | None = None):
     try:
-        return bag.scenario()
+        return bag.scenario(namespace)
     except BagError:
         return None
 
@@ -465,7 +472,7 @@ def _diff(a, b) -> tuple[float, bool]:
 def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorded"]:
     """The ``./rehab offline --json`` summary computed from the bag (trials from ``trial_summary``,
     cross-checked against the raw topics); returns ``(summary, recorded raw data)``."""
-    sc = bag.scenario()
+    sc = bag.scenario(namespace)
     if sc is None:
         raise BagError(f"{bag.path} has no {mcap_bag.SCENARIO_RECORD!r} metadata record (it was not recorded by "
                        f"rehab_bag's bag_recorder with a scenario): dt and T are unknown")
@@ -520,19 +527,41 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
 
 def cmd_report(a) -> int:
     bag = Bag(a.bag, decode=REPORT_TOPICS)
-    summary, raw = build_report(bag, a.namespace)
     out_dir = Path(a.out) if a.out else bag.path.with_name(bag.path.stem + "-report")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    js = json.dumps(summary, indent=2) + "\n"
-    (out_dir / "summary.json").write_text(js)
-    if a.json == "-":
-        sys.stdout.write(js)
-    elif a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(js)
+    robots = robots_of(bag) if a.namespace is None else {}
     log = sys.stderr if a.json == "-" else sys.stdout
+    if len(robots) > 1:             # several robots: a report each, in a directory each
+        summaries, worst = {}, 0
+        for ns in robots:
+            print(f"robot {ns}:", file=log)
+            summaries[ns], code = _report_one(bag, ns, out_dir / ns.strip("/"), a.no_plots, log)
+            worst = max(worst, code)
+            print(file=log)
+        _write_json(a.json, {"bag": str(bag.path), "robots": summaries})
+        return worst
+    summary, code = _report_one(bag, a.namespace, out_dir, a.no_plots, log)
+    _write_json(a.json, summary)
+    return code
+
+
+def _write_json(where: str | None, obj) -> None:
+    """``--json``: to a file, or to stdout with '-'."""
+    js = json.dumps(obj, indent=2) + "\n"
+    if where == "-":
+        sys.stdout.write(js)
+    elif where:
+        Path(where).parent.mkdir(parents=True, exist_ok=True)
+        Path(where).write_text(js)
+
+
+def _report_one(bag, namespace: str | None, out_dir: Path, no_plots: bool, log) -> tuple[dict, int]:
+    """One robot's report (``namespace``; None: the bag's only one) into ``out_dir``: its summary.json,
+    its figures, its table on ``log``; returns ``(summary, exit code)`` (3: the cross-check disagrees)."""
+    summary, raw = build_report(bag, namespace)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if summary["trials"]:
-        print(_trial_table(summary["trials"], bag.scenario()), file=log)
+        print(_trial_table(summary["trials"], raw.sc), file=log)
     c = summary["check"]
     verdict = {True: "agrees", False: "DISAGREES", None: "not possible"}[c["ok"]]
     print(f"cross-check against the raw topics: {verdict}; max |diff| "
@@ -540,12 +569,12 @@ def cmd_report(a) -> int:
     for m in c["missing"]:
         print(f"  incomplete: {m}", file=log)
     paths = [out_dir / "summary.json"]
-    if not a.no_plots and raw.q:
+    if not no_plots and raw.q:
         stride = max(1, int(round(0.01 / raw.sc.dt)))        # as ./rehab offline --plot
         paths += report.figures(raw.traces(stride), summary["scenario"], out_dir, raw.sc.trials)
     for p in paths:
         print(f"wrote {p}", file=log)
-    return 0 if c["ok"] is not False else 3
+    return summary, 0 if c["ok"] is not False else 3
 
 
 # ------------------------------------------------------------------------------------------------

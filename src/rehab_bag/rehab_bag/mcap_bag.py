@@ -43,10 +43,21 @@ from mcap.writer import CompressionType, IndexType, Writer
 #: read by the bag tools)
 SCENARIO_RECORD = "rehab_scenario"
 
+
+def namespace_key(ns: str) -> str:
+    """A robot's namespace as bags name it: ``/finger1`` ("" for the root)."""
+    return "/" + ns.strip("/") if ns.strip("/") else ""
+
+
+def robot_record_name(ns: str) -> str:
+    """The metadata record of the scenario of the robot in namespace ``ns`` (several robots in one bag)."""
+    return SCENARIO_RECORD + namespace_key(ns)
+
 __all__ = [
     "BAG_METADATA_VERSION", "BagWriter", "DEFAULT_CHUNK_SIZE", "INT64_MAX", "ROSBAG2_LIBRARY",
     "RecoverReport", "TopicInfo", "bag_metadata_yaml", "message_definition", "offered_qos_profiles_yaml",
-    "parse_offered_qos_profiles", "qos_profile_dict", "recover", "scan_complete_records", "type_hash",
+    "namespace_key", "parse_offered_qos_profiles", "qos_profile_dict", "recover", "robot_record_name",
+    "scan_complete_records", "type_hash",
 ]
 
 ROSBAG2_LIBRARY = "libmcap 1.3.0"   # Header.library of Jazzy rosbag2 (it vendors mcap cpp v1.3.0)

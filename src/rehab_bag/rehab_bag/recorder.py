@@ -105,6 +105,21 @@ def scenario_record(name: str, given: dict) -> dict:
     return rec
 
 
+def robot_records(path: str) -> dict:
+    """The metadata records of several robots' scenarios (parameter ``robots_file``: YAML ``{namespace:
+    {scenario_name, parameters}}``): ``{"rehab_scenario/<namespace>": record}``; ValueError naming
+    what is wrong with the file."""
+    try:
+        robots = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise ValueError(f"robots_file {path}: {e}") from None
+    if not isinstance(robots, dict) or not all(isinstance(r, dict) and isinstance(r.get("parameters"), dict)
+                                               for r in robots.values()):
+        raise ValueError(f"robots_file {path}: not a mapping of namespace to {{scenario_name, parameters}}")
+    return {mcap_bag.robot_record_name(ns): scenario_record(str(r.get("scenario_name", "")), r["parameters"])
+            | {"namespace": mcap_bag.namespace_key(ns)} for ns, r in robots.items()}
+
+
 class BagRecorderNode(Node):
     """Records every topic to ``output``. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``,
     ``parameter_overrides=``, ``namespace=``...). The file is closed by :meth:`close` or
@@ -135,6 +150,7 @@ class BagRecorderNode(Node):
             raise ValueError(f"output {self.output} exists already; remove it or choose another path")
         self.source_timestamps = bool(v["source_timestamps"])
         self.scenario_record = self._scenario_record(v["scenario_name"])
+        self.robot_records = robot_records(v["robots_file"]) if v["robots_file"] else {}
         driver = (self.get_parameter("graph.mode").value == "realtime"
                   and self.get_parameter("command.shape").value == "float64_multi_array")
 
@@ -146,6 +162,8 @@ class BagRecorderNode(Node):
         try:
             if self.scenario_record:
                 self._writer.add_metadata(mcap_bag.SCENARIO_RECORD, self.scenario_record)
+            for name, rec in self.robot_records.items():
+                self._writer.add_metadata(name, rec)
             # joint_states last: the plant starts once that one is matched, by then the others exist
             # (the volatile /clock first: it has no history to catch up from)
             order = sorted(topics.GRAPH_TOPICS.items(),

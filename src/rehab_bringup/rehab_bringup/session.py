@@ -10,10 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -25,7 +27,7 @@ from aan_core import cli, report
 from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag, published_counts
-from rehab_runtime import domains, runner, trust
+from rehab_runtime import domains, runner, topics, trust
 from rehab_runtime.base import SESSION_COMPLETE, STOPPED_EARLY
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
@@ -35,7 +37,8 @@ from .lifecycle import LifecycleManager
 from .processes import Processes, clean_stale_shm, executable, fifo_priority_error
 from .supervisor import SessionSupervisor
 
-__all__ = ["LAYOUTS", "SessionError", "run_session", "session_env", "fastdds_profile", "main"]
+__all__ = ["LAYOUTS", "SessionError", "run_session", "run_robots", "parse_robots", "session_env", "fastdds_profile",
+           "main"]
 
 LAYOUTS = {
     # one process per node (default)
@@ -98,10 +101,10 @@ def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
     return path
 
 
-def _print_trial(t: dict, trials: int, elapsed_s: float) -> None:
+def _print_trial(t: dict, trials: int, elapsed_s: float, robot: str = "") -> None:
     e = t["tracking_error"]
     w = "-" if t["w"] is None else f"{t['w']:.3f}"
-    print(f"trial {t['index']}/{trials}: w = {w}  q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad  ({elapsed_s:.1f} s)",
+    print(f"{robot + ': ' if robot else ''}trial {t['index']}/{trials}: w = {w}  q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad  ({elapsed_s:.1f} s)",
           flush=True)
 
 
@@ -121,7 +124,7 @@ def _refuse_intruders(sup) -> None:
 
 
 def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: float, quiet: bool,
-                        t0: float, strict: bool = False) -> None:
+                        t0: float, strict: bool = False, robot: str = "") -> None:
     """Spin the supervisor until every trial summary and every node's final status is in and the
     graph's processes have exited; :class:`SessionError` naming the cause otherwise (``strict``:
     also as soon as a publisher outside the graph shows up on a graph topic)."""
@@ -135,7 +138,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         procs.raise_if_starved()
         while shown < len(sup.summaries):
             if not quiet:
-                _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0)
+                _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0, robot)
             shown += 1
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
@@ -220,12 +223,12 @@ def node_words(sup, nodes) -> str:
     return ("; ".join(said) + "; ") if said else ""
 
 
-def realtime_verdict(sc, res: dict) -> dict:
+def realtime_verdict(sc, res: dict, ns: str = "") -> dict:
     """The verdict of a real-time session on its figures: ``{"ok", "reasons", ...figures}``. It fails
     when the plant missed more than ``graph.max_missed_fraction`` of its trials' deadlines, any
     step of a trial went stale, a protective stop engaged anywhere, or a node fell silent (its
-    periodic diagnostics paused for more than ``supervisor.SILENT_S``)."""
-    plant = res["nodes"].get("/" + P.PLANT, {})
+    periodic diagnostics paused for more than ``supervisor.SILENT_S``); ``ns``: the robot's namespace."""
+    plant = res["nodes"].get(f"{ns}/{P.PLANT}", {})
     limit = sc.values["graph.max_missed_fraction"]
     reasons = []
     frac = plant.get("missed_fraction")
@@ -250,15 +253,21 @@ def _drain_recorder(sup, spin, procs) -> float:
     """Let the recorder catch up with the graph (it may lag) before it is stopped: until it has
     written every message the nodes report, or its counts stand still; returns the seconds taken
     (what is missing then is lost, and the bag check says what)."""
-    want = published_counts(sup.diagnostics)
+    return drain(published_counts(sup.diagnostics), lambda: sup.recorded, spin, procs)
+
+
+def drain(want: dict, recorded, spin, procs) -> float:
+    """Spin until the recorder (``procs``' RECORDER_TAG) reports ``recorded()`` ≥ ``want`` (``{topic:
+    messages}``) on every topic, or its counts stand still for DRAIN_STILL_S (DRAIN_MAX_S in all);
+    returns the seconds taken."""
     t_drain = last_change = time.monotonic()
     seen = None
     recorder = procs.get(RECORDER_TAG)
-    while any(sup.recorded.get(t, 0) < n for t, n in want.items()) and recorder.poll() is None:
+    while any(recorded().get(t, 0) < n for t, n in want.items()) and recorder.poll() is None:
         spin()
         procs.raise_if_starved()
-        if sup.recorded != seen:
-            seen, last_change = dict(sup.recorded), time.monotonic()
+        if recorded() != seen:
+            seen, last_change = dict(recorded()), time.monotonic()
         elif time.monotonic() - last_change > DRAIN_STILL_S or time.monotonic() - t_drain > DRAIN_MAX_S:
             break
     return time.monotonic() - t_drain
@@ -273,31 +282,27 @@ def _stop_graph_then_recorder(sup, spin, procs, recorded: bool) -> None:
         procs.stop(RECORDER_TAG)
 
 
-def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
-                domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
-                overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
-                priority: int | None = None) -> dict:
-    """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
+def namespace_of(name: str) -> str:
+    """A robot's namespace as a prefix of node names: "" for the root, ``/finger1`` for ``finger1``."""
+    return "/" + name.strip("/") if name.strip("/") else ""
 
-    ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
-    goes; default the system's temporary directory. It is removed after a session that succeeded.
 
-    ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
-    ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
-    in ``foreign_publishers`` and the warnings).
-    ``priority``: run the graph's processes and the recorder SCHED_FIFO at this priority (real time:
-    they then outrank everything else on the machine; all at one priority, because a participant
-    starved by the others stalls them in turn).
-    """
-    if layout not in LAYOUTS:
-        raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
+def _scenario_of(scenario_ref: str, overrides: dict | None, ns: str):
+    """The scenario and the graph's node names in namespace ``ns``; :class:`SessionError` if the
+    scenario file has a section that reaches none of them (it would be applied to nothing)."""
     scenario_file = S.resolve(scenario_ref)
     sc = S.load(scenario_file, overrides)
-    nodes = ["/" + n for n in P.ALL_CORE]
-    # a section that reaches none of the graph's nodes would be applied to nothing, without a word
+    nodes = [f"{ns}/{n}" for n in P.ALL_CORE]
     if stray := S.sections_reaching_no_node(S.sections_of(scenario_file), nodes):
         raise SessionError(f"{scenario_ref}: section {stray[0]!r} reaches no node of the graph ({', '.join(nodes)}); "
                            f"its parameters would not be applied (a node in any namespace: '/**/<node>')")
+    return sc, nodes
+
+
+def _take_domain(domain_id: int | None, priority: int | None, announce: bool, warn: bool = True):
+    """Check ``priority``, take the domain (``domain_id`` or a free one) and read the graph's
+    partition from the Fast DDS profile: ``(domain, taken here, profile, partition)``. ``announce``:
+    print the line a user needs to attach; ``warn``: say so when the profile gives no partition."""
     if priority is not None:
         why = fifo_priority_error(priority)
         if why:
@@ -314,12 +319,45 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         if ours:
             domains.release_domain(dom)
         raise SessionError(str(e)) from None
-    if partition is None:
+    if partition is None and warn:
         print(f"warning: the Fast DDS profile {profile} puts the graph in no partition of its own: any ROS 2 "
               f"process on domain {dom} reaches it (README: trust on the graph)", file=sys.stderr)
-    if not quiet:               # what a user needs to watch the graph with tools of their own
+    if announce:            # what a user needs to watch the graph with tools of their own
         print(f"domain {dom}: to attach, export ROS_DOMAIN_ID={dom} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST "
               f"FASTRTPS_DEFAULT_PROFILES_FILE={profile}", flush=True)
+    return dom, ours, profile, partition
+
+
+def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
+                domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
+                overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
+                priority: int | None = None, namespace: str = "/", recorder_status: str | None = None,
+                stop=None) -> dict:
+    """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
+
+    ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
+    goes; default the system's temporary directory. It is removed after a session that succeeded.
+
+    ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
+    ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
+    in ``foreign_publishers`` and the warnings).
+    ``priority``: run the graph's processes and the recorder SCHED_FIFO at this priority (real time:
+    they then outrank everything else on the machine; all at one priority, because a participant
+    starved by the others stalls them in turn).
+
+    ``namespace``: the robot's (``/finger1``): every node of the graph runs in it, with its topics,
+    its clock and the session's own supervisor. ``recorder_status``: the graph is recorded by a
+    recorder the caller runs (:func:`run_robots`: one bag for several robots), whose status topic
+    this is; ``bag`` is then None, and the caller checks the bag. ``stop``: a ``threading.Event``
+    that, once set, stops the session as a signal would (its graph taken down the safe way).
+    """
+    if layout not in LAYOUTS:
+        raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
+    ns = namespace_of(namespace)
+    sc, nodes = _scenario_of(scenario_ref, overrides, ns)
+    recorded = bool(bag) or recorder_status is not None
+    dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet and stop is None,
+                                                 warn=stop is None)
     procs = ctx = sup = executor = manager = None
     ended = False                 # the graph ended its session (or a fault took it down): nothing to deactivate
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
@@ -327,8 +365,11 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     try:
         work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
         env = session_env(dom, str(work / "log"))
-        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, bool(bag), work / "scenario.yaml"))]
-        clean_stale_shm()
+        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, recorded, work / "scenario.yaml"))]
+        if ns:
+            ros_args += ["-r", f"__ns:={ns}"]
+        if stop is None:                # a caller of several robots has cleaned up once for all
+            clean_stale_shm()
         # a graph at real-time priority is demoted by a guard above it if it outlives every bound here
         procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
                           deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
@@ -337,12 +378,17 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             os.environ[k] = env[k]
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
-        sup = SessionSupervisor(trials=sc.trials, with_recorder=bool(bag), periodic=(mode == "realtime"),
-                                mode=mode, context=ctx)
+        sup = SessionSupervisor(trials=sc.trials, with_recorder=recorded, periodic=(mode == "realtime"),
+                                mode=mode, recorder_status=recorder_status, namespace=ns or "/", context=ctx)
         executor = runner.make_executor(ctx)
         executor.add_node(sup)
 
+        stopped = []
+
         def spin():
+            if stop is not None and stop.is_set() and not stopped:     # once: the way down spins too
+                stopped.append(True)
+                raise SessionError("stopped with the other robots")
             executor.spin_once(timeout_sec=0.05)
 
         if bag:
@@ -361,7 +407,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 tag, p = failed
                 raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
                                    f"log ({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
-        manager = LifecycleManager(sup, spin, lost)
+        manager = LifecycleManager(sup, spin, lost, namespace=ns or "/")
         try:
             manager.bring_up(min(BRING_UP_S, timeout))
         except SessionError as e:
@@ -371,7 +417,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         if mode == "realtime":
             sup.expect_periodic(nodes)
         try:
-            _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict)
+            _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict, ns.lstrip("/"))
             ended = True
         except GraphFault as e:
             ended = True
@@ -380,7 +426,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 raise GraphFault(f"{e}\nthe bag, up to the fault and the stop: {bag}") from None
             raise
         ev = sup.events
-        result = {"scenario": sc.name, "mode": mode, "layout": layout, "dt": sc.dt,
+        result = {"scenario": sc.name, "namespace": ns or "/", "mode": mode, "layout": layout, "dt": sc.dt,
                   "trial_period": sc.trial_period, "changed_from_preset": sc.changed_from_preset(), "domain_id": dom,
                   "partition": partition,
                   "wall_time_s": time.monotonic() - t0,
@@ -408,7 +454,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 raise SessionError(str(e)) from None
         result["warnings"] = procs.warnings()
         if mode == "realtime":
-            result["verdict"] = realtime_verdict(sc, result)
+            result["verdict"] = realtime_verdict(sc, result, ns)
         if result.get("bag_check", {"ok": True})["ok"] and result.get("verdict", {"ok": True})["ok"]:
             keep_logs = False       # a failed session keeps them: its error names the directory
         else:
@@ -458,6 +504,169 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             shutil.rmtree(work, ignore_errors=True)
 
 
+ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def parse_robots(specs: list[str]) -> list[tuple[str, str]]:
+    """``--robot NAME=SCENARIO`` values as ``[(name, scenario)]``: each name a ROS namespace token
+    (a letter, then letters, digits, '_'), none twice; :class:`SessionError` naming a bad one."""
+    robots = []
+    for spec in specs:
+        name, eq, ref = spec.partition("=")
+        if not eq or not ref:
+            raise SessionError(f"--robot {spec!r}: give NAME=SCENARIO, e.g. --robot finger1=paper-3.1a")
+        if not ROBOT_NAME.fullmatch(name):
+            raise SessionError(f"--robot {spec!r}: {name!r} is not a namespace name (a letter, then letters, "
+                               f"digits or '_')")
+        if name in (n for n, _ in robots):
+            raise SessionError(f"--robot {spec!r}: robot {name!r} is given twice")
+        robots.append((name, ref))
+    return robots
+
+
+def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout: str = "nodes",
+               bag: str | None = None, domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
+               overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
+               priority: int | None = None) -> dict:
+    """Several robots on one domain, each its own graph in its namespace (``robots``: ``[(name,
+    scenario)]``), run at once: one :func:`run_session` per robot, in a thread of its own, and one
+    recorder in the root namespace for all of them (``bag``). ``overrides`` apply to every robot.
+
+    Returns ``{"robots": {name: its session's summary}, "errors": {name: why}, "bag_check": {name:
+    its check}, ...}``: a robot's fault ends that robot's session only (the others run on; a clinic's
+    second patient is not stopped by the first one's robot), and is named in ``errors``. Ctrl-C or
+    SIGTERM stops every robot's graph the safe way. :class:`SessionError` only for what stops all
+    of them before they run (a bad scenario, no domain, the recorder lost).
+    """
+    if layout not in LAYOUTS:
+        raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
+    if not robots:
+        raise SessionError("no robot given")
+    scenarios = {}
+    for name, ref in robots:        # every robot's scenario is checked before any graph starts
+        try:
+            scenarios[name] = _scenario_of(ref, overrides, namespace_of(name))[0]
+        except (SessionError, S.ScenarioError) as e:
+            raise SessionError(f"robot {name}: {e}") from None
+    dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet)
+    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    procs = ctx = watch = executor = None
+    stop = threading.Event()
+    threads, results, errors = {}, {}, {}
+    work = Path(tempfile.mkdtemp(prefix="rehab-robots-", dir=tmp_dir))
+    keep_logs = True
+    try:
+        env = session_env(dom, str(work / "log"))
+        for k in saved:     # the robots' sessions and the recorder's watcher share them
+            os.environ[k] = env[k]
+        clean_stale_shm()
+        procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
+                          deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=dom)
+        # the recorder's counts, heard in the root namespace (the recorder's own)
+        watch = SessionSupervisor(trials=1, with_recorder=bool(bag), mode=mode, context=ctx)
+        executor = runner.make_executor(ctx)
+        executor.add_node(watch)
+
+        def spin():
+            executor.spin_once(timeout_sec=0.05)
+
+        status = None
+        if bag:
+            Path(bag).parent.mkdir(parents=True, exist_ok=True)
+            # each robot's scenario goes into the bag as a record of its own (bag info, bag report)
+            robots_file = work / "robots.yaml"
+            robots_file.write_text(yaml.safe_dump({namespace_of(n): {
+                "scenario_name": sc.name, "parameters": sc.to_param_file()["/**"]["ros__parameters"]
+                | {"graph.mode": mode}} for n, sc in scenarios.items()}, sort_keys=True))
+            procs.start(*RECORDER, ["--ros-args", "-p", f"output:={Path(bag).resolve()}",
+                                    "-p", f"robots_file:={robots_file}"], RECORDER_TAG, realtime=True)
+            status = "/" + topics.RECORDER_STATUS
+
+        def one(name: str, ref: str) -> None:
+            try:
+                results[name] = run_session(ref, mode=mode, layout=layout, domain_id=dom, timeout=timeout,
+                                            quiet=quiet, overrides=overrides, tmp_dir=str(work), strict=strict,
+                                            priority=priority, namespace=name, recorder_status=status, stop=stop)
+            except VerdictError as e:
+                results[name], errors[name] = e.result, str(e)
+            except (SessionError, S.ScenarioError) as e:
+                errors[name] = str(e)
+            except Exception as e:          # a thread's traceback would reach no one: the session says it
+                errors[name] = f"{type(e).__name__}: {e}"
+
+        for name, ref in robots:
+            threads[name] = threading.Thread(target=one, args=(name, ref), name=f"robot {name}", daemon=True)
+            threads[name].start()
+        try:
+            while any(t.is_alive() for t in threads.values()):
+                for t in threads.values():
+                    t.join(0.05)
+                spin()
+                procs.raise_if_starved()
+                if bag and (p := procs.get(RECORDER_TAG)).poll() is not None:
+                    raise SessionError(f"the recorder exited with {p.returncode}; its log "
+                                       f"({procs.log_path(RECORDER_TAG)}) ends:\n{procs.tail(RECORDER_TAG)}")
+        except SessionError:
+            stop.set()              # each robot's graph taken down the safe way, then the recorder
+            for t in threads.values():
+                t.join(BRING_UP_S)
+            raise
+        result = {"robots": {n: results[n] for n, _ in robots if n in results},
+                  "errors": {n: errors[n] for n, _ in robots if n in errors},
+                  "mode": mode, "layout": layout, "domain_id": dom, "partition": partition}
+        if bag:
+            # every robot's graph has ended: the bag holds all that each one reported sending
+            want: dict = {}
+            for r in results.values():
+                for t, n in published_counts(r["nodes"]).items():
+                    want[t] = want.get(t, 0) + n
+            result["recorder_drain_s"] = drain(want, lambda: watch.recorded, spin, procs)
+            procs.stop(RECORDER_TAG)
+            result["bag"] = bag
+            result["bag_check"] = {}
+            for n, r in result["robots"].items():
+                try:
+                    result["bag_check"][n] = check_bag(bag, r["nodes"], strict=(mode == "lockstep"),
+                                                       nodes=[f"{namespace_of(n)}/{x}" for x in P.ALL_CORE])
+                except BagCheckError as e:
+                    result["errors"].setdefault(n, str(e))
+        if priority is not None:
+            result["realtime_guard"] = procs.close_guard()
+        if not result["errors"] and all(c["ok"] for c in result.get("bag_check", {}).values()):
+            keep_logs = False
+        else:
+            result["logs"] = str(work)
+        return result
+    except SessionError as e:           # e.g. stopped by SIGTERM: say where the logs are
+        raise SessionError(f"{e} (logs in {work})") from e
+    finally:
+        stop.set()
+        try:
+            if procs is not None:
+                if bag and procs.get(RECORDER_TAG).poll() is None:   # stopped early: it holds what came
+                    procs.stop(RECORDER_TAG)
+                procs.close()
+        finally:
+            if watch is not None:
+                try:
+                    teardown(executor, [watch], {"domain": dom}, alone_within=5.0)
+                except Exception as e:
+                    print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
+            if ctx is not None:
+                ctx.try_shutdown()
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+            if ours:
+                domains.release_domain(dom)
+            if not keep_logs:
+                shutil.rmtree(work, ignore_errors=True)
+
+
 def stop_on_signals() -> None:
     """Make SIGTERM and SIGINT (Ctrl-C) raise :class:`SessionError` in the main thread, so that a
     session that is told to stop still takes its graph down (deactivated in reverse, then its
@@ -471,7 +680,10 @@ def stop_on_signals() -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab session", description=__doc__.split("\n\n")[0])
-    ap.add_argument("scenario")
+    ap.add_argument("scenario", nargs="?")
+    ap.add_argument("--robot", action="append", metavar="NAME=SCENARIO",
+                    help="a robot of its own in namespace /NAME running SCENARIO (repeatable, instead of SCENARIO): "
+                         "several robots at once on one domain, one bag")
     ap.add_argument("--bag", help="record every message to this .mcap file (default: bags/<scenario>-<time>.mcap, "
                                   "-2, -3, ... added if another session took that name)")
     ap.add_argument("--no-bag", action="store_true")
@@ -487,8 +699,13 @@ def main(argv=None) -> int:
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
     a = ap.parse_args(argv)
-    bag = None
+    if bool(a.robot) == bool(a.scenario):
+        ap.error("give a SCENARIO or robots (--robot NAME=SCENARIO ...), not both" if a.robot else
+                 "a SCENARIO (or --robot NAME=SCENARIO, repeated) is needed")
     stop_on_signals()
+    if a.robot:
+        return _main_robots(a)
+    bag = None
     try:
         if not a.no_bag and recorder_available():
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
@@ -508,7 +725,7 @@ def main(argv=None) -> int:
         return 1
     print(report.table(res))
     if a.mode == "realtime":
-        plant = res["nodes"].get("/robot_sim", {})
+        plant = res["nodes"].get(f"{res['namespace'].rstrip('/')}/{P.PLANT}", {})
         keys = ("trial_steps", "missed", "missed_fraction", "overruns", "stale_steps", "latency_ms_p50", "latency_ms_p99")
         print("real time (the trials' steps):", json.dumps({k: plant.get(k) for k in keys}))
     elif res.get("session_end"):
@@ -534,6 +751,47 @@ def main(argv=None) -> int:
                   f"{res.get('logs')}", file=sys.stderr)
             return 1
     return 0
+
+
+def _main_robots(a) -> int:
+    """``--robot NAME=SCENARIO ...``: every robot's trials as they come, then its table; the JSON
+    holds every robot's summary and every robot's error (written whatever happened)."""
+    bag = None
+    try:
+        robots = parse_robots(a.robot)
+        if not a.no_bag and recorder_available():
+            bag = a.bag or reserve_bag("-".join(n for n, _ in robots))
+        res = run_robots(robots, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id, timeout=a.timeout,
+                         overrides=cli.parse_overrides(a.set), strict=a.strict, priority=a.priority)
+    except (SessionError, S.ScenarioError) as e:
+        if bag and not a.bag:
+            release_bag(bag)
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    failed = bool(res["errors"])
+    for name, r in res["robots"].items():
+        print(f"\nrobot {name} ({r['namespace']}, {r['scenario']}):")
+        print(report.table(r))
+        if r.get("session_end") and a.mode == "lockstep":
+            print("plant:", json.dumps(r["session_end"]))
+        for w in r.get("warnings", []):
+            print(f"warning from {name}: {w}", file=sys.stderr)
+        if r["foreign_publishers"]:
+            print(f"warning: robot {name}: publishers outside the graph: {strangers(r['foreign_publishers'])}",
+                  file=sys.stderr)
+    for name, chk in res.get("bag_check", {}).items():
+        n = sum(chk["topics"].values())
+        print(f"recorded {bag}, robot {name}: {n} messages on {len(chk['topics'])} graph topics, {chk['verdict']}")
+        failed = failed or not chk["ok"]
+    for name, why in res["errors"].items():
+        print(f"error: robot {name}: {why}", file=sys.stderr)
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        print(f"wrote {a.json}")
+    if failed and res.get("logs"):
+        print(f"error: logs in {res['logs']}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def reserve_bag(name: str, directory: str = "bags") -> str:

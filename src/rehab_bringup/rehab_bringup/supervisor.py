@@ -40,11 +40,12 @@ class SessionSupervisor(Node):
     graph cannot hear (outside its partition: an e-stop button without the profile); ``silent``: real
     time (``periodic``), ``{node: longest pause s}`` of the nodes whose periodic diagnostics paused for
     more than ``SILENT_S`` before their end, timed by their own stamps, and for a node not heard at
-    all since :meth:`expect_periodic`, by this node's steady clock. ``kwargs`` go to
-    :class:`rclpy.node.Node` (``context=``)."""
+    all since :meth:`expect_periodic`, by this node's steady clock. ``recorder_status``: the topic of
+    a recorder outside this node's namespace (one for several robots); default the recorder's own
+    beside it. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``, ``namespace=``: the robot's)."""
 
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, periodic: bool = False,
-                 mode: str | None = None, **kwargs):
+                 mode: str | None = None, recorder_status: str | None = None, **kwargs):
         super().__init__("session_supervisor", **kwargs)
         self.trials = trials
         self.mode = mode
@@ -76,8 +77,9 @@ class SessionSupervisor(Node):
                                                           self.diagnostics_callback, topics.GRAPH_QOS),
                                  own(topics.DIAGNOSTICS))}
         if with_recorder:
-            self._trusted[topics.RECORDER_STATUS] = (
-                self.create_subscription(String, topics.RECORDER_STATUS, self.recorder_callback, 10), 1)
+            self._trusted[recorder_status or topics.RECORDER_STATUS] = (
+                self.create_subscription(String, recorder_status or topics.RECORDER_STATUS, self.recorder_callback,
+                                         10), 1)
         # operators' topics: whoever publishes them must be heard (listened to here only to count matches)
         self._operators = {t: self.create_subscription(ty, t, lambda m: None, topics.COMMAND_QOS)
                            for t, ty in ((topics.E_STOP, Bool), (topics.SAFETY_RESET, Empty),
