@@ -107,8 +107,11 @@ class Processes:
     def log_path(self, tag: str) -> Path:
         return self.work / f"{tag}.log"
 
-    def start(self, pkg: str, exe: str, args: list, tag: str, realtime: bool = False) -> subprocess.Popen:
-        """Start ``<pkg> <exe> args`` (resolved as ros2 run does); ``realtime``: at :attr:`priority`.
+    def start(self, pkg: str, exe: str, args: list, tag: str, realtime: bool = False, prefix: tuple = (),
+              env: dict | None = None) -> subprocess.Popen:
+        """Start ``<pkg> <exe> args`` (resolved as ros2 run does); ``realtime``: at :attr:`priority`;
+        ``prefix``: a command that execs it (``ip netns exec NS``: same pid); ``env``: instead of the
+        session's.
 
         Own process group, not own session: a terminal's Ctrl-C reaches only the runner (which stops
         the graph, then the drained recorder), while the processes stay in the caller's scheduler
@@ -124,7 +127,7 @@ class Processes:
                 raise SessionError(f"the real-time guard could not start above priority {self.priority} ({e}); "
                                    f"a graph at SCHED_FIFO does not run without it") from None
         log = open(self.log_path(tag), "w")
-        p = subprocess.Popen([path, *args], env=self.env, stdin=subprocess.DEVNULL, stdout=log,
+        p = subprocess.Popen([*prefix, path, *args], env=env or self.env, stdin=subprocess.DEVNULL, stdout=log,
                              stderr=subprocess.STDOUT, process_group=0, pass_fds=self.keep_fds, preexec_fn=fifo)
         self.procs.append((tag, p, log))
         if fifo:

@@ -32,6 +32,7 @@ from rehab_runtime.base import SESSION_COMPLETE, STOPPED_EARLY
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
+from . import hosts as two_hosts
 from .errors import GraphFault, SessionError, VerdictError
 from .lifecycle import LifecycleManager
 from .processes import Processes, clean_stale_shm, executable, fifo_priority_error
@@ -53,6 +54,9 @@ LAYOUTS = {
 RECORDER = ("rehab_bag", "bag_recorder")
 RECORDER_TAG = "bag_recorder"
 
+#: the environment that shapes a participant (the session's own takes the graph's)
+PARTICIPANT_ENV = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_STATIC_PEERS",
+                   "ROS_DISCOVERY_SERVER", "FASTDDS_BUILTIN_TRANSPORTS")
 #: wall seconds a process may take to exit beyond its linger once the session is complete
 EXIT_GRACE_S = 10.0
 #: wall seconds the graph may have exited without every result before the session gives up
@@ -332,7 +336,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
                 priority: int | None = None, namespace: str = "/", recorder_status: str | None = None,
-                stop=None) -> dict:
+                stop=None, hosts: str | None = None) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
@@ -350,17 +354,28 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     recorder the caller runs (:func:`run_robots`: one bag for several robots), whose status topic
     this is; ``bag`` is then None, and the caller checks the bag. ``stop``: a ``threading.Event``
     that, once set, stops the session as a signal would (its graph taken down the safe way).
+
+    ``hosts``: the graph split over two hosts (:mod:`rehab_bringup.hosts`: two network namespaces and
+    a veth link; the two-process layout, the robot side on one, the control side, the recorder and
+    this session's participant on the other), discovering with this (``multicast``, ``peers``,
+    ``server``); the JSON's ``"hosts"`` says what crossed the link.
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
     ns = namespace_of(namespace)
     sc, nodes = _scenario_of(scenario_ref, overrides, ns)
     recorded = bool(bag) or recorder_status is not None
-    dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet and stop is None,
-                                                 warn=stop is None)
-    procs = ctx = sup = executor = manager = None
+    if hosts is not None:
+        if layout != "sides":
+            raise SessionError(f"--hosts runs the two-process layout (sides: the robot side on one host, the "
+                               f"control side on the other), not {layout!r}")
+        if why := two_hosts.unavailable():
+            raise SessionError(f"--hosts: two hosts cannot be made here: {why}")
+    dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet and stop is None
+                                                 and hosts is None, warn=stop is None)
+    procs = ctx = sup = executor = manager = net = None
     ended = False                 # the graph ended its session (or a fault took it down): nothing to deactivate
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    saved = {k: os.environ.get(k) for k in PARTICIPANT_ENV}
     work, keep_logs = None, True
     try:
         work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
@@ -373,9 +388,23 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         # a graph at real-time priority is demoted by a guard above it if it outlives every bound here
         procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
                           deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
+        side_env = {side: env for side in two_hosts.SIDES}
+        if hosts is not None:
+            net = two_hosts.TwoHosts(hosts)
+            net.up(work)
+            side_env = {side: net.env(side, env) for side in two_hosts.SIDES}
+            net.enter("control")        # the session's own participant on the control side's host
+            if not quiet:
+                c = side_env["control"]
+                print(f"domain {dom} on two hosts ({hosts} discovery): to attach on the control side, ip netns exec "
+                      f"{net.ns['control']} env ROS_DOMAIN_ID={dom} " + " ".join(
+                          f"{k}={c[k]}" for k in PARTICIPANT_ENV if k in c) + " <command>", flush=True)
         # the supervisor's own participant: same discovery range and profile as the processes
         for k in saved:
-            os.environ[k] = env[k]
+            if k in side_env["control"]:
+                os.environ[k] = side_env["control"][k]
+            else:
+                os.environ.pop(k, None)
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
         sup = SessionSupervisor(trials=sc.trials, with_recorder=recorded, periodic=(mode == "realtime"),
@@ -395,9 +424,12 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
             # at the graph's priority too: a starved participant stalls the graph (README: real-time priority)
             procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
-                                    "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True)
+                                    "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True,
+                        prefix=net.prefix("control") if net else (), env=side_env["control"])
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
-            procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True)
+            side = two_hosts.SIDES[k]     # sides: the robot's process first, then the control's
+            procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True,
+                        prefix=net.prefix(side) if net else (), env=side_env[side] if net else None)
         t0 = time.monotonic()
 
         def lost():
@@ -438,6 +470,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if mode == "realtime":
             result["silent_nodes"] = dict(sup.silent)
+        if net is not None:         # what crossed the link: the graph's traffic, not shared memory
+            result["hosts"] = {"discovery": hosts, "namespaces": dict(net.ns), "addresses": dict(two_hosts.ADDRESS),
+                               "link": net.link_bytes()}
         result["unheard_publishers"] = dict(sup.unheard)
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
@@ -493,6 +528,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
         if ctx is not None:
             ctx.try_shutdown()
+        if net is not None:
+            net.down()              # back home, the namespaces and their link removed
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
@@ -549,7 +586,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
         except (SessionError, S.ScenarioError) as e:
             raise SessionError(f"robot {name}: {e}") from None
     dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet)
-    saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    saved = {k: os.environ.get(k) for k in PARTICIPANT_ENV}
     procs = ctx = watch = executor = None
     stop = threading.Event()
     threads, results, errors = {}, {}, {}
@@ -558,7 +595,10 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
     try:
         env = session_env(dom, str(work / "log"))
         for k in saved:     # the robots' sessions and the recorder's watcher share them
-            os.environ[k] = env[k]
+            if k in env:
+                os.environ[k] = env[k]
+            else:
+                os.environ.pop(k, None)
         clean_stale_shm()
         procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
                           deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
@@ -689,7 +729,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-bag", action="store_true")
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--layout", choices=tuple(LAYOUTS), default="nodes")
+    ap.add_argument("--layout", choices=tuple(LAYOUTS), default="nodes", help="default nodes (sides with --hosts)")
     ap.add_argument("--set", action="append", metavar="NAME=VALUE",
                     help="override one scenario parameter (repeatable), e.g. --set trials=2")
     ap.add_argument("--domain-id", type=int)
@@ -698,12 +738,20 @@ def main(argv=None) -> int:
                     help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-97: the real-time guard runs at 98; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
+    ap.add_argument("--hosts", nargs="?", const="multicast", choices=two_hosts.DISCOVERY, metavar="DISCOVERY",
+                    help="split the graph over two hosts (network namespaces joined by a veth link; root): the robot "
+                         "side on one, the control side and the recorder on the other, discovering by multicast "
+                         "(default), peers (static unicast peers) or server (a Fast DDS discovery server)")
     a = ap.parse_args(argv)
+    if a.hosts and a.layout == "nodes":
+        a.layout = "sides"          # the two-process layout is the one split over two hosts
     if bool(a.robot) == bool(a.scenario):
         ap.error("give a SCENARIO or robots (--robot NAME=SCENARIO ...), not both" if a.robot else
                  "a SCENARIO (or --robot NAME=SCENARIO, repeated) is needed")
     stop_on_signals()
     if a.robot:
+        if a.hosts:
+            ap.error("--hosts splits one robot's graph over two hosts; it does not take --robot")
         return _main_robots(a)
     bag = None
     try:
@@ -711,7 +759,7 @@ def main(argv=None) -> int:
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
-                          priority=a.priority)
+                          priority=a.priority, hosts=a.hosts)
     except VerdictError as e:           # it ran to its end: the summary and the bag stay
         if a.json:
             Path(a.json).parent.mkdir(parents=True, exist_ok=True)
@@ -730,6 +778,10 @@ def main(argv=None) -> int:
         print("real time (the trials' steps):", json.dumps({k: plant.get(k) for k in keys}))
     elif res.get("session_end"):
         print("plant:", json.dumps(res["session_end"]))
+    if res.get("hosts"):
+        h, link = res["hosts"], res["hosts"]["link"]
+        print(f"two hosts ({h['discovery']} discovery): the robot side's end of the link sent {link['tx_bytes']} B "
+              f"in {link['tx_packets']} packets and received {link['rx_bytes']} B in {link['rx_packets']}")
     for w in res.get("warnings", []):
         print(f"warning from {w}", file=sys.stderr)
     if res["foreign_publishers"]:

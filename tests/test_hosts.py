@@ -1,0 +1,99 @@
+"""The graph split over two hosts (``./rehab session --hosts``): the robot side in one network
+namespace, the control side and the recorder in another, joined by a veth link. Skipped, with the
+reason, where network namespaces cannot be made (not root, no iproute2)."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from mcap.reader import make_reader
+
+from aan_core import scenario
+from rehab_bringup import hosts
+
+from helpers import assert_equal_to_offline
+
+pytestmark = pytest.mark.system
+
+ROBOT_SIDE = ("joint_states", "interaction_torque", "handle_wrench", "clock", "patient/joint_torque",
+              "patient/handle_wrench")
+
+
+@pytest.fixture(scope="module")
+def netns():
+    why = hosts.unavailable()
+    if why:
+        pytest.skip(f"two hosts cannot be made here: {why}")
+
+
+def _ours(pid: int) -> list[str]:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return [ln.split()[0] for ln in out.splitlines() if ln.startswith(f"rehab-{pid}-")]
+
+
+@pytest.mark.parametrize("discovery", hosts.DISCOVERY)
+def test_lockstep_across_the_link_equals_offline_and_the_bag_is_complete(netns, tmp_path, discovery):
+    """Each way to discover (multicast, static unicast peers, a discovery server): the session equals
+    offline to 1e-9, the bag (written on the control side) holds every message the nodes sent, the
+    robot side's messages crossed the link (its byte count, read by the test from the kernel, is at
+    least what they need), and no namespace of the session is left."""
+    out, bag = tmp_path / "hosts.json", tmp_path / "hosts.mcap"
+    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--hosts", discovery,
+                          "--set", "trials=1", "--bag", str(bag), "--json", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stdout, stderr = p.communicate(timeout=600)
+    assert p.returncode == 0 and "Traceback" not in stderr, stdout[-3000:] + stderr[-3000:]
+    assert _ours(p.pid) == []                       # both namespaces, and the link with them, are gone
+    res = json.loads(out.read_text())
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 1}))
+    assert res["layout"] == "sides" and res["hosts"]["discovery"] == discovery
+    assert res["bag_check"]["ok"] and res["bag_check"]["differences"] == {}
+    with open(bag, "rb") as f:
+        stats = make_reader(f).get_summary()
+    counts = {stats.channels[c].topic: n for c, n in stats.statistics.channel_message_counts.items()}
+    robot_side = sum(counts.get("/" + t, 0) for t in ROBOT_SIDE)
+    assert robot_side >= 6 * 10_000, counts
+    # a message is at least its RTPS header and data submessage (> 40 B) each time it crosses
+    assert res["hosts"]["link"]["tx_bytes"] > 40 * robot_side, (res["hosts"]["link"], robot_side)
+    assert f"on two hosts ({discovery} discovery)" in stdout and "two hosts (" in stdout
+
+
+def test_real_time_across_the_link_reports_its_latency(netns, tmp_path):
+    """Real time at 500 Hz over the link: the plant's figures (missed deadlines, state → command
+    latency, which is the link's round trip plus the controller) are reported, whatever the verdict
+    on this shared machine (its JSON is written either way)."""
+    out = tmp_path / "rt.json"
+    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--hosts", "--mode", "realtime",
+                          "--no-bag", "--json", str(out), "--set", "dt=0.002", "--set", "trials=1",
+                          "--set", "trial_period=2.0", "--set", "metrics.sample_period=0.02",
+                          "--set", "initial.q=[1.3,0.2]", "--set", "initial.dq=[0.0,0.0]"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stdout, stderr = p.communicate(timeout=600)
+    assert p.returncode in (0, 1) and "Traceback" not in stderr, stdout[-2000:] + stderr[-2000:]
+    assert p.returncode == 0 or "error: real-time verdict:" in stderr, stderr[-2000:]
+    res = json.loads(out.read_text())
+    plant = res["nodes"]["/robot_sim"]
+    assert plant["trial_steps"] > 0.9 * 2.0 / 0.002
+    assert 0 < plant["latency_ms_p50"] <= plant["latency_ms_p99"]
+    assert res["hosts"]["link"]["rx_packets"] > plant["trial_steps"] / 2     # the commands came over the link
+    assert _ours(p.pid) == []
+
+
+def test_the_namespaces_of_a_session_that_is_gone_are_removed(netns):
+    """A session killed with SIGKILL cannot remove its namespaces; the next one removes those of a
+    dead pid (and leaves those of a live process alone)."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    names = [f"rehab-{dead.pid}-robot", f"rehab-{os.getpid()}-robot"]
+    for n in names:
+        subprocess.run(["ip", "netns", "add", n], check=True)
+    try:
+        assert f"rehab-{dead.pid}-robot" in hosts.clean_stale()
+        left = hosts.namespaces()
+        assert names[0] not in left and names[1] in left
+    finally:
+        for n in names:
+            subprocess.run(["ip", "netns", "del", n], capture_output=True)
