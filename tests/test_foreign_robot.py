@@ -259,9 +259,10 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                     wait_until(lambda: "start" in events, 10.0, ros.spin, "trial 1's start")
                     at = len(commands)
                     wait_until(lambda: len(commands) > at + 1.0 / sc.dt, 10.0, ros.spin, "a second of trial 1")
+                    before = len(events)
                     robot.send_signal(signal.SIGSTOP)
                     try:
-                        wait_until(lambda: "abort" in events, 5.0, ros.spin, "the stop on the driver's stall")
+                        wait_until(lambda: "abort" in events[before:], 5.0, ros.spin, "the stop on the driver's stall")
                     finally:
                         robot.send_signal(signal.SIGCONT)
                 wait_until(lambda: len(summaries) > i or "abort" in events[seen:], sc.trial_period + 20.0,
@@ -289,7 +290,8 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         wait_until(lambda: all(p.poll() is not None for p in procs), 20.0, ros.spin, "the nodes to exit")
     except BaseException:
         log.flush()     # a timeout says what it waited for; the graph's own log says why
-        print(f"events: {events}\nthe graph's log, its end:\n{(tmp_path / 'graph.log').read_text()[-4000:]}")
+        graph_log = tmp_path / "graph.log"
+        print(f"events: {events}\nthe graph's log, its end:\n{graph_log.read_text()[-4000:] if graph_log.exists() else '-'}")
         raise
     finally:
         try:

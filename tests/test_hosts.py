@@ -30,18 +30,33 @@ def netns():
 
 
 def _ours(pid: int) -> list[str]:
+    """What a session of process ``pid`` could leave: its namespaces, a link in the machine's own
+    namespace, a discovery server still running."""
     out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
-    return [ln.split()[0] for ln in out.splitlines() if ln.startswith(f"rehab-{pid}-")]
+    left = [ln.split()[0] for ln in out.splitlines() if ln.startswith(f"rehab-{pid}-")]
+    links = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout
+    left += [f"link {x}" for x in (f"rh{pid}r", f"rh{pid}c") if f" {x}@" in links or f" {x}:" in links]
+    servers = subprocess.run(["pgrep", "-f", "fast-discovery-server"], capture_output=True, text=True).stdout.split()
+    left += [f"discovery server {s}" for s in servers if _parent(int(s)) == pid]
+    return left
+
+
+def _parent(pid: int) -> int | None:
+    try:
+        return int(open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 @pytest.mark.parametrize("discovery", hosts.DISCOVERY)
 def test_lockstep_across_the_link_equals_offline_and_the_bag_is_complete(netns, tmp_path, discovery):
-    """Each way to discover (multicast, static unicast peers, a discovery server): the session equals
-    offline to 1e-9, the bag (written on the control side) holds every message the nodes sent, the
-    robot side's messages crossed the link (its byte count, read by the test from the kernel, is at
-    least what they need), and no namespace of the session is left."""
+    """Each way to discover (multicast; static unicast peers and a discovery server, on a link without
+    multicast, so only their own way can discover): the session equals offline to 1e-9, the bag
+    (written on the control side) holds every message the nodes sent, the robot side's messages
+    crossed the link (its byte count, read by the test from the kernel, is at least what they need),
+    and nothing of the session is left (namespaces, a link, a discovery server)."""
     out, bag = tmp_path / "hosts.json", tmp_path / "hosts.mcap"
-    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--hosts", discovery,
+    p = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--hosts", "--discovery", discovery,
                           "--set", "trials=1", "--bag", str(bag), "--json", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     stdout, stderr = p.communicate(timeout=600)
@@ -97,3 +112,59 @@ def test_the_namespaces_of_a_session_that_is_gone_are_removed(netns):
     finally:
         for n in names:
             subprocess.run(["ip", "netns", "del", n], capture_output=True)
+
+
+PROBE = """
+import sys, time, rclpy
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import String
+role, seconds = sys.argv[1], float(sys.argv[2])
+ctx = rclpy.Context(); rclpy.init(context=ctx)
+node = rclpy.create_node("probe_" + role, context=ctx)
+ex = SingleThreadedExecutor(context=ctx); ex.add_node(node)
+got = []
+if role == "talker":
+    pub = node.create_publisher(String, "probe", 10)
+else:
+    node.create_subscription(String, "probe", got.append, 10)
+end = time.monotonic() + seconds
+while time.monotonic() < end:
+    if role == "talker":
+        pub.publish(String(data="x"))
+    ex.spin_once(timeout_sec=0.01)
+print(len(got))
+"""
+
+
+def _heard(net, env_of) -> int:
+    """Messages a listener on the control side heard from a talker on the robot side (each a plain
+    rclpy process written here) in 6 s, with the environment ``env_of(side)``."""
+    talker = subprocess.Popen([*net.prefix("robot"), sys.executable, "-c", PROBE, "talker", "6"], env=env_of("robot"),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    listener = subprocess.run([*net.prefix("control"), sys.executable, "-c", PROBE, "listener", "6"],
+                              env=env_of("control"), capture_output=True, text=True, timeout=60)
+    talker.wait(timeout=60)
+    return int(listener.stdout.strip() or 0)
+
+
+@pytest.mark.parametrize("discovery", ["peers", "server"])
+def test_without_multicast_it_is_the_unicast_way_that_joins_the_hosts(netns, ros_domain, tmp_path, discovery):
+    """The link carries multicast, so a test of ``peers`` or ``server`` passing could be multicast's
+    doing. Two processes written here, across the session's namespaces with its environment for each
+    side, hear each other; without the static peers (LOCALHOST alone), or once the discovery server
+    is gone, they do not."""
+    net = hosts.TwoHosts(discovery)
+    net.up(tmp_path)
+    try:
+        base = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+        assert _heard(net, lambda side: net.env(side, base)) > 100
+        if discovery == "peers":
+            without = lambda side: {k: v for k, v in net.env(side, base).items() if k != "ROS_STATIC_PEERS"}  # noqa: E731
+        else:
+            net._server.terminate()
+            net._server.wait(timeout=10)
+            without = lambda side: net.env(side, base)  # noqa: E731
+        assert _heard(net, without) == 0
+    finally:
+        net.down()
+    assert _ours(os.getpid()) == []

@@ -165,15 +165,15 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
                                    for t in ("joint_states", "torque_command", "trial_summary"))
     ticks = scenario.load("paper-3.1a", {"trials": 2}).total_ticks
     assert counts["/finger1/joint_states"] == counts["/finger2/joint_states"] == ticks    # a state per tick
-    assert {records[f"rehab_scenario/{r}"]["scenario_name"] for r in ("finger1", "finger2")} == {"paper-3.1a",
-                                                                                                  "paper-3.1b"}
+    assert records["rehab_scenario/finger1"]["scenario_name"] == "paper-3.1a"
+    assert records["rehab_scenario/finger2"]["scenario_name"] == "paper-3.1b"
     rep = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "report", str(bag), "--no-plots",
                           "--json", str(tmp_path / "report.json"), "--out", str(tmp_path / "report")],
                          capture_output=True, text=True, timeout=300)
     assert rep.returncode == 0, rep.stdout[-2000:] + rep.stderr[-2000:]
     reports = json.loads((tmp_path / "report.json").read_text())["robots"]
     for robot, ref in (("finger1", "paper-3.1a"), ("finger2", "paper-3.1b")):
-        assert reports[f"/{robot}"]["check"]["ok"] is True
+        assert reports[f"/{robot}"]["check"]["ok"] is True and reports[f"/{robot}"]["scenario"] == ref
         assert_equal_to_offline(reports[f"/{robot}"], scenario.load(ref, {"trials": 2}))
         assert (tmp_path / "report" / robot / "summary.json").exists()
 

@@ -49,11 +49,16 @@ def one_robot(scenario: str, over: dict, on_hosts: str | None, mode: str = "lock
         out = Path(d) / "session.json"
         cmd = [sys.executable, "-m", "rehab_bringup.session", scenario, "--layout", "sides", "--no-bag", "--mode", mode,
                "--json", str(out), *[x for k, v in over.items() for x in ("--set", f"{k}={_value(v)}")]]
-        p = subprocess.run(cmd + (["--hosts", on_hosts] if on_hosts else []), capture_output=True, text=True,
-                           timeout=900)
+        p = subprocess.Popen(cmd + (["--hosts", "--discovery", on_hosts] if on_hosts else []),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            _, stderr = p.communicate(timeout=900)
+        except session.SessionError:        # Ctrl-C: the session got it too and takes its graph down
+            p.wait()
+            raise
         if not out.exists():
             raise session.SessionError(f"{'two hosts' if on_hosts else 'one host'}: "
-                                       f"{(p.stderr.strip().splitlines() or ['exit ' + str(p.returncode)])[-1]}")
+                                       f"{(stderr.strip().splitlines() or ['exit ' + str(p.returncode)])[-1]}")
         res = json.loads(out.read_text())     # written on a failed real-time verdict too: its figures count
     end = res["session_end"] | res["nodes"]["/robot_sim"]
     return {"steps_per_s": end["steps"] / end["run_wall_s"], **end, "link": res.get("hosts", {}).get("link")}
@@ -132,6 +137,9 @@ def _main(argv=None) -> int:
                 end = one_robot(a.scenario, rt, on, mode="realtime")
                 row = {k: end.get(k) for k in ("missed_fraction", "latency_ms_p50", "latency_ms_p99", "trial_steps")}
                 out["hosts"].setdefault("realtime", {})[label] = row | {"rate_hz": a.rate, "link": end.get("link")}
+                if None in row.values():
+                    print(f"  {label:9s} no real-time figures from the plant: {row}", flush=True)
+                    continue
                 print(f"  {label:9s} {100 * row['missed_fraction']:6.2f} % {row['latency_ms_p50']:7.3f} "
                       f"{row['latency_ms_p99']:7.3f}", flush=True)
     else:

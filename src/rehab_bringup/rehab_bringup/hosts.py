@@ -10,10 +10,11 @@ one computer and the controller on another, with DDS discovering across the link
 - Every participant takes UDPv4 alone (``FASTDDS_BUILTIN_TRANSPORTS``): both namespaces share
   /dev/shm, and Fast DDS's shared-memory transport would otherwise be free to bypass the link.
 - Discovery (:data:`DISCOVERY`): ``multicast`` (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, SPDP to
-  239.255.0.1 routed onto the link); ``peers``, for a network without multicast (LOCALHOST with
-  ROS_STATIC_PEERS naming the other side, unicast); ``server``, a Fast DDS discovery server on the
-  control side (the wheels' ``fast-discovery-server``, with their library path; every participant a
-  client through ROS_DISCOVERY_SERVER).
+  239.255.0.1 routed onto the link); ``peers``, for a network without multicast (LOCALHOST, which
+  discovers no other host by itself, with ROS_STATIC_PEERS naming the other side: unicast);
+  ``server``, a Fast DDS discovery server on the control side (the wheels' ``fast-discovery-server``,
+  with their library path, ending with the session; every participant its client through
+  ROS_DISCOVERY_SERVER, unicast).
 - Delay and loss on the link (netem) need the kernel's ``sch_netem``; :func:`netem_error` says
   whether this machine has it.
 
@@ -26,6 +27,7 @@ import ctypes
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,7 +39,8 @@ DISCOVERY = ("multicast", "peers", "server")
 ADDRESS = {"robot": "10.231.0.1", "control": "10.231.0.2"}
 SERVER_PORT = 11811
 _CLONE_NEWNET = 0x40000000
-_NAME = re.compile(r"rehab-(\d+)-(robot|control)")
+_NAME = re.compile(r"rehab-(\d+)-(robot|control|probe|netem)")
+_PR_SET_PDEATHSIG = 1
 
 
 def _ip(*args, check: bool = True) -> subprocess.CompletedProcess:
@@ -52,7 +55,7 @@ def unavailable() -> str | None:
     if shutil.which("ip") is None:
         return "no 'ip' command (iproute2)"
     if os.geteuid() != 0:
-        return "network namespaces need root (or CAP_SYS_ADMIN and CAP_NET_ADMIN)"
+        return "network namespaces need root"
     probe = f"rehab-{os.getpid()}-probe"
     made = _ip("netns", "add", probe, check=False)
     if made.returncode:
@@ -83,14 +86,25 @@ def namespaces() -> list[str]:
 
 
 def clean_stale() -> list[str]:
-    """Remove the namespaces (and so their links) of sessions that are gone; returns their names."""
+    """Remove the namespaces (and so their links) of sessions that are gone, with any process still
+    in them (a discovery server); returns their names."""
     gone = []
     for name in namespaces():
         m = _NAME.fullmatch(name)
         if m and not Path(f"/proc/{m.group(1)}").exists():
+            for pid in _ip("netns", "pids", name, check=False).stdout.split():
+                try:
+                    os.kill(int(pid), signal.SIGKILL)
+                except (ProcessLookupError, ValueError):
+                    pass
             _ip("netns", "del", name, check=False)
             gone.append(name)
     return gone
+
+
+def _die_with_parent() -> None:
+    """In a child before exec: SIGTERM when the session's process dies, however it dies."""
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _library_path() -> str:
@@ -113,6 +127,7 @@ class TwoHosts:
         self.link = {"robot": f"rh{pid}r", "control": f"rh{pid}c"}
         self._home: int | None = None       # this process's own network namespace, while in another
         self._server: subprocess.Popen | None = None
+        self._server_log: Path | None = None
 
     def up(self, work: Path) -> None:
         """Make both namespaces and the link, with loopback, addresses and the multicast route; with
@@ -121,24 +136,28 @@ class TwoHosts:
         try:
             for side in SIDES:
                 _ip("netns", "add", self.ns[side])
-            _ip("link", "add", self.link["robot"], "type", "veth", "peer", "name", self.link["control"])
+            # made inside the namespaces, never in the machine's own: nothing of it can be left there
+            _ip("-n", self.ns["robot"], "link", "add", self.link["robot"], "type", "veth", "peer", "name",
+                self.link["control"], "netns", self.ns["control"])
             for side in SIDES:
                 dev, ns = self.link[side], self.ns[side]
-                _ip("link", "set", dev, "netns", ns)
                 _ip("-n", ns, "addr", "add", f"{ADDRESS[side]}/24", "dev", dev)
                 _ip("-n", ns, "link", "set", "lo", "up")
+                # (a link without IFF_MULTICAST would not emulate a network without multicast: Fast DDS
+                # still discovers over it with SUBNET, and no longer with LOCALHOST and static peers)
                 _ip("-n", ns, "link", "set", dev, "up")
                 _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", dev)     # SPDP's multicast onto the link
             if self.discovery == "server":
                 tool = shutil.which("fast-discovery-server")
                 if tool is None:
                     raise SessionError("no fast-discovery-server on PATH (the Fast DDS wheels ship it)")
-                log = open(work / "discovery_server.log", "w")
-                env = dict(os.environ, LD_LIBRARY_PATH=_library_path())
-                self._server = subprocess.Popen(
-                    [*self.prefix("control"), tool, "-i", "0", "-l", ADDRESS["control"], "-p", str(SERVER_PORT)],
-                    env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, process_group=0)
-                log.close()
+                path = os.pathsep.join(x for x in (_library_path(), os.environ.get("LD_LIBRARY_PATH")) if x)
+                with open(work / "discovery_server.log", "w") as log:
+                    self._server = subprocess.Popen(
+                        [*self.prefix("control"), tool, "-i", "0", "-l", ADDRESS["control"], "-p", str(SERVER_PORT)],
+                        env=dict(os.environ, LD_LIBRARY_PATH=path), stdin=subprocess.DEVNULL, stdout=log,
+                        stderr=subprocess.STDOUT, process_group=0, preexec_fn=_die_with_parent)
+                self._server_log = work / "discovery_server.log"
         except BaseException:
             self.down()
             raise
@@ -168,7 +187,7 @@ class TwoHosts:
         libc = ctypes.CDLL(None, use_errno=True)
         if self._home is None:
             self._home = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
-        fd = os.open(f"/var/run/netns/{self.ns[side]}", os.O_RDONLY)
+        fd = os.open(f"/run/netns/{self.ns[side]}", os.O_RDONLY)
         try:
             if libc.setns(fd, _CLONE_NEWNET) != 0:
                 raise SessionError(f"setns into {self.ns[side]}: {os.strerror(ctypes.get_errno())}")
@@ -178,9 +197,18 @@ class TwoHosts:
     def leave(self) -> None:
         if self._home is not None:
             libc = ctypes.CDLL(None, use_errno=True)
-            libc.setns(self._home, _CLONE_NEWNET)
+            failed = libc.setns(self._home, _CLONE_NEWNET) != 0
+            why = os.strerror(ctypes.get_errno())
             os.close(self._home)
             self._home = None
+            if failed:
+                raise SessionError(f"setns back to this process's own network namespace: {why}")
+
+    def check(self) -> None:
+        """:class:`SessionError` if the discovery server is gone (the sides cannot find each other)."""
+        if self._server is not None and self._server.poll() is not None:
+            raise SessionError(f"the discovery server exited with {self._server.returncode}; its log "
+                               f"({self._server_log}) ends: {self._server_log.read_text()[-500:].strip()}")
 
     def link_bytes(self) -> dict:
         """Bytes and packets the robot side's end of the link has sent and received."""
@@ -193,7 +221,12 @@ class TwoHosts:
 
     def down(self) -> None:
         """Stop the discovery server, leave the namespaces, remove them (the link goes with them)."""
-        self.leave()
+        try:
+            self.leave()
+        finally:
+            self._remove()
+
+    def _remove(self) -> None:
         if self._server is not None and self._server.poll() is None:
             self._server.terminate()
             try:

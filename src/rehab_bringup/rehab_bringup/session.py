@@ -27,6 +27,7 @@ from aan_core import cli, report
 from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag, published_counts
+from rehab_bag.mcap_bag import namespace_key
 from rehab_runtime import domains, runner, topics, trust
 from rehab_runtime.base import SESSION_COMPLETE, STOPPED_EARLY
 from rehab_runtime.domains import DomainError
@@ -108,8 +109,10 @@ def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
 def _print_trial(t: dict, trials: int, elapsed_s: float, robot: str = "") -> None:
     e = t["tracking_error"]
     w = "-" if t["w"] is None else f"{t['w']:.3f}"
-    print(f"{robot + ': ' if robot else ''}trial {t['index']}/{trials}: w = {w}  q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad  ({elapsed_s:.1f} s)",
-          flush=True)
+    # one write: several robots' threads print at once
+    sys.stdout.write(f"{robot + ': ' if robot else ''}trial {t['index']}/{trials}: w = {w}  q_e(T) = "
+                     f"[{e[0]:.4f}, {e[1]:.4f}] rad  ({elapsed_s:.1f} s)\n")
+    sys.stdout.flush()
 
 
 def strangers(foreign: dict) -> str:
@@ -262,12 +265,12 @@ def _drain_recorder(sup, spin, procs) -> float:
 
 def drain(want: dict, recorded, spin, procs) -> float:
     """Spin until the recorder (``procs``' RECORDER_TAG) reports ``recorded()`` ≥ ``want`` (``{topic:
-    messages}``) on every topic, or its counts stand still for DRAIN_STILL_S (DRAIN_MAX_S in all);
-    returns the seconds taken."""
+    messages}``) on every topic, or its counts stand still for DRAIN_STILL_S (DRAIN_MAX_S in all;
+    with ``want`` empty, until they stand still); returns the seconds taken."""
     t_drain = last_change = time.monotonic()
     seen = None
     recorder = procs.get(RECORDER_TAG)
-    while any(recorded().get(t, 0) < n for t, n in want.items()) and recorder.poll() is None:
+    while (not want or any(recorded().get(t, 0) < n for t, n in want.items())) and recorder.poll() is None:
         spin()
         procs.raise_if_starved()
         if recorded() != seen:
@@ -284,11 +287,6 @@ def _stop_graph_then_recorder(sup, spin, procs, recorded: bool) -> None:
     if recorded:
         _drain_recorder(sup, spin, procs)
         procs.stop(RECORDER_TAG)
-
-
-def namespace_of(name: str) -> str:
-    """A robot's namespace as a prefix of node names: "" for the root, ``/finger1`` for ``finger1``."""
-    return "/" + name.strip("/") if name.strip("/") else ""
 
 
 def _scenario_of(scenario_ref: str, overrides: dict | None, ns: str):
@@ -336,7 +334,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
                 priority: int | None = None, namespace: str = "/", recorder_status: str | None = None,
-                stop=None, hosts: str | None = None) -> dict:
+                stop=None, hosts: str | None = None, report: dict | None = None) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
@@ -354,6 +352,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     recorder the caller runs (:func:`run_robots`: one bag for several robots), whose status topic
     this is; ``bag`` is then None, and the caller checks the bag. ``stop``: a ``threading.Event``
     that, once set, stops the session as a signal would (its graph taken down the safe way).
+    ``report``: a dict that gets ``"nodes"``, each node's last diagnostics, however the session ended
+    (what they said they sent, for the caller's recorder to wait for).
 
     ``hosts``: the graph split over two hosts (:mod:`rehab_bringup.hosts`: two network namespaces and
     a veth link; the two-process layout, the robot side on one, the control side, the recorder and
@@ -362,7 +362,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
-    ns = namespace_of(namespace)
+    ns = namespace_key(namespace)
     sc, nodes = _scenario_of(scenario_ref, overrides, ns)
     recorded = bool(bag) or recorder_status is not None
     if hosts is not None:
@@ -427,7 +427,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                                     "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True,
                         prefix=net.prefix("control") if net else (), env=side_env["control"])
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
-            side = two_hosts.SIDES[k]     # sides: the robot's process first, then the control's
+            side = two_hosts.SIDES[k] if net else None     # sides: the robot's process first, then the control's
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True,
                         prefix=net.prefix(side) if net else (), env=side_env[side] if net else None)
         t0 = time.monotonic()
@@ -435,6 +435,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         def lost():
             procs.raise_if_starved()
             _refuse_intruders(sup)
+            if net is not None:
+                net.check()
             if failed := procs.failed():
                 tag, p = failed
                 raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
@@ -509,36 +511,41 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             raise type(e)(f"{e} (logs in {work})") from e
         raise
     finally:
+        said = f"{ns.lstrip('/')}: " if ns else ""          # a robot of several: which one
         try:
-            if manager is not None and not ended:    # stopped (Ctrl-C, SIGTERM, an error): the graph's safe way down
-                for why in manager.take_down():
-                    print(f"warning: {why}", file=sys.stderr)
-                if bag:                   # the recording ends after the graph: it holds the way down
-                    _stop_graph_then_recorder(sup, spin, procs, True)
-        except Exception as e:
-            print(f"warning: deactivating the graph: {e!r}", file=sys.stderr)
-        finally:
-            if procs is not None:
-                procs.close()
-        if sup is not None:
             try:
-                # every process of the session has ended: their departures are in before ours goes
-                teardown(executor, [sup], {"domain": dom}, alone_within=5.0)
-            except Exception as e:      # the rest of this cleanup must still run
-                print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
-        if ctx is not None:
-            ctx.try_shutdown()
-        if net is not None:
-            net.down()              # back home, the namespaces and their link removed
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-        if ours:
-            domains.release_domain(dom)
-        if work is not None and not keep_logs:
-            shutil.rmtree(work, ignore_errors=True)
+                if manager is not None and not ended:   # stopped (Ctrl-C, SIGTERM, an error): the graph's safe way down
+                    for why in manager.take_down():
+                        print(f"warning: {said}{why}", file=sys.stderr)
+                    if bag:               # the recording ends after the graph: it holds the way down
+                        _stop_graph_then_recorder(sup, spin, procs, True)
+            except Exception as e:
+                print(f"warning: {said}deactivating the graph: {e!r}", file=sys.stderr)
+            finally:
+                if procs is not None:
+                    procs.close()
+            if sup is not None:
+                try:
+                    # every process of the session has ended: their departures are in before ours goes
+                    teardown(executor, [sup], {"domain": dom}, alone_within=5.0)
+                except Exception as e:      # the rest of this cleanup must still run
+                    print(f"warning: {said}supervisor teardown: {e!r}", file=sys.stderr)
+                if report is not None:      # what the nodes said they sent, however the session ended
+                    report["nodes"] = dict(sup.diagnostics)
+            if ctx is not None:
+                ctx.try_shutdown()
+        finally:                    # whatever failed above (a second Ctrl-C included)
+            if net is not None:
+                net.down()          # back home, the namespaces and their link removed
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+            if ours:
+                domains.release_domain(dom)
+            if work is not None and not keep_logs:
+                shutil.rmtree(work, ignore_errors=True)
 
 
 ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -571,9 +578,10 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
 
     Returns ``{"robots": {name: its session's summary}, "errors": {name: why}, "bag_check": {name:
     its check}, ...}``: a robot's fault ends that robot's session only (the others run on; a clinic's
-    second patient is not stopped by the first one's robot), and is named in ``errors``. Ctrl-C or
-    SIGTERM stops every robot's graph the safe way. :class:`SessionError` only for what stops all
-    of them before they run (a bad scenario, no domain, the recorder lost).
+    second patient is not stopped by the first one's robot), and is named in ``errors``. Ctrl-C,
+    SIGTERM or the recorder's loss stop every robot's graph the safe way and are named in
+    ``"stopped"``; the bag then holds their way down. :class:`SessionError` only for what stops all
+    of them before they run (a bad scenario, no domain).
     """
     if layout not in LAYOUTS:
         raise SessionError(f"unknown layout {layout!r}; layouts: {', '.join(LAYOUTS)}")
@@ -582,17 +590,20 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
     scenarios = {}
     for name, ref in robots:        # every robot's scenario is checked before any graph starts
         try:
-            scenarios[name] = _scenario_of(ref, overrides, namespace_of(name))[0]
+            scenarios[name] = _scenario_of(ref, overrides, namespace_key(name))[0]
         except (SessionError, S.ScenarioError) as e:
             raise SessionError(f"robot {name}: {e}") from None
     dom, ours, profile, partition = _take_domain(domain_id, priority, announce=not quiet)
     saved = {k: os.environ.get(k) for k in PARTICIPANT_ENV}
-    procs = ctx = watch = executor = None
+    procs = ctx = watch = executor = work = None
     stop = threading.Event()
-    threads, results, errors = {}, {}, {}
-    work = Path(tempfile.mkdtemp(prefix="rehab-robots-", dir=tmp_dir))
-    keep_logs = True
+    threads, results, errors, reports = {}, {}, {}, {}
+    keep_logs, stopped = True, None         # stopped: why every robot was stopped (a signal, the recorder lost)
     try:
+        try:
+            work = Path(tempfile.mkdtemp(prefix="rehab-robots-", dir=tmp_dir))
+        except OSError as e:
+            raise SessionError(f"no working directory for the session: {e}") from None
         env = session_env(dom, str(work / "log"))
         for k in saved:     # the robots' sessions and the recorder's watcher share them
             if k in env:
@@ -617,7 +628,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
             Path(bag).parent.mkdir(parents=True, exist_ok=True)
             # each robot's scenario goes into the bag as a record of its own (bag info, bag report)
             robots_file = work / "robots.yaml"
-            robots_file.write_text(yaml.safe_dump({namespace_of(n): {
+            robots_file.write_text(yaml.safe_dump({namespace_key(n): {
                 "scenario_name": sc.name, "parameters": sc.to_param_file()["/**"]["ros__parameters"]
                 | {"graph.mode": mode}} for n, sc in scenarios.items()}, sort_keys=True))
             procs.start(*RECORDER, ["--ros-args", "-p", f"output:={Path(bag).resolve()}",
@@ -625,10 +636,12 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
             status = "/" + topics.RECORDER_STATUS
 
         def one(name: str, ref: str) -> None:
+            reports[name] = {}
             try:
                 results[name] = run_session(ref, mode=mode, layout=layout, domain_id=dom, timeout=timeout,
                                             quiet=quiet, overrides=overrides, tmp_dir=str(work), strict=strict,
-                                            priority=priority, namespace=name, recorder_status=status, stop=stop)
+                                            priority=priority, namespace=name, recorder_status=status, stop=stop,
+                                            report=reports[name])
             except VerdictError as e:
                 results[name], errors[name] = e.result, str(e)
             except (SessionError, S.ScenarioError) as e:
@@ -636,10 +649,10 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
             except Exception as e:          # a thread's traceback would reach no one: the session says it
                 errors[name] = f"{type(e).__name__}: {e}"
 
-        for name, ref in robots:
-            threads[name] = threading.Thread(target=one, args=(name, ref), name=f"robot {name}", daemon=True)
-            threads[name].start()
         try:
+            for name, ref in robots:
+                threads[name] = threading.Thread(target=one, args=(name, ref), name=f"robot {name}")
+                threads[name].start()
             while any(t.is_alive() for t in threads.values()):
                 for t in threads.values():
                     t.join(0.05)
@@ -648,39 +661,47 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
                 if bag and (p := procs.get(RECORDER_TAG)).poll() is not None:
                     raise SessionError(f"the recorder exited with {p.returncode}; its log "
                                        f"({procs.log_path(RECORDER_TAG)}) ends:\n{procs.tail(RECORDER_TAG)}")
-        except SessionError:
-            stop.set()              # each robot's graph taken down the safe way, then the recorder
-            for t in threads.values():
-                t.join(BRING_UP_S)
-            raise
+        except SessionError as e:
+            stopped = str(e)
+        finally:
+            stop.set()              # each robot's graph taken down the safe way (a no-op once they ended)
+            while any(t.is_alive() for t in threads.values()):     # each bounds its own way down
+                try:
+                    for t in threads.values():
+                        t.join(0.1)
+                except SessionError as e:       # a second Ctrl-C: the graphs are on their way down already
+                    stopped = stopped or str(e)
         result = {"robots": {n: results[n] for n, _ in robots if n in results},
                   "errors": {n: errors[n] for n, _ in robots if n in errors},
                   "mode": mode, "layout": layout, "domain_id": dom, "partition": partition}
+        if stopped:
+            result["stopped"] = stopped
         if bag:
-            # every robot's graph has ended: the bag holds all that each one reported sending
+            # every robot's graph has ended: the bag holds all that each one said it sent, its way down too
             want: dict = {}
-            for r in results.values():
-                for t, n in published_counts(r["nodes"]).items():
+            for r in reports.values():
+                for t, n in published_counts(r.get("nodes", {})).items():
                     want[t] = want.get(t, 0) + n
-            result["recorder_drain_s"] = drain(want, lambda: watch.recorded, spin, procs)
-            procs.stop(RECORDER_TAG)
+            if procs.get(RECORDER_TAG).poll() is None:
+                result["recorder_drain_s"] = drain(want, lambda: watch.recorded, spin, procs)
+                procs.stop(RECORDER_TAG)
             result["bag"] = bag
             result["bag_check"] = {}
             for n, r in result["robots"].items():
                 try:
                     result["bag_check"][n] = check_bag(bag, r["nodes"], strict=(mode == "lockstep"),
-                                                       nodes=[f"{namespace_of(n)}/{x}" for x in P.ALL_CORE])
+                                                       nodes=[f"{namespace_key(n)}/{x}" for x in P.ALL_CORE])
                 except BagCheckError as e:
-                    result["errors"].setdefault(n, str(e))
+                    result["errors"][n] = f"{result['errors'][n]}; {e}" if n in result["errors"] else str(e)
         if priority is not None:
             result["realtime_guard"] = procs.close_guard()
-        if not result["errors"] and all(c["ok"] for c in result.get("bag_check", {}).values()):
+            if result["realtime_guard"]["verdict"]:
+                result["errors"]["realtime_guard"] = result["realtime_guard"]["verdict"]
+        if not stopped and not result["errors"] and all(c["ok"] for c in result.get("bag_check", {}).values()):
             keep_logs = False
         else:
             result["logs"] = str(work)
         return result
-    except SessionError as e:           # e.g. stopped by SIGTERM: say where the logs are
-        raise SessionError(f"{e} (logs in {work})") from e
     finally:
         stop.set()
         try:
@@ -703,7 +724,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
                     os.environ[k] = v
             if ours:
                 domains.release_domain(dom)
-            if not keep_logs:
+            if work is not None and not keep_logs:
                 shutil.rmtree(work, ignore_errors=True)
 
 
@@ -729,7 +750,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-bag", action="store_true")
     ap.add_argument("--json", metavar="OUT")
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    ap.add_argument("--layout", choices=tuple(LAYOUTS), default="nodes", help="default nodes (sides with --hosts)")
+    ap.add_argument("--layout", choices=tuple(LAYOUTS), help="default nodes (sides with --hosts)")
     ap.add_argument("--set", action="append", metavar="NAME=VALUE",
                     help="override one scenario parameter (repeatable), e.g. --set trials=2")
     ap.add_argument("--domain-id", type=int)
@@ -738,13 +759,17 @@ def main(argv=None) -> int:
                     help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-97: the real-time guard runs at 98; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
-    ap.add_argument("--hosts", nargs="?", const="multicast", choices=two_hosts.DISCOVERY, metavar="DISCOVERY",
+    ap.add_argument("--hosts", action="store_true",
                     help="split the graph over two hosts (network namespaces joined by a veth link; root): the robot "
-                         "side on one, the control side and the recorder on the other, discovering by multicast "
-                         "(default), peers (static unicast peers) or server (a Fast DDS discovery server)")
+                         "side on one, the control side and the recorder on the other")
+    ap.add_argument("--discovery", choices=two_hosts.DISCOVERY,
+                    help="with --hosts: how the two sides find each other: multicast (default), peers (static "
+                         "unicast peers) or server (a Fast DDS discovery server)")
     a = ap.parse_args(argv)
-    if a.hosts and a.layout == "nodes":
-        a.layout = "sides"          # the two-process layout is the one split over two hosts
+    if a.discovery and not a.hosts:
+        ap.error("--discovery goes with --hosts")
+    hosts = (a.discovery or "multicast") if a.hosts else None
+    a.layout = a.layout or ("sides" if a.hosts else "nodes")     # the two-process layout is the one split in two
     if bool(a.robot) == bool(a.scenario):
         ap.error("give a SCENARIO or robots (--robot NAME=SCENARIO ...), not both" if a.robot else
                  "a SCENARIO (or --robot NAME=SCENARIO, repeated) is needed")
@@ -759,7 +784,7 @@ def main(argv=None) -> int:
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
-                          priority=a.priority, hosts=a.hosts)
+                          priority=a.priority, hosts=hosts)
     except VerdictError as e:           # it ran to its end: the summary and the bag stay
         if a.json:
             Path(a.json).parent.mkdir(parents=True, exist_ok=True)
@@ -835,12 +860,15 @@ def _main_robots(a) -> int:
         n = sum(chk["topics"].values())
         print(f"recorded {bag}, robot {name}: {n} messages on {len(chk['topics'])} graph topics, {chk['verdict']}")
         failed = failed or not chk["ok"]
-    for name, why in res["errors"].items():
-        print(f"error: robot {name}: {why}", file=sys.stderr)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
         print(f"wrote {a.json}")
+    if res.get("stopped"):          # every robot stopped by it: one line (each robot's own is in the JSON)
+        print(f"error: {res['stopped']} (logs in {res['logs']})", file=sys.stderr)
+        return 1
+    for name, why in res["errors"].items():
+        print(f"error: robot {name}: {why}", file=sys.stderr)
     if failed and res.get("logs"):
         print(f"error: logs in {res['logs']}", file=sys.stderr)
     return 1 if failed else 0
