@@ -323,3 +323,22 @@ def test_info_shows_one_trial_table_per_robot_when_a_bag_holds_several(tmp_path,
     d = json.loads(out)
     assert {ns: [t["w"] for t in ts] for ns, ts in d["robots"].items()} == {"/finger1": [0.4, 0.4],
                                                                              "/finger2": [0.6, 0.6]}
+
+
+def test_a_bag_of_one_robot_of_a_robots_session_takes_that_robots_scenario(tmp_path, capsys):
+    """``./rehab session --robot finger1=paper-3.1a`` records the robot's scenario only as its own
+    record (``rehab_scenario/finger1``): ``bag info`` still compares its trials with the paper's."""
+    sc = S.load("paper-3.1a", {"trial_period": 0.5, "trials": 2})
+    trials = offline.simulate(sc).to_json()["trials"]
+    path = tmp_path / "one.mcap"
+    with BagWriter(path) as w:
+        w.add_metadata("rehab_scenario/finger1",
+                       recorder.scenario_record("paper-3.1a", sc.to_param_file()["/**"]["ros__parameters"]))
+        topic = f"/finger1/{topics.TRIAL_SUMMARY}"
+        for k, s in enumerate(trials):
+            m = msgs.status("trial_summary", f"trial {s['index']}", {"index": s["index"], "json": json.dumps(s)})
+            if not w.has_topic(topic):
+                w.add_topic(topic, type_name(m), offered_qos_profiles=[topics.GRAPH_QOS])
+            w.write(topic, cdr(m), T0 + 1000 * k)
+    code, text, _ = bag("info", path, capsys=capsys)
+    assert code == 0 and "scenario paper-3.1a  mode lockstep" in text and "changed from the preset" in text, text

@@ -169,11 +169,14 @@ class Bag:
 
     def scenario(self, namespace: str | None = None):
         """The resolved Scenario of the ``rehab_scenario`` record, or with ``namespace`` of that robot's
-        own (``rehab_scenario/<namespace>``: several robots in one bag) where the bag has one; None if
-        the bag has none."""
+        own (``rehab_scenario/<namespace>``: several robots in one bag) where the bag has one (without
+        a bag-wide record, the only robot's); None if the bag has none."""
         key = mcap_bag.SCENARIO_RECORD
+        own = [k for k in self.metadata if k.startswith(mcap_bag.SCENARIO_RECORD + "/")]
         if namespace is not None and mcap_bag.robot_record_name(namespace) in self.metadata:
             key = mcap_bag.robot_record_name(namespace)
+        elif key not in self.metadata and len(own) == 1:    # one robot of ./rehab session --robot
+            key = own[0]
         rec = self.metadata.get(key)
         if not rec or "parameters_yaml" not in rec:
             return None
