@@ -195,11 +195,16 @@ def main(argv=None) -> int:
                   f"state->command latency p50 / p99 (ms)", flush=True)
             out.setdefault("realtime", []).extend(
                 realtime_rows(a.scenario, a.realtime_seconds, rates, layouts, record, prio))
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {a.json}")
+    write_json(a.json, out)
     return 0
+
+
+def write_json(path: str | None, out: dict) -> None:
+    """``--json OUT``: the benchmark's figures, its parent directories made."""
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(out, indent=2) + "\n")
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

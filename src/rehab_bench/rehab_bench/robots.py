@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rehab_bringup import hosts, session
 
-from .graph import paired
+from .graph import paired, write_json
 
 NAMES = ("finger1", "finger2", "finger3", "finger4")
 
@@ -146,10 +146,7 @@ def _main(argv=None) -> int:
         out["hosts"] = {"unavailable": why}
     out["netem"] = hosts.netem_error() or "available"
     print(f"delay and loss on the link (netem): {out['netem']}")
-    if a.json:
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(out, indent=2) + "\n")
-        print(f"wrote {a.json}")
+    write_json(a.json, out)
     return 0
 
 

@@ -330,6 +330,21 @@ def _take_domain(domain_id: int | None, priority: int | None, announce: bool, wa
     return dom, ours, profile, partition
 
 
+def _give_back(saved: dict, domain: int | None, work: Path | None) -> None:
+    """A session's last step: the environment as it was (``saved``: name → value or None), the domain
+    lock released (``domain``: one taken here), the working directory removed (``work``: one that
+    succeeded)."""
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    if domain is not None:
+        domains.release_domain(domain)
+    if work is not None:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
@@ -537,15 +552,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         finally:                    # whatever failed above (a second Ctrl-C included)
             if net is not None:
                 net.down()          # back home, the namespaces and their link removed
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-            if ours:
-                domains.release_domain(dom)
-            if work is not None and not keep_logs:
-                shutil.rmtree(work, ignore_errors=True)
+            _give_back(saved, dom if ours else None, None if keep_logs else work)
 
 
 ROBOT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
@@ -717,15 +724,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
                     print(f"warning: supervisor teardown: {e!r}", file=sys.stderr)
             if ctx is not None:
                 ctx.try_shutdown()
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-            if ours:
-                domains.release_domain(dom)
-            if work is not None and not keep_logs:
-                shutil.rmtree(work, ignore_errors=True)
+            _give_back(saved, dom if ours else None, None if keep_logs else work)
 
 
 def stop_on_signals() -> None:
