@@ -3,8 +3,10 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
@@ -342,3 +344,24 @@ def test_a_bag_of_one_robot_of_a_robots_session_takes_that_robots_scenario(tmp_p
             w.write(topic, cdr(m), T0 + 1000 * k)
     code, text, _ = bag("info", path, capsys=capsys)
     assert code == 0 and "scenario paper-3.1a  mode lockstep" in text and "changed from the preset" in text, text
+
+
+def test_the_shipped_foxglove_layout_plots_fields_the_graph_publishes():
+    """Every panel of the layout tree has a configuration, and every message path in it names a graph
+    topic and a field its message type has (an index within the graph's two joints / 2x2 K)."""
+    path = Path(__file__).resolve().parents[1] / "src" / "rehab_bag" / "config" / "foxglove_layout.json"
+    doc = json.loads(path.read_text())
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+    assert sorted(leaves(doc["layout"])) == sorted(doc["configById"])
+    paths = [p["value"] for c in doc["configById"].values() for p in c.get("paths", [])]
+    paths += [c["topicPath"] for c in doc["configById"].values() if "topicPath" in c]
+    assert len(paths) > 10
+    for p in paths:
+        m = re.fullmatch(r"/([a-z_/]+?)(?:\.([a-z_]+)\[(\d)\])?", p)
+        assert m and m.group(1) in topics.GRAPH_TOPICS, p
+        if m.group(2):
+            cls = msgs.message_class(topics.GRAPH_TOPICS[m.group(1)])
+            assert m.group(2) in cls.get_fields_and_field_types(), p
+            assert int(m.group(3)) < (4 if m.group(1) == topics.STIFFNESS else 2), p

@@ -15,8 +15,8 @@ import math
 from dataclasses import dataclass
 
 # Node names, as in the scenario YAML sections and on the graph.
-PLANT, OBSERVER, CONTROLLER, PATIENT, RECORDER = (
-    "robot_sim", "force_observer", "aan_controller", "patient_emulator", "bag_recorder")
+PLANT, OBSERVER, CONTROLLER, PATIENT, RECORDER, VIEW = (
+    "robot_sim", "force_observer", "aan_controller", "patient_emulator", "bag_recorder", "live_view")
 ALL_CORE = (PLANT, OBSERVER, CONTROLLER, PATIENT)
 
 
@@ -393,6 +393,21 @@ RECORDER_PARAMS: tuple[Param, ...] = (
 )
 
 
+_VIEW = (VIEW,)
+VIEW_PARAMS: tuple[Param, ...] = (
+    _p("host", "string", "127.0.0.1", "", "Address the Foxglove WebSocket server listens on (0.0.0.0: every interface)",
+       _VIEW, scenario=False),
+    _p("port", "int", 8765, "", "Its TCP port (0: any free one, named in the node's log)", _VIEW, lo=0, hi=65535,
+       scenario=False),
+    _p("max_rate", "double", 100.0, "Hz", "Messages per second per topic sent to viewers at most (the rest dropped "
+       "for them, never held); 0: every message", _VIEW, lo=0.0, hi=100000.0, scenario=False),
+    _p("discovery_period", "double", 0.2, "s", "Period of the poll for new topics", _VIEW, lo=0.01, hi=60.0,
+       scenario=False),
+    _p("all_namespaces", "bool", False, "", "Also serve the topics outside the view's own namespace (another robot's)",
+       _VIEW, scenario=False),
+)
+
+
 def for_node(node: str) -> tuple[Param, ...]:
     """The parameters node ``node`` declares."""
     return tuple(p for p in PARAMS if node in p.nodes)
@@ -425,8 +440,9 @@ def _table(params) -> str:
 
 def markdown_table() -> str:
     """The parameter reference of the README (``python -m aan_core.params``; a test keeps them equal):
-    the table of :data:`PARAMS`, then that of :data:`RECORDER_PARAMS`."""
-    return "\n".join([_table(PARAMS), "", "Recorder (bag_recorder) parameters:", "", _table(RECORDER_PARAMS)])
+    the table of :data:`PARAMS`, then those of :data:`RECORDER_PARAMS` and :data:`VIEW_PARAMS`."""
+    return "\n".join([_table(PARAMS), "", "Recorder (bag_recorder) parameters:", "", _table(RECORDER_PARAMS), "",
+                      "Live view (live_view) parameters:", "", _table(VIEW_PARAMS)])
 
 
 if __name__ == "__main__":

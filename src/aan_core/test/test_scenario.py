@@ -256,9 +256,12 @@ def test_recorder_parameters_are_a_table_apart_from_the_scenario():
     assert spec["compression"].choices == ("none", "zstd", "lz4")
     with pytest.raises(ValueError, match="compression"):
         spec["compression"].validate("gzip")
-    scenario_table, recorder_table = P.markdown_table().split("\n\nRecorder (bag_recorder) parameters:\n\n")
+    scenario_table, rest = P.markdown_table().split("\n\nRecorder (bag_recorder) parameters:\n\n")
+    recorder_table, view_table = rest.split("\n\nLive view (live_view) parameters:\n\n")
     assert "`robot.m1`" in scenario_table and "`output`" not in scenario_table
     assert recorder_table.count("\n") == len(names) + 1 and "`source_timestamps` | bool | `false`" in recorder_table
+    assert view_table.count("\n") == len(P.VIEW_PARAMS) + 1 and "`max_rate` | double | `100.0` | Hz" in view_table
+    assert all(p.nodes == (P.VIEW,) and not p.scenario for p in P.VIEW_PARAMS)
 
 
 def test_a_parameter_given_twice_is_refused_naming_it(tmp_path):

@@ -644,6 +644,22 @@ def cmd_recover(a) -> int:
     return 0
 
 
+def cmd_view(a) -> int:
+    # the WebSocket server (and rclpy) only when it is asked for
+    from .live_view import play_bag
+    if not Path(a.bag).exists():
+        raise BagError(f"{a.bag}: no such file")
+    if a.speed < 0:
+        raise BagError(f"--speed {a.speed:g}: 0 (as fast as it goes) or more")
+    try:
+        done = play_bag(a.bag, a.host, a.port, a.speed, say=lambda line: print(line, flush=True))
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+        return 1
+    print(f"played {done['messages']} messages")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab bag", description=__doc__.split("\n\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -668,6 +684,12 @@ def main(argv=None) -> int:
     p.add_argument("output", nargs="?", help="default: <input stem>.recovered.mcap")
     p.add_argument("--compression", choices=tuple(mcap_bag.COMPRESSIONS), help="default: the input's")
     p.set_defaults(func=cmd_recover)
+    p = sub.add_parser("view", help="serve a bag to Foxglove as a session's live view serves it")
+    p.add_argument("bag")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8765, help="0: any free one")
+    p.add_argument("--speed", type=float, default=1.0, help="times real time (0: as fast as it goes)")
+    p.set_defaults(func=cmd_view)
     a = ap.parse_args(argv)
     try:
         return a.func(a)

@@ -17,6 +17,7 @@ import json
 import os
 import statistics
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -197,6 +198,17 @@ def main(argv=None) -> int:
                 realtime_rows(a.scenario, a.realtime_seconds, rates, layouts, record, prio))
     write_json(a.json, out)
     return 0
+
+
+def main_of(body):
+    """A benchmark's ``main(argv)`` around ``body(argv)``: an error that stops it is one line, exit 1."""
+    def main(argv=None) -> int:
+        try:
+            return body(argv)
+        except session.SessionError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+    return main
 
 
 def write_json(path: str | None, out: dict) -> None:

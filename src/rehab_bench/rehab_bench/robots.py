@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rehab_bringup import hosts, session
 
-from .graph import paired, write_json
+from .graph import main_of, paired, write_json
 
 NAMES = ("finger1", "finger2", "finger3", "finger4")
 
@@ -68,14 +68,6 @@ def _value(v) -> str:
     return "[" + ",".join(str(x) for x in v) + "]" if isinstance(v, (list, tuple)) else str(v)
 
 
-def main(argv=None) -> int:
-    try:
-        return _main(argv)
-    except session.SessionError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 1
-
-
 def _main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rehab bench robots", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="paper-3.3", help="observer in the loop: the full ring")
@@ -89,8 +81,10 @@ def _main(argv=None) -> int:
     dt = 1e-3
     over = {"dt": dt, "trial_period": a.seconds / 2, "trials": 2, "metrics.sample_period": 0.01}
     counts = [int(x) for x in a.robots.split(",") if x.strip()]
-    if any(not 1 <= n <= len(NAMES) for n in counts):
+    if not counts or any(not 1 <= n <= len(NAMES) for n in counts):
         ap.error(f"--robots: each between 1 and {len(NAMES)}")
+    if a.repeat < 1 or a.seconds <= 0:
+        ap.error("--repeat is at least 1 and --seconds more than 0")
     why = hosts.unavailable()
     out = {"scenario": a.scenario, "dt": dt, "seconds": a.seconds, "repeat": a.repeat, "robots": {}, "hosts": {}}
     print(f"bench robots: {a.scenario}, lockstep, two-process layout, {a.seconds:g} s simulated per run, "
@@ -148,6 +142,9 @@ def _main(argv=None) -> int:
     print(f"delay and loss on the link (netem): {out['netem']}")
     write_json(a.json, out)
     return 0
+
+
+main = main_of(_main)
 
 
 if __name__ == "__main__":

@@ -54,6 +54,12 @@ LAYOUTS = {
 }
 RECORDER = ("rehab_bag", "bag_recorder")
 RECORDER_TAG = "bag_recorder"
+VIEW = ("rehab_bag", "live_view")
+VIEW_TAG = "live_view"
+#: the session's own processes beside the graph
+AUX_TAGS = (RECORDER_TAG, VIEW_TAG)
+#: s the live view may take to listen
+VIEW_START_S = 30.0
 
 #: the environment that shapes a participant (the session's own takes the graph's)
 PARTICIPANT_ENV = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_STATIC_PEERS",
@@ -94,14 +100,15 @@ def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     return env
 
 
-def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
+def parameter_file(sc, mode: str, recorded: bool, path: Path, viewed: bool = False) -> Path:
     """Write the scenario as the nodes read it, every value resolved (overrides included), with the
     session's runtime settings: who must be subscribed before the plant starts, and that the nodes
     wait for the session's lifecycle manager."""
     tree = sc.to_param_file()
     tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.autostart": False,
-                                     "graph.state_subscribers": 3 + int(recorded),
-                                     "graph.observers": 1 + int(recorded), "graph.recorders": int(recorded)}
+                                     "graph.state_subscribers": 3 + int(recorded) + int(viewed),
+                                     "graph.observers": 1 + int(recorded) + int(viewed),
+                                     "graph.recorders": int(recorded)}
     path.write_text(yaml.safe_dump(tree, sort_keys=True))
     return path
 
@@ -139,7 +146,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
     all_exited_at = complete_at = early_at = None
     # every result is in: a node then only lingers (graph.linger) until its messages are acknowledged
     exit_within = sc.values["graph.linger"] + EXIT_GRACE_S
-    graph = procs.tags(exclude=(RECORDER_TAG,))
+    graph = procs.tags(exclude=AUX_TAGS)
     while True:
         spin()
         procs.raise_if_starved()
@@ -283,7 +290,7 @@ def drain(want: dict, recorded, spin, procs) -> float:
 def _stop_graph_then_recorder(sup, spin, procs, recorded: bool) -> None:
     """Stop the graph's processes (SIGTERM: each node's stop, then silence), then, ``recorded``, the
     recorder once it has caught up with them: the bag holds their way down."""
-    procs.terminate(exclude=(RECORDER_TAG,))
+    procs.terminate(exclude=AUX_TAGS)
     if recorded:
         _drain_recorder(sup, spin, procs)
         procs.stop(RECORDER_TAG)
@@ -345,11 +352,25 @@ def _give_back(saved: dict, domain: int | None, work: Path | None) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def _view_url(procs, quiet: bool) -> str:
+    """Wait for the live view to listen (its log names its URL); SessionError if it does not."""
+    deadline = time.monotonic() + VIEW_START_S
+    while time.monotonic() < deadline:
+        if m := re.search(r"live view on (ws://\S+)", procs.log_path(VIEW_TAG).read_text()):
+            if not quiet:
+                print(f"live view: {m.group(1)} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+            return m.group(1)
+        if procs.get(VIEW_TAG).poll() is not None:
+            raise SessionError(f"the live view exited with {procs.get(VIEW_TAG).returncode}: {procs.tail(VIEW_TAG, 500)}")
+        time.sleep(0.05)        # a log file to read, not a graph event to wait for
+    raise SessionError(f"the live view did not listen within {VIEW_START_S:g} s: {procs.tail(VIEW_TAG, 500)}")
+
+
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
                 domain_id: int | None = None, timeout: float = 600.0, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
                 priority: int | None = None, namespace: str = "/", recorder_status: str | None = None,
-                stop=None, hosts: str | None = None, report: dict | None = None) -> dict:
+                stop=None, hosts: str | None = None, report: dict | None = None, view: int | None = None) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
@@ -369,6 +390,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     that, once set, stops the session as a signal would (its graph taken down the safe way).
     ``report``: a dict that gets ``"nodes"``, each node's last diagnostics, however the session ended
     (what they said they sent, for the caller's recorder to wait for).
+    ``view``: also serve the graph live to Foxglove on this port (``live_view``; 0: any free one);
+    the JSON's ``"view"`` is its URL.
 
     ``hosts``: the graph split over two hosts (:mod:`rehab_bringup.hosts`: two network namespaces and
     a veth link; the two-process layout, the robot side on one, the control side, the recorder and
@@ -395,7 +418,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     try:
         work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
         env = session_env(dom, str(work / "log"))
-        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, recorded, work / "scenario.yaml"))]
+        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, recorded, work / "scenario.yaml",
+                                                                      viewed=view is not None))]
         if ns:
             ros_args += ["-r", f"__ns:={ns}"]
         if stop is None:                # a caller of several robots has cleaned up once for all
@@ -441,6 +465,13 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
                                     "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True,
                         prefix=net.prefix("control") if net else (), env=side_env["control"])
+        url = None
+        if view is not None:        # the control side's, as a viewer's machine would be
+            # lockstep: the session's clock is the plant's simulated one, the view's server time too
+            sim = ["-p", "use_sim_time:=true", *(["-r", f"/clock:={ns}/clock"] if ns else [])] if mode == "lockstep" else []
+            procs.start(*VIEW, [*ros_args, "-p", f"port:={view}", *sim], VIEW_TAG,
+                        prefix=net.prefix("control") if net else (), env=side_env["control"])
+            url = _view_url(procs, quiet)
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             side = two_hosts.SIDES[k] if net else None     # sides: the robot's process first, then the control's
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True,
@@ -487,6 +518,9 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if mode == "realtime":
             result["silent_nodes"] = dict(sup.silent)
+        if url is not None:
+            result["view"] = url
+            procs.stop(VIEW_TAG)
         if net is not None:         # what crossed the link: the graph's traffic, not shared memory
             result["hosts"] = {"discovery": hosts, "namespaces": dict(net.ns), "addresses": dict(two_hosts.ADDRESS),
                                "link": net.link_bytes()}
@@ -758,6 +792,9 @@ def main(argv=None) -> int:
                     help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-97: the real-time guard runs at 98; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
                     help="end the session when a publisher outside the graph appears on a graph topic")
+    ap.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
+                    help="serve the graph live to Foxglove over its WebSocket protocol on 127.0.0.1:PORT (default 8765; "
+                         "0: any free port), its URL on a line of its own")
     ap.add_argument("--hosts", action="store_true",
                     help="split the graph over two hosts (network namespaces joined by a veth link; root): the robot "
                          "side on one, the control side and the recorder on the other")
@@ -773,7 +810,11 @@ def main(argv=None) -> int:
         ap.error("give a SCENARIO or robots (--robot NAME=SCENARIO ...), not both" if a.robot else
                  "a SCENARIO (or --robot NAME=SCENARIO, repeated) is needed")
     stop_on_signals()
+    if a.view is not None and not 0 <= a.view <= 65535:
+        ap.error(f"--view {a.view}: a port is 0..65535")
     if a.robot:
+        if a.view is not None:
+            ap.error("--view serves one robot's graph; it does not take --robot (run live_view in each namespace)")
         if a.hosts:
             ap.error("--hosts splits one robot's graph over two hosts; it does not take --robot")
         return _main_robots(a)
@@ -783,7 +824,7 @@ def main(argv=None) -> int:
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
-                          priority=a.priority, hosts=hosts)
+                          priority=a.priority, hosts=hosts, view=a.view)
     except VerdictError as e:           # it ran to its end: the summary and the bag stay
         if a.json:
             Path(a.json).parent.mkdir(parents=True, exist_ok=True)

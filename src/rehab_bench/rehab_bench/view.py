@@ -1,0 +1,122 @@
+"""``./rehab bench view``: what the live view costs the graph. Lockstep, the two-process layout, one
+session each way, interleaved in every round: no view; the view and no viewer; the view with one
+viewer that reads everything it subscribed to (every topic); the view with one viewer that subscribes
+to every topic and never reads (beside "no viewer": what a viewer that does not read costs). Steps per second of the graph, and the ratios to no view within each round (median and
+range over rounds), because these machines are shared and noisy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import statistics
+import threading
+import time
+
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from rehab_bringup import session
+
+from .graph import main_of, paired, write_json
+
+PROTOCOL = "foxglove.sdk.v1"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
+    """A Foxglove client: connects as soon as the server listens, subscribes to every channel
+    advertised, then reads all (``reads``) or nothing."""
+    while not stop.is_set():
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[PROTOCOL], open_timeout=2, max_size=None)
+            break
+        except OSError:
+            time.sleep(0.05)        # the server is not listening yet
+    else:
+        return
+    with ws:
+        n = 0
+        while not stop.is_set():
+            try:
+                m = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                break
+            if isinstance(m, str):
+                op = json.loads(m)
+                if op.get("op") == "advertise":
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(op["channels"])]}))
+                    n += len(op["channels"])
+                    if not reads:
+                        stop.wait()     # subscribed: never reads again
+                        break
+            else:
+                counts["messages"] = counts.get("messages", 0) + 1
+
+
+def run(scenario: str, over: dict, how: str) -> dict:
+    port = free_port() if how != "off" else None
+    stop, counts = threading.Event(), {}
+    t = None
+    if port and how != "no viewer":
+        t = threading.Thread(target=viewer, args=(port, how == "reading", stop, counts), daemon=True)
+        t.start()
+    try:
+        res = session.run_session(scenario, layout="sides", overrides=over, quiet=True, timeout=600, view=port)
+    finally:
+        stop.set()
+        if t:
+            t.join(timeout=10)
+    end = res["session_end"] | res["nodes"]["/robot_sim"]
+    return {"steps_per_s": end["steps"] / end["run_wall_s"], "viewer_messages": counts.get("messages", 0)}
+
+
+def _main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab bench view", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="paper-3.3")
+    ap.add_argument("--seconds", type=float, default=4.0, help="simulated seconds per run (dt = 1 ms)")
+    ap.add_argument("--repeat", type=int, default=3, help="rounds (at least 1)")
+    ap.add_argument("--json", metavar="OUT")
+    a = ap.parse_args(argv)
+    if a.repeat < 1 or a.seconds <= 0:
+        ap.error("--repeat is at least 1 and --seconds more than 0")
+    session.stop_on_signals()
+    over = {"dt": 1e-3, "trial_period": a.seconds / 2, "trials": 2, "metrics.sample_period": 0.01}
+    ways = ("off", "no viewer", "reading", "never reading")
+    runs = {w: [] for w in ways}
+    got = {w: [] for w in ways}
+    print(f"bench view: {a.scenario}, lockstep, two-process layout, {a.seconds:g} s simulated per run, "
+          f"{a.repeat} rounds (interleaved)", flush=True)
+    for r in range(a.repeat):
+        for w in ways:
+            x = run(a.scenario, over, w)
+            runs[w].append(x["steps_per_s"])
+            got[w].append(x["viewer_messages"])
+        print(f"  round {r + 1}: " + "  ".join(f"{w} {runs[w][-1]:6.0f}" for w in ways) + " steps/s; the reading "
+              f"viewer got {got['reading'][-1]} messages", flush=True)
+    out = {"scenario": a.scenario, "seconds": a.seconds, "repeat": a.repeat, "ways": {}}
+    print(f"\n{'view':14s} {'steps/s':>8s} {'/ no view':>18s} {'/ view, no viewer':>18s}")
+    show = lambda r: f"{r['median']:.2f} ({r['min']:.2f}-{r['max']:.2f})"  # noqa: E731
+    for w in ways:
+        ratio, alone = paired(runs[w], runs["off"]), paired(runs[w], runs["no viewer"])
+        out["ways"][w] = {"steps_per_s": statistics.median(runs[w]), "over_off": ratio["median"], "ratio_range": ratio,
+                          "over_no_viewer": alone["median"], "over_no_viewer_range": alone, "runs": runs[w],
+                          "viewer_messages": got[w]}
+        print(f"{w:14s} {statistics.median(runs[w]):8.0f} {show(ratio):>18s} {show(alone):>18s}")
+    write_json(a.json, out)
+    return 0
+
+
+main = main_of(_main)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

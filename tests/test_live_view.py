@@ -1,0 +1,168 @@
+"""The live view (``./rehab session --view``, ``live_view``): a client of the Foxglove WebSocket protocol
+written here (the ``websockets`` package; nothing of the project's) connects during a session,
+subscribes, decodes the CDR with the schema the server advertises (mcap-ros2-support's decoder), and
+finds what the bag holds."""
+from __future__ import annotations
+
+import json
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Schema
+from mcap_ros2.decoder import DecoderFactory
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from aan_core import scenario
+
+from helpers import assert_equal_to_offline, wait_until
+
+pytestmark = pytest.mark.system
+
+PROTOCOL = "foxglove.sdk.v1"
+WANT = ("/joint_states", "/stiffness")
+
+
+def _session(tmp_path, *extra):
+    """``./rehab session paper-3.1a --view 0`` (2 trials, recorded), its output read line by line."""
+    out, bag = tmp_path / "view.json", tmp_path / "view.mcap"
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "paper-3.1a", "--view", "0",
+                          "--set", "trials=2", "--bag", str(bag), "--json", str(out), *extra],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
+               what="the live view's URL")
+    assert p.poll() is None, "".join(lines)[-3000:]
+    url = next(ln for ln in lines if ln.startswith("live view: ")).split()[2]
+    return p, lines, url, out, bag
+
+
+def _client(url: str, got: dict, schemas: dict, done: threading.Event) -> None:
+    """Subscribe to WANT as their channels are advertised; keep every message (log time, payload)."""
+    subs = {}
+    with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
+        while not done.is_set():
+            try:
+                m = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                return
+            if isinstance(m, str):
+                op = json.loads(m)
+                for ch in op.get("channels", []) if op.get("op") == "advertise" else []:
+                    if ch["topic"] in WANT and ch["topic"] not in schemas:
+                        schemas[ch["topic"]] = ch
+                        subs[len(subs) + 1] = ch["topic"]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(subs),
+                                                                                   "channelId": ch["id"]}]}))
+            elif m[0] == 0x01:      # message data: subscription id, log time, payload
+                sub, log_ns = struct.unpack_from("<IQ", m, 1)
+                got.setdefault(subs[sub], []).append((log_ns, bytes(m[13:])))
+
+
+def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
+    p, lines, url, out, bag = _session(tmp_path)
+    got, schemas, done = {}, {}, threading.Event()
+    client = threading.Thread(target=_client, args=(url, got, schemas, done), daemon=True)
+    client.start()
+    try:
+        p.wait(timeout=600)
+    finally:
+        done.set()
+        client.join(timeout=10)
+    assert p.returncode == 0, "".join(lines)[-3000:]
+    res = json.loads(out.read_text())
+    assert res["view"] == url
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2}))
+    with open(bag, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        bag_schemas = {c.topic: r.get_summary().schemas[c.schema_id] for c in r.get_summary().channels.values()}
+        recorded = {t: [] for t in WANT}
+        for _, channel, _, m in r.iter_decoded_messages(topics=list(WANT)):
+            recorded[channel.topic].append(m)
+    for topic in WANT:
+        ch = schemas[topic]     # the same full definition as the bag's, so a viewer needs no ROS install
+        assert (ch["encoding"], ch["schemaEncoding"]) == ("cdr", "ros2msg")
+        assert (ch["schemaName"], ch["schema"]) == (bag_schemas[topic].name, bag_schemas[topic].data.decode())
+        assert len(got.get(topic, [])) > 50, {t: len(v) for t, v in got.items()}
+    decode = {t: DecoderFactory().decoder_for("cdr", Schema(id=1, name=schemas[t]["schemaName"], encoding="ros2msg",
+                                                            data=schemas[t]["schema"].encode())) for t in WANT}
+    by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in recorded["/joint_states"]}
+    for log_ns, data in got["/joint_states"]:
+        m = decode["/joint_states"](data)
+        twin = by_stamp[(m.header.stamp.sec, m.header.stamp.nanosec)]
+        # the view's time is the session's (lockstep: the plant's simulated clock), not the wall's
+        assert abs(log_ns - (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)) < 0.5e9, log_ns
+        assert (list(m.name), list(m.position), list(m.velocity)) == (list(twin.name), list(twin.position),
+                                                                     list(twin.velocity))
+    # max_rate (100 Hz): thinned for the viewer, never for the bag
+    assert len(got["/joint_states"]) < 0.5 * len(recorded["/joint_states"])
+    # K(t) has no stamp: what the viewer got is in the bag's sequence, in its order
+    seq = [tuple(m.data) for m in recorded["/stiffness"]]
+    k = 0
+    for _, data in got["/stiffness"]:
+        k = seq.index(tuple(decode["/stiffness"](data).data), k) + 1
+
+
+def test_a_viewer_that_never_reads_does_not_hold_the_graph_and_the_server_closes_with_it(tmp_path):
+    """A client that connects, subscribes to everything and then never reads: the session still equals
+    offline and its bag is complete (the server dropped for it instead of waiting); once the session
+    has ended, the port refuses a connection."""
+    p, lines, url, out, bag = _session(tmp_path)
+    with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
+        ids = []
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not ids:
+            op = json.loads(ws.recv(timeout=10))
+            if op.get("op") == "advertise":
+                ids = [ch["id"] for ch in op["channels"]]
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k + 1, "channelId": c}
+                                                                 for k, c in enumerate(ids)]}))
+        p.wait(timeout=600)         # and never read again
+    assert p.returncode == 0, "".join(lines)[-3000:]
+    res = json.loads(out.read_text())
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2}))
+    assert res["bag_check"]["ok"]
+    with pytest.raises(OSError):
+        connect(url, subprotocols=[PROTOCOL], open_timeout=5)
+
+
+def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_path):
+    """``./rehab bag view BAG``: a client written here subscribes to /joint_states and gets the bag's
+    own messages, byte for byte, in the bag's order, with the bag's schema; the server ends after the
+    last one."""
+    bag = tmp_path / "short.mcap"
+    rec = subprocess.run([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--set", "trials=1",
+                          "--set", "trial_period=1.0", "--bag", str(bag)], capture_output=True, text=True, timeout=300)
+    assert rec.returncode == 0, rec.stdout[-2000:] + rec.stderr[-2000:]
+    with open(bag, "rb") as f:
+        r = make_reader(f)
+        recorded = [m.data for _, c, m in r.iter_messages(topics=["/joint_states"], log_time_order=True)]
+        schema = next(r.get_summary().schemas[c.schema_id] for c in r.get_summary().channels.values()
+                      if c.topic == "/joint_states")
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bag.bagtool", "view", str(bag), "--port", "0",
+                          "--speed", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = p.stdout.readline()
+    assert first.startswith("bag view on ws://"), first + p.stdout.read()
+    got, schemas, done = {}, {}, threading.Event()
+    client = threading.Thread(target=_client, args=(first.split()[3].rstrip(":"), got, schemas, done), daemon=True)
+    client.start()
+    try:
+        rest = p.communicate(timeout=120)[0]
+    finally:
+        done.set()
+        client.join(timeout=10)
+    assert p.returncode == 0 and "played" in rest, rest
+    assert schemas["/joint_states"]["schema"] == schema.data.decode()
+    payloads = [data for _, data in got["/joint_states"]]
+    assert len(payloads) > 0.9 * len(recorded), (len(payloads), len(recorded))
+    k = 0
+    for data in payloads:           # each one the bag's, in the bag's order
+        k = recorded.index(data, k) + 1
