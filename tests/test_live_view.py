@@ -5,6 +5,8 @@ finds what the bag holds."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import struct
 import subprocess
 import sys
@@ -20,7 +22,7 @@ from websockets.sync.client import connect
 
 from aan_core import scenario
 
-from helpers import assert_equal_to_offline, wait_until
+from helpers import assert_equal_to_offline, children_of, wait_until
 
 pytestmark = pytest.mark.system
 
@@ -111,25 +113,34 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
         k = seq.index(tuple(decode["/stiffness"](data).data), k) + 1
 
 
-def test_a_viewer_that_never_reads_does_not_hold_the_graph_and_the_server_closes_with_it(tmp_path):
-    """A client that connects, subscribes to everything and then never reads: the session still equals
-    offline and its bag is complete (the server dropped for it instead of waiting); once the session
-    has ended, the port refuses a connection."""
+def test_a_viewer_that_never_reads_does_not_hold_the_graph_nor_does_the_view_lost(tmp_path):
+    """A client that subscribes to the graph's topics and then never reads: trial 1 still runs (the
+    server dropped for it instead of waiting); then the view's process is killed (SIGKILL): the session
+    still ends, equal to offline, with a complete bag and the view's exit in its JSON, and the port
+    refuses a connection."""
     p, lines, url, out, bag = _session(tmp_path)
     with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
-        ids = []
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not ids:
-            op = json.loads(ws.recv(timeout=10))
-            if op.get("op") == "advertise":
-                ids = [ch["id"] for ch in op["channels"]]
-        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k + 1, "channelId": c}
-                                                                 for k, c in enumerate(ids)]}))
-        p.wait(timeout=600)         # and never read again
+        ids, topics_seen = [], set()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not set(WANT) <= topics_seen:
+            op = json.loads(m) if isinstance(m := ws.recv(timeout=30), str) else {}
+            fresh = [ch for ch in op.get("channels", []) if op.get("op") == "advertise"]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(ids) + k + 1, "channelId": ch["id"]}
+                                                                     for k, ch in enumerate(fresh)]}))
+            ids += [ch["id"] for ch in fresh]
+            topics_seen |= {ch["topic"] for ch in fresh}
+        assert set(WANT) <= topics_seen, topics_seen
+        # from here on it never reads
+        wait_until(lambda: p.poll() is not None or any(": trial 1/" in ln or ln.startswith("trial 1/") for ln in lines),
+                   300, what="trial 1's end")
+        view = [k for k in children_of(p.pid) if "live_view" in open(f"/proc/{k}/cmdline").read()]
+        assert p.poll() is None and len(view) == 1, "".join(lines)[-2000:]
+        os.kill(view[0], signal.SIGKILL)
+        p.wait(timeout=600)
     assert p.returncode == 0, "".join(lines)[-3000:]
     res = json.loads(out.read_text())
     assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2}))
-    assert res["bag_check"]["ok"]
+    assert res["bag_check"]["ok"] and res["view_exit"] == -signal.SIGKILL
     with pytest.raises(OSError):
         connect(url, subprotocols=[PROTOCOL], open_timeout=5)
 
@@ -162,7 +173,4 @@ def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_pa
     assert p.returncode == 0 and "played" in rest, rest
     assert schemas["/joint_states"]["schema"] == schema.data.decode()
     payloads = [data for _, data in got["/joint_states"]]
-    assert len(payloads) > 0.9 * len(recorded), (len(payloads), len(recorded))
-    k = 0
-    for data in payloads:           # each one the bag's, in the bag's order
-        k = recorded.index(data, k) + 1
+    assert payloads == recorded, (len(payloads), len(recorded))      # every one, in the bag's order

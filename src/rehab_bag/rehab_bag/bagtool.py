@@ -649,7 +649,7 @@ def cmd_view(a) -> int:
     from .live_view import play_bag
     if not Path(a.bag).exists():
         raise BagError(f"{a.bag}: no such file")
-    if a.speed < 0:
+    if not (math.isfinite(a.speed) and a.speed >= 0):
         raise BagError(f"--speed {a.speed:g}: 0 (as fast as it goes) or more")
     try:
         done = play_bag(a.bag, a.host, a.port, a.speed, say=lambda line: print(line, flush=True))

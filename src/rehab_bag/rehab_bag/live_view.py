@@ -10,8 +10,10 @@ protocol, served by ``foxglove-sdk``.
   so a viewer decodes it without a ROS install.
 - A viewer never slows the graph: the subscriptions are best effort and volatile (a reliable writer
   never waits for them; a transient-local one serves them too), a topic faster than ``max_rate`` is
-  thinned for viewers (the rest dropped, counted), and the SDK's server sends from its own threads,
-  dropping what a slow or vanished client has not taken (its backlog) instead of holding a callback.
+  thinned for viewers (a token bucket: bursts of up to :data:`BURST` pass, such as the four nodes'
+  diagnostics at once; the rest dropped and counted, the counts logged at the end), and the SDK's
+  server sends from its own threads, dropping what a slow or vanished client has not taken (its
+  backlog) instead of holding a callback.
 - Time: each message's log time and the server time broadcast (10 Hz) are the node clock's (the
   plant's simulated time with ``use_sim_time``).
 - The server listens on ``host`` (127.0.0.1 by default: a viewer on this machine) and ``port`` (0:
@@ -34,6 +36,8 @@ from rehab_runtime import msgs, rosparams, runner
 
 from . import mcap_bag
 
+#: messages of one topic that may pass at once above ``max_rate`` (a burst), before it thins them
+BURST = 10
 #: what the view subscribes with: it takes what comes and never makes a writer wait
 VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
@@ -49,7 +53,7 @@ class LiveViewNode(Node):
         super().__init__(node_name, **kwargs)
         v = rosparams.declare(self, P.VIEW_PARAMS)
         self._all_namespaces = v["all_namespaces"]
-        self._min_gap_ns = int(1e9 / v["max_rate"]) if v["max_rate"] > 0 else 0
+        self._rate = v["max_rate"]     # per topic, Hz (0: every message)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._fox = foxglove.Context()
         try:
@@ -61,7 +65,7 @@ class LiveViewNode(Node):
         self.url = f"ws://{v['host']}:{self._server.port}"
         self._channels: dict = {}     # topic → foxglove.Channel
         self._subs: dict = {}
-        self._last: dict = {}         # topic → steady ns of the last message sent
+        self._bucket: dict = {}       # topic → (tokens, steady ns of the last refill)
         self.sent: dict = {}
         self.thinned: dict = {}
         self.create_timer(v["discovery_period"], self.discover, clock=self._steady)
@@ -89,11 +93,15 @@ class LiveViewNode(Node):
                                                          VIEW_QOS, raw=True)
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        now = self._steady.now().nanoseconds
-        if self._min_gap_ns and now - self._last.get(topic, -self._min_gap_ns) < self._min_gap_ns:
-            self.thinned[topic] = self.thinned.get(topic, 0) + 1
-            return
-        self._last[topic] = now
+        if self._rate:
+            now = self._steady.now().nanoseconds
+            tokens, then = self._bucket.get(topic, (float(BURST), now))
+            tokens = min(float(BURST), tokens + (now - then) * 1e-9 * self._rate)
+            if tokens < 1.0:
+                self._bucket[topic] = (tokens, now)
+                self.thinned[topic] = self.thinned.get(topic, 0) + 1
+                return
+            self._bucket[topic] = (tokens - 1.0, now)
         self._channels[topic].log(bytes(data), log_time=self.get_clock().now().nanoseconds)
         self.sent[topic] = self.sent.get(topic, 0) + 1
 
@@ -102,15 +110,25 @@ class LiveViewNode(Node):
 
     def destroy_node(self):
         self._server.stop()
+        if self.context.ok():       # after SIGTERM the context is down: the counts go to stdout alone
+            self.get_logger().info(f"live view stopped: sent {sum(self.sent.values())} messages to the server, "
+                                   f"thinned {sum(self.thinned.values())} (max_rate)")
+        else:
+            print(f"live view stopped: sent {sum(self.sent.values())}, thinned {sum(self.thinned.values())}",
+                  flush=True)
         return super().destroy_node()
 
 
-def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float = 1.0, say=print) -> dict:
+def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float = 1.0, say=print,
+             linger_s: float = 3.0) -> dict:
     """Serve a recorded bag to Foxglove viewers the way :class:`LiveViewNode` serves a session: a channel
     per topic with the bag's own schemas, each message at its log time (``speed``: times real time;
     0: as fast as it goes), the server time broadcast along. Playing starts when the first viewer
-    subscribes (it sees the session from its start) and the server stops after the last message;
-    returns ``{"url", "messages"}``. Ctrl-C (KeyboardInterrupt or the caller's signal) stops it."""
+    subscribes (it sees the session from its start) and the server stops ``linger_s`` after the last
+    message (what its queues still hold goes out first; with ``speed`` 0 a viewer slower than the bag
+    loses what overflows the SDK's per-client backlog); returns ``{"url", "messages"}``. Ctrl-C
+    (KeyboardInterrupt or the caller's signal) stops it."""
+    from mcap.exceptions import McapError
     from mcap.reader import make_reader
     fox = foxglove.Context()
     subscribed = threading.Event()
@@ -120,8 +138,11 @@ def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float 
             subscribed.set()
 
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
+        try:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+        except McapError as e:
+            raise ValueError(f"{path} is not a complete MCAP file ({e}): `bag recover` it first") from None
         if summary is None:
             raise ValueError(f"{path} has no summary (its recorder was killed): `bag recover` it first")
         try:
@@ -154,6 +175,7 @@ def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float 
                 if message.log_time - last_time > 100_000_000:
                     server.broadcast_time(message.log_time)
                     last_time = message.log_time
+            time.sleep(linger_s)        # the server's queues drain to the viewers before it stops
             return {"url": url, "messages": sent}
         finally:
             server.stop()

@@ -41,7 +41,7 @@ def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
     else:
         return
     with ws:
-        n = 0
+        n, seen = 0, set()
         while not stop.is_set():
             try:
                 m = ws.recv(timeout=0.2)
@@ -55,8 +55,9 @@ def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                         {"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(op["channels"])]}))
                     n += len(op["channels"])
-                    if not reads:
-                        stop.wait()     # subscribed: never reads again
+                    seen |= {ch["topic"] for ch in op["channels"]}
+                    if not reads and {"/joint_states", "/stiffness"} <= seen:
+                        stop.wait()     # subscribed to the graph's fast topics: never reads again
                         break
             else:
                 counts["messages"] = counts.get("messages", 0) + 1

@@ -158,9 +158,9 @@ class Processes:
     def tags(self, exclude: tuple = ()) -> list:
         return [t for t, _, _ in self.procs if t not in exclude]
 
-    def failed(self):
-        """``(tag, Popen)`` of the first process that exited non-zero, or None."""
-        return next(((t, p) for t, p, _ in self.procs if p.poll() not in (None, 0)), None)
+    def failed(self, exclude: tuple = ()):
+        """``(tag, Popen)`` of the first process (not among ``exclude``) that exited non-zero, or None."""
+        return next(((t, p) for t, p, _ in self.procs if t not in exclude and p.poll() not in (None, 0)), None)
 
     def states(self) -> str:
         return ", ".join(f"{t}: {'running' if p.poll() is None else 'exit ' + str(p.returncode)}"

@@ -100,15 +100,14 @@ def session_env(domain_id: int, log_dir: str | None = None) -> dict:
     return env
 
 
-def parameter_file(sc, mode: str, recorded: bool, path: Path, viewed: bool = False) -> Path:
+def parameter_file(sc, mode: str, recorded: bool, path: Path) -> Path:
     """Write the scenario as the nodes read it, every value resolved (overrides included), with the
     session's runtime settings: who must be subscribed before the plant starts, and that the nodes
     wait for the session's lifecycle manager."""
     tree = sc.to_param_file()
     tree["/**"]["ros__parameters"] |= {"graph.mode": mode, "graph.autostart": False,
-                                     "graph.state_subscribers": 3 + int(recorded) + int(viewed),
-                                     "graph.observers": 1 + int(recorded) + int(viewed),
-                                     "graph.recorders": int(recorded)}
+                                     "graph.state_subscribers": 3 + int(recorded),
+                                     "graph.observers": 1 + int(recorded), "graph.recorders": int(recorded)}
     path.write_text(yaml.safe_dump(tree, sort_keys=True))
     return path
 
@@ -138,7 +137,7 @@ def _refuse_intruders(sup) -> None:
 
 
 def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: float, quiet: bool,
-                        t0: float, strict: bool = False, robot: str = "") -> None:
+                        t0: float, strict: bool = False, robot: str = "", tick=None) -> None:
     """Spin the supervisor until every trial summary and every node's final status is in and the
     graph's processes have exited; :class:`SessionError` naming the cause otherwise (``strict``:
     also as soon as a publisher outside the graph shows up on a graph topic)."""
@@ -150,6 +149,8 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
     while True:
         spin()
         procs.raise_if_starved()
+        if tick is not None:
+            tick()
         while shown < len(sup.summaries):
             if not quiet:
                 _print_trial(sup.summaries[shown], sc.trials, time.monotonic() - t0, robot)
@@ -163,7 +164,7 @@ def _wait_for_the_graph(sc, sup, spin, procs: Processes, nodes: list, timeout: f
         complete = len(sup.summaries) >= sc.trials and sup.final(nodes)
         if complete:
             complete_at = complete_at or time.monotonic()
-        failed = procs.failed()
+        failed = procs.failed(exclude=(VIEW_TAG,))      # a viewer's process is not the graph's
         early = None if complete else next((t for t in graph if procs.get(t).poll() == 0), None)
         if early is not None:
             early_at = early_at or time.monotonic()
@@ -352,18 +353,13 @@ def _give_back(saved: dict, domain: int | None, work: Path | None) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _view_url(procs, quiet: bool) -> str:
-    """Wait for the live view to listen (its log names its URL); SessionError if it does not."""
-    deadline = time.monotonic() + VIEW_START_S
-    while time.monotonic() < deadline:
-        if m := re.search(r"live view on (ws://\S+)", procs.log_path(VIEW_TAG).read_text()):
-            if not quiet:
-                print(f"live view: {m.group(1)} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
-            return m.group(1)
-        if procs.get(VIEW_TAG).poll() is not None:
-            raise SessionError(f"the live view exited with {procs.get(VIEW_TAG).returncode}: {procs.tail(VIEW_TAG, 500)}")
-        time.sleep(0.05)        # a log file to read, not a graph event to wait for
-    raise SessionError(f"the live view did not listen within {VIEW_START_S:g} s: {procs.tail(VIEW_TAG, 500)}")
+def _view_url(procs) -> str | None:
+    """The live view's URL once its log names it; what it said if it exited first; else None."""
+    if m := re.search(r"live view on (ws://\S+)", procs.log_path(VIEW_TAG).read_text(errors="replace")):
+        return m.group(1)
+    if procs.get(VIEW_TAG).poll() is not None:
+        return f"it exited with {procs.get(VIEW_TAG).returncode}: {procs.tail(VIEW_TAG, 300).strip()}"
+    return None
 
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
@@ -418,8 +414,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     try:
         work = Path(tempfile.mkdtemp(prefix="rehab-session-", dir=tmp_dir))
         env = session_env(dom, str(work / "log"))
-        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, recorded, work / "scenario.yaml",
-                                                                      viewed=view is not None))]
+        ros_args = ["--ros-args", "--params-file", str(parameter_file(sc, mode, recorded, work / "scenario.yaml"))]
         if ns:
             ros_args += ["-r", f"__ns:={ns}"]
         if stop is None:                # a caller of several robots has cleaned up once for all
@@ -465,13 +460,28 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             procs.start(*RECORDER, [*ros_args, "-p", f"output:={Path(bag).resolve()}",
                                     "-p", f"scenario_name:={sc.name}"], RECORDER_TAG, realtime=True,
                         prefix=net.prefix("control") if net else (), env=side_env["control"])
-        url = None
-        if view is not None:        # the control side's, as a viewer's machine would be
-            # lockstep: the session's clock is the plant's simulated one, the view's server time too
-            sim = ["-p", "use_sim_time:=true", *(["-r", f"/clock:={ns}/clock"] if ns else [])] if mode == "lockstep" else []
-            procs.start(*VIEW, [*ros_args, "-p", f"port:={view}", *sim], VIEW_TAG,
-                        prefix=net.prefix("control") if net else (), env=side_env["control"])
-            url = _view_url(procs, quiet)
+        viewing = {}
+
+        def view_tick():
+            """The live view, started once the graph's trials have started (no condition of the graph's
+            start or end counts it: a viewer's process is not the experiment's, and never holds it);
+            its URL printed once it listens. Called on every turn of the session's loop."""
+            if "started" not in viewing and "start" in sup.events:
+                # lockstep: the session's clock is the plant's simulated one, the view's server time too
+                sim = ["-p", "use_sim_time:=true", *(["-r", f"/clock:={ns}/clock"] if ns else [])] \
+                    if mode == "lockstep" else []
+                procs.start(*VIEW, [*ros_args, "-p", f"port:={view}", *sim], VIEW_TAG)
+                viewing["started"] = time.monotonic()
+            elif "started" in viewing and "url" not in viewing and "gone" not in viewing:
+                said = _view_url(procs)
+                if said and said.startswith("ws://"):
+                    viewing["url"] = said
+                    if not quiet:
+                        print(f"live view: {said} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+                elif said or time.monotonic() - viewing["started"] > VIEW_START_S:
+                    viewing["gone"] = said or f"it did not listen within {VIEW_START_S:g} s"
+                    print(f"warning: no live view: {viewing['gone']}", file=sys.stderr)
+
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
             side = two_hosts.SIDES[k] if net else None     # sides: the robot's process first, then the control's
             procs.start(pkg, exe, [*extra, *ros_args], f"{exe}{k}", realtime=True,
@@ -483,7 +493,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
             _refuse_intruders(sup)
             if net is not None:
                 net.check()
-            if failed := procs.failed():
+            if failed := procs.failed(exclude=(VIEW_TAG,)):
                 tag, p = failed
                 raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
                                    f"log ({procs.log_path(tag)}) ends:\n{procs.tail(tag)}")
@@ -497,7 +507,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         if mode == "realtime":
             sup.expect_periodic(nodes)
         try:
-            _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict, ns.lstrip("/"))
+            _wait_for_the_graph(sc, sup, spin, procs, nodes, timeout, quiet, t0, strict, ns.lstrip("/"),
+                                tick=view_tick if view is not None else None)
             ended = True
         except GraphFault as e:
             ended = True
@@ -518,9 +529,6 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                   "rejected_by_supervisor": dict(sup.rejected), "lifecycle": list(manager.log)}
         if mode == "realtime":
             result["silent_nodes"] = dict(sup.silent)
-        if url is not None:
-            result["view"] = url
-            procs.stop(VIEW_TAG)
         if net is not None:         # what crossed the link: the graph's traffic, not shared memory
             result["hosts"] = {"discovery": hosts, "namespaces": dict(net.ns), "addresses": dict(two_hosts.ADDRESS),
                                "link": net.link_bytes()}
@@ -528,6 +536,16 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
         if bag:
             result["recorder_drain_s"] = _drain_recorder(sup, spin, procs)
             procs.stop(RECORDER_TAG)
+        if "started" in viewing:    # after the recorder: the view cannot cut the bag short
+            result["view"] = viewing.get("url") or f"none: {viewing.get('gone', 'it did not listen')}"
+            if (code := procs.get(VIEW_TAG).poll()) is not None and "gone" not in viewing:
+                result["view_exit"] = code
+                print(f"warning: the live view exited with {code} during the session ({procs.tail(VIEW_TAG, 300)})",
+                      file=sys.stderr)
+            try:
+                procs.stop(VIEW_TAG)
+            except SessionError as e:
+                print(f"warning: stopping the live view: {e}", file=sys.stderr)
         if priority is not None:    # nothing runs at real-time priority now: the guard's largest figures
             result["realtime_guard"] = procs.close_guard()
             if result["realtime_guard"]["verdict"]:
@@ -812,6 +830,9 @@ def main(argv=None) -> int:
     stop_on_signals()
     if a.view is not None and not 0 <= a.view <= 65535:
         ap.error(f"--view {a.view}: a port is 0..65535")
+    if a.view is not None and a.hosts:
+        ap.error("--view does not take --hosts (the view would listen inside the control side's network namespace, "
+                 "out of a viewer's reach)")
     if a.robot:
         if a.view is not None:
             ap.error("--view serves one robot's graph; it does not take --robot (run live_view in each namespace)")
