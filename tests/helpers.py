@@ -202,3 +202,18 @@ def sample_messages(n: int) -> list:
         out.append(("/diagnostics", a))
         out.append(("/clock", Clock(clock=st)))
     return out
+
+
+def way_down(bag) -> tuple[dict, dict]:
+    """What a bag shows of a graph's way down (the ``mcap`` reader with ``mcap_ros2``'s decoder):
+    ``({namespace: [node, ...] in the order they began deactivating}, {node: its first protective
+    stop's reason})``, the namespace ``""`` for the root."""
+    began, stops = {}, {}
+    with open(bag, "rb") as f:
+        for _, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
+                ns, node = channel.topic[: -len("/transition_event")].rsplit("/", 1)
+                began.setdefault(ns, {})[node] = message.log_time
+            elif channel.topic.endswith("/safety_event") and m.message == "protective_stop":
+                stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
+    return {ns: sorted(t, key=t.get) for ns, t in began.items()}, stops

@@ -13,7 +13,6 @@ import threading
 
 import pytest
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 from rcl_interfaces.srv import GetParameters
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -24,9 +23,9 @@ from rehab_bag.check import bag_counts
 from rehab_bag.recorder import BagRecorderNode
 from rehab_bringup import inprocess, session
 from rehab_bringup.processes import executable
-from rehab_runtime import msgs, runner
+from rehab_runtime import runner
 
-from helpers import assert_equal_to_offline, children_of, parent_of, wait_until
+from helpers import assert_equal_to_offline, children_of, parent_of, wait_until, way_down
 
 PRESET_3_1B = str(scenario.resolve("paper-3.1b"))
 
@@ -207,16 +206,8 @@ def test_ctrl_c_of_a_session_of_two_robots_takes_each_graph_down_the_safe_way(tm
     finally:
         if p.poll() is None:
             p.kill()
-    deactivated, stops = {}, {}
-    for _, channel, message, m in make_reader(open(bag, "rb"), decoder_factories=[DecoderFactory()]
-                                              ).iter_decoded_messages():
-        robot = channel.topic.split("/")[1]
-        if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
-            deactivated.setdefault(robot, {})[channel.topic.split("/")[2]] = message.log_time
-        elif channel.topic.endswith("/safety_event") and m.message == "protective_stop":
-            stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
+    deactivated, stops = way_down(bag)
     for robot in ("finger1", "finger2"):
-        order = deactivated.get(robot, {})
-        assert sorted(order, key=order.get) == ["robot_sim", "aan_controller", "patient_emulator",
+        assert deactivated.get(f"/{robot}") == ["robot_sim", "aan_controller", "patient_emulator",
                                                 "force_observer"], deactivated
         assert stops[f"/{robot}/robot_sim"] == "the plant was deactivated (lifecycle)", stops

@@ -20,16 +20,23 @@ import numpy as np
 import pytest
 from ament_index_python.packages import get_package_prefix
 from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 
 from aan_core import offline, scenario
 from rehab_bench import graph as bench_graph
 from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session
 from rehab_bringup.processes import executable
-from rehab_runtime import msgs
 
-from helpers import SHORT, assert_equal_to_offline, children_of, parent_of, read_decoded, shm_in_use, wait_until
+from helpers import (
+    SHORT,
+    assert_equal_to_offline,
+    children_of,
+    parent_of,
+    read_decoded,
+    shm_in_use,
+    wait_until,
+    way_down,
+)
 
 pytestmark = pytest.mark.system
 
@@ -207,15 +214,8 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
     finally:
         if p.poll() is None:
             p.kill()
-    deactivated, stops = {}, {}
-    for _, channel, message, m in make_reader(open(bag, "rb"), decoder_factories=[DecoderFactory()]
-                                              ).iter_decoded_messages():
-        if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
-            deactivated[channel.topic.split("/")[1]] = message.log_time
-        elif channel.topic == "/safety_event" and m.message == "protective_stop":
-            stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
-    assert sorted(deactivated, key=deactivated.get) == ["robot_sim", "aan_controller", "patient_emulator",
-                                                        "force_observer"], deactivated
+    deactivated, stops = way_down(bag)
+    assert deactivated == {"": ["robot_sim", "aan_controller", "patient_emulator", "force_observer"]}, deactivated
     assert stops["/robot_sim"] == "the plant was deactivated (lifecycle)", stops
 
 

@@ -74,8 +74,7 @@ class LiveViewNode(Node):
         self.get_logger().info(f"live view on {self.url} (open it in Foxglove: Open connection, Foxglove WebSocket)")
 
     def _ours(self, topic: str) -> bool:
-        ns = self.get_namespace().rstrip("/")
-        return self._all_namespaces or not ns or topic.startswith(ns + "/")
+        return self._all_namespaces or mcap_bag.in_namespace(topic, self.get_namespace())
 
     def discover(self) -> None:
         """A channel and a subscription for each new topic that has a publisher."""

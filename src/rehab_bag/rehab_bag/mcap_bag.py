@@ -49,6 +49,12 @@ def namespace_key(ns: str) -> str:
     return "/" + ns.strip("/") if ns.strip("/") else ""
 
 
+def in_namespace(topic: str, ns: str) -> bool:
+    """Whether ``topic`` (a full name) is under namespace ``ns`` (the root holds every topic)."""
+    ns = namespace_key(ns)
+    return not ns or topic.startswith(ns + "/")
+
+
 def robot_record_name(ns: str) -> str:
     """The metadata record of the scenario of the robot in namespace ``ns`` (several robots in one bag)."""
     return SCENARIO_RECORD + namespace_key(ns)
@@ -56,7 +62,7 @@ def robot_record_name(ns: str) -> str:
 __all__ = [
     "BAG_METADATA_VERSION", "BagWriter", "DEFAULT_CHUNK_SIZE", "INT64_MAX", "ROSBAG2_LIBRARY",
     "RecoverReport", "TopicInfo", "bag_metadata_yaml", "message_definition", "offered_qos_profiles_yaml",
-    "namespace_key", "parse_offered_qos_profiles", "qos_profile_dict", "recover", "robot_record_name",
+    "in_namespace", "namespace_key", "parse_offered_qos_profiles", "qos_profile_dict", "recover", "robot_record_name",
     "scan_complete_records", "type_hash",
 ]
 

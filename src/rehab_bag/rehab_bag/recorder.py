@@ -239,8 +239,7 @@ class BagRecorderNode(Node):
     def _ours(self, topic: str) -> bool:
         """Whether a discovered ``topic`` is this recorder's to record: in its namespace (another
         robot's graph is not), or any with ``all_namespaces``."""
-        ns = self.get_namespace().rstrip("/")
-        return self._all_namespaces or not ns or topic.startswith(ns + "/")
+        return self._all_namespaces or mcap_bag.in_namespace(topic, self.get_namespace())
 
     def _check_compatible(self, topic: str) -> None:
         n = self.count_publishers(topic)

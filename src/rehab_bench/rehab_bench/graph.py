@@ -178,12 +178,11 @@ def main(argv=None) -> int:
             ratio |= {"recording_ratio": paired(r["graph+bag"], r["graph"]), "sink_ratio": paired(r["ring+sink"], r["ring"])}
         row = {"ring_steps_per_s": med["ring"], "graph_steps_per_s": med["graph"], "real_time_factor": med["graph"] * dt,
                **{k: v["median"] for k, v in ratio.items()}, "ratio_ranges": ratio, "runs": r}
-        show = lambda k: f"{ratio[k]['median']:.2f} ({ratio[k]['min']:.2f}-{ratio[k]['max']:.2f})"
         line = (f"{lay:8s} {med['ring']:12.0f} {med['graph']:13.0f} {med['graph'] * dt:6.2f} "
-                f"{show('graph_over_ring'):>16s}")
+                f"{shown(ratio['graph_over_ring']):>16s}")
         if record:
             row |= {"recorded_steps_per_s": med["graph+bag"], "ring_with_sink_steps_per_s": med["ring+sink"]}
-            line += f" {med['graph+bag']:12.0f} {show('recording_ratio'):>16s} {show('sink_ratio'):>16s}"
+            line += f" {med['graph+bag']:12.0f} {shown(ratio['recording_ratio']):>16s} {shown(ratio['sink_ratio']):>16s}"
         out["layouts"][lay] = row
         print(line)
     if layouts_shown:
@@ -198,6 +197,11 @@ def main(argv=None) -> int:
                 realtime_rows(a.scenario, a.realtime_seconds, rates, layouts, record, prio))
     write_json(a.json, out)
     return 0
+
+
+def shown(ratio: dict) -> str:
+    """A :func:`paired` ratio in words: median (min-max)."""
+    return f"{ratio['median']:.2f} ({ratio['min']:.2f}-{ratio['max']:.2f})"
 
 
 def main_of(body):

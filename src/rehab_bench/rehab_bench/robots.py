@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rehab_bringup import hosts, session
 
-from .graph import main_of, paired, write_json
+from .graph import main_of, paired, shown, write_json
 
 NAMES = ("finger1", "finger2", "finger3", "finger4")
 
@@ -112,17 +112,15 @@ def _main(argv=None) -> int:
                  "total_over_base": paired(tot, runs[base]["total"])}
         out["robots"][n] = {"per_robot_steps_per_s": statistics.median(per), "total_steps_per_s": statistics.median(tot),
                             **{k: v["median"] for k, v in ratio.items()}, "ratio_ranges": ratio, "runs": runs[n]}
-        show = lambda k: f"{ratio[k]['median']:.2f} ({ratio[k]['min']:.2f}-{ratio[k]['max']:.2f})"  # noqa: E731
         print(f"{n:6d} {statistics.median(per):17.0f} {statistics.median(tot):14.0f} "
-              f"{show('per_robot_over_base'):>18s} {show('total_over_base'):>18s}")
+              f"{shown(ratio['per_robot_over_base']):>18s} {shown(ratio['total_over_base']):>18s}")
     if why is None:
         ratio = paired(link["two hosts"], link["one host"])
         out["hosts"]["lockstep"] = {"one_host_steps_per_s": statistics.median(link["one host"]),
                                     "two_hosts_steps_per_s": statistics.median(link["two hosts"]),
                                     "two_over_one": ratio["median"], "ratio_range": ratio, "runs": link}
         print(f"\none robot, lockstep: one host {statistics.median(link['one host']):.0f} steps/s, two hosts "
-              f"{statistics.median(link['two hosts']):.0f} steps/s: {ratio['median']:.2f} "
-              f"({ratio['min']:.2f}-{ratio['max']:.2f})")
+              f"{statistics.median(link['two hosts']):.0f} steps/s: {shown(ratio)}")
         if a.rate > 0:
             rt = {"dt": 1.0 / a.rate, "trial_period": a.seconds, "trials": 1, "metrics.sample_period": 10.0 / a.rate,
                   "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0]}

@@ -18,7 +18,7 @@ from websockets.sync.client import connect
 
 from rehab_bringup import session
 
-from .graph import main_of, paired, write_json
+from .graph import main_of, paired, shown, write_json
 
 PROTOCOL = "foxglove.sdk.v1"
 
@@ -105,13 +105,12 @@ def _main(argv=None) -> int:
               f"viewer got {got['reading'][-1]} messages", flush=True)
     out = {"scenario": a.scenario, "seconds": a.seconds, "repeat": a.repeat, "ways": {}}
     print(f"\n{'view':14s} {'steps/s':>8s} {'/ no view':>18s} {'/ view, no viewer':>18s}")
-    show = lambda r: f"{r['median']:.2f} ({r['min']:.2f}-{r['max']:.2f})"  # noqa: E731
     for w in ways:
         ratio, alone = paired(runs[w], runs["off"]), paired(runs[w], runs["no viewer"])
         out["ways"][w] = {"steps_per_s": statistics.median(runs[w]), "over_off": ratio["median"], "ratio_range": ratio,
                           "over_no_viewer": alone["median"], "over_no_viewer_range": alone, "runs": runs[w],
                           "viewer_messages": got[w]}
-        print(f"{w:14s} {statistics.median(runs[w]):8.0f} {show(ratio):>18s} {show(alone):>18s}")
+        print(f"{w:14s} {statistics.median(runs[w]):8.0f} {shown(ratio):>18s} {shown(alone):>18s}")
     write_json(a.json, out)
     return 0
 

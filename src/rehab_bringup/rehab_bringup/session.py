@@ -338,6 +338,16 @@ def _take_domain(domain_id: int | None, priority: int | None, announce: bool, wa
     return dom, ours, profile, partition
 
 
+def _use_env(env: dict) -> None:
+    """This process's participant takes the graph's environment: each of :data:`PARTICIPANT_ENV` as
+    ``env`` has it, or unset (:func:`_give_back` puts them back)."""
+    for k in PARTICIPANT_ENV:
+        if k in env:
+            os.environ[k] = env[k]
+        else:
+            os.environ.pop(k, None)
+
+
 def _give_back(saved: dict, domain: int | None, work: Path | None) -> None:
     """A session's last step: the environment as it was (``saved``: name → value or None), the domain
     lock released (``domain``: one taken here), the working directory removed (``work``: one that
@@ -353,13 +363,14 @@ def _give_back(saved: dict, domain: int | None, work: Path | None) -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _view_url(procs) -> str | None:
-    """The live view's URL once its log names it; what it said if it exited first; else None."""
+def _view_url(procs) -> tuple[str | None, str | None]:
+    """``(URL, None)`` once the live view's log names its URL; ``(None, why)`` if it exited first;
+    ``(None, None)`` meanwhile."""
     if m := re.search(r"live view on (ws://\S+)", procs.log_path(VIEW_TAG).read_text(errors="replace")):
-        return m.group(1)
+        return m.group(1), None
     if procs.get(VIEW_TAG).poll() is not None:
-        return f"it exited with {procs.get(VIEW_TAG).returncode}: {procs.tail(VIEW_TAG, 300).strip()}"
-    return None
+        return None, f"it exited with {procs.get(VIEW_TAG).returncode}: {procs.tail(VIEW_TAG, 300).strip()}"
+    return None, None
 
 
 def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nodes", bag: str | None = None,
@@ -433,12 +444,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 print(f"domain {dom} on two hosts ({hosts} discovery): to attach on the control side, ip netns exec "
                       f"{net.ns['control']} env ROS_DOMAIN_ID={dom} " + " ".join(
                           f"{k}={c[k]}" for k in PARTICIPANT_ENV if k in c) + " <command>", flush=True)
-        # the supervisor's own participant: same discovery range and profile as the processes
-        for k in saved:
-            if k in side_env["control"]:
-                os.environ[k] = side_env["control"][k]
-            else:
-                os.environ.pop(k, None)
+        _use_env(side_env["control"])     # the supervisor's own participant: as the processes'
         ctx = rclpy.Context()
         rclpy.init(context=ctx, domain_id=dom)
         sup = SessionSupervisor(trials=sc.trials, with_recorder=recorded, periodic=(mode == "realtime"),
@@ -473,13 +479,13 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 procs.start(*VIEW, [*ros_args, "-p", f"port:={view}", *sim], VIEW_TAG)
                 viewing["started"] = time.monotonic()
             elif "started" in viewing and "url" not in viewing and "gone" not in viewing:
-                said = _view_url(procs)
-                if said and said.startswith("ws://"):
-                    viewing["url"] = said
+                url, why = _view_url(procs)
+                if url:
+                    viewing["url"] = url
                     if not quiet:
-                        print(f"live view: {said} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
-                elif said or time.monotonic() - viewing["started"] > VIEW_START_S:
-                    viewing["gone"] = said or f"it did not listen within {VIEW_START_S:g} s"
+                        print(f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+                elif why or time.monotonic() - viewing["started"] > VIEW_START_S:
+                    viewing["gone"] = why or f"it did not listen within {VIEW_START_S:g} s"
                     print(f"warning: no live view: {viewing['gone']}", file=sys.stderr)
 
         for k, (pkg, exe, extra) in enumerate(LAYOUTS[layout]):
@@ -664,11 +670,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
         except OSError as e:
             raise SessionError(f"no working directory for the session: {e}") from None
         env = session_env(dom, str(work / "log"))
-        for k in saved:     # the robots' sessions and the recorder's watcher share them
-            if k in env:
-                os.environ[k] = env[k]
-            else:
-                os.environ.pop(k, None)
+        _use_env(env)       # the robots' sessions and the recorder's watcher share it
         clean_stale_shm()
         procs = Processes(work, env, keep_fds=(domains.domain_lock_fd(dom),), priority=priority,
                           deadline_s=timeout + DRAIN_MAX_S + GUARD_GRACE_S)
@@ -737,10 +739,7 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
             result["stopped"] = stopped
         if bag:
             # every robot's graph has ended: the bag holds all that each one said it sent, its way down too
-            want: dict = {}
-            for r in reports.values():
-                for t, n in published_counts(r.get("nodes", {})).items():
-                    want[t] = want.get(t, 0) + n
+            want = published_counts({n: d for r in reports.values() for n, d in r.get("nodes", {}).items()})
             if procs.get(RECORDER_TAG).poll() is None:
                 result["recorder_drain_s"] = drain(want, lambda: watch.recorded, spin, procs)
                 procs.stop(RECORDER_TAG)
