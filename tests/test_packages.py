@@ -18,7 +18,8 @@ PACKAGES = sorted(p.parent.name for p in SRC.glob("*/package.xml"))
 # Python modules that are not ROS packages of their own name: the rosdep key that provides them
 PYTHON_KEYS = {"numpy": "python3-numpy", "scipy": "python3-scipy", "yaml": "python3-yaml",
                "matplotlib": "python3-matplotlib", "mcap": "python3-mcap", "mcap_ros2": "python3-mcap-ros2-support",
-               "foxglove": "python3-foxglove-sdk-pip", "websockets": "python3-websockets"}
+               "foxglove": "python3-foxglove-sdk-pip", "websockets": "python3-websockets",
+               "dask": "python3-dask", "distributed": "python3-distributed"}
 
 
 def exec_depends(pkg: str) -> set[str]:

@@ -15,6 +15,9 @@
   <!-- patient.profile replay reads MCAP bags (aan_core.replay) -->
   <exec_depend>python3-mcap</exec_depend>
   <exec_depend>python3-mcap-ros2-support</exec_depend>
+  <!-- ./rehab benchmark runs a cohort's chunks as tasks on Dask (aan_core.benchmark) -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -8,11 +8,12 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={package_name: ["scenarios/*.yaml"]},
+    package_data={package_name: ["scenarios/*.yaml", "cohorts/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/scenarios", glob("aan_core/scenarios/*.yaml")),
+        ("share/" + package_name + "/cohorts", glob("aan_core/cohorts/*.yaml")),
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "mcap", "mcap-ros2-support"],
     zip_safe=True,

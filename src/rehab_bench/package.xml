@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-websockets</exec_depend>
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
   <exec_depend>aan_core</exec_depend>
   <exec_depend>rehab_runtime</exec_depend>
   <exec_depend>rehab_bringup</exec_depend>

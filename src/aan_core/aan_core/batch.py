@@ -45,8 +45,10 @@ def _stack_obj(objs, what):
     return SimpleNamespace(**{n: _stack([getattr(o, n) for o in objs], f"{what}.{n}") for n in names})
 
 
-def simulate_batch(scenarios: list[Scenario], progress=None) -> list[Result]:
-    """Run ``scenarios`` (one structure) together; returns one :class:`offline.Result` each."""
+def simulate_batch(scenarios: list[Scenario], progress=None, observer: bool = False) -> list[Result]:
+    """Run ``scenarios`` (one structure) together; returns one :class:`offline.Result` each.
+    ``observer``: run the force observer even where the controller does not need it (its error is then
+    a metric of every trial)."""
     if not scenarios:
         return []
     base, B = scenarios[0], len(scenarios)
@@ -69,9 +71,10 @@ def simulate_batch(scenarios: list[Scenario], progress=None) -> list[Result]:
     dq0 = tuple(broadcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
     limit = broadcast([s["limits.torque"] for s in scenarios], B)
     plant = Plant(robot, q0, dq0, base.dt, limit, ARRAY)
-    ctl = AANController(base, ARRAY, robot=robot, cfg=cfg, reference=ref, batch=B)
+    observer = observer or needs_observer(base)
+    ctl = AANController(base, ARRAY, robot=robot, cfg=cfg, reference=ref, batch=B, estimates=observer)
     obs = None
-    if needs_observer(base):
+    if observer:
         discs = [DiscreteObserver.design(s.observer, s.dt) for s in scenarios]
         disc = SimpleNamespace(Phi=_stack([d.Phi for d in discs], "observer.Phi"),
                                Gamma=_stack([d.Gamma for d in discs], "observer.Gamma"))

@@ -1,6 +1,9 @@
 """The controller as the controller node runs it: the impedance law with the trial-wise stiffness
 update (eq. 7) and the interaction factor w_i (Sect. 2.2); by parameter the force-compensated law
-(eq. 25) or the minimal AAN baseline (eq. 31).
+(eq. 25) or the minimal AAN baseline (eq. 31), and for the benchmark (:mod:`benchmark`) a fixed
+impedance and an error-based assistance with forgetting (Emken et al. 2007), with the full model
+feed-forward (the paper's) or gravity only (``controller.feedforward``). Each trial also closes the
+benchmark's metrics (:class:`metrics.TrialEffort`) from the controller's own inputs.
 
 Per tick (phase ``j`` of trial ``i``, phase time ``t = j dt``) :meth:`AANController.command` gives
 ``τ_c`` and records ``K(t)`` as the next trial's memory ``K(t − T)``; after the trial's last tick
@@ -9,11 +12,21 @@ Per tick (phase ``j`` of trial ``i``, phase time ``t = j dt``) :meth:`AANControl
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from . import control
-from .metrics import TrialSummary, trial_metrics
+from .metrics import TrialEffort, TrialSummary, trial_metrics
 from .ops import SCALAR, broadcast
 from .robot import gravity, link_constants
 from .scenario import Scenario
+
+#: the laws with an interaction factor w_i (the others report none)
+HAS_W = ("proposed", "compensated")
+
+#: sampling of the joint speed for the trial's smoothness (SPARC needs well above its 10 Hz cut-off), s
+SPEED_PERIOD = 0.01
 
 
 def needs_observer(sc: Scenario) -> bool:
@@ -37,8 +50,11 @@ class AANController:
     (velocity limit latched), ``link`` (the robot's lumped constants, :func:`robot.link_constants`).
     """
 
-    def __init__(self, sc: Scenario, ops=SCALAR, *, robot=None, cfg=None, reference=None, batch: int | None = None):
+    def __init__(self, sc: Scenario, ops=SCALAR, *, robot=None, cfg=None, reference=None, batch: int | None = None,
+                 estimates: bool | None = None):
         self.sc, self.ops = sc, ops
+        # the observer's estimates reach the controller (for its error metric): when the law or w_i uses them
+        self.estimates = needs_observer(sc) if estimates is None else estimates
         self.link = link_constants(robot if robot is not None else sc.robot)
         self.cfg = cfg if cfg is not None else sc.controller
         self.ref = reference if reference is not None else sc.reference
@@ -55,6 +71,9 @@ class AANController:
         self.w = w
         self.w_prev = w                                   # w_0 := w_1 (the readings, README)
         self.memory = [memory] * (self.N + 1)             # K(t − T) by phase, trial 1
+        zero = 0.0 if batch is None else broadcast(0.0, batch)
+        self.assist = [(zero, zero)] * (self.N + 1)       # error_based: F_i(t) by phase (N·m), trial 1: 0
+        self.speed_stride = max(1, int(round(SPEED_PERIOD / self.dt)))
         self.K_k = K_k                                    # eq. (31) trial gain, K_k = k I
         self.r_hist: list = []                            # r̄ of past trials (eq. 31)
         self.fault = False
@@ -91,6 +110,9 @@ class AANController:
         self._limited = 0
         self._end = None                                  # (q, dq) at the trial's last tick
         self._tau_done = False
+        self._effort = TrialEffort(self.ops)
+        self._new_assist = [None] * (self.N + 1)          # error_based: F_{i+1}(t) by phase
+        self._held = {}                                   # phase → (τ̂_i or None, q̇, h) until its interaction
 
     def law(self, j: int, t: float, q, dq, tau_hat=(0.0, 0.0)):
         """The impedance law (eq. 3, 25 or 31) at phase ``j`` (whose memory ``K(t − T)`` it uses) and
@@ -101,20 +123,26 @@ class AANController:
         Returns ``(tau, K, s, limited)``: ``τ_c`` (N·m), ``K = (k11, k12, k22)`` (N·m/rad), ``s``
         (rad/s, eq. 2), and whether the limit scaled K.
         """
-        return self.law_with_memory(t, q, dq, tau_hat, self.memory[j])
+        return self.law_with_memory(t, q, dq, tau_hat, self.memory[j], self.assist[j])
 
-    def law_with_memory(self, t: float, q, dq, tau_hat, K_prev):
-        """:meth:`law` with the memory ``K(t − T) = K_prev`` (``(k11, k12, k22)``, N·m/rad) given."""
-        ops = self.ops
+    def law_with_memory(self, t: float, q, dq, tau_hat, K_prev, assist=None):
+        """:meth:`law` with the memory ``K(t − T) = K_prev`` (``(k11, k12, k22)``, N·m/rad) given, and
+        (``error_based``) the assistance ``F_i(t) = assist`` (N·m per joint) added to the command."""
+        ops, c = self.ops, self.cfg
         qd, dqd, ddqd = self.ref.at(t)
+        self._qd = qd
         _, _, s = control.filtered_error(q, dq, qd, dqd)
-        if self._gain_a is None:
+        if c.law in ("fixed", "error_based"):
+            K = tuple(k + 0.0 * s[0] for k in c.fixed_stiffness)
+        elif self._gain_a is None:
             K = (self.K_k, 0.0 * s[0], self.K_k)
         else:
             K = control.stiffness_update(self._gain_a, self._gain_b, s, K_prev)
-        K, limited = control.limit_stiffness(K, self.cfg.stiffness_limit, ops)
+        K, limited = control.limit_stiffness(K, c.stiffness_limit, ops)
         comp = tau_hat if self._compensated else (0.0, 0.0)
-        tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops)
+        tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops, c.feedforward == "model")
+        if c.law == "error_based":
+            tau = (tau[0] + assist[0], tau[1] + assist[1])
         return tau, K, s, limited
 
     def guarded(self, tau, q, dq):
@@ -141,7 +169,7 @@ class AANController:
 
         Returns ``(tau_c, K, s)``. Records ``K`` as this trial's memory at phase ``j``.
         """
-        ops = self.ops
+        ops, c = self.ops, self.cfg
         tau, K, s, limited = self.law(j, j * self.dt, q, dq, tau_hat)
         tau = self.guarded(tau, q, dq)
         self._new_memory[j] = K
@@ -149,14 +177,31 @@ class AANController:
         self._max_torque = ops.maximum(self._max_torque, ops.maximum(ops.fabs(tau[0]), ops.fabs(tau[1])))
         if j % self.stride == 0:
             self._samples_hat.append(tuple(tau_hat))
+        qd = self._qd
+        if c.law == "error_based":                       # F_{i+1}(t) = f_R F_i(t) + g_R e_i(t), e = q_d − q
+            F = self.assist[j]
+            self._new_assist[j] = (c.forgetting * F[0] + c.assist_gain * (qd[0] - q[0]),
+                                   c.forgetting * F[1] + c.assist_gain * (qd[1] - q[1]))
+        h = 0.0 if j == self.N else self.dt
+        self._account(q, dq, qd, tau, h, j % self.speed_stride == 0)
+        self._held[j] = (tuple(tau_hat) if self.estimates else None, dq, h)
         if j == self.N:
             self._end = (q, dq)
         return tau, K, s
+
+    def _account(self, q, dq, qd, tau, h, speed: bool):
+        """The benchmark's sums of one command (:class:`metrics.TrialEffort`), ``h`` the step it holds."""
+        g = gravity(self.link, q[0], q[1], self.ops)
+        self._effort.command((q[0] - qd[0], q[1] - qd[1]), dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
+        if speed:
+            self._effort.speeds.append(self.ops.sqrt(dq[0] * dq[0] + dq[1] * dq[1]))
 
     def observe_interaction(self, j: int, tau_i):
         """The measured joint interaction torque (N·m) of phase ``j`` (for trial means and w_i)."""
         if j % self.stride == 0:
             self._samples_tau.append(tuple(tau_i))
+        hat, dq, h = self._held.pop(j, (None, None, 0.0))
+        self._effort.interaction(tau_i, hat, dq, h)
         if j == self.N:
             self._tau_done = True
 
@@ -181,13 +226,16 @@ class AANController:
         m = trial_metrics(self.link, q=q, dq=dq, qd=qd, dqd=dqd, K_end=K_by_phase[self.N],
                           K_samples=K_by_phase[::self.stride], tau_samples=self._samples_tau,
                           hat_samples=self._samples_hat, K_ticks=K_by_phase, dt=self.dt, w=self.w, ops=ops)
+        m.update(self._effort.metrics(1.0 / (self.speed_stride * self.dt)))
+        if self.cfg.law == "error_based":
+            self.assist = self._new_assist
         return self._close(m, q, self._new_memory)
 
     def _close(self, m: dict, q, memory) -> TrialSummary:
         """The trial's summary from its metrics ``m``; then ``w`` (or ``K_k``) of the next trial from
         them and ``q = q(T)``, and ``memory`` (this trial's K) as the next trial's ``K(t − T)``."""
         ops, c = self.ops, self.cfg
-        summary = TrialSummary(index=self.trial + 1, w=None if c.law == "minimal" else self.w, **m,
+        summary = TrialSummary(index=self.trial + 1, w=self.w if c.law in HAS_W else None, **m,
                                max_abs_torque=self._max_torque, stiffness_limited_ticks=self._limited,
                                velocity_fault=self.fault)
         # next trial
@@ -236,6 +284,9 @@ class ClockedAANController(AANController):
     """
 
     def __init__(self, sc: Scenario):
+        if sc.controller.law == "error_based":
+            raise ValueError("parameter 'controller.law': error_based runs in lockstep only (its assistance is "
+                             "learnt per tick of the phase)")
         self.period = None                    # T of the running trial (None: no trial running)
         super().__init__(sc)
 
@@ -246,6 +297,7 @@ class ClockedAANController(AANController):
         self._hat_t, self._hat = [], []       # estimated
         self._last = None                     # (t, q, dq) of the last state commanded
         self._cursor = 0                      # memory lookup position (phases increase)
+        self._speed = []                      # ‖q̇‖ of the states commanded (at the times in _t)
         self.period = None
 
     @property
@@ -312,6 +364,8 @@ class ClockedAANController(AANController):
             return self.guarded(self.hold(q, dq), q, dq), K, s, True
         tau, K, s, limited = self.law_with_memory(t, q, dq, tau_hat, self.memory_at(t))
         tau = self.guarded(tau, q, dq)
+        self._account(q, dq, self._qd, tau, 0.0 if self._last is None else t - self._last[0], False)
+        self._speed.append(math.hypot(dq[0], dq[1]))
         self._t.append(t)
         self._K.append(K)
         self._last = (t, q, dq)
@@ -324,6 +378,9 @@ class ClockedAANController(AANController):
         if self.period is not None and 0.0 <= t <= self.period and (not self._tau_t or t > self._tau_t[-1]):
             self._tau_t.append(t)
             self._tau.append(tuple(tau_i))
+            # the patient's power with the latest state's velocity, over the time since the last sample
+            h = t - self._tau_t[-2] if len(self._tau_t) > 1 else 0.0
+            self._effort.interaction(tau_i, None, None if self._last is None else self._last[2], h if self._last else 0.0)
 
     def observe_estimate_at(self, t: float, tau_hat) -> None:
         """The observer's estimate τ̂_i (N·m) at phase ``t`` (s), for the trial's mean of it."""
@@ -349,4 +406,9 @@ class ClockedAANController(AANController):
                 raise RuntimeError(f"trial {self.trial + 1}: no {signal} interaction torque was seen, so "
                                    f"w_{self.trial + 2} is unknown")
             m[key] = (0.0, 0.0)
+        # the speed resampled on a uniform grid for SPARC (states come when they come)
+        grid = np.arange(0.0, self.period, SPEED_PERIOD)
+        if len(self._speed) >= 2:
+            self._effort.speeds = list(np.interp(grid, self._t[:len(self._speed)], self._speed))
+        m.update(self._effort.metrics(1.0 / SPEED_PERIOD))
         return self._close(m, q, (tuple(self._t), tuple(self._K)))

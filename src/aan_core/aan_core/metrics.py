@@ -15,6 +15,7 @@ The paper's cost (eq. 4) is ``V(T) = V_p(T) + V_c(T)``:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,9 +44,19 @@ class TrialSummary:
     max_abs_torque: float          # largest |τ_c| commanded, N·m
     stiffness_limited_ticks: int
     velocity_fault: bool
+    # the benchmark's metrics (:class:`TrialEffort`): None where not measured
+    rms_error: float | None = None          # RMS of ‖q − q_d‖ over the trial's ticks, rad
+    robot_work: float | None = None         # ∫ τ_c · q̇ dt, J
+    rms_robot_torque: float | None = None   # RMS of ‖τ_c‖, N·m
+    patient_effort: float | None = None     # RMS of ‖τ_i‖, N·m
+    participation: float | None = None      # ∫‖τ_i‖ / (∫‖τ_i‖ + ∫‖τ_c − G(q)‖)
+    work_share: float | None = None         # W_i⁺ / (W_i⁺ + W_a⁺): the patient's share of the positive work
+    sparc: float | None = None              # smoothness of the joint speed ‖q̇‖ (:func:`sparc`)
+    observer_error: float | None = None     # RMS of ‖τ̂_i − τ_i‖, N·m (when the controller sees τ̂_i)
 
     def to_json(self) -> dict:
         f = lambda x: [f(v) for v in x] if isinstance(x, (tuple, list, np.ndarray)) else float(x)
+        opt = lambda x: None if x is None or not math.isfinite(float(x)) else float(x)
         return {"index": self.index, "w": None if self.w is None else float(self.w),
                 "tracking_error": f(self.tracking_error), "final_position": f(self.final_position),
                 "mean_interaction_torque": f(self.mean_interaction_torque),
@@ -54,7 +65,104 @@ class TrialSummary:
                 "cost": float(self.cost), "cost_p": float(self.cost_p), "cost_c": float(self.cost_c),
                 "max_abs_torque": float(self.max_abs_torque),
                 "stiffness_limited_ticks": int(self.stiffness_limited_ticks),
-                "velocity_fault": bool(self.velocity_fault)}
+                "velocity_fault": bool(self.velocity_fault)} | {k: opt(getattr(self, k)) for k in EFFORT_KEYS}
+
+
+#: the benchmark's metrics of a trial (:class:`TrialEffort`), as TrialSummary fields
+EFFORT_KEYS = ("rms_error", "robot_work", "rms_robot_torque", "patient_effort", "participation", "work_share",
+               "sparc", "observer_error")
+
+
+def sparc(speed, fs: float, fc: float = 10.0, threshold: float = 0.05, pad: int = 4):
+    """Spectral arc length (SPARC, Balasubramanian et al., J NeuroEng Rehabil 2015) of a speed profile:
+    ``speed`` sampled at ``fs`` Hz along its last axis ((n,) or (B, n)); more negative is less smooth.
+
+    The magnitude spectrum (zero-padded to ``2^(⌈log2 n⌉ + pad)`` points) normalised to its peak, kept
+    up to the adaptive cut-off: the highest frequency ``≤ fc`` Hz where it is still ``≥ threshold``; the
+    arc length of that curve with the frequency axis normalised by the cut-off, negated. Dimensionless,
+    independent of the profile's amplitude and duration. NaN for a profile with no motion.
+    """
+    v = np.asarray(speed, dtype=float)
+    n = v.shape[-1]
+    nfft = 1 << (int(math.ceil(math.log2(max(n, 2)))) + pad)
+    f = np.fft.rfftfreq(nfft, 1.0 / fs)
+    M = np.abs(np.fft.rfft(v, nfft, axis=-1))
+    peak = M.max(axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        M = M / peak
+    keep = f <= fc
+    f, M = f[keep], M[..., keep]
+    idx = np.arange(f.size)
+    last = np.max(np.where(M >= threshold, idx, 0), axis=-1)              # the adaptive cut-off's index
+    fcut = np.maximum(f[last], f[1])
+    seg = np.sqrt((np.diff(f) / fcut[..., None]) ** 2 + np.diff(M, axis=-1) ** 2)
+    arc = -np.sum(np.where(idx[:-1] < last[..., None], seg, 0.0), axis=-1)
+    arc = np.where(peak[..., 0] > 0.0, arc, np.nan)
+    return float(arc) if arc.ndim == 0 else arc
+
+
+class TrialEffort:
+    """Sums over a trial's ticks behind the benchmark's metrics (:data:`EFFORT_KEYS`); floats or (B,)
+    arrays through ``ops``. The controller adds each tick's command (:meth:`command`), measured
+    interaction (:meth:`interaction`) and, every ``speed_stride`` ticks, the joint speed."""
+
+    def __init__(self, ops=SCALAR):
+        self.ops = ops
+        self.n_cmd = self.n_int = self.n_hat = 0
+        self.err2 = self.tc2 = self.assist = self.work = 0.0
+        self.ti2 = self.patient = self.hat2 = 0.0
+        self.pos_patient = self.pos_assist = 0.0         # ∫ max(0, τ · q̇) dt of the patient, of the assistance
+        self.speeds: list = []
+
+    def command(self, qe, dq, tau_c, tau_assist, h: float) -> None:
+        """One tick: tracking error ``qe = q − q_d`` (rad), ``dq`` (rad/s), the command ``tau_c`` and its
+        part beyond gravity ``tau_assist`` (N·m); ``h``: the step it is held for (s; 0 at a trial's end)."""
+        sq = self.ops.sqrt
+        self.n_cmd += 1
+        self.err2 = self.err2 + qe[0] * qe[0] + qe[1] * qe[1]
+        self.tc2 = self.tc2 + tau_c[0] * tau_c[0] + tau_c[1] * tau_c[1]
+        self.assist = self.assist + sq(tau_assist[0] * tau_assist[0] + tau_assist[1] * tau_assist[1])
+        if h:
+            self.work = self.work + h * (tau_c[0] * dq[0] + tau_c[1] * dq[1])
+            power = tau_assist[0] * dq[0] + tau_assist[1] * dq[1]
+            self.pos_assist = self.pos_assist + h * self.ops.maximum(power, 0.0)
+
+    def interaction(self, tau_i, tau_hat=None, dq=None, h: float = 0.0) -> None:
+        """One tick's measured interaction torque ``tau_i`` (N·m) and, of the same tick (inputs may arrive
+        in any order, so the caller pairs them): the observer's estimate ``tau_hat`` if the controller
+        sees it, the velocity ``dq`` (rad/s) and the step ``h`` (s) for the patient's power."""
+        self.n_int += 1
+        self.ti2 = self.ti2 + tau_i[0] * tau_i[0] + tau_i[1] * tau_i[1]
+        self.patient = self.patient + self.ops.sqrt(tau_i[0] * tau_i[0] + tau_i[1] * tau_i[1])
+        if h:
+            self.pos_patient = self.pos_patient + h * self.ops.maximum(tau_i[0] * dq[0] + tau_i[1] * dq[1], 0.0)
+        if tau_hat is not None:
+            d1, d2 = tau_hat[0] - tau_i[0], tau_hat[1] - tau_i[1]
+            self.n_hat += 1
+            self.hat2 = self.hat2 + d1 * d1 + d2 * d2
+
+    def metrics(self, speed_rate: float) -> dict:
+        """The trial's :data:`EFFORT_KEYS` (``speed_rate``: Hz of the speed samples, for SPARC)."""
+        ops = self.ops
+        out = {}
+        if self.n_cmd:
+            out["rms_error"] = ops.sqrt(self.err2 / self.n_cmd)
+            out["rms_robot_torque"] = ops.sqrt(self.tc2 / self.n_cmd)
+            out["robot_work"] = self.work
+        if self.n_int:
+            out["patient_effort"] = ops.sqrt(self.ti2 / self.n_int)
+            if self.n_cmd:
+                p, a = self.patient / self.n_int, self.assist / self.n_cmd
+                den = p + a
+                out["participation"] = ops.where(den > 0.0, p / ops.maximum(den, 1e-300), 0.0)
+                den = self.pos_patient + self.pos_assist
+                out["work_share"] = ops.where(den > 0.0, self.pos_patient / ops.maximum(den, 1e-300), 0.0)
+        if self.n_hat:
+            out["observer_error"] = ops.sqrt(self.hat2 / self.n_hat)
+        if len(self.speeds) >= 4:
+            x = np.asarray(self.speeds, dtype=float)
+            out["sparc"] = sparc(x.T if x.ndim == 2 else x, speed_rate)
+        return out
 
 
 def stiffness_cost_integral(K_ticks, dt: float | None, ops=SCALAR, times=None):

@@ -27,6 +27,7 @@ from .plant import Plant, check_finite, integrates_at
 from .robot import endpoint_force_to_torque
 from .scenario import Scenario
 from .ticks import seconds_to_ns
+from .virtual_patient import PatientModel
 
 
 @dataclass
@@ -110,6 +111,10 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
         obs.reset(plant.q, plant.dq, (0.0 * plant.q[0], 0.0 * plant.q[0]))
     hat = (0.0, 0.0)
     handle = tuple(pat.handle_force)
+    patient = PatientModel(pat, T, ops, batch=None if ops is SCALAR else len(plant.q[0]))
+    if continuous and patient.active:
+        raise ValueError("continuous=True takes an open-loop patient (the closed-loop terms of patient.* are "
+                         "evaluated per tick)")
     summaries, saturated = [], 0
     running = sc                                        # with the changes made so far
     for i in range(grid.trials):
@@ -119,7 +124,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
         for j in range(N + 1):
             n = n0 + j                                  # global tick, stamped grid.ns(n)
             q, dq = plant.q, plant.dq
-            tau_i = plant.interaction(joint_torque(pat, i, j * dt, T, grid.ns(n)), handle)
+            tau_i = plant.interaction(patient.at(i, j * dt, q, dq, dt if j < N else 0.0, grid.ns(n)), handle)
             if obs:
                 hat = obs.estimate
             tau_c, K, s = ctl.command(j, q, dq, hat)
@@ -140,6 +145,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
                 if obs:
                     obs.reset(plant.q, plant.dq)
         summaries.append(ctl.finish_trial())
+        patient.end_trial()
         if progress:
             progress(i + 1, grid.trials)
     return summaries, saturated

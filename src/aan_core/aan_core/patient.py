@@ -8,8 +8,26 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from . import params as P
 from . import replay
+
+#: the closed-loop fields of :class:`PatientParams` and their parameters (the scenario builds them from it)
+CLOSED_LOOP = {
+    "max_torque": "patient.max_torque", "strength": "patient.voluntary.strength",
+    "voluntary_goal": "patient.voluntary.goal", "voluntary_duration": "patient.voluntary.duration",
+    "voluntary_stiffness": "patient.voluntary.stiffness", "voluntary_damping": "patient.voluntary.damping",
+    "rom": "patient.voluntary.rom", "adaptation_model": "patient.adaptation.model",
+    "adaptation_initial": "patient.adaptation.initial", "retention": "patient.adaptation.retention", "adaptation_gain": "patient.adaptation.gain",
+    "adaptation_fast": "patient.adaptation.fast", "adaptation_slow": "patient.adaptation.slow",
+    "spasticity_gain": "patient.spasticity.gain", "spasticity_threshold": "patient.spasticity.threshold",
+    "spasticity_velocity_gain": "patient.spasticity.velocity_gain", "fatigue_rate": "patient.fatigue.rate",
+    "fatigue_recovery": "patient.fatigue.recovery", "fatigue_rest_factor": "patient.fatigue.rest_factor",
+    "fatigue_drive": "patient.fatigue.drive", "fatigue_rest": "patient.fatigue.rest",
+    "tremor_amplitude": "patient.tremor.amplitude", "tremor_frequency": "patient.tremor.frequency",
+    "tremor_seed": "patient.tremor.seed",
+}
 
 GROWTH = P.BY_NAME["patient.triangle.growth"].choices        # ("trial_plus_one", "floor")
 PROFILES = P.BY_NAME["patient.profile"].choices              # ("none", "constant", "triangle", "replay")
@@ -40,6 +58,31 @@ class PatientParams:
     handle_force: tuple = P.default("patient.handle_force")
     replay_file: str = P.default("patient.replay.file")
     replay_topic: str = P.default("patient.replay.topic")
+    # the closed-loop terms of :mod:`virtual_patient` (off by default; parameter names in CLOSED_LOOP)
+    max_torque: float = P.default("patient.max_torque")
+    strength: float = P.default("patient.voluntary.strength")
+    voluntary_goal: tuple = P.default("patient.voluntary.goal")
+    voluntary_duration: float = P.default("patient.voluntary.duration")
+    voluntary_stiffness: tuple = P.default("patient.voluntary.stiffness")
+    voluntary_damping: tuple = P.default("patient.voluntary.damping")
+    rom: float = P.default("patient.voluntary.rom")
+    adaptation_model: str = P.default("patient.adaptation.model")
+    adaptation_initial: tuple = P.default("patient.adaptation.initial")
+    retention: float = P.default("patient.adaptation.retention")
+    adaptation_gain: float = P.default("patient.adaptation.gain")
+    adaptation_fast: tuple = P.default("patient.adaptation.fast")
+    adaptation_slow: tuple = P.default("patient.adaptation.slow")
+    spasticity_gain: tuple = P.default("patient.spasticity.gain")
+    spasticity_threshold: tuple = P.default("patient.spasticity.threshold")
+    spasticity_velocity_gain: tuple = P.default("patient.spasticity.velocity_gain")
+    fatigue_rate: float = P.default("patient.fatigue.rate")
+    fatigue_recovery: float = P.default("patient.fatigue.recovery")
+    fatigue_rest_factor: float = P.default("patient.fatigue.rest_factor")
+    fatigue_drive: float = P.default("patient.fatigue.drive")
+    fatigue_rest: float = P.default("patient.fatigue.rest")
+    tremor_amplitude: tuple = P.default("patient.tremor.amplitude")
+    tremor_frequency: float = P.default("patient.tremor.frequency")
+    tremor_seed: int = P.default("patient.tremor.seed")
     recording: replay.Recording | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
@@ -80,8 +123,13 @@ def joint_torque(p: PatientParams, trial: int, t_phase: float, T: float, t_ns: i
 
 
 def peak_torque(p: PatientParams, trials: int, T: float) -> float:
-    """The largest joint torque magnitude (N·m, on either joint) the profile gives over ``trials``
-    trials of ``T`` s: what the plant's plausibility bound (``limits.patient_torque``) must allow."""
+    """The largest joint torque magnitude (N·m, on either joint) the patient gives over ``trials``
+    trials of ``T`` s: what the plant's plausibility bound (``limits.patient_torque``) must allow. The
+    closed-loop terms (:mod:`virtual_patient`) add at most ``patient.max_torque``, their clip."""
+    return _profile_peak(p, trials, T) + (p.max_torque if closed_loop(p) else 0.0)
+
+
+def _profile_peak(p: PatientParams, trials: int, T: float) -> float:
     if p.profile == "constant":
         return max(abs(p.torque[0]), abs(p.torque[1]))
     if p.profile == "triangle":
@@ -94,3 +142,10 @@ def peak_torque(p: PatientParams, trials: int, T: float) -> float:
         return float(abs(p.recording.tau).max())
     return 0.0
 
+
+def closed_loop(p) -> bool:
+    """Whether any closed-loop term of ``p`` (a :class:`patient.PatientParams`, or a batch's namespace of
+    (B,) arrays) is active."""
+    on = lambda x: bool(np.any(np.asarray(x, dtype=float) > 0.0))
+    return (on(p.strength) or p.adaptation_model != "none" or on(p.spasticity_gain) or on(p.fatigue_rate)
+            or on(p.tremor_amplitude))

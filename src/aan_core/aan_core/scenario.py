@@ -18,11 +18,15 @@ import yaml
 
 from . import params as P
 from .observer import ObserverParams, kalman_gain, matrix2
-from .patient import PatientParams, peak_torque
+from .ops import ARRAY, SCALAR
+from .patient import CLOSED_LOOP, PatientParams, peak_torque
 from .robot import TwoLinkParams
 from .ticks import TickGrid
+from .virtual_patient import minimum_jerk
 
 PRESETS = ("paper-3.1a", "paper-3.1b", "paper-3.2", "paper-3.3", "paper-3.4-aan", "paper-3.4-minimal")
+#: shipped scenarios that are no experiment of the paper: the AAN benchmark's task (:mod:`benchmark`)
+TASKS = ("benchmark-reach",)
 
 
 class ScenarioError(ValueError):
@@ -33,7 +37,7 @@ def preset_path(name: str) -> Path:
     """Path of a shipped preset YAML."""
     path = resources.files("aan_core") / "scenarios" / f"{name}.yaml"
     if not path.is_file():
-        raise ScenarioError(f"no preset named {name!r}; presets: {', '.join(PRESETS)}")
+        raise ScenarioError(f"no preset named {name!r}; presets: {', '.join(PRESETS + TASKS)}")
     return Path(str(path))
 
 
@@ -175,21 +179,35 @@ class ControllerParams:
     velocity_limit: float = P.default("limits.velocity")
     fault_damping: float = P.default("limits.fault_damping")
     command_limit: tuple = P.default("limits.command_torque")
+    feedforward: str = P.default("controller.feedforward")
+    fixed_stiffness: tuple = symmetric3(P.default("fixed.stiffness"))               # (k11, k12, k22), N·m/rad
+    forgetting: float = P.default("error_based.forgetting")
+    assist_gain: float = P.default("error_based.gain")
 
 
 @dataclass(frozen=True)
 class Reference:
-    """Desired trajectory: ``q_d(t') = q + amplitude sin(2π f t')`` (``kind='sine'``) or ``q``; t' = phase time."""
+    """Desired trajectory: ``q_d(t') = q + amplitude sin(2π f t')`` (``kind='sine'``), ``q``
+    (``constant``), or the minimum-jerk movement from ``start`` to ``q`` over ``duration`` s, held at ``q``
+    after (``minimum_jerk``, :func:`virtual_patient.minimum_jerk`); t' = phase time."""
 
     kind: str = P.default("reference.kind")
     q: tuple = P.default("reference.q")
     amplitude: tuple = P.default("reference.amplitude")
     frequency: float = P.default("reference.frequency")
+    start: tuple = P.default("reference.start")
+    duration: float = P.default("reference.duration")
 
     def at(self, t: float):
         """``(q_d, q̇_d, q̈_d)`` at phase time ``t`` (s); 2-tuples in rad, rad/s, rad/s²."""
         if self.kind == "constant":
             return self.q, (0.0, 0.0), (0.0, 0.0)
+        if self.kind == "minimum_jerk":
+            arrays = any(isinstance(x, np.ndarray) for x in (*self.start, *self.q, self.duration))
+            ops = ARRAY if arrays else SCALAR
+            j1 = minimum_jerk(self.start[0], self.q[0], self.duration, t, ops)
+            j2 = minimum_jerk(self.start[1], self.q[1], self.duration, t, ops)
+            return (j1[0], j2[0]), (j1[1], j2[1]), (j1[2], j2[2])
         w = 2.0 * math.pi * self.frequency
         s, c = math.sin(w * t), math.cos(w * t)
         a1, a2 = self.amplitude
@@ -246,7 +264,8 @@ class Scenario:
     @property
     def reference(self) -> Reference:
         v = self.values
-        return Reference(v["reference.kind"], v["reference.q"], v["reference.amplitude"], v["reference.frequency"])
+        return Reference(v["reference.kind"], v["reference.q"], v["reference.amplitude"], v["reference.frequency"],
+                         v["reference.start"], v["reference.duration"])
 
     @property
     def controller(self) -> ControllerParams:
@@ -263,7 +282,9 @@ class Scenario:
             minimal_initial_stiffness=v["minimal.initial_stiffness"],
             minimal_motion_reference=v["minimal.motion_reference"], minimal_exponent=v["minimal.exponent"],
             stiffness_limit=v["limits.stiffness"], velocity_limit=v["limits.velocity"],
-            fault_damping=v["limits.fault_damping"], command_limit=v["limits.command_torque"])
+            fault_damping=v["limits.fault_damping"], command_limit=v["limits.command_torque"],
+            feedforward=v["controller.feedforward"], fixed_stiffness=symmetric3(v["fixed.stiffness"]),
+            forgetting=v["error_based.forgetting"], assist_gain=v["error_based.gain"])
 
     @property
     def observer(self) -> ObserverParams:
@@ -278,7 +299,8 @@ class Scenario:
             profile=v["patient.profile"], torque=v["patient.torque"], triangle_slope=v["patient.triangle.slope"],
             triangle_offset=v["patient.triangle.offset"], triangle_direction=v["patient.triangle.direction"],
             triangle_growth=v["patient.triangle.growth"], handle_force=v["patient.handle_force"],
-            replay_file=v["patient.replay.file"], replay_topic=v["patient.replay.topic"])
+            replay_file=v["patient.replay.file"], replay_topic=v["patient.replay.topic"],
+            **{f: v[name] for f, name in CLOSED_LOOP.items()})
 
     @property
     def initial_state(self):
@@ -339,10 +361,11 @@ def build(name: str, given: dict) -> Scenario:
         TickGrid(dt, int(round(T / dt)), values["trials"])
     except ValueError as e:
         raise ScenarioError(f"parameter 'dt': {e}") from None
-    m = np.array(values["controller.initial_memory"]).reshape(2, 2)
-    if m[0, 1] != m[1, 0] or np.linalg.eigvalsh(m).min() < -1e-12:
-        raise ScenarioError(f"parameter 'controller.initial_memory': {m.tolist()} must be symmetric positive "
-                            f"semi-definite (Lemma 1 needs it)")
+    for key in ("controller.initial_memory", "fixed.stiffness"):
+        m = np.array(values[key]).reshape(2, 2)
+        if m[0, 1] != m[1, 0] or np.linalg.eigvalsh(m).min() < -1e-12:
+            raise ScenarioError(f"parameter {key!r}: {m.tolist()} must be symmetric positive semi-definite "
+                                f"(Lemma 1 needs it)")
     lo, hi, w1 = values["interaction_factor.min"], values["interaction_factor.max"], values["interaction_factor.initial"]
     if not lo < hi:
         raise ScenarioError(f"parameters 'interaction_factor.min' ({lo}) must be < 'interaction_factor.max' ({hi})")

@@ -240,7 +240,7 @@ def test_structural_parameters_are_the_ones_that_shape_a_batch():
         "dt", "trial_period", "trials", "reset_each_trial", "metrics.sample_period", "controller.law",
         "interaction_factor.source", "interaction_factor.torque_signal", "interaction_factor.motion_signal",
         "interaction_factor.joint", "minimal.exponent", "reference.kind", "patient.profile",
-        "patient.triangle.growth", "joint_names"}
+        "patient.triangle.growth", "joint_names", "controller.feedforward", "patient.adaptation.model"}
 
 
 def test_recorder_parameters_are_a_table_apart_from_the_scenario():

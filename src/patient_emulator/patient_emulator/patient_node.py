@@ -1,6 +1,8 @@
 """patient_emulator: publishes the patient's interaction — a joint torque (JointState effort) and a
 force on the fingertip handle (WrenchStamped, base frame) — for every tick of the plant's state,
-following the scenario's profile (constant, the Sect. 3.2 triangle, a replayed recording, or none).
+following the scenario's profile (constant, the Sect. 3.2 triangle, a replayed recording, or none)
+plus the closed-loop terms of a virtual patient (:class:`aan_core.virtual_patient.PatientModel`: voluntary
+movement, adaptation over trials, spasticity, fatigue, tremor), which read the state it answers.
 
 Lockstep: the profile at the state's tick. Real time: at the phase since the trial manager's last
 trial start (``trial_event``), on every state as it comes; between trials the next trial's profile
@@ -14,6 +16,7 @@ from sensor_msgs.msg import JointState
 
 from aan_core import params as P
 from aan_core.patient import joint_torque
+from aan_core.virtual_patient import PatientModel
 from rehab_runtime import msgs, runner, topics
 from rehab_runtime.base import GraphNode
 
@@ -24,6 +27,7 @@ class PatientEmulatorNode(GraphNode):
 
     def configure(self):
         self.profile = self.scenario.patient
+        self.model = PatientModel(self.profile, self.scenario.trial_period)
         self.next = 0                    # the tick whose state is due
         self.pub_torque = self.create_publisher(JointState, topics.PATIENT_TORQUE, topics.GRAPH_QOS)
         self.pub_wrench = self.create_publisher(WrenchStamped, topics.PATIENT_WRENCH, topics.GRAPH_QOS)
@@ -31,6 +35,7 @@ class PatientEmulatorNode(GraphNode):
         if self.mode == "realtime":
             self.trial = 0                   # 0-based index of the running (or next) trial
             self.t0_ns = None                # its start (node clock ns); None: between trials
+            self._last_ns = None             # the last state's stamp in this trial (fatigue's step)
             self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
             self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
         else:
@@ -43,15 +48,19 @@ class PatientEmulatorNode(GraphNode):
         n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
-        if self.joint_vectors(topics.JOINT_STATES, msg, "position") is None:
+        state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity")
+        if state is None:
             return
         if not self.is_due(n, self.next) or self.done:
             self.reject(topics.JOINT_STATES, f"state for tick {n} where tick {self.next} was due")
             return
         self.next = n + 1
         i, j = self.ticks.trial_phase(n)
-        tau = joint_torque(self.profile, i, j * self.scenario.dt, self.scenario.trial_period,
-                           self.ticks.ns(n))
+        last = j == self.ticks.N
+        tau = self.model.at(i, j * self.scenario.dt, state[0], state[1], 0.0 if last else self.scenario.dt,
+                            self.ticks.ns(n))
+        if last:
+            self.model.end_trial()
         self.progressed()
         # wrench first: the plant steps once it holds all of a tick's inputs
         self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))
@@ -68,6 +77,11 @@ class PatientEmulatorNode(GraphNode):
         elif msg.message in ("end", "abort"):
             self.trial += msg.message == "end"
             self.t0_ns = None
+            self._last_ns = None
+            if msg.message == "end":
+                self.model.end_trial()
+            else:
+                self.model.abort()
             self.between_trials()
         elif msg.message == "session_end" and not self.done:
             self.finish()
@@ -77,7 +91,16 @@ class PatientEmulatorNode(GraphNode):
         if self.done or not self.fresh(topics.JOINT_STATES, ns):
             return
         t = 0.0 if self.t0_ns is None else max(0.0, (ns - self.t0_ns) / 1e9)
-        tau = joint_torque(self.profile, self.trial, t, self.scenario.trial_period, ns)
+        if self.t0_ns is None or not self.model.active:
+            # between trials the closed-loop terms rest (the robot returns to its start pose)
+            tau = joint_torque(self.profile, self.trial, t, self.scenario.trial_period, ns)
+        else:
+            state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity")
+            if state is None:
+                return
+            h = 0.0 if self._last_ns is None else max(0.0, (ns - self._last_ns) / 1e9)
+            self._last_ns = ns
+            tau = self.model.at(self.trial, t, state[0], state[1], h, ns)
         self.progressed()
         self.pub_wrench.publish(msgs.wrench(msg.header.stamp, "base", self.profile.handle_force, out=self._m_wrench))
         self.pub_torque.publish(msgs.joint_state(msg.header.stamp, self.names, effort=tau, out=self._m_torque))

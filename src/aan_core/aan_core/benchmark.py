@@ -1,0 +1,360 @@
+"""The AAN benchmark: controllers compared on the same cohort of virtual patients (:mod:`cohort`).
+
+Every (controller, chunk of patients) is one task: the chunk's scenarios run together on the batch
+engine (:func:`batch.simulate_batch`, the observer on, so that its error is a metric of every law) and
+give per patient and trial the metrics of :data:`METRICS`. Tasks run in this process or on Dask
+(``dask.distributed``: a LocalCluster, or a scheduler's address); both run the same chunks, so the
+merged result is the same to the bit.
+
+``./rehab benchmark COHORT [--controllers ...] [--patients N] [--trials N] [--seed S] [--json OUT]
+[--plot DIR] [--chunk N] [--scheduler local|none|ADDRESS] [--export INDEX --out FILE]``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import params as P
+from .batch import simulate_batch
+from .cohort import COHORTS, Cohort, load_cohort
+from .plant import DivergenceError
+from .scenario import ScenarioError
+
+#: The controllers compared: parameter changes on top of each patient's scenario (the task's file).
+CONTROLLERS = {
+    "proposed-fixed": {"controller.law": "proposed", "interaction_factor.source": "fixed"},
+    "proposed-torque": {"controller.law": "proposed", "interaction_factor.source": "torque",
+                        "interaction_factor.torque_reference": 1.0},
+    "proposed-motion": {"controller.law": "proposed", "interaction_factor.source": "motion",
+                        "interaction_factor.motion_signal": "joint_angle", "interaction_factor.motion_reference": 0.8},
+    "minimal": {"controller.law": "minimal", "minimal.motion_reference": 0.05},
+    "fixed": {"controller.law": "fixed", "fixed.stiffness": (50.0, 0.0, 0.0, 50.0)},
+    "error-based": {"controller.law": "error_based", "fixed.stiffness": (5.0, 0.0, 0.0, 5.0),
+                    "error_based.forgetting": 0.8, "error_based.gain": 5.0},
+}
+DEFAULT_CONTROLLERS = ("proposed-torque", "minimal", "fixed", "error-based")
+
+#: metric → (label, unit): per patient and trial, from the controller's trial summary
+METRICS = {
+    "rms_error": ("RMS error", "rad"), "final_error": ("final error", "rad"),
+    "robot_work": ("robot work", "J"), "rms_robot_torque": ("RMS robot torque", "N·m"),
+    "patient_effort": ("patient effort", "N·m"), "participation": ("participation (torque)", ""),
+    "work_share": ("participation (work)", ""), "sparc": ("SPARC", ""),
+    "stiffness": ("mean stiffness", "N·m/rad"), "observer_error": ("observer error", "N·m"),
+}
+TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_effort", "robot_work",
+         "rms_robot_torque", "sparc", "observer_error")
+
+
+def _value(t, key):
+    if key == "final_error":
+        return math.hypot(*t.tracking_error)
+    if key == "stiffness":
+        (k11, _), (_, k22) = t.mean_stiffness
+        return 0.5 * (k11 + k22)
+    v = getattr(t, key)
+    return math.nan if v is None else float(v)
+
+
+def run_chunk(cohort: Cohort, seed: int, controller: str, start: int, stop: int, trials: int) -> dict:
+    """Patients ``start .. stop − 1`` of ``cohort`` under ``controller``, together on the batch engine.
+    Returns ``{"start": start, "classes": [...], metric: (n, trials) array}`` (:data:`METRICS`)."""
+    over = dict(CONTROLLERS[controller], trials=trials)
+    drawn = [cohort.patient(seed, i, over) for i in range(start, stop)]
+    results = simulate_batch([sc for _, sc in drawn], observer=True)
+    out = {"start": start, "classes": [c for c, _ in drawn]}
+    for key in METRICS:
+        out[key] = np.array([[_value(t, key) for t in r.trials] for r in results])
+    return out
+
+
+def chunks(patients: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(a + size, patients)) for a in range(0, patients, size)]
+
+
+class Progress:
+    """One line on stderr, rewritten: tasks and patient runs done, elapsed and estimated time left."""
+
+    def __init__(self, tasks: int, runs: int, stream=sys.stderr):
+        self.tasks, self.runs, self.stream = tasks, runs, stream
+        self.done_tasks = self.done_runs = 0
+        self.t0 = time.perf_counter()
+
+    def step(self, runs: int):
+        self.done_tasks += 1
+        self.done_runs += runs
+        if self.stream is None:
+            return
+        el = time.perf_counter() - self.t0
+        frac = self.done_runs / self.runs
+        left = el * (1 - frac) / frac if frac else math.nan
+        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+        end = "\n" if self.done_tasks == self.tasks else ""
+        print(f"\rbenchmark [{bar}] {self.done_runs}/{self.runs} patient runs, {el:.0f} s, ~{left:.0f} s left  ",
+              end=end, file=self.stream, flush=True)
+
+
+def run(cohort: Cohort, controllers, patients: int, trials: int, seed: int = 0, chunk: int = 250,
+        scheduler: str = "none", workers: int | None = None, stream=sys.stderr) -> dict:
+    """Run the benchmark; returns ``{controller: {metric: (patients, trials) array}, "classes": [...]}``.
+
+    ``scheduler``: ``none`` (this process), ``local`` (a Dask LocalCluster of ``workers`` processes,
+    one thread each; default: the machine's cores) or a Dask scheduler's address.
+    """
+    parts = chunks(patients, chunk)
+    tasks = [(c, a, b) for c in controllers for a, b in parts]
+    prog = Progress(len(tasks), patients * len(controllers), stream)
+    got = {}
+    if scheduler == "none":
+        for c, a, b in tasks:
+            got[(c, a)] = run_chunk(cohort, seed, c, a, b, trials)
+            prog.step(b - a)
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed
+        if scheduler == "local":
+            n = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                   silence_logs=40)
+        else:
+            cluster = None
+        try:
+            with Client(cluster if cluster is not None else scheduler, timeout="10s") as client:
+                futures = {client.submit(run_chunk, cohort, seed, c, a, b, trials, pure=False): (c, a, b)
+                           for c, a, b in tasks}
+                for fut in as_completed(futures):
+                    c, a, b = futures[fut]
+                    got[(c, a)] = fut.result()
+                    prog.step(b - a)
+        finally:
+            if cluster is not None:
+                cluster.close()
+    out = {}
+    for c in controllers:
+        pieces = [got[(c, a)] for a, _ in parts]
+        out[c] = {k: np.concatenate([p[k] for p in pieces]) for k in METRICS}
+        out["classes"] = [x for p in pieces for x in p["classes"]]
+    return out
+
+
+# -- summaries -----------------------------------------------------------------------------------
+
+def _ms(x):
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if not x.size:
+        return None
+    return {"mean": float(np.mean(x)), "sd": float(np.std(x, ddof=1)) if x.size > 1 else 0.0}
+
+
+def summarise(res: dict, controllers) -> dict:
+    """Per controller: per metric the mean ± sd over patients of each patient's mean over the trials
+    (``table``), the same per class (``classes``), and per trial over patients (``per_trial``)."""
+    classes = np.array(res["classes"])
+    out = {}
+    for c in controllers:
+        m = res[c]
+        with np.errstate(all="ignore"):
+            per_patient = {k: np.nanmean(v, axis=1) if np.isfinite(v).any() else np.full(len(v), np.nan)
+                           for k, v in m.items()}
+        out[c] = {
+            "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in CONTROLLERS[c].items()},
+            "table": {k: _ms(per_patient[k]) for k in METRICS},
+            "classes": {str(cl): {k: _ms(per_patient[k][classes == cl]) for k in METRICS}
+                        for cl in sorted(set(classes))},
+            "per_trial": {k: [_ms(m[k][:, i]) for i in range(m[k].shape[1])] for k in METRICS},
+        }
+    return out
+
+
+def _cell(ms, digits=3):
+    return "-" if ms is None else f"{ms['mean']:.{digits}f} ± {ms['sd']:.{digits}f}"
+
+
+def table(summary: dict, class_names) -> str:
+    """The controller × metric table (mean ± sd over patients), then a block per class."""
+    lines = []
+    head = ["controller"] + [METRICS[k][0] + (f" ({METRICS[k][1]})" if METRICS[k][1] else "") for k in TABLE]
+    rows = [[c] + [_cell(s["table"][k]) for k in TABLE] for c, s in summary.items()]
+    lines += _grid(head, rows)
+    for cl in class_names:
+        lines += ["", f"class {cl}:"]
+        rows = [[c] + [_cell(s["classes"].get(cl, {}).get(k)) for k in TABLE] for c, s in summary.items()]
+        lines += _grid(head, rows)
+    return "\n".join(lines)
+
+
+def _grid(head, rows):
+    w = [max(len(str(r[i])) for r in [head] + rows) for i in range(len(head))]
+    fmt = lambda r: "  ".join(str(x).ljust(w[i]) for i, x in enumerate(r))
+    return [fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in rows]
+
+
+def plot(res: dict, summary: dict, controllers, out_dir: str) -> list[str]:
+    """Figures: learning curves per controller, box plots per class, participation against error."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    paths = []
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    for ax, key in zip(axes.flat, ("rms_error", "work_share", "patient_effort", "stiffness")):
+        for c in controllers:
+            rows = summary[c]["per_trial"][key]
+            x = np.arange(1, len(rows) + 1)
+            mean = np.array([np.nan if r is None else r["mean"] for r in rows])
+            sd = np.array([np.nan if r is None else r["sd"] for r in rows])
+            ax.plot(x, mean, marker="o", ms=3, label=c)
+            ax.fill_between(x, mean - sd, mean + sd, alpha=0.15)
+        label, unit = METRICS[key]
+        ax.set(xlabel="trial", ylabel=label + (f" ({unit})" if unit else ""), title=label)
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend(fontsize=8)
+    paths.append(str(d / "learning_curves.png"))
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    classes = np.array(res["classes"])
+    names = sorted(set(classes))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    for ax, key in zip(axes, ("rms_error", "work_share")):
+        data, pos, ticks = [], [], []
+        for g, cl in enumerate(names):
+            for k, c in enumerate(controllers):
+                v = np.nanmean(res[c][key][classes == cl], axis=1)
+                data.append(v[np.isfinite(v)])
+                pos.append(g * (len(controllers) + 1) + k)
+            ticks.append(g * (len(controllers) + 1) + (len(controllers) - 1) / 2)
+        bp = ax.boxplot(data, positions=pos, widths=0.7, patch_artist=True, showfliers=False)
+        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for i, box in enumerate(bp["boxes"]):
+            box.set_facecolor(colors[i % len(controllers)])
+        ax.set_xticks(ticks, names)
+        label, unit = METRICS[key]
+        ax.set(ylabel=label + (f" ({unit})" if unit else ""), title=f"{label} per class (patient means)")
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend([bp["boxes"][k] for k in range(len(controllers))], controllers, fontsize=8)
+    paths.append(str(d / "classes.png"))
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    for c in controllers:
+        ax.scatter(np.nanmean(res[c]["rms_error"], axis=1), np.nanmean(res[c]["work_share"], axis=1), s=6,
+                   alpha=0.5, label=c)
+    ax.set(xlabel="RMS error (rad)", ylabel="participation (share of the positive work)",
+           title="participation against error (one dot per patient)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    paths.append(str(d / "participation_error.png"))
+    fig.savefig(paths[-1], dpi=120)
+    plt.close(fig)
+    return paths
+
+
+def to_json(res: dict, summary: dict, meta: dict) -> dict:
+    clean = lambda a: [[None if not math.isfinite(x) else x for x in row] for row in a.tolist()]
+    return meta | {"classes": res["classes"], "controllers": summary,
+                   "patients_metrics": {c: {k: clean(res[c][k]) for k in METRICS} for c in summary}}
+
+
+# -- the command ---------------------------------------------------------------------------------
+
+def export(cohort: Cohort, seed: int, index: int, controller: str, trials: int | None, out: str) -> str:
+    """Write patient ``index`` under ``controller`` as a parameter file (``./rehab session FILE`` runs
+    it in the graph); returns its class."""
+    import yaml
+    over = dict(CONTROLLERS[controller])
+    if trials is not None:
+        over["trials"] = trials
+    cls, sc = cohort.patient(seed, index, over)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    text = (f"# {cohort.name} patient {index} (class {cls}, seed {seed}) under {controller}: "
+            f"./rehab benchmark {cohort.name} --export {index}\n")
+    Path(out).write_text(text + yaml.safe_dump(sc.to_param_file(), sort_keys=True))
+    return cls
+
+
+def _positive(text):
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab benchmark", description="AAN controllers compared on a cohort of "
+                                 "virtual patients")
+    ap.add_argument("cohort", help=f"a cohort ({', '.join(COHORTS)}) or a cohort file")
+    ap.add_argument("--controllers", default=",".join(DEFAULT_CONTROLLERS),
+                    help=f"comma-separated, or all (of {', '.join(CONTROLLERS)}); default: %(default)s")
+    ap.add_argument("--patients", type=_positive, default=100)
+    ap.add_argument("--trials", type=_positive, default=None, help="default: the task's")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chunk", type=_positive, default=250, help="patients per task (batch)")
+    ap.add_argument("--scheduler", default="local",
+                    help="local (a Dask LocalCluster, the default), none (this process) or a scheduler address")
+    ap.add_argument("--workers", type=_positive, default=None, help="LocalCluster worker processes (default: cores)")
+    ap.add_argument("--json", metavar="OUT")
+    ap.add_argument("--plot", metavar="DIR")
+    ap.add_argument("--export", type=int, metavar="INDEX", help="write patient INDEX's scenario (--out) and stop")
+    ap.add_argument("--out", metavar="FILE", help="with --export: the parameter file to write")
+    a = ap.parse_args(argv)
+    controllers = list(CONTROLLERS) if a.controllers == "all" else [c.strip() for c in a.controllers.split(",")]
+    bad = [c for c in controllers if c not in CONTROLLERS]
+    if bad or not controllers:
+        print(f"error: unknown controller(s) {', '.join(bad) or '(none)'}; known: {', '.join(CONTROLLERS)}",
+              file=sys.stderr)
+        return 2
+    try:
+        cohort = load_cohort(a.cohort)
+        trials = a.trials or cohort.base.trials
+        P.BY_NAME["trials"].validate(trials)
+        if a.export is not None:
+            if not a.out or len(controllers) != 1:
+                print("error: --export INDEX needs --out FILE and one controller (--controllers NAME)",
+                      file=sys.stderr)
+                return 2
+            cls = export(cohort, a.seed, a.export, controllers[0], a.trials, a.out)
+            print(f"wrote {a.out}: patient {a.export} of {cohort.name} (class {cls}) under {controllers[0]}")
+            return 0
+        print(f"benchmark: {cohort.name} cohort, {a.patients} patients x {len(controllers)} controllers x "
+              f"{trials} trials, seed {a.seed}, scheduler {a.scheduler}", file=sys.stderr)
+        t0 = time.perf_counter()
+        res = run(cohort, controllers, a.patients, trials, a.seed, a.chunk, a.scheduler, a.workers)
+        wall = time.perf_counter() - t0
+    except (ScenarioError, ValueError, DivergenceError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\nerror: stopped by SIGINT (nothing written)", file=sys.stderr)
+        return 130
+    except OSError as e:
+        print(f"error: Dask scheduler {a.scheduler!r}: {e}", file=sys.stderr)
+        return 2
+    summary = summarise(res, controllers)
+    names = sorted(set(res["classes"]))
+    counts = {n: res["classes"].count(n) for n in names}
+    print(f"{cohort.name}: {a.patients} patients ({', '.join(f'{n} {k}' for n, k in counts.items())}), {trials} "
+          f"trials; mean ± sd over patients of each patient's mean over the trials; {wall:.1f} s "
+          f"({a.patients * len(controllers) * trials / wall:.0f} patient-trials/s)")
+    print(table(summary, names))
+    meta = {"cohort": cohort.name, "seed": a.seed, "patients": a.patients, "trials": trials,
+            "scheduler": a.scheduler, "chunk": a.chunk, "wall_s": wall, "class_counts": counts}
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(to_json(res, summary, meta), indent=1))
+        print(f"wrote {a.json}")
+    if a.plot:
+        for p in plot(res, summary, controllers, a.plot):
+            print(f"wrote {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

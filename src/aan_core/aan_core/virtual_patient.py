@@ -1,0 +1,215 @@
+"""Virtual patients: closed-loop patient models, whose torque depends on the robot's state and on earlier trials.
+
+Each model is a pure function of components (floats, or (B,) arrays through ``ops``, :mod:`ops`);
+:class:`PatientModel` composes the active ones into the patient's joint torque (N·m), the sum of:
+
+- voluntary intention: a minimum-jerk movement to the goal (:func:`minimum_jerk`, Flash & Hogan 1985),
+  tracked by the patient's own PD controller scaled by the strength ``s`` in [0, 1], the plan stopped at
+  a range-of-motion fraction (:func:`planned`);
+- a feed-forward effort ``u`` learnt between trials (:func:`adapt_one_state`, Emken et al. 2007; or
+  :func:`adapt_two_state`, Smith et al. 2006), both voluntary terms scaled by the strength fatigue
+  leaves, ``1 − M_F`` (:func:`fatigue_step`, the three-compartment 3CC-r model);
+- the stretch reflex of spasticity (:func:`stretch_reflex`, Lance 1980);
+- tremor, a seeded 4-8 Hz oscillation (:func:`tremor`);
+
+their sum clipped to ``± patient.max_torque`` per joint, then the open-loop profile of
+:func:`patient.joint_torque` added (the paper's constant or triangle torque, a replay). With no
+closed-loop term active the model is that profile alone, to the bit.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .ops import SCALAR, broadcast
+from .patient import PatientParams, closed_loop, joint_torque
+
+
+def minimum_jerk(q0, q1, D, t, ops=SCALAR):
+    """Flash & Hogan (1985): ``q(t) = q0 + (q1 − q0)(10τ³ − 15τ⁴ + 6τ⁵)``, ``τ = t / D`` held in [0, 1].
+
+    One joint: ``q0``, ``q1`` (rad), duration ``D`` (s), time ``t`` (s). Returns ``(q, q̇, q̈)`` in rad,
+    rad/s, rad/s²; velocity and acceleration are zero at both ends and the peak velocity, at ``t = D/2``,
+    is ``1.875 (q1 − q0) / D``.
+    """
+    tau = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
+    d = q1 - q0
+    t2 = tau * tau
+    return (q0 + d * t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2),
+            d * 30.0 * t2 * (1.0 - 2.0 * tau + t2) / D,
+            d * 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2) / (D * D))
+
+
+def planned(q0, q1, D, rom, t, ops=SCALAR):
+    """The patient's plan for one joint: the minimum-jerk movement from ``q0`` to ``q1`` (rad) over ``D``
+    (s) stopped once it has covered the fraction ``rom`` (0..1) of the way. Returns ``(q, q̇)``."""
+    q, dq, _ = minimum_jerk(q0, q1, D, t, ops)
+    frac = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
+    frac = frac * frac * frac * (10.0 - 15.0 * frac + 6.0 * frac * frac)     # the covered fraction
+    inside = frac < rom
+    return ops.where(inside, q, q0 + rom * (q1 - q0)), ops.where(inside, dq, 0.0 * dq)
+
+
+def adapt_one_state(u, e, f, g):
+    """Emken et al. (J Neurophysiol 2007): ``u_{i+1} = f u_i + g e_i``, the feed-forward effort ``u``
+    (N·m) after a trial of mean error ``e`` (rad), retention ``f``, gain ``g`` (N·m/rad).
+
+    A constant error has the fixed point ``u* = g e / (1 − f)``; with the error removed (a robot that
+    does the task) the effort decays as ``f^i``: slacking.
+    """
+    return f * u + g * e
+
+
+def adapt_two_state(uf, us, e, fast, slow, g):
+    """Smith, Ghazizadeh & Shadmehr (PLoS Biol 2006): ``u = u_f + u_s`` with ``u_{f,i+1} = A_f u_f + B_f g e``
+    and ``u_{s,i+1} = A_s u_s + B_s g e`` (``fast = (A_f, B_f)``, ``slow = (A_s, B_s)``, ``g`` N·m/rad maps
+    the error in rad to torque). Returns ``(u_f, u_s)``; fixed points ``B g e / (1 − A)`` each."""
+    return fast[0] * uf + fast[1] * g * e, slow[0] * us + slow[1] * g * e
+
+
+def stretch_reflex(q, dq, gain, threshold, velocity_gain, ops=SCALAR):
+    """Spasticity (Lance 1980) for one joint: ``τ_s = −k_r [q − (λ − μ q̇)]⁺`` (N·m): zero below the
+    threshold angle ``λ`` (rad), which falls with the stretch velocity ``q̇`` (rad/s) by ``μ`` (s); ``k_r``
+    (N·m/rad)."""
+    return -gain * ops.maximum(q - (threshold - velocity_gain * dq), 0.0)
+
+
+def fatigue_step(MA, MR, MF, TL, h, F, R, L, ops=SCALAR):
+    """One explicit Euler step of ``h`` s of the three-compartment model (Xia & Frey-Law, J Biomech 2008):
+    fractions of motor units active ``M_A``, resting ``M_R`` and fatigued ``M_F`` (summing to one) under
+    the target load ``TL`` (0..1 of the maximal contraction):
+
+    ``Ṁ_A = C − F M_A``, ``Ṁ_R = −C + R M_F``, ``Ṁ_F = F M_A − R M_F``, with the drive ``C = L (TL − M_A)``
+    if ``M_A < TL`` and ``M_R > TL − M_A``, ``C = L M_R`` if ``M_A < TL`` otherwise, and ``C = L (TL − M_A)``
+    if ``M_A ≥ TL``. ``F``, ``R``, ``L`` in 1/s (3CC-r, Looft et al. 2018, passes ``R r`` at rest). The three
+    flows cancel, so the sum stays one.
+    """
+    gap = TL - MA
+    C = ops.where(gap > 0.0, ops.where(MR > gap, L * gap, L * MR), L * gap)
+    flow_f, flow_r = F * MA, R * MF
+    return MA + h * (C - flow_f), MR + h * (flow_r - C), MF + h * (flow_f - flow_r)
+
+
+def tremor(amplitude, frequency, phase, t, ops=SCALAR):
+    """Tremor torque of one joint: ``A sin(2π f t + φ)`` (N·m; ``f`` Hz, ``t`` s, ``φ`` rad)."""
+    return amplitude * ops.sin(2.0 * math.pi * frequency * t + phase)
+
+
+def tremor_phases(seed) -> tuple:
+    """The tremor's phase per joint (rad, uniform in [0, 2π)) from its seed: ``(φ1, φ2)``; a (B,) seed
+    array gives (B,) arrays."""
+    seeds = np.atleast_1d(np.asarray(seed))
+    ph = np.array([np.random.default_rng(int(s)).uniform(0.0, 2.0 * math.pi, 2) for s in seeds])
+    if np.ndim(seed) == 0:
+        return float(ph[0, 0]), float(ph[0, 1])
+    return ph[:, 0].copy(), ph[:, 1].copy()
+
+
+#: step of the rest between trials (s): the fatigue model's rates are at most about 10 /s
+REST_STEP = 0.01
+
+
+class PatientModel:
+    """The patient as the patient emulator node runs it: the profile plus the closed-loop terms.
+
+    Per state: :meth:`at` (trial ``i``, phase time ``t``, the state), then after a trial's last state
+    :meth:`end_trial`. State: ``u`` (feed-forward effort, N·m per joint; two_state: ``u_fast``, ``u_slow``),
+    ``fatigue`` (``M_A, M_R, M_F``), the trial's start pose (its first state) and its error sums.
+    ``batch=B`` (with ``ops = ARRAY``) makes the state (B,) arrays.
+    """
+
+    def __init__(self, p: PatientParams, T: float, ops=SCALAR, batch: int | None = None):
+        self.p, self.T, self.ops = p, T, ops
+        self.active = closed_loop(p)
+        z = 0.0 if batch is None else broadcast(0.0, batch)
+        u0 = (p.adaptation_initial[0] + z, p.adaptation_initial[1] + z) if p.adaptation_model != "none" else (z, z)
+        # one_state keeps its u in u_fast; two_state starts its habit u0 in the slow process
+        self.u_fast, self.u_slow = ((z, z), u0) if p.adaptation_model == "two_state" else (u0, (z, z))
+        self.fatigue = (z, 1.0 + z, z)                        # all motor units resting
+        self.phase = tremor_phases(p.tremor_seed)
+        self.trial = 0
+        self._begin(z)
+
+    def _begin(self, z=0.0):
+        self._start = None
+        self._err, self._n = (z, z), 0
+        self._last_t = None
+
+    @property
+    def u(self):
+        """The feed-forward effort ``u`` (N·m per joint) of the running trial."""
+        f, s = self.u_fast, self.u_slow
+        return f[0] + s[0], f[1] + s[1]
+
+    @property
+    def capacity(self):
+        """The strength fatigue leaves: ``1 − M_F`` (the fraction of motor units not fatigued)."""
+        return 1.0 - self.fatigue[2]
+
+    def at(self, i: int, t: float, q, dq, h: float, t_ns: int | None = None):
+        """The joint torque (N·m) at phase time ``t`` (s) of trial ``i`` for the state ``q`` (rad), ``dq``
+        (rad/s); then fatigue advances ``h`` s (the time to the next state: ``dt``, 0 at a trial's end).
+        ``t_ns``: the stamp (the replay profile needs it)."""
+        base = joint_torque(self.p, i, t, self.T, t_ns)
+        if not self.active:
+            return base
+        ops, p = self.ops, self.p
+        if self._start is None:
+            self._start = (q[0], q[1])
+        q0, goal, D = self._start, p.voluntary_goal, p.voluntary_duration
+        plan = [planned(q0[c], goal[c], D, p.rom, t, ops) for c in (0, 1)]
+        full = [minimum_jerk(q0[c], goal[c], D, t, ops)[0] for c in (0, 1)]
+        self._err = (self._err[0] + (full[0] - q[0]), self._err[1] + (full[1] - q[1]))
+        self._n += 1
+        u = self.u
+        vol = [p.strength * (p.voluntary_stiffness[c] * (plan[c][0] - q[c])
+                             + p.voluntary_damping[c] * (plan[c][1] - dq[c])) + u[c] for c in (0, 1)]
+        cap = self.capacity
+        if h > 0.0 and self._uses_fatigue():
+            load = ops.minimum(ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1])) / p.max_torque, 1.0)
+            self.fatigue = fatigue_step(*self.fatigue, load, h, p.fatigue_rate, p.fatigue_recovery,
+                                        p.fatigue_drive, ops)
+        lim = p.max_torque
+        out = []
+        for c in (0, 1):
+            x = (cap * vol[c]
+                 + stretch_reflex(q[c], dq[c], p.spasticity_gain[c], p.spasticity_threshold[c],
+                                  p.spasticity_velocity_gain[c], ops)
+                 + tremor(p.tremor_amplitude[c], p.tremor_frequency, self.phase[c], t, ops))
+            out.append(base[c] + ops.maximum(ops.minimum(x, lim), -lim))
+        return out[0], out[1]
+
+    def _uses_fatigue(self) -> bool:
+        return bool(np.any(np.asarray(self.p.fatigue_rate, dtype=float) > 0.0))
+
+    def end_trial(self) -> None:
+        """After a trial's last state: the effort of the next trial from this trial's mean error to the
+        full plan (``adaptation.model``), then the rest between trials (recovery at ``r R``)."""
+        p = self.p
+        if self.active and self._n:
+            e = (self._err[0] / self._n, self._err[1] / self._n)
+            if p.adaptation_model == "one_state":
+                self.u_fast = tuple(adapt_one_state(self.u_fast[c], e[c], p.retention, p.adaptation_gain)
+                                    for c in (0, 1))
+            elif p.adaptation_model == "two_state":
+                both = [adapt_two_state(self.u_fast[c], self.u_slow[c], e[c], p.adaptation_fast,
+                                        p.adaptation_slow, p.adaptation_gain) for c in (0, 1)]
+                self.u_fast, self.u_slow = (both[0][0], both[1][0]), (both[0][1], both[1][1])
+            if self._uses_fatigue() and np.any(np.asarray(p.fatigue_rest, dtype=float) > 0.0):
+                self.rest(p.fatigue_rest)
+        self.trial += 1
+        self._begin(0.0 * self._err[0])
+
+    def abort(self) -> None:
+        """Drop the running trial's error sums (real time: an aborted trial is run again)."""
+        self._begin(0.0 * self._err[0])
+
+    def rest(self, seconds: float) -> None:
+        """``seconds`` of rest: the fatigue model with no load and recovery ``r R`` (3CC-r)."""
+        p = self.p
+        n = max(1, int(math.ceil(float(np.max(seconds)) / REST_STEP)))
+        h = seconds / n
+        for _ in range(n):
+            self.fatigue = fatigue_step(*self.fatigue, 0.0, h, p.fatigue_rate,
+                                        p.fatigue_recovery * p.fatigue_rest_factor, p.fatigue_drive, self.ops)

@@ -1,0 +1,230 @@
+"""The virtual patient's models against independent truth: closed forms, fixed points, an ODE solver,
+spectra; the closed loop's effects in direction (slacking, Emken's restored participation)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from aan_core import offline, scenario
+from aan_core import virtual_patient as vp
+from aan_core.controller import ClockedAANController
+from aan_core.metrics import sparc
+from aan_core.ops import ARRAY
+from aan_core.patient import PatientParams, joint_torque
+
+TASK = "benchmark-reach"
+
+
+# --- minimum jerk ---------------------------------------------------------------------------------
+
+def test_minimum_jerk_has_its_closed_form_boundaries_and_peak():
+    q0, q1, D = 0.3, 1.1, 1.7
+    q, dq, ddq = vp.minimum_jerk(q0, q1, D, 0.0)
+    assert (q, dq, ddq) == (q0, 0.0, 0.0)
+    q, dq, ddq = vp.minimum_jerk(q0, q1, D, D)
+    assert q == pytest.approx(q1, abs=1e-15) and dq == pytest.approx(0.0, abs=1e-15)
+    assert ddq == pytest.approx(0.0, abs=1e-12)
+    assert vp.minimum_jerk(q0, q1, D, D / 2)[1] == pytest.approx(1.875 * (q1 - q0) / D, rel=1e-14)
+    assert vp.minimum_jerk(q0, q1, D, D / 2)[0] == pytest.approx((q0 + q1) / 2, abs=1e-15)
+    assert vp.minimum_jerk(q0, q1, D, 5 * D) == (pytest.approx(q1), 0.0, 0.0)       # held after D
+    # q̇ and q̈ are the derivatives of q (central differences)
+    t, h = np.linspace(0.05, D - 0.05, 40), 1e-6
+    num = lambda i, tt: (vp.minimum_jerk(q0, q1, D, tt + h)[i] - vp.minimum_jerk(q0, q1, D, tt - h)[i]) / (2 * h)
+    for tt in t:
+        assert num(0, tt) == pytest.approx(vp.minimum_jerk(q0, q1, D, tt)[1], abs=1e-7)
+        assert num(1, tt) == pytest.approx(vp.minimum_jerk(q0, q1, D, tt)[2], abs=1e-6)
+
+
+def test_the_plan_stops_at_the_range_of_motion():
+    q0, q1, D, rom = 0.0, 1.0, 2.0, 0.6
+    ts = np.linspace(0, 2 * D, 400)
+    qs = np.array([vp.planned(q0, q1, D, rom, t)[0] for t in ts])
+    dqs = np.array([vp.planned(q0, q1, D, rom, t)[1] for t in ts])
+    assert qs.max() == pytest.approx(rom * (q1 - q0), abs=1e-12)
+    assert np.all(np.diff(qs) >= 0)
+    stopped = qs >= rom - 1e-12
+    assert stopped.any() and np.all(dqs[stopped] == 0.0)
+    free = vp.planned(q0, q1, D, 1.0, D / 3)
+    assert free == pytest.approx(vp.minimum_jerk(q0, q1, D, D / 3)[:2])
+
+
+# --- adaptation -----------------------------------------------------------------------------------
+
+def test_one_state_adaptation_reaches_its_fixed_point_and_decays_without_error():
+    f, g, e = 0.9, 5.0, 0.02
+    u = 0.0
+    for _ in range(400):
+        u = vp.adapt_one_state(u, e, f, g)
+    assert u == pytest.approx(g * e / (1 - f), rel=1e-12)
+    us = [3.0]
+    for _ in range(10):
+        us.append(vp.adapt_one_state(us[-1], 0.0, f, g))
+    np.testing.assert_allclose(us, 3.0 * f ** np.arange(11), rtol=1e-14)
+
+
+def test_two_state_adaptation_fixed_points_and_fast_forgetting():
+    fast, slow, g, e = (0.92, 0.06), (0.995, 0.02), 5.0, 0.01
+    uf = us = 0.0
+    for _ in range(20000):
+        uf, us = vp.adapt_two_state(uf, us, e, fast, slow, g)
+    assert uf == pytest.approx(fast[1] * g * e / (1 - fast[0]), rel=1e-9)
+    assert us == pytest.approx(slow[1] * g * e / (1 - slow[0]), rel=1e-9)
+    # with the error removed the fast process forgets first (savings: the slow one remains)
+    for _ in range(30):
+        uf, us = vp.adapt_two_state(uf, us, 0.0, fast, slow, g)
+    assert uf / (fast[1] * g * e / (1 - fast[0])) < 0.1 < us / (slow[1] * g * e / (1 - slow[0]))
+
+
+# --- spasticity -----------------------------------------------------------------------------------
+
+def test_the_stretch_reflex_is_zero_below_threshold_and_grows_with_velocity():
+    k, lam, mu = 4.0, 0.5, 0.2
+    assert vp.stretch_reflex(0.3, 0.0, k, lam, mu) == 0.0
+    assert vp.stretch_reflex(0.49, 0.0, k, lam, mu) == 0.0
+    assert vp.stretch_reflex(0.6, 0.0, k, lam, mu) == pytest.approx(-k * 0.1)
+    # the threshold falls with the stretch velocity: the same angle, faster, triggers it, more strongly
+    assert vp.stretch_reflex(0.45, 0.0, k, lam, mu) == 0.0
+    taus = [vp.stretch_reflex(0.45, v, k, lam, mu) for v in (0.5, 1.0, 2.0, 4.0)]
+    assert taus[0] == pytest.approx(-k * (0.45 - (lam - mu * 0.5)))
+    assert all(b < a < 0 or (a == 0 and b < 0) for a, b in zip(taus, taus[1:]))
+
+
+# --- fatigue --------------------------------------------------------------------------------------
+
+def _three_cc(t, y, TL, F, R, L):
+    MA, MR, MF = y
+    gap = TL(t) - MA
+    C = (L * gap if MR > gap else L * MR) if gap > 0 else L * gap
+    return [C - F * MA, -C + R * MF, F * MA - R * MF]
+
+
+def test_fatigue_compartments_sum_to_one_and_follow_the_ode():
+    F, R, L, h = 0.02, 0.002, 10.0, 1e-3
+    TL = lambda t: 0.6 if (t % 20.0) < 12.0 else 0.1
+    y = (0.0, 1.0, 0.0)
+    T = 60.0
+    for n in range(int(T / h)):
+        y = vp.fatigue_step(*y, TL(n * h), h, F, R, L)
+        assert abs(sum(y) - 1.0) < 1e-10                 # rounding only, over 60,000 steps
+    ref = solve_ivp(_three_cc, (0, T), [0.0, 1.0, 0.0], args=(TL, F, R, L), max_step=1e-3, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(y, ref.y[:, -1], atol=2e-3)
+    assert 0.0 < y[2] < 1.0 and min(y) >= 0.0
+
+
+def test_fatigue_builds_under_load_and_recovers_faster_at_rest():
+    sc = scenario.load(TASK, {"patient.fatigue.rate": 0.05, "patient.fatigue.rest": 0.0})
+    p = sc.patient
+    m = vp.PatientModel(p, sc.trial_period)
+    m.fatigue = (0.2, 0.5, 0.3)
+    before = m.fatigue[2]
+    m.rest(10.0)
+    fast = m.fatigue[2]
+    slow = (0.2, 0.5, 0.3)
+    for _ in range(1000):
+        slow = vp.fatigue_step(*slow, 0.0, 0.01, p.fatigue_rate, p.fatigue_recovery, p.fatigue_drive)
+    assert fast < slow[2] < before                       # 3CC-r: rest recovers r times faster
+    run = offline.simulate(scenario.load(TASK, {"patient.fatigue.rate": 0.05, "patient.fatigue.rest": 0.0,
+                                                "trials": 4, "controller.law": "fixed"}))
+    effort = [t.patient_effort for t in run.trials]
+    assert effort[-1] < effort[0]                        # the same task, less strength left
+
+
+# --- tremor ---------------------------------------------------------------------------------------
+
+def test_tremor_has_its_frequency_and_a_seeded_phase():
+    phases = vp.tremor_phases(7)
+    assert phases == vp.tremor_phases(7) != vp.tremor_phases(8)
+    assert all(0 <= x < 2 * math.pi for x in phases)
+    t = np.arange(0, 4.0, 1e-3)
+    x = vp.tremor(0.3, 6.0, phases[0], t, ARRAY)
+    spec = np.abs(np.fft.rfft(x))
+    assert np.fft.rfftfreq(t.size, 1e-3)[spec.argmax()] == pytest.approx(6.0, abs=0.25)
+    assert np.abs(x).max() == pytest.approx(0.3, rel=1e-3)
+    b = vp.tremor_phases(np.array([7.0, 8.0]))
+    assert (b[0][0], b[1][0]) == phases and (b[0][1], b[1][1]) == vp.tremor_phases(8)
+
+
+# --- the model ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", scenario.PRESETS)
+def test_with_no_closed_loop_term_the_model_is_the_profile_to_the_bit(name):
+    sc = scenario.load(name)
+    m = vp.PatientModel(sc.patient, sc.trial_period)
+    assert not m.active
+    for i, t in ((0, 0.0), (1, 3.3), (3, 9.99)):
+        assert m.at(i, t, (0.1, 0.2), (0.3, 0.4), 0.001) == joint_torque(sc.patient, i, t, sc.trial_period)
+
+
+def test_the_closed_loop_terms_add_and_are_clipped_at_the_patients_strength():
+    p = PatientParams(profile="constant", torque=(1.0, 0.0), strength=1.0, voluntary_goal=(1.0, 0.0),
+                      voluntary_stiffness=(1000.0, 0.0), voluntary_damping=(0.0, 0.0), max_torque=5.0)
+    m = vp.PatientModel(p, 4.0)
+    tau = m.at(0, 1.0, (0.0, 0.0), (0.0, 0.0), 0.001)
+    assert tau == (1.0 + 5.0, 0.0)                      # the profile plus the clipped voluntary torque
+    assert scenario.build("x", {"patient.voluntary.strength": 0.5}).values                      # peak checked
+    with pytest.raises(scenario.ScenarioError, match="limits.patient_torque"):
+        scenario.build("x", {"patient.voluntary.strength": 0.5, "patient.max_torque": 995.0})
+
+
+def test_slacking_a_patients_own_effort_falls_under_a_controller_that_keeps_the_error_at_zero():
+    """Emken et al. 2007: with f < 1 the effort the robot makes unneeded is forgotten, trial after trial."""
+    sc = scenario.load(TASK, {"patient.voluntary.rom": 1.0, "patient.voluntary.strength": 0.3,
+                              "patient.adaptation.initial": (4.0, 1.0), "controller.law": "fixed",
+                              "fixed.stiffness": (100.0, 0.0, 0.0, 100.0)})
+    run = offline.simulate(sc)
+    effort = np.array([t.patient_effort for t in run.trials])
+    assert all(t.rms_error < 0.04 for t in run.trials)                       # the robot does the task
+    assert np.all(np.diff(effort) < 0) and effort[-1] < 0.4 * effort[0]
+    # the same patient without that robot keeps its effort
+    alone = offline.simulate(sc.replace(fixed__stiffness=(0.0, 0.0, 0.0, 0.0)))
+    assert alone.trials[-1].patient_effort > 1.5 * effort[-1]
+
+
+def test_error_based_assistance_with_forgetting_restores_participation():
+    """Emken, Benitez & Reinkensmeyer (JNER 2007), in direction: a robot whose assistance relaxes faster
+    than the patient learns leaves the patient more of the work than a stiff one does."""
+    base = scenario.load(TASK, {"patient.voluntary.strength": 0.3, "trials": 8})
+    stiff = offline.simulate(base.replace(controller__law="fixed", fixed__stiffness=(100.0, 0.0, 0.0, 100.0)))
+    eb = offline.simulate(base.replace(controller__law="error_based", fixed__stiffness=(5.0, 0.0, 0.0, 5.0),
+                                       error_based__gain=5.0, error_based__forgetting=0.8))
+    for a, b in zip(stiff.trials, eb.trials):
+        assert b.work_share > a.work_share + 0.2
+    # and it still assists: the error falls over trials as its assistance is learnt
+    assert eb.trials[-1].rms_error < 0.6 * eb.trials[0].rms_error
+
+
+def test_error_based_is_refused_in_real_time_with_its_reason():
+    with pytest.raises(ValueError, match="error_based runs in lockstep only"):
+        ClockedAANController(scenario.load(TASK, {"controller.law": "error_based"}))
+
+
+def test_continuous_integration_refuses_a_closed_loop_patient():
+    with pytest.raises(ValueError, match="open-loop patient"):
+        offline.simulate(scenario.load(TASK, {"trials": 1}), continuous=True)
+
+
+# --- smoothness -----------------------------------------------------------------------------------
+
+def _bell(n_sub, fs=100.0, D=1.0):
+    """Speed of ``n_sub`` minimum-jerk submovements of D s each, overlapping by half."""
+    t = np.arange(0, D * (1 + 0.5 * (n_sub - 1)) + 0.5, 1 / fs)
+    v = sum(vp.minimum_jerk(0.0, 1.0, D, t - 0.5 * D * k, ARRAY)[1] for k in range(n_sub))
+    return v, fs
+
+
+def test_sparc_is_independent_of_amplitude_and_duration_and_falls_with_submovements():
+    v, fs = _bell(1)
+    s1 = sparc(v, fs)
+    assert sparc(3.7 * v, fs) == pytest.approx(s1, abs=1e-12)
+    t = np.arange(0, 2.5, 1 / fs)                       # the same shape twice as long
+    assert sparc(vp.minimum_jerk(0.0, 1.0, 2.0, t, ARRAY)[1], fs) == pytest.approx(s1, abs=0.02)
+    values = [sparc(*_bell(k)) for k in (1, 2, 3)]
+    assert values[0] > values[1] > values[2]
+    jitter = v + 0.3 * np.sin(2 * np.pi * 6.0 * np.arange(v.size) / fs)
+    assert sparc(jitter, fs) < s1 - 0.1
+    assert math.isnan(sparc(np.zeros(50), fs))
+    both = sparc(np.stack([v, 2 * v]), fs)
+    np.testing.assert_allclose(both, [s1, s1], atol=1e-12)

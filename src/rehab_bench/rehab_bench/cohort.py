@@ -1,0 +1,116 @@
+"""``./rehab bench cohort``: the AAN benchmark's figures (aan_core.benchmark).
+
+1. The batch engine's throughput: patients x trials per second for batches of 1, 10, 100 and 1,000
+   patients (one task each, in this process).
+2. Dask's overhead: the same small job in this process and on a LocalCluster of 1 and 2 workers, in
+   interleaved rounds (the cluster's start counted apart from the job).
+3. The full job the issue names: ``--patients`` (1,000) x 4 controllers x ``--trials`` (10), once in this
+   process and once on a LocalCluster of the machine's cores; the two results compared bit for bit.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from aan_core import benchmark
+from aan_core.cohort import load_cohort
+
+from .graph import main_of, write_json
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t, out
+
+
+def _local(workers: int):
+    from dask.distributed import Client, LocalCluster
+    t0 = time.perf_counter()
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
+                           silence_logs=40)
+    client = Client(cluster)
+    return cluster, client, time.perf_counter() - t0
+
+
+def _main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="rehab bench cohort", description=__doc__.splitlines()[0])
+    ap.add_argument("--patients", type=int, default=1000)
+    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--skip-full", action="store_true", help="only the throughput and the overhead")
+    ap.add_argument("--json", metavar="OUT")
+    a = ap.parse_args(argv)
+    stroke = load_cohort("stroke")
+    cores = os.cpu_count() or 1
+    out = {"cores": cores, "cohort": "stroke", "task": stroke.base.name, "ticks_per_trial": stroke.base.steps_per_trial + 1}
+    print(f"{stroke.base.name}: {out['ticks_per_trial']} ticks per trial (dt = {stroke.base.dt * 1e3:g} ms); "
+          f"{cores} cores")
+
+    print("\n1. batch engine, one task in this process (minimal law, 1 trial, observer on):")
+    rows = []
+    for B in (1, 10, 100, 1000):
+        t, _ = _timed(lambda: benchmark.run_chunk(stroke, 0, "minimal", 0, B, 1))
+        rows.append({"batch": B, "s": t, "patient_trials_per_s": B / t})
+        print(f"   {B:5d} patients: {t:6.2f} s = {B / t:7.1f} patient-trials/s ({B * out['ticks_per_trial'] / t:,.0f} "
+              f"patient-ticks/s)")
+    out["throughput"] = rows
+
+    print(f"\n2. Dask overhead: 100 patients x 1 controller x 2 trials in chunks of 25, {a.repeat} interleaved rounds:")
+    job = dict(controllers=["minimal"], patients=100, trials=2, seed=0, chunk=25, stream=None)
+    times = {"in-process": [], "LocalCluster 1 worker": [], "LocalCluster 2 workers": []}
+    starts = {}
+    for _ in range(a.repeat):
+        times["in-process"].append(_timed(lambda: benchmark.run(stroke, scheduler="none", **job))[0])
+        for w in (1, 2):
+            cluster, client, start = _local(w)
+            try:
+                starts.setdefault(w, []).append(start)
+                times[f"LocalCluster {w} worker" + ("s" if w > 1 else "")].append(
+                    _timed(lambda: benchmark.run(stroke, scheduler=cluster.scheduler_address, **job))[0])
+            finally:
+                client.close()
+                cluster.close()
+    base = times["in-process"]
+    out["dask"] = {}
+    for name, ts in times.items():
+        ratio = [x / b for x, b in zip(ts, base)]
+        out["dask"][name] = {"s": ts, "median_s": statistics.median(ts), "vs_in_process": statistics.median(ratio)}
+        print(f"   {name:24s} {statistics.median(ts):6.2f} s (median), / in-process {statistics.median(ratio):.2f} "
+              f"({min(ratio):.2f}-{max(ratio):.2f})")
+    for w, s in starts.items():
+        out["dask"][f"start_{w}_workers_s"] = statistics.median(s)
+        print(f"   a LocalCluster of {w} worker(s) starts in {statistics.median(s):.2f} s (median)")
+
+    if not a.skip_full:
+        ctl = list(benchmark.DEFAULT_CONTROLLERS)
+        full = dict(controllers=ctl, patients=a.patients, trials=a.trials, seed=0, chunk=250, stream=sys.stderr)
+        print(f"\n3. the full job: {a.patients} patients x {len(ctl)} controllers x {a.trials} trials:")
+        t_here, here = _timed(lambda: benchmark.run(stroke, scheduler="none", **full))
+        print(f"   in this process:              {t_here:7.1f} s = {a.patients * len(ctl) * a.trials / t_here:6.1f} "
+              f"patient-trials/s")
+        t_dask, dask = _timed(lambda: benchmark.run(stroke, scheduler="local", workers=cores, **full))
+        print(f"   on a LocalCluster of {cores} workers: {t_dask:7.1f} s = "
+              f"{a.patients * len(ctl) * a.trials / t_dask:6.1f} patient-trials/s (its start included); "
+              f"/ in-process {t_dask / t_here:.2f}")
+        same = here["classes"] == dask["classes"] and all(
+            np.array_equal(here[c][k], dask[c][k], equal_nan=True) for c in ctl for k in benchmark.METRICS)
+        print(f"   the two results are {'equal to the bit' if same else 'DIFFERENT'}; target < 600 s")
+        out["full"] = {"patients": a.patients, "controllers": ctl, "trials": a.trials, "in_process_s": t_here,
+                       "local_cluster_s": t_dask, "workers": cores, "equal": same}
+        if not same:
+            write_json(a.json, out)
+            return 1
+    write_json(a.json, out)
+    return 0
+
+
+main = main_of(_main)
+
+if __name__ == "__main__":
+    raise SystemExit(main())
