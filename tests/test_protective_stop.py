@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import os
 import signal
 import subprocess
@@ -58,7 +59,7 @@ def _read(bag):
             yield channel.topic, message.log_time, m
 
 
-def _session_in_a_thread(ros, scenario_name: str, over: dict, **kw):
+def _session_in_a_thread(ros, scenario_name: str, over: dict, alive: bool = True, **kw):
     """A real-time session of ``scenario_name`` run by ``session.run_session`` in a thread (its
     verdict is the subject: ``out["result"]`` or ``out["error"]``), and the test's wait until trial 1
     is half a second in, spinning a therapist UI's view of /trial_status. Returns (thread, out)."""
@@ -79,7 +80,8 @@ def _session_in_a_thread(ros, scenario_name: str, over: dict, **kw):
     try:
         wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
                    or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
-        assert runner.is_alive(), out
+        if alive:
+            assert runner.is_alive(), out
     except BaseException:
         runner.join(timeout=150)
         raise
@@ -94,16 +96,39 @@ CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emu
 
 
 @pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
+def _stopped_first(bag, before_ns: float):
+    """The first protective stop in ``bag`` stamped before ``before_ns`` (the node clock), or None."""
+    for topic, _, m in _read(bag):
+        if topic == "/" + topics.SAFETY_EVENT and m.message == "protective_stop":
+            v = msgs.status_values(m)
+            if v["stamp_ns"] < before_ns:
+                return v
+    return None
+
+
 def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
     sc = scenario.load("paper-3.1a", OVER)
-    bag = tmp_path / "fault.mcap"
-    runner, out = _session_in_a_thread(ros, "paper-3.1a", OVER, bag=str(bag))
-    try:
-        os.kill(_child(f"lib/{EXES[exe]}/{exe}"), sig)
-        fault_ns = time.time_ns()                # the node clock is the system clock here
-    finally:
-        runner.join(timeout=150)
-    assert not runner.is_alive()
+    # This shared machine can stall a process for 100-200 ms on its own: the graph then stops, naming the
+    # stale input, before the test has lost anything. Such a run tests nothing of the fault, so it is
+    # run again (the stop it made must name a stale input), at most three times.
+    for attempt in range(3):
+        bag = tmp_path / f"fault-{attempt}.mcap"
+        runner, out = _session_in_a_thread(ros, "paper-3.1a", OVER, bag=str(bag), alive=False)
+        fault_ns = math.inf
+        try:
+            if runner.is_alive():
+                os.kill(_child(f"lib/{EXES[exe]}/{exe}"), sig)
+                fault_ns = time.time_ns()        # the node clock is the system clock here
+        finally:
+            runner.join(timeout=150)
+        assert not runner.is_alive()
+        early = _stopped_first(bag, fault_ns) if bag.exists() else None
+        if early is None and fault_ns < math.inf:
+            break
+        assert early is not None and "stale" in early["reason"], (out, early)
+        print(f"attempt {attempt + 1}: the machine stalled before the fault: {early['node']}: {early['reason']}")
+    else:
+        pytest.fail("the graph stopped on a stall of the machine before the fault, three times")
     err = out.get("error")
     assert isinstance(err, GraphFault), out
     text = str(err)
