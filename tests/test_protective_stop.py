@@ -95,7 +95,6 @@ CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emu
          for sig in (signal.SIGKILL, signal.SIGINT)]
 
 
-@pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
 def _stopped_first(bag, before_ns: float):
     """The first protective stop in ``bag`` stamped before ``before_ns`` (the node clock), or None."""
     for topic, _, m in _read(bag):
@@ -106,6 +105,7 @@ def _stopped_first(bag, before_ns: float):
     return None
 
 
+@pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
 def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig):
     sc = scenario.load("paper-3.1a", OVER)
     # This shared machine can stall a process for 100-200 ms on its own: the graph then stops, naming the
