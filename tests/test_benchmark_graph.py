@@ -115,3 +115,30 @@ def test_one_patient_of_a_cohort_in_the_graph_equals_its_offline_run_and_its_ben
     for k in ("rms_error", "work_share", "patient_effort", "robot_work", "sparc", "participation"):
         np.testing.assert_allclose(row[k][0], [t[k] for t in got], rtol=0, atol=1e-9, err_msg=k)
     assert res["session_end"]["rejected"] == {}
+
+
+def test_a_closed_loop_patient_in_a_real_time_session_follows_its_offline_run(ros_domain, tmp_path):
+    """The patient node's real-time path: the closed-loop terms on each state as it comes, by the phase
+    since the trial manager's start, its adaptation at each trial's end. On this shared machine the
+    clock's jitter is the difference from offline; the late-command stops are relaxed (the subject is
+    the patient, not the deadline)."""
+    path = tmp_path / "patient.yaml"
+    # proposed-torque reads the measured interaction (w_i from it), so the patient's side is measured too:
+    # in real time the controller subscribes to a sensor only where its law needs one
+    assert benchmark.main(["stroke", "--export", "5", "--controllers", "proposed-torque", "--out", str(path),
+                           "--trials", "2"]) == 0
+    over = {"dt": 2e-3, "metrics.sample_period": 0.01, "graph.command_timeout": 5.0, "graph.patient_timeout": 5.0,
+            "inputs.stale_after": 5.0, "graph.max_missed_fraction": 1.0}
+    res = session.run_session(str(path), mode="realtime", overrides=over, domain_id=ros_domain, quiet=True,
+                              timeout=120, tmp_dir=str(tmp_path))
+    want = offline.simulate(scenario.load(str(path), over)).trials
+    got = sorted(res["trials"], key=lambda t: t["index"])
+    assert len(got) == 2
+    for g, w in zip(got, want):
+        assert g["rms_error"] == pytest.approx(w.rms_error, rel=0.15), (g["index"], g["rms_error"], w.rms_error)
+        assert g["patient_effort"] == pytest.approx(w.patient_effort, rel=0.15), g["index"]
+        assert g["work_share"] == pytest.approx(w.work_share, abs=0.1), g["index"]
+        assert -3.0 < g["sparc"] < -1.0
+    # the patient learnt between the trials as offline: its effort moves the same way
+    assert np.sign(got[1]["patient_effort"] - got[0]["patient_effort"]) == \
+        np.sign(want[1].patient_effort - want[0].patient_effort)

@@ -48,12 +48,18 @@ METRICS = {
     "patient_effort": ("patient effort", "N·m"), "participation": ("participation (torque)", ""),
     "work_share": ("participation (work)", ""), "sparc": ("SPARC", ""),
     "stiffness": ("mean stiffness", "N·m/rad"), "observer_error": ("observer error", "N·m"),
+    "fault": ("faulted", ""),
 }
 TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_effort", "robot_work",
-         "rms_robot_torque", "sparc", "observer_error")
+         "rms_robot_torque", "sparc", "observer_error", "fault")
 
 
-def _value(t, key):
+def _value(t, key, sc=None):
+    if key == "fault":
+        # a trial the controller could not keep in hand: its velocity limit latched, or a command at the
+        # controller's own saturation; 1 or 0, so that a mean is the fraction of such trials
+        at_limit = t.max_abs_torque >= (1 - 1e-9) * min(sc["limits.command_torque"])
+        return float(bool(t.velocity_fault) or bool(at_limit))
     if key == "final_error":
         return math.hypot(*t.tracking_error)
     if key == "stiffness":
@@ -71,7 +77,7 @@ def run_chunk(cohort: Cohort, seed: int, controller: str, start: int, stop: int,
     results = simulate_batch([sc for _, sc in drawn], observer=True)
     out = {"start": start, "classes": [c for c, _ in drawn]}
     for key in METRICS:
-        out[key] = np.array([[_value(t, key) for t in r.trials] for r in results])
+        out[key] = np.array([[_value(t, key, r.scenario) for t in r.trials] for r in results])
     return out
 
 
@@ -126,6 +132,13 @@ def run(cohort: Cohort, controllers, patients: int, trials: int, seed: int = 0, 
             cluster = None
         try:
             with Client(cluster if cluster is not None else scheduler, timeout="10s") as client:
+                if cluster is None:
+                    # equal to the bit needs the same libraries everywhere: a mismatch is refused, named
+                    try:
+                        client.get_versions(check=True)
+                    except ValueError as e:
+                        raise ValueError("the Dask cluster's libraries differ from this process's: "
+                                         + " ".join(str(e).split())[:400]) from None
                 futures = {client.submit(run_chunk, cohort, seed, c, a, b, trials, pure=False): (c, a, b)
                            for c, a, b in tasks}
                 for fut in as_completed(futures):
@@ -274,8 +287,9 @@ def export(cohort: Cohort, seed: int, index: int, controller: str, trials: int |
         over["trials"] = trials
     cls, sc = cohort.patient(seed, index, over)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    text = (f"# {cohort.name} patient {index} (class {cls}, seed {seed}) under {controller}: "
-            f"./rehab benchmark {cohort.name} --export {index}\n")
+    again = f" --trials {trials}" if trials is not None else ""
+    text = (f"# {cohort.name} patient {index} (class {cls}) under {controller}, written by: ./rehab benchmark "
+            f"{cohort.name} --seed {seed} --export {index} --controllers {controller}{again} --out FILE\n")
     Path(out).write_text(text + yaml.safe_dump(sc.to_param_file(), sort_keys=True))
     return cls
 
@@ -337,6 +351,14 @@ def main(argv=None) -> int:
     except OSError as e:
         print(f"error: Dask scheduler {a.scheduler!r}: {e}", file=sys.stderr)
         return 2
+    try:
+        return _report(a, cohort, controllers, res, trials, wall)
+    except OSError as e:
+        print(f"error: cannot write the results: {e}", file=sys.stderr)
+        return 2
+
+
+def _report(a, cohort, controllers, res, trials, wall) -> int:
     summary = summarise(res, controllers)
     names = sorted(set(res["classes"]))
     counts = {n: res["classes"].count(n) for n in names}
@@ -344,6 +366,11 @@ def main(argv=None) -> int:
           f"trials; mean ± sd over patients of each patient's mean over the trials; {wall:.1f} s "
           f"({a.patients * len(controllers) * trials / wall:.0f} patient-trials/s)")
     print(table(summary, names))
+    for c in controllers:
+        bad = int(np.sum(np.any(res[c]["fault"] > 0, axis=1)))
+        if bad:
+            print(f"warning: {c}: {bad} of {a.patients} patients have a faulted trial (the velocity limit latched, or "
+                  f"a command at limits.command_torque): their numbers are in the means above", file=sys.stderr)
     meta = {"cohort": cohort.name, "seed": a.seed, "patients": a.patients, "trials": trials,
             "scheduler": a.scheduler, "chunk": a.chunk, "wall_s": wall, "class_counts": counts}
     if a.json:

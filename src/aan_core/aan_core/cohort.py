@@ -31,9 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from . import params as P
-from .scenario import Scenario, ScenarioError, load, load_yaml
+from .scenario import Scenario, ScenarioError, check_whole, load, load_yaml
 
 COHORTS = ("stroke",)
+#: patients of each class drawn and checked when a cohort is loaded
+CHECKED = 32
 DISTRIBUTIONS = ("uniform", "normal", "lognormal")
 
 
@@ -72,14 +74,16 @@ class Cohort:
         values = dict(self.common)
         for key in sorted(self.classes[cls][1]):
             values[key] = _sample(key, self.classes[cls][1][key], rng)
-        values["patient.tremor.seed"] = int(rng.integers(0, 2**31 - 1))
+        seed_of_tremor = int(rng.integers(0, 2**31 - 1))       # drawn always: the stream stays the same
+        if "patient.tremor.seed" not in values:
+            values["patient.tremor.seed"] = seed_of_tremor
         return cls, values
 
     def patient(self, seed: int, index: int, overrides: dict | None = None) -> tuple[str, Scenario]:
         """Patient ``index`` as a scenario (the task with its values and ``overrides``), and its class."""
         cls, values = self.draw(seed, index)
         values.update(overrides or {})
-        sc = self.base.replace(**{k.replace(".", "__"): v for k, v in values.items()})
+        sc = check_whole(self.base.replace(**{k.replace(".", "__"): v for k, v in values.items()}))
         return cls, Scenario(f"{self.name}[{index}]", sc.values)
 
 
@@ -95,8 +99,9 @@ def _sample(key: str, spec, rng):
             x = rng.normal(args[0], args[1], size)
         else:
             x = rng.lognormal(args[0], args[1], size)
-        lo = -math.inf if p.lo is None else p.lo
-        hi = math.inf if p.hi is None else p.hi
+        # into the parameter's range, inside an open end
+        lo = -math.inf if p.lo is None else (np.nextafter(p.lo, math.inf) if p.lo_open else p.lo)
+        hi = math.inf if p.hi is None else (np.nextafter(p.hi, -math.inf) if p.hi_open else p.hi)
         x = np.clip(x, lo, hi)
         return tuple(float(v) for v in x) if n else (int(round(float(x))) if p.kind == "int" else float(x))
     return spec
@@ -171,10 +176,14 @@ def load_cohort(name_or_path: str) -> Cohort:
         out[str(name)] = (float(share), specs)
     total = sum(s for s, _ in out.values())
     cohort = Cohort(path.stem, base, common, {n: (s / total, spec) for n, (s, spec) in out.items()})
-    for name in cohort.classes:                         # one patient of each class through every check
-        for index in range(200):
-            cls, _ = cohort.draw(0, index)
-            if cls == name:
-                cohort.patient(0, index)
-                break
+    # CHECKED patients of every class, whatever its share, through every check of the scenario (a
+    # cross-check such as the plant's plausibility bound can depend on the values drawn)
+    for name, (_, specs) in cohort.classes.items():
+        for k in range(CHECKED):
+            rng = np.random.default_rng([0, 2**31, k])
+            values = dict(common) | {key: _sample(key, specs[key], rng) for key in sorted(specs)}
+            try:
+                check_whole(base.replace(**{key.replace(".", "__"): v for key, v in values.items()}))
+            except ScenarioError as e:
+                raise ScenarioError(f"{source}: class {name!r}: a patient it can draw is refused: {e}") from None
     return cohort

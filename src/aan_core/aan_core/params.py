@@ -165,7 +165,7 @@ PARAMS: tuple[Param, ...] = (
        "minimum_jerk: the pose the movement starts from (the trial's initial.q)", (CONTROLLER,), length=2,
        lo=-100.0, hi=100.0),
     _p("reference.duration", "double", 2.0, "s", "minimum_jerk: the movement's duration D", (CONTROLLER,),
-       lo=0.0, hi=1e5, lo_open=True),
+       lo=0.01, hi=1e5),
     # --- controller ---
     _p("controller.law", "string", "proposed", "",
        "proposed: eq. (3); compensated: eq. (25) with the observer's estimate; minimal: the AAN baseline eq. (31); "
@@ -285,7 +285,7 @@ PARAMS: tuple[Param, ...] = (
        "The goal of the patient's movement (from the pose at the trial's start)", (PATIENT,), length=2,
        lo=-100.0, hi=100.0),
     _p("patient.voluntary.duration", "double", 2.0, "s", "The patient's planned movement time D", (PATIENT,),
-       lo=0.0, hi=1e5, lo_open=True),
+       lo=0.01, hi=1e5),
     _p("patient.voluntary.stiffness", "double_array", (30.0, 10.0), "N·m/rad", "The patient's PD stiffness per joint",
        (PATIENT,), length=2, lo=0.0, hi=1e4),
     _p("patient.voluntary.damping", "double_array", (3.0, 1.0), "N·m·s/rad", "The patient's PD damping per joint",
@@ -304,10 +304,10 @@ PARAMS: tuple[Param, ...] = (
        "unneeded: slacking)", (PATIENT,), lo=0.0, hi=1.0),
     _p("patient.adaptation.gain", "double", 5.0, "N·m/rad", "g: torque learnt per rad of mean error", (PATIENT,),
        lo=0.0, hi=1e4),
-    _p("patient.adaptation.fast", "double_array", (0.92, 0.06), "", "two_state: (A_f, B_f) of the fast process "
-       "(B times g per rad)", (PATIENT,), length=2, lo=0.0, hi=1.0),
-    _p("patient.adaptation.slow", "double_array", (0.995, 0.02), "", "two_state: (A_s, B_s) of the slow process",
-       (PATIENT,), length=2, lo=0.0, hi=1.0),
+    _p("patient.adaptation.fast", "double_array", (0.92, 0.03), "", "two_state: (A_f, B_f) of the fast process "
+       "(B times g per rad; Smith et al. 2006's fit)", (PATIENT,), length=2, lo=0.0, hi=1.0),
+    _p("patient.adaptation.slow", "double_array", (0.996, 0.004), "", "two_state: (A_s, B_s) of the slow process "
+       "(Smith et al. 2006's fit)", (PATIENT,), length=2, lo=0.0, hi=1.0),
     _p("patient.spasticity.gain", "double_array", (0.0, 0.0), "N·m/rad",
        "k_r of the stretch reflex tau_s = -k_r [q - (lambda - mu dq)]+ per joint (Lance 1980; 0: none)", (PATIENT,),
        length=2, lo=0.0, hi=1e4),
@@ -317,7 +317,8 @@ PARAMS: tuple[Param, ...] = (
        "mu: how fast the threshold falls with the stretch velocity, per joint", (PATIENT,), length=2, lo=0.0, hi=100.0),
     _p("patient.fatigue.rate", "double", 0.0, "1/s",
        "F of the three-compartment fatigue model (3CC-r, Xia & Frey-Law 2008, Looft et al. 2018; 0: none): "
-       "the available strength is 1 - M_F", (PATIENT,), lo=0.0, hi=100.0),
+       "the voluntary torque is capped at (1 - M_F) patient.max_torque; (rate + drive) dt must stay below 1",
+       (PATIENT,), lo=0.0, hi=100.0),
     _p("patient.fatigue.recovery", "double", 0.002, "1/s", "R: recovery of fatigued motor units", (PATIENT,),
        lo=0.0, hi=100.0),
     _p("patient.fatigue.rest_factor", "double", 15.0, "", "r: recovery is r R at rest (3CC-r)", (PATIENT,),

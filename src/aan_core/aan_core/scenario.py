@@ -378,6 +378,22 @@ def build(name: str, given: dict) -> Scenario:
     except ValueError as e:
         raise ScenarioError(str(e)) from None
     _check_patient(sc)
+    v = values
+    if v["patient.fatigue.rate"] > 0 and (v["patient.fatigue.rate"] + v["patient.fatigue.drive"]) * dt >= 1.0:
+        raise ScenarioError(f"parameter 'patient.fatigue.drive': (rate + drive) x dt = "
+                            f"{(v['patient.fatigue.rate'] + v['patient.fatigue.drive']) * dt:g} must stay below 1 "
+                            f"(the fatigue model's step is explicit); lower it or dt")
+    return sc
+
+
+def check_whole(sc: Scenario) -> Scenario:
+    """The checks that need parameters of several nodes at once, for a whole scenario (a file, a cohort's
+    patient; a node sees only its own and the defaults): a minimum-jerk reference starts where every
+    trial starts."""
+    v = sc.values
+    if v["reference.kind"] == "minimum_jerk" and v["reset_each_trial"] and v["reference.start"] != v["initial.q"]:
+        raise ScenarioError(f"parameter 'reference.start': {list(v['reference.start'])} is not initial.q = "
+                            f"{list(v['initial.q'])}, where every trial starts (the reference would jump at t = 0)")
     return sc
 
 
@@ -416,4 +432,4 @@ def load(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
     values = parse_param_file(path.read_text(), str(name_or_path))
     values.update(overrides or {})
     name = path.stem
-    return build(name, values)
+    return check_whole(build(name, values))

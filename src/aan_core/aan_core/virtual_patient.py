@@ -7,8 +7,8 @@ Each model is a pure function of components (floats, or (B,) arrays through ``op
   tracked by the patient's own PD controller scaled by the strength ``s`` in [0, 1], the plan stopped at
   a range-of-motion fraction (:func:`planned`);
 - a feed-forward effort ``u`` learnt between trials (:func:`adapt_one_state`, Emken et al. 2007; or
-  :func:`adapt_two_state`, Smith et al. 2006), both voluntary terms scaled by the strength fatigue
-  leaves, ``1 − M_F`` (:func:`fatigue_step`, the three-compartment 3CC-r model);
+  :func:`adapt_two_state`, Smith et al. 2006); the two voluntary terms together capped by what fatigue
+  leaves, ``(1 − M_F)`` of the strongest torque (:func:`fatigue_step`, the three-compartment 3CC-r model);
 - the stretch reflex of spasticity (:func:`stretch_reflex`, Lance 1980);
 - tremor, a seeded 4-8 Hz oscillation (:func:`tremor`);
 
@@ -83,12 +83,29 @@ def fatigue_step(MA, MR, MF, TL, h, F, R, L, ops=SCALAR):
     ``Ṁ_A = C − F M_A``, ``Ṁ_R = −C + R M_F``, ``Ṁ_F = F M_A − R M_F``, with the drive ``C = L (TL − M_A)``
     if ``M_A < TL`` and ``M_R > TL − M_A``, ``C = L M_R`` if ``M_A < TL`` otherwise, and ``C = L (TL − M_A)``
     if ``M_A ≥ TL``. ``F``, ``R``, ``L`` in 1/s (3CC-r, Looft et al. 2018, passes ``R r`` at rest). The three
-    flows cancel, so the sum stays one.
+    flows cancel, so the sum stays one. The step is stable for ``h (L + F) < 1`` (the scenario refuses
+    a ``dt`` beyond it).
     """
     gap = TL - MA
     C = ops.where(gap > 0.0, ops.where(MR > gap, L * gap, L * MR), L * gap)
     flow_f, flow_r = F * MA, R * MF
     return MA + h * (C - flow_f), MR + h * (flow_r - C), MF + h * (flow_f - flow_r)
+
+
+def fatigue_rest(MA, MR, MF, t, F, R, L, ops=SCALAR):
+    """``t`` s of rest (no load) of the model of :func:`fatigue_step`, solved exactly: with ``TL = 0`` the
+    drive is ``C = −L M_A`` and the equations are linear, ``M_A(t) = M_A e^{−a t}`` (``a = L + F``) and
+    ``M_F(t) = M_F e^{−R t} + F M_A (e^{−R t} − e^{−a t}) / (a − R)`` (``F M_A t e^{−a t}`` where ``a = R``);
+    ``M_R`` takes what the other two give up. ``R``: the recovery at rest (3CC-r: ``r R``)."""
+    a = L + F
+    ea, eb = ops.exp(-a * t), ops.exp(-R * t)
+    d = a - R
+    close = ops.fabs(d) < 1e-12
+    safe = ops.where(close, 1.0, d)
+    moved = ops.where(close, t * ea, (eb - ea) / safe)
+    MA1 = MA * ea
+    MF1 = MF * eb + F * MA * moved
+    return MA1, MR + (MA - MA1) + (MF - MF1), MF1
 
 
 def tremor(amplitude, frequency, phase, t, ops=SCALAR):
@@ -104,10 +121,6 @@ def tremor_phases(seed) -> tuple:
     if np.ndim(seed) == 0:
         return float(ph[0, 0]), float(ph[0, 1])
     return ph[:, 0].copy(), ph[:, 1].copy()
-
-
-#: step of the rest between trials (s): the fatigue model's rates are at most about 10 /s
-REST_STEP = 0.01
 
 
 class PatientModel:
@@ -165,7 +178,8 @@ class PatientModel:
         u = self.u
         vol = [p.strength * (p.voluntary_stiffness[c] * (plan[c][0] - q[c])
                              + p.voluntary_damping[c] * (plan[c][1] - dq[c])) + u[c] for c in (0, 1)]
-        cap = self.capacity
+        # fatigue caps what the patient can produce, (1 − M_F) of its strongest (the residual capacity)
+        cap = self.capacity * p.max_torque
         if h > 0.0 and self._uses_fatigue():
             load = ops.minimum(ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1])) / p.max_torque, 1.0)
             self.fatigue = fatigue_step(*self.fatigue, load, h, p.fatigue_rate, p.fatigue_recovery,
@@ -173,7 +187,7 @@ class PatientModel:
         lim = p.max_torque
         out = []
         for c in (0, 1):
-            x = (cap * vol[c]
+            x = (ops.maximum(ops.minimum(vol[c], cap), -cap)
                  + stretch_reflex(q[c], dq[c], p.spasticity_gain[c], p.spasticity_threshold[c],
                                   p.spasticity_velocity_gain[c], ops)
                  + tremor(p.tremor_amplitude[c], p.tremor_frequency, self.phase[c], t, ops))
@@ -208,8 +222,5 @@ class PatientModel:
     def rest(self, seconds: float) -> None:
         """``seconds`` of rest: the fatigue model with no load and recovery ``r R`` (3CC-r)."""
         p = self.p
-        n = max(1, int(math.ceil(float(np.max(seconds)) / REST_STEP)))
-        h = seconds / n
-        for _ in range(n):
-            self.fatigue = fatigue_step(*self.fatigue, 0.0, h, p.fatigue_rate,
-                                        p.fatigue_recovery * p.fatigue_rest_factor, p.fatigue_drive, self.ops)
+        self.fatigue = fatigue_rest(*self.fatigue, seconds, p.fatigue_rate, p.fatigue_recovery * p.fatigue_rest_factor,
+                                    p.fatigue_drive, self.ops)

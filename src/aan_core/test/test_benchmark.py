@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from aan_core import benchmark, offline, scenario
+from aan_core import benchmark, cohort, offline, scenario
 from aan_core.batch import simulate_batch
 from aan_core.cohort import load_cohort
 
@@ -47,11 +47,7 @@ def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
         for a, b in zip(want.trials, got.trials):
             for k, v in a.to_json().items():
                 w = b.to_json()[k]
-                if isinstance(v, list) or isinstance(v, float):
-                    np.testing.assert_allclose(np.asarray(w, float), np.asarray(v, float), rtol=0, atol=1e-12,
-                                               err_msg=k)
-                else:
-                    assert v == w, k
+                assert v == w, k                  # to the bit: a batch is elementwise arithmetic
 
 
 def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(stroke):
@@ -59,7 +55,55 @@ def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(stroke):
     part = benchmark.run_chunk(stroke, 4, "minimal", 3, 5, 2)
     assert part["classes"] == whole["classes"][3:]
     for k in benchmark.METRICS:
-        np.testing.assert_allclose(part[k], whole[k][3:], rtol=0, atol=1e-12, err_msg=k)
+        assert np.array_equal(part[k], whole[k][3:], equal_nan=True), k
+
+
+def test_patients_with_their_own_rest_and_open_ranges(tmp_path):
+    """A class may vary what others keep fixed (each patient's rest its own, whatever its chunk's), and
+    a draw is clipped inside an open end of a parameter's range."""
+    path = tmp_path / "c.yaml"
+    path.write_text("""cohort:
+  parameters: {patient.adaptation.model: one_state, patient.tremor.seed: 42}
+  classes:
+    tired:
+      parameters:
+        patient.fatigue.rate: {uniform: [0.02, 0.05]}
+        patient.fatigue.rest: {uniform: [1.0, 20.0]}
+        patient.voluntary.duration: {normal: [0.5, 1.0]}
+        patient.voluntary.rom: {normal: [1.0, 0.5]}
+""")
+    c = load_cohort(str(path))
+    for i in range(40):
+        _, sc = c.patient(0, i)                           # every draw valid: clipped into [0.01, 1e5] and [0, 1]
+        assert sc["patient.voluntary.duration"] >= 0.01 and sc["patient.tremor.seed"] == 42
+    # an open end (patient.max_torque > 0): a draw below it lands just inside
+    rng = np.random.default_rng(0)
+    assert all(cohort._sample("patient.max_torque", {"normal": [-1.0, 1e-3]}, rng) > 0.0 for _ in range(5))
+    whole = benchmark.run_chunk(c, 0, "fixed", 0, 4, 2)
+    for i in range(4):
+        alone = benchmark.run_chunk(c, 0, "fixed", i, i + 1, 2)
+        for k in benchmark.METRICS:
+            assert np.array_equal(alone[k][0], whole[k][i], equal_nan=True), (i, k)
+
+
+def test_a_class_that_can_draw_a_refused_patient_is_refused_when_loaded(tmp_path):
+    path = tmp_path / "c.yaml"
+    path.write_text("""cohort:
+  classes:
+    common: {share: 0.999}
+    rare:
+      share: 0.001
+      parameters: {patient.max_torque: {uniform: [10.0, 2000.0]}}
+""")
+    with pytest.raises(scenario.ScenarioError, match="class 'rare': a patient it can draw is refused.*limits.patient_torque"):
+        load_cohort(str(path))
+
+
+def test_the_task_refuses_a_reference_away_from_the_start_and_an_unstable_fatigue_step():
+    with pytest.raises(scenario.ScenarioError, match="reference.start"):
+        scenario.load("benchmark-reach", {"reference.start": (0.1, 0.0)})
+    with pytest.raises(scenario.ScenarioError, match="patient.fatigue.drive"):
+        scenario.load("benchmark-reach", {"patient.fatigue.rate": 0.01, "patient.fatigue.drive": 1000.0})
 
 
 @pytest.mark.parametrize("text, why", [
@@ -110,3 +154,14 @@ def test_bad_arguments_get_one_line_and_exit_2(capsys, argv, why):
     assert benchmark.main(argv) == 2
     err = capsys.readouterr().err
     assert why in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_a_trial_the_controller_could_not_keep_in_hand_is_counted_as_faulted(stroke):
+    over = dict(benchmark.CONTROLLERS["fixed"], trials=1)
+    _, sc = stroke.patient(0, 1, over)
+    ok = offline.simulate(sc)
+    assert benchmark._value(ok.trials[0], "fault", sc) == 0.0
+    # the same patient with the controller's own saturation low enough to be reached
+    tight = sc.replace(limits__command_torque=(2.0, 2.0))
+    bad = offline.simulate(tight)
+    assert bad.trials[0].max_abs_torque == 2.0 and benchmark._value(bad.trials[0], "fault", tight) == 1.0

@@ -114,22 +114,52 @@ def test_fatigue_compartments_sum_to_one_and_follow_the_ode():
     assert 0.0 < y[2] < 1.0 and min(y) >= 0.0
 
 
-def test_fatigue_builds_under_load_and_recovers_faster_at_rest():
-    sc = scenario.load(TASK, {"patient.fatigue.rate": 0.05, "patient.fatigue.rest": 0.0})
-    p = sc.patient
-    m = vp.PatientModel(p, sc.trial_period)
-    m.fatigue = (0.2, 0.5, 0.3)
-    before = m.fatigue[2]
-    m.rest(10.0)
-    fast = m.fatigue[2]
-    slow = (0.2, 0.5, 0.3)
-    for _ in range(1000):
-        slow = vp.fatigue_step(*slow, 0.0, 0.01, p.fatigue_rate, p.fatigue_recovery, p.fatigue_drive)
-    assert fast < slow[2] < before                       # 3CC-r: rest recovers r times faster
-    run = offline.simulate(scenario.load(TASK, {"patient.fatigue.rate": 0.05, "patient.fatigue.rest": 0.0,
-                                                "trials": 4, "controller.law": "fixed"}))
-    effort = [t.patient_effort for t in run.trials]
-    assert effort[-1] < effort[0]                        # the same task, less strength left
+def test_fatigue_rest_is_the_odes_exact_solution_per_patient():
+    F, R, L = 0.05, 0.03, 10.0
+    y0 = (0.2, 0.5, 0.3)
+    for t in (0.5, 5.0, 40.0):
+        ref = solve_ivp(_three_cc, (0, t), list(y0), args=(lambda _: 0.0, F, R, L), method="LSODA",
+                        rtol=1e-11, atol=1e-13)
+        np.testing.assert_allclose(vp.fatigue_rest(*y0, t, F, R, L), ref.y[:, -1], atol=1e-8)
+    # a = L + F equal to R: the limit form
+    np.testing.assert_allclose(vp.fatigue_rest(*y0, 2.0, 0.5, 1.0, 0.5), vp.fatigue_rest(*y0, 2.0, 0.5, 1.0 + 1e-7, 0.5),
+                               atol=1e-6)
+    assert abs(sum(vp.fatigue_rest(*y0, 7.0, F, R, L)) - 1.0) < 1e-15
+    # each patient of a batch rests its own time, whatever the others' (patients 5 s and 10 s)
+    both = vp.fatigue_rest(*(np.array([x, x]) for x in y0), np.array([5.0, 10.0]), F, R, L, ARRAY)
+    for b, t in enumerate((5.0, 10.0)):
+        assert tuple(x[b] for x in both) == vp.fatigue_rest(*y0, t, F, R, L)
+
+
+def test_fatigue_caps_the_voluntary_torque_and_the_cap_falls_over_trials():
+    over = {"patient.adaptation.model": "none", "patient.voluntary.strength": 1.0, "patient.max_torque": 3.0,
+            "patient.fatigue.rest": 0.0, "trials": 4, "controller.law": "fixed"}
+    rested = offline.simulate(scenario.load(TASK, over))
+    tired = offline.simulate(scenario.load(TASK, over | {"patient.fatigue.rate": 0.05}))
+    fresh = [t.patient_effort for t in rested.trials]
+    assert max(fresh) - min(fresh) < 1e-12                   # without fatigue every trial is the same
+    effort = [t.patient_effort for t in tired.trials]
+    assert np.all(np.diff(effort) < 0) and effort[-1] < 0.95 * fresh[-1]
+    # below its cap a tired patient still gives what it asks: the cap, not a scale
+    p = scenario.load(TASK, {"patient.fatigue.rate": 0.05, "patient.adaptation.model": "none",
+                             "patient.voluntary.strength": 1.0, "patient.voluntary.stiffness": (1.0, 1.0)}).patient
+    m = vp.PatientModel(p, 4.0)
+    m.fatigue = (0.1, 0.6, 0.3)
+    tau = m.at(0, 1.0, (0.0, 0.0), (0.0, 0.0), 0.0)
+    want = [1.0 * (vp.planned(0.0, p.voluntary_goal[c], 2.0, p.rom, 1.0)[0]) + p.voluntary_damping[c] *
+            vp.planned(0.0, p.voluntary_goal[c], 2.0, p.rom, 1.0)[1] for c in (0, 1)]
+    assert tau == pytest.approx(want, rel=1e-12)
+
+
+def test_a_two_state_patient_learns_fast_then_keeps_its_slow_part():
+    over = {"patient.adaptation.model": "two_state", "patient.voluntary.strength": 0.3,
+            "patient.adaptation.gain": 50.0, "controller.law": "fixed", "fixed.stiffness": (0.0, 0.0, 0.0, 0.0),
+            "trials": 6}
+    run = offline.simulate(scenario.load(TASK, over))
+    one = offline.simulate(scenario.load(TASK, over | {"patient.adaptation.model": "none"}))
+    # with the robot not assisting the error stays, so the patient learns: less error than without learning
+    assert run.trials[-1].rms_error < one.trials[-1].rms_error
+    assert [t.rms_error for t in one.trials] == [one.trials[0].rms_error] * 6
 
 
 # --- tremor ---------------------------------------------------------------------------------------
@@ -173,10 +203,10 @@ def test_slacking_a_patients_own_effort_falls_under_a_controller_that_keeps_the_
     """Emken et al. 2007: with f < 1 the effort the robot makes unneeded is forgotten, trial after trial."""
     sc = scenario.load(TASK, {"patient.voluntary.rom": 1.0, "patient.voluntary.strength": 0.3,
                               "patient.adaptation.initial": (4.0, 1.0), "controller.law": "fixed",
-                              "fixed.stiffness": (100.0, 0.0, 0.0, 100.0)})
+                              "fixed.stiffness": (50.0, 0.0, 0.0, 50.0)})
     run = offline.simulate(sc)
     effort = np.array([t.patient_effort for t in run.trials])
-    assert all(t.rms_error < 0.04 for t in run.trials)                       # the robot does the task
+    assert all(t.rms_error < 0.07 for t in run.trials)                       # the robot does the task
     assert np.all(np.diff(effort) < 0) and effort[-1] < 0.4 * effort[0]
     # the same patient without that robot keeps its effort
     alone = offline.simulate(sc.replace(fixed__stiffness=(0.0, 0.0, 0.0, 0.0)))
@@ -187,11 +217,11 @@ def test_error_based_assistance_with_forgetting_restores_participation():
     """Emken, Benitez & Reinkensmeyer (JNER 2007), in direction: a robot whose assistance relaxes faster
     than the patient learns leaves the patient more of the work than a stiff one does."""
     base = scenario.load(TASK, {"patient.voluntary.strength": 0.3, "trials": 8})
-    stiff = offline.simulate(base.replace(controller__law="fixed", fixed__stiffness=(100.0, 0.0, 0.0, 100.0)))
+    stiff = offline.simulate(base.replace(controller__law="fixed", fixed__stiffness=(50.0, 0.0, 0.0, 50.0)))
     eb = offline.simulate(base.replace(controller__law="error_based", fixed__stiffness=(5.0, 0.0, 0.0, 5.0),
                                        error_based__gain=5.0, error_based__forgetting=0.8))
     for a, b in zip(stiff.trials, eb.trials):
-        assert b.work_share > a.work_share + 0.2
+        assert b.work_share > a.work_share + 0.1
     # and it still assists: the error falls over trials as its assistance is learnt
     assert eb.trials[-1].rms_error < 0.6 * eb.trials[0].rms_error
 

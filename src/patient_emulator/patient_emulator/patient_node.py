@@ -48,7 +48,9 @@ class PatientEmulatorNode(GraphNode):
         n = self.input_tick(topics.JOINT_STATES, msg)
         if n is None:
             return
-        state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity")
+        # a closed-loop patient reads the state it answers (position and velocity)
+        state = self.joint_vectors(topics.JOINT_STATES, msg, *(("position", "velocity") if self.model.active
+                                                              else ("position",)))
         if state is None:
             return
         if not self.is_due(n, self.next) or self.done:
@@ -57,7 +59,7 @@ class PatientEmulatorNode(GraphNode):
         self.next = n + 1
         i, j = self.ticks.trial_phase(n)
         last = j == self.ticks.N
-        tau = self.model.at(i, j * self.scenario.dt, state[0], state[1], 0.0 if last else self.scenario.dt,
+        tau = self.model.at(i, j * self.scenario.dt, state[0], state[-1], 0.0 if last else self.scenario.dt,
                             self.ticks.ns(n))
         if last:
             self.model.end_trial()
@@ -91,8 +93,9 @@ class PatientEmulatorNode(GraphNode):
         if self.done or not self.fresh(topics.JOINT_STATES, ns):
             return
         t = 0.0 if self.t0_ns is None else max(0.0, (ns - self.t0_ns) / 1e9)
-        if self.t0_ns is None or not self.model.active:
-            # between trials the closed-loop terms rest (the robot returns to its start pose)
+        if self.t0_ns is None or ns < self.t0_ns or not self.model.active:
+            # between trials (and before a started trial's t0, when the robot resets to its start pose) the
+            # closed-loop terms rest: the plan starts from the trial's first state, the start pose
             tau = joint_torque(self.profile, self.trial, t, self.scenario.trial_period, ns)
         else:
             state = self.joint_vectors(topics.JOINT_STATES, msg, "position", "velocity")

@@ -46,6 +46,8 @@ def _main(argv=None) -> int:
     ap.add_argument("--skip-full", action="store_true", help="only the throughput and the overhead")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args(argv)
+    if a.patients < 1 or a.trials < 1 or a.repeat < 1:
+        ap.error("--patients, --trials and --repeat must be >= 1")
     stroke = load_cohort("stroke")
     cores = os.cpu_count() or 1
     out = {"cores": cores, "cohort": "stroke", "task": stroke.base.name, "ticks_per_trial": stroke.base.steps_per_trial + 1}

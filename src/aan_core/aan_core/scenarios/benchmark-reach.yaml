@@ -19,6 +19,10 @@
     reference: {kind: minimum_jerk, start: [0.0, 0.0], q: [0.8, 0.6], duration: 2.0}
     controller: {law: proposed, feedforward: gravity, gamma: 0.01, initial_memory: [1.0, 0.0, 0.0, 1.0]}
     interaction_factor: {source: fixed, initial: 0.4}
+    # With gravity alone as feed-forward, -K s damps joint 2 by K itself: the sampled loop (torque held
+    # over dt) is stable for K dt / M_eff < 2, M_eff = M22 - M12^2 / M11 (about 0.057 kg m^2 here), so
+    # K below about 110 N m/rad at dt = 1 ms; the stiffness limit keeps every law at half of that.
+    limits: {stiffness: 50.0}
 /**/patient_emulator:
   ros__parameters:
     patient:
