@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from . import params as P
 from .batch import simulate_batch
@@ -281,7 +282,6 @@ def to_json(res: dict, summary: dict, meta: dict) -> dict:
 def export(cohort: Cohort, seed: int, index: int, controller: str, trials: int | None, out: str) -> str:
     """Write patient ``index`` under ``controller`` as a parameter file (``./rehab session FILE`` runs
     it in the graph); returns its class."""
-    import yaml
     over = dict(CONTROLLERS[controller])
     if trials is not None:
         over["trials"] = trials

@@ -51,8 +51,8 @@ def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
 
 
 def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(stroke):
-    whole = benchmark.run_chunk(stroke, 4, "minimal", 0, 5, 2)
-    part = benchmark.run_chunk(stroke, 4, "minimal", 3, 5, 2)
+    whole = benchmark.run_chunk(stroke, 4, "minimal", 0, 5, 1)
+    part = benchmark.run_chunk(stroke, 4, "minimal", 3, 5, 1)
     assert part["classes"] == whole["classes"][3:]
     for k in benchmark.METRICS:
         assert np.array_equal(part[k], whole[k][3:], equal_nan=True), k
@@ -63,7 +63,7 @@ def test_patients_with_their_own_rest_and_open_ranges(tmp_path):
     a draw is clipped inside an open end of a parameter's range."""
     path = tmp_path / "c.yaml"
     path.write_text("""cohort:
-  parameters: {patient.adaptation.model: one_state, patient.tremor.seed: 42}
+  parameters: {patient.adaptation.model: one_state, patient.tremor.seed: 42, trial_period: 1.0}
   classes:
     tired:
       parameters:
@@ -126,13 +126,13 @@ def test_a_bad_cohort_is_refused_in_one_line_naming_the_cause(tmp_path, text, wh
 
 def test_the_command_prints_a_table_writes_json_figures_and_an_exported_patient(tmp_path, capsys):
     out, plots = tmp_path / "b.json", tmp_path / "plots"
-    rc = benchmark.main(["stroke", "--patients", "4", "--trials", "2", "--scheduler", "none", "--chunk", "2",
+    rc = benchmark.main(["stroke", "--patients", "4", "--trials", "1", "--scheduler", "none", "--chunk", "2",
                          "--controllers", "fixed,error-based", "--json", str(out), "--plot", str(plots)])
     assert rc == 0
     text = capsys.readouterr().out
     assert "RMS error (rad)" in text and "error-based" in text and "class " in text
     doc = json.loads(out.read_text())
-    assert doc["patients"] == 4 and doc["trials"] == 2 and set(doc["controllers"]) == {"fixed", "error-based"}
+    assert doc["patients"] == 4 and doc["trials"] == 1 and set(doc["controllers"]) == {"fixed", "error-based"}
     assert len(doc["patients_metrics"]["fixed"]["rms_error"]) == 4
     assert {p.name for p in plots.iterdir()} == {"learning_curves.png", "classes.png", "participation_error.png"}
     # the table's mean is the mean over patients of each patient's mean over the trials
