@@ -264,11 +264,25 @@ def realtime_verdict(sc, res: dict, ns: str = "") -> dict:
             "latency_ms_p99": plant.get("latency_ms_p99")}
 
 
-def _drain_recorder(sup, spin, procs) -> float:
+def way_down_counts(log: list) -> dict:
+    """``{topic: messages}`` of the nodes' ``~/transition_event`` for the deactivations in the lifecycle
+    manager's ``log``: rcl_lifecycle publishes two per transition carried out (into its intermediate state,
+    then into its goal). No counted publisher sends them, so a drain that waits for the way down to be in
+    the bag needs these (the bring-up's may precede a namespaced node's discovery: not counted)."""
+    out: dict = {}
+    for t in log:
+        if t["ok"] and t["transition"] == "deactivate":
+            topic = f"{t['node']}/transition_event"
+            out[topic] = out.get(topic, 0) + 2
+    return out
+
+
+def _drain_recorder(sup, spin, procs, manager=None) -> float:
     """Let the recorder catch up with the graph (it may lag) before it is stopped: until it has
-    written every message the nodes report, or its counts stand still; returns the seconds taken
-    (what is missing then is lost, and the bag check says what)."""
-    return drain(published_counts(sup.diagnostics), lambda: sup.recorded, spin, procs)
+    written every message the nodes report (and the way down ``manager`` carried out), or its counts
+    stand still; returns the seconds taken (what is missing then is lost, and the bag check says what)."""
+    want = published_counts(sup.diagnostics) | (way_down_counts(manager.log) if manager is not None else {})
+    return drain(want, lambda: sup.recorded, spin, procs)
 
 
 def drain(want: dict, recorded, spin, procs) -> float:
@@ -288,12 +302,12 @@ def drain(want: dict, recorded, spin, procs) -> float:
     return time.monotonic() - t_drain
 
 
-def _stop_graph_then_recorder(sup, spin, procs, recorded: bool) -> None:
+def _stop_graph_then_recorder(sup, spin, procs, recorded: bool, manager=None) -> None:
     """Stop the graph's processes (SIGTERM: each node's stop, then silence), then, ``recorded``, the
     recorder once it has caught up with them: the bag holds their way down."""
     procs.terminate(exclude=AUX_TAGS)
     if recorded:
-        _drain_recorder(sup, spin, procs)
+        _drain_recorder(sup, spin, procs, manager)
         procs.stop(RECORDER_TAG)
 
 
@@ -591,7 +605,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                     for why in manager.take_down():
                         print(f"warning: {said}{why}", file=sys.stderr)
                     if bag:               # the recording ends after the graph: it holds the way down
-                        _stop_graph_then_recorder(sup, spin, procs, True)
+                        _stop_graph_then_recorder(sup, spin, procs, True, manager)
             except Exception as e:
                 print(f"warning: {said}deactivating the graph: {e!r}", file=sys.stderr)
             finally:
@@ -605,6 +619,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                     print(f"warning: {said}supervisor teardown: {e!r}", file=sys.stderr)
                 if report is not None:      # what the nodes said they sent, however the session ended
                     report["nodes"] = dict(sup.diagnostics)
+                    report["way_down"] = way_down_counts(manager.log) if manager is not None else {}
             if ctx is not None:
                 ctx.try_shutdown()
         finally:                    # whatever failed above (a second Ctrl-C included)
@@ -740,6 +755,8 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
         if bag:
             # every robot's graph has ended: the bag holds all that each one said it sent, its way down too
             want = published_counts({n: d for r in reports.values() for n, d in r.get("nodes", {}).items()})
+            for r in reports.values():
+                want |= r.get("way_down", {})
             if procs.get(RECORDER_TAG).poll() is None:
                 result["recorder_drain_s"] = drain(want, lambda: watch.recorded, spin, procs)
                 procs.stop(RECORDER_TAG)
