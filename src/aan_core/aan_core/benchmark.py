@@ -108,6 +108,14 @@ class Progress:
               end=end, file=self.stream, flush=True)
 
 
+def local_cluster(workers: int | None = None):
+    """A Dask LocalCluster of ``workers`` processes (default: the machine's cores), one thread each (the
+    batch engine is single-threaded numpy), its dashboard on any free port, its logs quiet."""
+    from dask.distributed import LocalCluster
+    return LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                        dashboard_address=":0", silence_logs=40)
+
+
 def run(cohort: Cohort, controllers, patients: int, trials: int, seed: int = 0, chunk: int = 250,
         scheduler: str = "none", workers: int | None = None, stream=sys.stderr) -> dict:
     """Run the benchmark; returns ``{controller: {metric: (patients, trials) array}, "classes": [...]}``.
@@ -124,13 +132,8 @@ def run(cohort: Cohort, controllers, patients: int, trials: int, seed: int = 0, 
             got[(c, a)] = run_chunk(cohort, seed, c, a, b, trials)
             prog.step(b - a)
     else:
-        from dask.distributed import Client, LocalCluster, as_completed
-        if scheduler == "local":
-            n = workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                   silence_logs=40)
-        else:
-            cluster = None
+        from dask.distributed import Client, as_completed
+        cluster = local_cluster(workers) if scheduler == "local" else None
         try:
             with Client(cluster if cluster is not None else scheduler, timeout="10s") as client:
                 if cluster is None:

@@ -71,9 +71,7 @@ class Cohort:
         names = list(self.classes)
         shares = np.array([self.classes[n][0] for n in names])
         cls = names[int(rng.choice(len(names), p=shares))]
-        values = dict(self.common)
-        for key in sorted(self.classes[cls][1]):
-            values[key] = _sample(key, self.classes[cls][1][key], rng)
+        values = _drawn(self.common, self.classes[cls][1], rng)
         seed_of_tremor = int(rng.integers(0, 2**31 - 1))       # drawn always: the stream stays the same
         if "patient.tremor.seed" not in values:
             values["patient.tremor.seed"] = seed_of_tremor
@@ -85,6 +83,11 @@ class Cohort:
         values.update(overrides or {})
         sc = check_whole(self.base.replace(**{k.replace(".", "__"): v for k, v in values.items()}))
         return cls, Scenario(f"{self.name}[{index}]", sc.values)
+
+
+def _drawn(common: dict, specs: dict, rng) -> dict:
+    """The cohort's fixed values and one draw of a class's ``specs``, in name order (the stream's order)."""
+    return dict(common) | {key: _sample(key, specs[key], rng) for key in sorted(specs)}
 
 
 def _sample(key: str, spec, rng):
@@ -181,7 +184,7 @@ def load_cohort(name_or_path: str) -> Cohort:
     for name, (_, specs) in cohort.classes.items():
         for k in range(CHECKED):
             rng = np.random.default_rng([0, 2**31, k])
-            values = dict(common) | {key: _sample(key, specs[key], rng) for key in sorted(specs)}
+            values = _drawn(common, specs, rng)
             try:
                 check_whole(base.replace(**{key.replace(".", "__"): v for key, v in values.items()}))
             except ScenarioError as e:

@@ -143,9 +143,14 @@ def _profile_peak(p: PatientParams, trials: int, T: float) -> float:
     return 0.0
 
 
+def any_positive(x) -> bool:
+    """Whether any element of ``x`` (a float, a tuple, or a batch's (B,) array) is > 0: a term is on."""
+    return bool(np.any(np.asarray(x, dtype=float) > 0.0))
+
+
 def closed_loop(p) -> bool:
     """Whether any closed-loop term of ``p`` (a :class:`patient.PatientParams`, or a batch's namespace of
     (B,) arrays) is active."""
-    on = lambda x: bool(np.any(np.asarray(x, dtype=float) > 0.0))
+    on = any_positive
     return (on(p.strength) or p.adaptation_model != "none" or on(p.spasticity_gain) or on(p.fatigue_rate)
             or on(p.tremor_amplitude))

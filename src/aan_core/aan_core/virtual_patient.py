@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from .ops import SCALAR, broadcast
-from .patient import PatientParams, closed_loop, joint_torque
+from .patient import PatientParams, any_positive, closed_loop, joint_torque
 
 
 def minimum_jerk(q0, q1, D, t, ops=SCALAR):
@@ -41,10 +41,11 @@ def minimum_jerk(q0, q1, D, t, ops=SCALAR):
             d * 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2) / (D * D))
 
 
-def planned(q0, q1, D, rom, t, ops=SCALAR):
+def planned(q0, q1, D, rom, t, ops=SCALAR, full=None):
     """The patient's plan for one joint: the minimum-jerk movement from ``q0`` to ``q1`` (rad) over ``D``
-    (s) stopped once it has covered the fraction ``rom`` (0..1) of the way. Returns ``(q, q̇)``."""
-    q, dq, _ = minimum_jerk(q0, q1, D, t, ops)
+    (s) stopped once it has covered the fraction ``rom`` (0..1) of the way. Returns ``(q, q̇)``.
+    ``full``: that movement's :func:`minimum_jerk` at ``t``, if the caller has it already."""
+    q, dq, _ = full if full is not None else minimum_jerk(q0, q1, D, t, ops)
     frac = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
     frac = frac * frac * frac * (10.0 - 15.0 * frac + 6.0 * frac * frac)     # the covered fraction
     inside = frac < rom
@@ -135,6 +136,7 @@ class PatientModel:
     def __init__(self, p: PatientParams, T: float, ops=SCALAR, batch: int | None = None):
         self.p, self.T, self.ops = p, T, ops
         self.active = closed_loop(p)
+        self.tires = any_positive(p.fatigue_rate)             # the fatigue model is on
         z = 0.0 if batch is None else broadcast(0.0, batch)
         u0 = (p.adaptation_initial[0] + z, p.adaptation_initial[1] + z) if p.adaptation_model != "none" else (z, z)
         # one_state keeps its u in u_fast; two_state starts its habit u0 in the slow process
@@ -147,7 +149,6 @@ class PatientModel:
     def _begin(self, z=0.0):
         self._start = None
         self._err, self._n = (z, z), 0
-        self._last_t = None
 
     @property
     def u(self):
@@ -171,16 +172,16 @@ class PatientModel:
         if self._start is None:
             self._start = (q[0], q[1])
         q0, goal, D = self._start, p.voluntary_goal, p.voluntary_duration
-        plan = [planned(q0[c], goal[c], D, p.rom, t, ops) for c in (0, 1)]
-        full = [minimum_jerk(q0[c], goal[c], D, t, ops)[0] for c in (0, 1)]
-        self._err = (self._err[0] + (full[0] - q[0]), self._err[1] + (full[1] - q[1]))
+        full = [minimum_jerk(q0[c], goal[c], D, t, ops) for c in (0, 1)]
+        plan = [planned(q0[c], goal[c], D, p.rom, t, ops, full[c]) for c in (0, 1)]
+        self._err = (self._err[0] + (full[0][0] - q[0]), self._err[1] + (full[1][0] - q[1]))
         self._n += 1
         u = self.u
         vol = [p.strength * (p.voluntary_stiffness[c] * (plan[c][0] - q[c])
                              + p.voluntary_damping[c] * (plan[c][1] - dq[c])) + u[c] for c in (0, 1)]
         # fatigue caps what the patient can produce, (1 − M_F) of its strongest (the residual capacity)
         cap = self.capacity * p.max_torque
-        if h > 0.0 and self._uses_fatigue():
+        if h > 0.0 and self.tires:
             load = ops.minimum(ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1])) / p.max_torque, 1.0)
             self.fatigue = fatigue_step(*self.fatigue, load, h, p.fatigue_rate, p.fatigue_recovery,
                                         p.fatigue_drive, ops)
@@ -193,9 +194,6 @@ class PatientModel:
                  + tremor(p.tremor_amplitude[c], p.tremor_frequency, self.phase[c], t, ops))
             out.append(base[c] + ops.maximum(ops.minimum(x, lim), -lim))
         return out[0], out[1]
-
-    def _uses_fatigue(self) -> bool:
-        return bool(np.any(np.asarray(self.p.fatigue_rate, dtype=float) > 0.0))
 
     def end_trial(self) -> None:
         """After a trial's last state: the effort of the next trial from this trial's mean error to the
@@ -210,7 +208,7 @@ class PatientModel:
                 both = [adapt_two_state(self.u_fast[c], self.u_slow[c], e[c], p.adaptation_fast,
                                         p.adaptation_slow, p.adaptation_gain) for c in (0, 1)]
                 self.u_fast, self.u_slow = (both[0][0], both[1][0]), (both[0][1], both[1][1])
-            if self._uses_fatigue() and np.any(np.asarray(p.fatigue_rest, dtype=float) > 0.0):
+            if self.tires and any_positive(p.fatigue_rest):
                 self.rest(p.fatigue_rest)
         self.trial += 1
         self._begin(0.0 * self._err[0])

@@ -30,10 +30,9 @@ def _timed(fn):
 
 
 def _local(workers: int):
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
     t0 = time.perf_counter()
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                           silence_logs=40)
+    cluster = benchmark.local_cluster(workers)
     client = Client(cluster)
     return cluster, client, time.perf_counter() - t0
 
