@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -45,34 +46,77 @@ def _session(tmp_path, *extra):
     return p, lines, url, out, bag
 
 
-def _client(url: str, got: dict, schemas: dict, done: threading.Event) -> None:
-    """Subscribe to WANT as their channels are advertised; keep every message (log time, payload)."""
-    subs = {}
+class _Subscriber:
+    """Subscribes to the channels of ``want`` (None: every one) as they are advertised (``topic``:
+    subscription id → topic, ``schemas``: topic → its advertised channel). foxglove-sdk 0.30.3 sends an
+    advertisement before it registers the channel for the client (and may be descheduled between the
+    two), so a subscription sent at once is now and then refused with a status "Unknown channel ID: N"
+    (under load, a few in a hundred of the channels advertised to a connected client): a correct
+    client subscribes again, here on each message it reads after the refusal (the view's server time
+    comes at 10 Hz), at most ``RETRIES`` times per channel; ``statuses`` keeps every status."""
+
+    RETRIES = 50
+
+    def __init__(self, ws, want=WANT):
+        self.ws, self.want = ws, want
+        self.topic: dict = {}
+        self.schemas: dict = {}
+        self.statuses: list = []
+        self._sub_of: dict = {}     # channel id → subscription id
+        self._tries: dict = {}      # channel id → subscriptions sent
+        self._refused: set = set()  # channel ids to subscribe again
+
+    def read(self, m) -> tuple | None:
+        """Handle a message ``m`` from the server (None: ``recv`` timed out): ``(topic, log time ns,
+        payload)`` for message data, else None. The channels refused before it are subscribed again."""
+        for channel in [c for c in self._refused if self._tries[c] <= self.RETRIES]:
+            self._refused.discard(channel)
+            self._subscribe(channel)
+        if isinstance(m, bytes) and m[0] == 0x01:       # message data: subscription id, log time, payload
+            sid, log_ns = struct.unpack_from("<IQ", m, 1)
+            return self.topic[sid], log_ns, bytes(m[13:])
+        op = json.loads(m) if isinstance(m, str) else {}
+        if op.get("op") == "advertise":
+            for ch in op["channels"]:
+                if (self.want is None or ch["topic"] in self.want) and ch["topic"] not in self.schemas:
+                    self.schemas[ch["topic"]] = ch
+                    self.topic[len(self.topic) + 1] = ch["topic"]
+                    self._sub_of[ch["id"]] = len(self.topic)
+                    self._subscribe(ch["id"])
+        elif op.get("op") == "status":
+            self.statuses.append(op.get("message"))
+            # not again at once: the server may still be between advertising and registering it
+            if (refused := re.fullmatch(r"Unknown channel ID: (\d+)", op.get("message", ""))) \
+                    and int(refused[1]) in self._sub_of:
+                self._refused.add(int(refused[1]))
+        return None
+
+    def _subscribe(self, channel: int) -> None:
+        self._tries[channel] = self._tries.get(channel, 0) + 1
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": self._sub_of[channel],
+                                                                       "channelId": channel}]}))
+
+
+def _client(url: str, got: dict, viewer: dict, done: threading.Event) -> None:
+    """Subscribe to WANT as their channels are advertised; keep every message (log time, payload) by
+    topic in ``got``; ``viewer["sub"]``: its :class:`_Subscriber`."""
     with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
+        sub = viewer["sub"] = _Subscriber(ws)
         while not done.is_set():
             try:
                 m = ws.recv(timeout=0.5)
             except TimeoutError:
-                continue
+                m = None
             except ConnectionClosed:
                 return
-            if isinstance(m, str):
-                op = json.loads(m)
-                for ch in op.get("channels", []) if op.get("op") == "advertise" else []:
-                    if ch["topic"] in WANT and ch["topic"] not in schemas:
-                        schemas[ch["topic"]] = ch
-                        subs[len(subs) + 1] = ch["topic"]
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(subs),
-                                                                                   "channelId": ch["id"]}]}))
-            elif m[0] == 0x01:      # message data: subscription id, log time, payload
-                sub, log_ns = struct.unpack_from("<IQ", m, 1)
-                got.setdefault(subs[sub], []).append((log_ns, bytes(m[13:])))
+            if data := sub.read(m):
+                got.setdefault(data[0], []).append(data[1:])
 
 
 def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
     p, lines, url, out, bag = _session(tmp_path)
-    got, schemas, done = {}, {}, threading.Event()
-    client = threading.Thread(target=_client, args=(url, got, schemas, done), daemon=True)
+    got, viewer, done = {}, {}, threading.Event()
+    client = threading.Thread(target=_client, args=(url, got, viewer, done), daemon=True)
     client.start()
     try:
         p.wait(timeout=600)
@@ -82,6 +126,7 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
     assert p.returncode == 0, "".join(lines)[-3000:]
     res = json.loads(out.read_text())
     assert res["view"] == url
+    schemas, statuses = viewer["sub"].schemas, viewer["sub"].statuses
     assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2}))
     with open(bag, "rb") as f:
         r = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -93,7 +138,7 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
         ch = schemas[topic]     # the same full definition as the bag's, so a viewer needs no ROS install
         assert (ch["encoding"], ch["schemaEncoding"]) == ("cdr", "ros2msg")
         assert (ch["schemaName"], ch["schema"]) == (bag_schemas[topic].name, bag_schemas[topic].data.decode())
-        assert len(got.get(topic, [])) > 50, {t: len(v) for t, v in got.items()}
+        assert len(got.get(topic, [])) > 50, ({t: len(v) for t, v in got.items()}, statuses)
     decode = {t: DecoderFactory().decoder_for("cdr", Schema(id=1, name=schemas[t]["schemaName"], encoding="ros2msg",
                                                             data=schemas[t]["schema"].encode())) for t in WANT}
     by_stamp = {(m.header.stamp.sec, m.header.stamp.nanosec): m for m in recorded["/joint_states"]}
@@ -114,22 +159,18 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
 
 
 def test_a_viewer_that_never_reads_does_not_hold_the_graph_nor_does_the_view_lost(tmp_path):
-    """A client that subscribes to the graph's topics and then never reads: trial 1 still runs (the
-    server dropped for it instead of waiting); then the view's process is killed (SIGKILL): the session
-    still ends, equal to offline, with a complete bag and the view's exit in its JSON, and the port
-    refuses a connection."""
+    """A client that subscribes to every topic of the graph, reads until WANT's messages arrive, then
+    never reads: trial 1 still runs (the server dropped for it instead of waiting); then the view's
+    process is killed (SIGKILL): the session still ends, equal to offline, with a complete bag and the
+    view's exit in its JSON, and the port refuses a connection."""
     p, lines, url, out, bag = _session(tmp_path)
     with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
-        ids, topics_seen = [], set()
+        sub, delivered = _Subscriber(ws, want=None), set()
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not set(WANT) <= topics_seen:
-            op = json.loads(m) if isinstance(m := ws.recv(timeout=30), str) else {}
-            fresh = [ch for ch in op.get("channels", []) if op.get("op") == "advertise"]
-            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": len(ids) + k + 1, "channelId": ch["id"]}
-                                                                     for k, ch in enumerate(fresh)]}))
-            ids += [ch["id"] for ch in fresh]
-            topics_seen |= {ch["topic"] for ch in fresh}
-        assert set(WANT) <= topics_seen, topics_seen
+        while time.monotonic() < deadline and not set(WANT) <= delivered:     # its subscriptions hold
+            if data := sub.read(ws.recv(timeout=30)):
+                delivered.add(data[0])
+        assert set(WANT) <= delivered, (delivered, sub.statuses)
         # from here on it never reads
         wait_until(lambda: p.poll() is not None or any(": trial 1/" in ln or ln.startswith("trial 1/") for ln in lines),
                    300, what="trial 1's end")
@@ -162,8 +203,8 @@ def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_pa
                           "--speed", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first = p.stdout.readline()
     assert first.startswith("bag view on ws://"), first + p.stdout.read()
-    got, schemas, done = {}, {}, threading.Event()
-    client = threading.Thread(target=_client, args=(first.split()[3].rstrip(":"), got, schemas, done), daemon=True)
+    got, viewer, done = {}, {}, threading.Event()
+    client = threading.Thread(target=_client, args=(first.split()[3].rstrip(":"), got, viewer, done), daemon=True)
     client.start()
     try:
         rest = p.communicate(timeout=120)[0]
@@ -171,6 +212,6 @@ def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_pa
         done.set()
         client.join(timeout=10)
     assert p.returncode == 0 and "played" in rest, rest
-    assert schemas["/joint_states"]["schema"] == schema.data.decode()
+    assert viewer["sub"].schemas["/joint_states"]["schema"] == schema.data.decode()
     payloads = [data for _, data in got["/joint_states"]]
     assert payloads == recorded, (len(payloads), len(recorded))      # every one, in the bag's order

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import socket
 import statistics
 import threading
@@ -41,25 +42,35 @@ def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
     else:
         return
     with ws:
-        n, seen = 0, set()
+        n, seen, ids, refused = 0, set(), {}, []     # ids: channel → subscription id
         while not stop.is_set():
             try:
                 m = ws.recv(timeout=0.2)
             except TimeoutError:
-                continue
+                m = None
             except ConnectionClosed:
                 break
+            # foxglove-sdk advertises a channel before it registers it for the client: a subscription
+            # it refused ("Unknown channel ID") is sent again on the next message read, not at once
+            if refused:
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": ids[c], "channelId": c}
+                                                                         for c in refused]}))
+                refused.clear()
             if isinstance(m, str):
                 op = json.loads(m)
                 if op.get("op") == "advertise":
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                         {"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(op["channels"])]}))
+                    ids |= {ch["id"]: n + k + 1 for k, ch in enumerate(op["channels"])}
                     n += len(op["channels"])
                     seen |= {ch["topic"] for ch in op["channels"]}
                     if not reads and {"/joint_states", "/stiffness"} <= seen:
                         stop.wait()     # subscribed to the graph's fast topics: never reads again
                         break
-            else:
+                elif op.get("op") == "status" and (r := re.fullmatch(r"Unknown channel ID: (\d+)", op["message"])):
+                    refused.append(int(r[1]))
+                    counts["refused"] = counts.get("refused", 0) + 1
+            elif m is not None:
                 counts["messages"] = counts.get("messages", 0) + 1
 
 
@@ -77,7 +88,8 @@ def run(scenario: str, over: dict, how: str) -> dict:
         if t:
             t.join(timeout=10)
     end = res["session_end"] | res["nodes"]["/robot_sim"]
-    return {"steps_per_s": end["steps"] / end["run_wall_s"], "viewer_messages": counts.get("messages", 0)}
+    return {"steps_per_s": end["steps"] / end["run_wall_s"], "viewer_messages": counts.get("messages", 0),
+            "viewer_refused": counts.get("refused", 0)}
 
 
 def _main(argv=None) -> int:
@@ -94,6 +106,7 @@ def _main(argv=None) -> int:
     ways = ("off", "no viewer", "reading", "never reading")
     runs = {w: [] for w in ways}
     got = {w: [] for w in ways}
+    refused = {w: 0 for w in ways}
     print(f"bench view: {a.scenario}, lockstep, two-process layout, {a.seconds:g} s simulated per run, "
           f"{a.repeat} rounds (interleaved)", flush=True)
     for r in range(a.repeat):
@@ -101,15 +114,19 @@ def _main(argv=None) -> int:
             x = run(a.scenario, over, w)
             runs[w].append(x["steps_per_s"])
             got[w].append(x["viewer_messages"])
+            refused[w] += x["viewer_refused"]
         print(f"  round {r + 1}: " + "  ".join(f"{w} {runs[w][-1]:6.0f}" for w in ways) + " steps/s; the reading "
               f"viewer got {got['reading'][-1]} messages", flush=True)
+    if any(refused.values()):
+        print("note: the server refused subscriptions it had just advertised (foxglove-sdk), sent again: "
+              + ", ".join(f"{w} {n}" for w, n in refused.items() if n), flush=True)
     out = {"scenario": a.scenario, "seconds": a.seconds, "repeat": a.repeat, "ways": {}}
     print(f"\n{'view':14s} {'steps/s':>8s} {'/ no view':>18s} {'/ view, no viewer':>18s}")
     for w in ways:
         ratio, alone = paired(runs[w], runs["off"]), paired(runs[w], runs["no viewer"])
         out["ways"][w] = {"steps_per_s": statistics.median(runs[w]), "over_off": ratio["median"], "ratio_range": ratio,
                           "over_no_viewer": alone["median"], "over_no_viewer_range": alone, "runs": runs[w],
-                          "viewer_messages": got[w]}
+                          "viewer_messages": got[w], "viewer_refused": refused[w]}
         print(f"{w:14s} {statistics.median(runs[w]):8.0f} {shown(ratio):>18s} {shown(alone):>18s}")
     write_json(a.json, out)
     return 0
