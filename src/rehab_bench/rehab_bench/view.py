@@ -32,7 +32,8 @@ def free_port() -> int:
 
 def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
     """A Foxglove client: connects as soon as the server listens, subscribes to every channel
-    advertised, then reads all (``reads``) or nothing."""
+    advertised, then reads all (``reads``) or, once /joint_states and /stiffness have come (its
+    subscriptions hold), nothing. ``counts``: messages read, subscriptions the server refused."""
     while not stop.is_set():
         try:
             ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[PROTOCOL], open_timeout=2, max_size=None)
@@ -42,7 +43,7 @@ def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
     else:
         return
     with ws:
-        n, seen, ids, refused = 0, set(), {}, []     # ids: channel → subscription id
+        ids, topic, refused, delivered = {}, {}, [], set()    # channel → subscription id → topic
         while not stop.is_set():
             try:
                 m = ws.recv(timeout=0.2)
@@ -59,19 +60,22 @@ def viewer(port: int, reads: bool, stop: threading.Event, counts: dict) -> None:
             if isinstance(m, str):
                 op = json.loads(m)
                 if op.get("op") == "advertise":
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                        {"id": n + k + 1, "channelId": ch["id"]} for k, ch in enumerate(op["channels"])]}))
-                    ids |= {ch["id"]: n + k + 1 for k, ch in enumerate(op["channels"])}
-                    n += len(op["channels"])
-                    seen |= {ch["topic"] for ch in op["channels"]}
-                    if not reads and {"/joint_states", "/stiffness"} <= seen:
-                        stop.wait()     # subscribed to the graph's fast topics: never reads again
-                        break
-                elif op.get("op") == "status" and (r := re.fullmatch(r"Unknown channel ID: (\d+)", op["message"])):
+                    fresh = {ch["id"]: len(ids) + k + 1 for k, ch in enumerate(op["channels"])}
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": s, "channelId": c}
+                                                                             for c, s in fresh.items()]}))
+                    ids |= fresh
+                    topic |= {fresh[ch["id"]]: ch["topic"] for ch in op["channels"]}
+                elif op.get("op") == "status" and (r := re.fullmatch(r"Unknown channel ID: (\d+)",
+                                                                      op.get("message", ""))):
                     refused.append(int(r[1]))
                     counts["refused"] = counts.get("refused", 0) + 1
             elif m is not None:
                 counts["messages"] = counts.get("messages", 0) + 1
+                if m[0] == 0x01:        # message data: its subscription id first
+                    delivered.add(topic.get(int.from_bytes(m[1:5], "little")))
+                if not reads and {"/joint_states", "/stiffness"} <= delivered:
+                    stop.wait()     # its subscriptions to the graph's fast topics hold: never reads again
+                    break
 
 
 def run(scenario: str, over: dict, how: str) -> dict:
