@@ -77,10 +77,20 @@ def test_executable_is_where_ros2_run_looks_and_refuses_a_bad_parameter(pkg, exe
     assert want in errors[0], errors[0]
 
 
+#: the teardown turn's bounded wait for the previous process's departure ran out (it went ahead, and
+#: said so): a machine stall, or a departure notice DDS lost (then the participant leaves only when
+#: its lease expires)
+LATE_DEPARTURE = re.compile(r"warning: the participant \w+ of pid \d+ was still in the graph after")
+
+
 @pytest.mark.parametrize("layout", sorted(session.LAYOUTS))
 def test_session_layout_equals_offline(layout, ros_domain, tmp_path):
-    res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
-                              quiet=True, timeout=120, tmp_dir=str(tmp_path))
+    for attempt in range(3):        # a session whose only warning is a late departure runs again
+        res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
+                                  quiet=True, timeout=120, tmp_dir=str(tmp_path))
+        if not res["warnings"] or not all(LATE_DEPARTURE.search(w) for w in res["warnings"]):
+            break
+        print(f"attempt {attempt + 1}: {res['warnings']}")
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     assert res["foreign_publishers"] == {} and res["rejected_by_supervisor"] == {}      # no stranger, none seen
