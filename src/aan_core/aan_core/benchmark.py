@@ -55,6 +55,12 @@ TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_eff
          "rms_robot_torque", "sparc", "observer_error", "fault")
 
 
+def _label(key: str) -> str:
+    """A metric's label with its unit: ``RMS error (rad)``."""
+    label, unit = METRICS[key]
+    return label + (f" ({unit})" if unit else "")
+
+
 def _value(t, key, sc=None):
     if key == "fault":
         # a trial the controller could not keep in hand: its velocity limit latched, or a command at the
@@ -152,11 +158,10 @@ def run(cohort: Cohort, controllers, patients: int, trials: int, seed: int = 0, 
         finally:
             if cluster is not None:
                 cluster.close()
-    out = {}
+    # a patient's class comes from (seed, index) alone: the same under every controller
+    out = {"classes": [x for a, _ in parts for x in got[(controllers[0], a)]["classes"]]}
     for c in controllers:
-        pieces = [got[(c, a)] for a, _ in parts]
-        out[c] = {k: np.concatenate([p[k] for p in pieces]) for k in METRICS}
-        out["classes"] = [x for p in pieces for x in p["classes"]]
+        out[c] = {k: np.concatenate([got[(c, a)][k] for a, _ in parts]) for k in METRICS}
     return out
 
 
@@ -197,7 +202,7 @@ def _cell(ms, digits=3):
 def table(summary: dict, class_names) -> str:
     """The controller × metric table (mean ± sd over patients), then a block per class."""
     lines = []
-    head = ["controller"] + [METRICS[k][0] + (f" ({METRICS[k][1]})" if METRICS[k][1] else "") for k in TABLE]
+    head = ["controller"] + [_label(k) for k in TABLE]
     rows = [[c] + [_cell(s["table"][k]) for k in TABLE] for c, s in summary.items()]
     lines += _grid(head, rows)
     for cl in class_names:
@@ -230,8 +235,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str) -> list[str]:
             sd = np.array([np.nan if r is None else r["sd"] for r in rows])
             ax.plot(x, mean, marker="o", ms=3, label=c)
             ax.fill_between(x, mean - sd, mean + sd, alpha=0.15)
-        label, unit = METRICS[key]
-        ax.set(xlabel="trial", ylabel=label + (f" ({unit})" if unit else ""), title=label)
+        ax.set(xlabel="trial", ylabel=_label(key), title=METRICS[key][0])
         ax.grid(alpha=0.3)
     axes.flat[0].legend(fontsize=8)
     paths.append(str(d / "learning_curves.png"))
@@ -253,8 +257,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str) -> list[str]:
         for i, box in enumerate(bp["boxes"]):
             box.set_facecolor(colors[i % len(controllers)])
         ax.set_xticks(ticks, names)
-        label, unit = METRICS[key]
-        ax.set(ylabel=label + (f" ({unit})" if unit else ""), title=f"{label} per class (patient means)")
+        ax.set(ylabel=_label(key), title=f"{METRICS[key][0]} per class (patient means)")
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend([bp["boxes"][k] for k in range(len(controllers))], controllers, fontsize=8)
     paths.append(str(d / "classes.png"))

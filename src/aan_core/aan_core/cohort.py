@@ -81,8 +81,12 @@ class Cohort:
         """Patient ``index`` as a scenario (the task with its values and ``overrides``), and its class."""
         cls, values = self.draw(seed, index)
         values.update(overrides or {})
-        sc = check_whole(self.base.replace(**{k.replace(".", "__"): v for k, v in values.items()}))
-        return cls, Scenario(f"{self.name}[{index}]", sc.values)
+        return cls, Scenario(f"{self.name}[{index}]", _task_with(self.base, values).values)
+
+
+def _task_with(base: Scenario, values: dict) -> Scenario:
+    """The task ``base`` with ``values`` (ROS name → value), through every check of a whole scenario."""
+    return check_whole(base.replace(**{k.replace(".", "__"): v for k, v in values.items()}))
 
 
 def _drawn(common: dict, specs: dict, rng) -> dict:
@@ -95,13 +99,12 @@ def _sample(key: str, spec, rng):
     n = p.length if p.kind == "double_array" else None
     if isinstance(spec, dict):
         (kind, args), = spec.items()
-        size = n or None
         if kind == "uniform":
-            x = rng.uniform(args[0], args[1], size)
+            x = rng.uniform(args[0], args[1], n)
         elif kind == "normal":
-            x = rng.normal(args[0], args[1], size)
+            x = rng.normal(args[0], args[1], n)
         else:
-            x = rng.lognormal(args[0], args[1], size)
+            x = rng.lognormal(args[0], args[1], n)
         # into the parameter's range, inside an open end
         lo = -math.inf if p.lo is None else (np.nextafter(p.lo, math.inf) if p.lo_open else p.lo)
         hi = math.inf if p.hi is None else (np.nextafter(p.hi, -math.inf) if p.hi_open else p.hi)
@@ -143,7 +146,7 @@ def _check_spec(source: str, key: str, spec):
 
 def load_cohort(name_or_path: str) -> Cohort:
     """Load and validate a cohort (a shipped name or a path); :class:`ScenarioError` naming what is wrong.
-    Every class is checked by drawing one patient of it through the scenario's own checks."""
+    Every class is checked by drawing :data:`CHECKED` patients of it through the scenario's own checks."""
     path = cohort_path(name_or_path)
     source = str(name_or_path)
     doc = load_yaml(path.read_text(), source)
@@ -184,9 +187,8 @@ def load_cohort(name_or_path: str) -> Cohort:
     for name, (_, specs) in cohort.classes.items():
         for k in range(CHECKED):
             rng = np.random.default_rng([0, 2**31, k])
-            values = _drawn(common, specs, rng)
             try:
-                check_whole(base.replace(**{key.replace(".", "__"): v for key, v in values.items()}))
+                _task_with(base, _drawn(common, specs, rng))
             except ScenarioError as e:
                 raise ScenarioError(f"{source}: class {name!r}: a patient it can draw is refused: {e}") from None
     return cohort

@@ -378,11 +378,10 @@ def build(name: str, given: dict) -> Scenario:
     except ValueError as e:
         raise ScenarioError(str(e)) from None
     _check_patient(sc)
-    v = values
-    if v["patient.fatigue.rate"] > 0 and (v["patient.fatigue.rate"] + v["patient.fatigue.drive"]) * dt >= 1.0:
-        raise ScenarioError(f"parameter 'patient.fatigue.drive': (rate + drive) x dt = "
-                            f"{(v['patient.fatigue.rate'] + v['patient.fatigue.drive']) * dt:g} must stay below 1 "
-                            f"(the fatigue model's step is explicit); lower it or dt")
+    rate, drive = values["patient.fatigue.rate"], values["patient.fatigue.drive"]
+    if rate > 0 and (rate + drive) * dt >= 1.0:
+        raise ScenarioError(f"parameter 'patient.fatigue.drive': (rate + drive) x dt = {(rate + drive) * dt:g} "
+                            f"must stay below 1 (the fatigue model's step is explicit); lower it or dt")
     return sc
 
 

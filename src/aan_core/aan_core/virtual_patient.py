@@ -33,12 +33,19 @@ def minimum_jerk(q0, q1, D, t, ops=SCALAR):
     rad/s, rad/s²; velocity and acceleration are zero at both ends and the peak velocity, at ``t = D/2``,
     is ``1.875 (q1 − q0) / D``.
     """
-    tau = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
+    tau, t2, shape = _shape(t, D, ops)
     d = q1 - q0
-    t2 = tau * tau
-    return (q0 + d * t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2),
+    return (q0 + d * t2 * tau * shape,
             d * 30.0 * t2 * (1.0 - 2.0 * tau + t2) / D,
             d * 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2) / (D * D))
+
+
+def _shape(t, D, ops):
+    """``(τ, τ², 10 − 15τ + 6τ²)`` of :func:`minimum_jerk` (``τ = t / D`` held in [0, 1]): the covered
+    fraction of the way is ``τ³ (10 − 15τ + 6τ²)``."""
+    tau = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
+    t2 = tau * tau
+    return tau, t2, 10.0 - 15.0 * tau + 6.0 * t2
 
 
 def planned(q0, q1, D, rom, t, ops=SCALAR, full=None):
@@ -46,9 +53,8 @@ def planned(q0, q1, D, rom, t, ops=SCALAR, full=None):
     (s) stopped once it has covered the fraction ``rom`` (0..1) of the way. Returns ``(q, q̇)``.
     ``full``: that movement's :func:`minimum_jerk` at ``t``, if the caller has it already."""
     q, dq, _ = full if full is not None else minimum_jerk(q0, q1, D, t, ops)
-    frac = ops.minimum(ops.maximum(t / D, 0.0), 1.0)
-    frac = frac * frac * frac * (10.0 - 15.0 * frac + 6.0 * frac * frac)     # the covered fraction
-    inside = frac < rom
+    tau, t2, shape = _shape(t, D, ops)
+    inside = t2 * tau * shape < rom                                         # the covered fraction
     return ops.where(inside, q, q0 + rom * (q1 - q0)), ops.where(inside, dq, 0.0 * dq)
 
 
