@@ -35,7 +35,7 @@ def _summary() -> TrialSummary:
 @pytest.mark.parametrize("make", [_summary, lambda: TrialEvent(trial=3, kind=TrialEvent.ABORT, reason="e-stop"),
                                   lambda: StiffnessStamped(k=[1.0, 0.5, 0.5, 2.0]),
                                   lambda: SafetyEvent(node="/robot_sim", kind=SafetyEvent.STANDSTILL, after=0.2),
-                                  lambda: TrialStatus(phase=TrialStatus.RUNNING, trial=1, elapsed=0.5)],
+                                  lambda: TrialStatus(state=TrialStatus.RUNNING, trial=1, elapsed=0.5)],
                          ids=["TrialSummary", "TrialEvent", "StiffnessStamped", "SafetyEvent", "TrialStatus"])
 def test_a_message_decodes_with_its_rosbag2_definition(make):
     msg = make()
