@@ -17,15 +17,15 @@ COMMANDS = "commands"                          # controller → robot (Float64Mu
 ESTIMATE = "interaction_torque_estimate"       # observer → controller (JointState, effort)
 INTERACTION = "interaction_torque"             # plant → controller (JointState, effort): measured τ_i
 HANDLE_WRENCH = "handle_wrench"                # plant (WrenchStamped): the handle F/T sensor
-STIFFNESS = "stiffness"                        # controller (std_msgs/Float64MultiArray, 2x2 row-major)
-TRIAL_SUMMARY = "trial_summary"                # controller (diagnostic_msgs/DiagnosticStatus), per trial
-TRIAL_EVENT = "trial_event"                    # lockstep: plant, real time: controller (DiagnosticStatus): start/end/...
+STIFFNESS = "stiffness"                        # controller (rehab_interfaces/StiffnessStamped), one per command
+TRIAL_SUMMARY = "trial_summary"                # controller (rehab_interfaces/TrialSummary), per trial
+TRIAL_EVENT = "trial_event"                    # lockstep: plant, real time: controller (rehab_interfaces/TrialEvent)
 TRIAL_COMMAND = "trial_manager/command"         # operator → controller, real time (std_msgs/String): start [T]/abort/end
-TRIAL_STATUS = "trial_status"                  # controller, real time (DiagnosticStatus, 10 Hz): the trial manager's state
+TRIAL_STATUS = "trial_status"                  # controller, real time (rehab_interfaces/TrialStatus, 10 Hz)
 DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
 E_STOP = "e_stop"                              # anyone → every node (std_msgs/Bool): true latches the e-stop
 SAFETY_RESET = "safety_reset"                  # operator → every node (std_msgs/Empty): releases e-stop and protective stop
-SAFETY_EVENT = "safety_event"                  # plant, controller (DiagnosticStatus): protective_stop/standstill/e_stop/reset
+SAFETY_EVENT = "safety_event"                  # every node (rehab_interfaces/SafetyEvent): protective stop/standstill/reset
 CLOCK = "clock"                                # plant (rosgraph_msgs/Clock): simulated time, one per robot
 #                                                 (/clock in the root namespace; a use_sim_time node of a
 #                                                 namespaced robot remaps /clock to it: -r /clock:=/finger1/clock)
@@ -44,16 +44,16 @@ GRAPH_TOPICS = {
     ESTIMATE: "sensor_msgs/msg/JointState",
     INTERACTION: "sensor_msgs/msg/JointState",
     HANDLE_WRENCH: "geometry_msgs/msg/WrenchStamped",
-    STIFFNESS: "std_msgs/msg/Float64MultiArray",
-    TRIAL_SUMMARY: "diagnostic_msgs/msg/DiagnosticStatus",
-    TRIAL_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
-    TRIAL_STATUS: "diagnostic_msgs/msg/DiagnosticStatus",
+    STIFFNESS: "rehab_interfaces/msg/StiffnessStamped",
+    TRIAL_SUMMARY: "rehab_interfaces/msg/TrialSummary",
+    TRIAL_EVENT: "rehab_interfaces/msg/TrialEvent",
+    TRIAL_STATUS: "rehab_interfaces/msg/TrialStatus",
     TRIAL_COMMAND: "std_msgs/msg/String",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
     E_STOP: "std_msgs/msg/Bool",
     SAFETY_RESET: "std_msgs/msg/Empty",
-    SAFETY_EVENT: "diagnostic_msgs/msg/DiagnosticStatus",
+    SAFETY_EVENT: "rehab_interfaces/msg/SafetyEvent",
 }
 
 #: each managed node's lifecycle transitions (rcl_lifecycle's ``~/transition_event``: reliable, volatile)
