@@ -28,10 +28,10 @@ import time
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialEvent, TrialSummary
 from scipy.integrate import odeint
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Float64MultiArray, String
@@ -51,6 +51,9 @@ CONTROLLED = ["mcp", "pip"]
 PATIENT_TORQUE = np.array([10.0, 0.0])           # paper-3.1a's constant push, N·m
 #: SCHED_FIFO priority of the observer and controller (the robot's driver runs above them)
 GRAPH_PRIORITY = 40
+#: the trial events' kinds by name, from the interface's own constants
+EVENT_KINDS = {TrialEvent.START: "start", TrialEvent.END: "end", TrialEvent.ABORT: "abort",
+               TrialEvent.SESSION_END: "session_end", TrialEvent.REFUSED: "refused", TrialEvent.FAULT: "fault"}
 
 
 def _needs_realtime_priority():
@@ -80,7 +83,7 @@ class ForeignFinger(Node):
         self.pub = self.create_publisher(JointState, "/joint_states", 10)      # rclcpp's default QoS
         self.create_subscription(Float64MultiArray, "/effort_controller/commands", self.on_command, 10)
         # the trial manager's event: a trial starts at t0_ns; a real robot would home (here: at once)
-        self.create_subscription(DiagnosticStatus, "/trial_event", self.on_event,
+        self.create_subscription(TrialEvent, "/trial_event", self.on_event,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                             durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.stop = threading.Event()
@@ -91,11 +94,10 @@ class ForeignFinger(Node):
                 self.effort = np.array(msg.data, float)
                 self.commands += 1
 
-    def on_event(self, msg: DiagnosticStatus):
-        values = {kv.key: kv.value for kv in msg.values}
-        if msg.message == "start" and "t0_ns" in values:
+    def on_event(self, msg: TrialEvent):
+        if msg.kind == TrialEvent.START:
             with self.lock:
-                self.reset_at = int(json.loads(values["t0_ns"]))
+                self.reset_at = msg.t0.sec * 10**9 + msg.t0.nanosec
 
     def dynamics(self, x, t, tau):
         p = self.p
@@ -217,21 +219,22 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     ui = ros.node("therapist_ui")
     summaries, estimates, stiffness, commands = [], [], [], []
     ui.create_subscription(Float64MultiArray, "/effort_controller/commands", lambda m: commands.append(1), 10)
-    ui.create_subscription(DiagnosticStatus, "/trial_summary",
-                           lambda m: summaries.append(json.loads({kv.key: kv.value for kv in m.values}["json"])),
+    ui.create_subscription(TrialSummary, "/trial_summary",
+                           lambda m: summaries.append({"index": m.index, "velocity_fault": m.velocity_fault,
+                                                       "tracking_error": list(m.tracking_error),
+                                                       "w": m.w if m.has_w else None}),
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
     ui.create_subscription(JointState, "/interaction_torque_estimate",
                            lambda m: estimates.append(dict(zip(m.name, m.effort))), 1000)
-    ui.create_subscription(Float64MultiArray, "/stiffness", lambda m: stiffness.append(tuple(m.data)), 1000)
+    ui.create_subscription(StiffnessStamped, "/stiffness", lambda m: stiffness.append(tuple(m.k)), 1000)
     events, reasons, resets = [], [], []
-    ui.create_subscription(DiagnosticStatus, "/trial_event",
-                           lambda m: (events.append(m.message),
-                                      reasons.append({kv.key: kv.value for kv in m.values}.get("reason"))),
+    ui.create_subscription(TrialEvent, "/trial_event",
+                           lambda m: (events.append(EVENT_KINDS[m.kind]), reasons.append(m.reason or None)),
                            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                       durability=DurabilityPolicy.TRANSIENT_LOCAL))
-    ui.create_subscription(DiagnosticStatus, "/safety_event",
-                           lambda m: resets.append(1) if m.message == "reset" else None, 10)
+    ui.create_subscription(SafetyEvent, "/safety_event",
+                           lambda m: resets.append(1) if m.kind == SafetyEvent.RESET else None, 10)
     reset = ui.create_publisher(Empty, "/safety_reset", 10)
     # trials are driven on the trial manager's topic (a service's first answer to a new client
     # stalls the controller's process while Fast DDS matches it: docs/realtime.md); the session ends by service

@@ -12,6 +12,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
+from rehab_interfaces.msg import SafetyEvent, TrialEvent, TrialStatus
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Empty, String
 from std_srvs.srv import Trigger
@@ -23,7 +24,7 @@ from aan_core.plant import DivergenceError
 from rehab_bench import callbacks as bench_callbacks
 from rehab_bench import ring
 from rehab_bringup import graph, inprocess
-from rehab_runtime import msgs, runner, topics
+from rehab_runtime import msgs, runner, topics, typed
 
 from helpers import SHORT, assert_equal_to_offline, wait_until
 
@@ -197,8 +198,8 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
 
 def _safety_events(node) -> list:
     got = []
-    node.create_subscription(DiagnosticStatus, topics.SAFETY_EVENT,
-                             lambda m: got.append((m.message, msgs.status_values(m))), topics.GRAPH_QOS)
+    node.create_subscription(SafetyEvent, topics.SAFETY_EVENT,
+                             lambda m: got.append((typed.SAFETY_NAMES[m.kind], typed.safety_dict(m))), topics.GRAPH_QOS)
     return got
 
 
@@ -215,15 +216,14 @@ def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_
     plant = nodes[P.PLANT]
     fake = ros.node("fake_controller")
     pub = fake.create_publisher(JointState, topics.COMMAND, 10)
-    events = fake.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
+    events = fake.create_publisher(TrialEvent, topics.TRIAL_EVENT, topics.GRAPH_QOS)
     reset = fake.create_publisher(Empty, topics.SAFETY_RESET, topics.COMMAND_QOS)
     safety = _safety_events(fake)
     answered, seen = [], {}
 
     def on_state(m):
         if not answered:        # a trial from this state on (the plant counts the trials' steps only)
-            t0 = msgs.ns_of(m.header.stamp)
-            events.publish(msgs.status("trial_event", "start", {"trial": 1, "period": 60.0, "t0_ns": t0}))
+            events.publish(TrialEvent(kind=TrialEvent.START, trial=1, period=60.0, t0=m.header.stamp, tick=-1))
         if len(answered) < 20:
             answered.append(msgs.ns_of(m.header.stamp))
             pub.publish(msgs.joint_state(m.header.stamp, ("joint1", "joint2"), effort=(5.0, 5.0)))
@@ -233,7 +233,7 @@ def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_
             seen["reset"] = (tuple(m.position), tuple(m.velocity))
             reset.publish(Empty())
         elif "reset" in seen and plant.stop.count >= 2 and not plant.done:
-            events.publish(DiagnosticStatus(name="trial_event", message="session_end"))
+            events.publish(TrialEvent(kind=TrialEvent.SESSION_END, tick=-1))
     fake.create_subscription(JointState, topics.JOINT_STATES, on_state, topics.input_qos("best_effort"))
     assert spin_graph(ros, nodes, deadline_s=30.0) == 0
     stats = plant.counters()
@@ -392,8 +392,8 @@ def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(
     op = ros.node("therapist")
     trial = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
     starts = []
-    op.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, lambda m: starts.append(msgs.status_values(m))
-                           if m.message == "start" else None, topics.GRAPH_QOS)
+    op.create_subscription(TrialEvent, topics.TRIAL_EVENT, lambda m: starts.append(typed.event_dict(m))
+                           if m.kind == TrialEvent.START else None, topics.GRAPH_QOS)
     wait_until(lambda: ctl.last_stamp is not None and trial.get_subscription_count() > 0, 20.0, ros.spin, "states")
     trial.publish(String(data="start"))
     wait_until(lambda: ctl.ctl.running, 5.0, ros.spin, "trial 1 running")
@@ -503,9 +503,9 @@ def test_the_trial_manager_runs_trials_on_command(ros):
         ros.add(n)
     op = ros.node("operator")
     events, status = [], []
-    op.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT,
-                           lambda m: events.append((m.message, msgs.status_values(m))), topics.GRAPH_QOS)
-    op.create_subscription(DiagnosticStatus, topics.TRIAL_STATUS, lambda m: status.append(msgs.status_values(m)), 100)
+    op.create_subscription(TrialEvent, topics.TRIAL_EVENT,
+                           lambda m: events.append((typed.EVENT_NAMES[m.kind], typed.event_dict(m))), topics.GRAPH_QOS)
+    op.create_subscription(TrialStatus, topics.TRIAL_STATUS, lambda m: status.append(typed.status_dict(m)), 100)
     cmd = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
     end = op.create_client(Trigger, "/aan_controller/end_session")
     wait_until(lambda: cmd.get_subscription_count() > 0 and ctl.last_stamp is not None and end.service_is_ready(),

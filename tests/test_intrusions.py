@@ -35,6 +35,7 @@ STRANGER = textwrap.dedent('''
     from geometry_msgs.msg import WrenchStamped
     from rclpy.signals import SignalHandlerOptions
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rehab_interfaces.msg import TrialEvent, TrialSummary
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
@@ -51,9 +52,6 @@ STRANGER = textwrap.dedent('''
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(round(k * dt * 1e9), 1_000_000_000)
         return m
 
-    def status(values):
-        return DiagnosticStatus(name="x", values=[KeyValue(key=k, value=v) for k, v in values.items()])
-
     makers = []             # (publisher, message for tick k)
     def add(msg_type, topic, make):
         makers.append((node.create_publisher(msg_type, topic, qos), make))
@@ -69,11 +67,10 @@ STRANGER = textwrap.dedent('''
     if "nan" in what:       # a flood of garbage on the observer's output
         add(JointState, "interaction_torque_estimate", lambda k: joint_state("effort", [math.nan, math.nan], k))
     if "summary" in what:   # a plausible claim on trial 1
-        claim = json.dumps({"index": 1, "w": 0.9, "tracking_error": [0.0, 0.0]})
-        add(DiagnosticStatus, "trial_summary", lambda k: status({"json": claim}))
+        claim = TrialSummary(index=1, has_w=True, w=0.9, tracking_error=[0.0, 0.0], law="proposed")
+        add(TrialSummary, "trial_summary", lambda k: claim)
     if "event" in what:     # a session end, over and over
-        add(DiagnosticStatus, "trial_event", lambda k: (lambda m: (setattr(m, "message", "session_end"), m)[-1])(
-            status({"tick": str(k)})))
+        add(TrialEvent, "trial_event", lambda k: TrialEvent(kind=TrialEvent.SESSION_END, tick=k))
     if "diagnostics" in what:   # the plant's end, with perfect figures
         fake = DiagnosticArray(status=[DiagnosticStatus(name="/robot_sim", message="session complete", values=[
             KeyValue(key="missed_fraction", value="0.0")])])

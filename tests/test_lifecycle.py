@@ -12,13 +12,14 @@ from geometry_msgs.msg import WrenchStamped
 from lifecycle_msgs.msg import Transition, TransitionEvent
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rehab_interfaces.msg import SafetyEvent, TrialStatus
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from aan_core import params as P
 from aan_core import scenario
 from rehab_bringup import inprocess
-from rehab_runtime import msgs
+from rehab_runtime import msgs, typed
 
 from helpers import SHORT, assert_equal_to_offline, gravity, wait_until
 
@@ -131,9 +132,9 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
         msgs.ns_of(s.header.stamp), (tuple(s.position), tuple(s.velocity))), 1000)
     probe.create_subscription(JointState, "/torque_command",
                               lambda c: commands.append((msgs.ns_of(c.header.stamp), tuple(c.effort))), 100)
-    probe.create_subscription(DiagnosticStatus, "/safety_event",
-                              lambda e: safety.append((e.message, msgs.status_values(e))), 100)
-    probe.create_subscription(DiagnosticStatus, "/trial_status", lambda s: status.append(msgs.status_values(s)), 10)
+    probe.create_subscription(SafetyEvent, "/safety_event",
+                              lambda e: safety.append((typed.SAFETY_NAMES[e.kind], typed.safety_dict(e))), 100)
+    probe.create_subscription(TrialStatus, "/trial_status", lambda s: status.append(typed.status_dict(s)), 10)
     m = Manager(ros, nodes)
     for n in nodes:
         assert m.transition(n, CONFIGURE), n

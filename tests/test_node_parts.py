@@ -401,8 +401,8 @@ class _Holder(RobotSafety):
     def get_logger(self):
         return types.SimpleNamespace(error=self.errors.append)
 
-    def safety_event(self, kind, values):
-        self.events.append((kind, values))
+    def safety_event(self, kind, **fields):
+        self.events.append((kind, fields))
 
     def held_state(self):
         return self.state
@@ -422,8 +422,8 @@ def test_the_stop_latches_once_says_so_once_and_keeps_its_first_reason():
     assert h.engage_stop("e-stop", abort=False) is False          # latched: the first reason, the first pose
     assert h.stop.reason == "torque commands stale" and h.stop.pose == (0.5, 0.3)   # tau None: q itself held
     assert h.errors == ["protective stop: torque commands stale"]
-    assert h.events == [("protective_stop", {"reason": "torque commands stale", "pose": [0.5, 0.3], "q": [0.5, 0.3],
-                                             "dq": [0.1, -0.2]})]
+    assert h.events == [("protective_stop", {"reason": "torque commands stale", "pose": (0.5, 0.3), "q": (0.5, 0.3),
+                                             "dq": (0.1, -0.2)})]
     assert h.ended == [("torque commands stale", True)]           # what else it ends: asked once, with abort
 
 
@@ -433,7 +433,7 @@ def test_the_e_stop_engages_it_and_a_reset_releases_it_naming_what_it_held_for()
     h.on_e_stop()
     assert h.stop.reason == "e-stop"
     assert h.on_safety_reset() is True and not h.stop.engaged
-    assert h.events[-1] == ("reset", {"released": "e-stop"})
+    assert h.events[-1] == ("reset", {"reason": "e-stop"})
     assert h.on_safety_reset() is False and len(h.events) == 2       # nothing held: nothing said
 
 

@@ -17,15 +17,15 @@ import threading
 import time
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticStatus
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
+from rehab_interfaces.msg import SafetyEvent, TrialStatus
 
 from aan_core import params as P
 from aan_core import scenario
 from rehab_bringup import processes, session
 from rehab_bringup.errors import GraphFault, SessionError
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 
 from helpers import gravity, wait_until
 
@@ -79,7 +79,7 @@ def _session_in_a_thread(ros, scenario_name: str, over: dict, alive: bool = True
     runner.start()
     status = []
     ui = ros.node("therapist_ui")
-    ui.create_subscription(DiagnosticStatus, "/trial_status", lambda m: status.append(msgs.status_values(m)), 10)
+    ui.create_subscription(TrialStatus, "/trial_status", lambda m: status.append(typed.status_dict(m)), 10)
     try:
         wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.5 for s in status)
                    or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
@@ -101,8 +101,8 @@ CASES = [(exe, sig) for exe in ("aan_controller", "force_observer", "patient_emu
 def _stopped_first(bag, before_ns: float):
     """The first protective stop in ``bag`` stamped before ``before_ns`` (the node clock), or None."""
     for topic, _, m in _read(bag):
-        if topic == "/" + topics.SAFETY_EVENT and m.message == "protective_stop":
-            v = msgs.status_values(m)
+        if topic == "/" + topics.SAFETY_EVENT and m.kind == SafetyEvent.PROTECTIVE_STOP:
+            v = typed.safety_dict(m)
             if v["stamp_ns"] < before_ns:
                 return v
     return None
@@ -157,7 +157,7 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         elif topic == "/torque_command":
             commands.append((log_ns, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, tuple(m.effort)))
         elif topic == "/" + topics.SAFETY_EVENT:
-            safety.append((m.message, msgs.status_values(m)))
+            safety.append((typed.SAFETY_NAMES[m.kind], typed.safety_dict(m)))
         elif topic == "/" + topics.E_STOP:
             e_stops.append(m.data)
     stops = {v["node"]: v for k, v in reversed(safety) if k == "protective_stop"}      # the first of each node

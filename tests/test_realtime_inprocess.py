@@ -18,7 +18,6 @@ import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.time import Time
-from sensor_msgs.msg import JointState
 
 from aan_core import offline
 from aan_core import params as P
@@ -28,7 +27,7 @@ from aan_controller.realtime_controller import RealtimeController
 from robot_sim_node.realtime_robot_sim import RealtimeRobotSim
 from rehab_bench import delay
 from rehab_bringup import inprocess
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 
 pytestmark = pytest.mark.ros
 
@@ -234,7 +233,7 @@ def test_a_deadline_is_missed_when_no_answer_is_in_by_the_next_step_counted_in_t
         _step(node, dt_ns)
     assert node.missed == 0 and node.trial_steps == 0
     t0 = node.get_clock().now().nanoseconds + dt_ns
-    node.event_callback(msgs.status("trial_event", "start", {"trial": 1, "t0_ns": t0, "period": 1.0}))
+    node.event_callback(typed.event_msg("start", t0 - dt_ns, trial=1, t0_ns=t0, period=1.0))
     late = {4, 7, 8}
     for k in range(12):
         if k not in late:

@@ -27,6 +27,7 @@ from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session, watch
 from rehab_bringup.errors import VerdictError
 from rehab_bringup.processes import executable
+from rehab_runtime import typed
 
 from helpers import (
     SHORT,
@@ -296,11 +297,11 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     commands, applied, events, windows = {}, {}, [], []
     for _, channel, _, m in read_decoded(bag, ["/torque_command", "/joint_states", "/trial_event"]):
         if channel.topic == "/trial_event":
-            events.append(m.message)
-            v = {kv.key: json.loads(kv.value) for kv in m.values}
-            if m.message == "start":
+            v = typed.event_dict(m)
+            events.append(v["kind"])
+            if v["kind"] == "start":
                 windows.append((v["t0_ns"], v["t0_ns"] + round(v["period"] * 1e9)))
-            elif m.message == "session_end":
+            elif v["kind"] == "session_end":
                 end_ns = v["stamp_ns"]
         else:
             (commands if channel.topic == "/torque_command" else applied)[ns(m)] = tuple(m.effort)
@@ -321,8 +322,8 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
                         for s, t in zip(stamps, stamps[1:]))
     assert missed_in_bag - plant["resets"] <= plant["missed"] <= missed_in_bag, (missed_in_bag, plant)
     assert plant["latency_samples"] > 0 and 0 < plant["latency_ms_p50"] <= plant["latency_ms_p99"]
-    ends = [(m.message, {kv.key: json.loads(kv.value) for kv in m.values})
-            for _, _, _, m in read_decoded(bag, ["/trial_event"]) if m.message in ("start", "end")]
+    ends = [(v["kind"], v) for v in (typed.event_dict(m) for _, _, _, m in read_decoded(bag, ["/trial_event"]))
+            if v["kind"] in ("start", "end")]
     for (_, start), (_, end) in zip(ends[::2], ends[1::2]):      # paced by the clock: at least T each
         assert end["stamp_ns"] - start["t0_ns"] >= sc.trial_period * 1e9
     for t in res["trials"]:

@@ -2,17 +2,14 @@
 summary outputs, a therapist's parameters taken between trials, and a trial's summary."""
 from __future__ import annotations
 
-import json
-
-from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from std_msgs.msg import Float64MultiArray
+from rehab_interfaces.msg import StiffnessStamped, TrialSummary
 
 from aan_core import params as P
 from aan_core import scenario
 from aan_core.controller import needs_observer
 from aan_core.offline import between_trials
-from rehab_runtime import msgs, topics
+from rehab_runtime import topics, typed
 from rehab_runtime.base import GraphNode
 
 
@@ -36,9 +33,9 @@ class ControllerNode(GraphNode):
     def configure(self):
         self.use_estimate = needs_observer(self.scenario)
         self.summaries: list = []
-        self._m_K = msgs.stiffness((0.0, 0.0, 0.0))
-        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, topics.GRAPH_QOS)
-        self.pub_summary = self.create_publisher(DiagnosticStatus, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
+        self._m_K = StiffnessStamped()
+        self.pub_K = self.create_publisher(StiffnessStamped, topics.STIFFNESS, topics.GRAPH_QOS)
+        self.pub_summary = self.create_publisher(TrialSummary, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
 
     def check_set(self, params) -> SetParametersResult:
         """A therapist's parameter set is checked now against the scenario's own cross-checks (w_1
@@ -60,14 +57,16 @@ class ControllerNode(GraphNode):
             self.scenario = between_trials(self.scenario, self.ctl, changed)
         return changed
 
-    def publish_summary(self, summary: dict) -> None:
-        """Log and publish a trial's summary (``TrialSummary.to_json``)."""
+    def publish_stiffness(self, K, stamp) -> None:
+        """K(t) ``(k11, k12, k22)`` (N·m/rad) of a command, stamped as the state it answers."""
+        self.pub_K.publish(typed.stiffness_msg(K, stamp, out=self._m_K))
+
+    def publish_summary(self, summary: dict, period: float) -> None:
+        """Log and publish a trial's summary (``TrialSummary.to_json``; ``period``: its T, s)."""
         self.summaries.append(summary)
         index = summary["index"]
         e = summary["tracking_error"]
         of = f"/{self.scenario.trials}" if self.counts_trials else ""
         self.get_logger().info(f"trial {index}{of}: w = {summary['w']}, q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
-        self.pub_summary.publish(msgs.status(
-            "trial_summary", f"trial {index}",
-            {"index": index, "w": summary["w"], "tracking_error": e,
-             "mean_stiffness": summary["mean_stiffness"], "json": json.dumps(summary)}))
+        self.pub_summary.publish(typed.summary_msg(summary, stamp=self.get_clock().now().to_msg(),
+                                                   law=self.scenario.controller.law, period=period))

@@ -121,11 +121,11 @@ class LockstepController(LockstepNode, ControllerNode):
             hat = estimates.pop(n) if self.use_estimate else (0.0, 0.0)
             tau, K, s = ctl.command(j, q, dq, hat)
             self.pub_cmd.publish(msgs.joint_state(stamp, self.names, effort=tau, out=self._m_cmd))
-            self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
+            self.publish_stiffness(K, stamp)
             self.next = n + 1
             self.progressed()
 
     def _close_trial(self):
-        self.publish_summary(self.ctl.finish_trial().to_json())
+        self.publish_summary(self.ctl.finish_trial().to_json(), self.scenario.trial_period)
         if len(self.summaries) == self.scenario.trials:
             self.finish()

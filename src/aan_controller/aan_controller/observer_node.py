@@ -11,8 +11,8 @@ trial manager's ``session_end`` event.
 """
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
+from rehab_interfaces.msg import TrialEvent
 
 from aan_core import params as P
 from aan_core.observer import ForceObserver
@@ -79,7 +79,7 @@ class RealtimeObserver(RealtimeNode, ObserverNode):
         self.gaps = 0                     # states skipped (lost or overtaken)
         self.restart_at = None            # ns: the first state from then on restarts the momentum (a reset)
         self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
-        self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
+        self.subscribe(TrialEvent, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
 
     def rt_state(self, msg: JointState):
         ns = msgs.ns_of(msg.header.stamp)
@@ -105,13 +105,12 @@ class RealtimeObserver(RealtimeNode, ObserverNode):
         self.progressed()
         self.pub.publish(msgs.joint_state(msg.header.stamp, self.names, effort=self.obs.estimate, out=self._m))
 
-    def rt_event(self, msg: DiagnosticStatus):
-        t0 = msgs.status_values(msg).get("t0_ns")
-        if msg.message == "start" and self.reset_each_trial and isinstance(t0, int):
-            self.restart_at = t0
-        elif msg.message in ("end", "abort"):
+    def rt_event(self, msg: TrialEvent):
+        if msg.kind == TrialEvent.START and msg.period > 0.0 and self.reset_each_trial:
+            self.restart_at = msgs.ns_of(msg.t0)
+        elif msg.kind in (TrialEvent.END, TrialEvent.ABORT):
             self.between_trials()
-        elif msg.message == "session_end" and not self.done:
+        elif msg.kind == TrialEvent.SESSION_END and not self.done:
             self.finish()
 
     def counters(self) -> dict:

@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rehab_interfaces.msg import SafetyEvent, TrialEvent, TrialStatus
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
@@ -72,9 +72,8 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         else:
             self.pub_cmd = self.create_publisher(Float64MultiArray, topics.COMMANDS, topics.GRAPH_QOS)
         self._m_cmd = JointState() if self.shape == "joint_state" else Float64MultiArray(data=[0.0, 0.0])
-        self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
-        self.pub_status = self.create_publisher(DiagnosticStatus, topics.TRIAL_STATUS,
-                                                topics.GRAPH_QOS)
+        self.pub_event = self.create_publisher(TrialEvent, topics.TRIAL_EVENT, topics.GRAPH_QOS)
+        self.pub_status = self.create_publisher(TrialStatus, topics.TRIAL_STATUS, topics.GRAPH_QOS)
         self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
         if self.use_estimate:
             self.subscribe(JointState, topics.ESTIMATE, self.rt_estimate)
@@ -90,7 +89,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         self.ending_at = None          # steady ns of end_session: holding until the robot stops
         self.end_pose = None           # the pose held from then on
         # volatile: a stop that is history (released since) must not reach a controller that starts late
-        self.subscribe(DiagnosticStatus, topics.SAFETY_EVENT, self.on_safety_event, topics.COMMAND_QOS)
+        self.subscribe(SafetyEvent, topics.SAFETY_EVENT, self.on_safety_event, topics.COMMAND_QOS)
         self.t0_ns = None              # node-clock ns at which the running trial started
         self.last_stamp = None         # ns of the last state used
         self.last_state = None         # (q, dq) of it
@@ -154,11 +153,10 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
                 self.collect_if_due()      # the hold is out; the states may not come again
                 return
 
-    def on_safety_event(self, msg: DiagnosticStatus) -> None:
+    def on_safety_event(self, msg: SafetyEvent) -> None:
         """Another node's protective stop: the trial cannot go on; command the stop too."""
-        v = msgs.status_values(msg)
-        if msg.message == "protective_stop" and v.get("node") != self.get_fully_qualified_name():
-            self.engage_stop(f"{v.get('node', '?')}: {v.get('reason', '?')}")
+        if msg.kind == SafetyEvent.PROTECTIVE_STOP and msg.node != self.get_fully_qualified_name():
+            self.engage_stop(f"{msg.node or '?'}: {msg.reason or '?'}")
 
     def deactivate(self) -> None:
         """Deactivated (lifecycle, or stopped by SIGINT/SIGTERM): the protective stop is its last
@@ -212,8 +210,9 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
                 tau = self.stop.torque(q, dq, ns)
             if ended:
                 index = ctl.trial + 1
-                self.publish_summary(ctl.finish_trial().to_json())
-                self.event("end", {"trial": index})
+                T = ctl.period
+                self.publish_summary(ctl.finish_trial().to_json(), T)
+                self.event("end", trial=index)
                 self.send(msg.header.stamp, tau)         # the hold first, then the collector
                 self.between_trials()
                 self.ended_at = self.steady.now().nanoseconds
@@ -224,14 +223,14 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         if ctl.fault and self.fault_at is None:
             self.fault_at = (ns, max(abs(dq[0]), abs(dq[1])))
             self.get_logger().error(self.fault_text())
-            self.event("fault", {"trial": ctl.trial + 1, "stamp_ns": ns, "velocity": self.fault_at[1]})
+            self.event("fault", trial=ctl.trial + 1, reason=self.fault_text())
             self.engage_stop(self.fault_text(), abort=False)
             tau = self.stop.torque(q, dq, ns)
         elif self.stop.engaged:
             tau = self.stop.torque(q, dq, ns)
         self.send(msg.header.stamp, tau)
         if K is not None:
-            self.pub_K.publish(msgs.stiffness(K, out=self._m_K))
+            self.publish_stiffness(K, msg.header.stamp)
         self.collect_if_due()
         self.progressed()
 

@@ -10,7 +10,7 @@ import math
 from std_msgs.msg import String
 
 from aan_core import params as P
-from rehab_runtime import msgs, topics
+from rehab_runtime import topics, typed
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
 STATUS_PERIOD_S = 0.1
@@ -26,8 +26,9 @@ class TrialManager:
         T = self.get_parameter("trial_manager.period").value
         return T if T > 0.0 else self.scenario.trial_period
 
-    def event(self, kind: str, values: dict) -> None:
-        self.pub_event.publish(msgs.status("trial_event", kind, values | {"stamp_ns": self.get_clock().now().nanoseconds}))
+    def event(self, kind: str, **fields) -> None:
+        """One ``TrialEvent`` of ``kind`` now (node clock); ``fields``: :func:`rehab_runtime.typed.event_msg`'s."""
+        self.pub_event.publish(typed.event_msg(kind, self.get_clock().now().nanoseconds, **fields))
 
     def start_trial(self, period: float | None = None) -> str:
         """Start the next trial now (node clock), of ``period`` s (default :attr:`period`); returns what
@@ -47,8 +48,7 @@ class TrialManager:
         self.ctl.start(T)
         # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
         self.t0_ns = self.get_clock().now().nanoseconds + self.lead_ns
-        self.event("start", {"trial": self.ctl.trial + 1, "period": T, "t0_ns": self.t0_ns}
-                   | ({"changed": changed} if changed else {}))
+        self.event("start", trial=self.ctl.trial + 1, period=T, t0_ns=self.t0_ns, changed=changed)
         self.progressed()
         return f"trial {self.ctl.trial + 1} started (T = {T:g} s)"
 
@@ -66,7 +66,7 @@ class TrialManager:
         index = self.ctl.trial + 1
         self.ctl.abort()
         self.aborted += 1
-        self.event("abort", {"trial": index} | ({"reason": reason} if reason else {}))
+        self.event("abort", trial=index, reason=reason or "")
         self.ended_at = self.steady.now().nanoseconds
         self._collect_due = True
         return index
@@ -87,7 +87,7 @@ class TrialManager:
         if self.last_state is not None:
             self.end_pose = self.stop.pose if self.stop.engaged else self.last_state[0]
             self._send_end_hold(self.last_stamp, *self.last_state)
-        self.event("session_end", self.counters())
+        self.event("session_end", counters=self.counters())
         self.ending_at = self.steady.now().nanoseconds
         self.publish_status("ended")
         return said + f"session ended after {len(self.summaries)} trial(s)"
@@ -133,7 +133,7 @@ class TrialManager:
         if not ok:
             self.reject(topics.TRIAL_COMMAND, text)
             if not self.done:
-                self.event("refused", {"command": msg.data, "reason": text})
+                self.event("refused", command=msg.data, reason=text)
 
     def _auto_step(self) -> None:
         """``trial_manager.auto``: the scenario's trials back to back (``trial_manager.rest`` apart),
@@ -159,10 +159,9 @@ class TrialManager:
             phase = max(0.0, (self.last_stamp - self.t0_ns) / 1e9)
         if self.ending_at is not None:
             state = "ended"
-        vals = {"state": state or ("running" if running else "idle"),
-                "trial": self.ctl.trial + 1, "trials_done": len(self.summaries), "phase_s": phase,
-                "period_s": self.ctl.period if running else self.period,
-                "elapsed_s": (self.get_clock().now().nanoseconds - self.t0_ns) / 1e9 if running else None,
-                "tracking_error": list(self.last_error) if running and self.last_error else None,
-                "commands": self.commands}
-        self.pub_status.publish(msgs.status("trial_status", vals["state"], vals))
+        now = self.get_clock().now().nanoseconds
+        self.pub_status.publish(typed.status_msg(
+            state or ("running" if running else "idle"), now, trial=self.ctl.trial + 1,
+            trials_done=len(self.summaries), phase=phase, period=self.ctl.period if running else self.period,
+            elapsed=(now - self.t0_ns) / 1e9 if running else None,
+            error=self.last_error if running and self.last_error else None, commands=self.commands))

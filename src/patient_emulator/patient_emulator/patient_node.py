@@ -10,9 +10,9 @@ at phase 0; the session's end is the trial manager's ``session_end``.
 """
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
+from rehab_interfaces.msg import TrialEvent
 
 from aan_core import params as P
 from aan_core.patient import joint_torque
@@ -82,22 +82,21 @@ class RealtimePatient(RealtimeNode, PatientNode):
         self.t0_ns = None                # its start (node clock ns); None: between trials
         self._last_ns = None             # the last state's stamp in this trial (fatigue's step)
         self.subscribe(JointState, topics.JOINT_STATES, self.rt_state)
-        self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
+        self.subscribe(TrialEvent, topics.TRIAL_EVENT, self.rt_event, topics.GRAPH_QOS)
 
-    def rt_event(self, msg: DiagnosticStatus):
-        v = msgs.status_values(msg)
-        if msg.message == "start" and isinstance(v.get("trial"), int) and isinstance(v.get("t0_ns"), int):
-            self.trial, self.t0_ns = v["trial"] - 1, v["t0_ns"]
-        elif msg.message in ("end", "abort"):
-            self.trial += msg.message == "end"
+    def rt_event(self, msg: TrialEvent):
+        if msg.kind == TrialEvent.START and msg.period > 0.0 and msg.trial >= 1:
+            self.trial, self.t0_ns = msg.trial - 1, msgs.ns_of(msg.t0)
+        elif msg.kind in (TrialEvent.END, TrialEvent.ABORT):
+            self.trial += msg.kind == TrialEvent.END
             self.t0_ns = None
             self._last_ns = None
-            if msg.message == "end":
+            if msg.kind == TrialEvent.END:
                 self.model.end_trial()
             else:
                 self.model.abort()
             self.between_trials()
-        elif msg.message == "session_end" and not self.done:
+        elif msg.kind == TrialEvent.SESSION_END and not self.done:
             self.finish()
 
     def rt_state(self, msg: JointState):

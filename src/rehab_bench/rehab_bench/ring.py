@@ -14,9 +14,9 @@ import json
 from geometry_msgs.msg import WrenchStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rehab_interfaces.msg import StiffnessStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from aan_core.metrics import nearest_rank
 from aan_core.params import Param
@@ -199,7 +199,7 @@ class RingController(RingNode):
         super().__init__("ring_controller", **kwargs)
         self.rate = rosparams.declare(self, (RATE,))["rate"]      # real time: answer each state at once
         self.pub_cmd = self.create_publisher(JointState, topics.COMMAND, self.q)
-        self.pub_K = self.create_publisher(Float64MultiArray, topics.STIFFNESS, self.q)
+        self.pub_K = self.create_publisher(StiffnessStamped, topics.STIFFNESS, self.q)
         self.states: set = set()
         self.estimates: set = set()
         self.create_subscription(JointState, topics.JOINT_STATES, lambda m: self.on(self.states, m), self.q)
@@ -215,7 +215,7 @@ class RingController(RingNode):
             self.states.discard(n)
             self.estimates.discard(n)
             self.pub_cmd.publish(m)
-            self.pub_K.publish(Float64MultiArray(data=[1.0, 0.0, 0.0, 1.0]))
+            self.pub_K.publish(StiffnessStamped(header=m.header, k=[1.0, 0.0, 0.0, 1.0]))
             self.done = n + 1 >= self.steps
 
 

@@ -319,7 +319,7 @@ class Session:
             partition=self.domain.partition, wall_time_s=time.monotonic() - self.t0,
             startup_s=ev["start"][0] - self.t0 if "start" in ev else None,
             run_s=(ev["session_end"][0] - ev["start"][0] if "start" in ev and "session_end" in ev else None),
-            session_end=ev.get("session_end", (None, {}))[1],
+            session_end=ev["session_end"][1].get("counters", {}) if "session_end" in ev else {},
             trials=sorted(sup.summaries, key=lambda t: t["index"]),
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),

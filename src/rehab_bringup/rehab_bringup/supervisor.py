@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rehab_interfaces.msg import TrialEvent, TrialSummary
 from std_msgs.msg import Bool, Empty, String
 
-from rehab_runtime import msgs, topics, trust
+from rehab_runtime import msgs, topics, trust, typed
 
 from .states import NodeState, node_state
 
@@ -70,10 +71,10 @@ class SessionSupervisor(Node):
         own = lambda t: len(topics.own_publishers(t, mode))  # noqa: E731
         # what the session trusts, with how many publishers it takes: no stranger may reach these
         self._trusted = {
-            topics.TRIAL_SUMMARY: (self.create_subscription(DiagnosticStatus, topics.TRIAL_SUMMARY,
+            topics.TRIAL_SUMMARY: (self.create_subscription(TrialSummary, topics.TRIAL_SUMMARY,
                                                             self.summary_callback, topics.GRAPH_QOS),
                                    own(topics.TRIAL_SUMMARY)),
-            topics.TRIAL_EVENT: (self.create_subscription(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback,
+            topics.TRIAL_EVENT: (self.create_subscription(TrialEvent, topics.TRIAL_EVENT, self.event_callback,
                                                           topics.GRAPH_QOS), own(topics.TRIAL_EVENT)),
             topics.DIAGNOSTICS: (self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS,
                                                           self.diagnostics_callback, topics.GRAPH_QOS),
@@ -106,11 +107,11 @@ class SessionSupervisor(Node):
     def _reject(self, why: str) -> None:
         self.rejected[why] = self.rejected.get(why, 0) + 1
 
-    def summary_callback(self, m: DiagnosticStatus):
-        summary = msgs.status_values(m).get("json")
-        index = summary.get("index") if isinstance(summary, dict) else None
-        if not isinstance(index, int) or isinstance(index, bool) or not isinstance(summary.get("tracking_error"), list):
-            self._reject("not a trial summary")
+    def summary_callback(self, m: TrialSummary):
+        summary = typed.summary_dict(m)
+        index = summary["index"]
+        if summary["tracking_error"] is None:
+            self._reject("a trial summary without its tracking error")
         elif not 1 <= index <= self.trials:
             self._reject(f"trial index outside 1..{self.trials}")
         elif index in self._by_index:
@@ -166,9 +167,10 @@ class SessionSupervisor(Node):
                         self.get_logger().warning(f"{who} publishes {name}, but the graph may not hear it (outside "
                                                   f"its partition: start it with the graph's Fast DDS profile)")
 
-    def event_callback(self, m: DiagnosticStatus):
+    def event_callback(self, m: TrialEvent):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock
-        self.events.setdefault(m.message, (time.monotonic(), msgs.status_values(m)))
+        v = typed.event_dict(m)
+        self.events.setdefault(v["kind"], (time.monotonic(), v))
 
     def _silence(self, name: str, gap: float) -> None:
         if gap > SILENT_S and gap > self.silent.get(name, 0.0):

@@ -35,11 +35,12 @@ from rclpy.clock import Clock, ClockType
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rehab_interfaces.msg import SafetyEvent
 from std_msgs.msg import Bool, Empty
 
 from aan_core import params as P
 
-from . import msgs, rosparams, runner, topics, trust
+from . import msgs, rosparams, runner, topics, trust, typed
 from .diagnostics import PERIOD_S as DIAGNOSTICS_PERIOD_S
 from .diagnostics import REFUSED, SESSION_COMPLETE, STOPPED_EARLY, Diagnostics, State
 from .input_gate import InputGate
@@ -165,10 +166,11 @@ class NodeSafety:
     """A graph node's part in the graph's safety (of :class:`GraphNode`): the e-stop every node
     latches, ``safety_reset``, ``safety_event``, and a stop asked by a signal."""
 
-    def safety_event(self, kind: str, values: dict) -> None:
-        """One event on ``safety_event`` (reliable, transient local: the bag and a late reader have it)."""
-        self._safety_pub.publish(msgs.status("safety_event", kind, values | {
-            "node": self.get_fully_qualified_name(), "stamp_ns": self.get_clock().now().nanoseconds}))
+    def safety_event(self, kind: str, **fields) -> None:
+        """One ``SafetyEvent`` of ``kind`` now (reliable, transient local: the bag and a late reader have
+        it); ``fields``: :func:`rehab_runtime.typed.safety_msg`'s."""
+        self._safety_pub.publish(typed.safety_msg(kind, self.get_fully_qualified_name(),
+                                                  self.get_clock().now().nanoseconds, **fields))
 
     def _on_e_stop(self, msg: Bool) -> None:
         self.e_stop_messages += 1
@@ -301,7 +303,7 @@ class GraphNode(NodeInputs, NodeSafety, NodeReports, ManagedNode):
         self.e_stopped = False
         self.e_stops = 0
         self.e_stop_messages = 0           # every message heard on e_stop, true or false
-        self._safety_pub = self.create_publisher(DiagnosticStatus, topics.SAFETY_EVENT, topics.GRAPH_QOS)
+        self._safety_pub = self.create_publisher(SafetyEvent, topics.SAFETY_EVENT, topics.GRAPH_QOS)
         self.create_subscription(Bool, topics.E_STOP, self._on_e_stop, topics.COMMAND_QOS)
         self.create_subscription(Empty, topics.SAFETY_RESET, self._on_safety_reset, topics.COMMAND_QOS)
         # a therapist's parameters (params.BETWEEN_TRIALS) this node declares: queued when set, taken at

@@ -10,12 +10,14 @@ import json
 import math
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_msgs.msg import String
 
 from aan_core.ticks import stamp_ns
+
+from . import plain
 
 
 class Rejected(ValueError):
@@ -124,23 +126,10 @@ def wrench_force(msg: WrenchStamped) -> tuple:
     return out
 
 
-def stiffness(K, out=None) -> Float64MultiArray:
-    """K ``(k11, k12, k22)`` as a row-major 2x2 Float64MultiArray; ``out``: one this function made,
-    to overwrite in place (as for :func:`joint_state`)."""
-    if out is not None:
-        d = out.data
-        d[0], d[1], d[2], d[3] = K[0], K[1], K[1], K[2]
-        return out
-    m = Float64MultiArray()
-    m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4),
-                    MultiArrayDimension(label="col", size=2, stride=2)]
-    m.data = [float(K[0]), float(K[1]), float(K[1]), float(K[2])]
-    return m
-
-
 def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, hardware_id: str = "") -> DiagnosticStatus:
+    """A ``DiagnosticStatus`` whose values are plain key/values (:mod:`rehab_runtime.plain`)."""
     s = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
-    s.values = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v)) for k, v in values.items()]
+    s.values = plain.to_pairs(values)
     return s
 
 
@@ -155,10 +144,5 @@ def recorded_counts(msg: String) -> dict:
 
 
 def status_values(s: DiagnosticStatus) -> dict:
-    out = {}
-    for kv in s.values:
-        try:
-            out[kv.key] = json.loads(kv.value)
-        except ValueError:
-            out[kv.key] = kv.value
-    return out
+    """The values of a :func:`status` (nested again, numbers as numbers)."""
+    return plain.from_pairs(s.values)

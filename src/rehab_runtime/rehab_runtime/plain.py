@@ -78,10 +78,11 @@ def _lists(node):
 
 
 def from_pairs(pairs) -> dict:
-    """The nested dict of ``KeyValue`` items (or ``(key, text)`` tuples): the inverse of :func:`to_pairs`."""
+    """The nested dict of ``KeyValue`` items (rclpy's or a bag decoder's; or ``(key, text)`` tuples):
+    the inverse of :func:`to_pairs`."""
     out: dict = {}
     for kv in pairs:
-        key, s = (kv.key, kv.value) if isinstance(kv, KeyValue) else kv
+        key, s = (kv.key, kv.value) if hasattr(kv, "key") else kv
         *path, last = key.split(SEP)
         node = out
         for p in path:

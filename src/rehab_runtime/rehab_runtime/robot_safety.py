@@ -41,8 +41,7 @@ class RobotSafety:
         if not self.stop.engage(reason, q, now_ns, dq, tau):
             return False
         self.get_logger().error(f"protective stop: {reason}")
-        self.safety_event("protective_stop", {"reason": reason, "pose": list(self.stop.pose), "q": list(q),
-                                              "dq": list(dq)})
+        self.safety_event("protective_stop", reason=reason, pose=self.stop.pose, q=q, dq=dq)
         self.stop_engaged(reason, abort)
         return True
 
@@ -57,5 +56,5 @@ class RobotSafety:
             return False
         reason = self.stop.reset()
         if reason is not None:
-            self.safety_event("reset", {"released": reason})
+            self.safety_event("reset", reason=reason)
         return reason is not None

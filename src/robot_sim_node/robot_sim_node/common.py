@@ -77,8 +77,7 @@ class RobotSimNode(RobotSafety, GraphNode):
         was = self.stop.standstill_at
         tau = self.stop.torque(self.plant.q, self.plant.dq, self.steady.now().nanoseconds)
         if was is None and self.stop.standstill_at is not None:
-            self.safety_event("standstill", {"after_s": self.stop.figures()["standstill_after_s"],
-                                             "q": list(self.plant.q)})
+            self.safety_event("standstill", after=self.stop.figures()["standstill_after_s"], q=self.plant.q)
         return tau
 
     def deactivate(self) -> None:

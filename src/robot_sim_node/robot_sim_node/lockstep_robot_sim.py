@@ -4,10 +4,10 @@ any load. It publishes /clock (simulated time) and the trial events; an e-stop l
 stop (held trials are not the scenario's: the session fails)."""
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
+from rehab_interfaces.msg import TrialEvent
 
 from aan_core.plant import DivergenceError, check_finite, integrates_at
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 from rehab_runtime.base import LockstepNode
 
 from .common import RobotSimNode
@@ -18,7 +18,7 @@ class LockstepRobotSim(LockstepNode, RobotSimNode):
 
     def configure(self):
         super().configure()
-        self.pub_event = self.create_publisher(DiagnosticStatus, topics.TRIAL_EVENT, topics.GRAPH_QOS)
+        self.pub_event = self.create_publisher(TrialEvent, topics.TRIAL_EVENT, topics.GRAPH_QOS)
         self.inputs: dict = {}           # tick n's inputs by topic
 
     def command_subscription(self):
@@ -43,7 +43,7 @@ class LockstepRobotSim(LockstepNode, RobotSimNode):
         self._stamp = stamp = self.stamp(n)
         if j == 0:
             self.apply_pending(i + 1)
-            self.pub_event.publish(msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
+            self.pub_event.publish(typed.event_msg("start", msgs.ns_of(stamp), trial=i + 1, tick=n))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                               out=self._m_state))
         self._m_clock.clock = stamp
@@ -71,13 +71,13 @@ class LockstepRobotSim(LockstepNode, RobotSimNode):
             self.plant.reset()
             self.applied = (0.0, 0.0)
         if j == self.N:
-            self.pub_event.publish(msgs.status("trial_event", "end", {"trial": i + 1, "tick": n}))
+            self.pub_event.publish(typed.event_msg("end", msgs.ns_of(stamp), trial=i + 1, tick=n))
         last = n + 1 >= self.total_ticks
         if not last:
             self.publish_tick(n + 1)
         self.publish_sensors(stamp, force, tau_i)
         if last:
-            self.pub_event.publish(msgs.status("trial_event", "session_end", self.counters() | {"tick": n}))
+            self.pub_event.publish(typed.event_msg("session_end", msgs.ns_of(stamp), tick=n, counters=self.counters()))
             if self.stop.count:      # lockstep: held trials are not the scenario's, whoever runs the graph
                 self.fail(f"the robot was held during the session ({self.stop.count} protective stop(s), the "
                           f"last: {self.stop.reason or 'released since'}): its trials are not the scenario's")

@@ -16,9 +16,9 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from std_msgs.msg import Float64MultiArray
+from rehab_interfaces.msg import TrialEvent
 
 from aan_core import params as P
 from aan_core.metrics import nearest_rank
@@ -36,7 +36,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
     def configure(self):
         super().configure()
         # the trial manager (the controller) owns the trial events in real time
-        self.subscribe(DiagnosticStatus, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
+        self.subscribe(TrialEvent, topics.TRIAL_EVENT, self.event_callback, topics.GRAPH_QOS)
         self.latest = {topics.COMMAND: None, topics.PATIENT_TORQUE: None, topics.PATIENT_WRENCH: None}
         self.stale_steps = 0
         self.missed = 0
@@ -116,21 +116,20 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         w = self._window
         return w is not None and w[0] <= stamp_ns < w[1]
 
-    def event_callback(self, msg: DiagnosticStatus):
+    def event_callback(self, msg: TrialEvent):
         """The trial manager's events: a trial start returns the robot to its start pose (the
         homing a real robot does); the session's end stops the plant."""
-        v = msgs.status_values(msg)
-        t0, period = v.get("t0_ns"), v.get("period")
-        if msg.message == "start" and isinstance(t0, int) and isinstance(period, (int, float)):
-            self.apply_pending(v.get("trial", self.resets + 1))
-            self._window = (t0, t0 + round(period * 1e9))
+        if msg.kind == TrialEvent.START and msg.period > 0.0:     # a real-time start (t0 and T)
+            t0 = msgs.ns_of(msg.t0)
+            self.apply_pending(msg.trial or self.resets + 1)
+            self._window = (t0, t0 + round(msg.period * 1e9))
             if self.reset_each_trial:
                 self._reset_at = t0
-        elif msg.message in ("end", "abort"):
-            if msg.message == "abort":
+        elif msg.kind in (TrialEvent.END, TrialEvent.ABORT):
+            if msg.kind == TrialEvent.ABORT:
                 self._window = None
             self.between_trials()
-        elif msg.message == "session_end" and not self.done:
+        elif msg.kind == TrialEvent.SESSION_END and not self.done:
             if self._rt_timer:
                 self._rt_timer.cancel()
             self.finish()
