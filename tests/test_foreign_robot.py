@@ -31,10 +31,10 @@ import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialEvent, TrialSummary
+from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialCommand, TrialEvent, TrialSummary
 from scipy.integrate import odeint
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty, Float64MultiArray, String
+from std_msgs.msg import Empty, Float64MultiArray
 from std_srvs.srv import Trigger
 
 from aan_core import offline, scenario
@@ -238,7 +238,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     reset = ui.create_publisher(Empty, "/safety_reset", 10)
     # trials are driven on the trial manager's topic (a service's first answer to a new client
     # stalls the controller's process while Fast DDS matches it: docs/realtime.md); the session ends by service
-    command = ui.create_publisher(String, "/trial_manager/command", 10)
+    command = ui.create_publisher(TrialCommand, "/trial_manager/command", 10)
     end = ui.create_client(Trigger, "/aan_controller/end_session")
 
     def call(client) -> Trigger.Response:
@@ -255,8 +255,8 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         for i in range(sc.trials):
             while True:
                 seen = len(events)
-                command.publish(String(data="start"))
-                command.publish(String(data="start"))     # a second start while the trial runs is refused
+                command.publish(TrialCommand(command=TrialCommand.START))
+                command.publish(TrialCommand(command=TrialCommand.START))     # a second start while the trial runs is refused
                 if not outcomes:
                     # the driver stalls (SIGSTOP) a second into trial 1, until the controller stops
                     wait_until(lambda: "start" in events, 10.0, ros.spin, "trial 1's start")

@@ -12,9 +12,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
-from rehab_interfaces.msg import SafetyEvent, TrialEvent, TrialStatus
+from rehab_interfaces.msg import SafetyEvent, TrialCommand, TrialEvent, TrialStatus
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Bool, Empty, String
+from std_msgs.msg import Bool, Empty
 from std_srvs.srv import Trigger
 
 from aan_controller.lockstep_controller import LockstepController
@@ -265,7 +265,7 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     stranger = ros.node("e_stop_button")
     button = stranger.create_publisher(Bool, topics.E_STOP, 10)
     reset = stranger.create_publisher(Empty, topics.SAFETY_RESET, 10)
-    trial = stranger.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    trial = stranger.create_publisher(TrialCommand, topics.TRIAL_COMMAND, 10)
     safety = _safety_events(stranger)
     ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
     for n in nodes.values():
@@ -276,7 +276,7 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     wait_until(lambda: all(n.e_stopped for n in nodes.values()), 5.0, spin, "the e-stop in every node")
     wait_until(lambda: plant.stop.engaged and ctl.stop.engaged, 5.0, spin, "both protective stops")
     assert all(n.counters()["e_stop"] is True for n in nodes.values())
-    trial.publish(String(data="start"))
+    trial.publish(TrialCommand(command=TrialCommand.START))
     wait_until(lambda: ctl.rejected.get(topics.TRIAL_COMMAND), 5.0, spin, "the refused start")
     assert not ctl.ctl.running
     button.publish(Bool(data=False))                   # a button's idle state: not a reset
@@ -285,7 +285,7 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     reset.publish(Empty())
     wait_until(lambda: not any(n.e_stopped for n in nodes.values()) and not plant.stop.engaged
                and not ctl.stop.engaged, 5.0, spin, "the reset in every node")
-    trial.publish(String(data="start"))
+    trial.publish(TrialCommand(command=TrialCommand.START))
     wait_until(lambda: ctl.ctl.running, 5.0, spin, "a trial after the reset")
     kinds = [(k, v["node"]) for k, v in safety]
     assert ("protective_stop", "/robot_sim") in kinds and ("protective_stop", "/aan_controller") in kinds
@@ -390,12 +390,12 @@ def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(
     for n in nodes.values():
         ros.add(n)
     op = ros.node("therapist")
-    trial = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    trial = op.create_publisher(TrialCommand, topics.TRIAL_COMMAND, 10)
     starts = []
     op.create_subscription(TrialEvent, topics.TRIAL_EVENT, lambda m: starts.append(typed.event_dict(m))
                            if m.kind == TrialEvent.START else None, topics.GRAPH_QOS)
     wait_until(lambda: ctl.last_stamp is not None and trial.get_subscription_count() > 0, 20.0, ros.spin, "states")
-    trial.publish(String(data="start"))
+    trial.publish(TrialCommand(command=TrialCommand.START))
     wait_until(lambda: ctl.ctl.running, 5.0, ros.spin, "trial 1 running")
     r = ctl.set_parameters([Parameter("controller.gamma", value=0.3)])[0]
     assert not r.successful and "trial 1 is running" in r.reason and "between trials" in r.reason, r.reason
@@ -403,7 +403,7 @@ def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(
     wait_until(lambda: len(ctl.summaries) == 1 and not ctl.ctl.running, 10.0, ros.spin, "trial 1's end")
     assert ctl.set_parameters([Parameter("controller.gamma", value=0.3)])[0].successful
     assert ctl.ctl.cfg.law_params.gamma == sc.controller.law_params.gamma         # queued: the running core is not touched
-    trial.publish(String(data="start"))
+    trial.publish(TrialCommand(command=TrialCommand.START))
     wait_until(lambda: len(starts) == 2, 5.0, ros.spin, "trial 2's start")
     assert ctl.ctl.cfg.law_params.gamma == 0.3 and starts[1]["changed"] == {"controller.gamma": 0.3}
     assert ctl.parameter_changes == {2: {"controller.gamma": 0.3}}
@@ -506,18 +506,18 @@ def test_the_trial_manager_runs_trials_on_command(ros):
     op.create_subscription(TrialEvent, topics.TRIAL_EVENT,
                            lambda m: events.append((typed.EVENT_NAMES[m.kind], typed.event_dict(m))), topics.GRAPH_QOS)
     op.create_subscription(TrialStatus, topics.TRIAL_STATUS, lambda m: status.append(typed.status_dict(m)), 100)
-    cmd = op.create_publisher(String, topics.TRIAL_COMMAND, 10)
+    cmd = op.create_publisher(TrialCommand, topics.TRIAL_COMMAND, 10)
     end = op.create_client(Trigger, "/aan_controller/end_session")
     wait_until(lambda: cmd.get_subscription_count() > 0 and ctl.last_stamp is not None and end.service_is_ready(),
                20.0, ros.spin, "the trial manager and the robot's states")
-    cmd.publish(String(data="abort"))
-    cmd.publish(String(data="start 0.2"))
-    cmd.publish(String(data="start"))                     # refused: trial 1 runs
+    cmd.publish(TrialCommand(command=TrialCommand.ABORT))
+    cmd.publish(TrialCommand(command=TrialCommand.START, period=0.2))
+    cmd.publish(TrialCommand(command=TrialCommand.START))                     # refused: trial 1 runs
     wait_until(lambda: len(ctl.summaries) == 1, 10.0, ros.spin, "trial 1")
     assert ctl.set_parameters([Parameter("trial_manager.period", value=0.4)])[0].successful
-    cmd.publish(String(data="start"))
+    cmd.publish(TrialCommand(command=TrialCommand.START))
     wait_until(lambda: any(s["state"] == "running" and s["trial"] == 2 for s in status), 10.0, ros.spin, "trial 2 running")
-    cmd.publish(String(data="frobnicate"))
+    cmd.publish(TrialCommand(command=7))
     wait_until(lambda: len(ctl.summaries) == 2, 10.0, ros.spin, "trial 2")
     fut = end.call_async(Trigger.Request())
     assert runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=20.0) == 0

@@ -21,6 +21,7 @@ setup(
         "console_scripts": [
             "aan_controller = aan_controller.controller_node:main",
             "force_observer = aan_controller.observer_node:main",
+            "trial_action = aan_controller.trial_action:main",
         ],
     },
 )

@@ -9,6 +9,7 @@ find_package(diagnostic_msgs REQUIRED)
 find_package(rcl_interfaces REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TrialCommand.msg"
   "msg/TrialEvent.msg"
   "msg/TrialSummary.msg"
   "msg/TrialStatus.msg"

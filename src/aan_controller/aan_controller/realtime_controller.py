@@ -33,10 +33,10 @@ import dataclasses
 
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rehab_interfaces.msg import SafetyEvent, TrialEvent, TrialStatus
+from rehab_interfaces.msg import SafetyEvent, TrialCommand, TrialEvent, TrialStatus
 from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from aan_core.controller import ClockedAANController
@@ -84,7 +84,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         for name, action in (("start_trial", self.start_trial), ("abort_trial", self.abort_trial),
                              ("end_session", self.end_session)):
             self.create_service(Trigger, f"~/{name}", self._service(action))
-        self.subscribe(String, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
+        self.subscribe(TrialCommand, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
         self.make_stop(self.ctl.link, v["limits.command_torque"])
         self.ending_at = None          # steady ns of end_session: holding until the robot stops
         self.end_pose = None           # the pose held from then on

@@ -1,19 +1,28 @@
 """The trial manager of the real-time controller (:class:`TrialManager`, a part of
 :class:`realtime_controller.RealtimeController`): trials started, aborted and the session ended by
 the services ``~/start_trial``, ``~/abort_trial`` and ``~/end_session`` (``std_srvs/Trigger``) or
-``trial_manager/command``; with ``trial_manager.auto`` the scenario's trials back to back; feedback on
+``trial_manager/command`` (``rehab_interfaces/TrialCommand``; the action ``run_trial`` is served by
+:mod:`trial_action`, a process of its own, through it); with ``trial_manager.auto`` the scenario's trials back to back; feedback on
 ``trial_status`` and every boundary on ``trial_event``."""
 from __future__ import annotations
 
 import math
 
-from std_msgs.msg import String
+from rehab_interfaces.msg import TrialCommand
 
 from aan_core import params as P
 from rehab_runtime import topics, typed
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
 STATUS_PERIOD_S = 0.1
+
+
+def command_text(msg: TrialCommand) -> str:
+    """A ``TrialCommand`` in words, as a refusal names it: ``start 0.5 (from /trial_action)``."""
+    verb = {TrialCommand.START: "start", TrialCommand.ABORT: "abort", TrialCommand.END: "end"}.get(
+        msg.command, f"command {msg.command}")
+    period = f" {msg.period:g}" if msg.command == TrialCommand.START and msg.period != 0.0 else ""
+    return verb + period + (f" (from {msg.client})" if msg.client else "")
 
 
 class TrialManager:
@@ -114,26 +123,21 @@ class TrialManager:
             return response
         return serve
 
-    def on_command(self, msg: String) -> None:
-        """``trial_manager/command``: ``start`` (optionally ``start <T in s>``), ``abort`` or ``end``;
-        what cannot be done is refused on ``trial_event`` (``refused``, with the reason) and counted."""
-        words = msg.data.split()
-        verb, rest = (words[0], words[1:]) if words else ("", [])
-        if verb == "start" and len(rest) <= 1:
-            try:
-                period = float(rest[0]) if rest else None
-            except ValueError:
-                period = math.nan
-            ok, text = self._do(self.start_trial, period)
-        elif verb in ("abort", "end") and not rest:
-            ok, text = self._do(self.abort_trial if verb == "abort" else self.end_session)
+    def on_command(self, msg: TrialCommand) -> None:
+        """``trial_manager/command``: START (of ``period`` s, 0: :attr:`period`), ABORT or END; what
+        cannot be done is refused on ``trial_event`` (REFUSED, the command in words and why) and counted."""
+        said = command_text(msg)
+        if msg.command == TrialCommand.START:
+            ok, text = self._do(self.start_trial, msg.period if msg.period != 0.0 else None)
+        elif msg.command in (TrialCommand.ABORT, TrialCommand.END):
+            ok, text = self._do(self.abort_trial if msg.command == TrialCommand.ABORT else self.end_session)
         else:
-            ok, text = False, f"unknown trial manager command {msg.data!r} (start [T], abort, end)"
+            ok, text = False, f"unknown trial manager command {msg.command} (START 0, ABORT 1, END 2)"
             self.get_logger().warning(text)
         if not ok:
             self.reject(topics.TRIAL_COMMAND, text)
             if not self.done:
-                self.event("refused", command=msg.data, reason=text)
+                self.event("refused", command=said, reason=text)
 
     def _auto_step(self) -> None:
         """``trial_manager.auto``: the scenario's trials back to back (``trial_manager.rest`` apart),

@@ -7,7 +7,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rehab_interfaces.msg import TrialEvent, TrialSummary
+from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialSummary
 from std_msgs.msg import Bool, Empty, String
 
 from rehab_runtime import msgs, topics, trust, typed
@@ -86,7 +86,7 @@ class SessionSupervisor(Node):
         # operators' topics: whoever publishes them must be heard (listened to here only to count matches)
         self._operators = {t: self.create_subscription(ty, t, lambda m: None, topics.COMMAND_QOS)
                            for t, ty in ((topics.E_STOP, Bool), (topics.SAFETY_RESET, Empty),
-                                         (topics.TRIAL_COMMAND, String))}
+                                         (topics.TRIAL_COMMAND, TrialCommand))}
         # the session's e-stop: a process of the graph lost, every other node stops (README: safety)
         self._e_stop = self.create_publisher(Bool, topics.E_STOP, topics.COMMAND_QOS)
         self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name

@@ -20,7 +20,7 @@ HANDLE_WRENCH = "handle_wrench"                # plant (WrenchStamped): the hand
 STIFFNESS = "stiffness"                        # controller (rehab_interfaces/StiffnessStamped), one per command
 TRIAL_SUMMARY = "trial_summary"                # controller (rehab_interfaces/TrialSummary), per trial
 TRIAL_EVENT = "trial_event"                    # lockstep: plant, real time: controller (rehab_interfaces/TrialEvent)
-TRIAL_COMMAND = "trial_manager/command"         # operator → controller, real time (std_msgs/String): start [T]/abort/end
+TRIAL_COMMAND = "trial_manager/command"         # operator, trial_action → controller, real time (rehab_interfaces/TrialCommand)
 TRIAL_STATUS = "trial_status"                  # controller, real time (rehab_interfaces/TrialStatus, 10 Hz)
 DIAGNOSTICS = "diagnostics"                    # every node (diagnostic_msgs/DiagnosticArray): counters
 E_STOP = "e_stop"                              # anyone → every node (std_msgs/Bool): true latches the e-stop
@@ -48,7 +48,7 @@ GRAPH_TOPICS = {
     TRIAL_SUMMARY: "rehab_interfaces/msg/TrialSummary",
     TRIAL_EVENT: "rehab_interfaces/msg/TrialEvent",
     TRIAL_STATUS: "rehab_interfaces/msg/TrialStatus",
-    TRIAL_COMMAND: "std_msgs/msg/String",
+    TRIAL_COMMAND: "rehab_interfaces/msg/TrialCommand",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
     E_STOP: "std_msgs/msg/Bool",
