@@ -50,7 +50,7 @@ def test_bad_input_is_one_line_and_exit_2():
     r = _tool("rehab_cli.topic", "--domain", "250", "list")
     assert r.returncode == 2 and r.stderr.strip().startswith("error: --domain 250 is outside"), r.stderr
     r = _tool("rehab_cli.run", "aan_controller", "nope")
-    assert r.returncode == 2 and "has no executable 'nope' (it has: aan_controller, force_observer)" in r.stderr
+    assert r.returncode == 2 and "has no executable 'nope' (it has: aan_controller, force_observer, trial_action)" in r.stderr
     assert "Traceback" not in r.stderr
 
 
@@ -115,10 +115,89 @@ def test_topic_and_run_against_a_running_session(tmp_path):
                      "--timeout", "60", timeout=90)
         assert echo.returncode == 0, echo.stderr
         first = yaml.safe_load(echo.stdout.split("---")[0])
-        assert first["name"] == "trial_summary" and first["message"].startswith("trial "), first
+        assert first["index"] == 1 and first["law"] and len(first["tracking_error"]) == 2, first    # typed fields
         run = _tool("rehab_cli.run", "--domain", str(domain), "aan_controller", "aan_controller", "--ros-args",
                     "-p", "controller.gama:=0.1")
         assert run.returncode == 2 and "unknown parameter 'controller.gama'" in run.stderr + run.stdout
     finally:
         session.terminate()
         session.communicate(timeout=120)
+
+
+def _session_domain(session, deadline_s: float = 60.0) -> int:
+    deadline = time.monotonic() + deadline_s
+    mine = {}
+    while not mine and time.monotonic() < deadline and session.poll() is None:
+        mine = {d: r for d, r in domains.running_sessions().items() if r.get("pid") == str(session.pid)}
+        time.sleep(0.05)
+    assert mine, "the session's domain record never appeared"
+    return next(iter(mine))
+
+
+@pytest.mark.system
+def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path):
+    """A real-time session with trial_manager.auto false serves the trial action: `./rehab trial status`
+    says idle, `trial start --period 0.4` runs one trial with a progress line and prints its summary, a
+    therapist's ActionClient written here (plain rclpy, the interface package only) runs the second with
+    feedback, `trial end` ends the session, which exits 0 with both trials in its JSON, equal to what
+    the action returned."""
+    out = tmp_path / "session.json"
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    session = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--no-bag", "--json",
+                                str(out), "--mode", "realtime", "--set", "trial_manager.auto=false", "--set", "trials=2",
+                                "--set", "trial_period=0.5", "--set", "dt=0.002", "--set", "metrics.sample_period=0.01",
+                                "--set", "watchdog.state_timeout=1.0", "--set", "watchdog.command_timeout=1.0",
+                                "--set", "graph.max_missed_fraction=1.0"], env=env, stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True)
+    try:
+        domain = str(_session_domain(session))
+        status = _tool("rehab_cli.trial", "--domain", domain, "status", timeout=90)
+        assert status.returncode == 0 and status.stdout.startswith("idle: trial 1"), status.stdout + status.stderr
+        first = _tool("rehab_cli.trial", "--domain", domain, "start", "--period", "0.4", timeout=120)
+        assert first.returncode == 0, first.stdout + first.stderr
+        assert "[###" in first.stdout and "trial 1 (proposed, T = 0.4 s): w = " in first.stdout, first.stdout
+        # the second by a therapist's client of its own
+        got = subprocess.run([sys.executable, "-c", THERAPIST, domain], capture_output=True, text=True, timeout=120)
+        assert got.returncode == 0, got.stdout + got.stderr
+        second = yaml.safe_load(got.stdout)
+        assert second["index"] == 2 and second["feedback"] > 0 and second["period"] == 0.5
+        end = _tool("rehab_cli.trial", "--domain", domain, "end", timeout=60)
+        assert end.returncode == 0, end.stderr
+        text, _ = session.communicate(timeout=120)
+        assert session.returncode == 0, text[-3000:]
+    finally:
+        if session.poll() is None:
+            session.terminate()
+            session.communicate(timeout=120)
+    import json
+    trials = json.loads(out.read_text())["trials"]
+    assert [t["index"] for t in trials] == [1, 2]
+    assert trials[1]["tracking_error"] == second["tracking_error"] and trials[1]["cost"] == second["cost"]
+
+
+#: a therapist's client: plain rclpy and the interface package (the graph's Fast DDS profile from the env)
+THERAPIST = """
+import os, sys, time
+import rclpy
+from rclpy.action import ActionClient
+from rehab_interfaces.action import RunTrial
+os.environ["ROS_DOMAIN_ID"] = sys.argv[1]
+rclpy.init()
+node = rclpy.create_node("therapist")
+client = ActionClient(node, RunTrial, "/run_trial")
+assert client.wait_for_server(timeout_sec=30.0), "no server"
+feedback = []
+sent = client.send_goal_async(RunTrial.Goal(period=0.0), feedback_callback=lambda f: feedback.append(f))
+rclpy.spin_until_future_complete(node, sent, timeout_sec=30.0)
+handle = sent.result()
+assert handle.accepted
+res = handle.get_result_async()
+rclpy.spin_until_future_complete(node, res, timeout_sec=60.0)
+s = res.result().result.summary
+print(f"index: {s.index}")
+print(f"period: {s.period}")
+print(f"feedback: {len(feedback)}")
+print(f"cost: {s.cost!r}")
+print(f"tracking_error: [{float(s.tracking_error[0])!r}, {float(s.tracking_error[1])!r}]")
+"""

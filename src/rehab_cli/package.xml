@@ -10,6 +10,8 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>rehab_runtime</exec_depend>
+  <exec_depend>rehab_interfaces</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

@@ -18,5 +18,6 @@ setup(
                 "a package's executable, each finding the running session's domain by itself.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
-    entry_points={"console_scripts": ["rehab_topic = rehab_cli.topic:main", "rehab_run = rehab_cli.run:main"]},
+    entry_points={"console_scripts": ["rehab_topic = rehab_cli.topic:main", "rehab_run = rehab_cli.run:main",
+                                          "rehab_trial = rehab_cli.trial:main"]},
 )

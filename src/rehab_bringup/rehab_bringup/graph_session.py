@@ -29,7 +29,7 @@ from . import environment
 from . import hosts as two_hosts
 from .errors import GraphFault, SessionError, VerdictError
 from .lifecycle import LifecycleManager
-from .plugins import AUX_TAGS, VIEW_TAG, Guard, LiveView, Plugin, Recorder, TwoHosts
+from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, TrialAction, TwoHosts
 from .processes import Processes, clean_stale_shm, fifo_priority_error
 from .result import SessionResult, realtime_verdict
 from .states import Phase
@@ -166,6 +166,7 @@ class Session:
         self.recorder = Recorder(opts.bag) if opts.bag else None
         self.plugins: list[Plugin] = [p for p in (
             self.hosts, self.recorder, LiveView(opts.view) if opts.view is not None else None,
+            TrialAction() if self.mode == "realtime" and not self.sc["trial_manager.auto"] else None,
             Guard() if opts.priority is not None else None) if p is not None]
         self.domain = self.work = self.env = self.ros_args = None
         self.procs = self.ctx = self.sup = self.executor = self.manager = None
@@ -267,7 +268,7 @@ class Session:
         watch = GraphWatch(self.sc, self.sup, self.spin, self.procs, self.nodes, self.procs.tags(exclude=AUX_TAGS),
                            timeout=self.opts.timeout, t0=self.t0, quiet=self.quiet, strict=self.opts.strict,
                            robot=self.ns.lstrip("/"), poll=[lambda p=p: p.poll(self) for p in self.plugins],
-                           skip=(VIEW_TAG,))
+                           skip=OPTIONAL_TAGS)
         try:
             watch.run()
             self.ended = True
@@ -384,7 +385,7 @@ class Session:
         refuse_intruders(self.sup)
         for p in self.plugins:
             p.check(self)
-        if failed := self.procs.failed(exclude=(VIEW_TAG,)):
+        if failed := self.procs.failed(exclude=OPTIONAL_TAGS):
             tag, p = failed
             raise SessionError(f"process {tag} exited with {p.returncode} while the graph was brought up; its "
                                f"log ({self.procs.log_path(tag)}) ends:\n{self.procs.tail(tag)}")

@@ -29,8 +29,12 @@ RECORDER = ("rehab_bag", "bag_recorder")
 RECORDER_TAG = "bag_recorder"
 VIEW = ("rehab_bag", "live_view")
 VIEW_TAG = "live_view"
+TRIAL_ACTION = ("aan_controller", "trial_action")
+TRIAL_ACTION_TAG = "trial_action"
 #: the session's own processes beside the graph
-AUX_TAGS = (RECORDER_TAG, VIEW_TAG)
+AUX_TAGS = (RECORDER_TAG, VIEW_TAG, TRIAL_ACTION_TAG)
+#: of those, the ones whose exit is not the graph's fault (a viewer, the therapist's front)
+OPTIONAL_TAGS = (VIEW_TAG, TRIAL_ACTION_TAG)
 #: s the live view may take to listen
 VIEW_START_S = 30.0
 
@@ -184,6 +188,27 @@ class LiveView(Plugin):
             s.procs.stop(VIEW_TAG)
         except SessionError as e:
             print(f"warning: stopping the live view: {e}", file=sys.stderr)
+
+
+class TrialAction(Plugin):
+    """Real time with ``trial_manager.auto`` false (trials on a therapist's demand): the trial action's
+    server (``aan_controller trial_action``: ``run_trial``, ``~/end_session``) in a process of its own,
+    in the robot's namespace; ``./rehab trial`` and any action client drive the trials through it. Its
+    exit is said, never the graph's fault: the topic and the controller's services still drive trials."""
+
+    def start(self, s) -> None:
+        s.procs.start(*TRIAL_ACTION, ["--ros-args", *(["-r", f"__ns:={s.ns}"] if s.ns else [])], TRIAL_ACTION_TAG)
+        if not s.quiet:
+            print(f"trials on demand: the action {s.ns}/run_trial (./rehab trial start|abort|status|end)", flush=True)
+
+    def stop(self, s, result) -> None:
+        if (code := s.procs.get(TRIAL_ACTION_TAG).poll()) is not None:
+            print(f"warning: the trial action's server exited with {code} during the session "
+                  f"({s.procs.tail(TRIAL_ACTION_TAG, 300)})", file=sys.stderr)
+        try:
+            s.procs.stop(TRIAL_ACTION_TAG)
+        except SessionError as e:
+            print(f"warning: stopping the trial action's server: {e}", file=sys.stderr)
 
 
 class TwoHosts(Plugin):
