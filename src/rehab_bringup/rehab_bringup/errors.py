@@ -6,6 +6,11 @@ class SessionError(RuntimeError):
     pass
 
 
+class NoAnswer(SessionError):
+    """A node of the graph did not answer the lifecycle in time (its services never appeared, or a
+    transition was not answered): the processes were alive, so their stacks say where they are."""
+
+
 class GraphFault(SessionError):
     """A process of the graph ended (or failed) before the session's end: the rest were kept in their
     safe state for a while, recorded, then stopped."""

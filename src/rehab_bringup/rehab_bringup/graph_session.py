@@ -27,7 +27,7 @@ from rehab_runtime.teardown import teardown
 
 from . import environment
 from . import hosts as two_hosts
-from .errors import GraphFault, SessionError, VerdictError
+from .errors import GraphFault, NoAnswer, SessionError, VerdictError
 from .lifecycle import LifecycleManager
 from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, TrialAction, TwoHosts
 from .processes import Processes, clean_stale_shm, fifo_priority_error
@@ -254,6 +254,9 @@ class Session:
         timeout = self.opts.timeout
         try:
             self.manager.bring_up(min(BRING_UP_S, timeout))
+        except NoAnswer as e:           # alive but silent: where each process is (a hang in DDS set-up, ...)
+            said = str(e) if time.monotonic() - self.t0 < timeout else f"session did not finish within {timeout} s: {e}"
+            raise SessionError(f"{said}; logs in {self.work}; the processes' stacks:\n{self.procs.stacks()}") from None
         except SessionError as e:
             if time.monotonic() - self.t0 < timeout:
                 raise

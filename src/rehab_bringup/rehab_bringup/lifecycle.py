@@ -18,7 +18,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from aan_core import params as P
 from rehab_runtime.diagnostics import REFUSED
 
-from .errors import SessionError
+from .errors import NoAnswer, SessionError
 from .states import refused
 
 #: the order in which the nodes are configured and activated (deactivated in reverse)
@@ -53,7 +53,7 @@ class LifecycleManager:
             if time.monotonic() > deadline:
                 if quiet:
                     return
-                raise SessionError(f"{what} (lifecycle)")
+                raise NoAnswer(f"{what} (lifecycle)")
             self.spin()
             if self.check is not None:
                 self.check()
