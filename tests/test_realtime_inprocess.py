@@ -83,7 +83,7 @@ def _trials(node, sc, stall: int = 0) -> list:
         node.start_trial()
         (q, dq), applied, k = sc.initial_state, (0.0, 0.0), 0
         while len(node.summaries) == i:
-            _state(node, node.t0_ns + k * dt_ns, q, dq)
+            _state(node, node.protocol.t0_ns + k * dt_ns, q, dq)
             if not (stall and 1 <= k < 1 + stall):
                 applied = node.sent[-1][1]
             q1, q2, dq1, dq2 = rk4_step(link, q[0], q[1], dq[0], dq[1], applied[0] + push[0], applied[1] + push[1],
@@ -115,7 +115,7 @@ def test_a_stall_of_the_states_latches_the_stop_at_the_timeout_and_not_before(ro
     timeout_ns = round(sc.values["watchdog.state_timeout"] * 1e9)
     node.start_trial()
     q, dq = (0.9, 0.4), (0.5, -0.3)
-    last = node.t0_ns + 50 * round(sc.dt * 1e9)
+    last = node.protocol.t0_ns + 50 * round(sc.dt * 1e9)
     _state(node, last, q, dq)
     arrived = node.steady.ns
     node.steady.ns = arrived + timeout_ns             # exactly the timeout: not stale yet
@@ -127,7 +127,7 @@ def test_a_stall_of_the_states_latches_the_stop_at_the_timeout_and_not_before(ro
     tau0 = node.sent[-1][1]                            # the command it answered the last state with
     node._watch_inputs()
     assert node.stop.engaged and "joint_states stale" in node.stop.reason, node.stop.reason
-    assert not node.ctl.running and node.aborted == 1             # the trial ended early, counted
+    assert not node.ctl.running and node.protocol.aborted == 1             # the trial ended early, counted
     assert collected == [len(node.sent)]              # real time's collector ran once, after the hold went out
     # the pose it latched: bumpless from the command it was sending, q + K_s⁻¹ (τ₀ − G(q) + D_s q̇), each
     # offset within protective_stop.max_offset; its command at the last state holds that pose

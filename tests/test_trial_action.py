@@ -64,7 +64,7 @@ def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros):
     res = _result(ros, handle)
     assert res.status == GoalStatus.STATUS_CANCELED and res.result.aborted, res
     assert "trial 1 aborted" in res.result.message and ctl.summaries == [] and not ctl.ctl.running
-    assert ctl.aborted == 1
+    assert ctl.protocol.aborted == 1
 
     # two trials, each with feedback, each result the controller's own summary of it
     for i, period in enumerate((0.3, 0.25)):

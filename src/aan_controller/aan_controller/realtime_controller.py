@@ -39,9 +39,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
+from aan_core import params as P
 from aan_core.controller import ClockedAANController
 from aan_core.robot import endpoint_force_to_torque
 from aan_core.safety import stop_torque
+from aan_core.trials import TrialProtocol
 from rehab_runtime import msgs, topics, trust
 from rehab_runtime.base import RealtimeNode
 from rehab_runtime.robot_safety import RobotSafety
@@ -63,8 +65,9 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         c = sc.controller
         self.shape = v["command.shape"]
         self.auto = self.counts_trials = v["trial_manager.auto"]
-        self.rest_ns = int(v["trial_manager.rest"] * 1e9)
-        self.lead_ns = int(v["trial_manager.lead"] * 1e9)
+        self.protocol = TrialProtocol(trials=sc.trials, lead_ns=int(v["trial_manager.lead"] * 1e9),
+                                      rest_ns=int(v["trial_manager.rest"] * 1e9),
+                                      max_period=P.BY_NAME["trial_period"].hi)
         wants_measured = c.w_source == "torque" and c.torque_signal == "measured"
         self.measured_source = v["interaction_factor.measured_source"] if wants_measured else None
         if self.shape == "joint_state":
@@ -90,16 +93,13 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         self.end_pose = None           # the pose held from then on
         # volatile: a stop that is history (released since) must not reach a controller that starts late
         self.subscribe(SafetyEvent, topics.SAFETY_EVENT, self.on_safety_event, topics.COMMAND_QOS)
-        self.t0_ns = None              # node-clock ns at which the running trial started
         self.last_stamp = None         # ns of the last state used
         self.last_state = None         # (q, dq) of it
         self.last_error = None         # q_e of it (running trial)
         self.hat = (0.0, 0.0)          # the latest estimate τ̂_i (zero-order hold)
         self.last_tau = None           # the last command sent (N·m): a protective stop begins bumpless from it
-        self.ended_at = None           # steady ns of the last trial's end (auto: the rest starts)
         self._collect_due = False      # a trial ended early: the collector runs after the next command
         self.commands = 0
-        self.aborted = 0
         self.states_lost = 0           # estimated from the stamps' gaps at dt (a robot's period)
         self.dt_ns = sc.dt * 1e9
         self.fault_at = None           # (stamp ns, |dq| rad/s) of the state that latched the velocity fault
@@ -125,7 +125,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
     def stop_engaged(self, reason: str, abort: bool) -> None:
         """A running trial is aborted (``abort``; not on the velocity fault, whose trial runs to its
         end and is summarised as faulted): the trial manager's one way to end a trial early."""
-        if abort and self.ctl.running:
+        if abort and self.protocol.running:
             self.end_trial_early(reason)
 
     def reset_refused(self) -> str | None:
@@ -196,26 +196,25 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
             return
         ctl = self.ctl
         K = None
-        if self.stop.engaged and not ctl.running:
+        if self.stop.engaged and not self.protocol.running:
             self.send(msg.header.stamp, self.stop.torque(q, dq, ns))
             self.collect_if_due()                        # the hold first, then the collector
             self.progressed()
             return
-        if ctl.running and ns >= self.t0_ns:
-            t = (ns - self.t0_ns) / 1e9
+        t = self.protocol.phase(ns)
+        if t is not None:
             tau, K, s, ended = ctl.command_at(t, q, dq, self.hat)
             qd = ctl.ref.at(min(t, ctl.period))[0]
             self.last_error = (q[0] - qd[0], q[1] - qd[1])
             if self.stop.engaged:      # its velocity fault: the trial runs to its end (its summary says so)
                 tau = self.stop.torque(q, dq, ns)
             if ended:
-                index = ctl.trial + 1
-                T = ctl.period
+                T = self.protocol.period
+                index = self.protocol.reached(self.steady.now().nanoseconds)
                 self.publish_summary(ctl.finish_trial().to_json(), T)
                 self.event("end", trial=index)
                 self.send(msg.header.stamp, tau)         # the hold first, then the collector
                 self.between_trials()
-                self.ended_at = self.steady.now().nanoseconds
                 self.progressed()
                 return
         else:
@@ -223,7 +222,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         if ctl.fault and self.fault_at is None:
             self.fault_at = (ns, max(abs(dq[0]), abs(dq[1])))
             self.get_logger().error(self.fault_text())
-            self.event("fault", trial=ctl.trial + 1, reason=self.fault_text())
+            self.event("fault", trial=self.protocol.index, reason=self.fault_text())
             self.engage_stop(self.fault_text(), abort=False)
             tau = self.stop.torque(q, dq, ns)
         elif self.stop.engaged:
@@ -245,9 +244,6 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
             self.pub_cmd.publish(self._m_cmd)
         self.commands += 1
 
-    def _phase(self, ns: int) -> float | None:
-        return (ns - self.t0_ns) / 1e9 if self.ctl.running and ns >= self.t0_ns else None
-
     def rt_estimate(self, msg: JointState) -> None:
         ns = self._stamp_ok(topics.ESTIMATE, msg)
         if ns is None:
@@ -257,7 +253,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
             return
         self.hat = hat[0]
         self.arrived[topics.ESTIMATE] = self.steady.now().nanoseconds
-        t = self._phase(ns)
+        t = self.protocol.phase(ns)
         if t is not None:
             self.ctl.observe_estimate_at(t, self.hat)
 
@@ -268,7 +264,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         tau_i = self.joint_vectors(topics.INTERACTION, msg, "effort")
         if tau_i is None:
             return
-        t = self._phase(ns)
+        t = self.protocol.phase(ns)
         if t is not None:
             self.ctl.observe_interaction_at(t, tau_i[0])
 
@@ -282,15 +278,15 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         except msgs.Rejected as e:
             self.reject(topics.HANDLE_WRENCH, str(e))
             return
-        t = self._phase(ns)
+        t = self.protocol.phase(ns)
         if t is not None:
             q = self.last_state[0]
             self.ctl.observe_interaction_at(t, endpoint_force_to_torque(self.scenario.robot, q[0], q[1], fx, fy))
 
     def periodic_values(self) -> dict:
         return {"commands": self.commands, "states_lost": self.states_lost,
-                "trial": self.ctl.trial + (1 if self.ctl.running else 0),
-                "running": self.ctl.running, "trials_done": len(self.summaries), "aborted": self.aborted,
+                "trial": self.protocol.index - (0 if self.protocol.running else 1),
+                "running": self.protocol.running, "trials_done": self.protocol.done, "aborted": self.protocol.aborted,
                 "velocity_fault": bool(self.ctl.fault)}
 
     def waiting_for(self) -> list[str]:
@@ -298,7 +294,8 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         return [] if self.done else [topics.JOINT_STATES]
 
     def counters(self) -> dict:
-        c = super().counters() | {"commands": self.commands, "aborted": self.aborted, "states_lost": self.states_lost}
+        c = super().counters() | {"commands": self.commands, "aborted": self.protocol.aborted,
+                                  "states_lost": self.states_lost}
         if self.stop.count:
             c |= self.stop.figures()
         return c
@@ -308,9 +305,9 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
         """A therapist's parameter set while a trial runs is refused, saying why (lockstep queues it:
         the plant paces the trials, not the operator)."""
         mine = between_trial_values(params)
-        if mine and self.ctl.running:
+        if mine and self.protocol.running:
             return SetParametersResult(successful=False, reason=(
-                f"trial {self.ctl.trial + 1} is running: {', '.join(mine)} can be set between trials "
+                f"trial {self.protocol.index} is running: {', '.join(mine)} can be set between trials "
                 f"(it takes effect at the next trial's start)"))
         return super().check_set(params)
 

@@ -6,11 +6,9 @@ the services ``~/start_trial``, ``~/abort_trial`` and ``~/end_session`` (``std_s
 ``trial_status`` and every boundary on ``trial_event``."""
 from __future__ import annotations
 
-import math
-
 from rehab_interfaces.msg import TrialCommand
 
-from aan_core import params as P
+from aan_core.trials import ENDED
 from rehab_runtime import topics, typed
 
 #: period of the trial manager's feedback on trial_status (s, steady clock)
@@ -26,8 +24,9 @@ def command_text(msg: TrialCommand) -> str:
 
 
 class TrialManager:
-    """The trial manager's part of :class:`realtime_controller.RealtimeController` (which makes the
-    state it reads and writes at configure: ``ctl``, ``stop``, ``t0_ns``, ``ending_at``, ...)."""
+    """The trial manager's part of :class:`realtime_controller.RealtimeController`: commands, the clock
+    and the safety state translated into calls of the core's :class:`aan_core.trials.TrialProtocol`
+    (``protocol``, made at configure with ``ctl``, ``stop``, ``ending_at``, ...), which decides."""
 
     @property
     def period(self) -> float:
@@ -41,29 +40,22 @@ class TrialManager:
 
     def start_trial(self, period: float | None = None) -> str:
         """Start the next trial now (node clock), of ``period`` s (default :attr:`period`); returns what
-        happened, raises ValueError why not."""
-        if period is not None and not (math.isfinite(period) and 0.0 < period <= P.BY_NAME["trial_period"].hi):
-            raise ValueError(f"a trial period must be a number of seconds in (0, {P.BY_NAME['trial_period'].hi:g}]")
-        if self.done or self.ending_at is not None:
+        happened, raises ValueError why not (:meth:`aan_core.trials.TrialProtocol.start` decides)."""
+        if self.done:
             raise ValueError("the session has ended")
-        if self.ctl.running:
-            raise ValueError(f"trial {self.ctl.trial + 1} is running")
-        if self.ctl.fault:
-            raise ValueError(self.fault_text())
-        if self.stop.engaged:
-            raise ValueError(f"the protective stop is engaged ({self.stop.reason}); safety_reset releases it")
         T = self.period if period is None else period
+        # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
+        t0 = self.protocol.start(self.get_clock().now().nanoseconds, T,
+                                 fault=self.fault_text() if self.ctl.fault else None,
+                                 stop=self.stop.reason if self.stop.engaged else None)
         changed = self.apply_pending()
         self.ctl.start(T)
-        # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
-        self.t0_ns = self.get_clock().now().nanoseconds + self.lead_ns
-        self.event("start", trial=self.ctl.trial + 1, period=T, t0_ns=self.t0_ns, changed=changed)
+        index = self.protocol.index
+        self.event("start", trial=index, period=T, t0_ns=t0, changed=changed)
         self.progressed()
-        return f"trial {self.ctl.trial + 1} started (T = {T:g} s)"
+        return f"trial {index} started (T = {T:g} s)"
 
     def abort_trial(self) -> str:
-        if not self.ctl.running:
-            raise ValueError("no trial is running")
         index = self.end_trial_early()
         self.collect_if_due()          # served between two states: no command waits on the collector
         return f"trial {index} aborted; the next start runs it again"
@@ -72,11 +64,11 @@ class TrialManager:
         """The one way a running trial ends before its period (``abort_trial``, a protective stop):
         counted, said on ``trial_event`` (with the stop's reason), its rest begun; the collector is due
         (:meth:`collect_if_due`: after the next command, not before it). Returns its index (1-based)."""
-        index = self.ctl.trial + 1
+        return self._dropped(self.protocol.abort(self.steady.now().nanoseconds), reason)
+
+    def _dropped(self, index: int, reason: str | None) -> int:
         self.ctl.abort()
-        self.aborted += 1
         self.event("abort", trial=index, reason=reason or "")
-        self.ended_at = self.steady.now().nanoseconds
         self._collect_due = True
         return index
 
@@ -90,9 +82,14 @@ class TrialManager:
         """End the session: ``session_end`` on trial_event, then go on holding the robot (answering its
         states) until it stops publishing or :data:`realtime_controller.ENDING_S` has passed, and only then finish: a
         robot that took a little longer to hear the end never meets a silent controller."""
-        if self.done or self.ending_at is not None:
+        if self.done:
             raise ValueError("the session has ended already")
-        said = self.abort_trial() + "; " if self.ctl.running else ""
+        dropped = self.protocol.end()
+        said = ""
+        if dropped is not None:
+            self._dropped(dropped, "the session's end")
+            self.collect_if_due()
+            said = f"trial {dropped} aborted; "
         if self.last_state is not None:
             self.end_pose = self.stop.pose if self.stop.engaged else self.last_state[0]
             self._send_end_hold(self.last_stamp, *self.last_state)
@@ -141,31 +138,36 @@ class TrialManager:
 
     def _auto_step(self) -> None:
         """``trial_manager.auto``: the scenario's trials back to back (``trial_manager.rest`` apart),
-        once the robot's states flow; then the end of the session."""
-        if self.done or self.error or self.ctl.running or self.last_stamp is None or self.ending_at is not None:
+        once the robot's states flow; then the end of the session (:meth:`TrialProtocol.next_auto`)."""
+        if self.done or self.error or self.last_stamp is None:
             return
-        if self.ctl.fault:
-            self.fail(self.fault_text())
-        elif self.stop.engaged:       # unattended: no one to reset it, the session fails naming it
-            self.fail(f"protective stop in an automatic session: {self.stop.reason}")
-        elif len(self.summaries) >= self.scenario.trials:
+        # unattended: no one to reset a stop or a fault, the session fails naming it
+        step = self.protocol.next_auto(self.steady.now().nanoseconds,
+                                       fault=self.fault_text() if self.ctl.fault else None,
+                                       stop=self.stop.reason if self.stop.engaged else None)
+        if step is None:
+            return
+        if step.action == "fail":
+            self.fail(step.reason)
+        elif step.action == "end":
             self.end_session()
-        elif self.ended_at is None or self.steady.now().nanoseconds - self.ended_at >= self.rest_ns:
+        else:
             self.start_trial()
 
     def publish_status(self, state: str | None = None) -> None:
         """The trial manager's feedback: state, trial, phase and elapsed time, the running error."""
         if self.done:
             return
-        running = self.ctl.running
+        p = self.protocol
+        running = p.running
         phase = None
         if running and self.last_stamp is not None:
-            phase = max(0.0, (self.last_stamp - self.t0_ns) / 1e9)
-        if self.ending_at is not None:
+            phase = max(0.0, (self.last_stamp - p.t0_ns) / 1e9)
+        if p.state == ENDED:
             state = "ended"
         now = self.get_clock().now().nanoseconds
         self.pub_status.publish(typed.status_msg(
-            state or ("running" if running else "idle"), now, trial=self.ctl.trial + 1,
-            trials_done=len(self.summaries), phase=phase, period=self.ctl.period if running else self.period,
-            elapsed=(now - self.t0_ns) / 1e9 if running else None,
+            state or ("running" if running else "idle"), now, trial=p.index,
+            trials_done=p.done, phase=phase, period=p.period if running else self.period,
+            elapsed=(now - p.t0_ns) / 1e9 if running else None,
             error=self.last_error if running and self.last_error else None, commands=self.commands))
