@@ -12,6 +12,10 @@ offline core.
   DDS puts on the wire (checked in test_recorder).
 - ``read_mcap`` / ``read_rosbags``: every message of a bag through the two independent readers,
   as plain Python values (:func:`plain`) that compare with the published rclpy messages.
+- ``comparable``: a plain message with NaN as the string ``"NaN"`` (a typed message says "not
+  measured" with NaN, and NaN != NaN).
+- ``legacy_status`` / ``legacy_stiffness``: the graph's messages as it published them before the
+  typed ones (``rehab_interfaces``), written out here: a bag "from before" for the legacy reader.
 - ``gravity``: G(q) of the two-link finger, in closed form (a protective stop's hold is checked on it).
 - ``wait_until``: a deadline-bounded wait that spins (or polls) until a condition holds.
 - ``children_of``: the live child processes of a process, from /proc; ``shm_in_use``: the /dev/shm
@@ -30,16 +34,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
+from rehab_interfaces.msg import SafetyEvent
 from rosbags.highlevel import AnyReader
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from aan_core import offline
 from rehab_bag import mcap_bag
-from rehab_runtime import msgs
+from rehab_runtime import msgs, typed
 
 #: a short experiment (2 trials of 0.5 s) for graph and session tests
 SHORT = {"trial_period": 0.5, "trials": 2}
@@ -179,22 +185,69 @@ def read_rosbags(path) -> list:
         return [(c.topic, c.msgtype, t, plain(r.deserialize(raw, c.msgtype))) for c, t, raw in r.messages()]
 
 
+def comparable(x):
+    """:func:`plain` of ``x`` with every float NaN as the string ``"NaN"`` (so that equal messages compare equal)."""
+    x = plain(x)
+    if isinstance(x, float) and math.isnan(x):
+        return "NaN"
+    if isinstance(x, list):
+        return [comparable(v) for v in x]
+    if isinstance(x, dict):
+        return {k: comparable(v) for k, v in x.items()}
+    return x
+
+
+def legacy_status(name: str, message: str, values: dict) -> DiagnosticStatus:
+    """A trial summary, trial event or safety event as the graph published it before ``rehab_interfaces``:
+    a DiagnosticStatus, the kind in ``message``, each value as JSON text (a string as it is)."""
+    return DiagnosticStatus(name=name, message=message, values=[
+        KeyValue(key=k, value=v if isinstance(v, str) else json.dumps(v)) for k, v in values.items()])
+
+
+def legacy_stiffness(K) -> Float64MultiArray:
+    """K ``(k11, k12, k22)`` (N·m/rad) as the controller published it before ``StiffnessStamped``: a
+    row-major 2x2 Float64MultiArray, no stamp."""
+    m = Float64MultiArray(data=[float(K[0]), float(K[1]), float(K[1]), float(K[2])])
+    m.layout.dim = [MultiArrayDimension(label="row", size=2, stride=4), MultiArrayDimension(label="col", size=2, stride=2)]
+    return m
+
+
+def sample_summary(i: int) -> dict:
+    """Trial ``i + 1``'s summary dict (``TrialSummary.to_json``'s keys), every value finite and distinct."""
+    v = lambda a: [0.1 * i + a, -0.2 * i - a]           # noqa: E731
+    return {"index": i + 1, "w": 0.4 + 0.01 * i, "tracking_error": v(0.5), "final_position": v(1.5),
+            "mean_interaction_torque": v(2.5), "mean_estimated_torque": v(3.5),
+            "mean_stiffness": [[10.0 + i, -0.5], [-0.5, 3.0 + i]], "final_stiffness": [[11.0 + i, -0.25], [-0.25, 4.0]],
+            "cost": 1.0 / (i + 1), "cost_p": 0.25, "cost_c": 0.75, "max_abs_torque": 2.5 + i,
+            "stiffness_limited_ticks": i, "velocity_fault": i % 2 == 1, "rms_error": 0.125, "robot_work": -1.5 + i,
+            "rms_robot_torque": 3.25, "patient_effort": 1.75, "participation": 0.375, "work_share": 0.625,
+            "sparc": -1.125, "observer_error": 0.0625 * (i + 1)}
+
+
 def sample_messages(n: int) -> list:
-    """``[(absolute topic, msg)]``: n messages of each of the graph's six types, all fields non-trivial."""
+    """``[(absolute topic, msg)]``: n messages of each of the graph's types (the typed ones of
+    ``rehab_interfaces`` too), all fields non-trivial and finite."""
     out = []
     for i in range(n):
         st = Time(sec=i, nanosec=1000 * i + 7)
+        ns = msgs.ns_of(st)
         js = msgs.joint_state(st, ("joint1", "joint2"), (0.1 * i, -2.5), (1e-3 * i, 3.0), (i + 0.5, -i))
         js.header.frame_id = "base"
         out.append(("/joint_states", js))
         w = msgs.wrench(st, "handle", (1.5 * i, -0.25))
         w.wrench.torque.z = 1e-9 * i
         out.append(("/handle_wrench", w))
-        out.append(("/stiffness", msgs.stiffness((10.0 + i, -0.5 * i, 3.25))))
-        s = msgs.status("trial_summary", f"trial {i + 1}",
-                        {"index": i + 1, "w": 0.4, "json": json.dumps({"index": i + 1, "cost": 1.0 / (i + 1)})},
-                        level=DiagnosticStatus.WARN, hardware_id="sim")
-        out.append(("/trial_summary", s))
+        out.append(("/stiffness", typed.stiffness_msg((10.0 + i, -0.5 * i, 3.25), st)))
+        out.append(("/trial_summary", typed.summary_msg(sample_summary(i), stamp=st, law="compensated", period=0.5)))
+        out.append(("/trial_event", typed.event_msg("start", ns, trial=i + 1, t0_ns=ns + 5, period=0.5, tick=3 * i,
+                                                    reason="r\u00e9", command="start 0.5",
+                                                    changed={"controller.gamma": 0.5 + i, "initial.q": (0.25, 1.0)},
+                                                    counters={"rejected": {"/joint_states": i}, "n": i})))
+        out.append(("/safety_event", typed.safety_msg("protective_stop", "/robot_sim", ns, reason="e-stop",
+                                                      pose=(0.5, -i), q=(0.25, i), dq=(1e-3, -2.0), after=0.125 * i)))
+        out.append(("/trial_status", typed.status_msg("running", ns, trial=i + 1, trials_done=i, period=0.5,
+                                                      phase=0.01 * i, elapsed=0.02 * i, error=(1e-3, -i),
+                                                      commands=7 * i)))
         a = DiagnosticArray()
         a.header.stamp = st
         a.status = [msgs.status("/robot_sim", "ok", {"rejected": {}}),
@@ -210,10 +263,15 @@ def way_down(bag) -> tuple[dict, dict]:
     stop's reason})``, the namespace ``""`` for the root."""
     began, stops = {}, {}
     with open(bag, "rb") as f:
-        for _, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+        for schema, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
             if channel.topic.endswith("/transition_event") and m.goal_state.label == "deactivating":
                 ns, node = channel.topic[: -len("/transition_event")].rsplit("/", 1)
                 began.setdefault(ns, {})[node] = message.log_time
-            elif channel.topic.endswith("/safety_event") and m.message == "protective_stop":
-                stops.setdefault(msgs.status_values(m)["node"], msgs.status_values(m)["reason"])
+            elif channel.topic.endswith("/safety_event"):
+                if schema.name == "rehab_interfaces/msg/SafetyEvent":
+                    if m.kind == SafetyEvent.PROTECTIVE_STOP:
+                        stops.setdefault(m.node, m.reason)
+                elif m.message == "protective_stop":        # a bag from before the typed messages
+                    values = {kv.key: json.loads(kv.value) for kv in m.values}
+                    stops.setdefault(values["node"], values["reason"])
     return {ns: sorted(t, key=t.get) for ns, t in began.items()}, stops

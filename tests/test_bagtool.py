@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import re
 import subprocess
 import sys
@@ -14,14 +15,15 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 from aan_core import offline
 from aan_core import scenario as S
 from rehab_bag import bagtool, check, mcap_bag, recorder
 from rehab_bag.mcap_bag import BagWriter
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 
-from helpers import cdr, read_mcap, read_rosbags, type_name
+from helpers import cdr, legacy_stiffness, legacy_status, read_mcap, read_rosbags, type_name
 
 pytestmark = pytest.mark.unit
 
@@ -35,16 +37,22 @@ def run():
     return sc, offline.simulate(sc, traces=True, trace_stride=1)
 
 
-def session_bag(path, sc, res, summaries=None, namespace="", drop=(), upto=None, extra=None):
+def session_bag(path, sc, res, summaries=None, namespace="", drop=(), upto=None, extra=None, form="typed",
+                safety=(), stamp_shift=None):
     """The bag a lockstep session of ``sc`` records, built from the offline run ``res`` (which the
-    graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events;
-    without the ``(relative topic, tick)`` messages in ``drop`` (lost on the way); ``upto``: the
-    session stopped (Ctrl-C) before tick ``upto``, no session_end; ``extra(writer)`` adds records."""
+    graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events, and
+    the ``safety`` events (``(kind, node, tick, fields)``); the graph's messages in ``form``: ``typed``
+    (rehab_interfaces, written with rehab_runtime.typed) or ``legacy`` (as the graph published them
+    before: helpers.legacy_*); without the ``(relative topic, tick)`` messages in ``drop`` (lost on
+    the way); ``upto``: the session stopped (Ctrl-C) before tick ``upto``, no session_end;
+    ``stamp_shift``: ``{tick: ns}`` added to that tick's K stamp; ``extra(writer)`` adds records first."""
     tr, N = res.traces, sc.steps_per_trial
     ticks = sc.ticks
     names = tuple(sc["joint_names"])
     summaries = summaries if summaries is not None else [t.to_json() for t in res.trials]
     ns = namespace.rstrip("/")
+    law = sc["controller.law"]
+    counters = {"rejected": {}, "saturated_steps": res.saturated_steps}
     k = 0
     with BagWriter(path) as w:
         w.add_metadata(mcap_bag.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))
@@ -66,19 +74,34 @@ def session_bag(path, sc, res, summaries=None, namespace="", drop=(), upto=None,
             st = msgs.stamp_of(ticks.ns(n))
             put(topics.CLOCK, Clock(clock=st), topics.CLOCK_QOS)
             if j == 0:
-                put(topics.TRIAL_EVENT, msgs.status("trial_event", "start", {"trial": i + 1, "tick": n}))
+                put(topics.TRIAL_EVENT, typed.event_msg("start", ticks.ns(n), trial=i + 1, tick=n) if form == "typed"
+                    else legacy_status("trial_event", "start", {"trial": i + 1, "tick": n}))
             put(topics.JOINT_STATES, msgs.joint_state(st, names, tr["q"][n], tr["dq"][n], (0.0, 0.0)))
             put(topics.ESTIMATE, msgs.joint_state(st, names, effort=tr["tau_hat"][n]))
-            put(topics.STIFFNESS, msgs.stiffness(tr["K"][n]))
+            shift = (stamp_shift or {}).get(n, 0)
+            put(topics.STIFFNESS, typed.stiffness_msg(tr["K"][n], msgs.stamp_of(ticks.ns(n) + shift))
+                if form == "typed" else legacy_stiffness(tr["K"][n]))
             put(topics.INTERACTION, msgs.joint_state(st, names, effort=tr["tau_i"][n]))
+            for kind, node, at, fields in safety:
+                if at == n:
+                    put(topics.SAFETY_EVENT, typed.safety_msg(kind, node, ticks.ns(n), **fields) if form == "typed"
+                        else legacy_status("safety_event", kind, _legacy_safety(kind, fields) | {
+                            "node": node, "stamp_ns": ticks.ns(n)}))
             if j == N:
                 s = summaries[i]
-                put(topics.TRIAL_SUMMARY, msgs.status("trial_summary", f"trial {i + 1}",
-                                                      {"index": s["index"], "w": s["w"], "json": json.dumps(s)}))
+                put(topics.TRIAL_SUMMARY, typed.summary_msg(s, stamp=st, law=law, period=sc.trial_period)
+                    if form == "typed" else legacy_status("trial_summary", f"trial {i + 1}", {
+                        "index": s["index"], "w": s["w"], "json": json.dumps(s)}))
         if upto is None:
-            put(topics.TRIAL_EVENT, msgs.status("trial_event", "session_end",
-                                                {"rejected": {}, "saturated_steps": res.saturated_steps, "tick": n}))
+            put(topics.TRIAL_EVENT, typed.event_msg("session_end", ticks.ns(n), tick=n, counters=counters)
+                if form == "typed" else legacy_status("trial_event", "session_end", counters | {"tick": n}))
     return path
+
+
+def _legacy_safety(kind: str, fields: dict) -> dict:
+    """A safety event's values as the old nodes sent them: lists, ``after_s``, a reset's reason as ``released``."""
+    rename = {"after": "after_s"} | ({"reason": "released"} if kind == "reset" else {})
+    return {rename.get(k, k): list(v) if isinstance(v, tuple) else v for k, v in fields.items()}
 
 
 def bag(*argv, capsys):
@@ -115,12 +138,54 @@ def test_report_equals_the_summaries_put_in(tmp_path, run, capsys):
     assert c["ok"] is True and not c["missing"] and len(c["trials"]) == 2
     assert set(c["max_abs_diff"]) == set(bagtool.CHECK_KEYS) and max(c["max_abs_diff"].values()) <= 1e-9
     assert max(c["max_abs_diff"].values()) == 0.0      # the same float operations as the controller's
-    assert summary["session_end"]["saturated_steps"] == res.saturated_steps
+    assert summary["session_end"] == {"rejected": {}, "saturated_steps": res.saturated_steps,
+                                      "tick": len(res.traces["t"]) - 1}     # the counters put in, and its tick
+    assert summary["safety_events"] == []
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert pngs == sorted(f"paper-3.3_{n}.png" for n in ("tracking_error", "joint_angles", "stiffness",
                                                          "interaction_torque"))
     assert all((out / p).stat().st_size > 5000 for p in pngs)
     assert "agrees" in text and "trial" in text
+
+
+#: a protective stop, its standstill and its reset, as a plant reports them (rad, rad/s, s)
+SAFETY = (("protective_stop", "/robot_sim", 7, {"reason": "e-stop", "pose": (0.5, -0.25), "q": (0.5, -0.25),
+                                                "dq": (0.125, -2.0)}),
+          ("standstill", "/robot_sim", 9, {"q": (0.5, -0.2), "after": 0.02}),
+          ("reset", "/robot_sim", 30, {"reason": "e-stop"}))
+
+
+@pytest.mark.parametrize("stopped", [False, True], ids=["whole", "stopped in trial 2"])
+def test_a_bag_from_before_the_typed_messages_gives_the_same_report(tmp_path, run, capsys, stopped):
+    """The same session recorded the old way (DiagnosticStatus summaries with a ``json`` value and events,
+    K(t) as Float64MultiArray) and the new way (rehab_interfaces): ``bag report`` gives the same JSON
+    (trials, session_end, safety events, the cross-check), the summaries put in; ``bag info`` the same
+    trials, and names the legacy topics."""
+    sc, res = run
+    upto = sc.steps_per_trial + 1 + sc.steps_per_trial // 2 if stopped else None
+    got = {}
+    for form in ("typed", "legacy"):
+        path = session_bag(tmp_path / f"{form}.mcap", sc, res, form=form, safety=SAFETY, upto=upto)
+        code, text, err = bag("report", path, "--out", tmp_path / form, "--no-plots", "--json", "-", capsys=capsys)
+        assert code == 0 and ("note: /safety_event, /stiffness, /trial_event, /trial_summary: recorded before the "
+                              "typed messages" in err) == (form == "legacy"), err
+        got[form] = json.loads(text)
+        assert got[form].pop("bag") == str(path)
+        code, text, _ = bag("info", path, "--json", capsys=capsys)
+        info = json.loads(text)
+        assert info["trials"] == got[form]["trials"]
+        assert info["legacy_topics"] == ([] if form == "typed" else ["/safety_event", "/stiffness", "/trial_event",
+                                                                      "/trial_summary"])
+    assert got["typed"] == got["legacy"]
+    r = got["typed"]
+    assert r["trials"] == [t.to_json() for t in res.trials][:1 if stopped else 2]
+    assert r["check"]["ok"] is True and max(r["check"]["max_abs_diff"].values()) == 0.0
+    assert r["safety_events"] == [
+        {"kind": "protective_stop", "node": "/robot_sim", "stamp_ns": sc.ticks.ns(7), "reason": "e-stop",
+         "pose": [0.5, -0.25], "q": [0.5, -0.25], "dq": [0.125, -2.0]},
+        {"kind": "standstill", "node": "/robot_sim", "stamp_ns": sc.ticks.ns(9), "q": [0.5, -0.2], "after_s": 0.02},
+        {"kind": "reset", "node": "/robot_sim", "stamp_ns": sc.ticks.ns(30), "reason": "e-stop"}]
+    assert ("session_end" in r) != stopped
 
 
 def test_report_names_what_a_lossy_bag_is_missing_and_checks_the_rest(tmp_path, run, capsys):
@@ -129,18 +194,36 @@ def test_report_names_what_a_lossy_bag_is_missing_and_checks_the_rest(tmp_path, 
     sc, res = run
     N, stride = sc.steps_per_trial, sc.sample_stride
     lost = {(topics.JOINT_STATES, sc.ticks.tick_at(0, N)),                  # trial 1's final state
-            (topics.INTERACTION, sc.ticks.tick_at(1, 0)), (topics.INTERACTION, sc.ticks.tick_at(1, 2 * stride))}
+            (topics.INTERACTION, sc.ticks.tick_at(1, 0)), (topics.INTERACTION, sc.ticks.tick_at(1, 2 * stride)),
+            (topics.STIFFNESS, sc.ticks.tick_at(0, stride))}                # one of trial 1's K samples
     path = session_bag(tmp_path / "lossy.mcap", sc, res, drop=lost)
     code, text, _ = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
     assert code == 0
     c = json.loads((tmp_path / "r" / "summary.json").read_text())["check"]
-    assert f"trial 1: joint_states of tick {N}" in c["missing"]
     assert "trial 2: 2 interaction_torque samples" in c["missing"]
-    assert any("stiffness messages for" in m for m in c["missing"])     # K is matched to ticks by order
+    assert f"trial 1: joint_states of tick {N}, 1 stiffness samples, stiffness of some ticks" in c["missing"]
+    assert not any("matched to ticks by order" in m for m in c["missing"])     # K is matched by its stamp
     first, second = c["trials"]
     assert "tracking_error" not in first and "cost" not in first and "mean_interaction_torque" in first
+    assert "mean_stiffness" not in first
     assert "mean_interaction_torque" not in second and "tracking_error" in second
+    assert second["mean_stiffness"] == 0.0 and second["cost_c"] == 0.0     # trial 2's K(t) is not shifted
     assert c["ok"] is True and "incomplete: trial 1: joint_states" in text
+
+
+def test_a_legacy_bag_matches_k_to_ticks_by_order_and_says_a_lost_one_shifts_it(tmp_path, run, capsys):
+    """K(t) without a stamp (a bag from before StiffnessStamped): matched to ticks by order, as before;
+    one lost shifts every later K by a tick, which the report says, and the cross-check then disagrees."""
+    sc, res = run
+    path = session_bag(tmp_path / "old.mcap", sc, res, form="legacy",
+                       drop={(topics.STIFFNESS, sc.ticks.tick_at(0, sc.sample_stride))})
+    code, text, _ = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
+    c = json.loads((tmp_path / "r" / "summary.json").read_text())["check"]
+    ticks = len(res.traces["t"])
+    assert f"{ticks - 1} stiffness messages for {ticks} joint states: K is matched to ticks by order (a bag from " \
+           f"before K was stamped), so it may be shifted" in c["missing"]
+    assert code == 3 and c["ok"] is False and c["trials"][0]["mean_stiffness"] > 0.0    # trial 1's K shifted
+    assert "trial 2: 1 stiffness samples, stiffness of some ticks" in c["missing"]       # its last K is gone
 
 
 def test_report_flags_a_summary_the_raw_topics_contradict(tmp_path, run, capsys):
@@ -173,7 +256,11 @@ def test_info(tmp_path, run, capsys):
     lt = [m[2] for m in read_mcap(path) if m[0] == "/joint_states"]
     assert js["rate_hz"] == pytest.approx((ticks - 1) / ((lt[-1] - lt[0]) * 1e-9))
     assert js["type_hash"] == mcap_bag.type_hash("sensor_msgs/msg/JointState")
-    assert d["scenario"]["name"] == "paper-3.3" and [t["index"] for t in d["trials"]] == [1, 2]
+    types = {t["topic"]: t["type"] for t in d["topics"]}
+    assert [types[t] for t in ("/trial_summary", "/trial_event", "/stiffness")] == [
+        "rehab_interfaces/msg/TrialSummary", "rehab_interfaces/msg/TrialEvent", "rehab_interfaces/msg/StiffnessStamped"]
+    assert d["scenario"]["name"] == "paper-3.3" and d["trials"] == [t.to_json() for t in res.trials]
+    assert d["legacy_topics"] == [] and d["problems"] == []
     code, text, _ = bag("info", path, capsys=capsys)
     assert code == 0
     assert "Topic information: Topic: /clock" in text and "Count: 102" in text and "Storage id:        mcap" in text
@@ -196,8 +283,18 @@ def test_export_csv(tmp_path, run, capsys):
     assert float(rows[5]["header_stamp_s"]) == pytest.approx(5 * sc.dt)
     code, text, _ = bag("export", path, "--topic", "/trial_summary", "--csv", tmp_path / "t.csv", capsys=capsys)
     rows = list(csv.DictReader((tmp_path / "t.csv").open()))
-    assert code == 0 and [r["message"] for r in rows] == ["trial 1", "trial 2"]
-    assert json.loads(rows[1]["values[2].value"]) == res.trials[1].to_json()
+    assert code == 0 and [int(r["index"]) for r in rows] == [1, 2] and {r["law"] for r in rows} == {"compensated"}
+    want = res.trials[1]
+    assert [float(rows[1][f"tracking_error[{j}]"]) for j in (0, 1)] == list(want.tracking_error)
+    assert [float(rows[1][f"mean_stiffness[{j}]"]) for j in range(4)] == [x for r in want.mean_stiffness for x in r]
+    assert float(rows[1]["cost"]) == want.cost and float(rows[1]["w"]) == want.w and rows[1]["has_w"] == "True"
+    code, text, _ = bag("export", path, "--topic", "stiffness", "--csv", tmp_path / "k.csv", capsys=capsys)
+    rows = list(csv.DictReader((tmp_path / "k.csv").open()))
+    assert code == 0 and list(rows[0])[3:] == ["header.stamp.sec", "header.stamp.nanosec", "header.frame_id",
+                                               "k[0]", "k[1]", "k[2]", "k[3]"]
+    K = res.traces["K"]         # (k11, k12, k22) per tick; the message holds the 2x2 row-major
+    assert [[float(r[f"k[{j}]"]) for j in range(4)] for r in rows] == [[a, b, b, c] for a, b, c in K]
+    assert [float(r["header_stamp_s"]) for r in rows] == pytest.approx([n * sc.dt for n in range(len(K))])
     code, _, err = bag("export", path, "--topic", "nope", "--csv", tmp_path / "n.csv", capsys=capsys)
     assert code == 1 and "no topic 'nope'" in err and "/joint_states" in err
 
@@ -289,9 +386,9 @@ def test_the_bag_check_tells_missing_from_extra_messages(tmp_path):
     path = tmp_path / "counted.mcap"
     with BagWriter(path) as w:
         for topic, n in (("/joint_states", 5), ("/torque_command", 7), ("/stiffness", 3)):
-            w.add_topic(topic, "std_msgs/msg/Float64MultiArray", offered_qos_profiles=[topics.GRAPH_QOS])
+            w.add_topic(topic, "rehab_interfaces/msg/StiffnessStamped", offered_qos_profiles=[topics.GRAPH_QOS])
             for k in range(n):
-                w.write(topic, cdr(msgs.stiffness((1.0, 0.0, 1.0))), T0 + k)
+                w.write(topic, cdr(typed.stiffness_msg((1.0, 0.0, 1.0), msgs.stamp_of(k))), T0 + k)
     said = {"/robot_sim": {"published": {"/joint_states": 6, "/parameter_events": 9}},
             "/aan_controller": {"published": {"/torque_command": 5, "/stiffness": 3}}}
     chk = check.check_bag(str(path), said, strict=False, nodes=list(said))
@@ -317,7 +414,7 @@ def test_info_shows_one_trial_table_per_robot_when_a_bag_holds_several(tmp_path,
         for ns, trials in runs.items():
             topic = f"{ns}/{topics.TRIAL_SUMMARY}"
             for s in trials:
-                m = msgs.status("trial_summary", f"trial {s['index']}", {"index": s["index"], "json": json.dumps(s)})
+                m = _summary_msg(s)
                 if not w.has_topic(topic):
                     w.add_topic(topic, type_name(m), offered_qos_profiles=[topics.GRAPH_QOS])
                 w.write(topic, cdr(m), T0 + 1000 * k)
@@ -344,7 +441,7 @@ def test_a_bag_of_one_robot_of_a_robots_session_takes_that_robots_scenario(tmp_p
                        recorder.scenario_record("paper-3.1a", sc.to_param_file()["/**"]["ros__parameters"]))
         topic = f"/finger1/{topics.TRIAL_SUMMARY}"
         for k, s in enumerate(trials):
-            m = msgs.status("trial_summary", f"trial {s['index']}", {"index": s["index"], "json": json.dumps(s)})
+            m = _summary_msg(s)
             if not w.has_topic(topic):
                 w.add_topic(topic, type_name(m), offered_qos_profiles=[topics.GRAPH_QOS])
             w.write(topic, cdr(m), T0 + 1000 * k)
@@ -352,38 +449,66 @@ def test_a_bag_of_one_robot_of_a_robots_session_takes_that_robots_scenario(tmp_p
     assert code == 0 and "scenario paper-3.1a  mode lockstep" in text and "changed from the preset" in text, text
 
 
+_NUMERIC = {"boolean", "octet", "uint8", "int8", "uint16", "int16", "uint32", "int32", "uint64", "int64", "float",
+            "double"}
+
+
 def test_the_shipped_foxglove_layout_plots_fields_the_graph_publishes():
-    """Every panel of the layout tree has a configuration, and every message path in it names a graph
-    topic and a field its message type has (an index within the graph's two joints / 2x2 K)."""
+    """Every panel of the layout tree has a configuration, and every message path in it (x axes included)
+    names a graph topic and a field its message type has, by the installed class's own field types: a
+    number, or an element of an array within its length (the graph's two joints for a JointState). It
+    plots the trial summaries' tracking error, w and cost against their index, and K(t) against time by
+    the stamp K shares with q(t)."""
     path = Path(__file__).resolve().parents[1] / "src" / "rehab_bag" / "config" / "foxglove_layout.json"
     doc = json.loads(path.read_text())
 
     def leaves(node):
         return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
     assert sorted(leaves(doc["layout"])) == sorted(doc["configById"])
-    paths = [p["value"] for c in doc["configById"].values() for p in c.get("paths", [])]
+    plots = {k: c for k, c in doc["configById"].items() if k.startswith("Plot!")}
+    paths = [p["value"] for c in plots.values() for p in c["paths"]]
+    paths += [c["xAxisPath"]["value"] for c in plots.values() if "xAxisPath" in c]
     paths += [c["topicPath"] for c in doc["configById"].values() if "topicPath" in c]
     assert len(paths) > 10
     for p in paths:
-        m = re.fullmatch(r"/([a-z_/]+?)(?:\.([a-z_]+)\[(\d)\])?", p)
+        m = re.fullmatch(r"/([a-z_/]+?)(?:\.([a-z_]+)(?:\[(\d)\])?)?", p)
         assert m and m.group(1) in topics.GRAPH_TOPICS, p
         if m.group(2):
-            cls = msgs.message_class(topics.GRAPH_TOPICS[m.group(1)])
-            assert m.group(2) in cls.get_fields_and_field_types(), p
-            assert int(m.group(3)) < (4 if m.group(1) == topics.STIFFNESS else 2), p
+            kind = msgs.message_class(topics.GRAPH_TOPICS[m.group(1)]).get_fields_and_field_types().get(m.group(2))
+            array = re.fullmatch(r"(\w+)\[(\d+)\]|sequence<(\w+)>", kind or "")
+            if m.group(3) is None:
+                assert kind in _NUMERIC, (p, kind)
+            else:
+                assert array and (array[1] or array[3]) in _NUMERIC, (p, kind)
+                assert int(m.group(3)) < (int(array[2]) if array[2] else 2), p     # a sequence: per joint
+    by_x: dict = {}         # x axis (a message path, or "timestamp") → what is plotted against it
+    for c in plots.values():
+        x = c["xAxisPath"]["value"] if c["xAxisVal"] == "custom" else c["xAxisVal"]
+        by_x.setdefault(x, set()).update(q["value"] for q in c["paths"])
+    assert {"/trial_summary.tracking_error[0]", "/trial_summary.tracking_error[1]", "/trial_summary.w",
+            "/trial_summary.cost"} <= by_x["/trial_summary.index"]
+    assert {"/stiffness.k[0]", "/stiffness.k[1]", "/stiffness.k[3]", "/joint_states.position[0]"} <= by_x["timestamp"]
+    assert {q["timestampMethod"] for c in plots.values() if c["xAxisVal"] == "timestamp" for q in c["paths"]} == {
+        "headerStamp"}
 
 
 # ------------------------------------------------------------------------------------------------
 # hostile and stopped bags (issue 23): one line or a partial report that says what is missing
 # ------------------------------------------------------------------------------------------------
 
-def _summary_msg(s):
-    return msgs.status("trial_summary", f"trial {s.get('index')}", {"index": s.get("index"), "json": json.dumps(s)})
+def _summary_msg(s, form="typed"):
+    """A trial_summary message of the summary dict ``s`` (legacy: any value, ``s`` as the JSON text of the
+    ``json`` value if it is a string)."""
+    if form == "typed":
+        return typed.summary_msg(s, stamp=msgs.stamp_of(0), law="compensated", period=0.5)
+    if isinstance(s, str):
+        return legacy_status("trial_summary", "x", {"json": s})
+    return legacy_status("trial_summary", f"trial {s.get('index')}", {"index": s.get("index"), "json": json.dumps(s)})
 
 
-def _put_summaries(w, topic, summaries, t0=T0 + 10 ** 9):
+def _put_summaries(w, topic, summaries, t0=T0 + 10 ** 9, form="typed"):
     for k, s in enumerate(summaries):
-        m = _summary_msg(s) if isinstance(s, dict) else msgs.status("trial_summary", "x", {"json": s})
+        m = _summary_msg(s, form)
         if not w.has_topic(topic):
             w.add_topic(topic, type_name(m), offered_qos_profiles=[topics.GRAPH_QOS])
         w.write(topic, cdr(m), t0 + k)
@@ -416,49 +541,112 @@ def test_a_session_stopped_mid_trial_gives_a_partial_report(tmp_path, run, capsy
     assert code == 0 and not err
 
 
-def test_summaries_of_the_wrong_type_are_named_not_raised(tmp_path, run, capsys):
-    """A stranger's trial_summary messages: fields of the wrong type, JSON that does not parse, no index.
-    Before: TypeError/ValueError tracebacks from the table and the cross-check. Now each is named; the
-    report compares what it can and disagrees where a recorded value is no number."""
+def test_summaries_of_the_wrong_type_in_a_legacy_bag_are_named_not_raised(tmp_path, run, capsys):
+    """A stranger's legacy trial_summary messages (DiagnosticStatus with a ``json`` value): fields of the
+    wrong type, JSON that does not parse, no index. Before: TypeError/ValueError tracebacks from the
+    table and the cross-check. Now each is named; the report compares what it can and disagrees where a
+    recorded value is no number."""
     sc, res = run
     good = [t.to_json() for t in res.trials]
     bad = [dict(good[0], tracking_error="abc", w="0.4"), dict(good[1], mean_stiffness=5, cost=[1, 2])]
     junk = lambda w: _put_summaries(w, "/" + topics.TRIAL_SUMMARY, ["{not json", json.dumps({"index": "x"}),  # noqa: E731
-                                                                     json.dumps([1, 2]), {"index": True}])
-    path = session_bag(tmp_path / "typed.mcap", sc, res, summaries=bad, extra=junk)
+                                                                     json.dumps([1, 2]), {"index": True}], form="legacy")
+    path = session_bag(tmp_path / "legacy.mcap", sc, res, summaries=bad, extra=junk, form="legacy")
     code, text, err = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
     assert code == 3 and not err and "DISAGREES" in text, err
-    assert "trial 1: not in the table: tracking_error is 'abc', not a pair of numbers; w is '0.4'" in text
-    assert "trial 2: not in the table: mean_stiffness is 5, not a 2x2 matrix of numbers; cost is [1, 2]" in text
+    assert "trial 1: not in the table: tracking_error is 'abc', not a pair of finite numbers; w is '0.4'" in text
+    assert ("trial 2: not in the table: mean_stiffness is 5, not a 2x2 matrix of finite numbers; cost is [1, 2]"
+            in text)
     c = json.loads((tmp_path / "r" / "summary.json").read_text())["check"]
     assert "trial 1: the recorded tracking_error is 'abc', not numbers" in c["missing"]
-    assert any("/trial_summary: 4 message(s) hold no trial summary" in m for m in c["missing"])
+    assert ("/trial_summary: 4 message(s) hold no trial summary, left out: message 1 (JSONDecodeError), message 2 "
+            "(no trial index: 'x'), message 3 (no trial index), message 4 (no trial index: True)") in c["missing"]
     code, text, err = bag("info", path, capsys=capsys)
     assert code == 0 and not err and "not in the table" in text and "hold no trial summary" in text
 
 
-def test_a_bad_schema_text_leaves_its_topic_out_and_says_so(tmp_path, run, capsys):
-    """A channel whose schema text does not parse (or does not describe its messages): before, the
-    decoder's exception (or an AttributeError on the decoded message) was a traceback."""
+def test_malformed_typed_messages_are_named_not_raised(tmp_path, run, capsys):
+    """TrialSummary messages a stranger (or a broken controller) sent: index 0, NaN where the table needs
+    a measured value, an infinite cost, bytes that are no TrialSummary; a K(t) stamped off the tick grid;
+    another type on the topic. Each is said in one line, left out of what it cannot be used for; the
+    report compares the rest and disagrees where a recorded value is no finite number."""
     sc, res = run
+    nan, inf = float("nan"), float("inf")
+    good = [t.to_json() for t in res.trials]
+    bad = [dict(good[0], tracking_error=None, w=nan),
+           dict(good[1], cost=inf, mean_stiffness=[[nan, 0.0], [0.0, 1.0]])]
+    off = sc.ticks.tick_at(0, 1)            # trial 1's second K, stamped 1 ns off its state's
+
+    def junk(w):
+        _put_summaries(w, "/" + topics.TRIAL_SUMMARY, [dict(good[0], index=0)])
+        w.write("/" + topics.TRIAL_SUMMARY, cdr(_summary_msg(good[1]))[:40], T0 + 10 ** 9 + 1)     # cut short
+
+    path = session_bag(tmp_path / "typed.mcap", sc, res, summaries=bad, extra=junk, stamp_shift={off: 1})
+    code, text, err = bag("report", path, "--out", tmp_path / "r", "--no-plots", capsys=capsys)
+    assert code == 3 and not err and "DISAGREES" in text, err
+    assert "trial 1: not in the table: tracking_error missing; w is nan, not a finite number or null" in text
+    assert "trial 2: not in the table: mean_stiffness is [[nan, 0.0], [0.0, 1.0]], not a 2x2 matrix of finite " \
+           "numbers; cost is inf, not a finite number" in text
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    c = summary["check"]
+    assert "/trial_summary: 1 message(s) hold no trial summary, left out: message 1 (no trial index: 0)" in c["missing"]
+    assert "/trial_summary: 1 message(s) that do not decode with its schema, left out" in c["missing"]
+    assert "1 message(s) of the raw topics are not the graph's (wrong type, fields or stamp): left out" in c["missing"]
+    assert "trial 1: stiffness of some ticks" in c["missing"]
+    assert c["trials"][1]["cost"] == inf and math.isnan(c["trials"][1]["mean_stiffness"])
+    assert c["trials"][1]["tracking_error"] == 0.0 and "tracking_error" not in c["trials"][0]   # not recorded
+    assert [t["index"] for t in summary["trials"]] == [1, 2]
+    # another type on the graph's topic: each message named, none read
+    other = tmp_path / "other.mcap"
+    with BagWriter(other) as w:
+        w.add_topic("/trial_summary", "std_msgs/msg/String", offered_qos_profiles=[topics.GRAPH_QOS])
+        w.write("/trial_summary", cdr(String(data='{"index": 1}')), T0)
+    code, text, err = bag("info", other, capsys=capsys)
+    assert code == 0 and not err
+    assert "/trial_summary: 1 message(s) hold no trial summary, left out: message 1 (a 'std_msgs/msg/String')" in text
+
+
+def _renamed(type_name: str, old: str, new: str) -> bytes:
+    """The installed definition of ``type_name`` with its declaration ``old`` written ``new`` (still the
+    same CDR: a field renamed)."""
+    text = mcap_bag.message_definition(type_name)[1]
+    head, sep, rest = text.partition("\n" + "=" * 80 + "\n")
+    assert old in head
+    return (head.replace(old, new, 1) + sep + rest).encode()
+
+
+def test_a_bad_schema_text_leaves_its_topic_out_and_says_so(tmp_path, run, capsys):
+    """A channel whose schema text does not parse, does not describe its messages, or, under the name of
+    one of the graph's typed messages, declares other fields than the installed definition (a text
+    that would still decode the bytes, a field renamed, included): its topic is left out, one line says
+    why. Before, the decoder's exception (or an AttributeError on the decoded message) was a traceback."""
+    sc, res = run
+    summary_t, stiffness_t = topics.GRAPH_TOPICS[topics.TRIAL_SUMMARY], topics.GRAPH_TOPICS[topics.STIFFNESS]
 
     def bad_schemas(w):
-        w.add_topic("/" + topics.TRIAL_SUMMARY, "diagnostic_msgs/msg/DiagnosticStatus",
-                    offered_qos_profiles=[topics.GRAPH_QOS],
-                    schema=("diagnostic_msgs/msg/DiagnosticStatus", "ros2msg", b"this is [[ not a msg ((\n"))
+        w.add_topic("/" + topics.TRIAL_SUMMARY, summary_t, offered_qos_profiles=[topics.GRAPH_QOS],
+                    schema=(summary_t, "ros2msg", b"this is [[ not a msg ((\n"))
+        w.add_topic("/" + topics.STIFFNESS, stiffness_t, offered_qos_profiles=[topics.GRAPH_QOS],
+                    schema=(stiffness_t, "ros2msg", _renamed(stiffness_t, "float64[4] k ", "float64[4] kk ")))
         w.add_topic("/" + topics.JOINT_STATES, "sensor_msgs/msg/JointState", offered_qos_profiles=[topics.GRAPH_QOS],
                     schema=("sensor_msgs/msg/JointState", "ros2msg", b"float64 only_this\n"))
+        w.add_topic("/" + topics.INTERACTION, "sensor_msgs/msg/JointState", offered_qos_profiles=[topics.GRAPH_QOS],
+                    schema=("sensor_msgs/msg/JointState", "ros2msg", b"this is [[ not a msg ((\n"))
     path = session_bag(tmp_path / "schema.mcap", sc, res, extra=bad_schemas)
+    said = (f"/trial_summary: its schema '{summary_t}' does not match the installed {summary_t}: its declaration 1 "
+            f"is 'this is [[ not a msg ((', not 'std_msgs/Header header': its messages are left out",
+            f"/stiffness: its schema '{stiffness_t}' does not match the installed {stiffness_t}: its declaration 2 is "
+            f"'float64[4] kk', not 'float64[4] k': its messages are left out",
+            "/interaction_torque: its schema 'sensor_msgs/msg/JointState' does not parse")
     for argv in (["report", path, "--out", tmp_path / "r", "--no-plots"], ["info", path]):
         code, text, err = bag(*argv, capsys=capsys)
-        assert code in (0, 1) and "Traceback" not in err, err
-        if code == 1:
-            assert err.count("\n") == 1 and err.startswith("error:")
-        else:
-            assert "/trial_summary: its schema 'diagnostic_msgs/msg/DiagnosticStatus' does not parse" in text
+        assert code == 0 and not err, err
+        assert said[0] in text and (argv[0] == "info" or all(s in text for s in said)), text
     c = json.loads((tmp_path / "r" / "summary.json").read_text())["check"]
-    assert any("/trial_summary: its schema" in m for m in c["missing"])
+    assert set(said[:2]) == {m for m in c["missing"] if m.startswith(("/trial_summary", "/stiffness"))}
+    assert any(m.startswith(said[2]) for m in c["missing"])
     assert any("message(s) of the raw topics are not the graph's" in m or "/joint_states:" in m for m in c["missing"])
+    assert "raw topics only" in c["source"] and c["trials"] == []       # nothing left to recompute a trial from
 
 
 def test_output_paths_that_cannot_be_made_are_one_line_before_any_work(tmp_path, run, capsys):

@@ -8,11 +8,14 @@ from __future__ import annotations
 import json
 import shutil
 import warnings
+from pathlib import Path
 
 import pytest
 import yaml
 from builtin_interfaces.msg import Time
+from ament_index_python.packages import get_package_share_directory
 from mcap.reader import make_reader
+from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
@@ -21,7 +24,7 @@ from rosbags.rosbag2 import Reader
 from aan_core import params as P
 from rehab_bag import mcap_bag
 from rehab_bag.mcap_bag import BagWriter
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 
 from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name
 
@@ -62,6 +65,25 @@ def test_message_definition_is_rosbag2_concatenation():
                      "MSG: std_msgs/Header", "MSG: builtin_interfaces/Time"]
 
 
+@pytest.mark.parametrize("t", sorted(t for t in set(topics.GRAPH_TOPICS.values()) if t.startswith("rehab_interfaces/")))
+def test_the_graphs_own_types_are_found_in_the_workspace_install(t):
+    """The project's interface package installs its ``.msg`` files under ``ros2_ws/install/rehab_interfaces/
+    share`` (on AMENT_PREFIX_PATH, not in the venv): the definition is found there, its first part the
+    installed file verbatim, each dependency after the separator and ``MSG: pkg/Type``, a text
+    mcap-ros2-support parses."""
+    enc, text = mcap_bag.message_definition(t)
+    pkg, _, name = t.split("/")
+    sep = "\n" + "=" * 80 + "\n"
+    parts = text.split(sep)
+    assert enc == "ros2msg" and parts[0] == (_share(pkg) / "msg" / f"{name}.msg").read_text()
+    for part in parts[1:]:
+        head, body = part.split("\n", 1)
+        dep_pkg, dep = head.removeprefix("MSG: ").split("/")
+        assert body == (_share(dep_pkg) / "msg" / f"{dep}.msg").read_text(), head
+    assert "MSG: std_msgs/Header" in text
+    DecoderFactory().decoder_for("cdr", Schema(id=1, name=t, encoding=enc, data=text.encode()))
+
+
 def test_missing_definition_and_hash():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -71,10 +93,16 @@ def test_missing_definition_and_hash():
     assert mcap_bag.type_hash("nope_msgs/msg/Nothing") == ""
 
 
+def _share(pkg: str) -> Path:
+    """``share/<pkg>`` as the ament index names it (the wheels' venv, or the workspace's install for
+    the project's own rehab_interfaces): not mcap_bag's search."""
+    return Path(get_package_share_directory(pkg))
+
+
 @pytest.mark.parametrize("t", sorted(set(topics.GRAPH_TOPICS.values())))
 def test_type_hash_from_json(t):
     pkg, _, name = t.split("/")
-    doc = json.loads((SHARE[-1] / pkg / "msg" / f"{name}.json").read_text())
+    doc = json.loads((_share(pkg) / "msg" / f"{name}.json").read_text())
     want = next(e["hash_string"] for e in doc["type_hashes"] if e["type_name"] == t)
     assert want.startswith("RIHS01_") and mcap_bag.type_hash(t) == want
 
@@ -210,9 +238,9 @@ def test_writer_errors(tmp_path):
 def test_max_chunk_interval_closes_chunks(tmp_path):
     now = [0]
     path = tmp_path / "interval.mcap"
-    m = cdr(msgs.stiffness((1.0, 0.0, 1.0)))
+    m = cdr(typed.stiffness_msg((1.0, 0.0, 1.0), msgs.stamp_of(0)))
     w = BagWriter(path, max_chunk_interval=1.0, clock_ns=lambda: now[0]).open()
-    w.add_topic("/stiffness", "std_msgs/msg/Float64MultiArray")
+    w.add_topic("/stiffness", "rehab_interfaces/msg/StiffnessStamped")
     w.write("/stiffness", m, 1)
     size0 = path.stat().st_size
     now[0] = int(0.5e9)

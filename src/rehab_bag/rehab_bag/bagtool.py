@@ -10,11 +10,18 @@ Everything is read from the file alone: the messages (decoded with the schemas i
 whose recorder was killed (no summary/footer) is read up to its last complete chunk, with a note.
 
 ``report`` writes ``DIR/summary.json`` (the keys of ``./rehab offline --json``, trials from the
-``trial_summary`` messages, plus ``bag``, ``complete``, ``session_end`` and ``check``: the trial
-metrics recomputed from joint_states, stiffness, interaction_torque(_estimate) and compared) and the
-figures of :func:`aan_core.report.figures`. Exit codes: 0 ok, 1 error (message on stderr), 2 usage
-(an output path that cannot be made is one, found before any work), 3 (report) the recorded summaries
-disagree with the raw topics.
+``trial_summary`` messages, plus ``bag``, ``complete``, ``session_end``, ``safety_events`` and
+``check``: the trial metrics recomputed from joint_states, stiffness, interaction_torque(_estimate) and
+compared) and the figures of :func:`aan_core.report.figures`.
+
+The graph's own messages are read by their channel's schema name: the ``rehab_interfaces`` types
+(``TrialSummary``, ``TrialEvent``, ``SafetyEvent``, ``StiffnessStamped``; :mod:`rehab_runtime.typed`),
+or, in a bag recorded before them, the legacy forms (:class:`Legacy`: ``DiagnosticStatus`` with JSON
+values, K(t) as a ``Float64MultiArray`` without a stamp). Both give the same report. A typed channel
+whose schema text declares other fields than the installed definition is left out, and said.
+
+Exit codes: 0 ok, 1 error (message on stderr), 2 usage (an output path that cannot be made is one,
+found before any work), 3 (report) the recorded summaries disagree with the raw topics.
 
 A bag is a stranger's file. It is read within bounds (:func:`mcap_bag.scan_complete_records`: a chunk
 past a bound is refused, ``Refused:`` names it, its offset and the bound, and what follows it is not
@@ -27,7 +34,9 @@ in a traceback: one ``error:`` line.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import io
 import json
 import math
 import os
@@ -35,6 +44,8 @@ import re
 import sys
 import time
 import traceback
+import types
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +60,7 @@ from aan_core.controller import needs_observer
 from aan_core.replay import match_topic
 from aan_core.robot import link_constants
 from aan_core.ticks import OffGrid
-from rehab_runtime import msgs, topics
+from rehab_runtime import msgs, topics, typed
 
 from . import mcap_bag
 
@@ -101,11 +112,11 @@ class Bag:
         self.channels: dict = {}
         self.metadata: dict = {}          # name → the last record's map (rosbag2: the last one wins)
         self.stats: dict = {}             # topic → TopicStats
-        self.messages: dict = {}          # decoded topic → [(log_ns, publish_ns, decoded)]
+        self.messages: dict = {}          # decoded topic → [(log_ns, publish_ns, decoded, schema name)]
         self.chunk_compressions: set = set()
         self.problems: list = []          # what of the bag could not be used, in words (info and report say it)
         undecoded: dict = {}              # topic → messages that did not decode
-        factory, decoders = DecoderFactory(), {}
+        factory, decoders, schema_names = DecoderFactory(), {}, {}
         for rec in mcap_bag.scan_complete_records(self.path, self.scan):
             if isinstance(rec, Header):
                 self.header = rec
@@ -130,6 +141,7 @@ class Bag:
                 if ch.topic in self.messages:
                     if ch.id not in decoders:
                         decoders[ch.id] = self._decoder(factory, ch)
+                        schema_names[ch.id] = str(getattr(self.schemas.get(ch.schema_id), "name", ""))
                     dec = decoders[ch.id]
                     try:
                         m = dec(rec.data) if dec is not None else None
@@ -138,7 +150,7 @@ class Bag:
                     if m is None:
                         undecoded[ch.topic] = undecoded.get(ch.topic, 0) + 1
                         continue
-                    self.messages[ch.topic].append((rec.log_time, rec.publish_time, m))
+                    self.messages[ch.topic].append((rec.log_time, rec.publish_time, m, schema_names[ch.id]))
         if self.header is None:
             raise BagError(f"{self.path}: no readable MCAP header ({self.scan.stopped_by or 'empty file'})")
         self.problems += [f"{t}: {n} message(s) that do not decode with its schema, left out" for t, n in
@@ -151,8 +163,12 @@ class Bag:
         missing, of another encoding or a text that does not parse."""
         schema = self.schemas.get(ch.schema_id)
         name = _clip(getattr(schema, "name", None))
+        if schema is not None and (why := schema_mismatch(schema.name, schema.data)):
+            self.problems.append(f"{ch.topic}: its schema {name} {why}: its messages are left out")
+            return None
         try:
-            dec = factory.decoder_for(ch.message_encoding, schema)
+            with contextlib.redirect_stderr(io.StringIO()):     # its parser prints what it then raises
+                dec = factory.decoder_for(ch.message_encoding, schema)
         except Exception as e:      # the schema's text does not parse (mcap_ros2 raises several types)
             self.problems.append(f"{ch.topic}: its schema {name} does not parse ({type(e).__name__}: "
                                  f"{_clip(str(e))}): its messages are left out")
@@ -231,7 +247,8 @@ def _clip(x, n: int = 80) -> str:
 
 
 def _is_num(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
+    """A finite number (a typed summary's NaN is a value not measured, an infinity a broken one)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _is_vec(x, n: int = 2) -> bool:
@@ -243,10 +260,10 @@ def _is_mat(x) -> bool:
 
 
 #: what the trial table needs of a summary, by field: a check and the shape in words
-TABLE_FIELDS = {"tracking_error": (_is_vec, "a pair of numbers"),
-                "mean_interaction_torque": (_is_vec, "a pair of numbers"),
-                "mean_stiffness": (_is_mat, "a 2x2 matrix of numbers"), "cost": (_is_num, "a number"),
-                "w": (lambda v: v is None or _is_num(v), "a number or null")}
+TABLE_FIELDS = {"tracking_error": (_is_vec, "a pair of finite numbers"),
+                "mean_interaction_torque": (_is_vec, "a pair of finite numbers"),
+                "mean_stiffness": (_is_mat, "a 2x2 matrix of finite numbers"), "cost": (_is_num, "a finite number"),
+                "w": (lambda v: v is None or _is_num(v), "a finite number or null")}
 
 
 def summary_problems(t: dict) -> list:
@@ -262,17 +279,165 @@ def summary_problems(t: dict) -> list:
     return out
 
 
+# ------------------------------------------------------------------------------------------------
+# The graph's own messages: typed (rehab_interfaces), and the legacy forms of older bags
+# ------------------------------------------------------------------------------------------------
+
+SUMMARY_TYPE, EVENT_TYPE, SAFETY_TYPE, STIFFNESS_TYPE = (topics.GRAPH_TOPICS[t] for t in (
+    topics.TRIAL_SUMMARY, topics.TRIAL_EVENT, topics.SAFETY_EVENT, topics.STIFFNESS))
+#: the schema names read by their fields (each checked against the installed definition)
+TYPED = frozenset(t for t in topics.GRAPH_TOPICS.values() if t.startswith("rehab_interfaces/"))
+
+
+#: what a bag's legacy topics are, in words (bag info and report say it)
+LEGACY_NOTE = "recorded before the typed messages: read by the legacy reader"
+
+
+class NotTheGraphs(ValueError):
+    """A message of a graph topic in neither the typed nor the legacy form (another type on the topic)."""
+
+
+def declarations(text: str) -> list:
+    """The declarations (fields and constants, as ``type name`` / ``type NAME = value``) of a ``.msg``
+    schema text's own part (before its first dependency), comments and spacing aside."""
+    own = text.split("\n" + mcap_bag.SEPARATOR + "\n", 1)[0]
+    out = []
+    for line in own.splitlines():
+        line = line.split("#", 1)[0].strip()      # (our types have no string constant holding a '#')
+        if line:
+            out.append(" ".join(line.replace("=", " = ").split()))
+    return out
+
+
+@lru_cache(maxsize=None)
+def _installed(name: str) -> tuple:
+    enc, text = mcap_bag.message_definition(name)
+    return tuple(declarations(text)) if enc == "ros2msg" else ()
+
+
+def schema_mismatch(name: str, data) -> str | None:
+    """Why a schema named as one of the graph's typed messages (:data:`TYPED`) cannot be read as it
+    (its declarations are not the installed definition's: another version of the type, or a
+    stranger's text under its name); None if it can (or is not one of them)."""
+    if name not in TYPED or not (want := _installed(name)):
+        return None
+    text = data.decode("utf-8", "replace") if isinstance(data, (bytes, bytearray, memoryview)) else str(data)
+    got = declarations(text)
+    if tuple(got) == want:
+        return None
+    for k, (g, w) in enumerate(zip(got, want)):
+        if g != w:
+            return f"does not match the installed {name}: its declaration {k + 1} is {_clip(g, 60)}, not {w!r}"
+    return f"does not match the installed {name}: {len(got)} declarations, not {len(want)}"
+
+
+class Legacy:
+    """The legacy reader: the graph's messages as bags recorded before ``rehab_interfaces`` hold them.
+    Summaries, trial events and safety events were ``diagnostic_msgs/DiagnosticStatus`` (the kind in
+    ``message``, every value JSON; a summary's whole dict in its ``json`` value), K(t) a
+    ``std_msgs/Float64MultiArray`` (row-major 2x2, no stamp: matched to ticks by order). Each method
+    gives what the typed reader gives for the same content."""
+
+    STATUS = "diagnostic_msgs/msg/DiagnosticStatus"
+    STIFFNESS = "std_msgs/msg/Float64MultiArray"
+
+    @staticmethod
+    def values(m) -> dict:
+        """``{key: value}``, each value parsed as JSON where it is JSON (as the old nodes wrote it)."""
+        out = {}
+        for kv in m.values:
+            try:
+                out[kv.key] = json.loads(kv.value)
+            except ValueError:
+                out[kv.key] = kv.value
+        return out
+
+    @classmethod
+    def summary(cls, m) -> dict:
+        v = cls.values(m).get("json")
+        return json.loads(v) if isinstance(v, str) else v       # (a text that is no JSON raises)
+
+    @classmethod
+    def session_end(cls, m) -> dict | None:
+        return cls.values(m) if m.message == "session_end" else None
+
+    @classmethod
+    def safety(cls, m) -> dict:
+        v = cls.values(m)
+        out = {"kind": m.message, "node": v.get("node"), "stamp_ns": v.get("stamp_ns")}
+        reason = v.get("reason", v.get("released"))        # a reset named what it had held for "released"
+        if reason:
+            out["reason"] = reason
+        out |= {k: v[k] for k in ("pose", "q", "dq") if v.get(k) is not None}
+        return out | ({"after_s": v["after_s"]} if v.get("after_s") is not None else {})
+
+    @staticmethod
+    def stiffness(m) -> tuple:
+        d = [float(x) for x in m.data]
+        if len(d) != 4:
+            raise ValueError(f"{len(d)} values, not 4")
+        return d[0], d[1], d[3]
+
+
+def summary_of(m, schema: str) -> dict:
+    """The summary dict (:meth:`aan_core.metrics.TrialSummary.to_json`'s keys and values) of one
+    ``trial_summary`` message: a ``TrialSummary`` (:func:`rehab_runtime.typed.summary_dict`) or a legacy
+    ``DiagnosticStatus``; :class:`NotTheGraphs` for another type."""
+    if schema == SUMMARY_TYPE:
+        return typed.summary_dict(m)
+    if schema == Legacy.STATUS:
+        return Legacy.summary(m)
+    raise NotTheGraphs(f"a {_clip(schema, 60)}")
+
+
+def _event_dict(m) -> dict:
+    # typed.event_dict reads the counters through plain.from_pairs, which takes rclpy's KeyValue or
+    # (key, text) pairs, not another decoder's objects: give it pairs
+    fields = types.SimpleNamespace(**{k: getattr(m, k) for k in m.__slots__})
+    fields.counters = [(kv.key, kv.value) for kv in m.counters]
+    return typed.event_dict(fields)
+
+
+def session_end_of(m, schema: str) -> dict | None:
+    """The session_end event's values, None for another kind: the deciding node's counters
+    (``saturated_steps``, ...) and its ``tick`` (lockstep) or ``stamp_ns`` (real time), as the legacy
+    event carried them."""
+    if schema == EVENT_TYPE:
+        ev = _event_dict(m)
+        if ev["kind"] != "session_end":
+            return None
+        return ev.get("counters", {}) | ({"tick": ev["tick"]} if "tick" in ev else {"stamp_ns": ev["stamp_ns"]})
+    if schema == Legacy.STATUS:
+        return Legacy.session_end(m)
+    raise NotTheGraphs(f"a {_clip(schema, 60)}")
+
+
+def safety_of(m, schema: str) -> dict:
+    """A safety event as :func:`rehab_runtime.typed.safety_dict` gives it (kind by name, node,
+    ``stamp_ns``, and reason, pose/q/dq in rad and rad/s, ``after_s`` where it has them)."""
+    if schema == SAFETY_TYPE:
+        return typed.safety_dict(m)
+    if schema == Legacy.STATUS:
+        return Legacy.safety(m)
+    raise NotTheGraphs(f"a {_clip(schema, 60)}")
+
+
+def _many(what: str, bad: list) -> str:
+    return f"{len(bad)} message(s) {what}: " + ", ".join(bad[:5]) + (", ..." if len(bad) > 5 else "")
+
+
 def trial_summaries(bag: Bag, topic: str | None, notes: list | None = None) -> list:
-    """The controller's per-trial JSON summaries (TrialSummary.to_json) from ``trial_summary``; a
-    message that holds none (no ``json`` value, not JSON, no whole-number ``index`` of at least 1) is
-    left out, and said in ``notes`` if given."""
+    """The controller's per-trial summaries (the dicts of :func:`summary_of`) from ``trial_summary``;
+    a message that holds none (another type, a legacy ``json`` value that is no JSON, no whole-number
+    ``index`` of at least 1) is left out, and said in ``notes`` if given."""
     out, bad = {}, []
-    for k, (_, _, m) in enumerate(bag.messages.get(topic, []) if topic else []):
+    for k, (_, _, m, schema) in enumerate(bag.messages.get(topic, []) if topic else []):
         try:
-            v = msgs.status_values(m).get("json")
-            if isinstance(v, str):
-                v = json.loads(v)
-        except Exception as e:      # not a DiagnosticStatus, or its json value does not parse
+            v = summary_of(m, schema)
+        except NotTheGraphs as e:
+            bad.append(f"message {k + 1} ({e})")
+            continue
+        except Exception as e:      # a legacy json value that does not parse, a field of another shape
             bad.append(f"message {k + 1} ({type(e).__name__})")
             continue
         index = v.get("index") if isinstance(v, dict) else None
@@ -283,9 +448,31 @@ def trial_summaries(bag: Bag, topic: str | None, notes: list | None = None) -> l
             continue
         out[index] = v       # a re-sent summary replaces the earlier one
     if bad and notes is not None:
-        notes.append(f"{topic}: {len(bad)} message(s) hold no trial summary, left out: " + ", ".join(bad[:5])
-                     + (", ..." if len(bad) > 5 else ""))
+        notes.append(f"{topic}: " + _many("hold no trial summary, left out", bad))
     return [out[k] for k in sorted(out)]
+
+
+def safety_events(bag: Bag, topic: str | None, notes: list | None = None) -> list:
+    """Every safety event of ``safety_event`` (:func:`safety_of`) in file order; another type's
+    messages are left out, and said in ``notes``."""
+    out, bad = [], []
+    for k, (_, _, m, schema) in enumerate(bag.messages.get(topic, []) if topic else []):
+        try:
+            out.append(safety_of(m, schema))
+        except NotTheGraphs as e:
+            bad.append(f"message {k + 1} ({e})")
+        except Exception as e:      # a field of another shape
+            bad.append(f"message {k + 1} ({type(e).__name__})")
+    if bad and notes is not None:
+        notes.append(f"{topic}: " + _many("are no safety event, left out", bad))
+    return out
+
+
+def legacy_topics(bag: Bag) -> list:
+    """The graph's typed topics (any namespace) that this bag holds in their legacy form (:class:`Legacy`:
+    recorded before the typed messages)."""
+    rel = tuple(t for t, ty in topics.GRAPH_TOPICS.items() if ty in TYPED)
+    return [t for t in sorted(bag.stats) if _wanted(t, rel) and bag.type_of(t) in (Legacy.STATUS, Legacy.STIFFNESS)]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -336,7 +523,7 @@ def info_dict(bag: Bag) -> dict:
          "profile": bag.header.profile, "library": bag.header.library, "ros_distro": md.get("ros_distro"),
          "compression": sorted(bag.chunk_compressions), "chunks": bag.scan.chunks,
          "duration_ns": duration, "start_ns": start, "end_ns": end, "messages": bag.message_count,
-         "topics": tps, "rosbag2_metadata": bool(md)}
+         "topics": tps, "rosbag2_metadata": bool(md), "legacy_topics": legacy_topics(bag)}
     if bag.scan.refused:
         d["refused"] = bag.scan.refused
         d["truncated"] = (f"read up to a refused chunk: {bag.scan.valid_bytes} of {bag.size} bytes read, the rest "
@@ -423,6 +610,8 @@ def cmd_info(a) -> int:
                      f"Serialization Format: {t['serialization_format']}")
     if not d["topics"]:
         lines.append("Topic information: (none)")
+    if d["legacy_topics"]:
+        lines.append(f"Legacy form:       {', '.join(d['legacy_topics'])} ({LEGACY_NOTE})")
     if "scenario" in d:
         s = d["scenario"]
         lines.append(f"Scenario:          {s['name'] or '(unnamed)'} (rehab_scenario record"
@@ -484,7 +673,7 @@ def _table(trials: list, sc) -> str:
 # ------------------------------------------------------------------------------------------------
 
 REPORT_TOPICS = (topics.JOINT_STATES, topics.STIFFNESS, topics.INTERACTION, topics.ESTIMATE,
-                 topics.TRIAL_SUMMARY, topics.TRIAL_EVENT)
+                 topics.TRIAL_SUMMARY, topics.TRIAL_EVENT, topics.SAFETY_EVENT)
 CHECK_KEYS = ("tracking_error", "final_position", "mean_interaction_torque", "mean_estimated_torque",
               "mean_stiffness", "final_stiffness", "cost_p", "cost_c", "cost")
 
@@ -494,13 +683,14 @@ class Recorded:
 
     def __init__(self, bag: Bag, sc, names: dict):
         self.sc = sc
+        self.names = names
         self.ticks = sc.ticks
         self.q, self.dq, self.tau_i, self.tau_hat, self.K = {}, {}, {}, {}, {}
         self.skipped = 0
         joints = tuple(sc["joint_names"])
 
         def by_tick(topic, fields, sinks):
-            for _, _, m in bag.messages.get(names.get(topic), []):
+            for _, _, m, _ in bag.messages.get(names.get(topic), []):
                 try:
                     n = self.ticks.tick(msgs.ns_of(m.header.stamp))
                     for f, sink in zip(fields, sinks):
@@ -511,24 +701,27 @@ class Recorded:
         by_tick(topics.JOINT_STATES, ("position", "velocity"), (self.q, self.dq))
         by_tick(topics.INTERACTION, ("effort",), (self.tau_i,))
         by_tick(topics.ESTIMATE, ("effort",), (self.tau_hat,))
-        # Float64MultiArray has no stamp: the controller publishes K once per tick, in tick order,
-        # so message k is tick k (valid when none was lost: the recorder's QoS is reliable)
         stiff = bag.messages.get(names.get(topics.STIFFNESS), [])
-        for k, (_, _, m) in enumerate(stiff):
+        legacy = 0          # legacy K(t) has no stamp: message k of them is tick k (none lost: reliable QoS)
+        for _, _, m, schema in stiff:
             try:
-                d = [float(x) for x in m.data]
-            except (AttributeError, TypeError, ValueError):
-                self.skipped += 1
-                continue
-            if len(d) == 4:
-                self.K[k] = (d[0], d[1], d[3])
+                if schema == STIFFNESS_TYPE:        # K(t) of the state it answers: by its stamp, as q(t)
+                    k = [float(x) for x in m.k]
+                    self.K[self.ticks.tick(msgs.ns_of(m.header.stamp))] = (k[0], k[1], k[3])
+                elif schema == Legacy.STIFFNESS:
+                    n, legacy = legacy, legacy + 1          # one that does not parse still took its tick
+                    self.K[n] = Legacy.stiffness(m)
+                else:
+                    raise TypeError(schema)
+            except (OffGrid, AttributeError, TypeError, ValueError, OverflowError, IndexError):
+                self.skipped += 1       # another type, off the grid, or not 2x2
         self.notes = []
         if self.skipped:
             self.notes.append(f"{self.skipped} message(s) of the raw topics are not the graph's (wrong type, "
                               f"fields or stamp): left out")
-        if stiff and len(stiff) != len(self.q):
-            self.notes.append(f"{len(stiff)} stiffness messages for {len(self.q)} joint states: K is matched to "
-                              f"ticks by order, so it may be shifted")
+        if legacy and legacy != len(self.q):
+            self.notes.append(f"{legacy} stiffness messages for {len(self.q)} joint states: K is matched to "
+                              f"ticks by order (a bag from before K was stamped), so it may be shifted")
 
     def trial(self, i: int, summary: dict | None) -> tuple[dict, list]:
         """Metrics of trial ``i`` (0-based) from the recorded topics, by the controller's own rule
@@ -563,7 +756,7 @@ class Recorded:
         else:
             missing.append("stiffness of some ticks")
         w = summary.get("w") if summary else None
-        w = w if _is_num(w) and math.isfinite(w) else None      # a stranger's summary may hold anything
+        w = w if _is_num(w) else None      # a stranger's summary may hold anything
         got = metrics.trial_metrics(link_constants(sc.robot), dt=sc.dt, w=w, **given)
         return {"index": i + 1} | _as_lists(got), missing
 
@@ -661,13 +854,12 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
                    "mean_stiffness": t.get("mean_stiffness"), "cost": t.get("cost")} for t in recomputed]
         check["source"] = "raw topics only (no trial_summary messages): w and cost are unknown"
         check["ok"] = None
-    events = bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []
     end = []
-    for _, _, m in events:
+    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []:
         try:
-            if m.message == "session_end":
-                end.append(msgs.status_values(m))
-        except Exception:           # not a DiagnosticStatus
+            if (values := session_end_of(m, schema)) is not None:
+                end.append(values)
+        except Exception:           # another type on the topic, or a field of another shape: no session_end
             pass
     if not end:
         check["missing"].append("the session_end event (the session was stopped, or the bag lost it): "
@@ -675,7 +867,8 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
     out = {"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt, "trial_period": sc.trial_period,
            "changed_from_preset": sc.changed_from_preset(),
            "saturated_steps": end[-1].get("saturated_steps") if end else None,
-           "trials": trials, "bag": str(bag.path), "complete": bag.complete, "check": check}
+           "trials": trials, "bag": str(bag.path), "complete": bag.complete,
+           "safety_events": safety_events(bag, names[topics.SAFETY_EVENT], check["missing"]), "check": check}
     if bag.scan.refused:
         check["missing"].append(f"everything after a refused chunk ({bag.scan.refused}; "
                                 f"{bag.scan.valid_bytes}/{bag.size} bytes read)")
@@ -790,6 +983,8 @@ def _report_one(bag, namespace: str | None, out_dir: Path, no_plots: bool, log) 
     its figures, its table on ``log``; returns ``(summary, exit code)`` (3: the cross-check disagrees)."""
     summary, raw = build_report(bag, namespace)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if old := [t for t in legacy_topics(bag) if t in raw.names.values()]:
+        print(f"note: {', '.join(old)}: {LEGACY_NOTE}", file=log)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if summary["trials"]:
         print(_trial_table(summary["trials"], raw.sc), file=log)
@@ -840,7 +1035,7 @@ def cmd_export(a) -> int:
     if topic is None:
         raise BagError(f"{a.bag} has no topic {a.topic!r}; topics: {', '.join(sorted(bag.stats)) or '(none)'}")
     rows, columns = [], {}
-    for log_ns, pub_ns, m in bag.messages[topic]:
+    for log_ns, pub_ns, m, _ in bag.messages[topic]:
         row = {"log_time_ns": log_ns, "publish_time_ns": pub_ns}
         stamp = getattr(getattr(m, "header", None), "stamp", None)
         if stamp is not None:
