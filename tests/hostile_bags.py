@@ -1,5 +1,7 @@
 """Hostile MCAP files for the tests of issue 23 (made with the ``mcap`` library's own records):
-chunks whose declared or produced size is a bomb, names that climb out of a directory."""
+chunks whose declared or produced size is a bomb, names that climb out of a directory. Their channel
+is the graph's K(t), ``StiffnessStamped`` (the bulk of a session's bag), with its installed schema and
+real CDR messages (made by mcap-ros2-support's encoder from that schema, not by the project's code)."""
 from __future__ import annotations
 
 import struct
@@ -8,9 +10,16 @@ from pathlib import Path
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, Chunk, DataEnd, Footer, Header, Message, Schema
+from mcap_ros2._dynamic import serialize_dynamic
+
+from rehab_bag import mcap_bag
 
 MAGIC = b"\x89MCAP0\r\n"
-STATUS_TEXT = b"# a DiagnosticStatus stand-in\nstring name\n"
+TYPE = "rehab_interfaces/msg/StiffnessStamped"
+SCHEMA_TEXT = mcap_bag.message_definition(TYPE)[1].encode()
+#: one K(t) message's CDR: stamp 1 s, K = I (N·m/rad)
+STIFFNESS_CDR = bytes(serialize_dynamic(TYPE, SCHEMA_TEXT.decode())[TYPE](
+    {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": ""}, "k": [1.0, 0.0, 0.0, 1.0]}))
 
 
 def records_bytes(*records) -> bytes:
@@ -74,10 +83,14 @@ def zero_chunk(n: int) -> Chunk:
                  uncompressed_crc=0, uncompressed_size=n)
 
 
-def schema_channel(topic: str = "/trial_summary", cid: int = 1) -> tuple:
-    return (Schema(id=1, name="diagnostic_msgs/msg/DiagnosticStatus", encoding="ros2msg", data=STATUS_TEXT),
+def schema_channel(topic: str = "/stiffness", cid: int = 1) -> tuple:
+    return (Schema(id=1, name=TYPE, encoding="ros2msg", data=SCHEMA_TEXT),
             Channel(id=cid, topic=topic, message_encoding="cdr", schema_id=1, metadata={}))
 
 
-def message(cid: int = 1, t: int = 0, data: bytes = b"\0\1\0\0" + struct.pack("<I", 1) + b"\0\0\0\0") -> Message:
+#: the byte offset of the first record after :func:`schema_channel`'s (where a test's first chunk starts)
+FIRST_CHUNK_AT = len(MAGIC) + len(records_bytes(Header(profile="ros2", library="hostile"), *schema_channel()))
+
+
+def message(cid: int = 1, t: int = 0, data: bytes = STIFFNESS_CDR) -> Message:
     return Message(channel_id=cid, sequence=0, log_time=t, publish_time=t, data=data)

@@ -36,7 +36,7 @@ def info(path, capsys):
     return code, out, err
 
 
-def bag_with(tmp_path, name, *chunks, topic="/trial_summary"):
+def bag_with(tmp_path, name, *chunks, topic="/stiffness"):
     return H.mcap_file(tmp_path / name, *H.schema_channel(topic), *chunks)
 
 
@@ -55,7 +55,7 @@ def test_a_chunk_declaring_gigabytes_is_refused_unread(tmp_path, capsys, kind):
     assert peak < 16 * MiB, f"{peak / MiB:.0f} MiB traced"
     assert code == 0 and "Traceback" not in err and "Messages:          0" in out
     refused = [line for line in out.splitlines() if line.startswith("Refused:")]
-    assert len(refused) == 1 and "chunk at byte 186" in refused[0], out
+    assert len(refused) == 1 and f"chunk at byte {H.FIRST_CHUNK_AT}" in refused[0], out
     if "declares" in kind:
         assert f"declares {2 ** 31} bytes" in refused[0] and f"bound of {BOUND} bytes" in refused[0]
     else:   # zstd itself refuses the frame's window before allocating it
@@ -86,7 +86,7 @@ def test_a_chunk_producing_more_than_it_declares_is_stopped_at_its_declared_size
         path = bag_with(tmp_path, f"{name}.mcap", c)
         rep = mcap_bag.RecoverReport(source=path)
         got, peak = traced(lambda: list(mcap_bag.scan_complete_records(path, rep)))
-        assert said in rep.refused and "chunk at byte 186" in rep.refused, rep.refused
+        assert said in rep.refused and f"chunk at byte {H.FIRST_CHUNK_AT}" in rep.refused, rep.refused
         assert peak < (12 if name == "z10" else 4) * MiB, (name, peak)
         assert [type(r).__name__ for r in got] == ["Header", "Schema", "Channel"]
 
@@ -96,7 +96,7 @@ def test_small_chunks_cannot_add_up_past_the_files_budget(tmp_path, monkeypatch)
     MAX_EXPANSION times its size (or one bound); the chunk that would pass it is refused."""
     monkeypatch.setattr(mcap_bag, "MAX_CHUNK_BYTES", 64 * 1024)
     monkeypatch.setattr(mcap_bag, "MAX_EXPANSION", 1)      # this file compresses 16x: 1x makes it bite
-    inner = H.records_bytes(*(H.message(t=k) for k in range(500)))        # 500 messages of 40 bytes
+    inner = H.records_bytes(*(H.message(t=k) for k in range(500)))        # 500 K(t) messages, 52 bytes of CDR each
     path = bag_with(tmp_path, "many.mcap", *(H.chunk(inner) for _ in range(20)))
     budget = mcap_bag.chunk_budget(path.stat().st_size)
     assert budget == 64 * 1024 < 20 * len(inner)
@@ -126,7 +126,7 @@ def test_size_bombs_are_refused_exactly_when_they_lie_or_pass_the_bound(tmp_path
     if (declared is None or declared == truth) and truth <= 2048:
         assert len(got) == k and rep.complete and not rep.refused
     else:
-        assert got == [] and rep.refused.startswith("chunk at byte 186") and "\n" not in rep.refused
+        assert got == [] and rep.refused.startswith(f"chunk at byte {H.FIRST_CHUNK_AT}") and "\n" not in rep.refused
         if declared is not None and declared > 2048:
             assert f"declares {declared} bytes uncompressed, more than the bound of 2048 bytes" in rep.refused
 
@@ -188,7 +188,7 @@ def test_the_replay_reader_refuses_what_is_not_a_table_in_one_line(tmp_path):
              (str(tmp_path), "is a directory"), (str(binary), "is a binary file, not a table"),
              (str(nul), "is a binary file, not a table"),
              (str(huge), f"holds {300 * MiB} bytes, more than the bound of {replay.MAX_TABLE_BYTES} bytes"),
-             (str(bomb), "chunk at byte 186 declares 2147483648 bytes uncompressed, more than the bound"),
+             (str(bomb), f"chunk at byte {H.FIRST_CHUNK_AT} declares 2147483648 bytes uncompressed, more than the bound"),
              (str(tmp_path / "junk.mcap"), "is not an MCAP file")]
     (tmp_path / "junk.mcap").write_bytes(os.urandom(2000))
     for path, said in cases:
@@ -236,4 +236,4 @@ def test_bag_view_refuses_a_bomb_before_the_mcap_reader_sees_it(tmp_path, capsys
     path = bag_with(tmp_path, "bomb.mcap", H.chunk(MESSAGES, declared=2 ** 31, content_size=2 ** 31))
     code = bagtool.main(["view", str(path), "--port", "0"])
     _, err = capsys.readouterr()
-    assert code == 1 and err.count("\n") == 1 and "chunk at byte 186 declares 2147483648 bytes" in err, err
+    assert code == 1 and err.count("\n") == 1 and f"chunk at byte {H.FIRST_CHUNK_AT} declares 2147483648 bytes" in err, err
