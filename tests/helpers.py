@@ -132,6 +132,8 @@ def plain(x):
     """A message (rclpy, mcap_ros2 or rosbags object) as nested dicts/lists of Python scalars."""
     if isinstance(x, (bool, str)) or x is None:
         return x
+    if isinstance(x, np.bool_):                 # rosbags' bool arrays
+        return bool(x)
     if isinstance(x, (bytes, bytearray)):       # rclpy 'byte' fields are 1-byte bytes
         return x[0] if len(x) == 1 else list(x)
     if isinstance(x, (int, np.integer)):
@@ -186,15 +188,17 @@ def read_rosbags(path) -> list:
 
 
 def comparable(x):
-    """:func:`plain` of ``x`` with every float NaN as the string ``"NaN"`` (so that equal messages compare equal)."""
-    x = plain(x)
-    if isinstance(x, float) and math.isnan(x):
-        return "NaN"
-    if isinstance(x, list):
-        return [comparable(v) for v in x]
-    if isinstance(x, dict):
-        return {k: comparable(v) for k, v in x.items()}
-    return x
+    """:func:`plain` of ``x`` (a message, or plain values already) with every float NaN as the string
+    ``"NaN"`` (so that equal messages compare equal)."""
+    def nan_as_text(v):
+        if isinstance(v, float) and math.isnan(v):
+            return "NaN"
+        if isinstance(v, list):
+            return [nan_as_text(e) for e in v]
+        if isinstance(v, dict):
+            return {k: nan_as_text(e) for k, e in v.items()}
+        return v
+    return nan_as_text(x if isinstance(x, dict) else plain(x))
 
 
 def legacy_status(name: str, message: str, values: dict) -> DiagnosticStatus:

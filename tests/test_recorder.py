@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from ament_index_python.packages import get_package_share_directory
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.exceptions import InvalidParameterValueException
@@ -24,9 +25,21 @@ from aan_core import scenario as S
 from rehab_bag import mcap_bag
 from rehab_bag.recorder import BagRecorderNode
 from rehab_bringup.processes import executable
-from rehab_runtime import msgs, topics
+from rehab_interfaces.msg import StiffnessStamped, TrialSummary
+from rehab_runtime import msgs, topics, typed
 
-from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name, wait_until
+from helpers import (
+    cdr,
+    comparable,
+    plain,
+    read_decoded,
+    read_mcap,
+    read_rosbags,
+    sample_messages,
+    sample_summary,
+    type_name,
+    wait_until,
+)
 
 # The fixtures ``ros`` (own Context + executor) and ``ros_domain`` (private ROS_DOMAIN_ID) are in conftest.py.
 
@@ -54,7 +67,8 @@ def test_in_process_records_every_message(ros, tmp_path):
     # the graph topics as relative names in /robot1 (its clock too), plus one topic the recorder only
     # finds by discovery
     name = {t: t.lstrip("/") for t, _ in samples}
-    pubs = {t: src.create_publisher(type(m), name[t], topics.qos_of(t)) for t, m in samples[:6]}
+    first = dict(reversed(samples))         # each topic's first message (its type)
+    pubs = {t: src.create_publisher(type(m), name[t], topics.qos_of(t)) for t, m in first.items()}
     pubs["/extra"] = src.create_publisher(String, "extra/chatter", 10)
     _wait_matched(ros, pubs.values())
     sent = list(samples) + [("/extra", String(data=f"s{i}")) for i in range(40)]
@@ -93,6 +107,105 @@ def test_in_process_records_every_message(ros, tmp_path):
     values = yaml.safe_load(sc["parameters_yaml"])["/**"]["ros__parameters"]
     assert values["dt"] == 0.01 and values["trials"] == 2 and values["graph.mode"] == "realtime"
     assert values["trial_period"] == 10.0          # resolved: defaults filled in
+
+
+def _typed_samples() -> list:
+    """``[(relative topic, msg)]``: the graph's typed messages (rehab_runtime.typed), every kind of each,
+    NaN where a value is not measured, parameters of every plain type, nested counters."""
+    nan = float("nan")
+    s1 = sample_summary(0)
+    s2 = sample_summary(1) | {"w": None, "mean_estimated_torque": None, "observer_error": None, "sparc": None}
+    out = [(topics.TRIAL_SUMMARY, typed.summary_msg(s, stamp=msgs.stamp_of(10 ** 9 * (k + 1)), law=law, period=0.5))
+           for k, (s, law) in enumerate(((s1, "compensated"), (s2, "minimal")))]
+    changed = {"controller.gamma": 0.25, "trials": 4, "graph.lockstep": True, "controller.law": "minimal",
+               "initial.q": (0.5, -1.0), "some.ints": [1, -2], "some.names": ["a", "b"], "some.flags": [True, False]}
+    counters = {"rejected": {}, "saturated_steps": 3, "published": {"/joint_states": 102, "/clock": 102},
+                "late": [0, 2], "mean_s": 0.125, "none": None}
+    out += [(topics.TRIAL_EVENT, m) for m in (
+        typed.event_msg("start", 5, trial=1, t0_ns=7 * 10 ** 8, period=0.5, changed=changed),
+        typed.event_msg("start", 6, trial=2, tick=51),
+        typed.event_msg("end", 7, trial=1, tick=50),
+        typed.event_msg("abort", 8, trial=2, reason="operator"),
+        typed.event_msg("refused", 9, reason="no trial is running", command="abort"),
+        typed.event_msg("fault", 10, trial=2, reason="|dq| 9.5 rad/s over 8 rad/s"),
+        typed.event_msg("session_end", 11, tick=101, counters=counters))]
+    out += [(topics.SAFETY_EVENT, m) for m in (
+        typed.safety_msg("protective_stop", "/robot_sim", 12, reason="e-stop", pose=(0.5, -0.25), q=(0.5, -0.25),
+                         dq=(0.125, -2.0)),
+        typed.safety_msg("standstill", "/robot_sim", 13, q=(0.5, -0.2), after=0.02),
+        typed.safety_msg("reset", "/aan_controller", 14, reason="e-stop"))]
+    out += [(topics.TRIAL_STATUS, m) for m in (
+        typed.status_msg("idle", 15, trial=1, trials_done=0, period=0.5),
+        typed.status_msg("running", 16, trial=1, trials_done=0, period=0.5, phase=0.25, elapsed=0.26,
+                         error=(1e-3, nan), commands=250),
+        typed.status_msg("ended", 17, trial=2, trials_done=2, period=0.5, commands=500))]
+    out += [(topics.STIFFNESS, typed.stiffness_msg((10.0 + n, -0.5 * n, 3.25), msgs.stamp_of(10 ** 7 * n)))
+            for n in range(5)]
+    return out
+
+
+def _strings(x):
+    if isinstance(x, str):
+        yield x
+    elif isinstance(x, dict):
+        for v in x.values():
+            yield from _strings(v)
+    elif isinstance(x, list):
+        for v in x:
+            yield from _strings(v)
+
+
+def _json_container(text: str) -> bool:
+    """``text`` is JSON of an object or array with something in it (rehab_runtime.plain writes an
+    empty group as ``{}`` / ``[]``, so that it is still there: no value holds JSON beyond that)."""
+    try:
+        return bool(json.loads(text)) and isinstance(json.loads(text), (dict, list))
+    except ValueError:
+        return False
+
+
+def _installed_hash(topic: str) -> str:
+    """The RIHS01 hash rosidl wrote for the topic's type, from the package's installed ``.json``."""
+    name = topics.GRAPH_TOPICS[topic]
+    pkg, _, short = name.split("/")
+    doc = json.loads((Path(get_package_share_directory(pkg)) / "msg" / f"{short}.json").read_text())
+    return next(e["hash_string"] for e in doc["type_hashes"] if e["type_name"] == name)
+
+
+@pytest.mark.ros
+def test_the_graphs_typed_messages_read_back_with_the_bags_own_schemas(ros, tmp_path):
+    """Each typed topic (TrialSummary, TrialEvent, SafetyEvent, TrialStatus, StiffnessStamped, every kind
+    of each) published to the recorder over DDS: the bag read back by rosbags (its types made from the
+    bag's own schema texts) and by mcap + mcap_ros2 holds every message, field for field as published
+    (NaN where it was NaN), under the type's name and the type hash of its installed definition; a
+    summary read back is the dict put in; and no string field of any holds JSON."""
+    out = tmp_path / "typed.mcap"
+    rec = ros.add(BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out)))
+    src = ros.node("typed_publishers")
+    sent = _typed_samples()
+    pubs = {t: src.create_publisher(type(m), t, topics.qos_of(t)) for t, m in reversed(sent)}
+    _wait_matched(ros, pubs.values())
+    for t, m in sent:
+        pubs[t].publish(m)
+    want = {f"/{t}": sum(1 for u, _ in sent if u == t) for t in pubs}
+    wait_until(lambda: all(rec.counts.get(t, 0) >= n for t, n in want.items()), 10.0, ros.spin,
+               "every typed message at the recorder")
+    assert {t: rec.close()["topics"].get(t) for t in want} == want
+    for reader in (read_mcap, read_rosbags):
+        got = [m for m in reader(out) if m[0] in want]
+        for t in pubs:
+            mine = [m for m in got if m[0] == f"/{t}"]
+            assert [comparable(m[-1]) for m in mine] == [comparable(m) for u, m in sent if u == t], (reader, t)
+            assert {m[1] for m in mine} == {topics.GRAPH_TOPICS[t]}
+        assert not [s for m in got for s in _strings(m[-1]) if _json_container(s)], reader
+    assert _json_container(json.dumps(sample_summary(0)))       # what the old trial_summary held, it would see
+    with open(out, "rb") as f:
+        chans = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    assert {t: chans[t].metadata["topic_type_hash"] for t in want} == {f"/{t}": _installed_hash(t) for t in pubs}
+    decoded = read_decoded(out, ["/" + topics.TRIAL_SUMMARY])
+    summaries = [typed.summary_dict(m) for *_, m in decoded]
+    assert summaries == [sample_summary(0), sample_summary(1) | {"w": None, "mean_estimated_torque": None,
+                                                                 "observer_error": None, "sparc": None}]
 
 
 @pytest.mark.unit
@@ -143,15 +256,15 @@ def test_incompatible_publisher_is_resubscribed(ros, tmp_path):
     rec = ros.add(BagRecorderNode(context=ros.context, parameter_overrides=_overrides(out)))
     src = ros.node("be_pub")
     # best effort is incompatible with the recorder's first, reliable stiffness subscription
-    pub = src.create_publisher(msgs.Float64MultiArray, topics.STIFFNESS,
+    pub = src.create_publisher(StiffnessStamped, topics.STIFFNESS,
                                QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     _wait_matched(ros, [pub], "re-subscription")
     for i in range(20):
-        pub.publish(msgs.stiffness((float(i), 0.0, 1.0)))
+        pub.publish(typed.stiffness_msg((float(i), 0.0, 1.0), msgs.stamp_of(i)))
         ros.spin(0.001)      # best effort: pace it
     wait_until(lambda: rec.counts.get("/stiffness", 0) >= 15, 5.0, ros.spin, "stiffness messages")
     rec.close()
-    got = [m[-1]["data"][0] for m in read_rosbags(out) if m[0] == "/stiffness"]
+    got = [m[-1]["k"][0] for m in read_rosbags(out) if m[0] == "/stiffness"]
     assert got == sorted(got) and len(got) >= 15
 
 
@@ -286,10 +399,10 @@ def test_signal_closes_the_file(ros, tmp_path, sig):
     try:
         node = ros.node("term")
         pub = node.create_publisher(JointState, topics.JOINT_STATES, topics.GRAPH_QOS)
-        spub = node.create_publisher(msgs.DiagnosticStatus, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
+        spub = node.create_publisher(TrialSummary, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
         _wait_matched(ros, [pub, spub], "the recorder process", timeout=20.0)
         _publish(pub, 0, 300)
-        spub.publish(msgs.status("trial_summary", "trial 1", {"index": 1, "json": json.dumps({"index": 1})}))
+        spub.publish(typed.summary_msg(sample_summary(0), stamp=msgs.stamp_of(1), law="compensated", period=1.0))
         wait_until(lambda: len(_scan_positions(out)) >= 300, 10.0, ros.spin, "300 messages on disk")
         p.send_signal(sig)
         assert p.wait(timeout=10) == 0
