@@ -1,7 +1,8 @@
 """The live view (``./rehab session --view``, ``live_view``): a client of the Foxglove WebSocket protocol
 written here (the ``websockets`` package; nothing of the project's) connects during a session,
 subscribes, decodes the CDR with the schema the server advertises (mcap-ros2-support's decoder), and
-finds what the bag holds."""
+finds what the bag holds; in process (ros tier), the graph's typed messages reach such a client with
+their installed definitions as the advertised schemas."""
 from __future__ import annotations
 
 import json
@@ -13,19 +14,22 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
+from ament_index_python.packages import get_package_share_directory
 from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
+from rclpy.parameter import Parameter
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from aan_core import scenario
+from rehab_bag.live_view import LiveViewNode
+from rehab_runtime import msgs, topics, typed
 
-from helpers import assert_equal_to_offline, children_of, wait_until
-
-pytestmark = pytest.mark.system
+from helpers import assert_equal_to_offline, children_of, comparable, sample_summary, wait_until
 
 PROTOCOL = "foxglove.sdk.v1"
 WANT = ("/joint_states", "/stiffness")
@@ -97,11 +101,11 @@ class _Subscriber:
                                                                        "channelId": channel}]}))
 
 
-def _client(url: str, got: dict, viewer: dict, done: threading.Event) -> None:
-    """Subscribe to WANT as their channels are advertised; keep every message (log time, payload) by
+def _client(url: str, got: dict, viewer: dict, done: threading.Event, want=WANT) -> None:
+    """Subscribe to ``want`` as their channels are advertised; keep every message (log time, payload) by
     topic in ``got``; ``viewer["sub"]``: its :class:`_Subscriber`."""
     with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
-        sub = viewer["sub"] = _Subscriber(ws)
+        sub = viewer["sub"] = _Subscriber(ws, want)
         while not done.is_set():
             try:
                 m = ws.recv(timeout=0.5)
@@ -113,6 +117,59 @@ def _client(url: str, got: dict, viewer: dict, done: threading.Event) -> None:
                 got.setdefault(data[0], []).append(data[1:])
 
 
+def _typed_messages() -> dict:
+    """One message of each of the graph's typed topics (rehab_runtime.typed), NaN where not measured."""
+    return {"/trial_summary": typed.summary_msg(sample_summary(0) | {"w": None, "observer_error": None},
+                                                stamp=msgs.stamp_of(10 ** 9), law="compensated", period=0.5),
+            "/stiffness": typed.stiffness_msg((12.5, -0.75, 3.0), msgs.stamp_of(10 ** 7)),
+            "/trial_event": typed.event_msg("session_end", 11, tick=101, counters={"rejected": {}, "saturated_steps": 2}),
+            "/safety_event": typed.safety_msg("protective_stop", "/robot_sim", 12, reason="e-stop", pose=(0.5, -0.25),
+                                              q=(0.5, -0.25), dq=(0.125, -2.0)),
+            "/trial_status": typed.status_msg("running", 16, trial=1, trials_done=0, period=0.5, phase=0.25,
+                                              elapsed=0.26, error=(1e-3, -2e-3), commands=250)}
+
+
+@pytest.mark.ros
+def test_a_typed_message_published_in_process_reaches_a_viewer_decodable_with_the_advertised_schema(ros):
+    """The live view in process, the graph's typed messages published beside it: a Foxglove client
+    written here is advertised each topic with its type's name and, as its ros2msg schema, the
+    definition installed with rehab_interfaces (the .msg file verbatim, each dependency after it), and
+    decodes what it is sent with that schema alone to the message published, field for field."""
+    view = ros.add(LiveViewNode(context=ros.context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("max_rate", value=0.0), Parameter("discovery_period", value=0.05)]))
+    sent = _typed_messages()
+    peer = ros.node("typed_peer")
+    pubs = {t: peer.create_publisher(type(m), t, topics.qos_of(t)) for t, m in sent.items()}
+    wait_until(lambda: all(t in view._subs and p.get_subscription_count() > 0 for t, p in pubs.items()), 10.0,
+               ros.spin, "the view's subscriptions")
+    got, viewer, done = {}, {}, threading.Event()
+    client = threading.Thread(target=_client, args=(view.url, got, viewer, done, tuple(sent)), daemon=True)
+    client.start()
+
+    def publish_and_spin():
+        # the view is volatile and best effort: only what comes after the client subscribed reaches it
+        for t in set(sent) - set(got):
+            pubs[t].publish(sent[t])
+        ros.spin(0.02)
+    try:
+        wait_until(lambda: set(got) >= set(sent), 30.0, publish_and_spin, "each typed topic at the viewer")
+    finally:
+        done.set()
+        client.join(timeout=10)
+    for t, m in sent.items():
+        ch = viewer["sub"].schemas[t]
+        name = topics.GRAPH_TOPICS[t.lstrip("/")]
+        pkg, _, short = name.split("/")
+        installed = (Path(get_package_share_directory(pkg)) / "msg" / f"{short}.msg").read_text()
+        assert (ch["schemaName"], ch["encoding"], ch["schemaEncoding"]) == (name, "cdr", "ros2msg")
+        assert ch["schema"].split("\n" + "=" * 80 + "\n")[0] == installed and "MSG: std_msgs/Header" in ch["schema"]
+        decode = DecoderFactory().decoder_for("cdr", Schema(id=1, name=name, encoding="ros2msg",
+                                                            data=ch["schema"].encode()))
+        for _, data in got[t]:
+            assert comparable(decode(data)) == comparable(m), t
+
+
+@pytest.mark.system
 def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
     p, lines, url, out, bag = _session(tmp_path)
     got, viewer, done = {}, {}, threading.Event()
@@ -151,13 +208,14 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
                                                                      list(twin.velocity))
     # max_rate (100 Hz): thinned for the viewer, never for the bag
     assert len(got["/joint_states"]) < 0.5 * len(recorded["/joint_states"])
-    # K(t) has no stamp: what the viewer got is in the bag's sequence, in its order
-    seq = [tuple(m.data) for m in recorded["/stiffness"]]
-    k = 0
+    # K(t) is stamped with the state it answers: what the viewer got is the bag's K of that stamp
+    k_of = {(m.header.stamp.sec, m.header.stamp.nanosec): list(m.k) for m in recorded["/stiffness"]}
     for _, data in got["/stiffness"]:
-        k = seq.index(tuple(decode["/stiffness"](data).data), k) + 1
+        m = decode["/stiffness"](data)
+        assert list(m.k) == k_of[(m.header.stamp.sec, m.header.stamp.nanosec)]
 
 
+@pytest.mark.system
 def test_a_viewer_that_never_reads_does_not_hold_the_graph_nor_does_the_view_lost(tmp_path):
     """A client that subscribes to every topic of the graph, reads until WANT's messages arrive, then
     never reads: trial 1 still runs (the server dropped for it instead of waiting); then the view's
@@ -186,6 +244,7 @@ def test_a_viewer_that_never_reads_does_not_hold_the_graph_nor_does_the_view_los
         connect(url, subprotocols=[PROTOCOL], open_timeout=5)
 
 
+@pytest.mark.system
 def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_path):
     """``./rehab bag view BAG``: a client written here subscribes to /joint_states and gets the bag's
     own messages, byte for byte, in the bag's order, with the bag's schema; the server ends after the

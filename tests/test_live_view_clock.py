@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Float64MultiArray
 
 from rehab_bag.live_view import LiveViewNode
+from rehab_interfaces.msg import StiffnessStamped
+from rehab_runtime import msgs, topics, typed
 
 from helpers import wait_until
 
@@ -19,17 +20,17 @@ def test_with_sim_time_nothing_is_given_before_the_clock_has_a_time(ros):
     view = ros.add(LiveViewNode(context=ros.context, parameter_overrides=[
         Parameter("use_sim_time", value=True), Parameter("port", value=0), Parameter("max_rate", value=0.0)]))
     peer = ros.node("sim_peer")
-    pub = peer.create_publisher(Float64MultiArray, "/stiffness", 10)
+    pub = peer.create_publisher(StiffnessStamped, "/stiffness", topics.qos_of(topics.STIFFNESS))
     clock = peer.create_publisher(Clock, "/clock", 10)
     wait_until(lambda: "/stiffness" in view._subs and pub.get_subscription_count() > 0, 10.0, ros.spin,
                "the view's subscription")
-    pub.publish(Float64MultiArray(data=[1.0, 0.0, 1.0]))
+    pub.publish(typed.stiffness_msg((1.0, 0.0, 1.0), msgs.stamp_of(1)))
     wait_until(lambda: view.before_clock.get("/stiffness") == 1, 10.0, ros.spin, "the message before the clock")
     assert view.sent.get("/stiffness", 0) == 0
     stamp = Clock()
     stamp.clock.sec = 7
     clock.publish(stamp)
     wait_until(lambda: view.get_clock().now().nanoseconds == 7 * 10**9, 10.0, ros.spin, "the view's clock")
-    pub.publish(Float64MultiArray(data=[2.0, 0.0, 2.0]))
+    pub.publish(typed.stiffness_msg((2.0, 0.0, 2.0), msgs.stamp_of(2)))
     wait_until(lambda: view.sent.get("/stiffness", 0) == 1, 10.0, ros.spin, "the message after the clock")
     assert view.before_clock["/stiffness"] == 1

@@ -7,7 +7,10 @@ protocol, served by ``foxglove-sdk``.
   ``all_namespaces``; hidden ones skipped) is subscribed, serialized, as the recorder does, once it
   shows up (polled every ``discovery_period`` s), and becomes one channel: message encoding ``cdr``,
   schema ``ros2msg`` with the full definition text the bag stores (:func:`mcap_bag.message_definition`),
-  so a viewer decodes it without a ROS install.
+  so a viewer decodes it without a ROS install. The graph's own types (``rehab_interfaces``: trial
+  summaries, events, safety events, status, K(t)) are defined by the ``.msg`` files that package
+  installs under ``ros2_ws/install/rehab_interfaces/share`` (found through ``AMENT_PREFIX_PATH``), the
+  wheels' types by the venv's ``share``.
 - A viewer never slows the graph: the subscriptions are best effort and volatile (a reliable writer
   never waits for them; a transient-local one serves them too), a topic faster than ``max_rate`` is
   thinned for viewers (a token bucket: bursts of up to :data:`BURST` pass, such as the four nodes'
