@@ -492,6 +492,15 @@ def test_the_shipped_foxglove_layout_plots_fields_the_graph_publishes():
         "headerStamp"}
 
 
+def test_the_docs_table_of_topics_is_the_graphs():
+    """docs/bags.md's table of the graph's topics names each topic of topics.GRAPH_TOPICS with its type
+    (and no other topic), as the recorder subscribes them."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "bags.md").read_text()
+    table = text.split("## The graph's topics in a bag", 1)[1].split("\n\n")[2]
+    rows = dict(re.findall(r"^\| `([a-z_/]+)` \| `([a-z_]+/msg/[A-Za-z0-9]+)` \|", table, re.M))
+    assert rows == topics.GRAPH_TOPICS
+
+
 # ------------------------------------------------------------------------------------------------
 # hostile and stopped bags (issue 23): one line or a partial report that says what is missing
 # ------------------------------------------------------------------------------------------------
