@@ -169,6 +169,8 @@ def test_a_bag_from_before_the_typed_messages_gives_the_same_report(tmp_path, ru
         code, text, err = bag("report", path, "--out", tmp_path / form, "--no-plots", "--json", "-", capsys=capsys)
         assert code == 0 and ("note: /safety_event, /stiffness, /trial_event, /trial_summary: recorded before the "
                               "typed messages" in err) == (form == "legacy"), err
+        assert "safety event: protective_stop said by /robot_sim (e-stop)\nsafety event: standstill said by " \
+               "/robot_sim\nsafety event: reset said by /robot_sim (e-stop)\n" in err
         got[form] = json.loads(text)
         assert got[form].pop("bag") == str(path)
         code, text, _ = bag("info", path, "--json", capsys=capsys)

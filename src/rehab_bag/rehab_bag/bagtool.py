@@ -995,6 +995,9 @@ def _report_one(bag, namespace: str | None, out_dir: Path, no_plots: bool, log) 
           file=log)
     for m in c["missing"]:
         print(f"  incomplete: {m}", file=log)
+    for ev in summary["safety_events"]:        # a stranger's texts: one line each, clipped
+        said = [" ".join(str(ev.get(k)).split())[:80] for k in ("kind", "node", "reason")]
+        print(f"safety event: {said[0]} said by {said[1]}" + (f" ({said[2]})" if ev.get("reason") else ""), file=log)
     paths = [out_dir / "summary.json"]
     if not no_plots and raw.q:
         stride = max(1, int(round(0.01 / raw.sc.dt)))        # as ./rehab offline --plot
