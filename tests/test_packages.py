@@ -57,7 +57,7 @@ def test_every_import_is_declared_in_package_xml(pkg):
 
 
 def test_the_runtime_and_the_nodes_need_no_bag_bringup_or_benchmark_package():
-    """What a deployed node depends on, transitively: the core and the runtime only."""
+    """What a deployed node depends on, transitively: the core, the runtime and the interface package only."""
     def closure(pkg, seen=None):
         seen = set() if seen is None else seen
         for dep in exec_depends(pkg) & set(PACKAGES):
@@ -66,7 +66,7 @@ def test_the_runtime_and_the_nodes_need_no_bag_bringup_or_benchmark_package():
                 closure(dep, seen)
         return seen
     for pkg in ("rehab_runtime", "robot_sim_node", "aan_controller", "patient_emulator"):
-        assert closure(pkg) <= {"aan_core", "rehab_runtime"}, (pkg, closure(pkg))
+        assert closure(pkg) <= {"aan_core", "rehab_runtime", "rehab_interfaces"}, (pkg, closure(pkg))
     assert closure("aan_core") == set()
 
 

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rehab_interfaces</exec_depend>
   <exec_depend>aan_core</exec_depend>
   <exec_depend>rehab_runtime</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
