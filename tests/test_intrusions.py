@@ -78,6 +78,8 @@ STRANGER = textwrap.dedent('''
     if "estop" in what:     # an e-stop button: outside the partition, the graph cannot hear it
         from std_msgs.msg import Bool
         add(Bool, "e_stop", lambda k: Bool(data=True))
+    if "impostor" in what:  # a node that takes the plant's name and publishes nothing
+        impostor = rclpy.create_node("robot_sim")
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -144,9 +146,11 @@ def run(tmp_path, ros_domain, mode="lockstep", overrides=SHORT, **kw):
 
 def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain, tmp_path):
     """Plausible torque commands, robot states and patient torques, a NaN flood, forged summaries and
-    events, a wrong type on a graph topic, and a second aan_controller (w1 = 0.9): the session equals
-    the offline run to 1e-9, no node heard any of it, and each stranger is named on its topics."""
-    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics,estop;type", controller=True) as s:
+    events, a wrong type on a graph topic, a second aan_controller (w1 = 0.9) and a silent node named
+    robot_sim: the session equals the offline run to 1e-9, no node heard any of it, each stranger is
+    named on its topics and each node that carries a graph node's name is named."""
+    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics,estop,impostor;type",
+                   controller=True) as s:
         res = run(tmp_path, ros_domain, overrides=LONGER)
     assert_equal_to_offline(res, scenario.load("paper-3.1a", LONGER))
     assert s.report["rounds"] > 100, s.report            # it did publish, all along the session
@@ -159,6 +163,8 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
         assert "/stranger" in foreign.get(topic, []), (topic, foreign)
     # the copy of the controller is named as such on what the controller publishes
     assert "a second /aan_controller" in foreign["/torque_command"], foreign
+    # the nodes that carry a graph node's name, the silent /robot_sim too: a parameter set may reach either
+    assert res["impostors"] == {"/robot_sim": 1, "/aan_controller": 1}, res["impostors"]
     # an e-stop the graph cannot hear is said to be so (its button needs the graph's profile)
     assert res["unheard_publishers"] == {"/e_stop": ["/stranger"]}, res.get("unheard_publishers")
 
@@ -167,6 +173,12 @@ def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_doma
     with Strangers(tmp_path, "summary"), pytest.raises(session.SessionError) as e:
         run(tmp_path, ros_domain, strict=True)
     assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
+
+
+def test_under_strict_a_node_that_takes_a_graph_nodes_name_ends_the_session(ros_domain, tmp_path):
+    with Strangers(tmp_path, "impostor"), pytest.raises(session.SessionError) as e:
+        run(tmp_path, ros_domain, strict=True)
+    assert "another node carries a graph node's name (--strict): /robot_sim (1 other)" in str(e.value), str(e.value)
 
 
 NODE_SAYS = "a publisher outside the graph reaches its inputs: "

@@ -123,7 +123,7 @@ def test_a_stall_of_the_states_latches_the_stop_at_the_timeout_and_not_before(ro
     assert not node.stop.engaged and node.ctl.running
     node.steady.ns = arrived + timeout_ns + 1
     collected = []
-    node.between_trials = lambda: collected.append(len(node.sent))
+    node.collect_garbage = lambda: collected.append(len(node.sent))
     tau0 = node.sent[-1][1]                            # the command it answered the last state with
     node._watch_inputs()
     assert node.stop.engaged and "joint_states stale" in node.stop.reason, node.stop.reason

@@ -156,7 +156,7 @@ def _strings(x):
 
 
 def _json_container(text: str) -> bool:
-    """``text`` is JSON of an object or array with something in it (rehab_runtime.plain writes an
+    """``text`` is JSON of an object or array with something in it (rehab_runtime.keyvalues writes an
     empty group as ``{}`` / ``[]``, so that it is still there: no value holds JSON beyond that)."""
     try:
         return bool(json.loads(text)) and isinstance(json.loads(text), (dict, list))

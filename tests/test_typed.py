@@ -1,4 +1,4 @@
-"""rehab_runtime.typed and rehab_runtime.plain without DDS: the graph's typed messages carry the core's
+"""rehab_runtime.typed and rehab_runtime.keyvalues without DDS: the graph's typed messages carry the core's
 values exactly (a summary of every preset's offline run round-trips through CDR to the same JSON bytes),
 'not measured' stays None (NaN in the message, never 0), and plain key/values read back as they were."""
 from __future__ import annotations
@@ -13,7 +13,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from aan_core import offline, scenario
 from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialEvent, TrialStatus, TrialSummary
-from rehab_runtime import plain, typed
+from rehab_runtime import keyvalues, typed
 
 pytestmark = pytest.mark.unit
 
@@ -79,20 +79,20 @@ def test_safety_and_status_and_stiffness():
 # -- plain key/values -------------------------------------------------------------------------------
 _scalar = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12),
                     st.floats(allow_nan=False), st.text(st.characters(blacklist_characters=":"), min_size=1)
-                    .filter(lambda s: plain.value_of(s) == s))
+                    .filter(lambda s: keyvalues.value_of(s) == s))
 _key = st.from_regex(r"[a-z_/][a-z0-9_/.]{0,12}", fullmatch=True).filter(lambda k: not k.isdigit())
 _tree = st.recursive(_scalar, lambda kids: st.dictionaries(_key, kids, max_size=4), max_leaves=12)
 
 
 @given(st.dictionaries(_key, _tree, max_size=5))
 def test_plain_pairs_read_back_as_they_were(values):
-    assert plain.from_pairs(plain.to_pairs(values)) == values
+    assert keyvalues.from_pairs(keyvalues.to_pairs(values)) == values
 
 
 def test_plain_texts_are_what_a_person_reads():
-    pairs = plain.flat({"rejected": {"/joint_states": 2}, "ok": True, "after_s": None, "rate_hz": 1000.0,
+    pairs = keyvalues.flat({"rejected": {"/joint_states": 2}, "ok": True, "after_s": None, "rate_hz": 1000.0,
                         "q": [0.5, -1e-9], "intruders": {}})
     assert pairs == [("rejected:/joint_states", "2"), ("ok", "true"), ("after_s", ""), ("rate_hz", "1000.0"),
                      ("q:0", "0.5"), ("q:1", "-1e-09"), ("intruders", "{}")]
     assert not any(v.startswith(("{\"", "[")) and len(v) > 2 for _, v in pairs)      # no JSON
-    assert plain.from_pairs(pairs)["q"] == [0.5, -1e-9]
+    assert keyvalues.from_pairs(pairs)["q"] == [0.5, -1e-9]

@@ -109,7 +109,7 @@ class RealtimeObserver(RealtimeNode, ObserverNode):
         if msg.kind == TrialEvent.START and msg.period > 0.0 and self.reset_each_trial:
             self.restart_at = msgs.ns_of(msg.t0)
         elif msg.kind in (TrialEvent.END, TrialEvent.ABORT):
-            self.between_trials()
+            self.collect_garbage()
         elif msg.kind == TrialEvent.SESSION_END and not self.done:
             self.finish()
 

@@ -214,7 +214,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
                 self.publish_summary(ctl.finish_trial().to_json(), T)
                 self.event("end", trial=index)
                 self.send(msg.header.stamp, tau)         # the hold first, then the collector
-                self.between_trials()
+                self.collect_garbage()
                 self.progressed()
                 return
         else:

@@ -73,10 +73,10 @@ class TrialManager:
         return index
 
     def collect_if_due(self) -> None:
-        """Real time's collector (``between_trials``) once a trial has ended early."""
+        """Real time's collector (``collect_garbage``) once a trial has ended early."""
         if self._collect_due:
             self._collect_due = False
-            self.between_trials()
+            self.collect_garbage()
 
     def end_session(self) -> str:
         """End the session: ``session_end`` on trial_event, then go on holding the robot (answering its

@@ -95,7 +95,7 @@ class RealtimePatient(RealtimeNode, PatientNode):
                 self.model.end_trial()
             else:
                 self.model.abort()
-            self.between_trials()
+            self.collect_garbage()
         elif msg.kind == TrialEvent.SESSION_END and not self.done:
             self.finish()
 

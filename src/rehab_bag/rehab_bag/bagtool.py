@@ -44,7 +44,6 @@ import re
 import sys
 import time
 import traceback
-import types
 from functools import lru_cache
 from pathlib import Path
 
@@ -390,12 +389,6 @@ def summary_of(m, schema: str) -> dict:
     raise NotTheGraphs(f"a {_clip(schema, 60)}")
 
 
-def _event_dict(m) -> dict:
-    # typed.event_dict reads the counters through plain.from_pairs, which takes rclpy's KeyValue or
-    # (key, text) pairs, not another decoder's objects: give it pairs
-    fields = types.SimpleNamespace(**{k: getattr(m, k) for k in m.__slots__})
-    fields.counters = [(kv.key, kv.value) for kv in m.counters]
-    return typed.event_dict(fields)
 
 
 def session_end_of(m, schema: str) -> dict | None:
@@ -403,7 +396,7 @@ def session_end_of(m, schema: str) -> dict | None:
     (``saturated_steps``, ...) and its ``tick`` (lockstep) or ``stamp_ns`` (real time), as the legacy
     event carried them."""
     if schema == EVENT_TYPE:
-        ev = _event_dict(m)
+        ev = typed.event_dict(m)
         if ev["kind"] != "session_end":
             return None
         return ev.get("counters", {}) | ({"tick": ev["tick"]} if "tick" in ev else {"stamp_ns": ev["stamp_ns"]})

@@ -10,6 +10,7 @@ from rclpy.node import Node
 from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialSummary
 from std_msgs.msg import Bool, Empty, String
 
+from aan_core import params as P
 from rehab_runtime import msgs, topics, trust, typed
 
 from .states import NodeState, node_state
@@ -58,6 +59,7 @@ class SessionSupervisor(Node):
         self.foreign: dict = {}
         self.intruders: dict = {}
         self.unheard: dict = {}
+        self.impostors: dict = {}
         self.silent: dict = {}
         self._periodic = periodic
         self._heard: dict = {}            # node → (steady s received, its stamp ns) of its last periodic diagnostics
@@ -129,6 +131,7 @@ class SessionSupervisor(Node):
         ``UNNAMED_S`` (``unheard``), and every node silent for ``SILENT_S`` (``silent``; not judged after a
         poll of its own that came late: this node was not served, and cannot tell)."""
         now = time.monotonic()
+        self._look_for_impostors()
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -166,6 +169,24 @@ class SessionSupervisor(Node):
                         names.append(who)
                         self.get_logger().warning(f"{who} publishes {name}, but the graph may not hear it (outside "
                                                   f"its partition: start it with the graph's Fast DDS profile)")
+
+    def _look_for_impostors(self) -> None:
+        """``impostors``: ``{graph node name: how many other nodes carry it}`` on the domain, inside the
+        partition or not. A parameter set or a service call to that name may reach either (one answered
+        "failed" while the graph's applied it): said once, named in the result, fatal under --strict."""
+        ns = self.get_namespace()
+        graph = {trust.qualified(n, ns) for n in P.ALL_CORE}
+        seen: dict = {}
+        for name, space in self.get_node_names_and_namespaces():
+            fq = trust.qualified(name, space)
+            if fq in graph:
+                seen[fq] = seen.get(fq, 0) + 1
+        for fq, n in seen.items():
+            if n > 1 and n - 1 > self.impostors.get(fq, 0):
+                if fq not in self.impostors:
+                    self.get_logger().warning(f"{n - 1} other node(s) on the domain named {fq}: a parameter set "
+                                              f"or a service call to that name may reach either")
+                self.impostors[fq] = n - 1
 
     def event_callback(self, m: TrialEvent):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock

@@ -116,6 +116,9 @@ class GraphWatch:
         refuse_intruders(sup)
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
+        if self.strict and sup.impostors:
+            raise SessionError("another node carries a graph node's name (--strict): " + ", ".join(
+                f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())))
 
     def _fault_if_lost(self, complete: bool) -> None:
         procs, sup = self.procs, self.sup

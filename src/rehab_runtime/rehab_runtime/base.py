@@ -474,7 +474,7 @@ class RealtimeNode(GraphNode):
     def _configured(self) -> None:
         # Python's cyclic collector stops the process for tens of ms when it sweeps the old
         # generation, at any moment of a trial; real time collects between trials instead
-        # (between_trials), the objects built so far set aside for good
+        # (collect_garbage), the objects built so far set aside for good
         gc.collect()
         gc.freeze()
         gc.disable()
@@ -483,7 +483,7 @@ class RealtimeNode(GraphNode):
         gc.enable()               # the process may go on (a test's, a composed one): hand the collector back
         return super().destroy_node()
 
-    def between_trials(self) -> None:
+    def collect_garbage(self) -> None:
         """Real time: collect the young generations' cyclic garbage now, while no trial runs (the
         collector is off). Young only: a full sweep of what a process built since its start took
         over 20 ms in the controller, a stale command (the plant's protective stop); the runner

@@ -17,7 +17,7 @@ from std_msgs.msg import String
 
 from aan_core.ticks import stamp_ns
 
-from . import plain
+from . import keyvalues
 
 
 class Rejected(ValueError):
@@ -127,9 +127,9 @@ def wrench_force(msg: WrenchStamped) -> tuple:
 
 
 def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, hardware_id: str = "") -> DiagnosticStatus:
-    """A ``DiagnosticStatus`` whose values are plain key/values (:mod:`rehab_runtime.plain`)."""
+    """A ``DiagnosticStatus`` whose values are plain key/values (:mod:`rehab_runtime.keyvalues`)."""
     s = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
-    s.values = plain.to_pairs(values)
+    s.values = keyvalues.to_pairs(values)
     return s
 
 
@@ -145,4 +145,4 @@ def recorded_counts(msg: String) -> dict:
 
 def status_values(s: DiagnosticStatus) -> dict:
     """The values of a :func:`status` (nested again, numbers as numbers)."""
-    return plain.from_pairs(s.values)
+    return keyvalues.from_pairs(s.values)

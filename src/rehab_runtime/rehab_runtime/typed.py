@@ -15,7 +15,7 @@ from rclpy.parameter import Parameter
 
 from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialEvent, TrialStatus, TrialSummary
 
-from . import plain
+from . import keyvalues
 from .msgs import ns_of, stamp_of
 
 NAN = math.nan
@@ -93,7 +93,7 @@ def event_msg(kind: str, stamp_ns: int, *, trial: int = 0, t0_ns: int | None = N
         m.t0 = stamp_of(t0_ns)
     m.changed = [Parameter(k, value=list(v) if isinstance(v, tuple) else v).to_parameter_msg()
                  for k, v in (changed or {}).items()]
-    m.counters = plain.to_pairs(counters or {})
+    m.counters = keyvalues.to_pairs(counters or {})
     return m
 
 
@@ -109,7 +109,7 @@ def event_dict(m: TrialEvent) -> dict:
     if m.changed:
         out["changed"] = {p.name: _param_value(p) for p in m.changed}
     if m.counters:
-        out["counters"] = plain.from_pairs(m.counters)
+        out["counters"] = keyvalues.from_pairs(m.counters)
     return out
 
 

@@ -128,7 +128,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         elif msg.kind in (TrialEvent.END, TrialEvent.ABORT):
             if msg.kind == TrialEvent.ABORT:
                 self._window = None
-            self.between_trials()
+            self.collect_garbage()
         elif msg.kind == TrialEvent.SESSION_END and not self.done:
             if self._rt_timer:
                 self._rt_timer.cancel()
