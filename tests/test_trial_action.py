@@ -1,28 +1,31 @@
-"""The trial action (``aan_controller trial_action``) in front of a real-time graph in-process, driven by a
-therapist's client written here with plain rclpy (an ``ActionClient`` on ``rehab_interfaces/action/RunTrial``
-and the ``EndSession`` service, nothing else of the project): two trials run with feedback and their
-results are the controller's own summaries; a cancelled trial is aborted (the robot held, its index run
-again by the next goal); a trial the trial manager refuses ends aborted, naming why; the session ends
-by the service."""
+"""The trial action (``aan_controller trial_action``, its executable, a process of its own as deployed) in
+front of a real-time graph in-process, driven by a therapist's client written here with plain rclpy (an
+``ActionClient`` on ``rehab_interfaces/action/RunTrial`` and the ``StartTrial``/``EndSession`` services,
+nothing else of the project): a cancelled trial is aborted (the robot held, its index run again by the
+next goal); two trials run with feedback and their results are the controller's own summaries; a trial
+the trial manager refuses ends aborted, naming why; start_trial answers with the trial's index and t0,
+or why not; the session ends by the service."""
 from __future__ import annotations
 
 import math
+import os
+import subprocess
 
 import pytest
 from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
 
-from aan_controller.trial_action import TrialActionServer
 from aan_core import params as P
 from aan_core import scenario
 from rehab_bringup import inprocess
+from rehab_bringup.processes import executable
 from rehab_interfaces.action import RunTrial
-from rehab_interfaces.srv import EndSession
-from rehab_runtime import runner
+from rehab_interfaces.srv import EndSession, StartTrial
+from rehab_runtime import runner, topics
 
 from helpers import wait_until
 
-pytestmark = pytest.mark.ros
+pytestmark = pytest.mark.system
 
 SC = {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01}
 EXTRA = {"graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5,
@@ -41,22 +44,40 @@ def _result(ros, handle, timeout: float = 20.0):
     return fut.result()
 
 
-def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros):
+def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros, tmp_path):
     sc = scenario.load("paper-3.1a", SC)
     nodes = inprocess.build_graph(sc, context=ros.context, extra=EXTRA)
     ctl = nodes[P.CONTROLLER]
     for n in nodes.values():
         ros.add(n)
-    server = ros.add(TrialActionServer(context=ros.context))
+    log = (tmp_path / "trial_action.log").open("w")
+    server = subprocess.Popen([executable("aan_controller", "trial_action")], env=dict(os.environ),
+                              stdout=log, stderr=subprocess.STDOUT)
+    try:
+        _session(ros, sc, nodes, ctl)
+    except BaseException:
+        log.flush()
+        print((tmp_path / "trial_action.log").read_text()[-3000:])
+        raise
+    finally:
+        server.terminate()
+        server.wait(timeout=20)
+    assert server.returncode == 0
+
+
+def _session(ros, sc, nodes, ctl):
     ui = ros.node("therapist_ui")
     client = ActionClient(ui, RunTrial, "/run_trial")
     end = ui.create_client(EndSession, "/trial_action/end_session")
+    command = "/" + topics.TRIAL_COMMAND
+    # the server's command publisher matched to the controller's subscription (a command is volatile)
     wait_until(lambda: client.server_is_ready() and end.service_is_ready() and ctl.last_stamp is not None
-               and server.pub.get_subscription_count() > 0, 20.0, ros.spin, "the action server and the robot's states")
+               and any(sub.topic_name == command and sub.get_publisher_count() > 0 for sub in ctl.subscriptions),
+               30.0, ros.spin, "the action server and the robot's states")
 
     # a cancelled trial: aborted by the trial manager, the robot held, no summary
     feedback: list = []
-    handle = _goal(ros, client, 0.3, feedback)
+    handle = _goal(ros, client, 5.0, feedback)           # long: the cancel lands within it
     assert handle.accepted
     wait_until(lambda: feedback, 10.0, ros.spin, "feedback of the first goal")
     cancel = handle.cancel_goal_async()
@@ -87,7 +108,20 @@ def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros):
     res = _result(ros, handle)
     assert res.status == GoalStatus.STATUS_ABORTED and "refused: a trial period must be" in res.result.message, res
 
+    # the service: a trial started with its index and t0, a second start refused naming why
+    start = ui.create_client(StartTrial, "/trial_action/start_trial")
+    wait_until(start.service_is_ready, 10.0, ros.spin, "start_trial")
+    fut = start.call_async(StartTrial.Request(period=0.2))
+    wait_until(fut.done, 10.0, ros.spin, "start_trial's answer")
+    got = fut.result()
+    assert got.accepted and got.trial == 3 and got.message == "trial 3 started (T = 0.2 s)", got
+    assert (got.t0.sec, got.t0.nanosec) == divmod(ctl.protocol.t0_ns, 10**9)
+    fut = start.call_async(StartTrial.Request(period=0.2))
+    wait_until(fut.done, 10.0, ros.spin, "the second start_trial's answer")
+    assert not fut.result().accepted and fut.result().message == "trial 3 is running", fut.result()
+    wait_until(lambda: len(ctl.summaries) == 3, 10.0, ros.spin, "trial 3's end")
+
     fut = end.call_async(EndSession.Request(reason="the session's end"))
     assert runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=20.0) == 0
     wait_until(fut.done, 5.0, ros.spin, "end_session's reply")
-    assert fut.result().accepted and [s["index"] for s in ctl.summaries] == [1, 2]
+    assert fut.result().accepted and [s["index"] for s in ctl.summaries] == [1, 2, 3]
