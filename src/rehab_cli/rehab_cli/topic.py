@@ -197,17 +197,21 @@ def main(argv=None) -> int:
     s.add_argument("--times", type=int, default=1)
     s.add_argument("--rate", type=_positive, default=1.0, help="Hz, with --times > 1")
     s.add_argument("--wait", type=_positive, default=3.0, help="longest wait for subscribers, s")
-    a = ap.parse_args(argv)
+    return run_tool(ap.parse_args(argv), "rehab_topic", {"list": cmd_list, "echo": cmd_echo, "pub": cmd_pub})
+
+
+def run_tool(a, name: str, commands: dict, interrupted: int = 0) -> int:
+    """Run ``commands[a.cmd](node, executor, a)`` on the target graph's domain (``a.domain``); a
+    :class:`ToolError` or no session is one line and exit 2; Ctrl-C exits ``interrupted``."""
     ctx = None
     try:
-        domain = target.choose_domain(a.domain)
-        ctx, node, ex = _node(domain, f"rehab_topic_{a.cmd}")
-        return {"list": cmd_list, "echo": cmd_echo, "pub": cmd_pub}[a.cmd](node, ex, a)
+        ctx, node, ex = _node(target.choose_domain(a.domain), f"{name}_{a.cmd}")
+        return commands[a.cmd](node, ex, a)
     except (target.NoSession, ToolError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 0
+        return interrupted
     finally:
         if ctx is not None:
             ctx.try_shutdown()

@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 
 from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
@@ -27,12 +26,10 @@ from rehab_interfaces.srv import EndSession
 
 from rehab_runtime import topics, typed
 
-from . import target
-from .topic import ToolError, _node, _spin_for
+from .topic import ToolError, _spin_for, run_tool
 
 #: s the tool waits for the session's server (discovery)
 FIND_S = 10.0
-STATES = {TrialStatus.IDLE: "idle", TrialStatus.RUNNING: "running", TrialStatus.ENDED: "ended"}
 
 
 def _name(ns: str, rel: str) -> str:
@@ -138,21 +135,8 @@ def main(argv=None) -> int:
     sub.add_parser("abort", help="abort the running trial")
     sub.add_parser("status", help="the trial manager's state")
     sub.add_parser("end", help="end the session")
-    a = ap.parse_args(argv)
-    ctx = None
-    t0 = time.monotonic()
-    try:
-        domain = target.choose_domain(a.domain)
-        ctx, node, ex = _node(domain, f"rehab_trial_{a.cmd}")
-        return {"start": cmd_start, "abort": cmd_abort, "status": cmd_status, "end": cmd_end}[a.cmd](node, ex, a)
-    except (target.NoSession, ToolError) as e:
-        print(f"error: {e} ({time.monotonic() - t0:.1f} s)", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        if ctx is not None:
-            ctx.try_shutdown()
+    return run_tool(ap.parse_args(argv), "rehab_trial",
+                    {"start": cmd_start, "abort": cmd_abort, "status": cmd_status, "end": cmd_end}, interrupted=130)
 
 
 if __name__ == "__main__":
