@@ -61,12 +61,13 @@ class ControllerNode(GraphNode):
         """K(t) ``(k11, k12, k22)`` (N·m/rad) of a command, stamped as the state it answers."""
         self.pub_K.publish(typed.stiffness_msg(K, stamp, out=self._m_K))
 
-    def publish_summary(self, summary: dict, period: float) -> None:
-        """Log and publish a trial's summary (``TrialSummary.to_json``; ``period``: its T, s)."""
+    def publish_summary(self, summary: dict, period: float, stamp=None) -> None:
+        """Log and publish a trial's summary (``TrialSummary.to_json``; ``period``: its T, s), stamped
+        ``stamp`` (lockstep: the trial's last tick, so that a recording is deterministic; default now)."""
         self.summaries.append(summary)
         index = summary["index"]
         e = summary["tracking_error"]
         of = f"/{self.scenario.trials}" if self.counts_trials else ""
         self.get_logger().info(f"trial {index}{of}: w = {summary['w']}, q_e(T) = [{e[0]:.4f}, {e[1]:.4f}] rad")
-        self.pub_summary.publish(typed.summary_msg(summary, stamp=self.get_clock().now().to_msg(),
+        self.pub_summary.publish(typed.summary_msg(summary, stamp=stamp or self.get_clock().now().to_msg(),
                                                    law=self.scenario.controller.law, period=period))

@@ -126,6 +126,8 @@ class LockstepController(LockstepNode, ControllerNode):
             self.progressed()
 
     def _close_trial(self):
-        self.publish_summary(self.ctl.finish_trial().to_json(), self.scenario.trial_period)
+        # stamped with the trial's last tick (its measured interaction closed it): simulated time
+        self.publish_summary(self.ctl.finish_trial().to_json(), self.scenario.trial_period,
+                             self.stamp(self.next_interaction - 1))
         if len(self.summaries) == self.scenario.trials:
             self.finish()

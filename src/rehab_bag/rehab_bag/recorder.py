@@ -40,6 +40,7 @@ import time
 from pathlib import Path
 
 import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
@@ -54,7 +55,6 @@ from rclpy.qos import (
 )
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from rclpy.validate_namespace import validate_namespace
-from std_msgs.msg import String
 
 from aan_core import params as P
 from aan_core import scenario as S
@@ -204,7 +204,7 @@ class BagRecorderNode(Node):
                     self._subscribe(resolve(rel), type_name, _deep(durability=DurabilityPolicy.VOLATILE))
             self._discovery = self.create_timer(v["discovery_period"], self._paced_discovery, clock=steady)
             # what it has written so far, so a session can wait until every message published is in
-            self._status_pub = self.create_publisher(String, topics.RECORDER_STATUS, 10)
+            self._status_pub = self.create_publisher(DiagnosticStatus, topics.RECORDER_STATUS, 10)
             self._status_timer = self.create_timer(topics.RECORDER_STATUS_PERIOD_S, self._publish_status,
                                                    clock=steady)
             if v["max_chunk_interval"] > 0:

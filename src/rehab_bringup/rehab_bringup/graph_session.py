@@ -256,7 +256,7 @@ class Session:
             self.manager.bring_up(min(BRING_UP_S, timeout))
         except NoAnswer as e:           # alive but silent: where each process is (a hang in DDS set-up, ...)
             said = str(e) if time.monotonic() - self.t0 < timeout else f"session did not finish within {timeout} s: {e}"
-            raise SessionError(f"{said}; logs in {self.work}; the processes' stacks:\n{self.procs.stacks()}") from None
+            raise SessionError(f"{said}; the processes' stacks:\n{self.procs.stacks()}\n") from None
         except SessionError as e:
             if time.monotonic() - self.t0 < timeout:
                 raise

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialSummary
-from std_msgs.msg import Bool, Empty, String
+from std_msgs.msg import Bool, Empty
 
 from aan_core import params as P
 from rehab_runtime import msgs, topics, trust, typed
@@ -83,7 +83,7 @@ class SessionSupervisor(Node):
                                  own(topics.DIAGNOSTICS))}
         if with_recorder:
             self._trusted[recorder_status or topics.RECORDER_STATUS] = (
-                self.create_subscription(String, recorder_status or topics.RECORDER_STATUS, self.recorder_callback,
+                self.create_subscription(DiagnosticStatus, recorder_status or topics.RECORDER_STATUS, self.recorder_callback,
                                          10), 1)
         # operators' topics: whoever publishes them must be heard (listened to here only to count matches)
         self._operators = {t: self.create_subscription(ty, t, lambda m: None, topics.COMMAND_QOS)
@@ -216,7 +216,7 @@ class SessionSupervisor(Node):
             elif node_state(said) is not NodeState.REFUSED:  # its last: its end, its error or its stop (a refusal is not)
                 self._ended.add(st.name)
 
-    def recorder_callback(self, m: String):
+    def recorder_callback(self, m: DiagnosticStatus):
         self.recorded = msgs.recorded_counts(m)
         self.recorder_reports += 1
 

@@ -6,14 +6,12 @@ A message that is not finite or lacks one of the graph's joints is rejected with
 from __future__ import annotations
 
 import importlib
-import json
 import math
 
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
 
 from aan_core.ticks import stamp_ns
 
@@ -133,14 +131,15 @@ def status(name: str, message: str, values: dict, level=DiagnosticStatus.OK, har
     return s
 
 
-def recorder_status(counts: dict) -> String:
-    """The recorder's progress on ``topics.RECORDER_STATUS``: ``{topic: messages written}`` as JSON."""
-    return String(data=json.dumps({"topics": counts}))
+def recorder_status(counts: dict) -> DiagnosticStatus:
+    """The recorder's progress on ``topics.RECORDER_STATUS``: a key per topic, the messages written."""
+    return DiagnosticStatus(name="bag_recorder", message="recording",
+                            values=[KeyValue(key=t, value=str(int(n))) for t, n in counts.items()])
 
 
-def recorded_counts(msg: String) -> dict:
+def recorded_counts(msg: DiagnosticStatus) -> dict:
     """``{topic: messages written}`` of a :func:`recorder_status` message."""
-    return json.loads(msg.data)["topics"]
+    return {kv.key: int(kv.value) for kv in msg.values}
 
 
 def status_values(s: DiagnosticStatus) -> dict:

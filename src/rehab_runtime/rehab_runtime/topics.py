@@ -29,8 +29,8 @@ SAFETY_EVENT = "safety_event"                  # every node (rehab_interfaces/Sa
 CLOCK = "clock"                                # plant (rosgraph_msgs/Clock): simulated time, one per robot
 #                                                 (/clock in the root namespace; a use_sim_time node of a
 #                                                 namespaced robot remaps /clock to it: -r /clock:=/finger1/clock)
-#: hidden topic (not recorded) where the recorder reports what it has written (std_msgs/String,
-#: msgs.recorder_status / msgs.recorded_counts)
+#: hidden topic (not recorded) where the recorder reports what it has written (diagnostic_msgs/
+#: DiagnosticStatus, a key per topic: msgs.recorder_status / msgs.recorded_counts)
 RECORDER_STATUS = "_bag_recorder/status"
 #: s between the recorder's reports of its counts on RECORDER_STATUS
 RECORDER_STATUS_PERIOD_S = 0.1
