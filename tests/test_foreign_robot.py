@@ -10,9 +10,11 @@ stalls once (SIGSTOP) in trial 1: the controller's protective stop names it, the
 ``safety_reset`` as a therapist would, and the trial runs again from its start, as offline. A stall of
 these shared cores (a driver's message late by ``watchdog.state_timeout``) is met the same way, twice at most.
 
-The oracle is ``./rehab offline paper-3.1a --set dt=0.002``. On these 2 shared cores a trial's start
-sometimes meets late commands, which this law does not survive (``./rehab perf delay``): such a trial
-must end in the reported velocity fault, and the trials before it must equal offline.
+The oracle is ``./rehab offline paper-3.1a --set dt=0.002``: the graph runs at SCHED_FIFO (the test
+skips, saying why, where it cannot), and every trial must equal it. A trial whose start met late
+commands would run away (this law does not survive them: ``./rehab perf delay``); that fails the test,
+naming the trial. A stall of the shared cores between trials (a start refused while the stop holds)
+is met as a stall in a trial is.
 """
 from __future__ import annotations
 
@@ -63,6 +65,19 @@ def _needs_realtime_priority():
     why = fifo_priority_error(GRAPH_PRIORITY)
     if why:
         pytest.skip(f"needs real-time priority: {why}")
+
+
+def _stopped(events: list, reasons: list) -> str | None:
+    """The reason of a start refused because the protective stop holds, among these events."""
+    return next((r for e, r in zip(events, reasons) if e == "refused" and r and "protective stop" in r), None)
+
+
+def _reset(ros, reset, resets: list) -> None:
+    """A therapist's release of the stop (safety_reset), once the graph says so on safety_event."""
+    wait_until(lambda: reset.get_subscription_count() > 0, 5.0, ros.spin, "safety_reset's subscriber")
+    reset.publish(Empty())
+    wait_until(lambda: resets, 5.0, ros.spin, "the stop's release on safety_event")
+    resets.clear()
 
 
 class ForeignFinger(Node):
@@ -257,6 +272,17 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                 seen = len(events)
                 command.publish(TrialCommand(command=TrialCommand.START))
                 command.publish(TrialCommand(command=TrialCommand.START))     # a second start while the trial runs is refused
+                # a stall of these shared cores between trials (the controller's stop on a late state) refuses
+                # the start, naming the stop: met as one in a trial is, a therapist's reset, then again
+                wait_until(lambda: "start" in events[seen:] or _stopped(events[seen:], reasons[seen:]), 10.0,
+                           ros.spin, f"trial {i + 1}'s start (or its refusal)")
+                if "start" not in events[seen:]:
+                    stall = _stopped(events[seen:], reasons[seen:])
+                    assert "/joint_states stale" in stall and "/finger_driver" in stall, stall
+                    stalls.append(stall)
+                    assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
+                    _reset(ros, reset, resets)
+                    continue
                 if not outcomes:
                     # the driver stalls (SIGSTOP) a second into trial 1, until the controller stops
                     wait_until(lambda: "start" in events, 10.0, ros.spin, "trial 1's start")
@@ -281,10 +307,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                 assert "/joint_states stale" in stall and "/finger_driver" in stall, stall
                 stalls.append(stall)
                 assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
-                wait_until(lambda: reset.get_subscription_count() > 0, 5.0, ros.spin, "safety_reset's subscriber")
-                reset.publish(Empty())
-                wait_until(lambda: resets, 5.0, ros.spin, "the stop's release on safety_event")
-                resets.clear()
+                _reset(ros, reset, resets)
             if summaries[-1]["velocity_fault"]:
                 break                                 # the controller holds and starts no more trials
         reply = call(end)
@@ -309,21 +332,18 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     assert verdict is None, verdict
     assert [p.returncode for p in procs] == [0, 0], (tmp_path / "graph.log").read_text()[-3000:]
     assert stats["dropped"] > 0 and stats["published"] > len(summaries) * sc.trial_period / sc.dt * 0.9, stats
-    # A trial whose start met late commands can run away (docs/realtime.md: real-time priority, bench delay);
-    # then it must say so, never pass off a result: its summary and trial_event name the fault, and
-    # the controller starts no further trial. Every trial before it equals offline within 3 %.
+    # Under SCHED_FIFO every trial equals offline within 3 %: a runaway (a trial whose start met late
+    # commands, which this law does not survive: docs/realtime.md, perf delay) fails the test, naming it.
     faulted = [s["index"] for s in summaries if s["velocity_fault"]]
-    good = summaries[:faulted[0] - 1] if faulted else summaries
-    assert len(good) >= 1 and [s["index"] for s in summaries] == list(range(1, len(summaries) + 1))
-    for got, exp in zip(good, want):
+    assert not faulted, f"trial(s) {faulted} ran away (velocity fault) under SCHED_FIFO; events {events}"
+    assert [s["index"] for s in summaries] == list(range(1, sc.trials + 1)), summaries
+    for got, exp in zip(summaries, want):
         e, e_off = np.array(got["tracking_error"]), np.array(exp["tracking_error"])
         assert np.linalg.norm(e - e_off) <= 0.03 * np.linalg.norm(e_off), (got["index"], e, e_off)
         assert got["w"] == exp["w"]
-    if faulted:
-        print(f"trial {faulted[0]} ran away at its start and was reported (fault); trials 1-{faulted[0] - 1} as offline")
-        assert "fault" in events and events[-1] == "session_end"
-    else:
-        assert events == [e for outcome in outcomes for e in ("start", "refused", outcome)] + ["session_end"]
+    # every start, a refused second start, the trial's end or its abort (a stall); the stops between trials
+    assert [e for e in events if e in ("start", "end", "abort", "session_end")] == \
+        [e for outcome in outcomes for e in ("start", outcome)] + ["session_end"], events
     assert outcomes[0] == "abort"          # the injected stall
     if len(stalls) > 1:
         print(f"the machine stalled the driver's messages {len(stalls) - 1} more time(s): {stalls[1:]}")
