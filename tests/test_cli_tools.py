@@ -139,16 +139,16 @@ def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path)
     """A real-time session with trial_manager.auto false serves the trial action: `./rehab trial status`
     says idle, `trial start --period 0.4` runs one trial with a progress line and prints its summary, a
     therapist's ActionClient written here (plain rclpy, the interface package only) runs the second with
-    feedback, `trial end` ends the session, which exits 0 with both trials in its JSON, equal to what
-    the action returned."""
+    feedback, `trial end` ends the session, which exits with both trials in its JSON, equal to what the
+    action returned (exit 0, or 1 naming its real-time verdict: the verdict stays on)."""
     out = tmp_path / "session.json"
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)
     session = subprocess.Popen([sys.executable, "-m", "rehab_bringup.session", "paper-3.1a", "--no-bag", "--json",
                                 str(out), "--mode", "realtime", "--set", "trial_manager.auto=false", "--set", "trials=2",
                                 "--set", "trial_period=0.5", "--set", "dt=0.002", "--set", "metrics.sample_period=0.01",
-                                "--set", "watchdog.state_timeout=1.0", "--set", "watchdog.command_timeout=1.0",
-                                "--set", "graph.max_missed_fraction=1.0"], env=env, stdout=subprocess.PIPE,
+                                "--set", "watchdog.state_timeout=1.0", "--set", "watchdog.command_timeout=1.0"],
+                               env=env, stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True)
     try:
         domain = str(_session_domain(session))
@@ -165,7 +165,9 @@ def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path)
         end = _tool("rehab_cli.trial", "--domain", domain, "end", timeout=60)
         assert end.returncode == 0, end.stderr
         text, _ = session.communicate(timeout=120)
-        assert session.returncode == 0, text[-3000:]
+        # its real-time verdict is the session's own: on a busy machine it may fail, and must then say so
+        assert session.returncode == 0 or (session.returncode == 1 and "error: real-time verdict: " in text), \
+            text[-3000:]
     finally:
         if session.poll() is None:
             session.terminate()
