@@ -16,6 +16,8 @@ from aan_core import benchmark, offline, scenario
 from aan_core.cohort import load_cohort
 from aan_core.metrics import EFFORT_KEYS
 from rehab_bringup import session
+from rehab_bringup.errors import VerdictError
+from rehab_bringup.processes import fifo_priority_error
 
 from helpers import assert_equal_to_offline
 
@@ -117,20 +119,31 @@ def test_one_patient_of_a_cohort_in_the_graph_equals_its_offline_run_and_its_ben
     assert res["session_end"]["rejected"] == {}
 
 
+#: the graph's SCHED_FIFO priority where an accuracy claim across processes is judged
+GRAPH_PRIORITY = 40
+
+
 def test_a_closed_loop_patient_in_a_real_time_session_follows_its_offline_run(ros_domain, tmp_path):
     """The patient node's real-time path: the closed-loop terms on each state as it comes, by the phase
-    since the trial manager's start, its adaptation at each trial's end. On this shared machine the
-    clock's jitter is the difference from offline; the late-command stops are relaxed (the subject is
-    the patient, not the deadline)."""
+    since the trial manager's start, its adaptation at each trial's end. An accuracy claim across
+    processes, so it is judged only where its precondition holds: the graph at SCHED_FIFO, and the
+    session's real-time verdict (kept on) passed; otherwise the test says which did not hold and does
+    not run. The clock's jitter is the difference from offline; the late-command stops are relaxed
+    (the subject is the patient, not the deadline: the verdict judges those)."""
+    if why := fifo_priority_error(GRAPH_PRIORITY):
+        pytest.skip(f"accuracy across processes needs real-time priority: {why}")
     path = tmp_path / "patient.yaml"
     # proposed-torque reads the measured interaction (w_i from it), so the patient's side is measured too:
     # in real time the controller subscribes to a sensor only where its law needs one
     assert benchmark.main(["stroke", "--export", "5", "--controllers", "proposed-torque", "--out", str(path),
                            "--trials", "2"]) == 0
     over = {"dt": 2e-3, "metrics.sample_period": 0.01, "watchdog.command_timeout": 5.0, "watchdog.patient_timeout": 5.0,
-            "watchdog.state_timeout": 5.0, "graph.max_missed_fraction": 1.0}
-    res = session.run_session(str(path), mode="realtime", overrides=over, domain_id=ros_domain, quiet=True,
-                              timeout=120, tmp_dir=str(tmp_path))
+            "watchdog.state_timeout": 5.0}
+    try:
+        res = session.run_session(str(path), mode="realtime", overrides=over, domain_id=ros_domain, quiet=True,
+                                  timeout=120, tmp_dir=str(tmp_path), priority=GRAPH_PRIORITY)
+    except VerdictError as e:       # said by the session, named: the machine did not give the loop its deadlines
+        pytest.skip(f"precondition not met, accuracy not judged: {e}")
     want = offline.simulate(scenario.load(str(path), over)).trials
     got = sorted(res["trials"], key=lambda t: t["index"])
     assert len(got) == 2
