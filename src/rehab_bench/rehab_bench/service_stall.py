@@ -2,7 +2,8 @@
 of a real-time session (the plant's p50/p99, its missed deadlines) side by side in one run: with no
 client, with new clients asking the controller's own process (its parameter service, as a trial
 service in the controller would be asked), and with new clients asking the trial action's process
-(``aan_controller trial_action``, where the trial action and its services live).
+(``aan_controller trial_action``, where the trial action and its services live). The trial action's
+process runs in all three cases, so that they differ only in whom the clients ask.
 
 A service's first answer to a new client holds its process while the RMW matches the client's reader
 (docs/realtime.md); the trial action is in a process of its own so that this is never the control
@@ -57,9 +58,9 @@ def _one(case: str, over: dict, rate: float) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom))
     side = []
     try:
-        if case == "trial_action":
-            side.append(subprocess.Popen([executable("aan_controller", "trial_action")], env=env,
-                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        # the trial action's process in every case: the cases differ only in whom the new clients ask
+        side.append(subprocess.Popen([executable("aan_controller", "trial_action")], env=env,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         if case != "none":
             target = "/aan_controller" if case == "controller" else "/trial_action"
             side.append(subprocess.Popen([sys.executable, "-c", PEST, target, str(rate)], env=env,
