@@ -34,6 +34,7 @@ from .cohort import COHORTS, Cohort, cohort_path, load_cohort
 from .plant import DivergenceError
 from .laws import LAWS, LawError, law_params
 from . import protocol as PR
+from . import stats as ST
 from .scenario import ScenarioError, build
 
 #: The shipped controllers file (``--controllers-file``'s default)
@@ -53,7 +54,6 @@ def load_controllers(path=None) -> tuple[dict, tuple]:
         raise ValueError(f"{where}: {' '.join(str(e).split())[:300]}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("controllers"), dict) or not doc["controllers"]:
         raise ValueError(f"{where}: expected a mapping with 'controllers: {{NAME: {{law: LAW, parameters: {{...}}}}}}'")
-    own = {p.name for p in law_params()}           # every law's own parameters
     out = {}
     for name, entry in doc["controllers"].items():
         if not isinstance(name, str) or not name:
@@ -65,29 +65,37 @@ def load_controllers(path=None) -> tuple[dict, tuple]:
             raise ValueError(f"{where}: controller {name!r}: parameters must be a mapping, got {str(given)[:60]!r}")
         if "controller.law" in given:
             raise ValueError(f"{where}: controller {name!r}: the law is its 'law:', not a parameter")
-        over = {"controller.law": entry["law"], **given}
-        for key, value in over.items():
-            spec = P.BY_NAME.get(key)
-            if spec is None or spec.nodes != (P.CONTROLLER,):
-                raise ValueError(f"{where}: controller {name!r}: {key!r} is not a parameter of the controller alone")
-            try:
-                over[key] = spec.validate(value)
-            except ValueError as e:
-                raise ValueError(f"{where}: controller {name!r}: {e}") from None
-        mine = {p.name for p in LAWS[over["controller.law"]].PARAMS}
-        foreign = sorted(k for k in given if k in own and k not in mine)
-        if foreign:
-            raise ValueError(f"{where}: controller {name!r}: {', '.join(foreign)} belong(s) to another law than "
-                             f"{over['controller.law']!r} (it would have no effect)")
-        try:
-            build(f"{where}:{name}", over)          # the scenario's checks (a PSD matrix, ranges together)
-        except ScenarioError as e:
-            raise ValueError(f"{where}: controller {name!r}: {e}") from None
-        out[name] = over
+        out[name] = checked_controller(where, name, entry["law"], given)
     default = doc.get("default", list(out))
     if not isinstance(default, list) or not default or any(not isinstance(d, str) or d not in out for d in default):
         raise ValueError(f"{where}: 'default' must list controllers of the file by name, got {str(default)[:80]!r}")
     return out, tuple(default)
+
+
+def checked_controller(where: str, name: str, law, given: dict) -> dict:
+    """A controller's parameter changes ``{"controller.law": law, **given}``, each value checked by the schema
+    and the whole by the scenario's checks; ValueError in one line naming ``where`` and ``name``: an unknown
+    law, a parameter that is not the controller's alone or belongs to another law, a value out of range."""
+    over = {"controller.law": law, **given}
+    for key, value in over.items():
+        spec = P.BY_NAME.get(key)
+        if spec is None or spec.nodes != (P.CONTROLLER,):
+            raise ValueError(f"{where}: controller {name!r}: {key!r} is not a parameter of the controller alone")
+        try:
+            over[key] = spec.validate(value)
+        except ValueError as e:
+            raise ValueError(f"{where}: controller {name!r}: {e}") from None
+    own = {p.name for p in law_params()}           # every law's own parameters
+    mine = {p.name for p in LAWS[over["controller.law"]].PARAMS}
+    foreign = sorted(k for k in given if k in own and k not in mine)
+    if foreign:
+        raise ValueError(f"{where}: controller {name!r}: {', '.join(foreign)} belong(s) to another law than "
+                         f"{over['controller.law']!r} (it would have no effect)")
+    try:
+        build(f"{where}:{name}", over)          # the scenario's checks (a PSD matrix, ranges together)
+    except ScenarioError as e:
+        raise ValueError(f"{where}: controller {name!r}: {e}") from None
+    return over
 
 
 #: the shipped controllers (name → parameter changes) and the default selection
@@ -105,6 +113,20 @@ METRICS = {
 }
 TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_effort", "robot_work",
          "rms_robot_torque", "sparc", "observer_error", "fault")
+#: metric → the direction of "better" in the paired comparison (:mod:`stats`): lower errors, robot work and
+#: torque (assist as needed: less assistance), observer error and faults; higher participation (both)
+#: and SPARC (smoother: nearer 0); none for the patient's effort (a patient pulling against a stiff robot
+#: has a high effort: it is not participation) and the mean stiffness (a means, not an outcome)
+BETTER = {"rms_error": ST.LOWER, "final_error": ST.LOWER, "robot_work": ST.LOWER, "rms_robot_torque": ST.LOWER,
+          "patient_effort": ST.NONE, "participation": ST.HIGHER, "work_share": ST.HIGHER, "sparc": ST.HIGHER,
+          "stiffness": ST.NONE, "observer_error": ST.LOWER, "fault": ST.LOWER}
+#: a study's outcomes compared paired (:data:`protocol.OUTCOMES`; the baseline and the first training trial's
+#: effort come before any training and are the same under every controller; the in-training error is the
+#: RMS error's row): lower errors, higher gains, a higher effort change (less slacking)
+OUTCOME_BETTER = {"probe_error": ST.LOWER, "retention_error": ST.LOWER,
+                  "probe_gain": ST.HIGHER, "retention_gain": ST.HIGHER, "effort_change": ST.HIGHER}
+#: the metrics bounded in [0, 1] (shares): summarised by median and quartiles in the table and the figures
+BOUNDED = ("work_share", "participation")
 
 
 def _label(key: str) -> str:
@@ -192,76 +214,165 @@ def local_cluster(workers: int | None = None):
                         dashboard_address=":0", silence_logs=40)
 
 
-def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed: int = 0, chunk: int = 250,
+def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, chunk: int = 250,
         scheduler: str = "none", workers: int | None = None, stream=sys.stderr,
         protocol: PR.Protocol | None = None, learner: str = "per_trial") -> dict:
     """Run the benchmark of ``controllers`` (name → parameter changes, :func:`load_controllers`); returns
-    ``{controller: {metric: (patients, trials) array}, "classes": [...]}`` (with a ``protocol`` or the
-    ``per_phase`` learner also ``learned_effort``, :func:`run_chunk`).
+    ``{controller: {metric: (patients, trials) array}, "classes": [...], "seeds": [...]}`` (with a
+    ``protocol`` or the ``per_phase`` learner also ``learned_effort``, :func:`run_chunk`).
 
+    ``seed``: the cohort's seed, or a sequence of seeds: each draws ``patients`` patients, and the result is
+    their concatenation in the seeds' order (``(len(seeds) * patients, trials)`` arrays; ``seeds``: each
+    row's seed, ``classes`` its class), row ``k`` the same patient under every controller.
     ``scheduler``: ``none`` (this process), ``local`` (a Dask LocalCluster of ``workers`` processes,
     one thread each; default: the machine's cores) or a Dask scheduler's address.
     """
+    seeds = [int(seed)] if np.ndim(seed) == 0 else [int(s) for s in seed]
     parts = chunks(patients, chunk)
-    tasks = [(c, a, b) for c in controllers for a, b in parts]
+    tasks = [(s, c, a, b) for s in seeds for c in controllers for a, b in parts]
 
-    def named(c, a, b, e: LawError) -> LawError:
+    def named(s, c, a, b, e: LawError) -> LawError:
         """A law's broken contract said in the benchmark's terms: the controller and the cohort's patient
         (a chunk's run ``e.run`` is patient ``a + e.run``); its trial counts the controller's own trials
         (in a study, those of its training blocks)."""
         who = f"patient {a + e.run}" if e.run is not None else f"patients {a}-{b - 1}"
-        return LawError(f"controller {c}, {who}: {e}", None if e.run is None else a + e.run)
-    prog = Progress(len(tasks), patients * len(controllers), stream)
+        seed_ = f" of seed {s}" if len(seeds) > 1 else ""
+        return LawError(f"controller {c}, {who}{seed_}: {e}", None if e.run is None else a + e.run)
+    prog = Progress(len(tasks), len(seeds) * patients * len(controllers), stream)
     got = {}
     if scheduler == "none":
-        for c, a, b in tasks:
+        for s, c, a, b in tasks:
             try:
-                got[(c, a)] = run_chunk(cohort, seed, controllers[c], a, b, trials, protocol, learner)
+                got[(s, c, a)] = run_chunk(cohort, s, controllers[c], a, b, trials, protocol, learner)
             except LawError as e:
-                raise named(c, a, b, e) from None
+                raise named(s, c, a, b, e) from None
             prog.step(b - a)
     else:
-        from dask.distributed import Client, as_completed
-        cluster = local_cluster(workers) if scheduler == "local" else None
-        try:
-            with Client(cluster if cluster is not None else scheduler, timeout="10s") as client:
-                if cluster is None:
-                    # equal to the bit needs the same libraries everywhere: a mismatch is refused, named
-                    try:
-                        client.get_versions(check=True)
-                    except ValueError as e:
-                        raise ValueError("the Dask cluster's libraries differ from this process's: "
-                                         + " ".join(str(e).split())[:400]) from None
-                futures = {client.submit(run_chunk, cohort, seed, controllers[c], a, b, trials, protocol, learner,
-                                         pure=False): (c, a, b)
-                           for c, a, b in tasks}
-                for fut in as_completed(futures):
-                    c, a, b = futures[fut]
-                    try:
-                        got[(c, a)] = fut.result()
-                    except LawError as e:
-                        raise named(c, a, b, e) from None
-                    prog.step(b - a)
-        finally:
-            if cluster is not None:
-                cluster.close()
+        _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, prog, named)
     # a patient's class comes from (seed, index) alone: the same under every controller
     first = next(iter(controllers))
-    out = {"classes": [x for a, _ in parts for x in got[(first, a)]["classes"]]}
+    out = {"classes": [x for s in seeds for a, _ in parts for x in got[(s, first, a)]["classes"]],
+           "seeds": [s for s in seeds for _ in range(patients)]}
     for c in controllers:
-        keys = list(METRICS) + (["learned_effort"] if "learned_effort" in got[(c, 0)] else [])
-        out[c] = {k: np.concatenate([got[(c, a)][k] for a, _ in parts]) for k in keys}
+        keys = list(METRICS) + (["learned_effort"] if "learned_effort" in got[(seeds[0], c, 0)] else [])
+        out[c] = {k: np.concatenate([got[(s, c, a)][k] for s in seeds for a, _ in parts]) for k in keys}
     return out
+
+
+def _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, prog, named):
+    """:func:`run`'s ``tasks`` ((seed, controller, start, stop)) on Dask: each result into ``got[(seed,
+    controller, start)]``, ``prog`` stepped, a law's error ``named``."""
+    from dask.distributed import Client, as_completed
+    cluster = local_cluster(workers) if scheduler == "local" else None
+    try:
+        with Client(cluster if cluster is not None else scheduler, timeout="10s") as client:
+            if cluster is None:
+                # equal to the bit needs the same libraries everywhere: a mismatch is refused, named
+                try:
+                    client.get_versions(check=True)
+                except ValueError as e:
+                    raise ValueError("the Dask cluster's libraries differ from this process's: "
+                                     + " ".join(str(e).split())[:400]) from None
+            futures = {client.submit(run_chunk, cohort, s, controllers[c], a, b, trials, protocol, learner,
+                                     pure=False): (s, c, a, b)
+                       for s, c, a, b in tasks}
+            for fut in as_completed(futures):
+                s, c, a, b = futures[fut]
+                try:
+                    got[(s, c, a)] = fut.result()
+                except LawError as e:
+                    raise named(s, c, a, b, e) from None
+                prog.step(b - a)
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+# -- sweeps: a controller's main gain over values -------------------------------------------------
+
+#: law → its main gain, the parameter ``--sweep NAME=V1,...`` sets (``--sweep NAME:PARAM=...`` names
+#: another): the stiffness K of the fixed law (a value v is K = v I), the learning gain g_R of the
+#: error-based law, g of the leaky-error law, the allowable error r* of the minimal law (its stiffness
+#: follows from it), the forgetting factor γ of the paper's laws
+MAIN_GAIN = {"fixed": "fixed.stiffness", "error_based": "error_based.gain", "leaky_error": "leaky_error.gain",
+             "minimal": "minimal.motion_reference", "proposed": "controller.gamma",
+             "compensated": "controller.gamma"}
+
+
+def parse_sweep(text: str) -> tuple[str, str | None, list[float]]:
+    """``NAME=V1,V2,...`` or ``NAME:PARAM=V1,...`` → ``(NAME, PARAM or None, [V1, ...])``; ValueError in one
+    line for anything else (no ``=``, a value that is not a number, a value twice)."""
+    head, eq, tail = text.partition("=")
+    name, _, param = head.partition(":")
+    try:
+        values = [float(v) for v in tail.split(",")]
+    except ValueError:
+        values = []
+    if not eq or not name.strip() or not values or not all(map(math.isfinite, values)):
+        raise ValueError(f"--sweep {text!r}: expected CONTROLLER=V1,V2,... or CONTROLLER:PARAMETER=V1,V2,... "
+                         f"(numbers)")
+    if len(set(values)) != len(values):
+        raise ValueError(f"--sweep {text!r}: a value is given twice")
+    return name.strip(), param.strip() or None, values
+
+
+def sweep_variants(known: dict, selected: dict, sweeps: list[str]) -> tuple[dict, list[dict]]:
+    """The controllers to run: ``selected`` (name → parameter changes) with each swept controller (``sweeps``,
+    :func:`parse_sweep`; a controller of ``known``, selected or not) replaced, in its place or at the end, by
+    one variant per value, named ``NAME@VALUE``, its parameter (default :data:`MAIN_GAIN` of its law) set to
+    the value (a 2×2 matrix parameter to VALUE·I). Returns ``(controllers, records)``, a record per sweep:
+    ``{"controller", "parameter", "values", "variants"}``. ValueError in one line: an unknown controller, a
+    controller swept twice, a parameter not the controller's, a value out of range."""
+    out, records, swept = {}, [], {}
+    for text in sweeps:
+        name, param, values = parse_sweep(text)
+        if name not in known:
+            raise ValueError(f"--sweep {text!r}: unknown controller {name!r}; known: {', '.join(known)}")
+        if name in swept:
+            raise ValueError(f"--sweep: controller {name!r} is swept twice")
+        base = dict(known[name])
+        law = base["controller.law"]
+        param = param or MAIN_GAIN.get(law)
+        if param is None:
+            raise ValueError(f"--sweep {text!r}: law {law!r} has no main gain: name one, {name}:PARAMETER=...")
+        spec = P.BY_NAME.get(param)
+        variants = {}
+        for v in values:
+            value = (v, 0.0, 0.0, v) if spec is not None and getattr(spec, "length", None) == 4 else v
+            given = {k: x for k, x in base.items() if k != "controller.law"} | {param: value}
+            variants[f"{name}@{v:g}"] = checked_controller("--sweep", f"{name}@{v:g}", law, given)
+        swept[name] = variants
+        records.append({"controller": name, "parameter": param, "values": values, "variants": list(variants)})
+    for name, over in selected.items():
+        out |= swept.pop(name) if name in swept else {name: over}
+    for variants in swept.values():
+        out |= variants
+    return out, records
 
 
 # -- summaries -----------------------------------------------------------------------------------
 
 def _ms(x):
-    x = np.asarray(x, dtype=float)
-    x = x[np.isfinite(x)]
+    """Mean, sd (ddof 1), median and quartiles (:func:`stats.quartiles`) of the finite values of ``x``; None
+    when none is finite."""
+    x = ST.finite(x)
     if not x.size:
         return None
-    return {"mean": float(np.mean(x)), "sd": float(np.std(x, ddof=1)) if x.size > 1 else 0.0}
+    return {"mean": float(np.mean(x)), "sd": float(np.std(x, ddof=1)) if x.size > 1 else 0.0} | ST.quartiles(x)
+
+
+def patient_values(m: dict, protocol: PR.Protocol | None = None) -> dict:
+    """One controller's per-patient values ``{key: (P,)}`` from its per-trial arrays ``m`` (:func:`run`):
+    each metric's mean over the trials (with a ``protocol``, over its training trials; NaN where no trial
+    is finite), and with a protocol each of :data:`OUTCOME_BETTER` (:func:`protocol.outcomes`)."""
+    rows = slice(None) if protocol is None else protocol.mask("training")
+    with np.errstate(all="ignore"):
+        out = {k: np.nanmean(v[:, rows], axis=1) if np.isfinite(v[:, rows]).any()
+               else np.full(len(v), np.nan) for k, v in m.items()}
+    if protocol is not None:
+        oc = PR.outcomes(m["rms_error"], m["learned_effort"], protocol)
+        out |= {k: oc[k] for k in OUTCOME_BETTER}
+    return out
 
 
 def summarise(res: dict, controllers: dict, protocol: PR.Protocol | None = None) -> dict:
@@ -271,13 +382,10 @@ def summarise(res: dict, controllers: dict, protocol: PR.Protocol | None = None)
     mean ± sd over patients) and ``blocks``: per block the mean ± sd over patients of each patient's mean
     over the block's trials of :data:`BLOCK_METRICS`."""
     classes = np.array(res["classes"])
-    rows = slice(None) if protocol is None else protocol.mask("training")
     out = {}
     for c in controllers:
         m = res[c]
-        with np.errstate(all="ignore"):
-            per_patient = {k: np.nanmean(v[:, rows], axis=1) if np.isfinite(v[:, rows]).any()
-                           else np.full(len(v), np.nan) for k, v in m.items()}
+        per_patient = patient_values(m, protocol)
         out[c] = {
             "overrides": {k: list(v) if isinstance(v, tuple) else v for k, v in controllers[c].items()},
             "table": {k: _ms(per_patient[k]) for k in METRICS},
@@ -326,20 +434,26 @@ def ranking_lines(rank: dict) -> list[str]:
     return lines
 
 
-def _cell(ms, digits=3):
-    return "-" if ms is None else f"{ms['mean']:.{digits}f} ± {ms['sd']:.{digits}f}"
+def _cell(ms, digits=3, key=None):
+    """``mean ± sd``; for a metric of :data:`BOUNDED` ``median [q1, q3]``."""
+    if ms is None:
+        return "-"
+    if key in BOUNDED:
+        return f"{ms['median']:.{digits}f} [{ms['q1']:.{digits}f}, {ms['q3']:.{digits}f}]"
+    return f"{ms['mean']:.{digits}f} ± {ms['sd']:.{digits}f}"
 
 
 def table(summary: dict, class_names) -> str:
-    """The controller × metric table (mean ± sd over patients), then a block per class; with a study's
+    """The controller × metric table (mean ± sd over patients; the metrics of :data:`BOUNDED`: median
+    [q1, q3]), then a block per class; with a study's
     outcomes (``summarise`` with a protocol) the outcomes, the blocks and the rankings after them."""
     lines = []
     head = ["controller"] + [_label(k) for k in TABLE]
-    rows = [[c] + [_cell(s["table"][k]) for k in TABLE] for c, s in summary.items()]
+    rows = [[c] + [_cell(s["table"][k], key=k) for k in TABLE] for c, s in summary.items()]
     lines += _grid(head, rows)
     for cl in class_names:
         lines += ["", f"class {cl}:"]
-        rows = [[c] + [_cell(s["classes"].get(cl, {}).get(k)) for k in TABLE] for c, s in summary.items()]
+        rows = [[c] + [_cell(s["classes"].get(cl, {}).get(k), key=k) for k in TABLE] for c, s in summary.items()]
         lines += _grid(head, rows)
     rank = rankings(summary)
     if rank is None:
@@ -351,11 +465,188 @@ def table(summary: dict, class_names) -> str:
     lines += _grid(head, [[c] + [_cell(s["outcomes"][k]) for k in PR.OUTCOMES] for c, s in summary.items()])
     names = list(next(iter(summary.values()))["blocks"])
     for k in BLOCK_METRICS:
-        lines += ["", f"per block: {_block_label(k)} (mean ± sd over patients of each patient's block mean):"]
-        lines += _grid(["controller"] + names, [[c] + [_cell(s["blocks"][b][k]) for b in names]
+        how = "median [q1, q3]" if k in BOUNDED else "mean ± sd"
+        lines += ["", f"per block: {_block_label(k)} ({how} over patients of each patient's block mean):"]
+        lines += _grid(["controller"] + names, [[c] + [_cell(s["blocks"][b][k], key=k) for b in names]
                                                 for c, s in summary.items()])
     lines += [""] + ranking_lines(rank)
     return "\n".join(lines)
+
+
+# -- the paired comparison against a reference --------------------------------------------------
+
+def default_reference(names) -> str:
+    """``fixed`` where it is among the controllers ``names``, else the first."""
+    names = list(names)
+    return "fixed" if "fixed" in names else names[0]
+
+
+def _groups(classes) -> dict:
+    """``{"all": (P,) True, class: (P,) mask}`` over the patients' ``classes``, classes sorted."""
+    classes = np.asarray(classes)
+    return {"all": np.ones(len(classes), dtype=bool)} | {str(c): classes == c for c in sorted(set(classes.tolist()))}
+
+
+def paired_comparison(res: dict, controllers, reference: str, seed: int, protocol: PR.Protocol | None = None,
+                      resamples: int = 9999, confidence: float = 0.95, rows=None) -> dict:
+    """Every controller of ``controllers`` (names of ``res``, :func:`run`) against ``reference``, paired by
+    patient (row k of ``res`` is one patient, of one cohort seed, under every controller): per group
+    (``all`` and each class) and key (:data:`BETTER`, with a ``protocol`` also :data:`OUTCOME_BETTER`) the
+    difference of the per-patient values (:func:`patient_values`; controller − reference, the metric's
+    unit) by :func:`stats.paired`, each bootstrap's generator from ``seed`` (:func:`stats.cell_rng`).
+
+    ``rows``: the patients compared ((P,) bool or indices; default every row: with several seeds, the pool).
+    Returns ``{"reference", "pooled", "seeds", "groups": {group: n}, "directions": {key: words},
+    "comparisons": {controller: {group: {key: paired}}}}``, ``pooled`` true when the rows span several seeds,
+    and with several seeds ``per_seed``: ``{seed: comparisons}`` over each seed's rows alone."""
+    keep = np.arange(len(res["classes"])) if rows is None else np.arange(len(res["classes"]))[rows]
+    seeds_of = np.asarray(res.get("seeds", [seed] * len(res["classes"])))[keep]
+    directions = {k: BETTER[k] for k in TABLE + ("stiffness",)} | (OUTCOME_BETTER if protocol is not None else {})
+    values = {c: {k: v[keep] for k, v in patient_values(res[c], protocol).items()} for c in controllers}
+    groups = _groups(np.asarray(res["classes"])[keep])
+    seeds = sorted(set(seeds_of.tolist()))
+    out = {"reference": reference, "pooled": len(seeds) > 1, "seeds": seeds, "confidence": confidence,
+           "resamples": resamples, "statistic": "median of the paired difference (controller - reference)",
+           "groups": {g: int(m.sum()) for g, m in groups.items()},
+           "directions": {k: ST.DIRECTION_WORDS[d] for k, d in directions.items()},
+           "comparisons": ST.compare(values, reference, groups, directions, seed, confidence, resamples)}
+    if len(seeds) > 1:
+        out["per_seed"] = {}
+        for s_ in seeds:
+            mine = seeds_of == s_
+            out["per_seed"][str(s_)] = ST.compare({c: {k: v[mine] for k, v in values[c].items()} for c in values},
+                                                  reference, {"all": np.ones(int(mine.sum()), dtype=bool)},
+                                                  directions, s_, confidence, resamples)
+    return out
+
+
+def front(summary: dict, records: list[dict]) -> dict:
+    """The participation-versus-error front: per controller (a swept one: its variants in the sweep's
+    order; any other: its one point) the points ``{"variant", "value", "training_error", "work_share",
+    "participation"}``: the sweep's value (None: not swept), the mean over patients of each patient's mean
+    in-training RMS error (rad) and mean work share and torque participation (shares in [0, 1])."""
+    mean = lambda c, k: None if summary[c]["table"][k] is None else summary[c]["table"][k]["mean"]
+    point = lambda c, v: {"variant": c, "value": v, "training_error": mean(c, "rms_error"),
+                          "work_share": mean(c, "work_share"), "participation": mean(c, "participation")}
+    out, seen = {}, set()
+    for r in records:
+        out[r["controller"]] = [point(c, v) for c, v in zip(r["variants"], r["values"])]
+        seen |= set(r["variants"])
+    for c in summary:
+        if c not in seen:
+            out[c] = [point(c, None)]
+    return out
+
+
+def match_error(res: dict, records: list[dict], names, reference: str, target: float, seed: int,
+                protocol: PR.Protocol | None = None, resamples: int = 9999) -> dict:
+    """The comparison at matched performance: per swept controller (``records``, :func:`sweep_variants`) the
+    variant whose mean in-training RMS error is nearest ``target`` (rad), chosen on a calibration cohort, the
+    first seed's patients when ``res`` holds several seeds (the comparison then on the others), else on the
+    compared patients themselves (``in_sample``); the other controllers of ``names`` as they are; the
+    reference, if swept, its chosen variant. Returns ``{"target", "calibration_seeds",
+    "comparison_seeds", "in_sample", "chosen": {controller: {"variant", "value", "calibration_error",
+    "comparison_error"}}, "paired"}`` (:func:`paired_comparison` of the chosen on the comparison's patients)."""
+    seeds = np.asarray(res["seeds"])
+    order = sorted(set(seeds.tolist()))
+    calib = seeds == order[0] if len(order) > 1 else np.ones(len(seeds), dtype=bool)
+    rows = ~calib if len(order) > 1 else calib
+    err = lambda c, m: float(np.nanmean(patient_values(res[c], protocol)["rms_error"][m]))
+    chosen, swapped = {}, {}
+    for r in records:
+        errors = [err(c, calib) for c in r["variants"]]
+        k = int(np.nanargmin([abs(e - target) for e in errors]))
+        c = r["variants"][k]
+        chosen[r["controller"]] = {"variant": c, "value": r["values"][k], "calibration_error": errors[k],
+                                   "comparison_error": err(c, rows)}
+        swapped |= {v: c for v in r["variants"]}
+    matched = list(dict.fromkeys(swapped.get(c, c) for c in names))
+    ref = swapped.get(reference, reference)
+    return {"target": target, "calibration_seeds": order[:1], "comparison_seeds": order[1:] or order,
+            "in_sample": len(order) == 1, "chosen": chosen, "controllers": matched, "reference": ref,
+            "paired": (paired_comparison(res, matched, ref, seed, protocol, resamples, rows=rows)
+                       if len(matched) > 1 else None)}
+
+
+def front_lines(fr: dict, matched: dict | None = None) -> list[str]:
+    """The front (:func:`front`) as a table, a row per point; with ``matched`` (:func:`match_error`) the
+    variants chosen at the target error."""
+    lines = ["", "the participation-versus-error front (mean over patients of each patient's mean; "
+                 "work share and participation in [0, 1]):"]
+    rows = [[c, p["variant"], "-" if p["value"] is None else f"{p['value']:g}"]
+            + [_num(p[k]) for k in ("training_error", "work_share", "participation")]
+            for c, pts in fr.items() for p in pts]
+    lines += _grid(["controller", "variant", "value", "in-training RMS error (rad)", "work share",
+                    "participation (torque)"], rows)
+    if matched is not None:
+        how = ("in-sample: chosen on the compared patients (one seed; --seeds 2 or more calibrates on the first)"
+               if matched["in_sample"] else f"chosen on seed {matched['calibration_seeds'][0]}, compared on "
+               f"seed(s) {', '.join(map(str, matched['comparison_seeds']))}")
+        lines += ["", f"matched in-training error {matched['target']:g} rad ({how}):"]
+        rows = [[c, m["variant"], f"{m['value']:g}", _num(m["calibration_error"]), _num(m["comparison_error"])]
+                for c, m in matched["chosen"].items()]
+        lines += _grid(["controller", "chosen", "value", "calibration error (rad)", "compared error (rad)"], rows)
+        lines += (paired_lines(matched["paired"]) if matched["paired"] is not None
+                  else ["(one controller at the matched error: nothing to compare it with)"])
+    return lines
+
+
+def _num(x, digits=3) -> str:
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
+
+
+#: fewer patients in a group than this: the table says its bootstrap interval is not to be trusted
+FEW = 10
+
+
+def _label_any(key: str) -> str:
+    """A metric's label (:data:`METRICS`) or an outcome's (:data:`protocol.OUTCOMES`), with its unit."""
+    if key in METRICS:
+        return _label(key)
+    label, unit = PR.OUTCOMES[key]
+    return label + (f" ({unit})" if unit else "")
+
+
+def _pcell(p, digits=3, short=False) -> str:
+    """One paired comparison in a cell: ``median Δ [CI] dz d_z, k/n better`` (``short``: the median and CI)."""
+    if p is None:
+        return "-"
+    f = lambda x: "-" if x is None or not math.isfinite(x) else f"{x:+.{digits}f}"
+    dz = "-" if p["d_z"] is None else f"{p['d_z']:+.2f}"
+    ci = "[-]" if not math.isfinite(p["ci_low"]) else f"[{f(p['ci_low'])}, {f(p['ci_high'])}]"
+    text = f"{f(p['median'])} {ci}" + ("" if short else f" dz {dz}")
+    if p["better"] is not None and not short:
+        text += f", {round(p['better'] * p['n'])}/{p['n']} better"
+    return text
+
+
+def paired_lines(pc: dict) -> list[str]:
+    """The paired comparison (:func:`paired_comparison`) as a table per controller: a row per key (its
+    direction of "better"), a column per group; with several seeds, the median Δ of the main keys per seed."""
+    groups = list(pc["groups"])
+    seeds = pc["seeds"]
+    where = (f"pooled over seeds {', '.join(map(str, seeds))} (each seed's patients drawn anew)" if pc["pooled"]
+             else f"seed {seeds[0]}")
+    lines = ["", f"paired against {pc['reference']} (the same patients under both; {where}): the median over "
+             f"patients of controller - reference [bootstrap {pc['confidence']:.0%} CI of that median, "
+             f"{pc['resamples']} resamples], dz = mean/sd of the differences, and the patients where the "
+             f"controller is better:"]
+    if min(pc["groups"].values()) < FEW:
+        lines.append(f"(a group of fewer than {FEW} patients: its interval is a bootstrap of too few to be trusted)")
+    head = ["metric: better"] + [f"{g} (n {n})" for g, n in pc["groups"].items()]
+    for c, by_group in pc["comparisons"].items():
+        lines += ["", f"{c} - {pc['reference']}:"]
+        rows = [[f"{_label_any(k)}: {pc['directions'][k].split(' is')[0]}"] + [_pcell(by_group[g][k]) for g in groups]
+                for k in pc["directions"]]
+        lines += _grid(head, rows)
+    if "per_seed" in pc:
+        keys = [k for k in ("rms_error", "work_share") if k in pc["directions"]]
+        lines += ["", f"per seed (all its patients): the median of controller - {pc['reference']} [its CI]:"]
+        head = ["controller", "metric"] + [f"seed {s}" for s in seeds]
+        rows = [[c, _label_any(k)] + [_pcell(pc["per_seed"][str(s)][c]["all"][k], short=True) for s in seeds]
+                for c in pc["comparisons"] for k in keys]
+        lines += _grid(head, rows)
+    return lines
 
 
 def _block_label(key: str) -> str:
@@ -368,9 +659,11 @@ def _grid(head, rows):
     return [fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in rows]
 
 
-def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None = None) -> list[str]:
-    """Figures: learning curves per controller, box plots per class, participation against error; each
-    stamped with the reproducibility record ``rec`` (:func:`record`), if given."""
+def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None = None,
+         fr: dict | None = None) -> list[str]:
+    """Figures: learning curves per controller (mean ± sd; the metrics of :data:`BOUNDED` median and
+    quartiles), box plots per class, participation against error, and with a front ``fr`` (:func:`front`)
+    ``front.png``; each stamped with the reproducibility record ``rec`` (:func:`record`), if given."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -382,11 +675,15 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
         for c in controllers:
             rows = summary[c]["per_trial"][key]
             x = np.arange(1, len(rows) + 1)
-            mean = np.array([np.nan if r is None else r["mean"] for r in rows])
+            mid, lo, hi = (("median", "q1", "q3") if key in BOUNDED else ("mean", None, None))
+            mean = np.array([np.nan if r is None else r[mid] for r in rows])
             sd = np.array([np.nan if r is None else r["sd"] for r in rows])
+            low = mean - sd if lo is None else np.array([np.nan if r is None else r[lo] for r in rows])
+            high = mean + sd if hi is None else np.array([np.nan if r is None else r[hi] for r in rows])
             ax.plot(x, mean, marker="o", ms=3, label=c)
-            ax.fill_between(x, mean - sd, mean + sd, alpha=0.15)
-        ax.set(xlabel="trial", ylabel=_label(key), title=METRICS[key][0])
+            ax.fill_between(x, low, high, alpha=0.15)
+        how = "median, quartiles" if key in BOUNDED else "mean ± sd"
+        ax.set(xlabel="trial", ylabel=_label(key), title=f"{METRICS[key][0]} ({how})")
         ax.grid(alpha=0.3)
     axes.flat[0].legend(fontsize=8)
     paths.append(str(d / "learning_curves.png"))
@@ -425,12 +722,49 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     paths.append(str(d / "participation_error.png"))
     _save(fig, paths[-1], rec)
     plt.close(fig)
+    if fr is not None:
+        paths.append(str(d / "front.png"))
+        plot_front(fr, paths[-1], rec)
     return paths
+
+
+def plot_front(fr: dict, path: str, rec: dict | None = None) -> None:
+    """``front.png``: mean work share and mean torque participation against mean in-training RMS error, a
+    point per variant (its value beside it), a line per controller (:func:`front`)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
+    for ax, key in zip(axes, ("work_share", "participation")):
+        for c, pts in fr.items():
+            ok = [p for p in pts if p["training_error"] is not None and p[key] is not None]
+            x, y = [p["training_error"] for p in ok], [p[key] for p in ok]
+            ax.plot(x, y, marker="o", ms=4, label=c)
+            for p, xi, yi in zip(ok, x, y):
+                if p["value"] is not None:
+                    ax.annotate(f"{p['value']:g}", (xi, yi), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set(xlabel="in-training RMS error (rad), mean over patients", ylabel=f"{_label(key)}, mean over patients",
+               title=f"{METRICS[key][0]} against error: the front")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    _save(fig, path, rec)
+    plt.close(fig)
+
+
+def _finite_json(x):
+    """``x`` (nested dicts, lists, tuples, numbers) with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {k: _finite_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_json(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
 
 
 def to_json(res: dict, summary: dict, meta: dict) -> dict:
     clean = lambda a: [[None if not math.isfinite(x) else x for x in row] for row in a.tolist()]
-    return meta | {"classes": res["classes"], "controllers": summary,
+    return _finite_json(meta) | {"classes": res["classes"], "patient_seeds": res.get("seeds"), "controllers": summary,
                    "patients_metrics": {c: {k: clean(res[c][k]) for k in res[c]} for c in summary}}
 
 
@@ -469,14 +803,17 @@ def _sha256(path) -> str | None:
     return h.hexdigest()
 
 
-def record(cohort_file, seed: int, argv, controllers_file=None, protocol_file=None) -> dict:
+def record(cohort_file, seed: int, argv, controllers_file=None, protocol_file=None, seeds=None,
+           reference: str | None = None, sweep=(), match_error: float | None = None) -> dict:
     """What a reader needs to run the benchmark again: the project's git ``commit`` (HEAD of the checkout
     this module is in, where that checkout is the project's; else None) and whether its sources differ
     from it (``dirty``: a tracked file changed, or a file under ``src/`` git does not track, e.g. a law
     module of one's own; None without git), the ``package_versions`` of Python, the libraries and the
     project's packages (None: not installed), the SHA-256 of the cohort file, of the controllers file (the
-    shipped one when none is given) and of the protocol's file (None: no protocol), the ``seed`` and the
-    command's ``argv``."""
+    shipped one when none is given) and of the protocol's file (None: no protocol), the ``seed``, the
+    cohort ``seeds`` drawn (default ``[seed]``), the paired comparison's ``reference`` (None: one
+    controller), the ``sweep`` (:func:`sweep_variants`' records), ``match_error`` (rad; None: not asked) and
+    the command's ``argv``."""
     here = Path(__file__).resolve().parent
     top = _git(["rev-parse", "--show-toplevel"], here)
     # a checkout that holds this package's own package.xml is the project's (not some repository around an install)
@@ -494,12 +831,16 @@ def record(cohort_file, seed: int, argv, controllers_file=None, protocol_file=No
             "cohort_file": str(Path(cohort_file).resolve()), "cohort_file_sha256": _sha256(cohort_file),
             "controllers_file_sha256": _sha256(controllers_file or CONTROLLERS_FILE),
             "protocol_file": None if protocol_file is None else str(Path(protocol_file).resolve()),
-            "protocol_file_sha256": _sha256(protocol_file), "seed": seed, "argv": list(argv)}
+            "protocol_file_sha256": _sha256(protocol_file), "seed": seed,
+            "seeds": list(seeds) if seeds is not None else [seed], "reference": reference, "sweep": list(sweep),
+            "match_error": match_error, "argv": list(argv)}
 
 
 def _footer(rec: dict) -> str:
     commit = (rec["commit"] or "unknown")[:12] + (" (dirty)" if rec["dirty"] else "")
-    return (f"rehab benchmark {' '.join(rec['argv'])} | commit {commit} | seed {rec['seed']} | cohort sha256 "
+    seeds = rec.get("seeds") or [rec["seed"]]
+    seed = f"seeds {seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else f"seed {rec['seed']}"
+    return (f"rehab benchmark {' '.join(rec['argv'])} | commit {commit} | {seed} | cohort sha256 "
             f"{(rec['cohort_file_sha256'] or '?')[:16]} | numpy {rec['package_versions']['numpy']}")
 
 
@@ -562,60 +903,86 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--learner", choices=PR.LEARNERS, default="per_trial",
                     help="the patients' learner: per_trial (the cohort's model, the default) or per_phase (the "
                          "one-state law per phase of the movement)")
+    ap.add_argument("--seeds", type=_positive, default=1, metavar="N",
+                    help="draw the cohort N times, seeds S..S+N-1 (S: --seed), and pool the patients (default 1)")
+    ap.add_argument("--reference", metavar="NAME", default=None,
+                    help="the controller the others are compared with, paired by patient (default: fixed if run, "
+                         "else the first)")
+    ap.add_argument("--sweep", metavar="NAME[:PARAM]=V1,V2,...", action="append", default=[],
+                    help="run controller NAME once per value of its main gain (fixed: K = V I; error-based: g_R; "
+                         "minimal: r*; proposed: gamma) or of PARAM, as variants NAME@V (repeatable)")
+    ap.add_argument("--match-error", type=float, metavar="E", default=None,
+                    help="with --sweep: per swept controller the value whose mean in-training RMS error is nearest "
+                         "E rad (chosen on the first seed when --seeds >= 2), and the paired comparison there")
+    ap.add_argument("--resamples", type=_positive, default=9999, help="bootstrap resamples per interval (9999)")
     ap.add_argument("--export", type=int, metavar="INDEX", help="write patient INDEX's scenario (--out) and stop")
     ap.add_argument("--out", metavar="FILE", help="with --export: the parameter file to write")
     return ap
+
+
+def _selection(a) -> tuple[dict, list[dict], str | None]:
+    """The command's controllers (with ``--sweep``, its variants: :func:`sweep_variants`), the sweeps'
+    records and the reference (None: one controller); ValueError in one line for a bad choice."""
+    known, default = load_controllers(a.controllers_file)
+    names = (list(known) if a.controllers == "all" else list(default) if a.controllers is None
+             else [c.strip() for c in a.controllers.split(",")])
+    bad = [c for c in names if c not in known]
+    if bad or not names:
+        raise ValueError(f"unknown controller(s) {', '.join(bad) or '(none)'}; known: {', '.join(known)}")
+    controllers, records = sweep_variants(known, {c: known[c] for c in names}, a.sweep)
+    if a.match_error is not None and (not records or not a.match_error > 0 or not math.isfinite(a.match_error)
+                                      or len(controllers) < 2):
+        raise ValueError("--match-error E needs --sweep, two controllers or more and an error E > 0 (rad)")
+    ref = a.reference or default_reference(controllers)
+    if ref not in controllers:
+        swept = next((r for r in records if r["controller"] == ref), None)
+        raise ValueError(f"reference {ref!r} is swept: name one of its variants ({', '.join(swept['variants'])})"
+                         if swept else f"reference {ref!r} is not among the controllers run ({', '.join(controllers)})")
+    return controllers, records, ref if len(controllers) > 1 else None
+
+
+def _study(a, cohort) -> tuple[PR.Protocol | None, int]:
+    """The command's protocol (None: every trial under the controller) and its trials; ValueError in one line
+    for flags that do not go together."""
+    proto = None
+    if a.protocol is not None:
+        if a.trials is not None:
+            raise ValueError("--trials is the study's without --protocol; a protocol's blocks give their trials")
+        proto = PR.load_protocol(a.protocol)
+    elif a.learner != "per_trial":
+        proto = PR.training_only(a.trials or cohort.base.trials)
+    trials = proto.trials if proto is not None else a.trials or cohort.base.trials
+    P.BY_NAME["trials"].validate(trials)
+    if a.export is not None and proto is not None:
+        raise ValueError("--export writes one patient's scenario: it takes neither --protocol nor --learner "
+                         "per_phase (a scenario has no blocks, and per_phase is not a patient.adaptation.model yet)")
+    if a.export is not None and (a.sweep or a.seeds > 1):
+        raise ValueError("--export writes one patient under one controller: it takes neither --sweep nor --seeds")
+    return proto, trials
 
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     a = _parser().parse_args(argv)
     a.argv = argv
+    a.seed_list = list(range(a.seed, a.seed + a.seeds))
     try:
-        known, default = load_controllers(a.controllers_file)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    names = (list(known) if a.controllers == "all" else list(default) if a.controllers is None
-             else [c.strip() for c in a.controllers.split(",")])
-    bad = [c for c in names if c not in known]
-    if bad or not names:
-        print(f"error: unknown controller(s) {', '.join(bad) or '(none)'}; known: {', '.join(known)}",
-              file=sys.stderr)
-        return 2
-    controllers = {c: known[c] for c in names}
-    try:
+        controllers, records, reference = _selection(a)
         cohort = load_cohort(a.cohort)
-        proto = None
-        if a.protocol is not None:
-            if a.trials is not None:
-                print("error: --trials is the study's without --protocol; a protocol's blocks give their trials",
-                      file=sys.stderr)
-                return 2
-            proto = PR.load_protocol(a.protocol)
-        elif a.learner != "per_trial":
-            proto = PR.training_only(a.trials or cohort.base.trials)
-        trials = proto.trials if proto is not None else a.trials or cohort.base.trials
-        P.BY_NAME["trials"].validate(trials)
-        if a.export is not None and (proto is not None):
-            print("error: --export writes one patient's scenario: it takes neither --protocol nor --learner "
-                  "per_phase (a scenario has no blocks, and per_phase is not a patient.adaptation.model yet)",
-                  file=sys.stderr)
-            return 2
+        proto, trials = _study(a, cohort)
         if a.export is not None:
             if not a.out or len(controllers) != 1:
-                print("error: --export INDEX needs --out FILE and one controller (--controllers NAME)",
-                      file=sys.stderr)
-                return 2
+                raise ValueError("--export INDEX needs --out FILE and one controller (--controllers NAME)")
             (name, over), = controllers.items()
             cls = export(cohort, a.seed, a.export, name, over, a.trials, a.out)
             print(f"wrote {a.out}: patient {a.export} of {cohort.name} (class {cls}) under {name}")
             return 0
+        seeds = f"seeds {a.seed}-{a.seed_list[-1]}" if a.seeds > 1 else f"seed {a.seed}"
         print(f"benchmark: {cohort.name} cohort, {a.patients} patients x {len(controllers)} controllers x "
-              f"{trials} trials, seed {a.seed}, scheduler {a.scheduler}", file=sys.stderr)
+              f"{trials} trials, {seeds}, scheduler {a.scheduler}", file=sys.stderr)
         t0 = time.perf_counter()
-        res = run(cohort, controllers, a.patients, trials, a.seed, a.chunk, a.scheduler, a.workers,
-                  protocol=proto, learner=a.learner)
+        res = run(cohort, controllers, a.patients, trials, a.seed_list if a.seeds > 1 else a.seed, a.chunk,
+                  a.scheduler, a.workers, protocol=proto, learner=a.learner)
         wall = time.perf_counter() - t0
     except (ScenarioError, ValueError, DivergenceError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -627,32 +994,56 @@ def main(argv=None) -> int:
         print(f"error: Dask scheduler {a.scheduler!r}: {e}", file=sys.stderr)
         return 2
     try:
-        return _report(a, cohort, controllers, res, trials, wall, proto)
+        return _report(a, cohort, controllers, res, trials, wall, proto, records, reference)
     except OSError as e:
         print(f"error: cannot write the results: {e}", file=sys.stderr)
         return 2
 
 
-def _report(a, cohort, controllers, res, trials, wall, proto=None) -> int:
+def _analyse(a, res, summary, controllers, proto, records, reference) -> dict:
+    """The comparison's parts of the report: ``paired`` (:func:`paired_comparison`; None with one
+    controller), ``front`` (:func:`front`; None without a sweep), ``matched`` (:func:`match_error`; None
+    without ``--match-error``)."""
+    out = {"paired": None, "front": None, "matched": None}
+    if reference is not None:
+        out["paired"] = paired_comparison(res, controllers, reference, a.seed, proto, a.resamples)
+    if records:
+        out["front"] = front(summary, records)
+    if a.match_error is not None:
+        out["matched"] = match_error(res, records, controllers, reference, a.match_error, a.seed, proto, a.resamples)
+    return out
+
+
+def _report(a, cohort, controllers, res, trials, wall, proto=None, records=(), reference=None) -> int:
     summary = summarise(res, controllers, proto)
     names = sorted(set(res["classes"]))
     counts = {n: res["classes"].count(n) for n in names}
+    total = len(res["classes"])
     study = ("" if proto is None else
              f" (protocol {proto.name}: {', '.join(f'{b.name} {b.trials}' for b in proto.blocks)}; learner {a.learner})")
     over = "the trials" if proto is None else "the training trials"
-    print(f"{cohort.name}: {a.patients} patients ({', '.join(f'{n} {k}' for n, k in counts.items())}), {trials} "
-          f"trials{study}; mean ± sd over patients of each patient's mean over {over}; {wall:.1f} s "
-          f"({a.patients * len(controllers) * trials / wall:.0f} patient-trials/s)")
+    who = (f"{a.patients} patients" if a.seeds == 1 else
+           f"{total} patients ({a.seeds} seeds {a.seed}-{a.seed_list[-1]} x {a.patients}, pooled)")
+    print(f"{cohort.name}: {who} ({', '.join(f'{n} {k}' for n, k in counts.items())}), {trials} "
+          f"trials{study}; mean ± sd over patients of each patient's mean over {over} (participation, work "
+          f"share: median [q1, q3]); {wall:.1f} s ({total * len(controllers) * trials / wall:.0f} patient-trials/s)")
     print(table(summary, names))
+    parts = _analyse(a, res, summary, controllers, proto, records, reference)
+    if parts["paired"] is not None:
+        print("\n".join(paired_lines(parts["paired"])))
+    if parts["front"] is not None:
+        print("\n".join(front_lines(parts["front"], parts["matched"])))
     for c in controllers:
         bad = int(np.sum(np.any(res[c]["fault"] > 0, axis=1)))
         if bad:
-            print(f"warning: {c}: {bad} of {a.patients} patients have a faulted trial (the velocity limit latched, or "
+            print(f"warning: {c}: {bad} of {total} patients have a faulted trial (the velocity limit latched, or "
                   f"a command at limits.command_torque): their numbers are in the means above", file=sys.stderr)
     rec = record(cohort_path(a.cohort), a.seed, a.argv, a.controllers_file,
-                 PR.protocol_path(a.protocol) if a.protocol is not None else None)
-    meta = {"cohort": cohort.name, "seed": a.seed, "patients": a.patients, "trials": trials,
-            "scheduler": a.scheduler, "chunk": a.chunk, "wall_s": wall, "class_counts": counts, "record": rec}
+                 PR.protocol_path(a.protocol) if a.protocol is not None else None, a.seed_list, reference,
+                 records, a.match_error)
+    meta = {"cohort": cohort.name, "seed": a.seed, "seeds": a.seed_list, "patients": a.patients, "trials": trials,
+            "scheduler": a.scheduler, "chunk": a.chunk, "wall_s": wall, "class_counts": counts, "record": rec,
+            "reference": reference, "sweep": list(records)} | parts
     if proto is not None:
         meta |= {"protocol": proto.to_json(), "learner": a.learner, "rankings": rankings(summary)}
     if a.json:
@@ -660,7 +1051,7 @@ def _report(a, cohort, controllers, res, trials, wall, proto=None) -> int:
         Path(a.json).write_text(json.dumps(to_json(res, summary, meta), indent=1))
         print(f"wrote {a.json}")
     if a.plot:
-        for p in plot(res, summary, controllers, a.plot, rec):
+        for p in plot(res, summary, controllers, a.plot, rec, parts["front"]):
             print(f"wrote {p}")
     return 0
 

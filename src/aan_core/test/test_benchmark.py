@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from aan_core import benchmark, cohort, offline, scenario
+from aan_core import benchmark, cohort, offline, scenario, stats
 from aan_core.batch import simulate_batch
 from aan_core.cohort import load_cohort
 
@@ -211,3 +211,108 @@ def test_the_record_without_git_says_null_and_raises_nothing(tmp_path, monkeypat
     assert rec["commit"] is None and rec["dirty"] is None
     import hashlib
     assert rec["cohort_file_sha256"] == hashlib.sha256(b"x").hexdigest()
+
+
+# --- the fair comparison: paired statistics, seeds, sweeps -------------------------------------------
+
+@pytest.fixture(scope="module")
+def fast_cohort(tmp_path_factory):
+    """The stroke cohort at 2 ms and 2.5-s trials (the 2-s reach whole, test_protocol's FAST), so that a
+    command of a few patients takes about a second."""
+    text = cohort.cohort_path("stroke").read_text().replace(
+        "    patient.adaptation.model: one_state\n",
+        "    patient.adaptation.model: one_state\n    dt: 0.002\n    trial_period: 2.5\n")
+    path = tmp_path_factory.mktemp("cohort") / "fast.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_every_metric_has_a_stated_direction_and_the_bounded_ones_are_shares():
+    assert set(benchmark.BETTER) == set(benchmark.METRICS)
+    assert set(benchmark.BOUNDED) == {"work_share", "participation"}
+    assert all(benchmark.BETTER[k] == stats.HIGHER for k in benchmark.BOUNDED)
+
+
+def test_several_seeds_pool_the_concatenation_of_each_seeds_run(fast_cohort):
+    c = load_cohort(fast_cohort)
+    ctl = {k: benchmark.CONTROLLERS[k] for k in ("fixed", "error-based")}
+    both = benchmark.run(c, ctl, 2, 1, seed=[3, 4], scheduler="none", stream=None)
+    one = {"error-based": ctl["error-based"]}
+    alone = [benchmark.run(c, one, 2, 1, seed=s, scheduler="none", stream=None) for s in (3, 4)]
+    assert both["seeds"] == [3, 3, 4, 4] and both["classes"] == alone[0]["classes"] + alone[1]["classes"]
+    for k in one:
+        for m in benchmark.METRICS:
+            assert np.array_equal(both[k][m], np.concatenate([r[k][m] for r in alone]), equal_nan=True), (k, m)
+    pc = benchmark.paired_comparison(both, ctl, "fixed", 3, resamples=200)
+    assert pc["pooled"] and pc["seeds"] == [3, 4] and pc["groups"]["all"] == 4 and set(pc["per_seed"]) == {"3", "4"}
+    d = both["error-based"]["rms_error"].mean(axis=1) - both["fixed"]["rms_error"].mean(axis=1)
+    got = pc["comparisons"]["error-based"]["all"]["rms_error"]
+    assert got["median"] == pytest.approx(np.median(d), rel=1e-12) and got["n"] == 4
+    assert pc["per_seed"]["4"]["error-based"]["all"]["rms_error"]["median"] == pytest.approx(np.median(d[2:]))
+
+
+def test_a_sweep_runs_one_variant_per_value_with_the_gain_the_controller_ran(fast_cohort):
+    known = benchmark.CONTROLLERS
+    ctl, records = benchmark.sweep_variants(known, {"fixed": known["fixed"], "minimal": known["minimal"]},
+                                            ["fixed=10,40", "error-based=2,8"])
+    assert list(ctl) == ["fixed@10", "fixed@40", "minimal", "error-based@2", "error-based@8"]
+    assert records[0] == {"controller": "fixed", "parameter": "fixed.stiffness", "values": [10.0, 40.0],
+                          "variants": ["fixed@10", "fixed@40"]}
+    assert ctl["error-based@8"]["error_based.gain"] == 8.0
+    assert ctl["error-based@8"]["error_based.forgetting"] == known["error-based"]["error_based.forgetting"]
+    run = benchmark.run(load_cohort(fast_cohort), {k: ctl[k] for k in ("fixed@10", "fixed@40")}, 3, 1,
+                        scheduler="none", stream=None)
+    assert np.all(run["fixed@10"]["stiffness"] == 10.0) and np.all(run["fixed@40"]["stiffness"] == 40.0)
+    # the direction of "better", in physics: the stiffer spring tracks better, and leaves the patient less work
+    pc = benchmark.paired_comparison(run, ["fixed@10", "fixed@40"], "fixed@10", 0, resamples=200)
+    cell = pc["comparisons"]["fixed@40"]["all"]
+    assert cell["rms_error"]["better"] == 1.0 and cell["work_share"]["worse"] == 1.0
+
+
+def test_the_command_reports_paired_seeds_sweep_and_the_front(fast_cohort, tmp_path, capsys):
+    out, plots = tmp_path / "b.json", tmp_path / "plots"
+    argv = [fast_cohort, "--patients", "3", "--trials", "1", "--scheduler", "none", "--controllers",
+            "fixed,error-based", "--seeds", "2", "--seed", "5", "--sweep", "fixed=10,40", "--match-error", "0.05",
+            "--resamples", "300", "--json", str(out), "--plot", str(plots)]
+    assert benchmark.main(argv) == 0
+    text = capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert doc["seeds"] == [5, 6] and doc["patient_seeds"] == [5, 5, 5, 6, 6, 6] and doc["reference"] == "fixed@10"
+    rec = doc["record"]
+    assert rec["seeds"] == [5, 6] and rec["reference"] == "fixed@10" and rec["match_error"] == 0.05
+    assert rec["sweep"] == [{"controller": "fixed", "parameter": "fixed.stiffness", "values": [10.0, 40.0],
+                             "variants": ["fixed@10", "fixed@40"]}]
+    assert set(doc["paired"]["comparisons"]) == {"fixed@40", "error-based"} and doc["paired"]["pooled"]
+    assert "paired against fixed@10" in text and "pooled over seeds 5, 6" in text and "per seed" in text
+    # the front: the mean over the patients of each one's mean in-training error, from the per-patient rows
+    rms = {c: np.mean(np.asarray(v["rms_error"]), axis=1) for c, v in doc["patients_metrics"].items()}
+    assert [p["variant"] for p in doc["front"]["fixed"]] == ["fixed@10", "fixed@40"]
+    assert doc["front"]["fixed"][1]["training_error"] == pytest.approx(rms["fixed@40"].mean(), rel=1e-12)
+    # matched: chosen on seed 5's patients (the first 3 rows), the one nearest 0.05 rad
+    calib = {c: rms[c][:3].mean() for c in ("fixed@10", "fixed@40")}
+    want = min(calib, key=lambda c: abs(calib[c] - 0.05))
+    assert doc["matched"]["chosen"]["fixed"]["variant"] == want and doc["matched"]["comparison_seeds"] == [6]
+    assert doc["matched"]["paired"]["groups"]["all"] == 3
+    assert {p.name for p in plots.iterdir()} >= {"front.png", "learning_curves.png"}
+    # a bounded metric's cell: median [q1, q3] over patients of each patient's mean work share
+    ws = np.mean(np.asarray(doc["patients_metrics"]["error-based"]["work_share"]), axis=1)
+    q1, med, q3 = np.percentile(ws, [25, 50, 75])
+    assert f"{med:.3f} [{q1:.3f}, {q3:.3f}]" in text.split("\n\n")[0]
+
+
+@pytest.mark.parametrize("argv, why", [
+    (["stroke", "--sweep", "nope=1,2"], "unknown controller 'nope'"),
+    (["stroke", "--sweep", "fixed=a,b"], "expected CONTROLLER=V1,V2"),
+    (["stroke", "--sweep", "fixed=10,10"], "a value is given twice"),
+    (["stroke", "--sweep", "fixed=1e9"], "out of range"),
+    (["stroke", "--sweep", "fixed:error_based.gain=1"], "belong(s) to another law"),
+    (["stroke", "--reference", "nope"], "reference 'nope' is not among the controllers run"),
+    (["stroke", "--controllers", "fixed,minimal", "--sweep", "fixed=10,20", "--reference", "fixed"],
+     "reference 'fixed' is swept: name one of its variants (fixed@10, fixed@20)"),
+    (["stroke", "--match-error", "0.05"], "--match-error E needs --sweep"),
+    (["stroke", "--export", "1", "--out", "x.yaml", "--controllers", "fixed", "--seeds", "2"], "neither --sweep nor --seeds"),
+])
+def test_bad_comparison_arguments_get_one_line_and_exit_2(capsys, argv, why):
+    assert benchmark.main(argv) == 2
+    err = capsys.readouterr().err
+    assert why in err and err.count("\n") == 1 and "Traceback" not in err
