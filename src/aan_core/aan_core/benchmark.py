@@ -475,10 +475,14 @@ def table(summary: dict, class_names) -> str:
 
 # -- the paired comparison against a reference --------------------------------------------------
 
-def default_reference(names) -> str:
-    """``fixed`` where it is among the controllers ``names``, else the first."""
-    names = list(names)
-    return "fixed" if "fixed" in names else names[0]
+def default_reference(controllers: dict, known: dict | None = None) -> str:
+    """``fixed`` where it is among ``controllers`` (name → parameter changes); else, ``fixed`` of ``known``
+    swept, its variant that runs ``known["fixed"]``'s own parameters (``fixed@50`` of the shipped file), if
+    one does; else the first controller."""
+    if "fixed" in controllers:
+        return "fixed"
+    same = [c for c, over in controllers.items() if known and c.startswith("fixed@") and over == known.get("fixed")]
+    return same[0] if same else next(iter(controllers))
 
 
 def _groups(classes) -> dict:
@@ -933,7 +937,7 @@ def _selection(a) -> tuple[dict, list[dict], str | None]:
     if a.match_error is not None and (not records or not a.match_error > 0 or not math.isfinite(a.match_error)
                                       or len(controllers) < 2):
         raise ValueError("--match-error E needs --sweep, two controllers or more and an error E > 0 (rad)")
-    ref = a.reference or default_reference(controllers)
+    ref = a.reference or default_reference(controllers, known)
     if ref not in controllers:
         swept = next((r for r in records if r["controller"] == ref), None)
         raise ValueError(f"reference {ref!r} is swept: name one of its variants ({', '.join(swept['variants'])})"

@@ -259,6 +259,11 @@ def test_a_sweep_runs_one_variant_per_value_with_the_gain_the_controller_ran(fas
     assert records[0] == {"controller": "fixed", "parameter": "fixed.stiffness", "values": [10.0, 40.0],
                           "variants": ["fixed@10", "fixed@40"]}
     assert ctl["error-based@8"]["error_based.gain"] == 8.0
+    # the default reference: fixed; swept, its variant at the file's own K = 50 I; else the first
+    assert benchmark.default_reference(ctl, known) == "fixed@10"
+    at50, _ = benchmark.sweep_variants(known, {"minimal": known["minimal"]}, ["fixed=10,50"])
+    assert known["fixed"]["fixed.stiffness"] == (50.0, 0.0, 0.0, 50.0)
+    assert benchmark.default_reference(at50, known) == "fixed@50"
     assert ctl["error-based@8"]["error_based.forgetting"] == known["error-based"]["error_based.forgetting"]
     run = benchmark.run(load_cohort(fast_cohort), {k: ctl[k] for k in ("fixed@10", "fixed@40")}, 3, 1,
                         scheduler="none", stream=None)
