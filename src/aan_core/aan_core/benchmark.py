@@ -675,6 +675,8 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     d.mkdir(parents=True, exist_ok=True)
     paths = []
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
+    for ax in axes.flat:
+        ax.set_prop_cycle(color=_colors(len(controllers)))
     for ax, key in zip(axes.flat, ("rms_error", "work_share", "patient_effort", "stiffness")):
         for c in controllers:
             rows = summary[c]["per_trial"][key]
@@ -705,7 +707,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
                 pos.append(g * (len(controllers) + 1) + k)
             ticks.append(g * (len(controllers) + 1) + (len(controllers) - 1) / 2)
         bp = ax.boxplot(data, positions=pos, widths=0.7, patch_artist=True, showfliers=False)
-        colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        colors = _colors(len(controllers))
         for i, box in enumerate(bp["boxes"]):
             box.set_facecolor(colors[i % len(controllers)])
         ax.set_xticks(ticks, names)
@@ -716,6 +718,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     _save(fig, paths[-1], rec)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 5), constrained_layout=True)
+    ax.set_prop_cycle(color=_colors(len(controllers)))
     for c in controllers:
         ax.scatter(np.nanmean(res[c]["rms_error"], axis=1), np.nanmean(res[c]["work_share"], axis=1), s=6,
                    alpha=0.5, label=c)
@@ -732,6 +735,13 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     return paths
 
 
+def _colors(n: int) -> list:
+    """``n`` colours: matplotlib's ten (``tab10``) up to ten, ``tab20``'s twenty beyond (repeating past 20)."""
+    import matplotlib
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return [cmap(i % cmap.N) for i in range(n)]
+
+
 def plot_front(fr: dict, path: str, rec: dict | None = None) -> None:
     """``front.png``: mean work share and mean torque participation against mean in-training RMS error, a
     point per variant (its value beside it), a line per controller (:func:`front`)."""
@@ -740,6 +750,7 @@ def plot_front(fr: dict, path: str, rec: dict | None = None) -> None:
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), constrained_layout=True)
     for ax, key in zip(axes, ("work_share", "participation")):
+        ax.set_prop_cycle(color=_colors(len(fr)))
         for c, pts in fr.items():
             ok = [p for p in pts if p["training_error"] is not None and p[key] is not None]
             x, y = [p["training_error"] for p in ok], [p[key] for p in ok]

@@ -321,3 +321,18 @@ def test_bad_comparison_arguments_get_one_line_and_exit_2(capsys, argv, why):
     assert benchmark.main(argv) == 2
     err = capsys.readouterr().err
     assert why in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_the_figures_take_more_controllers_than_a_colour_cycle_has(tmp_path):
+    """Eleven controllers (a sweep makes them quickly): the box plots' colours once ran out at ten."""
+    rng = np.random.default_rng(0)
+    names = [f"fixed@{k}" for k in range(1, 12)]
+    res = {"classes": ["mild", "severe", "mild"], "seeds": [0, 0, 0]}
+    for c in names:
+        res[c] = {k: rng.uniform(0.0, 1.0, (3, 2)) for k in benchmark.METRICS}
+    ctl = {c: {"controller.law": "fixed"} for c in names}
+    fr = benchmark.front(benchmark.summarise(res, ctl), [{"controller": "fixed", "values": list(range(1, 12)),
+                                                          "variants": names}])
+    paths = benchmark.plot(res, benchmark.summarise(res, ctl), ctl, str(tmp_path), None, fr)
+    assert [p.rsplit("/", 1)[1] for p in paths] == ["learning_curves.png", "classes.png", "participation_error.png",
+                                                    "front.png"]
