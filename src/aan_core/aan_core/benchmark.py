@@ -6,8 +6,13 @@ give per patient and trial the metrics of :data:`METRICS`. Tasks run in this pro
 (``dask.distributed``: a LocalCluster, or a scheduler's address); both run the same chunks, so the
 merged result is the same to the bit.
 
-``./rehab benchmark COHORT [--controllers ...] [--patients N] [--trials N] [--seed S] [--json OUT]
-[--plot DIR] [--chunk N] [--scheduler local|none|ADDRESS] [--export INDEX --out FILE]``.
+Each controller is compared with a reference on the same patients (:func:`paired_comparison`, the
+statistics of :mod:`stats`), over one or several cohort seeds; a sweep of a controller's main gain gives
+the participation-versus-error front (:func:`sweep_variants`, :func:`front`, :func:`match_error`).
+
+``./rehab benchmark COHORT [--controllers ...] [--patients N] [--trials N] [--seed S] [--seeds N] [--json OUT]
+[--plot DIR] [--chunk N] [--scheduler local|none|ADDRESS] [--reference NAME] [--sweep NAME[:PARAM]=V1,...]
+[--match-error E] [--resamples N] [--export INDEX --out FILE]``.
 """
 from __future__ import annotations
 
