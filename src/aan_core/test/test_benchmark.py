@@ -235,20 +235,27 @@ def test_every_metric_has_a_stated_direction_and_the_bounded_ones_are_shares():
 
 def test_several_seeds_pool_the_concatenation_of_each_seeds_run(fast_cohort):
     c = load_cohort(fast_cohort)
-    ctl = {k: benchmark.CONTROLLERS[k] for k in ("fixed", "error-based")}
+    ctl = {"error-based": benchmark.CONTROLLERS["error-based"]}
     both = benchmark.run(c, ctl, 2, 1, seed=[3, 4], scheduler="none", stream=None)
-    one = {"error-based": ctl["error-based"]}
-    alone = [benchmark.run(c, one, 2, 1, seed=s, scheduler="none", stream=None) for s in (3, 4)]
+    alone = [benchmark.run(c, ctl, 2, 1, seed=s, scheduler="none", stream=None) for s in (3, 4)]
     assert both["seeds"] == [3, 3, 4, 4] and both["classes"] == alone[0]["classes"] + alone[1]["classes"]
-    for k in one:
-        for m in benchmark.METRICS:
-            assert np.array_equal(both[k][m], np.concatenate([r[k][m] for r in alone]), equal_nan=True), (k, m)
-    pc = benchmark.paired_comparison(both, ctl, "fixed", 3, resamples=200)
-    assert pc["pooled"] and pc["seeds"] == [3, 4] and pc["groups"]["all"] == 4 and set(pc["per_seed"]) == {"3", "4"}
-    d = both["error-based"]["rms_error"].mean(axis=1) - both["fixed"]["rms_error"].mean(axis=1)
-    got = pc["comparisons"]["error-based"]["all"]["rms_error"]
-    assert got["median"] == pytest.approx(np.median(d), rel=1e-12) and got["n"] == 4
-    assert pc["per_seed"]["4"]["error-based"]["all"]["rms_error"]["median"] == pytest.approx(np.median(d[2:]))
+    for m in benchmark.METRICS:
+        assert np.array_equal(both["error-based"][m], np.concatenate([r["error-based"][m] for r in alone]),
+                              equal_nan=True), m
+
+
+def test_the_pooled_paired_difference_is_over_the_concatenated_patients():
+    rng = np.random.default_rng(2)
+    res = {"classes": ["mild", "severe", "mild", "mild", "severe", "mild"], "seeds": [3, 3, 3, 4, 4, 4]}
+    for c in ("fixed", "other"):
+        res[c] = {k: rng.uniform(0.0, 1.0, (6, 2)) for k in benchmark.METRICS}
+    pc = benchmark.paired_comparison(res, ["fixed", "other"], "fixed", 3, resamples=200)
+    assert pc["pooled"] and pc["seeds"] == [3, 4] and pc["groups"] == {"all": 6, "mild": 4, "severe": 2}
+    d = res["other"]["rms_error"].mean(axis=1) - res["fixed"]["rms_error"].mean(axis=1)
+    got = pc["comparisons"]["other"]["all"]["rms_error"]
+    assert got["median"] == pytest.approx(np.median(d), rel=1e-12) and got["n"] == 6
+    assert pc["comparisons"]["other"]["severe"]["rms_error"]["median"] == pytest.approx(np.median(d[[1, 4]]))
+    assert pc["per_seed"]["4"]["other"]["all"]["rms_error"]["median"] == pytest.approx(np.median(d[3:]))
 
 
 def test_a_sweep_runs_one_variant_per_value_with_the_gain_the_controller_ran(fast_cohort):
@@ -275,10 +282,10 @@ def test_a_sweep_runs_one_variant_per_value_with_the_gain_the_controller_ran(fas
 
 
 def test_the_command_reports_paired_seeds_sweep_and_the_front(fast_cohort, tmp_path, capsys):
-    out, plots = tmp_path / "b.json", tmp_path / "plots"
+    out = tmp_path / "b.json"
     argv = [fast_cohort, "--patients", "3", "--trials", "1", "--scheduler", "none", "--controllers",
             "fixed,error-based", "--seeds", "2", "--seed", "5", "--sweep", "fixed=10,40", "--match-error", "0.05",
-            "--resamples", "300", "--json", str(out), "--plot", str(plots)]
+            "--resamples", "300", "--json", str(out)]
     assert benchmark.main(argv) == 0
     text = capsys.readouterr().out
     doc = json.loads(out.read_text())
@@ -298,7 +305,6 @@ def test_the_command_reports_paired_seeds_sweep_and_the_front(fast_cohort, tmp_p
     want = min(calib, key=lambda c: abs(calib[c] - 0.05))
     assert doc["matched"]["chosen"]["fixed"]["variant"] == want and doc["matched"]["comparison_seeds"] == [6]
     assert doc["matched"]["paired"]["groups"]["all"] == 3
-    assert {p.name for p in plots.iterdir()} >= {"front.png", "learning_curves.png"}
     # a bounded metric's cell: median [q1, q3] over patients of each patient's mean work share
     ws = np.mean(np.asarray(doc["patients_metrics"]["error-based"]["work_share"]), axis=1)
     q1, med, q3 = np.percentile(ws, [25, 50, 75])
@@ -323,8 +329,11 @@ def test_bad_comparison_arguments_get_one_line_and_exit_2(capsys, argv, why):
     assert why in err and err.count("\n") == 1 and "Traceback" not in err
 
 
-def test_the_figures_take_more_controllers_than_a_colour_cycle_has(tmp_path):
-    """Eleven controllers (a sweep makes them quickly): the box plots' colours once ran out at ten."""
+def test_the_figures_take_more_controllers_than_a_colour_cycle_has(tmp_path, monkeypatch):
+    """Eleven controllers (a sweep makes them quickly): the box plots' colours once ran out at ten (the
+    figures drawn, not written: the error was in the drawing)."""
+    saved = []
+    monkeypatch.setattr(benchmark, "_save", lambda fig, path, rec: saved.append(path))
     rng = np.random.default_rng(0)
     names = [f"fixed@{k}" for k in range(1, 12)]
     res = {"classes": ["mild", "severe", "mild"], "seeds": [0, 0, 0]}
@@ -335,4 +344,4 @@ def test_the_figures_take_more_controllers_than_a_colour_cycle_has(tmp_path):
                                                           "variants": names}])
     paths = benchmark.plot(res, benchmark.summarise(res, ctl), ctl, str(tmp_path), None, fr)
     assert [p.rsplit("/", 1)[1] for p in paths] == ["learning_curves.png", "classes.png", "participation_error.png",
-                                                    "front.png"]
+                                                    "front.png"] and saved == paths
