@@ -2,7 +2,7 @@
 written here (the ``websockets`` package; nothing of the project's) connects during a session,
 subscribes, decodes the CDR with the schema the server advertises (mcap-ros2-support's decoder), and
 finds what the bag holds; in process (ros tier), the graph's typed messages reach such a client with
-their installed definitions as the advertised schemas."""
+their installed definitions as the advertised schemas, under either subprotocol name."""
 from __future__ import annotations
 
 import json
@@ -22,11 +22,12 @@ from mcap.reader import make_reader
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.parameter import Parameter
-from websockets.exceptions import ConnectionClosed
+from sensor_msgs.msg import JointState
+from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from aan_core import scenario
-from rehab_bag.live_view import LiveViewNode
+from rehab_bag.live_view import SUBPROTOCOLS, LiveViewNode
 from rehab_runtime import msgs, topics, typed
 
 from helpers import assert_equal_to_offline, children_of, comparable, sample_summary, wait_until
@@ -103,8 +104,10 @@ class _Subscriber:
 
 def _client(url: str, got: dict, viewer: dict, done: threading.Event, want=WANT) -> None:
     """Subscribe to ``want`` as their channels are advertised; keep every message (log time, payload) by
-    topic in ``got``; ``viewer["sub"]``: its :class:`_Subscriber`."""
-    with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
+    topic in ``got``; ``viewer["sub"]``: its :class:`_Subscriber`. Its queue is unbounded (``max_queue``):
+    it reads everything until ``done``, and its close then completes at once (a bounded one that is full
+    stops reading, and the server's answer to its close waits behind the data)."""
+    with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None, max_queue=None) as ws:
         sub = viewer["sub"] = _Subscriber(ws, want)
         while not done.is_set():
             try:
@@ -167,6 +170,48 @@ def test_a_typed_message_published_in_process_reaches_a_viewer_decodable_with_th
                                                             data=ch["schema"].encode()))
         for _, data in got[t]:
             assert comparable(decode(data)) == comparable(m), t
+
+
+def _first_messages(url: str, offer: list, topic: str) -> tuple:
+    """Connect offering ``offer``; ``(subprotocol the server chose, its serverInfo, the advertisement of
+    ``topic``)`` once that channel is advertised (10 s at most)."""
+    with connect(url, subprotocols=offer, open_timeout=10, max_size=None) as ws:
+        info = json.loads(ws.recv(timeout=10))
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            op = json.loads(m) if isinstance(m := ws.recv(timeout=10), str) else {}
+            if op.get("op") == "advertise" and (ch := [c for c in op["channels"] if c["topic"] == topic]):
+                return ws.subprotocol, info, ch[0]
+        raise AssertionError(f"{topic} was not advertised within 10 s")
+
+
+@pytest.mark.ros
+def test_a_client_offering_either_subprotocol_is_served_and_one_offering_neither_is_refused(ros, capfd):
+    """foxglove-sdk's server takes foxglove.sdk.v1 alone; the view's front takes foxglove.websocket.v1
+    too (older Foxglove Studio and Lichtblick): a client offering either gets it back in the handshake,
+    the server's serverInfo first, then the advertisement of a topic published beside the view (its
+    type and ros2msg schema); one offering both gets foxglove.sdk.v1. A client offering neither gets
+    HTTP 400, and the view's log says so in one line however often it comes back."""
+    view = ros.add(LiveViewNode(context=ros.context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("discovery_period", value=0.05)]))
+    pub = ros.node("state_peer").create_publisher(JointState, "/joint_states", topics.qos_of(topics.JOINT_STATES))
+    wait_until(lambda: "/joint_states" in view._subs, 10.0, ros.spin, "the view's channel")
+    assert SUBPROTOCOLS == ("foxglove.sdk.v1", "foxglove.websocket.v1")
+    for offer, chosen in (([SUBPROTOCOLS[0]], SUBPROTOCOLS[0]), ([SUBPROTOCOLS[1]], SUBPROTOCOLS[1]),
+                          ([SUBPROTOCOLS[1], SUBPROTOCOLS[0]], SUBPROTOCOLS[0])):
+        got, info, ch = _first_messages(view.url, offer, "/joint_states")
+        assert got == chosen, (offer, got)
+        assert info["op"] == "serverInfo" and info["capabilities"] == ["time"], info
+        assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("cdr", "sensor_msgs/msg/JointState", "ros2msg")
+        assert ch["schema"].startswith("# This is a message that holds data to describe the state of a set of")
+    assert pub.get_subscription_count() == 1
+    for _ in range(2):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(view.url, subprotocols=["foxglove.websocket.v2"], open_timeout=10)
+        assert refused.value.response.status_code == 400
+    assert view._front.refused == 2
+    said = [ln for ln in capfd.readouterr().err.splitlines() if "refused a client offering" in ln]
+    assert len(said) == 1 and "foxglove.websocket.v2" in said[0] and "foxglove.websocket.v1" in said[0], said
 
 
 @pytest.mark.system
@@ -274,3 +319,4 @@ def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_pa
     assert viewer["sub"].schemas["/joint_states"]["schema"] == schema.data.decode()
     payloads = [data for _, data in got["/joint_states"]]
     assert payloads == recorded, (len(payloads), len(recorded))      # every one, in the bag's order
+

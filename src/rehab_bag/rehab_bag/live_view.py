@@ -20,11 +20,17 @@ protocol, served by ``foxglove-sdk``.
 - Time: each message's log time and the server time broadcast (10 Hz) are the node clock's (the
   plant's simulated time with ``use_sim_time``); a message that comes before that clock has a time (no
   ``/clock`` yet) is not given, and counted, rather than logged at time 0.
-- The server listens on ``host`` (127.0.0.1 by default: a viewer on this machine) and ``port`` (0:
-  any free one); the log names the URL to open. It stops with the node.
+- The view listens on ``host`` (127.0.0.1 by default: a viewer on this machine) and ``port`` (0:
+  any free one); the log names the URL to open. It stops with the node. It takes a client that
+  offers the subprotocol ``foxglove.sdk.v1`` (today's Foxglove, newer Lichtblick releases) or
+  ``foxglove.websocket.v1`` (the same protocol's earlier name: older Foxglove Studio and Lichtblick
+  releases): foxglove-sdk's server takes the first alone, so a thin front (:class:`Front`) stands
+  before it. A client that offers neither is refused (HTTP 400), said in one line of the log.
 """
 from __future__ import annotations
 
+import asyncio
+import logging
 import threading
 import time
 from pathlib import Path
@@ -34,6 +40,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
+from websockets.asyncio.client import connect
+from websockets.asyncio.server import serve
+from websockets.exceptions import ConnectionClosed, InvalidHandshake, NegotiationError
 
 from aan_core import params as P
 from rehab_runtime import msgs, rosparams, runner
@@ -45,6 +54,143 @@ BURST = 10
 #: what the view subscribes with: it takes what comes and never makes a writer wait
 VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
+#: the subprotocol foxglove-sdk's server speaks, and the same protocol's earlier name, which older Foxglove
+#: Studio and Lichtblick releases offer (of these, in this order, the front takes the first a client offers)
+SDK_SUBPROTOCOL = "foxglove.sdk.v1"
+SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
+#: s a closing connection of the front waits for the other side's close (the view stopping, a client
+#: that no longer reads): then the connection is dropped, as the SDK's server drops one at once
+CLOSE_TIMEOUT_S = 2.0
+#: the websockets package's own log: each refusal and failure is said here in one line instead
+_QUIET = logging.getLogger(f"{__name__}.front")
+_QUIET.addHandler(logging.NullHandler())
+_QUIET.propagate = False
+
+
+class Front:
+    """The view's WebSocket endpoint on ``host``:``port``. foxglove-sdk 0.30.3 (the newest release)
+    accepts the subprotocol ``foxglove.sdk.v1`` alone (HTTP 400 "Missing expected
+    sec-websocket-protocol header" to a client offering ``foxglove.websocket.v1``) and has no option for
+    another, so the SDK's server listens on 127.0.0.1:``upstream_port`` and this front (the
+    ``websockets`` package) accepts either name and relays every frame unchanged, both ways, each
+    client over a connection of its own to the SDK's server: the two names are one protocol.
+
+    A client that does not read holds only its own relay: a send to it waits (the ``websockets`` write
+    buffer, 32 KiB), its relay then stops reading the SDK's server, which drops for that client as it
+    does for any slow one (its backlog). ``refused``: handshakes refused (no subprotocol of ours
+    offered), each kind said once through ``say``; ``port``: where it listens."""
+
+    def __init__(self, host: str, port: int, upstream_port: int, say=print):
+        self._upstream = f"ws://127.0.0.1:{upstream_port}"
+        self._say = say
+        self.refused = 0
+        self._offers_said: set = set()
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="live view front", daemon=True)
+        self._thread.start()
+        try:
+            self._server = asyncio.run_coroutine_threadsafe(self._listen(host, port), self._loop).result(timeout=10)
+        except BaseException:
+            self._end_loop()
+            raise
+        self.port = self._server.sockets[0].getsockname()[1]
+
+    async def _listen(self, host: str, port: int):
+        return await serve(self._relay, host, port, subprotocols=list(SUBPROTOCOLS), select_subprotocol=self._select,
+                           compression=None, max_size=None, ping_interval=None, close_timeout=CLOSE_TIMEOUT_S,
+                           logger=_QUIET)
+
+    def _select(self, connection, offered):
+        for name in SUBPROTOCOLS:
+            if name in offered:
+                return name
+        self.refused += 1
+        if (key := tuple(offered)) not in self._offers_said:
+            self._offers_said.add(key)
+            self._say(f"refused a client offering {', '.join(offered) or 'no subprotocol'}: the view speaks "
+                      f"{' or '.join(SUBPROTOCOLS)} (HTTP 400)")
+        raise NegotiationError(f"this server speaks {' or '.join(SUBPROTOCOLS)}")
+
+    async def _relay(self, client) -> None:
+        try:
+            async with connect(self._upstream, subprotocols=[SDK_SUBPROTOCOL], compression=None, max_size=None,
+                               ping_interval=None, open_timeout=10, close_timeout=CLOSE_TIMEOUT_S, proxy=None,
+                               logger=_QUIET) as sdk:
+                up, down = asyncio.create_task(_pipe(client, sdk)), asyncio.create_task(_pipe(sdk, client))
+                await asyncio.wait((up, down), return_when=asyncio.FIRST_COMPLETED)
+                for task in (up, down):     # one side closed: the other goes too
+                    task.cancel()
+                await asyncio.gather(up, down, return_exceptions=True)
+                # the SDK's answer to our close comes behind what it still sends: read and drop that
+                # (a reader that stops reading would wait out the close timeout)
+                drop = asyncio.create_task(_pipe(sdk, None))
+                await sdk.close()
+                await drop
+        except (OSError, TimeoutError, InvalidHandshake) as e:
+            self._say(f"a client could not be relayed to the view's server: {e}")
+            await client.close(1011, "the live view's server is not reachable")
+        except Exception as e:          # the loop's thread has no one to show a traceback to
+            self._say(f"a client's relay failed: {type(e).__name__}: {e}")
+
+    def stop(self) -> None:
+        """Close the listening socket and every client's connection (1001), end what is left of the
+        relays, then the loop."""
+        if self._loop.is_closed():
+            return
+
+        async def close():
+            self._server.close()
+            await self._server.wait_closed()
+        for step, bound in ((close, CLOSE_TIMEOUT_S + 3.0), (_cancel_the_rest, 5.0)):
+            try:
+                asyncio.run_coroutine_threadsafe(step(), self._loop).result(timeout=bound)
+            except (TimeoutError, RuntimeError):
+                pass                    # stopping anyway
+        self._end_loop()
+
+    def _end_loop(self) -> None:
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5)
+        if not self._loop.is_running():
+            self._loop.close()
+
+
+async def _cancel_the_rest() -> None:
+    """End every task of the loop but this one, as asyncio.run does before it closes a loop: a task
+    left pending would be finalised later, on a closed loop, from whatever code the collector interrupts."""
+    left = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+    for task in left:
+        task.cancel()
+    await asyncio.gather(*left, return_exceptions=True)
+
+
+async def _pipe(src, dst) -> None:
+    """Every message of ``src`` to ``dst`` (text stays text, binary binary; None: dropped) until either
+    closes."""
+    try:
+        async for message in src:
+            if dst is not None:
+                await dst.send(message)
+    except ConnectionClosed:
+        pass
+
+
+def start_server(*, name: str, host: str, port: int, capabilities: list, supported_encodings: list,
+                 context, server_listener=None, say=print):
+    """foxglove-sdk's server on a free port of 127.0.0.1 and a :class:`Front` for it on
+    ``host``:``port``; ``(server, front)``. ValueError in one line if either cannot listen."""
+    try:
+        server = foxglove.start_server(name=name, host="127.0.0.1", port=0, capabilities=capabilities,
+                                       supported_encodings=supported_encodings, server_listener=server_listener,
+                                       context=context)
+    except Exception as e:      # the SDK raises its own error types
+        raise ValueError(f"could not start foxglove-sdk's server: {e}") from None
+    try:
+        front = Front(host, port, server.port, say)
+    except (OSError, TimeoutError) as e:      # a port in use, an address not here
+        server.stop()
+        raise ValueError(f"could not listen on {host}:{port}: {getattr(e, 'strerror', None) or e}") from None
+    return server, front
 
 
 class LiveViewNode(Node):
@@ -62,12 +208,13 @@ class LiveViewNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._fox = foxglove.Context()
         try:
-            self._server = foxglove.start_server(name=f"rehab {self.get_fully_qualified_name()}", host=v["host"],
-                                                 port=v["port"], capabilities=[foxglove.Capability.Time],
-                                                 supported_encodings=["cdr"], context=self._fox)
-        except Exception as e:      # the SDK raises its own error types: a port in use, an address not here
-            raise ValueError(f"the live view could not listen on {v['host']}:{v['port']}: {e}") from None
-        self.url = f"ws://{v['host']}:{self._server.port}"
+            self._server, self._front = start_server(
+                name=f"rehab {self.get_fully_qualified_name()}", host=v["host"], port=v["port"],
+                capabilities=[foxglove.Capability.Time], supported_encodings=["cdr"], context=self._fox,
+                say=self.get_logger().warning)
+        except ValueError as e:
+            raise ValueError(f"the live view {e}") from None
+        self.url = f"ws://{v['host']}:{self._front.port}"
         self._channels: dict = {}     # topic → foxglove.Channel
         self._subs: dict = {}
         self._bucket: dict = {}       # topic → (tokens, steady ns of the last refill)
@@ -77,7 +224,8 @@ class LiveViewNode(Node):
         self.create_timer(v["discovery_period"], self.discover, clock=self._steady)
         self.create_timer(0.1, self._broadcast_time, clock=self._steady)
         self.discover()
-        self.get_logger().info(f"live view on {self.url} (open it in Foxglove: Open connection, Foxglove WebSocket)")
+        self.get_logger().info(f"live view on {self.url} (open it in Foxglove: Open connection, Foxglove WebSocket; "
+                               f"subprotocol {' or '.join(SUBPROTOCOLS)})")
 
     def _ours(self, topic: str) -> bool:
         return self._all_namespaces or mcap_bag.in_namespace(topic, self.get_namespace())
@@ -119,15 +267,20 @@ class LiveViewNode(Node):
         if now > 0:
             self._server.broadcast_time(now)
 
+    def _counts(self) -> str:
+        said = (f"sent {sum(self.sent.values())} messages to the server, thinned {sum(self.thinned.values())} "
+                f"(max_rate), {sum(self.before_clock.values())} before the clock had a time")
+        if self._front.refused:
+            said += f"; refused {self._front.refused} client handshake(s) (subprotocol)"
+        return said
+
     def destroy_node(self):
+        self._front.stop()
         self._server.stop()
         if self.context.ok():       # after SIGTERM the context is down: the counts go to stdout alone
-            self.get_logger().info(f"live view stopped: sent {sum(self.sent.values())} messages to the server, "
-                                   f"thinned {sum(self.thinned.values())} (max_rate), {sum(self.before_clock.values())} "
-                                   f"before the clock had a time")
+            self.get_logger().info(f"live view stopped: {self._counts()}")
         else:
-            print(f"live view stopped: sent {sum(self.sent.values())}, thinned {sum(self.thinned.values())}, "
-                  f"{sum(self.before_clock.values())} before the clock", flush=True)
+            print(f"live view stopped: {self._counts()}", flush=True)
         return super().destroy_node()
 
 
@@ -156,18 +309,18 @@ def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float 
                          f"`bag recover` it first")
     messages.sort(key=lambda m: m.log_time)
     try:
-        server = foxglove.start_server(name=f"rehab bag {Path(path).name}", host=host, port=port,
-                                       capabilities=[foxglove.Capability.Time], supported_encodings=["cdr"],
-                                       server_listener=FirstViewer(), context=fox)
-    except Exception as e:      # the SDK's own error types: a port in use, an address not here
-        raise ValueError(f"the bag view could not listen on {host}:{port}: {e}") from None
+        server, front = start_server(name=f"rehab bag {Path(path).name}", host=host, port=port,
+                                     capabilities=[foxglove.Capability.Time], supported_encodings=["cdr"],
+                                     server_listener=FirstViewer(), context=fox, say=say)
+    except ValueError as e:
+        raise ValueError(f"the bag view {e}") from None
     try:
         channels = {cid: foxglove.Channel(ch.topic, message_encoding=ch.message_encoding, context=fox,
                                           schema=foxglove.Schema(name=schemas[ch.schema_id].name,
                                                                  encoding=schemas[ch.schema_id].encoding,
                                                                  data=schemas[ch.schema_id].data))
                     for cid, ch in chans.items() if ch.schema_id in schemas}
-        url = f"ws://{host}:{server.port}"
+        url = f"ws://{host}:{front.port}"
         say(f"bag view on {url}: {Path(path).name} at {speed:g}x once a viewer subscribes (Ctrl-C ends it)")
         while not subscribed.wait(0.2):
             pass
@@ -188,6 +341,7 @@ def play_bag(path: str, host: str = "127.0.0.1", port: int = 8765, speed: float 
         time.sleep(linger_s)        # the server's queues drain to the viewers before it stops
         return {"url": url, "messages": sent}
     finally:
+        front.stop()
         server.stop()
 
 
