@@ -2,6 +2,7 @@
 protocol, served by ``foxglove-sdk``.
 
     live_view --ros-args [-p port:=8765] [-p host:=127.0.0.1] [-p max_rate:=100.0] [-r __ns:=/finger1]
+              [-p client_publish:=true [-p publish_namespaces:=[/finger1,/finger2]]]
 
 - Every topic with a publisher in the view's namespace (another robot's too with
   ``all_namespaces``; hidden ones skipped) is subscribed, serialized, as the recorder does, once it
@@ -26,10 +27,18 @@ protocol, served by ``foxglove-sdk``.
   ``foxglove.websocket.v1`` (the same protocol's earlier name: older Foxglove Studio and Lichtblick
   releases): foxglove-sdk's server takes the first alone, so a thin front (:class:`Front`) stands
   before it. A client that offers neither is refused (HTTP 400), said in one line of the log.
+- ``client_publish`` (off by default): the server advertises the ClientPublish capability and a
+  client may publish to the operator topics of the view's namespace (``e_stop``, ``safety_reset``,
+  ``trial_manager/command``; ``publish_namespaces``: those of other namespaces instead, one view of
+  several robots), with their own types, JSON or CDR encoded; the view publishes what it
+  decodes with the graph's QoS for them (``COMMAND_QOS``). Any other channel a client advertises is
+  refused (a line in the log naming it, a warning status to the clients, counted), and nothing of it
+  is published.
 """
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import threading
 import time
@@ -39,13 +48,14 @@ import foxglove
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from websockets.asyncio.client import connect
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, NegotiationError
 
 from aan_core import params as P
-from rehab_runtime import msgs, rosparams, runner
+from rehab_runtime import msgs, rosparams, runner, topics
 
 from . import mcap_bag
 
@@ -58,6 +68,19 @@ VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=Rel
 #: Studio and Lichtblick releases offer (of these, in this order, the front takes the first a client offers)
 SDK_SUBPROTOCOL = "foxglove.sdk.v1"
 SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
+#: the encodings a client may publish in: JSON first, as a client picks the first of them it can write
+#: and JSON needs no message definition on its side (a CDR writer needs the type's)
+PUBLISH_ENCODINGS = ("json", "cdr")
+#: not in aan_core.params.VIEW_PARAMS (another owner's): declared with the same machinery
+CLIENT_PUBLISH = P.Param("client_publish", "bool", False, "", "Let Foxglove clients publish to the operator topics "
+                         "of the view's namespace (e_stop, safety_reset, trial_manager/command) and to nothing else",
+                         (P.VIEW,), scenario=False)
+PUBLISH_NAMESPACES = P.Param("publish_namespaces", "string_array", (".",), "", "With client_publish: the namespaces "
+                             "whose operator topics clients may publish to ('.': the view's own; a relative name is "
+                             "under it), e.g. [/finger1, /finger2] for a view of several robots", (P.VIEW,),
+                             scenario=False)
+#: s the view waits, before it listens, for its operator publishers to match a reader each
+OPERATOR_MATCH_S = 5.0
 #: s a closing connection of the front waits for the other side's close (the view stopping, a client
 #: that no longer reads): then the connection is dropped, as the SDK's server drops one at once
 CLOSE_TIMEOUT_S = 2.0
@@ -193,24 +216,104 @@ def start_server(*, name: str, host: str, port: int, capabilities: list, support
     return server, front
 
 
+def _from_json(cls, value):
+    """A ``cls`` message from a client's JSON object (field by field, nested messages too); ValueError
+    naming a field the type does not have or a value it does not take. The generated setters check
+    types and ranges only when asked (``check_fields``; ROS_PYTHON_CHECK_FIELDS is off by default):
+    asked here, a string for a bool is refused rather than published as false."""
+    if not isinstance(value, dict):
+        raise ValueError(f"{cls.__name__} is a JSON object, not {type(value).__name__}")
+    msg = cls(check_fields=True)
+    fields = msg.get_fields_and_field_types()
+    for key, v in value.items():
+        if key not in fields:
+            raise ValueError(f"{cls.__name__} has no field {key!r}")
+        current = getattr(msg, key)
+        if hasattr(current, "get_fields_and_field_types"):
+            v = _from_json(type(current), v)
+        elif fields[key].startswith(("double", "float", "sequence<double", "sequence<float")):
+            v = _floats(v)
+        try:
+            setattr(msg, key, v)
+        except (AssertionError, TypeError, ValueError) as e:
+            raise ValueError(f"{cls.__name__}.{key}: {v!r} is not a {fields[key]} ({e})") from None
+    return msg
+
+
+def _floats(v):
+    """JSON writes 1.0 as 1: an integer where a float goes is that float (bool is not a number here)."""
+    if isinstance(v, list):
+        return [_floats(x) for x in v]
+    return float(v) if isinstance(v, int) and not isinstance(v, bool) else v
+
+
+def _full_type(name: str) -> str:
+    """``pkg/msg/Type`` of ``pkg/Type`` or ``pkg/msg/Type``."""
+    parts = name.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else name
+
+
+class _ClientPublishing(foxglove.ServerListener):
+    """The SDK's calls about clients' channels, from its own threads, to the view."""
+
+    def __init__(self, view: "LiveViewNode"):
+        self.view = view
+
+    def on_client_advertise(self, client, channel) -> None:
+        self.view.client_advertised(client.id, channel)
+
+    def on_client_unadvertise(self, client, client_channel_id) -> None:
+        self.view.client_unadvertised(client.id, client_channel_id)
+
+    def on_message_data(self, client, client_channel_id, data) -> None:
+        self.view.client_message(client.id, client_channel_id, data)
+
+
 class LiveViewNode(Node):
     """Serves the graph's topics to Foxglove viewers. ``kwargs`` go to :class:`rclpy.node.Node`.
     ``sent`` / ``thinned`` / ``before_clock``: messages per topic given to the server / dropped by
     ``max_rate`` / not given for want of a time (sim time before the first /clock); ``url``:
-    where a viewer connects."""
+    where a viewer connects. With ``client_publish``: ``published`` (per topic, what clients sent
+    that the view published), ``refused_channels`` / ``refused_messages`` (per topic a client named:
+    its channels refused, the messages sent on them), ``undecodable`` (per operator topic: messages
+    that did not decode to its type, not published), ``unheard`` (of ``published``, those sent while
+    no reader was matched: they reached no one)."""
 
     def __init__(self, node_name: str = P.VIEW, **kwargs):
         kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
         super().__init__(node_name, **kwargs)
-        v = rosparams.declare(self, P.VIEW_PARAMS)
+        v = rosparams.declare(self, [*P.VIEW_PARAMS, CLIENT_PUBLISH, PUBLISH_NAMESPACES])
         self._all_namespaces = v["all_namespaces"]
         self._rate = v["max_rate"]     # per topic, Hz (0: every message)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._lock = threading.Lock()  # the SDK calls about clients' channels from its own threads
+        # operator topic (resolved) → (type, class, publisher): made now, so that discovery has matched
+        # the graph's subscribers before a client's first message (a volatile writer's sample is lost
+        # to a reader not yet matched)
+        self._operator: dict = {}
+        if v["client_publish"]:
+            for ns in v["publish_namespaces"]:
+                for t in topics.OPERATOR_TOPICS:
+                    name, cls = topics.GRAPH_TOPICS[t], msgs.message_class(topics.GRAPH_TOPICS[t])
+                    try:
+                        topic = self.resolve_topic_name(t if ns == "." else f"{ns.rstrip('/')}/{t}")
+                    except Exception:       # rclpy's own error types for a name that is not one
+                        raise ValueError(f"publish_namespaces: {ns!r} is not a namespace") from None
+                    self._operator[topic] = (name, cls, self.create_publisher(cls, topic, topics.COMMAND_QOS))
+            self._await_operator_readers()
+        self._client_channels: dict = {}   # (client id, its channel id) → (topic, encoding; None: refused)
+        self.published: dict = {}
+        self.unheard: dict = {}
+        self.refused_channels: dict = {}
+        self.refused_messages: dict = {}
+        self.undecodable: dict = {}
         self._fox = foxglove.Context()
+        caps = [foxglove.Capability.Time, *([foxglove.Capability.ClientPublish] if self._operator else [])]
         try:
             self._server, self._front = start_server(
-                name=f"rehab {self.get_fully_qualified_name()}", host=v["host"], port=v["port"],
-                capabilities=[foxglove.Capability.Time], supported_encodings=["cdr"], context=self._fox,
+                name=f"rehab {self.get_fully_qualified_name()}", host=v["host"], port=v["port"], capabilities=caps,
+                supported_encodings=list(PUBLISH_ENCODINGS) if self._operator else ["cdr"], context=self._fox,
+                server_listener=_ClientPublishing(self) if self._operator else None,
                 say=self.get_logger().warning)
         except ValueError as e:
             raise ValueError(f"the live view {e}") from None
@@ -224,8 +327,10 @@ class LiveViewNode(Node):
         self.create_timer(v["discovery_period"], self.discover, clock=self._steady)
         self.create_timer(0.1, self._broadcast_time, clock=self._steady)
         self.discover()
+        publish = (f"; clients may publish to {', '.join(sorted(self._operator))}" if self._operator
+                   else "; no client publishing")
         self.get_logger().info(f"live view on {self.url} (open it in Foxglove: Open connection, Foxglove WebSocket; "
-                               f"subprotocol {' or '.join(SUBPROTOCOLS)})")
+                               f"subprotocol {' or '.join(SUBPROTOCOLS)}{publish})")
 
     def _ours(self, topic: str) -> bool:
         return self._all_namespaces or mcap_bag.in_namespace(topic, self.get_namespace())
@@ -267,11 +372,104 @@ class LiveViewNode(Node):
         if now > 0:
             self._server.broadcast_time(now)
 
+    def _await_operator_readers(self) -> None:
+        """Before the server listens: each operator publisher matched with a reader, for
+        :data:`OPERATOR_MATCH_S` at most (discovery runs in DDS's own threads). A volatile writer's
+        sample reaches only the readers it has matched: a client that publishes the moment the URL is
+        out would otherwise lose its e-stop to discovery still under way (measured in a real-time
+        session: published 31 ms after the URL, heard by no node). Where no reader is yet (a view
+        started before its graph), it goes on, and says so."""
+        deadline = time.monotonic() + OPERATOR_MATCH_S
+        waiting = threading.Event()
+        while (alone := [t for t, (_, _, pub) in self._operator.items() if pub.get_subscription_count() == 0]) \
+                and time.monotonic() < deadline:
+            waiting.wait(0.02)
+        if alone:
+            self.get_logger().info(f"no reader of {', '.join(sorted(alone))} yet: a client's message there reaches "
+                                   f"no one until one subscribes (counted as unheard)")
+
+    def _resolved(self, name: str) -> str | None:
+        try:
+            return self.resolve_topic_name(name)
+        except Exception:           # rclpy's own error types for a name that is not one
+            return None
+
+    def _refusal(self, topic: str | None, channel) -> str | None:
+        """Why a client's channel on ``topic`` (resolved; None: not a name) is refused (None: it is an
+        operator topic here, with its type, in an encoding of ours)."""
+        if topic is None:
+            return "not a topic name"
+        if topic not in self._operator:
+            return f"clients may publish only to {', '.join(sorted(self._operator))}"
+        if _full_type(channel.schema_name) != self._operator[topic][0]:
+            return f"its type is {self._operator[topic][0]}, not {channel.schema_name or 'none'}"
+        if channel.encoding not in PUBLISH_ENCODINGS:
+            return f"encoding {channel.encoding!r}: it takes {' or '.join(PUBLISH_ENCODINGS)}"
+        return None
+
+    def client_advertised(self, client_id: int, channel) -> None:
+        """A client's channel: taken if it is an operator topic here, else refused (said, counted)."""
+        resolved = self._resolved(channel.topic)
+        why = self._refusal(resolved, channel)
+        topic = resolved or channel.topic
+        with self._lock:
+            self._client_channels[(client_id, channel.id)] = (topic, None if why else channel.encoding)
+            if why:
+                self.refused_channels[topic] = self.refused_channels.get(topic, 0) + 1
+        if why:
+            self.get_logger().warning(f"refused client {client_id}'s channel {topic} ({channel.schema_name or 'no type'}, "
+                                      f"{channel.encoding}): {why}; nothing of it is published")
+            self._server.publish_status(f"live view: {topic} refused: {why}", foxglove.StatusLevel.Warning)
+        else:
+            self.get_logger().info(f"client {client_id} publishes on {topic} ({channel.encoding})")
+
+    def client_unadvertised(self, client_id: int, channel_id: int) -> None:
+        with self._lock:
+            self._client_channels.pop((client_id, channel_id), None)
+
+    def client_message(self, client_id: int, channel_id: int, data: bytes) -> None:
+        """A client's message: published on its operator topic once it decodes to the topic's type."""
+        with self._lock:
+            topic, encoding = self._client_channels.get((client_id, channel_id), (None, None))
+            if topic is not None and encoding is None:
+                self.refused_messages[topic] = self.refused_messages.get(topic, 0) + 1
+        if encoding is None:        # refused, or unknown (the SDK answers the client itself)
+            return
+        _, cls, pub = self._operator[topic]
+        try:
+            msg = _from_json(cls, json.loads(bytes(data))) if encoding == "json" else deserialize_message(bytes(data), cls)
+        except Exception as e:      # a client's bytes: malformed JSON, a bad field, CDR that rmw refuses
+            with self._lock:
+                first = topic not in self.undecodable
+                self.undecodable[topic] = self.undecodable.get(topic, 0) + 1
+            if first:
+                self.get_logger().warning(f"a client's message on {topic} is not a {cls.__name__} ({encoding}): {e}; "
+                                          f"not published (the next ones are counted)")
+            return
+        # its readers but the view's own subscription (it serves every topic with a publisher, its own too)
+        heard = pub.get_subscription_count() > (1 if topic in self._subs else 0)
+        pub.publish(msg)
+        with self._lock:
+            self.published[topic] = self.published.get(topic, 0) + 1
+            first_unheard = not heard and topic not in self.unheard
+            if not heard:
+                self.unheard[topic] = self.unheard.get(topic, 0) + 1
+        if first_unheard:
+            self.get_logger().warning(f"a client's message on {topic} reached no reader (none matched yet; the next "
+                                      f"ones are counted)")
+            self._server.publish_status(f"live view: {topic} has no reader: not delivered", foxglove.StatusLevel.Warning)
+
     def _counts(self) -> str:
         said = (f"sent {sum(self.sent.values())} messages to the server, thinned {sum(self.thinned.values())} "
                 f"(max_rate), {sum(self.before_clock.values())} before the clock had a time")
         if self._front.refused:
             said += f"; refused {self._front.refused} client handshake(s) (subprotocol)"
+        if self._operator:
+            with self._lock:
+                said += (f"; from clients: published {dict(sorted(self.published.items()))} (unheard "
+                         f"{sum(self.unheard.values())}), refused channels "
+                         f"{dict(sorted(self.refused_channels.items()))} ({sum(self.refused_messages.values())} "
+                         f"messages on them), undecodable {sum(self.undecodable.values())}")
         return said
 
     def destroy_node(self):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -140,13 +141,25 @@ class SharedRecorder(Plugin):
             r.procs.stop(RECORDER_TAG)
 
 
-class LiveView(Plugin):
-    """``--view``: ``rehab_bag live_view`` serving the graph to Foxglove on ``port``, started once the
-    graph's trials have started (no condition of the graph's start or end counts it: a viewer's
-    process is not the experiment's, and never holds it); its URL printed once it listens."""
+@dataclass(frozen=True)
+class View:
+    """``--view [PORT] [--view-publish]``: the live view's port (0: any free one) and whether its
+    clients may publish to the operator topics (``client_publish``)."""
+    port: int = 8765
+    publish: bool = False
 
-    def __init__(self, port: int):
-        self.port = port
+    def args(self) -> list:
+        return ["-p", f"port:={self.port}", *(["-p", "client_publish:=true"] if self.publish else [])]
+
+
+class LiveView(Plugin):
+    """``--view``: ``rehab_bag live_view`` serving the graph to Foxglove (``view``: a :class:`View`,
+    or its port alone), started once the graph's trials have started (no condition of the graph's
+    start or end counts it: a viewer's process is not the experiment's, and never holds it); its URL
+    printed once it listens."""
+
+    def __init__(self, view: View | int):
+        self.view = view if isinstance(view, View) else View(port=view)
         self.started = self.url = self.gone = None
 
     def poll(self, s) -> None:
@@ -154,17 +167,28 @@ class LiveView(Plugin):
             # lockstep: the session's clock is the plant's simulated one, the view's server time too
             sim = ["-p", "use_sim_time:=true", *(["-r", f"/clock:={s.ns}/clock"] if s.ns else [])] \
                 if s.mode == "lockstep" else []
-            s.procs.start(*VIEW, [*s.ros_args, "-p", f"port:={self.port}", *sim], VIEW_TAG)
-            self.started = time.monotonic()
-        elif self.started is not None and self.url is None and self.gone is None:
-            url, why = self._url(s.procs)
-            if url:
-                self.url = url
-                if not s.quiet:
-                    print(f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket)", flush=True)
-            elif why or time.monotonic() - self.started > VIEW_START_S:
-                self.gone = why or f"it did not listen within {VIEW_START_S:g} s"
-                print(f"warning: no live view: {self.gone}", file=sys.stderr)
+            self._start(s.procs, [*s.ros_args, *self.view.args(), *sim])
+        else:
+            self._watch(s.procs, s.quiet)
+
+    def _start(self, procs, args) -> None:
+        procs.start(*VIEW, args, VIEW_TAG)
+        self.started = time.monotonic()
+
+    def _watch(self, procs, quiet: bool) -> None:
+        """Once started: its URL said once it listens, or why it does not."""
+        if self.started is None or self.url is not None or self.gone is not None:
+            return
+        url, why = self._url(procs)
+        if url:
+            self.url = url
+            if not quiet:
+                print(f"live view: {url} (Foxglove: Open connection, Foxglove WebSocket"
+                      f"{'; clients may publish e_stop, safety_reset, trial_manager/command' if self.view.publish else ''})",
+                      flush=True)
+        elif why or time.monotonic() - self.started > VIEW_START_S:
+            self.gone = why or f"it did not listen within {VIEW_START_S:g} s"
+            print(f"warning: no live view: {self.gone}", file=sys.stderr)
 
     @staticmethod
     def _url(procs) -> tuple[str | None, str | None]:
@@ -180,14 +204,19 @@ class LiveView(Plugin):
         if self.started is None:
             return
         result.view = self.url or f"none: {self.gone or 'it did not listen'}"
-        if (code := s.procs.get(VIEW_TAG).poll()) is not None and self.gone is None:
-            result.view_exit = code
-            print(f"warning: the live view exited with {code} during the session ({s.procs.tail(VIEW_TAG, 300)})",
+        result.view_exit = self._end(s.procs)
+
+    def _end(self, procs) -> int | None:
+        """Stop it; its exit code if it had exited on its own during the session (warned)."""
+        code = procs.get(VIEW_TAG).poll()
+        if code is not None and self.gone is None:
+            print(f"warning: the live view exited with {code} during the session ({procs.tail(VIEW_TAG, 300)})",
                   file=sys.stderr)
         try:
-            s.procs.stop(VIEW_TAG)
+            procs.stop(VIEW_TAG)
         except SessionError as e:
             print(f"warning: stopping the live view: {e}", file=sys.stderr)
+        return code if self.gone is None else None
 
 
 class TrialAction(Plugin):

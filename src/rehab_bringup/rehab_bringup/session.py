@@ -28,7 +28,7 @@ from . import hosts as two_hosts
 from .environment import fastdds_profile, session_env
 from .errors import GraphFault, SessionError, VerdictError
 from .graph_session import LAYOUTS, SESSION_TIMEOUT_S, Options, Session
-from .plugins import RECORDER
+from .plugins import RECORDER, View
 from .processes import executable
 from .result import realtime_verdict
 from .robots import Robots, parse_robots
@@ -48,7 +48,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
                 domain_id: int | None = None, timeout: float = SESSION_TIMEOUT_S, quiet: bool = False,
                 overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
                 priority: int | None = None, namespace: str = "/", hosts: str | None = None,
-                view: int | None = None) -> dict:
+                view: int | None = None, view_publish: bool = False) -> dict:
     """Run the graph on a scenario; returns the JSON summary (raises :class:`SessionError`).
 
     ``tmp_dir``: where the session's working directory (process and ROS logs, the parameter file)
@@ -63,7 +63,8 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     ``namespace``: the robot's (``/finger1``): every node of the graph runs in it, with its topics,
     its clock and the session's own supervisor.
     ``view``: also serve the graph live to Foxglove on this port (``live_view``; 0: any free one);
-    the JSON's ``"view"`` is its URL.
+    the JSON's ``"view"`` is its URL. ``view_publish``: its clients may publish to the robot's
+    operator topics (``e_stop``, ``safety_reset``, ``trial_manager/command``).
     ``hosts``: the graph split over two hosts (:mod:`rehab_bringup.hosts`: two network namespaces and
     a veth link; the two-process layout, the robot side on one, the control side, the recorder and
     this session's participant on the other), discovering with this (``multicast``, ``peers``,
@@ -73,7 +74,7 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     """
     opts = Options(mode=mode, layout=layout, bag=bag, domain_id=domain_id, timeout=timeout, quiet=quiet,
                    overrides=overrides, tmp_dir=tmp_dir, strict=strict, priority=priority, namespace=namespace,
-                   hosts=hosts, view=view)
+                   hosts=hosts, view=View(view, view_publish) if view is not None else None)
     with environment.prepared(participant_env(hosts)):
         return Session(scenario_ref, opts).run().to_json()
 
@@ -133,6 +134,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
                     help="serve the graph live to Foxglove over its WebSocket protocol on 127.0.0.1:PORT (default 8765; "
                          "0: any free port), its URL on a line of its own")
+    ap.add_argument("--view-publish", action="store_true",
+                    help="with --view: let its Foxglove clients publish to the operator topics (e_stop, safety_reset, "
+                         "trial_manager/command) and to nothing else")
     ap.add_argument("--hosts", action="store_true",
                     help="split the graph over two hosts (network namespaces joined by a veth link; root): the robot "
                          "side on one, the control side and the recorder on the other")
@@ -160,6 +164,8 @@ def _refused_together(ap, a) -> None:
     if a.view is not None and a.hosts:
         ap.error("--view does not take --hosts (the view would listen inside the control side's network namespace, "
                  "out of a viewer's reach)")
+    if a.view_publish and a.view is None:
+        ap.error("--view-publish goes with --view")
     if a.robot:
         if a.view is not None:
             ap.error("--view serves one robot's graph; it does not take --robot (run live_view in each namespace)")
@@ -208,7 +214,7 @@ def _main_one(a, hosts: str | None) -> int:
             bag = a.bag or reserve_bag(S.resolve(a.scenario).stem)
         res = run_session(a.scenario, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id,
                           timeout=a.timeout, overrides=cli.parse_overrides(a.set), strict=a.strict,
-                          priority=a.priority, hosts=hosts, view=a.view)
+                          priority=a.priority, hosts=hosts, view=a.view, view_publish=a.view_publish)
     except VerdictError as e:           # it ran to its end: the summary and the bag stay
         _write_json(a.json, e.result, say=False)
         print(f"error: {e}" + (f" (bag: {bag})" if bag else ""), file=sys.stderr)
