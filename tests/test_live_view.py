@@ -2,12 +2,14 @@
 written here (the ``websockets`` package; nothing of the project's) connects during a session,
 subscribes, decodes the CDR with the schema the server advertises (mcap-ros2-support's decoder), and
 finds what the bag holds; in process (ros tier), the graph's typed messages reach such a client with
-their installed definitions as the advertised schemas, under either subprotocol name."""
+their installed definitions as the advertised schemas, under either subprotocol name; with several
+robots (system), one view serves every robot's namespace. Client publishing: test_live_view_publish."""
 from __future__ import annotations
 
 import json
 import os
 import re
+import shutil
 import signal
 import struct
 import subprocess
@@ -320,3 +322,47 @@ def test_bag_view_serves_a_recorded_bag_as_the_live_view_serves_a_session(tmp_pa
     payloads = [data for _, data in got["/joint_states"]]
     assert payloads == recorded, (len(payloads), len(recorded))      # every one, in the bag's order
 
+
+@pytest.mark.system
+def test_one_view_serves_every_robot_of_a_session_under_its_namespace(tmp_path):
+    """``./rehab session --robot a=... --robot b=... --view 0 --view-publish`` (lockstep, 2 trials of
+    1 s): the URL is said once; a client sees the channels of both namespaces (/a/joint_states,
+    /b/joint_states), then publishes robot a's e-stop: robot a's session fails naming it, robot b's
+    (its e-stop never touched) ends with its trials; the view's log names its URL once."""
+    out = tmp_path / "robots.json"
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "--robot", "a=paper-3.1a",
+                          "--robot", "b=paper-3.1a", "--view", "0", "--view-publish", "--set", "trials=2",
+                          "--set", "trial_period=1.0", "--no-bag", "--json", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
+               what="the live view's URL")
+    assert p.poll() is None, "".join(lines)[-3000:]
+    url = next(ln for ln in lines if ln.startswith("live view: ")).split()[2]
+    want = {"/a/joint_states", "/b/joint_states", "/a/stiffness", "/b/stiffness"}
+    seen: set = set()
+    with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not want <= seen:
+            op = json.loads(m) if isinstance(m := ws.recv(timeout=120), str) else {}
+            seen |= {c["topic"] for c in op.get("channels", [])} if op.get("op") == "advertise" else set()
+        assert want <= seen, (sorted(seen), "".join(lines)[-2000:])
+        ws.send(json.dumps({"op": "advertise", "channels": [
+            {"id": 1, "topic": "/a/e_stop", "encoding": "json", "schemaName": "std_msgs/msg/Bool"}]}))
+        ws.send(b"\x01" + struct.pack("<I", 1) + b'{"data": true}')
+        p.wait(timeout=600)
+    text = "".join(lines)
+    assert sum(ln.startswith("live view: ws://") for ln in lines) == 1, text
+    res = json.loads(out.read_text())
+    assert p.returncode == 1 and set(res["errors"]) == {"a"} and "e-stop" in res["errors"]["a"], text[-3000:]
+    assert len(res["robots"]["b"]["trials"]) == 2
+    assert not any(d.get("e_stops") for d in res["robots"]["b"]["nodes"].values())
+    assert "/a/robot_sim: the robot was held" in res["errors"]["a"] and "the last: e-stop" in res["errors"]["a"], \
+        res["errors"]
+    view_log = (Path(res["logs"]) / "live_view.log").read_text()       # kept: a robot failed
+    try:
+        assert len(re.findall(r"live view on ws://", view_log)) == 1, view_log
+        assert "from clients: published {'/a/e_stop': 1} (unheard 0)" in view_log, view_log
+    finally:
+        shutil.rmtree(res["logs"], ignore_errors=True)

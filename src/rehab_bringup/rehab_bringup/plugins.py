@@ -219,6 +219,29 @@ class LiveView(Plugin):
         return code if self.gone is None else None
 
 
+class SharedLiveView(LiveView):
+    """``--view`` with ``--robot`` (:class:`rehab_bringup.robots.Robots`): one view in the root
+    namespace for every robot's graph (``all_namespaces``: ``/finger1/joint_states``, ...), started
+    with the run's processes. Its clock is the wall's: in lockstep each robot has a simulated clock of
+    its own (``/NAME/clock``) and one view cannot follow them all (a viewer plots by
+    ``header.stamp``). With ``publish``, clients may publish to every robot's operator topics
+    (``publish_namespaces``). ``r``: the robots' run."""
+
+    def __init__(self, view: View, robots: list[str]):
+        super().__init__(view)
+        self.robots = robots
+
+    def start(self, r) -> None:
+        spaces = ["-p", f"publish_namespaces:=[{', '.join('/' + n for n in self.robots)}]"] if self.view.publish else []
+        self._start(r.procs, ["--ros-args", *self.view.args(), "-p", "all_namespaces:=true", *spaces])
+
+    def poll(self, r) -> None:
+        self._watch(r.procs, r.opts.quiet)
+
+    def stop(self, r, result) -> None:
+        self._end(r.procs)
+
+
 class TrialAction(Plugin):
     """Real time with ``trial_manager.auto`` false (trials on a therapist's demand): the trial action's
     server (``aan_controller trial_action``: ``run_trial``, ``~/end_session``) in a process of its own,

@@ -1,5 +1,5 @@
 """Several robots at once on one domain (:class:`Robots`): each robot's :class:`Session` in a thread
-of its own, one recorder in the root namespace for all of them.
+of its own, one recorder in the root namespace for all of them (and with ``--view`` one live view).
 
 No thread writes the process environment: it was prepared once before the first of them
 (:mod:`rehab_bringup.environment`), each child process gets its own, and each session takes its
@@ -24,7 +24,7 @@ from rehab_runtime.teardown import teardown
 from . import environment
 from .errors import SessionError, VerdictError
 from .graph_session import GUARD_GRACE_S, Domain, Member, Options, Session, check_layout, scenario_of
-from .plugins import SharedRecorder
+from .plugins import SharedLiveView, SharedRecorder
 from .processes import Processes, clean_stale_shm
 from .result import RobotsResult
 from .states import Phase
@@ -78,6 +78,8 @@ class Robots:
         self.ended: dict[str, threading.Event] = {}
         self.keep_logs, self.stopped = True, None
         self.recorder = SharedRecorder(opts.bag, self.scenarios, opts.mode) if opts.bag else None
+        # one live view for all of them (``opts.view``), in the root namespace as the recorder is
+        self.view = SharedLiveView(opts.view, [n for n, _ in robots]) if opts.view is not None else None
 
     def run(self) -> RobotsResult:
         self.domain = Domain.take(self.opts.domain_id, self.opts.priority, announce=not self.opts.quiet)
@@ -109,6 +111,8 @@ class Robots:
         self.executor.add_node(self.watch)
         if self.recorder is not None:
             self.recorder.start(self)
+        if self.view is not None:
+            self.view.start(self)
         self.phase = Phase.PROCESSES
 
     def spin(self) -> None:
@@ -120,8 +124,8 @@ class Robots:
         self.reports[name] = {}
         s = None
         try:
-            opts = Options(**(vars(self.opts) | {"namespace": name, "bag": None, "domain_id": self.domain.id,
-                                                 "tmp_dir": str(self.work)}))
+            opts = Options(**(vars(self.opts) | {"namespace": name, "bag": None, "view": None,
+                                                 "domain_id": self.domain.id, "tmp_dir": str(self.work)}))
             s = Session(ref, opts, member)
             self.results[name] = s.run().to_json()
         except VerdictError as e:
@@ -148,6 +152,8 @@ class Robots:
                 self.procs.raise_if_starved()
                 if self.recorder is not None:
                     self.recorder.poll(self)
+                if self.view is not None:
+                    self.view.poll(self)
         except SessionError as e:
             self.stopped = str(e)
         finally:
@@ -175,6 +181,8 @@ class Robots:
                               partition=self.domain.partition, stopped=self.stopped)
         if self.recorder is not None:
             self.recorder.stop(self, result)
+        if self.view is not None:
+            self.view.stop(self, result)
         if self.opts.priority is not None and (guard := self.procs.close_guard()) is not None:
             result.realtime_guard = guard       # (None: no process of these ran at real-time priority)
             if guard["verdict"]:

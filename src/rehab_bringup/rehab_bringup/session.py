@@ -82,10 +82,12 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
 def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout: str = "nodes",
                bag: str | None = None, domain_id: int | None = None, timeout: float = SESSION_TIMEOUT_S,
                quiet: bool = False, overrides: dict | None = None, tmp_dir: str | None = None, strict: bool = False,
-               priority: int | None = None) -> dict:
+               priority: int | None = None, view: int | None = None, view_publish: bool = False) -> dict:
     """Several robots on one domain, each its own graph in its namespace (``robots``: ``[(name,
     scenario)]``), run at once (:class:`rehab_bringup.robots.Robots`), one recorder in the root
-    namespace for all of them (``bag``). ``overrides`` apply to every robot.
+    namespace for all of them (``bag``). ``overrides`` apply to every robot. ``view``: one live view
+    for all of them on this port, each robot's topics under its namespace (``view_publish``: its
+    clients may publish to every robot's operator topics).
 
     Returns ``{"robots": {name: its session's summary}, "errors": {name: why}, "bag_check": {name:
     its check}, ...}``: a robot's fault ends that robot's session only (the others run on; a clinic's
@@ -95,7 +97,8 @@ def run_robots(robots: list[tuple[str, str]], *, mode: str = "lockstep", layout:
     of them before they run (a bad scenario, no domain).
     """
     opts = Options(mode=mode, layout=layout, bag=bag, domain_id=domain_id, timeout=timeout, quiet=quiet,
-                   overrides=overrides, tmp_dir=tmp_dir, strict=strict, priority=priority)
+                   overrides=overrides, tmp_dir=tmp_dir, strict=strict, priority=priority,
+                   view=View(view, view_publish) if view is not None else None)
     with environment.prepared():
         return Robots(robots, opts).run().to_json()
 
@@ -133,10 +136,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="end the session when a publisher outside the graph appears on a graph topic")
     ap.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
                     help="serve the graph live to Foxglove over its WebSocket protocol on 127.0.0.1:PORT (default 8765; "
-                         "0: any free port), its URL on a line of its own")
+                         "0: any free port), its URL on a line of its own; with --robot one view for all robots")
     ap.add_argument("--view-publish", action="store_true",
                     help="with --view: let its Foxglove clients publish to the operator topics (e_stop, safety_reset, "
-                         "trial_manager/command) and to nothing else")
+                         "trial_manager/command; every robot's with --robot) and to nothing else")
     ap.add_argument("--hosts", action="store_true",
                     help="split the graph over two hosts (network namespaces joined by a veth link; root): the robot "
                          "side on one, the control side and the recorder on the other")
@@ -167,8 +170,6 @@ def _refused_together(ap, a) -> None:
     if a.view_publish and a.view is None:
         ap.error("--view-publish goes with --view")
     if a.robot:
-        if a.view is not None:
-            ap.error("--view serves one robot's graph; it does not take --robot (run live_view in each namespace)")
         if a.hosts:
             ap.error("--hosts splits one robot's graph over two hosts; it does not take --robot")
 
@@ -271,7 +272,8 @@ def _main_robots(a) -> int:
         if not a.no_bag and recorder_available():
             bag = a.bag or reserve_bag("-".join(n for n, _ in robots))
         res = run_robots(robots, mode=a.mode, layout=a.layout, bag=bag, domain_id=a.domain_id, timeout=a.timeout,
-                         overrides=cli.parse_overrides(a.set), strict=a.strict, priority=a.priority)
+                         overrides=cli.parse_overrides(a.set), strict=a.strict, priority=a.priority,
+                         view=a.view, view_publish=a.view_publish)
     except (SessionError, S.ScenarioError) as e:
         if bag and not a.bag:
             release_bag(bag)
