@@ -81,3 +81,13 @@ def test_a_node_process_loads_no_bag_bringup_benchmark_or_plotting_code():
                                                  check=True, timeout=60).stdout))
     assert not loaded & {"rehab_bag", "rehab_bringup", "rehab_bench", "mcap", "mcap_ros2", "matplotlib"}
     assert {"aan_core", "rehab_runtime", "rclpy"} <= loaded
+
+
+@pytest.mark.parametrize("pkg", ["rehab_bench", "rehab_cli", "rehab_bag", "rehab_bringup"])
+def test_every_module_of_the_tools_imports(pkg):
+    """Each module of the tool packages imports in a fresh interpreter (perf view, robots and cohort
+    once imported a module renamed away, and nothing ran them)."""
+    names = sorted(p.stem for p in (SRC / pkg / pkg).glob("*.py") if p.stem != "__init__")
+    code = "import importlib, sys\n" + "".join(f"importlib.import_module('{pkg}.{n}')\n" for n in names)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]

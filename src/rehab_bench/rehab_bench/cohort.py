@@ -20,7 +20,7 @@ import numpy as np
 from aan_core import benchmark
 from aan_core.cohort import load_cohort
 
-from .graph import main_of, write_json
+from .graph_rates import main_of, write_json
 
 
 def _timed(fn):

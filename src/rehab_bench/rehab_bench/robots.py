@@ -23,7 +23,7 @@ from pathlib import Path
 
 from rehab_bringup import hosts, session
 
-from .graph import main_of, paired, shown, write_json
+from .graph_rates import main_of, paired, shown, write_json
 
 NAMES = ("finger1", "finger2", "finger3", "finger4")
 

@@ -19,7 +19,7 @@ from websockets.sync.client import connect
 
 from rehab_bringup import session
 
-from .graph import main_of, paired, shown, write_json
+from .graph_rates import main_of, paired, shown, write_json
 
 PROTOCOL = "foxglove.sdk.v1"
 
