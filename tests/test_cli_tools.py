@@ -196,6 +196,7 @@ handle = sent.result()
 assert handle.accepted
 res = handle.get_result_async()
 rclpy.spin_until_future_complete(node, res, timeout_sec=60.0)
+assert res.result().status == 4, res.result()          # GoalStatus.STATUS_SUCCEEDED
 s = res.result().result.summary
 print(f"index: {s.index}")
 print(f"period: {s.period}")

@@ -341,7 +341,9 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         e, e_off = np.array(got["tracking_error"]), np.array(exp["tracking_error"])
         assert np.linalg.norm(e - e_off) <= 0.03 * np.linalg.norm(e_off), (got["index"], e, e_off)
         assert got["w"] == exp["w"]
-    # every start, a refused second start, the trial's end or its abort (a stall); the stops between trials
+    # every start is followed by the refusal of the second start sent with it
+    assert all(events[k + 1] == "refused" for k, e in enumerate(events) if e == "start"), events
+    # every start, the trial's end or its abort (a stall); the stops between trials
     assert [e for e in events if e in ("start", "end", "abort", "session_end")] == \
         [e for outcome in outcomes for e in ("start", outcome)] + ["session_end"], events
     assert outcomes[0] == "abort"          # the injected stall

@@ -20,6 +20,7 @@ from aan_core import scenario
 from rehab_bringup import inprocess
 from rehab_bringup.processes import executable
 from rehab_interfaces.action import RunTrial
+from rehab_interfaces.msg import TrialEvent, TrialStatus
 from rehab_interfaces.srv import EndSession, StartTrial
 from rehab_runtime import runner, topics
 
@@ -97,28 +98,43 @@ def _session(ros, sc, nodes, ctl):
         s, mine = res.result.summary, ctl.summaries[i]
         assert s.index == mine["index"] == i + 1 and s.period == period and s.law == sc.controller.law
         assert list(s.tracking_error) == mine["tracking_error"] and s.w == mine["w"] and s.cost == mine["cost"]
-        running = [f for f in feedback if f.phase == 1]            # TrialStatus.RUNNING
-        assert running and all(0.0 <= f.elapsed <= period + 0.1 for f in running), [f.elapsed for f in feedback]
-        assert all(math.isfinite(x) for f in running for x in f.error)
-        assert all(math.isfinite(x) for x in running[-1].stiffness)
+        running = [f for f in feedback if f.state == TrialStatus.RUNNING]
+        # during the lead before t0 no phase, no elapsed time, no error yet (NaN): never the last trial's
+        lead = [f for f in running if math.isnan(f.elapsed)]
+        assert all(math.isnan(f.phase) and all(math.isnan(x) for x in f.error) for f in lead), lead
+        timed = [f for f in running if not math.isnan(f.elapsed)]
+        assert timed and all(0.0 <= f.elapsed <= period + 0.1 for f in timed), [f.elapsed for f in feedback]
+        assert all(0.0 <= f.phase <= period + 0.1 for f in timed if not math.isnan(f.phase))
+        assert all(math.isfinite(x) for x in timed[-1].error) and all(math.isfinite(x) for x in timed[-1].stiffness)
 
     # a goal of a period no trial can have is rejected; one the trial manager refuses ends aborted, naming why
     assert not _goal(ros, client, -1.0, []).accepted
     handle = _goal(ros, client, 1e6, [])
     res = _result(ros, handle)
     assert res.status == GoalStatus.STATUS_ABORTED and "refused: a trial period must be" in res.result.message, res
+    nothing = res.result.summary                     # not measured: NaN, never a 0 that reads as a result
+    assert nothing.index == 0 and math.isnan(nothing.cost) and all(math.isnan(x) for x in nothing.tracking_error)
 
-    # the service: a trial started with its index and t0, a second start refused naming why
-    start = ui.create_client(StartTrial, "/trial_action/start_trial")
-    wait_until(start.service_is_ready, 10.0, ros.spin, "start_trial")
-    fut = start.call_async(StartTrial.Request(period=0.2))
-    wait_until(fut.done, 10.0, ros.spin, "start_trial's answer")
-    got = fut.result()
-    assert got.accepted and got.trial == 3 and got.message == "trial 3 started (T = 0.2 s)", got
-    assert (got.t0.sec, got.t0.nanosec) == divmod(ctl.protocol.t0_ns, 10**9)
-    fut = start.call_async(StartTrial.Request(period=0.2))
-    wait_until(fut.done, 10.0, ros.spin, "the second start_trial's answer")
-    assert not fut.result().accepted and fut.result().message == "trial 3 is running", fut.result()
+    # the service, asked by two clients at once: one trial starts, its index and t0 those of the START the
+    # graph said; the other is told why not (busy, or the trial running), never "no answer"
+    starts = []
+    ui.create_subscription(TrialEvent, "/" + topics.TRIAL_EVENT,
+                           lambda m: starts.append(m) if m.kind == TrialEvent.START else None, topics.GRAPH_QOS)
+    other = ros.node("second_ui")
+    clients = [ui.create_client(StartTrial, "/trial_action/start_trial"),
+               other.create_client(StartTrial, "/trial_action/start_trial")]
+    wait_until(lambda: all(c.service_is_ready() for c in clients), 10.0, ros.spin, "start_trial")
+    futs = [c.call_async(StartTrial.Request(period=1.0)) for c in clients]
+    wait_until(lambda: all(f.done() for f in futs), 15.0, ros.spin, "start_trial's answers")
+    answers = [f.result() for f in futs]
+    won = [r for r in answers if r.accepted]
+    lost = [r for r in answers if not r.accepted]
+    assert len(won) == 1 and len(lost) == 1, answers
+    assert won[0].trial == 3 and won[0].message == "trial 3 started (T = 1 s)", won
+    wait_until(lambda: any(m.trial == 3 for m in starts), 5.0, ros.spin, "trial 3's START")
+    heard = next(m for m in starts if m.trial == 3)
+    assert (won[0].t0.sec, won[0].t0.nanosec) == (heard.t0.sec, heard.t0.nanosec)
+    assert lost[0].message in ("another request is being answered; ask again", "trial 3 is running"), lost
     wait_until(lambda: len(ctl.summaries) == 3, 10.0, ros.spin, "trial 3's end")
 
     fut = end.call_async(EndSession.Request(reason="the session's end"))

@@ -1,20 +1,25 @@
 """The trial action's server (``ros2 run aan_controller trial_action``, real time): ``run_trial``
-(``rehab_interfaces/action/RunTrial``: goal the trial's T, feedback its phase, elapsed time, running
-error and K(t), result its ``TrialSummary``; cancel aborts it and the robot holds), ``~/start_trial``
-(``rehab_interfaces/srv/StartTrial``: a trial started, its index and t0, or why not) and
-``~/end_session`` (``rehab_interfaces/srv/EndSession``), carried out by the controller's trial manager
-over ``trial_manager/command`` (``TrialCommand``) and heard back on ``trial_event``, ``trial_status``,
-``trial_summary`` and ``stiffness``.
+(``rehab_interfaces/action/RunTrial``: goal the trial's T, feedback its state, phase, elapsed time,
+running error and K(t), result its ``TrialSummary``; cancel aborts it and the robot holds),
+``~/start_trial`` (``rehab_interfaces/srv/StartTrial``: a trial started, its index and t0, or why not)
+and ``~/end_session`` (``rehab_interfaces/srv/EndSession``), carried out by the controller's trial
+manager over ``trial_manager/command`` (``TrialCommand``) and heard back on ``trial_event``,
+``trial_status``, ``trial_summary`` and ``stiffness``.
 
 A process of its own, not the controller's: a service's or an action's first answer to a new client
 holds its process while the RMW matches it (tens of ms here, docs/realtime.md), which must not be the
-control loop's. One goal at a time; a goal the trial manager refuses ends aborted with its reason.
-``~/start_trial`` waits for the trial manager's answer in its callback: the node runs on a
-multi-threaded executor, its callbacks reentrant, so that the answer can arrive meanwhile.
+control loop's. Every command it sends names itself and a number of its own (``client``), which the
+trial manager says back on the event it caused: an answer is never taken for another's. One goal at
+a time, one service answer at a time (a second is told so at once); a command nobody listens to is
+not sent; a goal whose start is not heard, or whose summary does not come, ends aborted and its trial
+is aborted too (a late start runs no trial nobody owns). The services wait for their answer in the
+callback: the node runs on a multi-threaded executor, its callbacks reentrant.
 """
 from __future__ import annotations
 
+import faulthandler
 import math
+import signal
 import threading
 
 import rclpy
@@ -28,81 +33,142 @@ from rehab_interfaces.action import RunTrial
 from rehab_interfaces.msg import StiffnessStamped, TrialCommand, TrialEvent, TrialStatus, TrialSummary
 from rehab_interfaces.srv import EndSession, StartTrial
 
-from rehab_runtime import topics
-
-from .trial_manager import command_text
+from rehab_runtime import runner, topics, typed
 
 #: s a goal waits beyond its trial's period for the summary before it ends aborted, naming the wait
 RESULT_GRACE_S = 30.0
-#: s ~/start_trial waits for the trial manager's answer on trial_event
+#: s a command waits for the trial manager's answer on trial_event
 ANSWER_S = 5.0
 #: s between the server's checks of a running goal (its feedback follows trial_status, at 10 Hz)
 POLL_S = 0.05
 
 
 class TrialActionServer(Node):
-    """``run_trial`` and ``~/end_session`` in front of the real-time trial manager (see the module)."""
+    """``run_trial``, ``~/start_trial`` and ``~/end_session`` in front of the real-time trial manager."""
 
     def __init__(self, **kwargs):
         super().__init__("trial_action", **kwargs)
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub = self.create_publisher(TrialCommand, topics.TRIAL_COMMAND, topics.COMMAND_QOS)
-        self.events: list = []                 # every TrialEvent heard, in order
-        self.summaries: dict = {}              # trial index → TrialSummary
+        self._heard = threading.Condition()    # guards events, summaries, waiters; notified on each event
+        self.events: list = []                 # (TrialEvent, len(summaries) when it came), in order
+        self.summaries: list = []              # TrialSummary, in order of arrival
+        self._waiters: list[Future] = []
+        self._sent = 0                         # commands sent: each names its number
+        self._asking = threading.Lock()        # one service answer at a time
         self.status: TrialStatus | None = None
         self.K = (math.nan,) * 4
         group = ReentrantCallbackGroup()
-        self._heard = threading.Condition()
         self.create_subscription(TrialEvent, topics.TRIAL_EVENT, self._on_event, topics.GRAPH_QOS, callback_group=group)
-        self.create_subscription(TrialSummary, topics.TRIAL_SUMMARY,
-                                 lambda m: (self.summaries.__setitem__(m.index, m), self._wake()), topics.GRAPH_QOS)
-        self.create_subscription(TrialStatus, topics.TRIAL_STATUS, self._on_status, 10)
-        self.create_subscription(StiffnessStamped, topics.STIFFNESS, lambda m: setattr(self, "K", tuple(m.k)), 10)
+        self.create_subscription(TrialSummary, topics.TRIAL_SUMMARY, self._on_summary, topics.GRAPH_QOS,
+                                 callback_group=group)
+        self.create_subscription(TrialStatus, topics.TRIAL_STATUS, self._on_status, 10, callback_group=group)
+        # K(t) comes with every command (hundreds a second): only the latest is kept, in a group of its own,
+        # so that it never queues the goal's own work behind it
+        self.create_subscription(StiffnessStamped, topics.STIFFNESS, lambda m: setattr(self, "K", tuple(m.k)),
+                                 topics.input_qos("best_effort"))
         self.active = None                     # the goal handle running, if any
-        self._waiters: list[Future] = []
-        self.create_timer(POLL_S, self._wake, clock=self.steady)
+        self.create_timer(POLL_S, self._wake, clock=self.steady, callback_group=group)
         self._server = ActionServer(self, RunTrial, "run_trial", execute_callback=self._execute,
-                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT)
-        self.create_service(EndSession, "~/end_session", self._on_end)
+                                    goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
+                                    callback_group=group)
+        self.create_service(EndSession, "~/end_session", self._on_end, callback_group=group)
         self.create_service(StartTrial, "~/start_trial", self._on_start, callback_group=group)
 
     # -- what the graph says ---------------------------------------------------------------------
     def _on_event(self, m: TrialEvent) -> None:
         with self._heard:
-            self.events.append(m)
+            self.events.append((m, len(self.summaries)))
             self._heard.notify_all()
+        self._wake()
+
+    def _on_summary(self, m: TrialSummary) -> None:
+        with self._heard:
+            self.summaries.append(m)
         self._wake()
 
     def _on_status(self, m: TrialStatus) -> None:
         self.status = m
         if self.active is not None and m.state == TrialStatus.RUNNING:
-            self.active.publish_feedback(RunTrial.Feedback(phase=m.state, elapsed=m.elapsed, error=m.error,
-                                                           stiffness=self.K))
+            self.active.publish_feedback(RunTrial.Feedback(state=m.state, phase=m.phase, elapsed=m.elapsed,
+                                                           error=m.error, stiffness=self.K))
 
     def _wake(self) -> None:
-        waiters, self._waiters = self._waiters, []
+        with self._heard:
+            waiters, self._waiters = self._waiters, []
         for f in waiters:
             if not f.done():
                 f.set_result(None)
 
     async def _next(self) -> None:
         f = Future()
-        self._waiters.append(f)
+        with self._heard:
+            self._waiters.append(f)
         await f
 
-    def _send(self, command: int, period: float = 0.0) -> TrialCommand:
-        m = TrialCommand(command=command, period=float(period), client=self.get_fully_qualified_name())
+    def ended(self) -> bool:
+        with self._heard:
+            return any(e.kind == TrialEvent.SESSION_END for e, _ in self.events)
+
+    def _send(self, command: int, period: float = 0.0) -> str:
+        """Send a command, named by this node and its number; returns it in words (what the trial
+        manager says back on the event it causes)."""
+        self._sent += 1
+        m = TrialCommand(command=command, period=float(period), client=f"{self.get_fully_qualified_name()} {self._sent}")
         m.header.stamp = self.get_clock().now().to_msg()
         self.pub.publish(m)
-        return m
+        return typed.command_text(m)
+
+    def _answer(self, seen: int, said: str, kinds) -> TrialEvent | None:
+        """The first event since ``seen`` that answers command ``said`` (its kind in ``kinds``)."""
+        return next((e for e, _ in self.events[seen:] if e.command == said and e.kind in kinds), None)
+
+    # -- the services ----------------------------------------------------------------------------
+    def _ask(self, command: int, period: float, kinds) -> tuple[TrialEvent | None, str]:
+        """Send ``command`` and wait (in this callback) for its answer; ``(event, "")`` or ``(None, why)``."""
+        if not self._asking.acquire(blocking=False):
+            return None, "another request is being answered; ask again"
+        try:
+            if self.pub.get_subscription_count() == 0:
+                return None, f"no trial manager listens on {self.pub.topic_name}"
+            with self._heard:
+                seen = len(self.events)
+            said = self._send(command, period)
+            with self._heard:
+                self._heard.wait_for(lambda: self._answer(seen, said, kinds) is not None, timeout=ANSWER_S)
+                e = self._answer(seen, said, kinds)
+            return (e, "") if e is not None else (None, f"no answer from the trial manager within {ANSWER_S:g} s")
+        finally:
+            self._asking.release()
+
+    def _on_start(self, request: StartTrial.Request, response: StartTrial.Response) -> StartTrial.Response:
+        """``~/start_trial``: answered once the trial manager said START (its index, t0) or REFUSED (why)."""
+        if self.active is not None:
+            response.accepted, response.message = False, "a trial runs through run_trial"
+            return response
+        e, why = self._ask(TrialCommand.START, request.period, (TrialEvent.START, TrialEvent.REFUSED))
+        if e is not None and e.kind == TrialEvent.START:
+            response.accepted, response.trial, response.t0 = True, e.trial, e.t0
+            response.message = f"trial {e.trial} started (T = {e.period:g} s)"
+        else:
+            response.accepted, response.message = False, e.reason if e is not None else why
+        return response
+
+    def _on_end(self, request: EndSession.Request, response: EndSession.Response) -> EndSession.Response:
+        """``~/end_session``: answered once the trial manager said SESSION_END (or why not)."""
+        e, why = self._ask(TrialCommand.END, 0.0, (TrialEvent.SESSION_END, TrialEvent.REFUSED))
+        response.accepted = e is not None and e.kind == TrialEvent.SESSION_END
+        response.message = ("the session ended" + (f" ({request.reason})" if request.reason else "")
+                            if response.accepted else (e.reason if e is not None else why))
+        return response
 
     # -- the action ------------------------------------------------------------------------------
     def _on_goal(self, goal: RunTrial.Goal) -> GoalResponse:
-        if self.active is not None:
-            self.get_logger().warning("run_trial: a goal is running; this one is rejected")
-            return GoalResponse.REJECT
-        if not (math.isfinite(goal.period) and goal.period >= 0.0):
-            self.get_logger().warning(f"run_trial: a period of {goal.period} s is no trial's")
+        why = ("a goal is running" if self.active is not None else
+               f"a period of {goal.period} s is no trial's" if not (math.isfinite(goal.period) and goal.period >= 0.0)
+               else "the session has ended" if self.ended() else None)
+        if why:
+            self.get_logger().warning(f"run_trial: goal rejected: {why}")
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
@@ -114,31 +180,36 @@ class TrialActionServer(Node):
             self.active = None
 
     async def _run(self, handle) -> RunTrial.Result:
-        seen = len(self.events)
-        said = command_text(self._send(TrialCommand.START, handle.request.period))
-        index, cancelled = None, False
+        if self.pub.get_subscription_count() == 0:
+            return self._end(handle, aborted=True, message=f"no trial manager listens on {self.pub.topic_name}")
+        with self._heard:
+            seen = len(self.events)
+        said = self._send(TrialCommand.START, handle.request.period)
+        index = after = cancel = None
         deadline = self.steady.now().nanoseconds + round(ANSWER_S * 1e9)      # until the start is heard
         while True:
-            for e in self.events[seen:]:
-                if index is None and e.kind == TrialEvent.REFUSED and e.command == said:
+            with self._heard:
+                new, seen = self.events[seen:], len(self.events)
+                found = next((s for s in self.summaries[after:] if s.index == index), None) if index else None
+            for e, summaries_then in new:
+                if index is None and e.command == said and e.kind == TrialEvent.REFUSED:
                     return self._end(handle, aborted=True, message=f"refused: {e.reason}")
-                if index is None and e.kind == TrialEvent.START:
-                    index = e.trial
+                if index is None and e.command == said and e.kind == TrialEvent.START:
+                    index, after = e.trial, summaries_then
                     deadline = self.steady.now().nanoseconds + round((e.period + RESULT_GRACE_S) * 1e9)
                 elif index is not None and e.trial == index and e.kind == TrialEvent.ABORT:
-                    return self._end(handle, aborted=True, cancelled=cancelled,
+                    return self._end(handle, aborted=True, cancelled=cancel is not None and e.command == cancel,
                                      message=f"trial {index} aborted" + (f": {e.reason}" if e.reason else ""))
                 elif e.kind == TrialEvent.SESSION_END:
                     return self._end(handle, aborted=True, message="the session ended")
-            seen = len(self.events)
-            if index is not None and index in self.summaries:
+            if found is not None:
                 result = self._end(handle, message=f"trial {index} done")
-                result.summary = self.summaries[index]
+                result.summary = found
                 return result
-            if handle.is_cancel_requested and not cancelled:
-                cancelled = True
-                self._send(TrialCommand.ABORT)       # the trial manager aborts it; its event ends the goal
+            if handle.is_cancel_requested and cancel is None:
+                cancel = self._send(TrialCommand.ABORT)     # the trial manager aborts it; its event ends the goal
             if self.steady.now().nanoseconds > deadline:
+                self._send(TrialCommand.ABORT)             # a late start, or a trial that never ends: not left running
                 return self._end(handle, aborted=True, message=(
                     f"no answer from the trial manager within {ANSWER_S:g} s" if index is None else
                     f"no summary of trial {index} within {RESULT_GRACE_S:g} s of its period"))
@@ -147,53 +218,17 @@ class TrialActionServer(Node):
     def _end(self, handle, aborted: bool = False, cancelled: bool = False, message: str = "") -> RunTrial.Result:
         (handle.canceled if cancelled else handle.abort if aborted else handle.succeed)()
         self.get_logger().info(f"run_trial: {message}")
-        return RunTrial.Result(aborted=aborted, message=message)
-
-    def _on_start(self, request: StartTrial.Request, response: StartTrial.Response) -> StartTrial.Response:
-        """``~/start_trial``: the START command sent; answered once the trial manager said START (its
-        index, t0) or REFUSED (why), or after :data:`ANSWER_S` without either."""
-        if self.active is not None:
-            response.accepted, response.message = False, "a trial runs through run_trial"
-            return response
-        with self._heard:
-            seen = len(self.events)
-        said = command_text(self._send(TrialCommand.START, request.period))
-        answer = None
-
-        def answered() -> bool:
-            nonlocal answer, seen
-            for e in self.events[seen:]:
-                if e.kind == TrialEvent.START or (e.kind == TrialEvent.REFUSED and e.command == said):
-                    answer = e
-                    return True
-            seen = len(self.events)
-            return False
-
-        with self._heard:
-            self._heard.wait_for(answered, timeout=ANSWER_S)
-        if answer is None:
-            response.accepted, response.message = False, f"no answer from the trial manager within {ANSWER_S:g} s"
-        elif answer.kind == TrialEvent.START:
-            response.accepted, response.trial, response.t0 = True, answer.trial, answer.t0
-            response.message = f"trial {answer.trial} started (T = {answer.period:g} s)"
-        else:
-            response.accepted, response.message = False, answer.reason
-        return response
-
-    def _on_end(self, request: EndSession.Request, response: EndSession.Response) -> EndSession.Response:
-        """``~/end_session``: the END command sent (the trial manager's ``session_end`` says it took it)."""
-        self._send(TrialCommand.END)
-        response.accepted, response.message = True, "end of the session asked" + (
-            f" ({request.reason})" if request.reason else "")
-        return response
+        return RunTrial.Result(summary=typed.unmeasured_summary(), aborted=aborted, message=message)
 
 
 def main(args=None):
+    faulthandler.register(signal.SIGUSR1, all_threads=True)     # a session asks a silent process where it is
+    runner.die_with_parent()                                   # no process outlives its session
     rclpy.init(args=args)
     node = None
     try:
         node = TrialActionServer()
-        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=2))
+        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=3))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

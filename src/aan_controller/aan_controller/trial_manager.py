@@ -15,14 +15,6 @@ from rehab_runtime import topics, typed
 STATUS_PERIOD_S = 0.1
 
 
-def command_text(msg: TrialCommand) -> str:
-    """A ``TrialCommand`` in words, as a refusal names it: ``start 0.5 (from /trial_action)``."""
-    verb = {TrialCommand.START: "start", TrialCommand.ABORT: "abort", TrialCommand.END: "end"}.get(
-        msg.command, f"command {msg.command}")
-    period = f" {msg.period:g}" if msg.command == TrialCommand.START and msg.period != 0.0 else ""
-    return verb + period + (f" (from {msg.client})" if msg.client else "")
-
-
 class TrialManager:
     """The trial manager's part of :class:`realtime_controller.RealtimeController`: commands, the clock
     and the safety state translated into calls of the core's :class:`aan_core.trials.TrialProtocol`
@@ -38,25 +30,28 @@ class TrialManager:
         """One ``TrialEvent`` of ``kind`` now (node clock); ``fields``: :func:`rehab_runtime.typed.event_msg`'s."""
         self.pub_event.publish(typed.event_msg(kind, self.get_clock().now().nanoseconds, **fields))
 
-    def start_trial(self, period: float | None = None) -> str:
+    def start_trial(self, period: float | None = None, command: str = "") -> str:
         """Start the next trial now (node clock), of ``period`` s (default :attr:`period`); returns what
-        happened, raises ValueError why not (:meth:`aan_core.trials.TrialProtocol.start` decides)."""
+        happened, raises ValueError why not (:meth:`aan_core.trials.TrialProtocol.refusal` decides, before
+        anything changes). ``command``: the command that asked, in words, said back on its start."""
         if self.done:
             raise ValueError("the session has ended")
         T = self.period if period is None else period
-        # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
-        t0 = self.protocol.start(self.get_clock().now().nanoseconds, T,
-                                 fault=self.fault_text() if self.ctl.fault else None,
-                                 stop=self.stop.reason if self.stop.engaged else None)
+        if why := self.protocol.refusal(T, fault=self.fault_text() if self.ctl.fault else None,
+                                        stop=self.stop.reason if self.stop.engaged else None):
+            raise ValueError(why)
         changed = self.apply_pending()
         self.ctl.start(T)
+        self.last_error = None
+        # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
+        t0 = self.protocol.start(self.get_clock().now().nanoseconds, T)
         index = self.protocol.index
-        self.event("start", trial=index, period=T, t0_ns=t0, changed=changed)
+        self.event("start", trial=index, period=T, t0_ns=t0, changed=changed, command=command)
         self.progressed()
         return f"trial {index} started (T = {T:g} s)"
 
-    def abort_trial(self) -> str:
-        index = self.end_trial_early()
+    def abort_trial(self, command: str = "") -> str:
+        index = self._dropped(self.protocol.abort(self.steady.now().nanoseconds), None, command)
         self.collect_if_due()          # served between two states: no command waits on the collector
         return f"trial {index} aborted; the next start runs it again"
 
@@ -66,9 +61,10 @@ class TrialManager:
         (:meth:`collect_if_due`: after the next command, not before it). Returns its index (1-based)."""
         return self._dropped(self.protocol.abort(self.steady.now().nanoseconds), reason)
 
-    def _dropped(self, index: int, reason: str | None) -> int:
+    def _dropped(self, index: int, reason: str | None, command: str = "") -> int:
         self.ctl.abort()
-        self.event("abort", trial=index, reason=reason or "")
+        self.last_error = None
+        self.event("abort", trial=index, reason=reason or "", command=command)
         self._collect_due = True
         return index
 
@@ -78,7 +74,7 @@ class TrialManager:
             self._collect_due = False
             self.collect_garbage()
 
-    def end_session(self) -> str:
+    def end_session(self, command: str = "") -> str:
         """End the session: ``session_end`` on trial_event, then go on holding the robot (answering its
         states) until it stops publishing or :data:`realtime_controller.ENDING_S` has passed, and only then finish: a
         robot that took a little longer to hear the end never meets a silent controller."""
@@ -93,7 +89,7 @@ class TrialManager:
         if self.last_state is not None:
             self.end_pose = self.stop.pose if self.stop.engaged else self.last_state[0]
             self._send_end_hold(self.last_stamp, *self.last_state)
-        self.event("session_end", counters=self.counters())
+        self.event("session_end", counters=self.counters(), command=command)
         self.ending_at = self.steady.now().nanoseconds
         self.publish_status("ended")
         return said + f"session ended after {len(self.summaries)} trial(s)"
@@ -123,11 +119,11 @@ class TrialManager:
     def on_command(self, msg: TrialCommand) -> None:
         """``trial_manager/command``: START (of ``period`` s, 0: :attr:`period`), ABORT or END; what
         cannot be done is refused on ``trial_event`` (REFUSED, the command in words and why) and counted."""
-        said = command_text(msg)
+        said = typed.command_text(msg)
         if msg.command == TrialCommand.START:
-            ok, text = self._do(self.start_trial, msg.period if msg.period != 0.0 else None)
+            ok, text = self._do(self.start_trial, msg.period if msg.period != 0.0 else None, said)
         elif msg.command in (TrialCommand.ABORT, TrialCommand.END):
-            ok, text = self._do(self.abort_trial if msg.command == TrialCommand.ABORT else self.end_session)
+            ok, text = self._do(self.abort_trial if msg.command == TrialCommand.ABORT else self.end_session, said)
         else:
             ok, text = False, f"unknown trial manager command {msg.command} (START 0, ABORT 1, END 2)"
             self.get_logger().warning(text)
@@ -160,14 +156,13 @@ class TrialManager:
             return
         p = self.protocol
         running = p.running
-        phase = None
-        if running and self.last_stamp is not None:
-            phase = max(0.0, (self.last_stamp - p.t0_ns) / 1e9)
+        # during the lead before t0 the trial runs but has no phase yet: phase and elapsed unknown (NaN)
+        phase = p.phase(self.last_stamp) if self.last_stamp is not None else None
         if p.state == ENDED:
             state = "ended"
         now = self.get_clock().now().nanoseconds
         self.pub_status.publish(typed.status_msg(
             state or ("running" if running else "idle"), now, trial=p.index,
             trials_done=p.done, phase=phase, period=p.period if running else self.period,
-            elapsed=(now - p.t0_ns) / 1e9 if running else None,
+            elapsed=(now - p.t0_ns) / 1e9 if running and now >= p.t0_ns else None,
             error=self.last_error if running and self.last_error else None, commands=self.commands))

@@ -50,20 +50,27 @@ class TrialProtocol:
     def running(self) -> bool:
         return self.state == RUNNING
 
-    def start(self, now_ns: int, period: float, *, fault: str | None = None, stop: str | None = None) -> int:
-        """Start trial :attr:`index` of ``period`` s now; returns its t0 (``now_ns`` + lead). Refused,
-        in this order: a period no trial can have, the session's end, a running trial, the velocity
-        fault (``fault``: its text), the protective stop (``stop``: its reason)."""
+    def refusal(self, period: float, *, fault: str | None = None, stop: str | None = None) -> str | None:
+        """Why trial :attr:`index` of ``period`` s cannot start now, or None. In this order: a period no
+        trial can have, the session's end, a running trial, the velocity fault (``fault``: its text),
+        the protective stop (``stop``: its reason)."""
         if not (math.isfinite(period) and 0.0 < period <= self.max_period):
-            raise Refused(f"a trial period must be a number of seconds in (0, {self.max_period:g}]")
+            return f"a trial period must be a number of seconds in (0, {self.max_period:g}]"
         if self.state == ENDED:
-            raise Refused("the session has ended")
+            return "the session has ended"
         if self.state == RUNNING:
-            raise Refused(f"trial {self.index} is running")
+            return f"trial {self.index} is running"
         if fault:
-            raise Refused(fault)
+            return fault
         if stop:
-            raise Refused(f"the protective stop is engaged ({stop}); safety_reset releases it")
+            return f"the protective stop is engaged ({stop}); safety_reset releases it"
+        return None
+
+    def start(self, now_ns: int, period: float, *, fault: str | None = None, stop: str | None = None) -> int:
+        """Start trial :attr:`index` of ``period`` s now; returns its t0 (``now_ns`` + lead).
+        :class:`Refused` with :meth:`refusal`'s reason."""
+        if why := self.refusal(period, fault=fault, stop=stop):
+            raise Refused(why)
         self.state, self.period, self.t0_ns = RUNNING, float(period), now_ns + self.lead_ns
         return self.t0_ns
 

@@ -175,7 +175,7 @@ class SessionSupervisor(Node):
         partition or not. A parameter set or a service call to that name may reach either (one answered
         "failed" while the graph's applied it): said once, named in the result, fatal under --strict."""
         ns = self.get_namespace()
-        graph = {trust.qualified(n, ns) for n in P.ALL_CORE}
+        graph = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")}
         seen: dict = {}
         for name, space in self.get_node_names_and_namespaces():
             fq = trust.qualified(name, space)

@@ -16,12 +16,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 
 from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
 from rclpy.node import Node
 from rehab_interfaces.action import RunTrial
-from rehab_interfaces.msg import TrialCommand, TrialStatus
+from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialStatus
 from rehab_interfaces.srv import EndSession
 
 from rehab_runtime import topics, typed
@@ -52,11 +53,12 @@ def cmd_start(node: Node, ex, a) -> int:
                                       lambda m: period.__setitem__(0, period[0] or m.period), 10)
     sent = client.send_goal_async(RunTrial.Goal(period=a.period),
                                   feedback_callback=lambda f: print(_bar(f.feedback, period[0]), end="", flush=True))
-    _spin_for(ex, FIND_S, sent.done)
-    handle = sent.result() if sent.done() else None
-    if handle is None or not handle.accepted:
-        print("the trial action rejected the goal (a trial is running through it, or the period is no trial's)",
-              file=sys.stderr)
+    if not _spin_for(ex, FIND_S, sent.done):
+        raise ToolError(f"the trial action did not answer the goal within {FIND_S:g} s")
+    handle = sent.result()
+    if not handle.accepted:
+        print("the trial action rejected the goal (a goal is running, the session has ended, or the period is "
+              "no trial's: its log says which)", file=sys.stderr)
         return 1
     got = handle.get_result_async()
     try:
@@ -82,14 +84,25 @@ def cmd_start(node: Node, ex, a) -> int:
 
 
 def cmd_abort(node: Node, ex, a) -> int:
+    """The ABORT command; done when the trial manager's ABORT (or REFUSED) names this command."""
     topic = _name(a.robot, topics.TRIAL_COMMAND)
     pub = node.create_publisher(TrialCommand, topic, topics.COMMAND_QOS)
+    heard = []
+    node.create_subscription(TrialEvent, _name(a.robot, topics.TRIAL_EVENT), heard.append, topics.GRAPH_QOS)
     if not _spin_for(ex, FIND_S, lambda: pub.get_subscription_count() > 0):
         raise ToolError(f"nobody subscribes to {topic} within {FIND_S:g} s: no real-time controller")
-    pub.publish(TrialCommand(command=TrialCommand.ABORT, client=node.get_fully_qualified_name()))
-    _spin_for(ex, 0.3)
-    print(f"abort sent on {topic} (trial_event says whether a trial was running)")
-    return 0
+    msg = TrialCommand(command=TrialCommand.ABORT, client=f"{node.get_fully_qualified_name()} {time.monotonic_ns()}")
+    said = typed.command_text(msg)
+    pub.publish(msg)
+    answer = lambda: next((e for e in heard if e.command == said), None)      # noqa: E731
+    if not _spin_for(ex, FIND_S, lambda: answer() is not None):
+        raise ToolError(f"no answer from the trial manager within {FIND_S:g} s")
+    e = answer()
+    if e.kind == TrialEvent.ABORT:
+        print(f"trial {e.trial} aborted (the robot holds; the next start runs it again)")
+        return 0
+    print(f"not aborted: {e.reason}", file=sys.stderr)
+    return 1
 
 
 def cmd_status(node: Node, ex, a) -> int:

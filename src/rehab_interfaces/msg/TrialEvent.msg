@@ -15,6 +15,6 @@ builtin_interfaces/Time t0   # START in real time: the trial's phase 0 on the no
 float64 period           # START in real time: the trial's duration T, s; 0 otherwise
 int64 tick               # lockstep: the plant's tick of the boundary; -1 in real time
 string reason            # ABORT: why (empty: an operator's abort); REFUSED: why not; FAULT: the fault
-string command           # REFUSED: the command refused, in words ("start 0.5 (from /trial_action)")
+string command           # the command that caused it, in words ("start 0.5 (from /trial_action 3)"): START, ABORT, SESSION_END, REFUSED
 rcl_interfaces/Parameter[] changed      # START: the therapist's parameters in force from this trial on
 diagnostic_msgs/KeyValue[] counters     # SESSION_END: the deciding node's counters (rehab_runtime.plain)

@@ -21,7 +21,9 @@ _FLOAT = re.compile(r"-?(\d+\.\d*|\d*\.\d+|\d+)(e[-+]?\d+)?\Z|-?inf\Z|nan\Z", re
 
 
 def text(value) -> str:
-    """The plain text of a scalar (see the module's rules)."""
+    """The plain text of a scalar (see the module's rules); a numpy scalar as the Python one it holds."""
+    if hasattr(value, "dtype") and hasattr(value, "item"):
+        value = value.item()
     if value is None:
         return ""
     if isinstance(value, bool):
@@ -29,7 +31,7 @@ def text(value) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else str(value)
+        return float.__repr__(value) if math.isfinite(value) else str(float(value))
     return str(value)
 
 

@@ -13,7 +13,7 @@ import math
 
 from rclpy.parameter import Parameter
 
-from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialEvent, TrialStatus, TrialSummary
+from rehab_interfaces.msg import SafetyEvent, StiffnessStamped, TrialCommand, TrialEvent, TrialStatus, TrialSummary
 
 from . import keyvalues
 from .msgs import ns_of, stamp_of
@@ -68,6 +68,19 @@ def summary_msg(summary: dict, *, stamp, law: str, period: float, out: TrialSumm
         setattr(m, k, _f(summary.get(k)))
     m.stiffness_limited_ticks = int(summary["stiffness_limited_ticks"])
     m.velocity_fault = bool(summary["velocity_fault"])
+    return m
+
+
+def unmeasured_summary() -> TrialSummary:
+    """A ``TrialSummary`` of a trial that did not end (an aborted goal's result): index 0, every value
+    NaN, never a 0 that reads as measured."""
+    m = TrialSummary(index=0, has_w=False, w=NAN, stiffness_limited_ticks=0, velocity_fault=False)
+    for k in _VECTORS:
+        setattr(m, k, NAN2)
+    for k in _MATRICES:
+        setattr(m, k, (NAN,) * 4)
+    for k in _SCALARS:
+        setattr(m, k, NAN)
     return m
 
 
@@ -153,6 +166,15 @@ def status_dict(m: TrialStatus) -> dict:
     return {"state": STATUS_NAMES.get(m.state, f"state {m.state}"), "trial": int(m.trial),
             "trials_done": int(m.trials_done), "phase_s": _opt(m.phase), "period_s": float(m.period),
             "elapsed_s": _opt(m.elapsed), "tracking_error": _vec(m.error), "commands": int(m.commands)}
+
+
+def command_text(msg: TrialCommand) -> str:
+    """A ``TrialCommand`` in words, as the trial manager says it back on the event it causes (its
+    ``command`` field): ``start 0.5 (from /trial_action 3)``."""
+    verb = {TrialCommand.START: "start", TrialCommand.ABORT: "abort", TrialCommand.END: "end"}.get(
+        msg.command, f"command {msg.command}")
+    period = f" {msg.period:g}" if msg.command == TrialCommand.START and msg.period != 0.0 else ""
+    return verb + period + (f" (from {msg.client})" if msg.client else "")
 
 
 def stiffness_msg(K, stamp, out: StiffnessStamped | None = None) -> StiffnessStamped:
