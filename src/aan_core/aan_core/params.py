@@ -374,6 +374,11 @@ VIEW_PARAMS: tuple[Param, ...] = (
        scenario=False),
     _p("all_namespaces", "bool", False, "", "Also serve the topics outside the view's own namespace (another robot's)",
        _VIEW, scenario=False),
+    _p("client_publish", "bool", False, "", "Let Foxglove clients publish to the operator topics of the view's "
+       "namespace (e_stop, safety_reset, trial_manager/command) and to nothing else", _VIEW, scenario=False),
+    _p("publish_namespaces", "string_array", (".",), "", "With client_publish: the namespaces whose operator topics "
+       "clients may publish to ('.': the view's own; a relative name is under it), e.g. [/finger1, /finger2] for a "
+       "view of several robots", _VIEW, scenario=False),
 )
 
 

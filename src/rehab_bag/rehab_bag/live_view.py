@@ -71,14 +71,6 @@ SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
 #: the encodings a client may publish in: JSON first, as a client picks the first of them it can write
 #: and JSON needs no message definition on its side (a CDR writer needs the type's)
 PUBLISH_ENCODINGS = ("json", "cdr")
-#: not in aan_core.params.VIEW_PARAMS (another owner's): declared with the same machinery
-CLIENT_PUBLISH = P.Param("client_publish", "bool", False, "", "Let Foxglove clients publish to the operator topics "
-                         "of the view's namespace (e_stop, safety_reset, trial_manager/command) and to nothing else",
-                         (P.VIEW,), scenario=False)
-PUBLISH_NAMESPACES = P.Param("publish_namespaces", "string_array", (".",), "", "With client_publish: the namespaces "
-                             "whose operator topics clients may publish to ('.': the view's own; a relative name is "
-                             "under it), e.g. [/finger1, /finger2] for a view of several robots", (P.VIEW,),
-                             scenario=False)
 #: s the view waits, before it listens, for its operator publishers to match a reader each
 OPERATOR_MATCH_S = 5.0
 #: s a closing connection of the front waits for the other side's close (the view stopping, a client
@@ -282,7 +274,7 @@ class LiveViewNode(Node):
     def __init__(self, node_name: str = P.VIEW, **kwargs):
         kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
         super().__init__(node_name, **kwargs)
-        v = rosparams.declare(self, [*P.VIEW_PARAMS, CLIENT_PUBLISH, PUBLISH_NAMESPACES])
+        v = rosparams.declare(self, P.VIEW_PARAMS)
         self._all_namespaces = v["all_namespaces"]
         self._rate = v["max_rate"]     # per topic, Hz (0: every message)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

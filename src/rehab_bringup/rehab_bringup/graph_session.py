@@ -29,7 +29,7 @@ from . import environment
 from . import hosts as two_hosts
 from .errors import GraphFault, NoAnswer, SessionError, VerdictError
 from .lifecycle import LifecycleManager
-from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, TrialAction, TwoHosts
+from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, TrialAction, TwoHosts, View
 from .processes import Processes, clean_stale_shm, fifo_priority_error
 from .result import SessionResult, realtime_verdict
 from .states import Phase
@@ -139,7 +139,7 @@ class Options:
     priority: int | None = None
     namespace: str = "/"
     hosts: str | None = None        # discovery across two hosts
-    view: int | None = None         # the live view's port
+    view: View | None = None        # the live view: its port, whether clients may publish
 
 
 @dataclass
