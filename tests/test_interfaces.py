@@ -78,7 +78,7 @@ def test_the_start_service_and_the_trial_action_between_plain_rclpy_nodes(ros):
     server.create_service(StartTrial, "start_trial", start)
 
     def execute(handle):
-        fb = RunTrial.Feedback(phase=TrialStatus.RUNNING, elapsed=0.25)
+        fb = RunTrial.Feedback(state=TrialStatus.RUNNING, phase=0.25, elapsed=0.25)
         handle.publish_feedback(fb)
         if handle.is_cancel_requested:
             handle.canceled()
@@ -102,4 +102,4 @@ def test_the_start_service_and_the_trial_action_between_plain_rclpy_nodes(ros):
     wait_until(res.done, 10.0, ros.spin, "the result")
     result = res.result().result
     assert result.summary.index == 2 and result.message == "done" and not result.aborted
-    assert feedback and feedback[0].elapsed == 0.25
+    assert feedback and (feedback[0].state, feedback[0].phase, feedback[0].elapsed) == (TrialStatus.RUNNING, 0.25, 0.25)
