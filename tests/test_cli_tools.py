@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -107,6 +108,11 @@ def test_topic_and_run_against_a_running_session(tmp_path):
             time.sleep(0.05)
         assert mine, "the session's domain record never appeared"
         domain = next(iter(mine))
+        # the graph up (its first trial said): on a busy machine its nodes come well after the domain's record
+        lines: list = []
+        threading.Thread(target=lambda: lines.extend(iter(session.stdout.readline, "")), daemon=True).start()
+        wait_until(lambda: any(ln.startswith("trial 1/") for ln in lines) or session.poll() is not None, 120,
+                   what="the session's first trial")
         listing = _tool("rehab_cli.topic", "--domain", str(domain), "list")
         assert listing.returncode == 0, listing.stderr
         types = {line.split()[0]: line.split()[-1] for line in listing.stdout.splitlines()[1:]}
@@ -121,7 +127,7 @@ def test_topic_and_run_against_a_running_session(tmp_path):
         assert run.returncode == 2 and "unknown parameter 'controller.gama'" in run.stderr + run.stdout
     finally:
         session.terminate()
-        session.communicate(timeout=120)
+        session.wait(timeout=120)           # its output is read by the thread above
 
 
 def _session_domain(session, deadline_s: float = 60.0) -> int:

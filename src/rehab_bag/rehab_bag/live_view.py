@@ -72,7 +72,7 @@ SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")
 #: and JSON needs no message definition on its side (a CDR writer needs the type's)
 PUBLISH_ENCODINGS = ("json", "cdr")
 #: s the view waits, before it listens, for its operator publishers to match a reader each
-OPERATOR_MATCH_S = 5.0
+OPERATOR_MATCH_S = 20.0
 #: s a closing connection of the front waits for the other side's close (the view stopping, a client
 #: that no longer reads): then the connection is dropped, as the SDK's server drops one at once
 CLOSE_TIMEOUT_S = 2.0
@@ -365,15 +365,18 @@ class LiveViewNode(Node):
             self._server.broadcast_time(now)
 
     def _await_operator_readers(self) -> None:
-        """Before the server listens: each operator publisher matched with a reader, for
-        :data:`OPERATOR_MATCH_S` at most (discovery runs in DDS's own threads). A volatile writer's
+        """Before the server listens: each operator publisher matched with every reader discovery
+        knows of (at least one), for :data:`OPERATOR_MATCH_S` at most (discovery runs in DDS's own
+        threads; one reader is not enough: the session's own watch of the topic matched first on a busy
+        machine, and a client's e-stop then reached it and no node). A volatile writer's
         sample reaches only the readers it has matched: a client that publishes the moment the URL is
         out would otherwise lose its e-stop to discovery still under way (measured in a real-time
         session: published 31 ms after the URL, heard by no node). Where no reader is yet (a view
         started before its graph), it goes on, and says so."""
         deadline = time.monotonic() + OPERATOR_MATCH_S
         waiting = threading.Event()
-        while (alone := [t for t, (_, _, pub) in self._operator.items() if pub.get_subscription_count() == 0]) \
+        while (alone := [t for t, (_, _, pub) in self._operator.items()
+                         if not 0 < self.count_subscribers(pub.topic_name) <= pub.get_subscription_count()]) \
                 and time.monotonic() < deadline:
             waiting.wait(0.02)
         if alone:
