@@ -28,6 +28,9 @@ import dataclasses
 import json
 import math
 import os
+import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -279,3 +282,17 @@ def way_down(bag) -> tuple[dict, dict]:
                     values = {kv.key: json.loads(kv.value) for kv in m.values}
                     stops.setdefault(values["node"], values["reason"])
     return {ns: sorted(t, key=t.get) for ns, t in began.items()}, stops
+
+
+def session_with_view(*argv) -> tuple:
+    """``python -m rehab_bringup.session ARGV`` (with ``--view``), its output read line by line in a
+    thread, once the live view's URL is out; fails with the output if the session ends first.
+    Returns ``(process, lines, url)``."""
+    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", *argv],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
+               what="the live view's URL")
+    assert p.poll() is None, "".join(lines)[-3000:]
+    return p, lines, next(ln for ln in lines if ln.startswith("live view: ")).split()[2]

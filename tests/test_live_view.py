@@ -32,7 +32,7 @@ from aan_core import scenario
 from rehab_bag.live_view import SUBPROTOCOLS, LiveViewNode
 from rehab_runtime import msgs, topics, typed
 
-from helpers import assert_equal_to_offline, children_of, comparable, sample_summary, wait_until
+from helpers import assert_equal_to_offline, children_of, comparable, sample_summary, session_with_view, wait_until
 
 PROTOCOL = "foxglove.sdk.v1"
 WANT = ("/joint_states", "/stiffness")
@@ -41,15 +41,8 @@ WANT = ("/joint_states", "/stiffness")
 def _session(tmp_path, *extra):
     """``./rehab session paper-3.1a --view 0`` (2 trials, recorded), its output read line by line."""
     out, bag = tmp_path / "view.json", tmp_path / "view.mcap"
-    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "paper-3.1a", "--view", "0",
-                          "--set", "trials=2", "--bag", str(bag), "--json", str(out), *extra],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
-    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
-               what="the live view's URL")
-    assert p.poll() is None, "".join(lines)[-3000:]
-    url = next(ln for ln in lines if ln.startswith("live view: ")).split()[2]
+    p, lines, url = session_with_view("paper-3.1a", "--view", "0", "--set", "trials=2", "--bag", str(bag),
+                                      "--json", str(out), *extra)
     return p, lines, url, out, bag
 
 
@@ -330,16 +323,9 @@ def test_one_view_serves_every_robot_of_a_session_under_its_namespace(tmp_path):
     /b/joint_states), then publishes robot a's e-stop: robot a's session fails naming it, robot b's
     (its e-stop never touched) ends with its trials; the view's log names its URL once."""
     out = tmp_path / "robots.json"
-    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "--robot", "a=paper-3.1a",
-                          "--robot", "b=paper-3.1a", "--view", "0", "--view-publish", "--set", "trials=2",
-                          "--set", "trial_period=1.0", "--no-bag", "--json", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
-    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
-               what="the live view's URL")
-    assert p.poll() is None, "".join(lines)[-3000:]
-    url = next(ln for ln in lines if ln.startswith("live view: ")).split()[2]
+    p, lines, url = session_with_view("--robot", "a=paper-3.1a", "--robot", "b=paper-3.1a", "--view", "0",
+                                      "--view-publish", "--set", "trials=2", "--set", "trial_period=1.0", "--no-bag",
+                                      "--json", str(out))
     want = {"/a/joint_states", "/b/joint_states", "/a/stiffness", "/b/stiffness"}
     seen: set = set()
     with connect(url, subprotocols=[PROTOCOL], open_timeout=10, max_size=None) as ws:

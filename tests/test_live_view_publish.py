@@ -11,8 +11,6 @@ import re
 import shutil
 import struct
 import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -30,7 +28,7 @@ from rehab_bag.live_view import SDK_SUBPROTOCOL, LiveViewNode
 from rehab_interfaces.msg import SafetyEvent, TrialCommand
 from rehab_runtime import topics
 
-from helpers import wait_until
+from helpers import session_with_view, wait_until
 
 
 def _view(ros, *params, ns=None):
@@ -161,19 +159,13 @@ def _realtime_session(tmp_path):
     a gentle start and a lenient command watchdog, as test_session's real-time test: the only stop
     here is the client's), its output read line by line."""
     out, bag = tmp_path / "rt.json", tmp_path / "rt.mcap"
-    p = subprocess.Popen([sys.executable, "-u", "-m", "rehab_bringup.session", "paper-3.1a", "--mode", "realtime",
-                          "--layout", "sides", "--view", "0", "--view-publish", "--set", "trials=3",
-                          "--set", "trial_period=2.0", "--set", "dt=0.002", "--set", "metrics.sample_period=0.01",
-                          "--set", "initial.q=[1.3, 0.2]", "--set", "initial.dq=[0.0, 0.0]",
-                          "--set", "watchdog.command_timeout=5.0",
-                          "--bag", str(bag), "--json", str(out), "--timeout", "180"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
-    wait_until(lambda: p.poll() is not None or any(ln.startswith("live view: ws://") for ln in lines), 120,
-               what="the live view's URL")
-    assert p.poll() is None, "".join(lines)[-3000:]
-    return p, lines, next(ln for ln in lines if ln.startswith("live view: ")).split()[2], out, bag
+    p, lines, url = session_with_view("paper-3.1a", "--mode", "realtime",
+                                      "--layout", "sides", "--view", "0", "--view-publish", "--set", "trials=3",
+                                      "--set", "trial_period=2.0", "--set", "dt=0.002", "--set", "metrics.sample_period=0.01",
+                                      "--set", "initial.q=[1.3, 0.2]", "--set", "initial.dq=[0.0, 0.0]",
+                                      "--set", "watchdog.command_timeout=5.0",
+                                      "--bag", str(bag), "--json", str(out), "--timeout", "180")
+    return p, lines, url, out, bag
 
 
 @pytest.mark.system
