@@ -396,7 +396,7 @@ class _Holder(RobotSafety):
         self.values = sc.values
         self.state = ((0.5, 0.3), (0.1, -0.2), None, 7)
         self.errors, self.events, self.ended, self.refuse = [], [], [], refuse
-        self.make_stop(link_constants(sc.robot), 5.0)
+        self.make_stop(link_constants(sc.robot), 5.0, sc.dt)
 
     def get_logger(self):
         return types.SimpleNamespace(error=self.errors.append)

@@ -14,6 +14,7 @@ The robot is the test's own: the core's RK4 step (``aan_core.robot.rk4_step``), 
 each step, paper-3.1a's constant patient torque added."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.parameter import Parameter
@@ -163,10 +164,11 @@ def test_states_too_old_from_the_future_or_out_of_order_are_refused_and_counted(
 
 # --- the plant ---------------------------------------------------------------------------------------
 
-def _plant(ros, sc):
-    """The real-time plant of ``sc``, configured, active and started (tick 0 out), then on the test's
-    clocks: :func:`_step` steps it; every state it publishes is kept in ``node.states`` (stamp ns)."""
-    over = inprocess.parameter_overrides(sc, P.PLANT, {"graph.mode": "realtime", "graph.autostart": False})
+def _plant(ros, sc, **extra):
+    """The real-time plant of ``sc`` (``extra``: its parameters beyond the scenario's), configured, active
+    and started (tick 0 out), then on the test's clocks: :func:`_step` steps it; every state it publishes
+    is kept in ``node.states`` (stamp ns)."""
+    over = inprocess.parameter_overrides(sc, P.PLANT, {"graph.mode": "realtime", "graph.autostart": False, **extra})
     node = RealtimeRobotSim(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
     ros.nodes.append(node)
     node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
@@ -242,3 +244,83 @@ def test_a_deadline_is_missed_when_no_answer_is_in_by_the_next_step_counted_in_t
     # the robot reset at t0 (its first step from there), then every step's state in the trial counts
     assert node.resets == 1 and node.trial_steps == 11, (node.resets, node.trial_steps)
     assert node.missed == len(late), node.missed
+
+
+def test_commands_that_arrive_on_time_but_answer_old_states_latch_the_stop(ros):
+    """A controller working through a backlog (after a stall of its process) sends a command every step,
+    each answering a state long past: stale by the age of the state it answers, by both the plant's steps
+    and time, not by its arrival; an answer one state old is not."""
+    sc = scenario.load("paper-3.1a", SC)
+    dt_ns, timeout = round(sc.dt * 1e9), sc.values["watchdog.command_timeout"]
+    behind = int(timeout / sc.dt + 1e-9)              # states behind: 10 at 2 ms / 20 ms, at the bound
+    node = _plant(ros, sc)
+    for k in range(3 * behind):
+        _step(node, dt_ns)
+        answered = node.states[max(0, len(node.states) - behind)]      # at the next step: behind states old
+        node.command_callback(msgs.joint_state(msgs.stamp_of(answered), node.names, effort=(0.5, 0.2)))
+    assert not node.stop.engaged, node.stop.reason    # exactly at the bound: not stale
+    node.command_callback(msgs.joint_state(msgs.stamp_of(node.states[-1 - behind]), node.names, effort=(0.5, 0.2)))
+    _step(node, dt_ns)                                  # that answer is one state older than the bound
+    assert node.stop.engaged and f"answers a state {behind + 1} steps" in node.stop.reason, node.stop.reason
+
+
+def _runaway(ros, dt: float, rng, over=None):
+    """The red-team's case on the real plant class: a controller that drives joint 1 (or 2, or both) to
+    60-95 rad/s (below the plant's own guard), then (its velocity fault) commands its hold G(q) − d q̇ (``limits.fault_damping``) on
+    states 10-40 ms old, one command per step, as a stalled controller's backlog does. Returns the
+    largest joint speed after the controller's fault and the seconds from it to standstill (None: none
+    within 3 s), and the node."""
+    sc = scenario.load("paper-3.1a", {**SC, "dt": dt, "metrics.sample_period": 0.02})
+    node = _plant(ros, sc, **(over or {}))
+    trace, publish = [], node.pub_state.publish
+    node.pub_state.publish = lambda m: (trace.append((m.header.stamp, tuple(m.position), tuple(m.velocity))),
+                                        publish(m))
+    link, d, dt_ns = link_constants(sc.robot), sc.values["limits.fault_damping"], round(dt * 1e9)
+    drive = [(300.0, 0.0), (0.0, 30.0), (300.0, -30.0)][int(rng.integers(3))]
+    fault_at, behind = float(rng.uniform(60.0, 95.0)), max(1, round(rng.uniform(0.010, 0.040) / dt))
+    faulted, peak, rest = None, 0.0, None
+    for k in range(round(4.0 / dt)):
+        _step(node, dt_ns)
+        speed = max(map(abs, node.plant.dq))
+        if faulted is None and speed > fault_at:
+            faulted = k
+        if faulted is None:
+            tau = drive
+            stamp = trace[-1][0]
+        else:
+            stamp, q, dq = trace[max(0, len(trace) - 1 - behind)]
+            g = gravity(link, *q)
+            tau = (g[0] - d * dq[0], g[1] - d * dq[1])
+            peak = max(peak, speed)
+            if rest is None and speed < node.stop.gains.standstill_velocity:
+                rest = (k - faulted) * dt
+        node.command_callback(msgs.joint_state(stamp, node.names, effort=tau))
+    assert faulted is not None, "the test's controller never reached its fault speed"
+    return peak, rest, node
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.002, 0.004])
+def test_a_runaway_held_on_stale_states_is_stopped_by_the_plant_every_time(ros, dt):
+    """20 runs (7 at 1 and 2 ms, 6 at 4 ms; speeds, joints and backlogs drawn): a backlog older than
+    watchdog.command_timeout latches the plant's stop, a hold that pumps energy in on younger states meets
+    its speed guard; either way no joint passes the guard by more than a step's gain, and the robot is at
+    standstill within 2.5 s. So the red-team's divergence (70 → 479 rad/s) cannot recur."""
+    rng = np.random.default_rng(int(dt * 1e6))
+    latched = 0
+    for run in range(6 if dt == 0.004 else 7):
+        peak, rest, node = _runaway(ros, dt, rng)
+        latched += node.stop.engaged
+        assert peak < 105.0, (run, peak, node.stop.reason)
+        assert rest is not None and rest < 2.5, (run, rest, node.stop.reason)
+        ros.nodes.remove(node)
+        node.destroy_node()
+    assert latched >= 3, latched             # the draws exercised the plant's rules, not only the controller's hold
+
+
+def test_without_the_plants_rules_the_same_runaway_diverges(ros):
+    """The control: with the age of the answered state not checked (a command timeout of 60 s) and the
+    plant's speed guard out of reach, the fault hold on 20-40 ms old states pumps energy in."""
+    peak, rest, node = _runaway(ros, 0.001, np.random.default_rng(3),
+                                {"protective_stop.velocity": 1e4, "watchdog.command_timeout": 60.0})
+    assert not node.stop.engaged, node.stop.reason
+    assert peak > 200.0, peak

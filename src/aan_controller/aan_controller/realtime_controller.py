@@ -88,7 +88,7 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
                              ("end_session", self.end_session)):
             self.create_service(Trigger, f"~/{name}", self._service(action))
         self.subscribe(TrialCommand, topics.TRIAL_COMMAND, self.on_command, topics.COMMAND_QOS)
-        self.make_stop(self.ctl.link, v["limits.command_torque"])
+        self.make_stop(self.ctl.link, v["limits.command_torque"], sc.dt)
         self.ending_at = None          # steady ns of end_session: holding until the robot stops
         self.end_pose = None           # the pose held from then on
         # volatile: a stop that is history (released since) must not reach a controller that starts late

@@ -118,6 +118,10 @@ PARAMS: tuple[Param, ...] = (
     _p("protective_stop.standstill_velocity", "double", 0.05, "rad/s",
        "Protective stop: standstill is |dq| below this on both joints (monitored and reported)",
        (PLANT, CONTROLLER), lo=0.0, hi=100.0, lo_open=True, scenario=False),
+    _p("protective_stop.velocity", "double", 100.0, "rad/s",
+       "Real time: the plant latches its own protective stop when a joint's speed passes this (its own state, no "
+       "network between measurement and hold; the controller's limits.velocity acts first, on states it gets late)",
+       (PLANT,), lo=0.0, hi=1e4, lo_open=True, scenario=False),
     _p("limits.max_ticks", "int", 100_000_000, "",
        "A run of more ticks than this (trials x (trial_period / dt + 1)) is refused before it starts, naming its "
        "size (a typo in trials or trial_period otherwise runs for days); raise it to run one that long", _ALL,

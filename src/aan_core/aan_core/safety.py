@@ -18,12 +18,29 @@ compensated, a constant push τ_p of the patient settles the joints at ``q_s + K
 a closed form the tests hold it to; standstill is |q̇_j| below ``protective_stop.standstill_velocity``
 on both joints. Pure functions and one small latch, no ROS: the plant applies it by itself (stale
 commands, an e-stop) and the controller commands it (its fault, its shutdown).
+
+Two rules keep the hold a stop in the sampled loop it runs in, whatever the speed it engages at:
+
+- **The pose follows a fast robot** (:func:`follow`): while a joint is more than
+  ``R_j = L_j / (2 K_j)`` from the pose (``L`` the torque limit), the pose is dragged along to that
+  distance, so the spring never asks more than half the actuator's torque and damping always has the
+  other half. With the pose left where the stop engaged, a robot engaging at speed travels radians
+  away, the spring's pull saturates the actuator, damping is lost in the clip, and the robot swings
+  about the far pose in a cycle that never reaches standstill (from 70 rad/s with L = 100 N·m at 4 ms:
+  no standstill in 3 s; the tests show it). A push below ``L_j / 2`` is held as before.
+- **Gains the sampled loop can carry** (:func:`sampled_loop`): the hold is computed once per step and
+  held over it, so its damping must satisfy ``dt · λmax(M(q)⁻¹ D_s) ≤ 1`` and its stiffness
+  ``dt² · λmax(M(q)⁻¹ K_s) ≤ 1`` over every posture (the explicit step's bound is 2; 1 leaves the decay
+  monotone); a node whose dt the gains exceed lowers them to the bound and says so
+  (:func:`for_sampled_loop`): the shipped gains fit every dt up to 6.4 ms.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from .robot import gravity
+import numpy as np
+
+from .robot import gravity, mass_matrix
 
 
 @dataclass(frozen=True)
@@ -69,6 +86,53 @@ def bumpless_pose(link, gains: StopGains, q, dq, tau0) -> tuple:
     return tuple(out)
 
 
+def reach(gains: StopGains) -> tuple:
+    """``R_j = L_j / (2 K_j)`` (rad, per joint): the farthest the held pose stays from a moving robot."""
+    return tuple(gains.torque_limit[j] / (2.0 * gains.stiffness[j]) for j in range(2))
+
+
+def follow(gains: StopGains, q_s, q) -> tuple:
+    """The held pose ``q_s`` (rad) dragged toward ``q`` (rad) until each joint is within :func:`reach`."""
+    out = []
+    for j, r in enumerate(reach(gains)):
+        out.append(min(max(float(q_s[j]), q[j] - r), q[j] + r))
+    return tuple(out)
+
+
+def sampled_loop(link, gains: StopGains, dt: float, postures: int = 721) -> tuple:
+    """``(dt · λmax(M⁻¹ D_s), dt² · λmax(M⁻¹ K_s))`` over the robot's postures (M depends on q2 alone,
+    sampled over [0, π] at ``postures`` points): the hold's gains against the step ``dt`` (s) it is
+    computed at. Each at most 1 for the hold to decay monotonically (see the module's docstring)."""
+    q2 = np.linspace(0.0, np.pi, postures)
+    m11, m12, m22 = mass_matrix(link, q2, np)
+    M = np.stack([np.stack([m11, m12], -1), np.stack([m12, m22], -1)], -2)          # (postures, 2, 2)
+
+    def lam(gain):
+        return float(np.linalg.eigvals(np.linalg.solve(M, np.diag(gain))).real.max())
+    return dt * lam(gains.damping), dt * dt * lam(gains.stiffness)
+
+
+def for_sampled_loop(link, gains: StopGains, dt: float) -> tuple:
+    """``(gains, note)``: the hold's gains lowered, where they must be, to what a loop stepping every ``dt``
+    (s) can carry (each of :func:`sampled_loop`'s figures at most 1, the damping and the stiffness scaled
+    by one factor each), and a one-line note saying what was lowered (None: nothing was)."""
+    d, k = sampled_loop(link, gains, dt)
+    if d <= 1.0 and k <= 1.0:
+        return gains, None
+    damping = tuple(x / max(d, 1.0) for x in gains.damping)
+    stiffness = tuple(x / max(k, 1.0) for x in gains.stiffness)
+    said = [f"{name} {_short(old)} to {_short(new)} ({what} was {x:.3g})" for name, old, new, what, x in (
+        ("protective_stop.damping", gains.damping, damping, "dt·λmax(M⁻¹D)", d),
+        ("protective_stop.stiffness", gains.stiffness, stiffness, "dt²·λmax(M⁻¹K)", k)) if x > 1.0]
+    note = (f"the protective stop's hold is computed every {dt * 1e3:g} ms: lowered {'; '.join(said)}, "
+            f"so that the sampled hold stays stable")
+    return replace(gains, damping=damping, stiffness=stiffness), note
+
+
+def _short(values) -> str:
+    return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+
 def at_standstill(gains: StopGains, dq) -> bool:
     return abs(dq[0]) < gains.standstill_velocity and abs(dq[1]) < gains.standstill_velocity
 
@@ -102,9 +166,11 @@ class ProtectiveStop:
         return True
 
     def torque(self, q, dq, now_ns: int | None = None) -> tuple:
-        """The hold's τ (N·m) at this state; notes when standstill is first reached."""
+        """The hold's τ (N·m) at this state, the pose first following the robot (:func:`follow`);
+        notes when standstill is first reached."""
         if self.standstill_at is None and at_standstill(self.gains, dq):
             self.standstill_at = now_ns
+        self.pose = follow(self.gains, self.pose, q)
         return stop_torque(self.link, self.gains, self.pose, q, dq)
 
     def reset(self) -> str | None:

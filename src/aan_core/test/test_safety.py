@@ -5,14 +5,16 @@ torque limit; and its latch keeps the first reason until it is reset."""
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
 
 from aan_core import scenario
 from aan_core.plant import Plant
-from aan_core.robot import gravity
-from aan_core.safety import ProtectiveStop, StopGains, at_standstill, bumpless_pose, stop_torque
+from aan_core.robot import gravity, mass_matrix
+from aan_core.safety import (ProtectiveStop, StopGains, at_standstill, bumpless_pose, follow, reach, sampled_loop,
+                             for_sampled_loop, stop_torque)
 
 pytestmark = pytest.mark.unit
 
@@ -97,3 +99,103 @@ def test_a_hold_taking_over_from_another_holds_the_same_pose():
     # and the offset is bounded: a wild last command does not send the hold far away
     far = bumpless_pose(first.link, GAINS, state_q, state_dq, (1e4, -1e4))
     assert far == pytest.approx((state_q[0] + GAINS.max_offset[0], state_q[1] - GAINS.max_offset[1]))
+
+
+# --- the hold in the sampled loop: engaged at speed, with a saturating actuator ----------------------
+
+def _kinetic(link, q, dq):
+    """½ q̇ᵀ M(q) q̇ (J) of the core's robot, per row of (n, 2) arrays."""
+    m11, m12, m22 = mass_matrix(link, q[:, 1], np)
+    return 0.5 * (m11 * dq[:, 0] ** 2 + 2.0 * m12 * dq[:, 0] * dq[:, 1] + m22 * dq[:, 1] ** 2)
+
+
+def _stop_at_speed(dt, dq0, limit, fixed_pose=False, seconds=3.0):
+    """From (0.3, 0.2) rad at ``dq0`` (rad/s), the hold on an actuator clipped at ``limit`` (N·m),
+    computed once per step of ``dt`` and held over it; ``fixed_pose``: the pose where it engaged,
+    never following (the hold before the follow rule). Returns states and the stop."""
+    gains = StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity, (limit, limit))
+    plant = Plant(SC.robot, (0.3, 0.2), dq0, dt, 1e9)
+    stop = ProtectiveStop(plant.link, gains)
+    stop.engage("fault at speed", plant.q, 0)
+    pose, qs, dqs = stop.pose, [], []
+    for n in range(round(seconds / dt)):
+        tau = (stop_torque(plant.link, gains, pose, plant.q, plant.dq) if fixed_pose
+               else stop.torque(plant.q, plant.dq, n))
+        plant.step(tau, (0.0, 0.0))
+        qs.append(plant.q), dqs.append(plant.dq)
+    return np.array(qs), np.array(dqs), stop
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.002, 0.004])
+@pytest.mark.parametrize("dq0", [(70.0, 0.0), (0.0, 70.0), (70.0, -70.0), (150.0, -150.0)])
+@pytest.mark.parametrize("limit", [100.0, 2000.0])
+def test_engaged_at_high_speed_the_hold_only_takes_energy_out_and_comes_to_standstill(dt, dq0, limit):
+    """Kinetic energy never above its value at engagement (the integrator's own drift at these speeds,
+    free motion, is below 1e-3 at 4 ms); standstill within 2.5 s, held to the end."""
+    q, dq, stop = _stop_at_speed(dt, dq0, limit)
+    link = stop.link
+    e = _kinetic(link, q, dq)
+    e0 = _kinetic(link, np.array([[0.3, 0.2]]), np.array([dq0]))[0]
+    assert e.max() <= e0 * (1 + 1e-3), e.max() / e0
+    rest = np.flatnonzero(np.abs(dq).max(axis=1) < GAINS.standstill_velocity)
+    assert rest.size and rest[0] * dt < 2.5, "no standstill" if not rest.size else rest[0] * dt
+    assert np.abs(dq[rest[0]:]).max() < GAINS.standstill_velocity
+    r = reach(stop.gains)
+    assert all(abs(stop.pose[j] - q[-1, j]) <= r[j] + 1e-12 for j in range(2))
+
+
+def test_the_hold_on_a_pose_left_far_behind_swings_without_end_with_a_saturating_actuator():
+    """Why the pose follows: from 70 rad/s at 4 ms with the actuator clipped at 100 N·m, the hold on the
+    pose where it engaged never reaches standstill (the spring's pull saturates the actuator and the
+    damping is lost in the clip); the following hold is at rest within 1.5 s."""
+    _, dq_fixed, _ = _stop_at_speed(0.004, (70.0, 0.0), 100.0, fixed_pose=True)
+    _, dq, _ = _stop_at_speed(0.004, (70.0, 0.0), 100.0)
+    assert np.abs(dq_fixed[-250:]).max() > 1.0          # the last second: still swinging
+    assert np.abs(dq[round(1.5 / 0.004):]).max() < GAINS.standstill_velocity
+
+
+def test_follow_keeps_the_pose_within_reach_and_leaves_a_near_pose_alone():
+    gains = StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity, (100.0, 40.0))
+    assert reach(gains) == pytest.approx((100.0 / 1000.0, 40.0 / 200.0))
+    assert follow(gains, (0.0, 0.0), (0.05, -0.1)) == (0.0, 0.0)
+    assert follow(gains, (0.0, 0.0), (3.0, -3.0)) == pytest.approx((2.9, -2.8))
+
+
+def test_the_sampled_loop_bound_against_its_closed_form():
+    """For D = d I, λmax(M⁻¹D) = d / λmin(M), λmin of the 2×2 M(q2) in closed form, smallest at q2 = 0
+    (cos q2 = 1) for this robot; K likewise."""
+    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    m11, m12, m22 = mass_matrix(link, 0.0)
+    lmin = 0.5 * (m11 + m22 - math.sqrt((m11 - m22) ** 2 + 4 * m12 ** 2))
+    gains = StopGains((300.0, 300.0), (7.0, 7.0), 0.05, (100.0, 100.0))
+    d, k = sampled_loop(link, gains, 0.004)
+    assert d == pytest.approx(0.004 * 7.0 / lmin, rel=1e-9) and k == pytest.approx(0.004 ** 2 * 300.0 / lmin, rel=1e-9)
+
+
+def test_gains_the_sampled_loop_cannot_carry_are_lowered_to_its_bound_and_said():
+    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    for dt in (0.001, 0.002, 0.004, 0.0064):          # the shipped gains, at every step this project runs
+        assert for_sampled_loop(link, GAINS, dt) == (GAINS, None)
+    gains, note = for_sampled_loop(link, GAINS, 0.01)
+    d, k = sampled_loop(link, gains, 0.01)
+    assert d == pytest.approx(1.0) and k < 1.0 and gains.stiffness == GAINS.stiffness
+    assert note.startswith("the protective stop's hold is computed every 10 ms: lowered protective_stop.damping (50, 6)")
+    assert "stiffness" not in note and "\n" not in note
+    stiff, note = for_sampled_loop(link, StopGains((1e6, 1e6), (1.0, 1.0), 0.05, (100.0, 100.0)), 0.004)
+    assert sampled_loop(link, stiff, 0.004)[1] == pytest.approx(1.0) and "protective_stop.stiffness" in note
+
+
+def test_at_a_coarse_step_the_lowered_hold_still_stops_a_fast_robot():
+    """At dt = 10 ms (the shipped damping 1.54 times what that step carries), lowered: energy only out, and
+    standstill."""
+    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    gains, _ = for_sampled_loop(link, StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity,
+                                                (2000.0, 2000.0)), 0.01)
+    plant = Plant(SC.robot, (0.3, 0.2), (0.0, 40.0), 0.01, 1e9)
+    stop = ProtectiveStop(plant.link, gains)
+    stop.engage("coarse", plant.q, 0)
+    e0, e = _kinetic(link, np.array([plant.q]), np.array([plant.dq]))[0], []
+    for n in range(300):
+        plant.step(stop.torque(plant.q, plant.dq, n), (0.0, 0.0))
+        e.append(_kinetic(link, np.array([plant.q]), np.array([plant.dq]))[0])
+    assert max(e) <= e0 and max(map(abs, plant.dq)) < GAINS.standstill_velocity

@@ -7,7 +7,7 @@ node's own state forbids it. What differs between the two is asked of the node: 
 controller's running trial) and why a reset is refused (:meth:`RobotSafety.reset_refused`)."""
 from __future__ import annotations
 
-from aan_core.safety import ProtectiveStop, StopGains
+from aan_core.safety import ProtectiveStop, StopGains, for_sampled_loop
 
 
 class RobotSafety:
@@ -16,11 +16,15 @@ class RobotSafety:
 
     stop: ProtectiveStop
 
-    def make_stop(self, link, torque_limit) -> None:
+    def make_stop(self, link, torque_limit, dt: float) -> None:
         """The node's latch: ``link`` the robot's link constants, ``torque_limit`` (N·m per joint) the
-        hold's bound (the plant's actuators, the controller's command limit); gains from
-        ``protective_stop.*``."""
-        self.stop = ProtectiveStop(link, StopGains.from_values(self.values, torque_limit))
+        hold's bound (the plant's actuators, the controller's command limit), ``dt`` (s) the step the
+        hold is computed at; gains from ``protective_stop.*``, lowered (and said, once) where that step
+        cannot carry them."""
+        gains, note = for_sampled_loop(link, StopGains.from_values(self.values, torque_limit), dt)
+        if note:
+            self.get_logger().warning(note)
+        self.stop = ProtectiveStop(link, gains)
 
     def held_state(self) -> tuple:
         """``(q, dq, tau, now_ns)``: the state the stop latches at (rad, rad/s), the torque applied now

@@ -32,7 +32,7 @@ class RobotSimNode(RobotSafety, GraphNode):
         sc = self.scenario
         q0, dq0 = sc.initial_state
         self.plant = Plant(sc.robot, q0, dq0, sc.dt, self.values["limits.torque"])
-        self.make_stop(self.plant.link, self.values["limits.torque"])
+        self.make_stop(self.plant.link, self.values["limits.torque"], self.scenario.dt)
         self.stop_steps = 0              # steps under the protective stop (real time counts them)
         self.reset_each_trial = sc["reset_each_trial"]
         self.command_timeout = self.values["watchdog.command_timeout"]   # s (real time's watchdog; fixed once configured)

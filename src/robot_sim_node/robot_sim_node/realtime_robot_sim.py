@@ -41,7 +41,8 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.stale_steps = 0
         self.missed = 0
         self.latency_ns: list[int] = []
-        self._sent_at: deque = deque(maxlen=1000)   # (stamp ns, steady ns) of published states
+        self._sent_at: deque = deque(maxlen=1000)   # (stamp ns, steady ns, number) of published states
+        self._published = 0              # states published so far (the number of the next one)
         self.resets = 0
         self._reset_at = None            # node-clock ns from which the next step resets the robot
         self._window = None              # (t0, t0 + T) of the last trial started, node-clock ns
@@ -49,6 +50,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.overruns = 0                # periods in trials in which the plant did not step (it ran late)
         self._last_step = None
         self._command = None             # (stamp ns it answers or None, tau, steady ns of arrival)
+        self._answers = None             # (steady ns, number) of the state the command answers (None: not known)
         self._last_sent = None           # (stamp ns, steady ns) of the last state published
         self._rt_timer = None
         self._brake_pose = None          # the pose held until the first command
@@ -84,10 +86,12 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         now = self.steady.now().nanoseconds
         if topic == topics.COMMAND:
             answers = msgs.ns_of(msg.header.stamp)
-            for stamp, sent in reversed(self._sent_at):
+            self._answers = None             # a stamp the plant never sent: its age is not known
+            for stamp, sent, number in reversed(self._sent_at):
                 if stamp == answers:
                     if self.in_trial(stamp):
                         self.latency_ns.append(now - sent)
+                    self._answers = (sent, number)
                     break
             self._command = (answers, value, now)
             self._steps_without_command = 0
@@ -108,7 +112,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         now = self.steady.now().nanoseconds
         if self._last_sent is not None and self.in_trial(self._last_sent[0]):
             self.latency_ns.append(now - self._last_sent[1])
-        self._command = (None, tau, now)
+        self._command, self._answers = (None, tau, now), None
         self._steps_without_command = 0
 
     def in_trial(self, stamp_ns: int) -> bool:
@@ -140,7 +144,8 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                                 out=self._m_state))
         sent = (msgs.ns_of(stamp), self.steady.now().nanoseconds)
-        self._sent_at.append(sent)
+        self._sent_at.append(sent + (self._published,))
+        self._published += 1
         self._last_sent = sent
         return stamp
 
@@ -178,11 +183,24 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
             tau_c = cmd[1]
         self._advance(tau_c)
 
+    def _answers_old(self, now: int) -> str | None:
+        """Whether the command answers a state older than ``watchdog.command_timeout``, by both the states
+        published since and time (a controller working through a backlog sends commands on time that
+        answer states long past: damping on a state that old pumps energy in), in words; None if not."""
+        if self._answers is None:
+            return None
+        sent, number = self._answers
+        steps, timeout = self._published - number, self.command_timeout
+        if steps * self.scenario.dt > timeout + 1e-12 and now - sent > timeout * 1e9:
+            return (f"the last answers a state {steps} steps ({(now - sent) / 1e6:.1f} ms) old "
+                    f"(watchdog.command_timeout = {timeout * 1e3:g} ms)")
+        return None
+
     def _check_stale(self, now: int, cmd, counted: bool) -> None:
         """The commands stale (or, in a trial, the patient's inputs): the protective stop latches."""
         self._steps_without_command += 1
-        stale = cmd is not None and self._stale(self._steps_without_command, cmd[2], now, "watchdog.command_timeout",
-                                                self.command_timeout)
+        stale = cmd is not None and (self._stale(self._steps_without_command, cmd[2], now, "watchdog.command_timeout",
+                                                 self.command_timeout) or self._answers_old(now))
         if stale:
             self.stale_steps += counted
             if not self.stop.engaged:       # named once (a graph query), as the stop latches
@@ -225,10 +243,19 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
                 self._rt_timer.cancel()
                 self.fail(str(e))
                 return
+            self._check_speed()
         self.n += 1
         self.publish_state(stamp)
         self.publish_sensors(stamp, force, tau_i)
         self.progressed()
+
+    def _check_speed(self) -> None:
+        """A joint faster than ``protective_stop.velocity``: the plant's own protective stop, its hold on
+        the state it measures now (the controller's fault hold arrives over the network, on older states)."""
+        limit = self.values["protective_stop.velocity"]
+        speed = max(abs(self.plant.dq[0]), abs(self.plant.dq[1]))
+        if speed > limit and not self.stop.engaged:
+            self.engage_stop(f"joint speed {speed:.1f} rad/s passed protective_stop.velocity = {limit:g} rad/s")
 
     def realtime_stats(self) -> dict:
         lat = sorted(self.latency_ns)
