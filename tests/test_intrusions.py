@@ -146,11 +146,9 @@ def run(tmp_path, ros_domain, mode="lockstep", overrides=SHORT, **kw):
 
 def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain, tmp_path):
     """Plausible torque commands, robot states and patient torques, a NaN flood, forged summaries and
-    events, a wrong type on a graph topic, a second aan_controller (w1 = 0.9) and a silent node named
-    robot_sim: the session equals the offline run to 1e-9, no node heard any of it, each stranger is
-    named on its topics and each node that carries a graph node's name is named."""
-    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics,estop,impostor;type",
-                   controller=True) as s:
+    events, a wrong type on a graph topic: the session equals the offline run to 1e-9, no node heard any
+    of it, and each stranger is named on its topics."""
+    with Strangers(tmp_path, "torque,state,patient,nan,summary,event,diagnostics,estop;type") as s:
         res = run(tmp_path, ros_domain, overrides=LONGER)
     assert_equal_to_offline(res, scenario.load("paper-3.1a", LONGER))
     assert s.report["rounds"] > 100, s.report            # it did publish, all along the session
@@ -161,10 +159,7 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
     for topic in ("/torque_command", "/joint_states", "/patient/joint_torque", "/patient/handle_wrench",
                   "/interaction_torque_estimate", "/trial_summary", "/trial_event"):
         assert "/stranger" in foreign.get(topic, []), (topic, foreign)
-    # the copy of the controller is named as such on what the controller publishes
-    assert "a second /aan_controller" in foreign["/torque_command"], foreign
-    # the nodes that carry a graph node's name, the silent /robot_sim too: a parameter set may reach either
-    assert res["impostors"] == {"/robot_sim": 1, "/aan_controller": 1}, res["impostors"]
+    assert res["impostors"] == {} and res["ghosts"] == {}, (res["impostors"], res["ghosts"])
     # an e-stop the graph cannot hear is said to be so (its button needs the graph's profile)
     assert res["unheard_publishers"] == {"/e_stop": ["/stranger"]}, res.get("unheard_publishers")
 
@@ -175,10 +170,16 @@ def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_doma
     assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
 
 
-def test_under_strict_a_node_that_takes_a_graph_nodes_name_ends_the_session(ros_domain, tmp_path):
-    with Strangers(tmp_path, "impostor"), pytest.raises(session.SessionError) as e:
-        run(tmp_path, ros_domain, strict=True)
-    assert "another node carries a graph node's name (--strict): /robot_sim (1 other)" in str(e.value), str(e.value)
+@pytest.mark.parametrize("kinds, controller, named", [
+    ("impostor", False, "/robot_sim (1 other)"),          # silent: no endpoint of its own but its node's
+    ("summary", True, "/aan_controller (1 other)"),       # a copy of the graph's controller, publishing
+], ids=["silent-robot_sim", "a-second-aan_controller"])
+def test_a_node_that_takes_a_graph_nodes_name_ends_the_session(ros_domain, tmp_path, kinds, controller, named):
+    """Outside the partition, so no message of it counts: a parameter set or a service call to that name
+    may still reach it (one answered "failed" while the graph's own applied it)."""
+    with Strangers(tmp_path, kinds, controller=controller), pytest.raises(session.SessionError) as e:
+        run(tmp_path, ros_domain)
+    assert f"another node carries a graph node's name: {named}" in str(e.value), str(e.value)
 
 
 NODE_SAYS = "a publisher outside the graph reaches its inputs: "

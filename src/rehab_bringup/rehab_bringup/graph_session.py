@@ -328,7 +328,7 @@ class Session:
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
-            unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors))
+            unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts))
 
     def take_down(self) -> None:
         """However the session ended: a graph still up taken down the safe way (deactivated in reverse,

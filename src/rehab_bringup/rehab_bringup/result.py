@@ -44,7 +44,8 @@ class SessionResult:
     silent_nodes: dict | None = None            # real time
     hosts: dict | None = None                   # --hosts: what crossed the link
     unheard_publishers: dict = field(default_factory=dict)
-    impostors: dict = field(default_factory=dict)           # {graph node name: other nodes named so}
+    impostors: dict = field(default_factory=dict)           # {graph node name: other live nodes named so}
+    ghosts: dict = field(default_factory=dict)              # {graph node name: nodes of exited processes named so}
     recorder_drain_s: float | None = None       # recorded
     view: str | None = None                     # --view: its URL, or why none
     view_exit: int | None = None                # --view: the view's exit during the session

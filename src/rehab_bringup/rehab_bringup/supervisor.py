@@ -20,6 +20,11 @@ UNNAMED_S = 2.0
 #: real time: how long (steady s) a node's 1 Hz diagnostics may pause before it counts as silent (a
 #: stalled or stopped process)
 SILENT_S = 2.5
+#: how long (steady s) a node of an exited process may linger before it counts as live: longer than the
+#: participant lease Fast DDS gives by default (20 s), after which discovery drops a participant that is gone
+GHOST_S = 30.0
+#: how long (steady s) a second live node may carry a graph node's name before it counts (before the end)
+IMPOSTOR_S = 3.0
 
 
 def level_of(level) -> int:
@@ -60,6 +65,9 @@ class SessionSupervisor(Node):
         self.intruders: dict = {}
         self.unheard: dict = {}
         self.impostors: dict = {}
+        self.ghosts: dict = {}
+        self._ghost_since: dict = {}      # graph node name → steady s a ghost of it was first seen
+        self._twice_since: dict = {}      # graph node name → steady s since which two live nodes carry it
         self.silent: dict = {}
         self._periodic = periodic
         self._heard: dict = {}            # node → (steady s received, its stamp ns) of its last periodic diagnostics
@@ -170,10 +178,15 @@ class SessionSupervisor(Node):
                         self.get_logger().warning(f"{who} publishes {name}, but the graph may not hear it (outside "
                                                   f"its partition: start it with the graph's Fast DDS profile)")
 
-    def _look_for_impostors(self) -> None:
-        """``impostors``: ``{graph node name: how many other nodes carry it}`` on the domain, inside the
-        partition or not. A parameter set or a service call to that name may reach either (one answered
-        "failed" while the graph's applied it): said once, named in the result, fatal under --strict."""
+    def _look_for_impostors(self, final: bool = False) -> None:
+        """``impostors``: ``{graph node name: how many other live nodes carry it}`` on the domain, inside the
+        partition or not, with endpoints or without. A parameter set or a service call to that name may
+        reach either (one answered "failed" while the graph's applied it): said once, named in the
+        result, and the session fails on it. One counts once it has stayed ``IMPOSTOR_S`` (a process of a
+        session just ended on this domain is still going down), or is still there at the end (``final``).
+        ``ghosts``: the same for nodes of processes of this host that have exited (discovery keeps a
+        SIGKILLed process's participant until its lease ends): said, not fatal, until one has lingered
+        ``GHOST_S`` (longer than any lease here: then it is no ghost)."""
         ns = self.get_namespace()
         graph = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")}
         seen: dict = {}
@@ -181,12 +194,31 @@ class SessionSupervisor(Node):
             fq = trust.qualified(name, space)
             if fq in graph:
                 seen[fq] = seen.get(fq, 0) + 1
-        for fq, n in seen.items():
-            if n > 1 and n - 1 > self.impostors.get(fq, 0):
+        now = time.monotonic()
+        for fq in graph:
+            live, ghosts = trust.nodes_by_life(self, fq) if seen.get(fq, 0) > 1 else (seen.get(fq, 0), 0)
+            if ghosts and now - self._ghost_since.setdefault(fq, now) > GHOST_S:
+                live, ghosts = live + ghosts, 0       # lingering past any lease: not a ghost
+            if ghosts > self.ghosts.get(fq, 0):
+                self.get_logger().warning(f"{ghosts} node(s) named {fq} of a process that has exited linger on "
+                                          f"the domain (a killed process's participant, until its lease ends)")
+                self.ghosts[fq] = ghosts
+            if live < 2:
+                self._twice_since.pop(fq, None)
+                continue
+            if not final and now - self._twice_since.setdefault(fq, now) < IMPOSTOR_S:
+                continue
+            if live - 1 > self.impostors.get(fq, 0):
                 if fq not in self.impostors:
-                    self.get_logger().warning(f"{n - 1} other node(s) on the domain named {fq}: a parameter set "
+                    self.get_logger().warning(f"{live - 1} other node(s) on the domain named {fq}: a parameter set "
                                               f"or a service call to that name may reach either")
-                self.impostors[fq] = n - 1
+                self.impostors[fq] = live - 1
+
+    def confirm_impostors(self) -> dict:
+        """At the session's end: every other node still carrying a graph node's name counts, however
+        briefly seen (:meth:`_look_for_impostors`); returns ``impostors``."""
+        self._look_for_impostors(final=True)
+        return self.impostors
 
     def event_callback(self, m: TrialEvent):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock

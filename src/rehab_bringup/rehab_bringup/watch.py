@@ -87,8 +87,8 @@ class GraphWatch:
         for poll in self.poll:
             poll()
         self._show_trials()
-        self._refuse_strangers()
         complete = len(self.sup.summaries) >= self.sc.trials and self.sup.final(self.nodes)
+        self._refuse_strangers(complete)
         if complete:
             self.complete_at = self.complete_at or time.monotonic()
         self._fault_if_lost(complete)
@@ -108,17 +108,20 @@ class GraphWatch:
                 print_trial(self.sup.summaries[self.shown], self.sc.trials, time.monotonic() - self.t0, self.robot)
             self.shown += 1
 
-    def _refuse_strangers(self) -> None:
+    def _refuse_strangers(self, complete: bool = False) -> None:
         sup = self.sup
+        if complete and self.complete_at is None:       # the session's results are in: who is still there
+            sup.confirm_impostors()
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
         refuse_intruders(sup)
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
-        if self.strict and sup.impostors:
-            raise SessionError("another node carries a graph node's name (--strict): " + ", ".join(
-                f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())))
+        if sup.impostors:
+            raise SessionError("another node carries a graph node's name: " + ", ".join(
+                f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())) + " (a parameter set or service "
+                "call to that name may reach it; stop it, or run this session in another namespace or domain)")
 
     def _fault_if_lost(self, complete: bool) -> None:
         procs, sup = self.procs, self.sup

@@ -9,6 +9,8 @@ has no GID, README: trust on the graph):
 """
 from __future__ import annotations
 
+import os
+
 from . import topics
 
 #: what the graph API reports as the node of an endpoint discovered before its node's information
@@ -51,6 +53,43 @@ def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, g
         elif seen[who] > 1:
             out.append(f"a second {who}")
     return out
+
+
+#: Fast DDS's vendor id, the first two bytes of every GUID it makes (RTPS 9.3.1.5)
+EPROSIMA = b"\x01\x0f"
+
+
+def participant(gid) -> tuple[int, int] | None:
+    """``(host id, low 16 bits of the pid)`` of the process whose participant made the endpoint ``gid``
+    (an endpoint GID of the graph API), as Fast DDS lays out its GUID prefix (``GuidUtils``: bytes 2-3
+    the host's id, 4-5 the pid's low 16 bits, little endian, 6-7 random); None for another vendor's."""
+    raw = bytes(gid)
+    if len(raw) < 6 or raw[:2] != EPROSIMA:
+        return None
+    return raw[2] | raw[3] << 8, raw[4] | raw[5] << 8
+
+
+def pid_alive(low16: int) -> bool:
+    """Whether a process of this host (in this PID namespace) has a pid whose low 16 bits are ``low16``."""
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) & 0xFFFF == low16:
+            return True
+    return False
+
+
+def nodes_by_life(node, fq: str) -> tuple[int, int]:
+    """``(live, ghosts)``: the nodes named ``fq`` whose process lives, against the ghosts: the nodes of a
+    process of this host that has exited, whose participant discovery keeps until its lease ends (a
+    SIGKILLed process says no goodbye). Told by each node's ``/rosout`` publisher's GUID
+    (:func:`participant`); a node without one, another host's or another vendor's counts as live."""
+    infos = node.get_publishers_info_by_topic("/rosout")
+    me = os.getpid() & 0xFFFF                  # this process's own participant tells this host's id
+    host = next((p[0] for p in map(participant, (i.endpoint_gid for i in infos))
+                 if p is not None and p[1] == me), None)
+    named = [participant(i.endpoint_gid) for i in infos if qualified(i.node_name, i.node_namespace) == fq]
+    total = sum(1 for n, s in node.get_node_names_and_namespaces() if qualified(n, s) == fq)
+    ghosts = sum(1 for p in named if p is not None and host is not None and p[0] == host and not pid_alive(p[1]))
+    return total - ghosts, ghosts
 
 
 def publishers_of(node, topic: str) -> str:
