@@ -80,6 +80,8 @@ STRANGER = textwrap.dedent('''
         add(Bool, "e_stop", lambda k: Bool(data=True))
     if "impostor" in what:  # a node that takes the plant's name and publishes nothing
         impostor = rclpy.create_node("robot_sim")
+    if "namespaced" in what:    # a robot's summaries under a namespace that is no robot of the session
+        add(TrialSummary, "/ghost/trial_summary", lambda k: TrialSummary(index=1, tracking_error=[0.0, 0.0]))
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -168,6 +170,19 @@ def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_doma
     with Strangers(tmp_path, "summary"), pytest.raises(session.SessionError) as e:
         run(tmp_path, ros_domain, strict=True)
     assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
+
+
+def test_graph_topics_under_a_namespace_no_robot_of_the_session_has_are_named(ros_domain, tmp_path):
+    """/ghost/trial_summary from a stranger (a bag would list a robot /ghost): named with its publisher;
+    under --strict the session ends on it."""
+    with Strangers(tmp_path, "namespaced"):
+        res = run(tmp_path, ros_domain)
+        with pytest.raises(session.SessionError) as e:
+            run(tmp_path, ros_domain, strict=True)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    assert res["other_namespaces"] == {"/ghost/trial_summary": ["/stranger"]}, res["other_namespaces"]
+    assert ("graph topics under a namespace that is no robot of this session (--strict): /ghost/trial_summary from "
+            "/stranger") in str(e.value), str(e.value)
 
 
 @pytest.mark.parametrize("kinds, controller, named", [

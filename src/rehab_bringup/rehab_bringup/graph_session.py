@@ -148,6 +148,7 @@ class Member:
     of the recorder the caller runs for all, and the event that stops every robot's session."""
     recorder_status: str | None         # None: not recorded
     stop: threading.Event
+    robots: tuple = ()                  # every robot's namespace ("/name") of the session
 
 
 class Session:
@@ -235,6 +236,7 @@ class Session:
         self.sup = SessionSupervisor(trials=self.sc.trials, with_recorder=self.recorded,
                                      periodic=(self.mode == "realtime"), mode=self.mode,
                                      recorder_status=self.member.recorder_status if self.member else None,
+                                     robots=self.member.robots if self.member else (),
                                      namespace=self.ns or "/", context=self.ctx)
         self.executor = runner.make_executor(self.ctx)
         self.executor.add_node(self.sup)
@@ -328,7 +330,8 @@ class Session:
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
-            unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts))
+            unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
+            other_namespaces=dict(sup.other_namespaces))
 
     def take_down(self) -> None:
         """However the session ended: a graph still up taken down the safe way (deactivated in reverse,

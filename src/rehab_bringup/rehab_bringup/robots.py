@@ -106,7 +106,8 @@ class Robots:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=dom)
         # the recorder's counts, heard in the root namespace (the recorder's own)
-        self.watch = SessionSupervisor(trials=1, with_recorder=bool(self.bag), mode=self.opts.mode, context=self.ctx)
+        self.watch = SessionSupervisor(trials=1, with_recorder=bool(self.bag), mode=self.opts.mode, context=self.ctx,
+                                       robots=tuple("/" + n for n, _ in self.robots))
         self.executor = runner.make_executor(self.ctx)
         self.executor.add_node(self.watch)
         if self.recorder is not None:
@@ -120,7 +121,8 @@ class Robots:
 
     def _one(self, name: str, ref: str) -> None:
         """A robot's session, in its thread: its result or its error kept, what its nodes said they sent too."""
-        member = Member("/" + topics.RECORDER_STATUS if self.bag else None, self.stop)
+        member = Member("/" + topics.RECORDER_STATUS if self.bag else None, self.stop,
+                        tuple("/" + n for n, _ in self.robots))
         self.reports[name] = {}
         s = None
         try:

@@ -53,8 +53,11 @@ class SessionSupervisor(Node):
     beside it. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``, ``namespace=``: the robot's)."""
 
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, periodic: bool = False,
-                 mode: str | None = None, recorder_status: str | None = None, **kwargs):
+                 mode: str | None = None, recorder_status: str | None = None, robots: tuple = (), **kwargs):
         super().__init__("session_supervisor", **kwargs)
+        # the session's robots' namespaces: a graph topic published under any other is a forgery's or another graph's
+        self.robots = frozenset(robots) | {self.get_namespace()}
+        self.other_namespaces: dict = {}
         self.trials = trials
         self.mode = mode
         self._poll_s = poll_s
@@ -140,6 +143,7 @@ class SessionSupervisor(Node):
         poll of its own that came late: this node was not served, and cannot tell)."""
         now = time.monotonic()
         self._look_for_impostors()
+        self._look_for_other_namespaces()
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -213,6 +217,27 @@ class SessionSupervisor(Node):
                     self.get_logger().warning(f"{live - 1} other node(s) on the domain named {fq}: a parameter set "
                                               f"or a service call to that name may reach either")
                 self.impostors[fq] = live - 1
+
+    def _look_for_other_namespaces(self) -> None:
+        """``other_namespaces``: ``{topic: its publishers}`` of the graph's topics published under a
+        namespace that is no robot of this session (``/ghost/trial_summary``): a bag or a view would read
+        them as a robot's (``bag info`` marks such a namespace as no session's). Said once per publisher,
+        named in the result, fatal under --strict."""
+        names = sorted(topics.GRAPH_NAMES, key=len, reverse=True)
+        for topic, _ in self.get_topic_names_and_types():
+            ns = next((topic[:-len(n) - 1] or "/" for n in names if topic.endswith("/" + n)), None)
+            if ns is None or ns in self.robots:
+                continue
+            who = self.other_namespaces.setdefault(topic, [])
+            for info in self.get_publishers_info_by_topic(topic):
+                name = (trust.qualified(info.node_name, info.node_namespace) if info.node_name != trust.UNKNOWN_NODE
+                        else "(no ROS node)")
+                if name not in who:
+                    who.append(name)
+                    self.get_logger().warning(f"{name} publishes {topic}: a graph topic under {ns}, which is no robot "
+                                              f"of this session (a bag or a view would read it as a robot's)")
+            if not who:
+                del self.other_namespaces[topic]
 
     def confirm_impostors(self) -> dict:
         """At the session's end: every other node still carrying a graph node's name counts, however

@@ -116,6 +116,9 @@ class GraphWatch:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
         refuse_intruders(sup)
+        if self.strict and sup.other_namespaces:
+            raise SessionError("graph topics under a namespace that is no robot of this session (--strict): " + ", ".join(
+                f"{t} from {', '.join(w)}" for t, w in sorted(sup.other_namespaces.items())))
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
         if sup.impostors:
