@@ -82,6 +82,9 @@ STRANGER = textwrap.dedent('''
         impostor = rclpy.create_node("robot_sim")
     if "namespaced" in what:    # a robot's summaries under a namespace that is no robot of the session
         add(TrialSummary, "/ghost/trial_summary", lambda k: TrialSummary(index=1, tracking_error=[0.0, 0.0]))
+    if "paramclient" in what:   # a client of the plant's parameter service, which could set its limits
+        from rcl_interfaces.srv import SetParameters
+        client = node.create_client(SetParameters, "/robot_sim/set_parameters")
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -161,7 +164,7 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
     for topic in ("/torque_command", "/joint_states", "/patient/joint_torque", "/patient/handle_wrench",
                   "/interaction_torque_estimate", "/trial_summary", "/trial_event"):
         assert "/stranger" in foreign.get(topic, []), (topic, foreign)
-    assert res["impostors"] == {} and res["ghosts"] == {}, (res["impostors"], res["ghosts"])
+    assert res["impostors"] == {} and res["ghosts"] == {} and res["service_clients"] == {}, res
     # an e-stop the graph cannot hear is said to be so (its button needs the graph's profile)
     assert res["unheard_publishers"] == {"/e_stop": ["/stranger"]}, res.get("unheard_publishers")
 
@@ -183,6 +186,19 @@ def test_graph_topics_under_a_namespace_no_robot_of_the_session_has_are_named(ro
     assert res["other_namespaces"] == {"/ghost/trial_summary": ["/stranger"]}, res["other_namespaces"]
     assert ("graph topics under a namespace that is no robot of this session (--strict): /ghost/trial_summary from "
             "/stranger") in str(e.value), str(e.value)
+
+
+def test_a_client_of_a_graph_nodes_parameter_service_is_named_and_ends_a_strict_session(ros_domain, tmp_path):
+    """It could set the plant's limits mid-trial (the red-team's limits.torque = 0.001): named; under
+    --strict the session ends on it."""
+    with Strangers(tmp_path, "paramclient"):
+        res = run(tmp_path, ros_domain)
+        with pytest.raises(session.SessionError) as e:
+            run(tmp_path, ros_domain, strict=True)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
+    assert res["service_clients"] == {"/robot_sim/set_parameters": ["/stranger"]}, res["service_clients"]
+    assert ("a client of a graph node's parameter or lifecycle service outside the session (--strict): "
+            "/robot_sim/set_parameters from /stranger") in str(e.value), str(e.value)
 
 
 @pytest.mark.parametrize("kinds, controller, named", [

@@ -331,7 +331,7 @@ class Session:
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
             unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
-            other_namespaces=dict(sup.other_namespaces))
+            other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients))
 
     def take_down(self) -> None:
         """However the session ended: a graph still up taken down the safe way (deactivated in reverse,

@@ -47,6 +47,7 @@ class SessionResult:
     impostors: dict = field(default_factory=dict)           # {graph node name: other live nodes named so}
     ghosts: dict = field(default_factory=dict)              # {graph node name: nodes of exited processes named so}
     other_namespaces: dict = field(default_factory=dict)    # {graph topic under no robot's namespace: its publishers}
+    service_clients: dict = field(default_factory=dict)     # {graph node's parameter/lifecycle service: other clients}
     recorder_drain_s: float | None = None       # recorded
     view: str | None = None                     # --view: its URL, or why none
     view_exit: int | None = None                # --view: the view's exit during the session

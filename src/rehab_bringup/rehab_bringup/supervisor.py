@@ -58,6 +58,8 @@ class SessionSupervisor(Node):
         # the session's robots' namespaces: a graph topic published under any other is a forgery's or another graph's
         self.robots = frozenset(robots) | {self.get_namespace()}
         self.other_namespaces: dict = {}
+        self.service_clients: dict = {}
+        self._polls = 0
         self.trials = trials
         self.mode = mode
         self._poll_s = poll_s
@@ -144,6 +146,9 @@ class SessionSupervisor(Node):
         now = time.monotonic()
         self._look_for_impostors()
         self._look_for_other_namespaces()
+        self._polls += 1
+        if self._polls % 5 == 1:             # a graph query per node on the domain: once a second is enough
+            self._look_for_service_clients()
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -238,6 +243,30 @@ class SessionSupervisor(Node):
                                               f"of this session (a bag or a view would read it as a robot's)")
             if not who:
                 del self.other_namespaces[topic]
+
+    def _look_for_service_clients(self) -> None:
+        """``service_clients``: ``{service: [nodes]}`` of the nodes other than this one (the session's:
+        its lifecycle manager's clients are here) with a client of a graph node's ``set_parameters``,
+        ``set_parameters_atomically`` or ``change_state`` (the graph API lists clients by node): who can
+        change the experiment or a node's lifecycle. A therapist's between-trial set is one (``ros2 param
+        set``: docs/parameters.md); said once per client, fatal under --strict."""
+        ns = self.get_namespace()
+        watched = {f"{trust.qualified(n, ns)}/{srv}" for n in (*P.ALL_CORE, "trial_action")
+                   for srv in ("set_parameters", "set_parameters_atomically", "change_state")}
+        me = self.get_fully_qualified_name()
+        for name, space in self.get_node_names_and_namespaces():
+            who = trust.qualified(name, space)
+            if who == me:
+                continue
+            try:
+                clients = self.get_client_names_and_types_by_node(name, space)
+            except Exception:            # the node left between the two queries  # noqa: BLE001
+                continue
+            for service, _ in clients:
+                if service in watched and who not in self.service_clients.get(service, []):
+                    self.service_clients.setdefault(service, []).append(who)
+                    self.get_logger().warning(f"{who} has a client of {service}: it can change the experiment "
+                                              f"or a node's lifecycle")
 
     def confirm_impostors(self) -> dict:
         """At the session's end: every other node still carrying a graph node's name counts, however

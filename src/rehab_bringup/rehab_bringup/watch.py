@@ -116,6 +116,10 @@ class GraphWatch:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
         refuse_intruders(sup)
+        if self.strict and sup.service_clients:
+            raise SessionError("a client of a graph node's parameter or lifecycle service outside the session "
+                               "(--strict): " + ", ".join(f"{s} from {', '.join(w)}"
+                                                          for s, w in sorted(sup.service_clients.items())))
         if self.strict and sup.other_namespaces:
             raise SessionError("graph topics under a namespace that is no robot of this session (--strict): " + ", ".join(
                 f"{t} from {', '.join(w)}" for t, w in sorted(sup.other_namespaces.items())))
