@@ -185,13 +185,15 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
     r = plant.set_parameters([Parameter("limits.torque", value=-0.5)])[0]
     assert not r.successful and "limits.torque" in r.reason
     assert plant.get_parameter("limits.torque").value == sc.values["limits.torque"]   # a refused value is not set
-    assert plant.set_parameters([Parameter("limits.torque", value=50.0)])[0].successful   # a therapist's, between trials
     # the watchdogs, safety limits and structure are fixed once configured: a client (a stranger on the
-    # parameter service too) cannot lengthen the plant's command watchdog while it runs
-    for name, value in (("watchdog.command_timeout", 60.0), ("watchdog.patient_timeout", 60.0), ("robot.m1", 2.0)):
+    # parameter service too) cannot lengthen the plant's command watchdog, nor drop its actuator limit
+    # mid-session (the red-team's limits.torque = 0.001: the robot fell), while it runs
+    for name, value in (("watchdog.command_timeout", 60.0), ("watchdog.patient_timeout", 60.0), ("robot.m1", 2.0),
+                        ("limits.torque", 0.001), ("protective_stop.velocity", 1e4)):
         r = plant.set_parameters([Parameter(name, value=value)])[0]
         assert not r.successful and "read-only" in r.reason, (name, r.reason)
     assert plant.command_timeout == 0.02 and plant.patient_timeout == sc.values["watchdog.patient_timeout"]
+    assert plant.get_parameter("limits.torque").value == sc.values["limits.torque"]
     d = plant.describe_parameter("limits.torque")
     assert "N" in d.description and d.floating_point_range
 
@@ -339,7 +341,7 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     assert any("robot held" in st.message for st in seen if st.name == "/robot_sim")
 
 
-#: an actuator limit that saturates paper-3.1a's commands (N·m): a change of it shows in the result
+#: an actuator limit that would saturate paper-3.1a's commands (N·m): refused, it changes nothing
 LIMIT = 60.0
 
 
@@ -363,22 +365,22 @@ def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predic
     assert not r.successful and "interaction_factor" in r.reason, r.reason
     wait_until(lambda: len(ctl.summaries) >= 2, 60.0, ros.spin, "trial 2's summary")
     assert ctl.set_parameters([Parameter("minimal.motion_reference", value=0.5),
-                               Parameter("limits.stiffness", value=800.0)])[0].successful
-    plant = nodes[P.PLANT]                              # the actuator's limit, on the plant
-    assert plant.set_parameters([Parameter("limits.torque", value=LIMIT)])[0].successful
+                               Parameter("interaction_factor.torque_reference", value=2.0)])[0].successful
+    # the safety limits are not a therapist's: fixed once configured, on the controller and the plant
+    plant = nodes[P.PLANT]
+    for node, name, value in ((ctl, "limits.stiffness", 800.0), (ctl, "limits.velocity", 0.5),
+                              (plant, "limits.torque", LIMIT)):
+        r = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not r.successful and "read-only" in r.reason, (name, r.reason)
     wait_until(lambda: ctl.done and plant.done, 60.0, ros.spin, "the session's end")
-    changes = {t: ctl.parameter_changes.get(t, {}) | plant.parameter_changes.get(t, {})
-               for t in set(ctl.parameter_changes) | set(plant.parameter_changes)}
+    assert plant.parameter_changes == {}
+    changes = dict(ctl.parameter_changes)
     first = min(changes)
     assert first in (2, 3) and changes[first]["controller.gamma"] == 0.25, changes
     got = inprocess.summary(sc, nodes, "lockstep")
     assert_equal_to_offline(got, sc, changes=changes)          # the later change too, where it landed
     assert got["trials"][first - 1]["w"] == 0.8
     assert got["trials"][first - 1] != offline.simulate(sc).to_json()["trials"][first - 1]
-    limited = [t for t, c in changes.items() if "limits.torque" in c]
-    if limited:     # the plant reached a trial start after the set: the limit bit there, as offline says
-        without = {t: {k: v for k, v in c.items() if k != "limits.torque"} for t, c in changes.items()}
-        assert offline.simulate(sc, changes=without).to_json() != offline.simulate(sc, changes=changes).to_json()
 
 
 def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(ros):

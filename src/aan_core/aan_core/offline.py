@@ -81,20 +81,17 @@ def simulate(sc: Scenario, *, traces: bool = False, trace_stride: int | None = N
     return res
 
 
-def between_trials(sc: Scenario, ctl: AANController | None, changes: dict, plant: Plant | None = None) -> Scenario:
+def between_trials(sc: Scenario, ctl: AANController | None, changes: dict) -> Scenario:
     """Apply run-time parameter ``changes`` (``{name: value}``, :data:`params.BETWEEN_TRIALS`) at a
     trial boundary: checked by the schema, then the controller reconfigured (``interaction_factor.initial``
-    sets the next trial's w_i) and the plant's actuator limit set (``limits.torque``), each if given;
-    returns the scenario with them. ValueError naming what cannot change."""
+    sets the next trial's w_i); returns the scenario with them. ValueError naming what cannot change."""
     bad = sorted(set(changes) - set(P.BETWEEN_TRIALS))
     if bad:
         raise ValueError(f"{', '.join(bad)}: not settable between trials (those are: {', '.join(P.BETWEEN_TRIALS)})")
     new = sc.replace(**changes)
-    if ctl is not None and set(changes) - {"limits.torque"}:
+    if ctl is not None:
         w = new["interaction_factor.initial"] if "interaction_factor.initial" in changes else None
         ctl.reconfigure(new.controller, w=w)
-    if plant is not None:
-        plant.limit = new["limits.torque"]
     return new
 
 
@@ -114,7 +111,7 @@ def run_trials(sc, plant, ctl, obs, pat, ops, tr=None, stride=10, continuous=Fal
     trials = sc.ticks.trials
     for i in range(trials):
         if changes and i + 1 in changes:
-            running = between_trials(running, ctl, changes[i + 1], plant)
+            running = between_trials(running, ctl, changes[i + 1])
         summary, sat = run_trial(sc, i, plant, ctl, obs, patient, pat, ops, tr, stride, continuous)
         saturated = saturated + sat
         summaries.append(summary)

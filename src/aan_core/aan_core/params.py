@@ -92,18 +92,18 @@ PARAMS: tuple[Param, ...] = (
        lo=0.0, hi=1.0, lo_open=True, hi_open=True),
     _p("limits.stiffness", "double", 1000.0, "N·m/rad",
        "Safety limit on the largest eigenvalue of K(t); K is scaled down (stays SPD) above it", (CONTROLLER,),
-       lo=0.0, hi=1e6, lo_open=True, read_only=False, between_trials=True),
+       lo=0.0, hi=1e6, lo_open=True),
     _p("limits.velocity", "double", 50.0, "rad/s",
        "Safety limit on |dq|; above it the controller latches a fault and commands gravity hold plus damping",
-       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True, read_only=False, between_trials=True),
+       (CONTROLLER,), lo=0.0, hi=1e4, lo_open=True),
     _p("limits.fault_damping", "double", 5.0, "N·m·s/rad", "Damping commanded after a velocity fault",
        (CONTROLLER,), lo=0.0, hi=1e4),
     _p("limits.command_torque", "double_array", (2000.0, 2000.0), "N·m",
        "The controller's own saturation per joint: a command is clipped to +/- this before it is sent",
-       (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True, read_only=False, between_trials=True),
+       (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True),
     _p("limits.torque", "double", 2000.0, "N·m",
        "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
-       lo=0.0, hi=1e6, lo_open=True, read_only=False, between_trials=True),
+       lo=0.0, hi=1e6, lo_open=True),
     _p("protective_stop.stiffness", "double_array", (500.0, 100.0), "N·m/rad",
        "Protective stop (a category 2 stop): stiffness of the hold on the pose where the stop began, per "
        "joint; with gravity compensated, a patient's push tau settles the joint tau/stiffness from it",
@@ -311,9 +311,9 @@ PARAMS: tuple[Param, ...] = (
        "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, scenario=False),
 )
 
-#: the parameters a therapist adjusts during a session: settable at run time on the controller (and
-#: limits.torque on the plant), taking effect at the next trial's start (``offline.simulate(changes=)``
-#: predicts the same)
+#: the parameters a therapist adjusts during a session: settable at run time on the controller, taking
+#: effect at the next trial's start (``offline.simulate(changes=)`` predicts the same); the safety limits
+#: are not among them: they are fixed once a node is configured
 BETWEEN_TRIALS = tuple(p.name for p in PARAMS if p.between_trials)
 
 BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}

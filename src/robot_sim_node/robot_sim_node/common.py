@@ -3,7 +3,6 @@ its outputs, the patient's inputs and their checks, the protective stop, the sta
 is matched, and the limits a therapist changes between trials."""
 from __future__ import annotations
 
-import dataclasses
 import math
 
 from geometry_msgs.msg import WrenchStamped
@@ -11,7 +10,6 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.offline import between_trials
 from aan_core.plant import Plant, implausible_handle_force, implausible_patient_torque
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import GraphNode
@@ -173,11 +171,3 @@ class RobotSimNode(RobotSafety, GraphNode):
 
     def wall_stats(self) -> dict:
         return {} if self._t_start is None else {"run_wall_s": (self.steady.now().nanoseconds - self._t_start) / 1e9}
-
-    def apply_pending(self, trial: int) -> None:
-        """At trial ``trial``'s start (1-based): the queued limits into the plant (``offline.between_trials``)."""
-        changed = self.take_pending(trial)
-        if changed:
-            self.scenario = between_trials(self.scenario, None, changed, self.plant)
-            lim = self.scenario["limits.torque"]
-            self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=(lim, lim))

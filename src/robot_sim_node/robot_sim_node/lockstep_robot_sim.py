@@ -42,7 +42,6 @@ class LockstepRobotSim(LockstepNode, RobotSimNode):
         i, j = self.ticks.trial_phase(n)
         self._stamp = stamp = self.stamp(n)
         if j == 0:
-            self.apply_pending(i + 1)
             self.pub_event.publish(typed.event_msg("start", msgs.ns_of(stamp), trial=i + 1, tick=n))
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                               out=self._m_state))

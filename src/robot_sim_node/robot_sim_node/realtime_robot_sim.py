@@ -125,7 +125,6 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         homing a real robot does); the session's end stops the plant."""
         if msg.kind == TrialEvent.START and msg.period > 0.0:     # a real-time start (t0 and T)
             t0 = msgs.ns_of(msg.t0)
-            self.apply_pending(msg.trial or self.resets + 1)
             self._window = (t0, t0 + round(msg.period * 1e9))
             if self.reset_each_trial:
                 self._reset_at = t0
