@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
@@ -38,14 +39,15 @@ def run():
 
 
 def session_bag(path, sc, res, summaries=None, namespace="", drop=(), upto=None, extra=None, form="typed",
-                safety=(), stamp_shift=None):
+                safety=(), stamp_shift=None, periods=None):
     """The bag a lockstep session of ``sc`` records, built from the offline run ``res`` (which the
     graph reproduces tick for tick): states, τ_i, τ̂_i, K per tick, a summary per trial, events, and
     the ``safety`` events (``(kind, node, tick, fields)``); the graph's messages in ``form``: ``typed``
     (rehab_interfaces, written with rehab_runtime.typed) or ``legacy`` (as the graph published them
     before: helpers.legacy_*); without the ``(relative topic, tick)`` messages in ``drop`` (lost on
     the way); ``upto``: the session stopped (Ctrl-C) before tick ``upto``, no session_end;
-    ``stamp_shift``: ``{tick: ns}`` added to that tick's K stamp; ``extra(writer)`` adds records first."""
+    ``stamp_shift``: ``{tick: ns}`` added to that tick's K stamp; ``extra(writer)`` adds records first;
+    ``periods``: ``{trial: s}`` the summaries say their trial ran (default T)."""
     tr, N = res.traces, sc.steps_per_trial
     ticks = sc.ticks
     names = tuple(sc["joint_names"])
@@ -89,7 +91,8 @@ def session_bag(path, sc, res, summaries=None, namespace="", drop=(), upto=None,
                             "node": node, "stamp_ns": ticks.ns(n)}))
             if j == N:
                 s = summaries[i]
-                put(topics.TRIAL_SUMMARY, typed.summary_msg(s, stamp=st, law=law, period=sc.trial_period)
+                put(topics.TRIAL_SUMMARY, typed.summary_msg(s, stamp=st, law=law,
+                                                            period=(periods or {}).get(i + 1, sc.trial_period))
                     if form == "typed" else legacy_status("trial_summary", f"trial {i + 1}", {
                         "index": s["index"], "w": s["w"], "json": json.dumps(s)}))
         if upto is None:
@@ -146,6 +149,32 @@ def test_report_equals_the_summaries_put_in(tmp_path, run, capsys):
                                                          "interaction_torque"))
     assert all((out / p).stat().st_size > 5000 for p in pngs)
     assert "agrees" in text and "trial" in text
+
+
+def test_report_says_what_departed_from_the_scenario_while_it_ran(tmp_path, run, capsys):
+    """A therapist's γ from trial 2 (the controller's parameter_changes counters on /diagnostics) and
+    trial 1 run 0.25 s (its summary's period): the report's JSON and table name both, as the session's
+    JSON does; with neither, nothing is said."""
+    sc, res = run
+
+    def diagnostics(w):
+        arr = DiagnosticArray(status=[msgs.status("/aan_controller", "session complete",
+                                                  {"parameter_changes": {"2": {"controller.gamma": 0.5}}})])
+        w.add_topic("/diagnostics", type_name(arr), offered_qos_profiles=[topics.GRAPH_QOS])
+        w.write("/diagnostics", cdr(arr), T0)
+    path = session_bag(tmp_path / "departed.mcap", sc, res, extra=diagnostics, periods={1: 0.25})
+    code, text, err = bag("report", path, "--out", tmp_path / "rep", "--no-plots", capsys=capsys)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "rep" / "summary.json").read_text())
+    assert summary["changed_between_trials"] == {"2": {"controller.gamma": 0.5}}
+    assert summary["trial_periods_s"] == {"1": 0.25}
+    assert "changed between trials: from trial 2: controller.gamma = 0.5" in text, text
+    assert "trials that ran other than T: trial 1: 0.25 s" in text, text
+    plain = session_bag(tmp_path / "plain.mcap", sc, res)
+    code, text, err = bag("report", plain, "--out", tmp_path / "rep2", "--no-plots", capsys=capsys)
+    summary = json.loads((tmp_path / "rep2" / "summary.json").read_text())
+    assert summary["changed_between_trials"] == {} and summary["trial_periods_s"] == {}
+    assert "changed between trials" not in text and "other than T" not in text
 
 
 #: a protective stop, its standstill and its reset, as a plant reports them (rad, rad/s, s)

@@ -179,9 +179,13 @@ def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path)
             session.terminate()
             session.communicate(timeout=120)
     import json
-    trials = json.loads(out.read_text())["trials"]
+    res = json.loads(out.read_text())
+    trials = res["trials"]
     assert [t["index"] for t in trials] == [1, 2]
     assert trials[1]["tracking_error"] == second["tracking_error"] and trials[1]["cost"] == second["cost"]
+    # trial 1 ran 0.4 s, not T: the session says so, and its table shows no paper number from there
+    assert res["trial_periods_s"] == {"1": 0.4}, res["trial_periods_s"]
+    assert session.returncode != 0 or "trials that ran other than T: trial 1: 0.4 s" in text, text[-3000:]
 
 
 #: a therapist's client: plain rclpy and the interface package (the graph's Fast DDS profile from the env)

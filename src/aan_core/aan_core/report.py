@@ -26,8 +26,25 @@ def fault(summary: dict) -> str | None:
             f"measure{'' if len(faulted) > 1 else 's'} the hold, not the law")
 
 
+def departures(summary: dict) -> tuple[list, int | None]:
+    """What made a session's trials depart from its scenario while it ran, in lines, and the first trial
+    that departed (None: none did): parameters a therapist set between trials (``changed_between_trials``)
+    and trials that ran other than T (``trial_periods_s``)."""
+    between = summary.get("changed_between_trials") or {}
+    periods = summary.get("trial_periods_s") or {}
+    lines = []
+    if between:
+        lines.append("changed between trials: " + "; ".join(
+            f"from trial {t}: " + ", ".join(f"{k} = {v}" for k, v in c.items()) for t, c in between.items()))
+    if periods:
+        lines.append("trials that ran other than T: " + ", ".join(f"trial {t}: {p:g} s" for t, p in periods.items()))
+    first = min((int(t) for t in (*between, *periods)), default=None)
+    return lines, first
+
+
 def table(summary: dict) -> str:
-    """Per-trial table beside the paper's numbers (relative difference, or absolute where the paper has 0)."""
+    """Per-trial table beside the paper's numbers (relative difference, or absolute where the paper has 0);
+    the paper's numbers only for the trials that ran the preset as it is."""
     changed = summary.get("changed_from_preset")
     ref = {} if changed else (reported(summary["scenario"]) or {})     # the paper's numbers are the preset's
     lines = [f"scenario {summary['scenario']}  mode {summary['mode']}  dt {summary['dt']} s  "
@@ -35,12 +52,19 @@ def table(summary: dict) -> str:
     if changed:
         lines.append(f"changed from the preset: {', '.join(changed)} (the paper's numbers, for the preset, are "
                      f"not shown)")
+    departed, first = departures(summary)
+    if departed and ref:
+        departed[-1] += (f" (the paper's numbers, for the preset, are shown up to trial {first - 1})" if first > 1
+                         else " (the paper's numbers, for the preset, are not shown)")
+    lines += departed
     head = f"{'trial':>5} {'w':>6} | {'q_e1(T)':>8} {'paper':>7} {'diff':>7} | {'q_e2(T)':>8} {'paper':>7} {'diff':>7}" \
            f" | {'mean tau1':>9} {'paper':>6} | {'mean K11':>8} {'K12':>6} {'K22':>6} | {'cost V':>8}"
     lines += [head, "-" * len(head)]
     pe = ref.get("tracking_error")
     pt = ref.get("mean_interaction_torque")
     for k, t in enumerate(summary["trials"]):
+        if first is not None and t["index"] >= first:      # from here on not the preset's experiment
+            pe = pt = None
         e = t["tracking_error"]
         w = "  -   " if t["w"] is None else f"{t['w']:6.3f}"
         row = f"{t['index']:>5} {w} |"
@@ -56,13 +80,13 @@ def table(summary: dict) -> str:
         row += f" {K[0][0]:8.3f} {K[0][1]:6.3f} {K[1][1]:6.3f} | {t['cost']:8.2f}"
         lines.append(row)
     pk = ref.get("final_mean_stiffness")
-    if pk and summary["trials"]:
+    if pk and summary["trials"] and first is None:
         K = summary["trials"][-1]["mean_stiffness"]
         lines.append("final mean K  ours  [{:.3f}, {:.3f}; {:.3f}, {:.3f}]".format(K[0][0], K[0][1], K[1][0], K[1][1]))
         lines.append("              paper [{:.3f}, {:.3f}; {:.3f}, {:.3f}]   diff K11 {}  K12 {}  K22 {}".format(
             pk[0][0], pk[0][1], pk[1][0], pk[1][1], _rel(K[0][0], pk[0][0]), _rel(K[0][1], pk[0][1]),
             _rel(K[1][1], pk[1][1])))
-    if ref:
+    if ref and first is None:
         lines.append("reproduced by our reading of the paper (README): " + (", ".join(ref["reproduces"]) or "none") +
                      "; the rest is shown, not chased")
     return "\n".join(lines)

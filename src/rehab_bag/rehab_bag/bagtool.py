@@ -53,6 +53,7 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap_ros2.decoder import DecoderFactory
 
 from aan_core import control, metrics, report
+from aan_core import params as P
 from aan_core import scenario as S
 from aan_core import safe_yaml
 from aan_core.controller import needs_observer
@@ -637,7 +638,7 @@ def _scenario_or_none(bag, namespace: str | None = None):
         return None
 
 
-def _trial_table(trials: list, sc) -> str:
+def _trial_table(trials: list, sc, departed: dict | None = None) -> str:
     """The trial table of the trials whose summary it can show; a line for each of the others (a trial a
     stopped session never ended, a summary of the wrong shape) saying what is missing."""
     shown = [t for t in trials if not summary_problems(t)]
@@ -645,14 +646,16 @@ def _trial_table(trials: list, sc) -> str:
             for t in trials if summary_problems(t)]
     if not shown:
         return "\n".join(left)
-    return "\n".join([_table(shown, sc)] + left)
+    return "\n".join([_table(shown, sc, departed)] + left)
 
 
-def _table(trials: list, sc) -> str:
+def _table(trials: list, sc, departed: dict | None = None) -> str:
+    """``departed``: the report's ``changed_between_trials`` and ``trial_periods_s`` (:func:`departures_of`)."""
     if sc is not None:
+        keys = ("changed_between_trials", "trial_periods_s")
         return report.table({"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt,
-                             "trial_period": sc.trial_period,
-                             "changed_from_preset": sc.changed_from_preset(), "trials": trials})
+                             "trial_period": sc.trial_period, "changed_from_preset": sc.changed_from_preset(),
+                             "trials": trials} | {k: (departed or {}).get(k) for k in keys})
     rows = [f"{'trial':>5} {'w':>6} | {'q_e1(T)':>8} {'q_e2(T)':>8} | {'cost V':>8}"]
     for t in trials:
         w = "  -   " if t.get("w") is None else f"{t['w']:6.3f}"
@@ -666,7 +669,36 @@ def _table(trials: list, sc) -> str:
 # ------------------------------------------------------------------------------------------------
 
 REPORT_TOPICS = (topics.JOINT_STATES, topics.STIFFNESS, topics.INTERACTION, topics.ESTIMATE,
-                 topics.TRIAL_SUMMARY, topics.TRIAL_EVENT, topics.SAFETY_EVENT)
+                 topics.TRIAL_SUMMARY, topics.TRIAL_EVENT, topics.SAFETY_EVENT, topics.DIAGNOSTICS)
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def departures_of(bag: Bag, names: dict, trial_period: float) -> dict:
+    """What made the recorded session depart from its scenario while it ran (as the session's JSON says
+    it): ``changed_between_trials`` ``{trial: {name: value}}`` from the trial starts' ``changed`` (real
+    time) and the controller's ``parameter_changes`` counters (either mode), and ``trial_periods_s``
+    ``{trial: s}`` of the summaries whose trial ran other than ``trial_period``. A message of another
+    shape tells nothing (the rest of the report names it)."""
+    between: dict = {}
+    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []:
+        with contextlib.suppress(Exception):
+            if schema == EVENT_TYPE and (ev := typed.event_dict(m))["kind"] == "start" and ev.get("changed"):
+                between.setdefault(str(ev["trial"]), {}).update(ev["changed"])
+    for _, _, m, schema in bag.messages.get(names[topics.DIAGNOSTICS], []) if names[topics.DIAGNOSTICS] else []:
+        if schema != DIAGNOSTICS_TYPE:
+            continue
+        for st in m.status:
+            with contextlib.suppress(Exception):
+                if st.name.rsplit("/", 1)[-1] == P.CONTROLLER:
+                    for trial, changed in (msgs.status_values(st).get("parameter_changes") or {}).items():
+                        between.setdefault(str(trial), {}).update(changed)
+    periods = {}
+    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_SUMMARY], []) if names[topics.TRIAL_SUMMARY] else []:
+        with contextlib.suppress(Exception):
+            if schema == SUMMARY_TYPE and m.period > 0 and abs(m.period - trial_period) > 1e-9:
+                periods[str(int(m.index))] = float(m.period)
+    return {"changed_between_trials": dict(sorted(between.items(), key=lambda kv: int(kv[0]))),
+            "trial_periods_s": dict(sorted(periods.items(), key=lambda kv: int(kv[0])))}
 CHECK_KEYS = ("tracking_error", "final_position", "mean_interaction_torque", "mean_estimated_torque",
               "mean_stiffness", "final_stiffness", "cost_p", "cost_c", "cost")
 
@@ -858,7 +890,7 @@ def build_report(bag: Bag, namespace: str | None = None) -> tuple[dict, "Recorde
         check["missing"].append("the session_end event (the session was stopped, or the bag lost it): "
                                 "saturated_steps unknown")
     out = {"scenario": sc.name, "mode": sc["graph.mode"], "dt": sc.dt, "trial_period": sc.trial_period,
-           "changed_from_preset": sc.changed_from_preset(),
+           "changed_from_preset": sc.changed_from_preset(), **departures_of(bag, names, sc.trial_period),
            "saturated_steps": end[-1].get("saturated_steps") if end else None,
            "trials": trials, "bag": str(bag.path), "complete": bag.complete,
            "safety_events": safety_events(bag, names[topics.SAFETY_EVENT], check["missing"]), "check": check}
@@ -980,7 +1012,7 @@ def _report_one(bag, namespace: str | None, out_dir: Path, no_plots: bool, log) 
         print(f"note: {', '.join(old)}: {LEGACY_NOTE}", file=log)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if summary["trials"]:
-        print(_trial_table(summary["trials"], raw.sc), file=log)
+        print(_trial_table(summary["trials"], raw.sc, summary), file=log)
     c = summary["check"]
     verdict = {True: "agrees", False: "DISAGREES", None: "not possible"}[c["ok"]]
     print(f"cross-check against the raw topics: {verdict}; max |diff| "

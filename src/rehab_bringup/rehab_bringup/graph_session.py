@@ -331,7 +331,9 @@ class Session:
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
             unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
-            other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients))
+            other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients),
+            changed_between_trials=sup.changed_between_trials(),
+            trial_periods_s={str(i): p for i, p in sorted(sup.periods.items()) if abs(p - sc.trial_period) > 1e-9})
 
     def take_down(self) -> None:
         """However the session ended: a graph still up taken down the safe way (deactivated in reverse,

@@ -48,6 +48,8 @@ class SessionResult:
     ghosts: dict = field(default_factory=dict)              # {graph node name: nodes of exited processes named so}
     other_namespaces: dict = field(default_factory=dict)    # {graph topic under no robot's namespace: its publishers}
     service_clients: dict = field(default_factory=dict)     # {graph node's parameter/lifecycle service: other clients}
+    changed_between_trials: dict = field(default_factory=dict)  # {trial: {parameter: value}} a therapist set
+    trial_periods_s: dict = field(default_factory=dict)     # {trial: s} of the trials that ran other than trial_period
     recorder_drain_s: float | None = None       # recorded
     view: str | None = None                     # --view: its URL, or why none
     view_exit: int | None = None                # --view: the view's exit during the session

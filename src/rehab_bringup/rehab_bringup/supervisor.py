@@ -64,6 +64,7 @@ class SessionSupervisor(Node):
         self.mode = mode
         self._poll_s = poll_s
         self._by_index: dict = {}        # trial index → its summary, in arrival order
+        self.periods: dict = {}          # trial index → the duration it ran (s), from its summary
         self.rejected: dict = {}
         self.conflicts: list = []
         self.foreign: dict = {}
@@ -135,6 +136,7 @@ class SessionSupervisor(Node):
                 self.conflicts.append(index)
         else:
             self._by_index[index] = summary
+            self.periods[index] = float(m.period)
 
     def look_for_strangers(self) -> None:
         """Record every publisher of a graph topic that is not the graph's own node for it
@@ -267,6 +269,16 @@ class SessionSupervisor(Node):
                     self.service_clients.setdefault(service, []).append(who)
                     self.get_logger().warning(f"{who} has a client of {service}: it can change the experiment "
                                               f"or a node's lifecycle")
+
+    def changed_between_trials(self) -> dict:
+        """``{trial: {name: value}}``: the between-trial parameters the nodes took, at the trial they took
+        effect (their ``parameter_changes`` counters), merged."""
+        out: dict = {}
+        for values in self.diagnostics.values():
+            for trial, changed in (values.get("parameter_changes") or {}).items():
+                if isinstance(changed, dict):
+                    out.setdefault(str(trial), {}).update(changed)
+        return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
 
     def confirm_impostors(self) -> dict:
         """At the session's end: every other node still carrying a graph node's name counts, however
