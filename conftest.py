@@ -51,25 +51,29 @@ def _unit_tests_start_no_dds(request, monkeypatch):
         monkeypatch.setattr(rclpy.context.Context, "init", refuse)
 
 
-#: every rerun a test made of its own case this run: (test, why)
-_RERUNS: list = []
-
-
 @pytest.fixture
 def rerun(request):
     """``rerun(why)``: a test says it runs its case again (a precondition the machine broke, e.g. a stall
-    before the fault it injects), and why; every rerun is counted and named at the end of the run."""
+    before the fault it injects), and why; every rerun is counted and named at the end of the run. Kept
+    in the test's report (``user_properties``), so that it reaches the end of a run whose tests ran in
+    worker processes (pytest-xdist) too."""
     def note(why: str) -> None:
-        _RERUNS.append((request.node.nodeid, why))
+        request.node.user_properties.append(("rerun", why))
     return note
 
 
 def pytest_terminal_summary(terminalreporter):
     """The reruns, last but for pytest's own closing line: a test that passed on a second try says so."""
-    if not _RERUNS:
+    noted: dict = {}        # test → its reruns, from its latest report (each phase's holds those before)
+    for reports in terminalreporter.stats.values():
+        for rep in reports:
+            said = [why for name, why in getattr(rep, "user_properties", ()) if name == "rerun"]
+            if said and len(said) > len(noted.get(rep.nodeid, ())):
+                noted[rep.nodeid] = said
+    reruns = [(nodeid, why) for nodeid, said in noted.items() for why in said]
+    if not reruns:
         return
     terminalreporter.section("reruns")
-    for nodeid, why in _RERUNS:
+    for nodeid, why in reruns:
         terminalreporter.write_line(f"rerun: {nodeid}: {why}")
-    tests = len({n for n, _ in _RERUNS})
-    terminalreporter.write_line(f"{len(_RERUNS)} rerun(s) in {tests} test(s)")
+    terminalreporter.write_line(f"{len(reruns)} rerun(s) in {len(noted)} test(s)")

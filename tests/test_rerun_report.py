@@ -13,18 +13,20 @@ pytestmark = pytest.mark.unit
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _inner(tmp_path, body: str):
+def _inner(tmp_path, body: str, *extra: str):
     (tmp_path / "test_probe.py").write_text("import pytest\npytestmark = pytest.mark.unit\n" + body)
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
                            "-c", os.devnull, "--rootdir", str(tmp_path), "-W", "ignore::pytest.PytestUnknownMarkWarning",
-                           str(tmp_path / "test_probe.py")],
+                           *extra, str(tmp_path / "test_probe.py")],
                           capture_output=True, text=True, env=env, timeout=120)
 
 
-def test_reruns_are_named_and_counted_in_the_last_lines(tmp_path):
+@pytest.mark.parametrize("workers", [(), ("-n", "2")], ids=["in-process", "xdist"])
+def test_reruns_are_named_and_counted_in_the_last_lines(tmp_path, workers):
+    """In one process, and with the tests in pytest-xdist's workers (as ./rehab test -m unit runs them)."""
     r = _inner(tmp_path, "def test_a(rerun):\n    rerun('the machine stalled')\n    rerun('again')\n"
-                         "def test_b(rerun):\n    rerun('late departure')\n")
+                         "def test_b(rerun):\n    rerun('late departure')\n", *workers)
     lines = r.stdout.strip().splitlines()
     assert r.returncode == 0, r.stdout + r.stderr
     assert "rerun: test_probe.py::test_a: the machine stalled" in lines and "rerun: test_probe.py::test_b: late departure" in lines
