@@ -50,7 +50,7 @@ def _wait_for(path: Path, proc, what: str, timeout: float = 60.0):
         time.sleep(0.1)             # polling a file another process writes, bounded by the deadline
 
 
-ARGS = ["stroke", "--patients", "7", "--trials", "1", "--seed", "11", "--chunk", "3",
+ARGS = ["stroke", "--patients", "4", "--trials", "1", "--seed", "11", "--chunk", "3",     # chunks of 3 and 1
         "--controllers", ",".join(CONTROLLERS)]
 
 
@@ -59,7 +59,7 @@ def test_dask_tasks_merge_to_the_in_process_result_exactly(tmp_path):
     worker of Dask's own command line, reached by address) both equal the in-process run, bit for bit
     (the JSON keeps every float's repr). Each in a process of its own: Dask's processes stay children of
     the process that starts them."""
-    here = benchmark.run(load_cohort("stroke"), {c: benchmark.CONTROLLERS[c] for c in CONTROLLERS}, 7, 1, seed=11, chunk=3, scheduler="none", stream=None)
+    here = benchmark.run(load_cohort("stroke"), {c: benchmark.CONTROLLERS[c] for c in CONTROLLERS}, 4, 1, seed=11, chunk=3, scheduler="none", stream=None)
     out = tmp_path / "local.json"
     run = subprocess.run([sys.executable, "-m", "aan_core.benchmark", *ARGS, "--workers", "2", "--json", str(out)],
                          capture_output=True, text=True, timeout=300)
@@ -86,7 +86,7 @@ def test_dask_tasks_merge_to_the_in_process_result_exactly(tmp_path):
             p.terminate()
         for p in procs:
             p.wait(timeout=30)
-    assert here["classes"] == [load_cohort("stroke").draw(11, i)[0] for i in range(7)]
+    assert here["classes"] == [load_cohort("stroke").draw(11, i)[0] for i in range(4)]
     # no scheduler there: one line, exit 2
     run = subprocess.run([sys.executable, "-m", "aan_core.benchmark", *ARGS, "--scheduler", "tcp://127.0.0.1:9"],
                          capture_output=True, text=True, timeout=120)

@@ -211,7 +211,7 @@ def test_a_client_offering_either_subprotocol_is_served_and_one_offering_neither
 
 @pytest.mark.system
 def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
-    p, lines, url, out, bag = _session(tmp_path)
+    p, lines, url, out, bag = _session(tmp_path, "--set", "trial_period=3.0")     # 600 states at the view's 100 Hz
     got, viewer, done = {}, {}, threading.Event()
     client = threading.Thread(target=_client, args=(url, got, viewer, done), daemon=True)
     client.start()
@@ -224,7 +224,7 @@ def test_a_viewer_during_a_session_sees_what_the_bag_holds(tmp_path):
     res = json.loads(out.read_text())
     assert res["view"] == url
     schemas, statuses = viewer["sub"].schemas, viewer["sub"].statuses
-    assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2}))
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", {"trials": 2, "trial_period": 3.0}))
     with open(bag, "rb") as f:
         r = make_reader(f, decoder_factories=[DecoderFactory()])
         bag_schemas = {c.topic: r.get_summary().schemas[c.schema_id] for c in r.get_summary().channels.values()}

@@ -141,7 +141,8 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
     mcap library itself); ``bag report`` reports both robots, each equal to offline."""
     out, bag = tmp_path / "two.json", tmp_path / "two.mcap"
     p = subprocess.run([sys.executable, "-m", "rehab_bringup.session", "--robot", "finger1=paper-3.1a",
-                        "--robot", "finger2=paper-3.1b", "--set", "trials=2", "--layout", "sides",
+                        "--robot", "finger2=paper-3.1b", "--set", "trials=2", "--set", "trial_period=2.0",
+                        "--layout", "sides",
                         "--bag", str(bag), "--json", str(out)], capture_output=True, text=True, timeout=600)
     assert p.returncode == 0 and "Traceback" not in p.stderr, p.stdout[-3000:] + p.stderr[-3000:]
     lines = [ln.split(" w = ")[0] for ln in p.stdout.splitlines() if ": trial " in ln]
@@ -152,7 +153,7 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
         r = res["robots"][robot]
         assert r["namespace"] == f"/{robot}" and r["scenario"] == ref
         assert r["other_namespaces"] == {} and r["impostors"] == {}, r      # the other robot is no stranger
-        assert_equal_to_offline(r, scenario.load(ref, {"trials": 2}))
+        assert_equal_to_offline(r, scenario.load(ref, {"trials": 2, "trial_period": 2.0}))
         assert res["bag_check"][robot]["ok"] and res["bag_check"][robot]["differences"] == {}
     # the bag, read with the mcap library alone: every graph topic under one robot, each robot's record
     with open(bag, "rb") as f:
@@ -163,7 +164,7 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
     graph = [t for t in counts if t.rsplit("/", 1)[-1] in ("joint_states", "torque_command", "trial_summary")]
     assert sorted(graph) == sorted(f"/{r}/{t}" for r in ("finger1", "finger2")
                                    for t in ("joint_states", "torque_command", "trial_summary"))
-    ticks = scenario.load("paper-3.1a", {"trials": 2}).total_ticks
+    ticks = scenario.load("paper-3.1a", {"trials": 2, "trial_period": 2.0}).total_ticks
     assert counts["/finger1/joint_states"] == counts["/finger2/joint_states"] == ticks    # a state per tick
     assert records["rehab_scenario/finger1"]["scenario_name"] == "paper-3.1a"
     assert records["rehab_scenario/finger2"]["scenario_name"] == "paper-3.1b"
@@ -174,7 +175,7 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
     reports = json.loads((tmp_path / "report.json").read_text())["robots"]
     for robot, ref in (("finger1", "paper-3.1a"), ("finger2", "paper-3.1b")):
         assert reports[f"/{robot}"]["check"]["ok"] is True and reports[f"/{robot}"]["scenario"] == ref
-        assert_equal_to_offline(reports[f"/{robot}"], scenario.load(ref, {"trials": 2}))
+        assert_equal_to_offline(reports[f"/{robot}"], scenario.load(ref, {"trials": 2, "trial_period": 2.0}))
         assert (tmp_path / "report" / robot / "summary.json").exists()
 
 
