@@ -211,7 +211,7 @@ def _stop(procs) -> None:
 
 def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_path):
     _needs_realtime_priority()
-    over = {"dt": 0.002}
+    over = {"dt": 0.002, "trial_period": 3.0}
     sc = scenario.load("paper-3.1a", over)
     want = offline.simulate(sc).to_json()["trials"]
     tree = sc.to_param_file()
