@@ -10,6 +10,13 @@ The plant's command watchdog counts both its own steps and time: it latches at t
 ``watchdog.command_timeout`` by both, not in a catch-up burst of steps, not on one long pause; a deadline
 is missed when no command answering the last state is in by the next step, counted in trials only.
 
+A command answering a state older than ``watchdog.command_timeout`` is stale too, and the red-team's
+runaway (a fault hold on old states) is stopped by the plant every time, where without its two rules it
+diverges. The observer on jittered stamps equals the core's observer stepped over the same stamps to
+1e-12 and finds the patient's push; it restarts on a gap past ``watchdog.max_age`` and at a trial's t0.
+The patient emulator gives Sect. 3.2's triangle (written out here) at each state's phase since t0,
+before t0, between trials and after an abort.
+
 The robot is the test's own: the core's RK4 step (``aan_core.robot.rk4_step``), the command held over
 each step, paper-3.1a's constant patient torque added."""
 from __future__ import annotations
@@ -324,3 +331,170 @@ def test_without_the_plants_rules_the_same_runaway_diverges(ros):
                                 {"protective_stop.velocity": 1e4, "watchdog.command_timeout": 60.0})
     assert not node.stop.engaged, node.stop.reason
     assert peak > 200.0, peak
+
+
+# --- the observer ------------------------------------------------------------------------------------
+
+def _observer(ros, sc):
+    """The real-time observer of ``sc``, configured and active, on the test's clocks; every estimate it
+    publishes is kept in ``node.estimates`` as (stamp ns, τ̂)."""
+    from aan_controller.observer_node import RealtimeObserver
+    over = inprocess.parameter_overrides(sc, P.OBSERVER, {"graph.mode": "realtime", "graph.autostart": False})
+    node = RealtimeObserver(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
+    ros.nodes.append(node)
+    node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
+    node.set_clock(BASE_NS)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node.steady = Steady()
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node.estimates = []
+    publish = node.pub.publish
+    node.pub.publish = lambda m: (node.estimates.append((msgs.ns_of(m.header.stamp), tuple(m.effort))), publish(m))
+    return node
+
+
+def _driven_robot(sc, steps: int, rng, push=(3.0, -1.0), lost=()):
+    """A robot (the core's RK4) under a hold torque plus a sinusoid and the patient's constant ``push``
+    (N·m), stepped over jittered periods (dt ± 30 %); ``lost``: the step numbers whose state never reaches
+    the observer. Returns the states as a driver sends them: (stamp ns, q, dq, the torque applied over the
+    step that led there), the first at BASE_NS."""
+    link, (q, dq) = link_constants(sc.robot), sc.initial_state
+    out, ns, applied = [(BASE_NS, q, dq, (0.0, 0.0))], BASE_NS, (0.0, 0.0)
+    for k in range(1, steps + 1):
+        h = sc.dt * float(rng.uniform(0.7, 1.3))
+        g = gravity(link, *q)
+        applied = (g[0] - 20.0 * (q[0] - 0.3) - 2.0 * dq[0] + 2.0 * np.sin(3.0 * ns / 1e9),
+                   g[1] - 10.0 * (q[1] - 0.2) - 1.0 * dq[1])
+        q1, q2, d1, d2 = rk4_step(link, q[0], q[1], dq[0], dq[1], applied[0] + push[0], applied[1] + push[1], h)
+        q, dq, ns = (q1, q2), (d1, d2), ns + round(h * 1e9)
+        if k not in lost:
+            out.append((ns, q, dq, applied))
+    return out
+
+
+def _feed(node, states) -> None:
+    for ns, q, dq, applied in states:
+        node.set_clock(ns + 200_000)                    # arriving 0.2 ms after its stamp
+        node.rt_state(msgs.joint_state(msgs.stamp_of(ns), node.names, position=q, velocity=dq, effort=applied))
+
+
+def _core_estimates(sc, states, restarts=()) -> np.ndarray:
+    """The core's ForceObserver over ``states``, stepped over their stamps, its momentum restarted (τ̂
+    kept) at the indices ``restarts``."""
+    from aan_core.observer import ForceObserver
+    core = ForceObserver(link_constants(sc.robot), sc.observer, sc.dt)
+    core.reset(states[0][1], states[0][2], (0.0, 0.0))
+    want = [core.estimate]
+    for k, (prev, now) in enumerate(zip(states, states[1:]), start=1):
+        if k in restarts:
+            core.reset(now[1], now[2], None)
+        else:
+            core.update(prev[1], prev[2], now[3], dt=(now[0] - prev[0]) / 1e9)
+        want.append(core.estimate)
+    return np.array(want)
+
+
+def test_the_observer_on_jittered_stamps_equals_the_core_observer_and_finds_the_push(ros):
+    """States stamped at dt ± 30 % (a driver's jitter), one lost: every estimate equals the core's
+    ForceObserver stepped over the same stamps to 1e-12, and after a second it is the patient's constant
+    push (independent truth: the torque the test applied), within 2 %."""
+    sc = scenario.load("paper-3.1a", SC)
+    states = _driven_robot(sc, 1000, np.random.default_rng(5), lost={400})
+    node = _observer(ros, sc)
+    _feed(node, states)
+    assert [ns for ns, _ in node.estimates] == [s[0] for s in states]
+    got = np.array([e for _, e in node.estimates])
+    np.testing.assert_allclose(got, _core_estimates(sc, states), rtol=0, atol=1e-12)
+    late = np.array([e for ns, e in node.estimates if ns - BASE_NS > 1e9])
+    np.testing.assert_allclose(late.mean(axis=0), (3.0, -1.0), rtol=0.02)
+    assert node.gaps == 0 and node.rejected == {}
+
+
+def test_the_observer_restarts_on_a_gap_past_max_age_and_at_a_trial_start_and_refuses_old_stamps(ros):
+    """A gap in the states longer than watchdog.max_age restarts the momentum (counted as a gap), as the
+    first state at or after a trial start's t0 does (not counted); each estimate equals the core's with
+    those restarts, to 1e-12; a state stamped before the last one is refused and counted."""
+    sc = scenario.load("paper-3.1a", SC)
+    states = _driven_robot(sc, 300, np.random.default_rng(6))
+    node = _observer(ros, sc)
+    gap = round(sc.values["watchdog.max_age"] / sc.dt) + 5        # states lost for longer than max_age
+    fed = states[:100] + states[100 + gap:200]
+    _feed(node, fed)
+    assert node.gaps == 1, node.gaps
+    t0 = states[220][0]
+    node.rt_event(typed.event_msg("start", t0 - 10**6, trial=1, t0_ns=t0, period=1.0))
+    _feed(node, states[200:230])
+    fed += states[200:230]
+    assert node.restart_at is None and node.gaps == 1              # the restart at t0 is no gap
+    restarts = {100, fed.index(states[220])}
+    np.testing.assert_allclose(np.array([e for _, e in node.estimates]), _core_estimates(sc, fed, restarts),
+                               rtol=0, atol=1e-12)
+    node.set_clock(states[230][0])                      # one from before the last, within max_age
+    node.rt_state(msgs.joint_state(msgs.stamp_of(states[228][0]), node.names, position=states[228][1],
+                                   velocity=states[228][2], effort=states[228][3]))
+    assert node.rejected.get(topics.JOINT_STATES) == 1 and len(node.estimates) == len(fed), node.rejected
+
+
+# --- the patient emulator ----------------------------------------------------------------------------
+
+def _patient(ros, sc):
+    """The real-time patient emulator of ``sc``, configured and active, on the test's clocks; every torque
+    it publishes is kept in ``node.torques`` as (stamp ns, τ)."""
+    from patient_emulator.patient_node import RealtimePatient
+    over = inprocess.parameter_overrides(sc, P.PATIENT, {"graph.mode": "realtime", "graph.autostart": False})
+    node = RealtimePatient(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
+    ros.nodes.append(node)
+    node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
+    node.set_clock(BASE_NS)
+    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node.steady = Steady()
+    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node.torques = []
+    publish = node.pub_torque.publish
+    node.pub_torque.publish = lambda m: (node.torques.append((msgs.ns_of(m.header.stamp), tuple(m.effort))),
+                                         publish(m))
+    return node
+
+
+def _triangle(sc, trial: int, t: float) -> float:
+    """Sect. 3.2's patient torque on joint 1 (N·m), written out from the paper: rising at slope·c from the
+    offset to T/2, falling back by T, c = trial + 2 (trials counted from 0: 2, 3, 4, ...)."""
+    v, T = sc.values, sc.trial_period
+    c, s, o = trial + 2, v["patient.triangle.slope"], v["patient.triangle.offset"]
+    return s * c * t + o if t < T / 2 else s * c * (T - t) + o
+
+
+def test_the_patient_on_jittered_stamps_gives_the_papers_triangle_at_each_states_phase(ros):
+    """Sect. 3.2's triangle patient: at each state stamped in a trial, the torque of the phase since that
+    trial's t0 (the closed form, to 1e-12), at dt ± 30 % stamps; before t0, between trials and after an
+    abort, the profile of the trial to come at phase 0 (an abort does not advance it)."""
+    sc = scenario.load("paper-3.2", SC)
+    node = _patient(ros, sc)
+    rng, dt_ns, T = np.random.default_rng(8), round(sc.dt * 1e9), sc.trial_period
+    ns = BASE_NS
+
+    def states(until_ns):
+        nonlocal ns
+        out = []
+        while ns < until_ns:
+            ns += round(dt_ns * rng.uniform(0.7, 1.3))
+            node.set_clock(ns + 100_000)
+            node.rt_state(msgs.joint_state(msgs.stamp_of(ns), node.names, position=(0.1, 0.2), velocity=(0.0, 0.0)))
+            out.append(ns)
+        return out
+
+    def check(stamps, trial, t0):
+        got = dict(node.torques)
+        for s in stamps:
+            t = 0.0 if t0 is None else max(0.0, (s - t0) / 1e9)
+            assert got[s][0] == pytest.approx(_triangle(sc, trial, t), abs=1e-12), (trial, t)
+            assert got[s][1] == 0.0                        # direction (1, 0)
+
+    check(states(ns + 10**8), 0, None)                     # before any trial: trial 1's profile at phase 0
+    for trial, ending in ((0, "end"), (1, "abort"), (1, "end")):
+        t0 = ns + 20 * dt_ns                               # announced ahead: states before t0 are at phase 0
+        node.rt_event(typed.event_msg("start", ns, trial=trial + 1, t0_ns=t0, period=T))
+        check(states(t0) + states(t0 + round(T * 1e9 * (0.5 if ending == "abort" else 1.0)) - dt_ns), trial, t0)
+        node.rt_event(typed.event_msg(ending, ns, trial=trial + 1))
+        check(states(ns + 10**8), trial + (ending == "end"), None)
+    assert node.rejected == {}
