@@ -175,30 +175,25 @@ def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_doma
     assert "a publisher outside the graph (--strict)" in str(e.value) and "/stranger" in str(e.value), str(e.value)
 
 
-def test_graph_topics_under_a_namespace_no_robot_of_the_session_has_are_named(ros_domain, tmp_path):
-    """/ghost/trial_summary from a stranger (a bag would list a robot /ghost): named with its publisher;
-    under --strict the session ends on it."""
-    with Strangers(tmp_path, "namespaced"):
+@pytest.mark.parametrize("kinds, key, named, strict", [
+    # a robot's summaries under /ghost, which a bag would list as a robot
+    ("namespaced", "other_namespaces", {"/ghost/trial_summary": ["/stranger"]},
+     "graph topics under a namespace that is no robot of this session (--strict): /ghost/trial_summary from /stranger"),
+    # a client of the plant's parameter service, which could set its limits (were they not fixed)
+    ("paramclient", "service_clients", {"/robot_sim/set_parameters": ["/stranger"]},
+     "a client of a graph node's parameter or lifecycle service outside the session (--strict): "
+     "/robot_sim/set_parameters from /stranger"),
+], ids=["graph-topics-under-another-namespace", "a-parameter-service-client"])
+def test_what_is_no_message_is_named_and_ends_a_strict_session(ros_domain, tmp_path, kinds, key, named, strict):
+    """Outside the partition, so nothing of it reaches the graph: the session equals offline and names
+    it, with its node; under --strict the session ends on it."""
+    with Strangers(tmp_path, kinds):
         res = run(tmp_path, ros_domain)
         with pytest.raises(session.SessionError) as e:
             run(tmp_path, ros_domain, strict=True)
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
-    assert res["other_namespaces"] == {"/ghost/trial_summary": ["/stranger"]}, res["other_namespaces"]
-    assert ("graph topics under a namespace that is no robot of this session (--strict): /ghost/trial_summary from "
-            "/stranger") in str(e.value), str(e.value)
-
-
-def test_a_client_of_a_graph_nodes_parameter_service_is_named_and_ends_a_strict_session(ros_domain, tmp_path):
-    """It could set the plant's limits mid-trial (the red-team's limits.torque = 0.001): named; under
-    --strict the session ends on it."""
-    with Strangers(tmp_path, "paramclient"):
-        res = run(tmp_path, ros_domain)
-        with pytest.raises(session.SessionError) as e:
-            run(tmp_path, ros_domain, strict=True)
-    assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
-    assert res["service_clients"] == {"/robot_sim/set_parameters": ["/stranger"]}, res["service_clients"]
-    assert ("a client of a graph node's parameter or lifecycle service outside the session (--strict): "
-            "/robot_sim/set_parameters from /stranger") in str(e.value), str(e.value)
+    assert res[key] == named, res[key]
+    assert strict in str(e.value), str(e.value)
 
 
 @pytest.mark.parametrize("kinds, controller, named", [

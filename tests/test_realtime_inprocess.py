@@ -53,21 +53,35 @@ class Steady:
         return Time(nanoseconds=self.ns)
 
 
-def _controller(ros, sc, **extra):
-    """The real-time controller of ``sc``, configured and active, its trials started by the test, its
-    clocks the test's; every command it sends is kept in ``node.sent`` as (stamp ns, τ)."""
-    over = inprocess.parameter_overrides(sc, P.CONTROLLER, {"graph.mode": "realtime", "trial_manager.auto": False,
-                                                            "graph.autostart": False, **extra})
-    node = RealtimeController(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
+def _managed(ros, cls, sc, name: str, steady: bool = True, **extra):
+    """A real-time graph node of class ``cls`` (graph name ``name``) for ``sc`` (``extra``: its parameters
+    beyond the scenario's), configured and active, its ROS clock the test's (sim time, at BASE_NS;
+    ``node.set_clock(ns)`` sets it) and, with ``steady``, its steady clock a :class:`Steady` from before
+    activation."""
+    over = inprocess.parameter_overrides(sc, name, {"graph.mode": "realtime", "graph.autostart": False, **extra})
+    node = cls(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
     ros.nodes.append(node)
     node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
     node.set_clock(BASE_NS)
     assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
-    node.steady = Steady()
+    if steady:
+        node.steady = Steady()
     assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    return node
+
+
+def _keep(publisher, into: list, what) -> None:
+    """Every message ``publisher`` publishes, also kept in ``into`` as ``what(message)``."""
+    publish = publisher.publish
+    publisher.publish = lambda m: (into.append(what(m)), publish(m))
+
+
+def _controller(ros, sc, **extra):
+    """The real-time controller of ``sc``, configured and active, its trials started by the test, its
+    clocks the test's; every command it sends is kept in ``node.sent`` as (stamp ns, τ)."""
+    node = _managed(ros, RealtimeController, sc, P.CONTROLLER, **{"trial_manager.auto": False, **extra})
     node.sent = []
-    publish = node.pub_cmd.publish
-    node.pub_cmd.publish = lambda m: (node.sent.append((msgs.ns_of(m.header.stamp), tuple(m.effort))), publish(m))
+    _keep(node.pub_cmd, node.sent, lambda m: (msgs.ns_of(m.header.stamp), tuple(m.effort)))
     return node
 
 
@@ -175,16 +189,9 @@ def _plant(ros, sc, **extra):
     """The real-time plant of ``sc`` (``extra``: its parameters beyond the scenario's), configured, active
     and started (tick 0 out), then on the test's clocks: :func:`_step` steps it; every state it publishes
     is kept in ``node.states`` (stamp ns)."""
-    over = inprocess.parameter_overrides(sc, P.PLANT, {"graph.mode": "realtime", "graph.autostart": False, **extra})
-    node = RealtimeRobotSim(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
-    ros.nodes.append(node)
-    node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
-    node.set_clock(BASE_NS)
-    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
-    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node = _managed(ros, RealtimeRobotSim, sc, P.PLANT, steady=False, **extra)
     node.states = []
-    publish = node.pub_state.publish
-    node.pub_state.publish = lambda m: (node.states.append(msgs.ns_of(m.header.stamp)), publish(m))
+    _keep(node.pub_state, node.states, lambda m: msgs.ns_of(m.header.stamp))
     node.start()                        # tick 0, on the real steady clock: its timer is never spun here
     node.steady = Steady()
     node.steady.ns = 10**9
@@ -279,9 +286,8 @@ def _runaway(ros, dt: float, rng, over=None):
     within 3 s), and the node."""
     sc = scenario.load("paper-3.1a", {**SC, "dt": dt, "metrics.sample_period": 0.02})
     node = _plant(ros, sc, **(over or {}))
-    trace, publish = [], node.pub_state.publish
-    node.pub_state.publish = lambda m: (trace.append((m.header.stamp, tuple(m.position), tuple(m.velocity))),
-                                        publish(m))
+    trace = []
+    _keep(node.pub_state, trace, lambda m: (m.header.stamp, tuple(m.position), tuple(m.velocity)))
     link, d, dt_ns = link_constants(sc.robot), sc.values["limits.fault_damping"], round(dt * 1e9)
     drive = [(300.0, 0.0), (0.0, 30.0), (300.0, -30.0)][int(rng.integers(3))]
     fault_at, behind = float(rng.uniform(60.0, 95.0)), max(1, round(rng.uniform(0.010, 0.040) / dt))
@@ -339,17 +345,9 @@ def _observer(ros, sc):
     """The real-time observer of ``sc``, configured and active, on the test's clocks; every estimate it
     publishes is kept in ``node.estimates`` as (stamp ns, τ̂)."""
     from aan_controller.observer_node import RealtimeObserver
-    over = inprocess.parameter_overrides(sc, P.OBSERVER, {"graph.mode": "realtime", "graph.autostart": False})
-    node = RealtimeObserver(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
-    ros.nodes.append(node)
-    node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
-    node.set_clock(BASE_NS)
-    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
-    node.steady = Steady()
-    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node = _managed(ros, RealtimeObserver, sc, P.OBSERVER)
     node.estimates = []
-    publish = node.pub.publish
-    node.pub.publish = lambda m: (node.estimates.append((msgs.ns_of(m.header.stamp), tuple(m.effort))), publish(m))
+    _keep(node.pub, node.estimates, lambda m: (msgs.ns_of(m.header.stamp), tuple(m.effort)))
     return node
 
 
@@ -441,18 +439,9 @@ def _patient(ros, sc):
     """The real-time patient emulator of ``sc``, configured and active, on the test's clocks; every torque
     it publishes is kept in ``node.torques`` as (stamp ns, τ)."""
     from patient_emulator.patient_node import RealtimePatient
-    over = inprocess.parameter_overrides(sc, P.PATIENT, {"graph.mode": "realtime", "graph.autostart": False})
-    node = RealtimePatient(context=ros.context, parameter_overrides=over + [Parameter("use_sim_time", value=True)])
-    ros.nodes.append(node)
-    node.set_clock = lambda ns: node.get_clock().set_ros_time_override(Time(nanoseconds=ns))
-    node.set_clock(BASE_NS)
-    assert node.trigger_configure() == TransitionCallbackReturn.SUCCESS, node.refusal
-    node.steady = Steady()
-    assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS, node.refusal
+    node = _managed(ros, RealtimePatient, sc, P.PATIENT)
     node.torques = []
-    publish = node.pub_torque.publish
-    node.pub_torque.publish = lambda m: (node.torques.append((msgs.ns_of(m.header.stamp), tuple(m.effort))),
-                                         publish(m))
+    _keep(node.pub_torque, node.torques, lambda m: (msgs.ns_of(m.header.stamp), tuple(m.effort)))
     return node
 
 
