@@ -183,7 +183,8 @@ def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path)
     trials = res["trials"]
     assert [t["index"] for t in trials] == [1, 2]
     assert trials[1]["tracking_error"] == second["tracking_error"] and trials[1]["cost"] == second["cost"]
-    # trial 1 ran 0.4 s, not T: the session says so, and its table shows no paper number from there
+    # trial 1 ran 0.4 s, not T: the session's JSON says so, and its table (printed when its real-time
+    # verdict passed) names it
     assert res["trial_periods_s"] == {"1": 0.4}, res["trial_periods_s"]
     assert session.returncode != 0 or "trials that ran other than T: trial 1: 0.4 s" in text, text[-3000:]
 

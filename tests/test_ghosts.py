@@ -52,3 +52,43 @@ def test_a_gid_of_fast_dds_tells_host_and_pid_and_another_vendors_nothing():
     gid = bytes.fromhex("010f78fd344b4b070000000000000303")
     assert trust.participant(gid) == (0xfd78, 0x4b34)
     assert trust.participant(bytes.fromhex("0110" + "00" * 14)) is None
+
+
+def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_end(ros, monkeypatch):
+    """Driven on a clock of the test's, the graph API's answers the test's: a second live /robot_sim
+    counts once it has stayed IMPOSTOR_S (a session just ended on the domain is still going down), or at
+    once at the end (``confirm_impostors``); one that leaves before is not counted. A ghost is named, not
+    counted, until it has lingered GHOST_S; one that went away and comes back starts its clock again."""
+    from rehab_bringup import supervisor as S
+    clock = [100.0]
+    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
+    life = {"/robot_sim": (2, 0)}
+    monkeypatch.setattr(S.trust, "nodes_by_life", lambda node, fq: life[fq])
+    sup = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
+    sup.get_node_names_and_namespaces = lambda: [("robot_sim", "/"), ("robot_sim", "/"), ("session_supervisor", "/")]
+
+    def at(t):
+        clock[0] = 100.0 + t
+        sup._look_for_impostors()
+        return dict(sup.impostors), dict(sup.ghosts)
+
+    assert at(0.0) == ({}, {}) and at(S.IMPOSTOR_S - 0.1) == ({}, {})
+    life["/robot_sim"] = (1, 0)                     # it left before it counted
+    assert at(S.IMPOSTOR_S + 0.1) == ({}, {})
+    life["/robot_sim"] = (2, 0)                     # back: its clock starts again
+    assert at(S.IMPOSTOR_S + 0.2) == ({}, {}) and at(2 * S.IMPOSTOR_S + 0.3) == ({"/robot_sim": 1}, {})
+    fresh = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
+    fresh.get_node_names_and_namespaces = sup.get_node_names_and_namespaces
+    assert fresh.confirm_impostors() == {"/robot_sim": 1}          # still there at the end: at once
+
+    life["/robot_sim"] = (1, 1)                     # a ghost: named, not counted
+    ghostly = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
+    ghostly.get_node_names_and_namespaces = sup.get_node_names_and_namespaces
+    sup = ghostly
+    assert at(0.0) == ({}, {"/robot_sim": 1})
+    life["/robot_sim"] = (1, 0)                     # gone, its lease over
+    at(S.GHOST_S)
+    life["/robot_sim"] = (1, 1)                     # a new ghost later: not past GHOST_S at once
+    assert at(S.GHOST_S + 1.0)[0] == {} and at(2 * S.GHOST_S)[0] == {}
+    assert at(2 * S.GHOST_S + 2.0)[0] == {}         # 31 s lingering: live now, but counted after IMPOSTOR_S
+    assert at(2 * S.GHOST_S + 2.0 + S.IMPOSTOR_S + 0.1)[0] == {"/robot_sim": 1}

@@ -277,8 +277,27 @@ def test_commands_that_arrive_on_time_but_answer_old_states_latch_the_stop(ros):
     _step(node, dt_ns)                                  # that answer is one state older than the bound
     assert node.stop.engaged and f"answers a state {behind + 1} steps" in node.stop.reason, node.stop.reason
 
+    # a catch-up burst: many states, little time, each answer many states behind: by time it is young
+    burst = _plant(ros, sc)
+    for _ in range(3 * behind):
+        _step(burst, dt_ns // 20)
+        old = burst.states[max(0, len(burst.states) - 1 - 2 * behind)]
+        burst.command_callback(msgs.joint_state(msgs.stamp_of(old), burst.names, effort=(0.5, 0.2)))
+    assert not burst.stop.engaged, burst.stop.reason
 
-def _runaway(ros, dt: float, rng, over=None):
+    # a stamp older than every state the plant keeps (a backlog that long), or one it never sent, by its age
+    for stamp_ns, stale in ((BASE_NS - 10**10, True), (None, False)):
+        other = _plant(ros, sc)
+        _step(other, dt_ns)
+        stamp_ns = other.get_clock().now().nanoseconds - 10**6 if stamp_ns is None else stamp_ns     # 1 ms old
+        other.command_callback(msgs.joint_state(msgs.stamp_of(stamp_ns), other.names, effort=(0.5, 0.2)))
+        _step(other, dt_ns)
+        assert other.stop.engaged is stale, other.stop.reason
+        if stale:
+            assert "that is no state of the last" in other.stop.reason, other.stop.reason
+
+
+def _runaway(ros, dt: float, rng, over=None, behind_s: float | None = None):
     """The red-team's case on the real plant class: a controller that drives joint 1 (or 2, or both) to
     60-95 rad/s (below the plant's own guard), then (its velocity fault) commands its hold G(q) − d q̇ (``limits.fault_damping``) on
     states 10-40 ms old, one command per step, as a stalled controller's backlog does. Returns the
@@ -290,7 +309,8 @@ def _runaway(ros, dt: float, rng, over=None):
     _keep(node.pub_state, trace, lambda m: (m.header.stamp, tuple(m.position), tuple(m.velocity)))
     link, d, dt_ns = link_constants(sc.robot), sc.values["limits.fault_damping"], round(dt * 1e9)
     drive = [(300.0, 0.0), (0.0, 30.0), (300.0, -30.0)][int(rng.integers(3))]
-    fault_at, behind = float(rng.uniform(60.0, 95.0)), max(1, round(rng.uniform(0.010, 0.040) / dt))
+    fault_at = float(rng.uniform(60.0, 95.0))
+    behind = max(1, round((rng.uniform(0.010, 0.040) if behind_s is None else behind_s) / dt))
     faulted, peak, rest = None, 0.0, None
     for k in range(round(4.0 / dt)):
         _step(node, dt_ns)
@@ -330,13 +350,22 @@ def test_a_runaway_held_on_stale_states_is_stopped_by_the_plant_every_time(ros, 
     assert latched >= 3, latched             # the draws exercised the plant's rules, not only the controller's hold
 
 
-def test_without_the_plants_rules_the_same_runaway_diverges(ros):
-    """The control: with the age of the answered state not checked (a command timeout of 60 s) and the
-    plant's speed guard out of reach, the fault hold on 20-40 ms old states pumps energy in."""
-    peak, rest, node = _runaway(ros, 0.001, np.random.default_rng(3),
-                                {"protective_stop.velocity": 1e4, "watchdog.command_timeout": 60.0})
-    assert not node.stop.engaged, node.stop.reason
-    assert peak > 200.0, peak
+@pytest.mark.parametrize("over, stopped_by", [
+    ({"protective_stop.velocity": 1e4}, "answers a state"),             # the age rule alone
+    ({"watchdog.command_timeout": 60.0}, "protective_stop.velocity"),    # the speed guard alone
+    ({"protective_stop.velocity": 1e4, "watchdog.command_timeout": 60.0}, None),   # neither: the control
+], ids=["age-rule-alone", "speed-guard-alone", "neither"])
+def test_each_of_the_plants_rules_alone_stops_the_runaway_and_without_both_it_diverges(ros, over, stopped_by):
+    """The same runaway (the fault hold on 30 ms old states, at 1 ms): either rule alone stops the robot
+    before 105 rad/s and brings it to standstill; with neither (the age not checked: a command timeout of
+    60 s, and the speed guard out of reach) the hold on old states pumps energy in past 200 rad/s."""
+    peak, rest, node = _runaway(ros, 0.001, np.random.default_rng(3), over, behind_s=0.030)
+    if stopped_by is None:
+        assert not node.stop.engaged, node.stop.reason
+        assert peak > 200.0, peak
+    else:
+        assert node.stop.engaged and stopped_by in node.stop.reason, node.stop.reason
+        assert peak < 105.0 and rest is not None and rest < 2.5, (peak, rest)
 
 
 # --- the observer ------------------------------------------------------------------------------------

@@ -29,8 +29,6 @@ not ours as much as for our plant.
 """
 from __future__ import annotations
 
-import dataclasses
-
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rehab_interfaces.msg import SafetyEvent, TrialCommand, TrialEvent, TrialStatus
@@ -311,8 +309,3 @@ class RealtimeController(TrialManager, RobotSafety, RealtimeNode, ControllerNode
                 f"(it takes effect at the next trial's start)"))
         return super().check_set(params)
 
-    def apply_pending(self) -> dict:
-        changed = super().apply_pending()
-        if "limits.command_torque" in changed:
-            self.stop.gains = dataclasses.replace(self.stop.gains, torque_limit=changed["limits.command_torque"])
-        return changed

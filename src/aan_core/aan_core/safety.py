@@ -21,13 +21,14 @@ commands, an e-stop) and the controller commands it (its fault, its shutdown).
 
 Two rules keep the hold a stop in the sampled loop it runs in, whatever the speed it engages at:
 
-- **The pose follows a fast robot** (:func:`follow`): while a joint is more than
-  ``R_j = L_j / (2 K_j)`` from the pose (``L`` the torque limit), the pose is dragged along to that
-  distance, so the spring never asks more than half the actuator's torque and damping always has the
-  other half. With the pose left where the stop engaged, a robot engaging at speed travels radians
-  away, the spring's pull saturates the actuator, damping is lost in the clip, and the robot swings
-  about the far pose in a cycle that never reaches standstill (from 70 rad/s with L = 100 N·m at 4 ms:
-  no standstill in 3 s; the tests show it). A push below ``L_j / 2`` is held as before.
+- **The pose follows a fast robot** (:func:`follow`): while a joint moving away from the pose faster
+  than ``L_j / (2 D_j)`` is more than ``R_j = L_j / (2 K_j)`` from it (``L`` the torque limit), the pose
+  is dragged along at that distance, so the spring asks at most half the actuator while the robot is
+  fast and damping has the rest (less gravity). With the pose left where the stop engaged, a robot
+  engaging at speed travels radians away, the spring's pull saturates the actuator, damping is lost in
+  the clip, and the robot swings about the far pose in a cycle that never reaches standstill (from 70
+  rad/s with L = 100 N·m at 4 ms: no standstill in 4 s; the tests show it). A slow motion, a patient's
+  push, never drags the pose: a push the actuator can hold is held as before.
 - **Gains the sampled loop can carry** (:func:`sampled_loop`): the hold is computed once per step and
   held over it, so its damping must satisfy ``dt · λmax(M(q)⁻¹ D_s) ≤ 1`` and its stiffness
   ``dt² · λmax(M(q)⁻¹ K_s) ≤ 1`` over every posture (the explicit step's bound is 2; 1 leaves the decay
@@ -36,6 +37,7 @@ Two rules keep the hold a stop in the sampled loop it runs in, whatever the spee
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -91,11 +93,17 @@ def reach(gains: StopGains) -> tuple:
     return tuple(gains.torque_limit[j] / (2.0 * gains.stiffness[j]) for j in range(2))
 
 
-def follow(gains: StopGains, q_s, q) -> tuple:
-    """The held pose ``q_s`` (rad) dragged toward ``q`` (rad) until each joint is within :func:`reach`."""
+def follow(gains: StopGains, q_s, q, dq) -> tuple:
+    """The held pose ``q_s`` (rad) after a step at ``q`` (rad), ``dq`` (rad/s): a joint farther than
+    :func:`reach` from it, moving away faster than ``L_j / (2 D_j)`` (where damping alone asks half the
+    actuator), drags it along to that distance; otherwise it stays. So a robot braking from speed is held
+    where it comes to rest, and a slow push (a patient's, up to the actuator's limit) meets the full spring."""
     out = []
     for j, r in enumerate(reach(gains)):
-        out.append(min(max(float(q_s[j]), q[j] - r), q[j] + r))
+        off = float(q[j]) - float(q_s[j])
+        fast = abs(dq[j]) > gains.torque_limit[j] / (2.0 * gains.damping[j])
+        out.append(float(q[j]) - math.copysign(r, off) if abs(off) > r and fast and dq[j] * off > 0
+                   else float(q_s[j]))
     return tuple(out)
 
 
@@ -170,7 +178,7 @@ class ProtectiveStop:
         notes when standstill is first reached."""
         if self.standstill_at is None and at_standstill(self.gains, dq):
             self.standstill_at = now_ns
-        self.pose = follow(self.gains, self.pose, q)
+        self.pose = follow(self.gains, self.pose, q, dq)
         return stop_torque(self.link, self.gains, self.pose, q, dq)
 
     def reset(self) -> str | None:

@@ -154,11 +154,25 @@ def test_the_hold_on_a_pose_left_far_behind_swings_without_end_with_a_saturating
     assert np.abs(dq[round(1.5 / 0.004):]).max() < GAINS.standstill_velocity
 
 
-def test_follow_keeps_the_pose_within_reach_and_leaves_a_near_pose_alone():
+def test_follow_drags_the_pose_only_behind_a_fast_robot_moving_away():
     gains = StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity, (100.0, 40.0))
     assert reach(gains) == pytest.approx((100.0 / 1000.0, 40.0 / 200.0))
-    assert follow(gains, (0.0, 0.0), (0.05, -0.1)) == (0.0, 0.0)
-    assert follow(gains, (0.0, 0.0), (3.0, -3.0)) == pytest.approx((2.9, -2.8))
+    fast = (100.0 / (2 * 50.0) + 0.1, -(40.0 / (2 * 6.0) + 0.1))     # just above L / (2 D), away from the pose
+    assert follow(gains, (0.0, 0.0), (0.05, -0.1), fast) == (0.0, 0.0)                  # within reach
+    assert follow(gains, (0.0, 0.0), (3.0, -3.0), fast) == pytest.approx((2.9, -2.8))   # far, fast, away
+    assert follow(gains, (0.0, 0.0), (3.0, -3.0), (0.5, -4.0)) == pytest.approx((0.0, -2.8))   # joint 1 slow
+    assert follow(gains, (0.0, 0.0), (3.0, -3.0), (-5.0, 5.0)) == (0.0, 0.0)            # coming back
+
+
+@pytest.mark.parametrize("limit, push", [(20.0, (15.0, 4.0)), (100.0, (60.0, 30.0))])
+def test_a_push_beyond_half_the_actuator_is_held_at_the_closed_forms_pose(limit, push):
+    """A patient's slow push never drags the pose: one the actuator can hold (here beyond L/2) settles at
+    q_s + K_s⁻¹ τ_p, at standstill, as the hold did before the pose followed fast robots."""
+    gains = StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity, (limit, limit))
+    q, dq, _, stop = _run((0.3, 0.2), (0.0, 0.0), push, 5.0, gains=gains)
+    assert stop.pose == (0.3, 0.2)
+    np.testing.assert_allclose(q[-1], np.array((0.3, 0.2)) + np.array(push) / np.array(GAINS.stiffness), atol=1e-4)
+    assert np.abs(dq[-1]).max() < GAINS.standstill_velocity
 
 
 def test_the_sampled_loop_bound_against_its_closed_form():

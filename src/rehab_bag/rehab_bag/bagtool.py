@@ -684,12 +684,15 @@ def departures_of(bag: Bag, names: dict, trial_period: float) -> dict:
         with contextlib.suppress(Exception):
             if schema == EVENT_TYPE and (ev := typed.event_dict(m))["kind"] == "start" and ev.get("changed"):
                 between.setdefault(str(ev["trial"]), {}).update(ev["changed"])
+    own = names[topics.TRIAL_SUMMARY] or names[topics.TRIAL_EVENT] or ""
+    controller = own[:-len(topics.TRIAL_SUMMARY if own.endswith(topics.TRIAL_SUMMARY) else topics.TRIAL_EVENT)] \
+        + P.CONTROLLER                       # the robot's own controller: /ns/aan_controller
     for _, _, m, schema in bag.messages.get(names[topics.DIAGNOSTICS], []) if names[topics.DIAGNOSTICS] else []:
         if schema != DIAGNOSTICS_TYPE:
             continue
         for st in m.status:
             with contextlib.suppress(Exception):
-                if st.name.rsplit("/", 1)[-1] == P.CONTROLLER:
+                if st.name == controller:
                     for trial, changed in (msgs.status_values(st).get("parameter_changes") or {}).items():
                         between.setdefault(str(trial), {}).update(changed)
     periods = {}

@@ -55,8 +55,10 @@ def run_session(scenario_ref: str, *, mode: str = "lockstep", layout: str = "nod
     goes; default the system's temporary directory. It is removed after a session that succeeded.
 
     ``domain_id``: use that ROS_DOMAIN_ID (locked like an allocated one); default: a free one.
-    ``strict``: a publisher outside the graph on a graph topic ends the session (otherwise it is named
-    in ``foreign_publishers`` and the warnings).
+    ``strict``: a publisher outside the graph on a graph topic, graph topics under a namespace that is no
+    robot of the session, or a client of a graph node's parameter or lifecycle service ends the session
+    (otherwise each is named: ``foreign_publishers``, ``other_namespaces``, ``service_clients``, and the
+    warnings).
     ``priority``: run the graph's processes and the recorder SCHED_FIFO at this priority (real time:
     they then outrank everything else on the machine; all at one priority, because a participant
     starved by the others stalls them in turn).
@@ -133,7 +135,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--priority", type=int, metavar="N",
                     help="run the graph's processes and the recorder SCHED_FIFO at priority N (1-97: the real-time guard runs at 98; root or CAP_SYS_NICE)")
     ap.add_argument("--strict", action="store_true",
-                    help="end the session when a publisher outside the graph appears on a graph topic")
+                    help="end the session on what is otherwise only named: a publisher outside the graph on a graph "
+                         "topic, graph topics under a namespace no robot of the session has, a client of a "
+                         "graph node's parameter or lifecycle service")
     ap.add_argument("--view", nargs="?", const=8765, type=int, metavar="PORT",
                     help="serve the graph live to Foxglove over its WebSocket protocol on 127.0.0.1:PORT (default 8765; "
                          "0: any free port), its URL on a line of its own; with --robot one view for all robots")

@@ -59,7 +59,6 @@ class SessionSupervisor(Node):
         self.robots = frozenset(robots) | {self.get_namespace()}
         self.other_namespaces: dict = {}
         self.service_clients: dict = {}
-        self._polls = 0
         self.trials = trials
         self.mode = mode
         self._poll_s = poll_s
@@ -148,9 +147,7 @@ class SessionSupervisor(Node):
         now = time.monotonic()
         self._look_for_impostors()
         self._look_for_other_namespaces()
-        self._polls += 1
-        if self._polls % 5 == 1:             # a graph query per node on the domain: once a second is enough
-            self._look_for_service_clients()
+        self._look_for_service_clients()
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -199,7 +196,7 @@ class SessionSupervisor(Node):
         SIGKILLed process's participant until its lease ends): said, not fatal, until one has lingered
         ``GHOST_S`` (longer than any lease here: then it is no ghost)."""
         ns = self.get_namespace()
-        graph = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")}
+        graph = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
         seen: dict = {}
         for name, space in self.get_node_names_and_namespaces():
             fq = trust.qualified(name, space)
@@ -208,7 +205,9 @@ class SessionSupervisor(Node):
         now = time.monotonic()
         for fq in graph:
             live, ghosts = trust.nodes_by_life(self, fq) if seen.get(fq, 0) > 1 else (seen.get(fq, 0), 0)
-            if ghosts and now - self._ghost_since.setdefault(fq, now) > GHOST_S:
+            if not ghosts:
+                self._ghost_since.pop(fq, None)
+            elif now - self._ghost_since.setdefault(fq, now) > GHOST_S:
                 live, ghosts = live + ghosts, 0       # lingering past any lease: not a ghost
             if ghosts > self.ghosts.get(fq, 0):
                 self.get_logger().warning(f"{ghosts} node(s) named {fq} of a process that has exited linger on "
@@ -248,7 +247,8 @@ class SessionSupervisor(Node):
 
     def _look_for_service_clients(self) -> None:
         """``service_clients``: ``{service: [nodes]}`` of the nodes other than this one (the session's:
-        its lifecycle manager's clients are here) with a client of a graph node's ``set_parameters``,
+        its lifecycle manager's clients are here; a stranger taking its name is an impostor) with a client
+        of a graph node's ``set_parameters``,
         ``set_parameters_atomically`` or ``change_state`` (the graph API lists clients by node): who can
         change the experiment or a node's lifecycle. A therapist's between-trial set is one (``ros2 param
         set``: docs/parameters.md); said once per client, fatal under --strict."""

@@ -128,7 +128,7 @@ class GraphWatch:
         if sup.impostors:
             raise SessionError("another node carries a graph node's name: " + ", ".join(
                 f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())) + " (a parameter set or service "
-                "call to that name may reach it; stop it, or run this session in another namespace or domain)")
+                "call to that name may reach it; stop it, or run this session on another domain)")
 
     def _fault_if_lost(self, complete: bool) -> None:
         procs, sup = self.procs, self.sup

@@ -66,11 +66,10 @@ PUBLISHERS = {
     COMMAND: (P.CONTROLLER,), COMMANDS: (P.CONTROLLER,), TRIAL_STATUS: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
     SAFETY_EVENT: P.ALL_CORE,
 }
-#: of those, the names only this project's graphs publish (joint_states, clock, diagnostics, commands and
-#: the plant's sensors are any robot driver's too): one under a namespace that is no robot of a session is a
-#: forgery's or another graph's
-GRAPH_NAMES = (TRIAL_SUMMARY, TRIAL_EVENT, TRIAL_STATUS, STIFFNESS, SAFETY_EVENT, COMMAND, ESTIMATE, PATIENT_TORQUE,
-               PATIENT_WRENCH)
+#: of those, the names only this project's graphs publish (joint_states, clock, diagnostics, commands,
+#: stiffness and the plant's sensors are any robot driver's too): one under a namespace that is no robot of a
+#: session is a forgery's or another graph's
+GRAPH_NAMES = (TRIAL_SUMMARY, TRIAL_EVENT, TRIAL_STATUS, SAFETY_EVENT, COMMAND, ESTIMATE, PATIENT_TORQUE, PATIENT_WRENCH)
 #: of those, the publisher that is the graph's own only in one graph.mode (the other's stays silent)
 MODE_PUBLISHERS = {TRIAL_EVENT: {"lockstep": (P.PLANT,), "realtime": (P.CONTROLLER,)}}
 

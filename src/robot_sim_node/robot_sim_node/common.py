@@ -1,6 +1,6 @@
 """What the plant's two classes share (:class:`RobotSimNode`): the robot (the core's RK4 :class:`Plant`),
-its outputs, the patient's inputs and their checks, the protective stop, the start once every reader
-is matched, and the limits a therapist changes between trials."""
+its outputs, the patient's inputs and their checks, the protective stop, and the start once every reader
+is matched."""
 from __future__ import annotations
 
 import math

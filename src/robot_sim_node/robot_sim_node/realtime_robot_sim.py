@@ -16,11 +16,9 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from rcl_interfaces.msg import SetParametersResult
 from std_msgs.msg import Float64MultiArray
 from rehab_interfaces.msg import TrialEvent
 
-from aan_core import params as P
 from aan_core.metrics import nearest_rank
 from aan_core.plant import DivergenceError, check_finite
 from aan_core.safety import stop_torque
@@ -50,7 +48,8 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.overruns = 0                # periods in trials in which the plant did not step (it ran late)
         self._last_step = None
         self._command = None             # (stamp ns it answers or None, tau, steady ns of arrival)
-        self._answers = None             # (steady ns, number) of the state the command answers (None: not known)
+        self._answers = None             # (steady ns, number) of the state the command answers; its stamp
+        #                                  (ns) if the plant keeps no state of it; None: a command without one
         self._last_sent = None           # (stamp ns, steady ns) of the last state published
         self._rt_timer = None
         self._brake_pose = None          # the pose held until the first command
@@ -86,7 +85,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         now = self.steady.now().nanoseconds
         if topic == topics.COMMAND:
             answers = msgs.ns_of(msg.header.stamp)
-            self._answers = None             # a stamp the plant never sent: its age is not known
+            self._answers = answers              # a stamp the plant no longer keeps (or never sent): aged by the clock
             for stamp, sent, number in reversed(self._sent_at):
                 if stamp == answers:
                     if self.in_trial(stamp):
@@ -186,10 +185,16 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         """Whether the command answers a state older than ``watchdog.command_timeout``, by both the states
         published since and time (a controller working through a backlog sends commands on time that
         answer states long past: damping on a state that old pumps energy in), in words; None if not."""
+        timeout = self.command_timeout
+        if isinstance(self._answers, int):       # older than every state kept, or a stamp never sent: by its age
+            age = self.get_clock().now().nanoseconds - self._answers
+            return (f"the last answers a stamp {age / 1e6:.1f} ms old that is no state of the last "
+                    f"{len(self._sent_at)} it sent (watchdog.command_timeout = {timeout * 1e3:g} ms)"
+                    if age > timeout * 1e9 else None)
         if self._answers is None:
             return None
         sent, number = self._answers
-        steps, timeout = self._published - number, self.command_timeout
+        steps = self._published - number
         if steps * self.scenario.dt > timeout + 1e-12 and now - sent > timeout * 1e9:
             return (f"the last answers a state {steps} steps ({(now - sent) / 1e6:.1f} ms) old "
                     f"(watchdog.command_timeout = {timeout * 1e3:g} ms)")
@@ -284,11 +289,3 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
 
     def mode_counters(self) -> dict:
         return self.realtime_stats() | {"resets": self.resets}
-
-    def check_set(self, params):
-        """The actuator limit is not changed while a trial runs (lockstep queues it)."""
-        if any(p.name in P.BETWEEN_TRIALS for p in params) and self._window \
-                and self._window[0] <= self.get_clock().now().nanoseconds < self._window[1]:
-            return SetParametersResult(successful=False, reason="a trial is running: limits.torque can be set "
-                                                                "between trials (it takes effect at the next start)")
-        return SetParametersResult(successful=True)
