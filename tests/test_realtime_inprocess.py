@@ -106,6 +106,7 @@ def _trials(node, sc, stall: int = 0) -> list:
         (q, dq), applied, k = sc.initial_state, (0.0, 0.0), 0
         while len(node.summaries) == i:
             _state(node, node.protocol.t0_ns + k * dt_ns, q, dq)
+            assert node.ctl.running == node.protocol.running, k    # the law runs exactly while the protocol does
             if not (stall and 1 <= k < 1 + stall):
                 applied = node.sent[-1][1]
             q1, q2, dq1, dq2 = rk4_step(link, q[0], q[1], dq[0], dq[1], applied[0] + push[0], applied[1] + push[1],
@@ -113,6 +114,24 @@ def _trials(node, sc, stall: int = 0) -> list:
             q, dq, k = (q1, q2), (dq1, dq2), k + 1
             assert k <= sc.steps_per_trial + 1, "the trial did not end at T"
     return [(s["tracking_error"][0], s["tracking_error"][1], bool(s["velocity_fault"])) for s in node.summaries]
+
+
+def test_the_law_runs_exactly_while_the_protocol_has_a_trial_running(ros):
+    """Start, abort, start again, the session's end mid-trial: the clocked law's ``running`` and the trial
+    protocol's agree after each (one owner decides, the law follows)."""
+    sc = scenario.load("paper-3.1a", SC)
+    node = _controller(ros, sc)
+    agree = lambda: node.ctl.running == node.protocol.running  # noqa: E731
+    assert agree() and not node.protocol.running
+    node.start_trial()
+    assert agree() and node.protocol.running
+    node.abort_trial()
+    assert agree() and not node.protocol.running
+    node.start_trial()
+    _state(node, node.protocol.t0_ns, *sc.initial_state)
+    assert agree() and node.protocol.running
+    node.end_session()
+    assert agree() and not node.protocol.running
 
 
 @pytest.mark.parametrize("stall", [0, 1, 3])
