@@ -85,6 +85,8 @@ STRANGER = textwrap.dedent('''
     if "paramclient" in what:   # a client of the plant's parameter service, which could set its limits
         from rcl_interfaces.srv import SetParameters
         client = node.create_client(SetParameters, "/robot_sim/set_parameters")
+    if "listener" in what:  # a subscriber of the robot's states: outside the partition it hears nothing
+        listener = node.create_subscription(JointState, "joint_states", lambda m: None, 10)
     if "type" in what:      # the wrong type on a graph topic
         add(String, "joint_states", lambda k: String(data="hello"))
     print("ready", flush=True)
@@ -167,6 +169,17 @@ def test_strangers_outside_the_partition_change_nothing_and_are_named(ros_domain
     assert res["impostors"] == {} and res["ghosts"] == {} and res["service_clients"] == {}, res
     # an e-stop the graph cannot hear is said to be so (its button needs the graph's profile)
     assert res["unheard_publishers"] == {"/e_stop": ["/stranger"]}, res.get("unheard_publishers")
+
+
+@pytest.mark.parametrize("inside", [False, True], ids=["outside", "inside"])
+def test_a_subscriber_the_partition_keeps_from_hearing_anything_is_named_with_the_fix(ros_domain, tmp_path, inside):
+    """A stranger subscribing to /joint_states without the graph's profile hears nothing: the session
+    names it (a user attaching a node of their own is told why it receives nothing); with the profile it
+    hears the states and is not named."""
+    with Strangers(tmp_path, "listener", inside=inside):
+        res = run(tmp_path, ros_domain, overrides=LONGER)
+    assert_equal_to_offline(res, scenario.load("paper-3.1a", LONGER))
+    assert res["unheard_subscribers"] == ({} if inside else {"/joint_states": ["/stranger"]}), res["unheard_subscribers"]
 
 
 def test_under_strict_a_stranger_outside_the_partition_ends_the_session(ros_domain, tmp_path):

@@ -152,7 +152,8 @@ def test_a_session_of_two_robots_runs_each_ones_experiment_into_one_bag(ros_doma
     for robot, ref in (("finger1", "paper-3.1a"), ("finger2", "paper-3.1b")):
         r = res["robots"][robot]
         assert r["namespace"] == f"/{robot}" and r["scenario"] == ref
-        assert r["other_namespaces"] == {} and r["impostors"] == {}, r      # the other robot is no stranger
+        for key in ("other_namespaces", "impostors", "unheard_subscribers", "service_clients"):
+            assert r[key] == {}, (key, r[key])          # the other robot, the shared recorder: no strangers
         assert_equal_to_offline(r, scenario.load(ref, {"trials": 2, "trial_period": 2.0}))
         assert res["bag_check"][robot]["ok"] and res["bag_check"][robot]["differences"] == {}
     # the bag, read with the mcap library alone: every graph topic under one robot, each robot's record

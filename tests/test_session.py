@@ -96,6 +96,9 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path, rerun):
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))
     assert res["foreign_publishers"] == {} and res["rejected_by_supervisor"] == {}      # no stranger, none seen
+    for key in ("impostors", "ghosts", "other_namespaces", "service_clients", "unheard_subscribers",
+                "changed_between_trials", "trial_periods_s"):
+        assert res[key] == {}, (key, res[key])         # the graph's own nodes are none of these
     end = res["session_end"]
     assert end["rejected"] == {} and end["saturated_steps"] == 0
     assert res["warnings"] == []                             # e.g. a teardown turn past its bounds

@@ -330,7 +330,8 @@ class Session:
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
-            unheard_publishers=dict(sup.unheard), impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
+            unheard_publishers=dict(sup.unheard), unheard_subscribers=dict(sup.look_for_unheard_subscribers()),
+            impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
             other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients),
             changed_between_trials=sup.changed_between_trials(),
             trial_periods_s={str(i): p for i, p in sorted(sup.periods.items()) if abs(p - sc.trial_period) > 1e-9})

@@ -44,6 +44,7 @@ class SessionResult:
     silent_nodes: dict | None = None            # real time
     hosts: dict | None = None                   # --hosts: what crossed the link
     unheard_publishers: dict = field(default_factory=dict)
+    unheard_subscribers: dict = field(default_factory=dict)  # {graph topic: subscribers that hear nothing of it}
     impostors: dict = field(default_factory=dict)           # {graph node name: other live nodes named so}
     ghosts: dict = field(default_factory=dict)              # {graph node name: nodes of exited processes named so}
     other_namespaces: dict = field(default_factory=dict)    # {graph topic under no robot's namespace: its publishers}

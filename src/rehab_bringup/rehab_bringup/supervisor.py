@@ -2,6 +2,7 @@
 diagnostics and the recorder's progress, and tells the session when the graph is done."""
 from __future__ import annotations
 
+import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -25,6 +26,8 @@ SILENT_S = 2.5
 GHOST_S = 30.0
 #: how long (steady s) a second live node may carry a graph node's name before it counts (before the end)
 IMPOSTOR_S = 3.0
+#: the environment variable of the Fast DDS profile that puts a process in the graph's partition
+PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
 
 def level_of(level) -> int:
@@ -69,6 +72,9 @@ class SessionSupervisor(Node):
         self.foreign: dict = {}
         self.intruders: dict = {}
         self.unheard: dict = {}
+        self.unheard_subscribers: dict = {}
+        self._diag_at: dict = {}           # node → steady s its last diagnostics arrived
+        self._sub_seen: dict = {}          # subscription GID → steady s the graph API first listed it
         self.impostors: dict = {}
         self.ghosts: dict = {}
         self._ghost_since: dict = {}      # graph node name → steady s a ghost of it was first seen
@@ -148,6 +154,7 @@ class SessionSupervisor(Node):
         self._look_for_impostors()
         self._look_for_other_namespaces()
         self._look_for_service_clients()
+        self.look_for_unheard_subscribers(now)
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -280,6 +287,44 @@ class SessionSupervisor(Node):
                     out.setdefault(str(trial), {}).update(changed)
         return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
 
+    def look_for_unheard_subscribers(self, now: float | None = None) -> dict:
+        """``unheard_subscribers``: ``{topic: [nodes]}`` of the subscribers of a graph topic that hear
+        nothing the graph publishes (outside its partition, or an incompatible QoS): the graph API lists
+        more subscribers of the topic, there since ``UNNAMED_S`` before a graph node's last report, than
+        that node's publisher of it was matched to then (its ``readers/<topic>``); the nodes beyond the
+        session's own among them are named (with the line that fixes it), once each. Polled, and asked once
+        more when the results are in (a lockstep node reports only at its end); returns it."""
+        now = time.monotonic() if now is None else now
+        ns = self.get_namespace()
+        ours = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
+        for topic in topics.PUBLISHERS:          # when each subscriber was first listed, report or not
+            for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)):
+                self._sub_seen.setdefault(bytes(info.endpoint_gid).hex(), now)
+        for node, values in list(self.diagnostics.items()):
+            arrived = self._diag_at.get(node)
+            for key, matched in values.items():
+                if not key.startswith("readers/") or not isinstance(matched, int) or arrived is None:
+                    continue
+                topic = key[len("readers/"):]
+                listed = self.get_subscriptions_info_by_topic(topic)
+                old = [i for i in listed if self._sub_seen.setdefault(bytes(i.endpoint_gid).hex(), now)
+                       <= arrived - UNNAMED_S]
+                if len(old) <= matched:
+                    continue
+                named = self.unheard_subscribers.setdefault(topic, [])
+                for info in old:
+                    who = trust.qualified(info.node_name, info.node_namespace)
+                    if info.node_name == trust.UNKNOWN_NODE or who in ours or who in named:
+                        continue
+                    named.append(who)
+                    profile = os.environ.get(PROFILE_ENV) or "the graph's profile"
+                    self.get_logger().warning(f"{who} subscribes to {topic} but may hear nothing the graph publishes "
+                                              f"(outside its partition, or an incompatible QoS): start it with "
+                                              f"{PROFILE_ENV}={profile}")
+                if not named:
+                    del self.unheard_subscribers[topic]
+        return self.unheard_subscribers
+
     def confirm_impostors(self) -> dict:
         """At the session's end: every other node still carrying a graph node's name counts, however
         briefly seen (:meth:`_look_for_impostors`); returns ``impostors``."""
@@ -305,6 +350,7 @@ class SessionSupervisor(Node):
         for st in arr.status:
             values = msgs.status_values(st)
             self.diagnostics[st.name] = said = values | {"message": st.message, "level": level_of(st.level)}
+            self._diag_at[st.name] = now
             if not self._periodic or st.name in self._ended:
                 continue
             if "rate_hz" in values:          # a periodic one (real time, 1 Hz), stamped by its node's clock

@@ -260,11 +260,19 @@ class NodeReports:
         """The robot this node serves: its namespace and the joints it controls."""
         return f"{self.get_namespace().rstrip('/')}/{'+'.join(self.names)}"
 
+    def readers(self) -> dict:
+        """``{"readers/<topic>": n}``: the readers each of its publishers is matched to now (DDS matches:
+        inside the graph's partition, with a compatible QoS), for the session to tell apart the subscribers
+        the graph API lists that hear nothing. In diagnostics only: not deterministic."""
+        counted = self.publish_counter.counts
+        return {f"readers/{p.topic_name}": p.get_subscription_count() for p in self.publishers
+                if p.topic_name in counted}
+
     def publish_diagnostics(self, level=DiagnosticStatus.OK, message: str = "", state: str = State.RUNNING,
                             refused: str | None = None) -> None:
-        """Counters (rejected inputs, messages sent, this one included) and the node's ``state``
-        (``refused``: the transition refused) as a DiagnosticArray."""
-        own = (self.counters() | self.wall_stats()) if self.configured else NodeReports.counters(self)
+        """Counters (rejected inputs, messages sent, this one included), the readers of its publishers and
+        the node's ``state`` (``refused``: the transition refused) as a DiagnosticArray."""
+        own = (self.counters() | self.wall_stats() | self.readers()) if self.configured else NodeReports.counters(self)
         self.diagnostics.report(level, message, own, state, refused)
 
 
@@ -514,7 +522,7 @@ class RealtimeNode(GraphNode):
             return              # its last diagnostics are said: a stop's, the end's or the error's
         stop = getattr(self, "stop", None)
         own = {"e_stop": self.e_stopped, "e_stops": self.e_stops, "protective_stop": bool(stop and stop.engaged),
-               "protective_stop_reason": (stop.reason or "") if stop else ""} | self.periodic_values()
+               "protective_stop_reason": (stop.reason or "") if stop else ""} | self.readers() | self.periodic_values()
         held = "e-stop" if self.e_stopped else (f"{stop.reason}" if stop and stop.engaged else None)
         self.diagnostics.periodic(self.watchdog.progress, self.rejected, self.waiting_for(), own, held)
 
