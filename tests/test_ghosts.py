@@ -57,7 +57,7 @@ def test_a_gid_of_fast_dds_tells_host_and_pid_and_another_vendors_nothing():
 def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_end(ros, monkeypatch):
     """Driven on a clock of the test's, the graph API's answers the test's: a second live /robot_sim
     counts once it has stayed IMPOSTOR_S (a session just ended on the domain is still going down), or at
-    once at the end (``confirm_impostors``); one that leaves before is not counted. A ghost is named, not
+    the end (``confirm_impostors``) once there SEEN_BEFORE_S; one that leaves before is not counted. A ghost is named, not
     counted, until it has lingered GHOST_S; one that went away and comes back starts its clock again."""
     from rehab_bringup import supervisor as S
     clock = [100.0]
@@ -79,7 +79,9 @@ def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_en
     assert at(S.IMPOSTOR_S + 0.2) == ({}, {}) and at(2 * S.IMPOSTOR_S + 0.3) == ({"/robot_sim": 1}, {})
     fresh = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
     fresh.get_node_names_and_namespaces = sup.get_node_names_and_namespaces
-    assert fresh.confirm_impostors() == {"/robot_sim": 1}          # still there at the end: at once
+    assert fresh.confirm_impostors() == {}                         # first seen at the very end: a moment's
+    clock[0] += S.SEEN_BEFORE_S
+    assert fresh.confirm_impostors() == {"/robot_sim": 1}          # there a second before the end: counts
 
     life["/robot_sim"] = (1, 1)                     # a ghost: named, not counted
     ghostly = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))

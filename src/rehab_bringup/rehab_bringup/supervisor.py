@@ -26,6 +26,9 @@ SILENT_S = 2.5
 GHOST_S = 30.0
 #: how long (steady s) a second live node may carry a graph node's name before it counts (before the end)
 IMPOSTOR_S = 3.0
+#: at the end, how long one must have been there (a graph cache lists a node of a process going down
+#: twice for a moment: seen once, at the very end, in a CI run)
+SEEN_BEFORE_S = 1.0
 #: the environment variable of the Fast DDS profile that puts a process in the graph's partition
 PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
@@ -223,7 +226,7 @@ class SessionSupervisor(Node):
             if live < 2:
                 self._twice_since.pop(fq, None)
                 continue
-            if not final and now - self._twice_since.setdefault(fq, now) < IMPOSTOR_S:
+            if now - self._twice_since.setdefault(fq, now) < (SEEN_BEFORE_S if final else IMPOSTOR_S):
                 continue
             if live - 1 > self.impostors.get(fq, 0):
                 if fq not in self.impostors:
@@ -326,8 +329,8 @@ class SessionSupervisor(Node):
         return self.unheard_subscribers
 
     def confirm_impostors(self) -> dict:
-        """At the session's end: every other node still carrying a graph node's name counts, however
-        briefly seen (:meth:`_look_for_impostors`); returns ``impostors``."""
+        """At the session's end: every other node still carrying a graph node's name counts once it has
+        been there ``SEEN_BEFORE_S`` (:meth:`_look_for_impostors`); returns ``impostors``."""
         self._look_for_impostors(final=True)
         return self.impostors
 
