@@ -3,6 +3,7 @@ one of a process that has exited (a SIGKILL: no goodbye, so discovery keeps its 
 lease ends) is a ghost. The other process is written here with plain rclpy."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -37,12 +38,15 @@ def test_a_node_of_a_killed_process_is_a_ghost_and_one_of_a_live_process_is_not(
         rosouts = lambda: sum(i.node_name == "robot_sim"                                                # noqa: E731
                               for i in observer.get_publishers_info_by_topic("/rosout")) == 2
         wait_until(lambda: both() and rosouts(), 20.0, ros.spin, "the other process's robot_sim")
-        assert trust.nodes_by_life(observer, "/robot_sim") == (2, 0)
+        assert trust.nodes_by_life(observer, "/robot_sim") == {"ours": 0, "others": 2, "ghosts": 0, "unknown": 0}
+        mine = trust.nodes_by_life(observer, "/robot_sim", own={os.getpid()})
+        assert mine == {"ours": 1, "others": 1, "ghosts": 0, "unknown": 0}, mine
         other.kill()
         other.wait(timeout=30)
         if not both():
             pytest.skip("discovery dropped the killed participant at once: no ghost to tell apart")
-        assert trust.nodes_by_life(observer, "/robot_sim") == (1, 1)
+        assert trust.nodes_by_life(observer, "/robot_sim", own={os.getpid()}) == \
+            {"ours": 1, "others": 0, "ghosts": 1, "unknown": 0}
     finally:
         other.kill()
         other.communicate(timeout=30)
@@ -62,8 +66,8 @@ def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_en
     from rehab_bringup import supervisor as S
     clock = [100.0]
     monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
-    life = {"/robot_sim": (2, 0)}
-    monkeypatch.setattr(S.trust, "nodes_by_life", lambda node, fq: life[fq])
+    life = {"/robot_sim": (2, 0)}            # (live, ghosts), as the supervisor's _lives tells them
+    monkeypatch.setattr(S.SessionSupervisor, "_lives", lambda self, fq: (*life[fq], 0))
     sup = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
     sup.get_node_names_and_namespaces = lambda: [("robot_sim", "/"), ("robot_sim", "/"), ("session_supervisor", "/")]
 
@@ -94,3 +98,30 @@ def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_en
     assert at(S.GHOST_S + 1.0)[0] == {} and at(2 * S.GHOST_S)[0] == {}
     assert at(2 * S.GHOST_S + 2.0)[0] == {}         # 31 s lingering: live now, but counted after IMPOSTOR_S
     assert at(2 * S.GHOST_S + 2.0 + S.IMPOSTOR_S + 0.1)[0] == {"/robot_sim": 1}
+
+
+def test_the_graphs_own_node_listed_twice_is_no_impostor_and_a_node_no_endpoint_tells_apart_is_named(ros, monkeypatch):
+    """With the session's pids known: its own node, listed twice for a moment (a process going down), is
+    one node; another process's is live; a node without /rosout is named (``unconfirmed``), not counted."""
+    from rehab_bringup import supervisor as S
+    clock = [0.0]
+    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
+    kinds = {"ours": 2, "others": 0, "ghosts": 0, "unknown": 0}
+    monkeypatch.setattr(S.trust, "nodes_by_life", lambda node, fq, own: dict(kinds))
+    sup = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context, own_pids=lambda: {1234}))
+    sup.get_node_names_and_namespaces = lambda: [("robot_sim", "/"), ("robot_sim", "/")]
+    for t in (0.0, 10.0):
+        clock[0] = t
+        sup._look_for_impostors()
+    assert sup.impostors == {} and sup.confirm_impostors() == {}
+    kinds.update(ours=1, unknown=1)
+    clock[0] = 20.0
+    sup._look_for_impostors()
+    clock[0] = 30.0
+    sup._look_for_impostors()
+    assert sup.impostors == {} and sup.unconfirmed == {"/robot_sim": 1}
+    kinds.update(unknown=0, others=1)
+    for t in (40.0, 50.0):
+        clock[0] = t
+        sup._look_for_impostors()
+    assert sup.impostors == {"/robot_sim": 1}

@@ -236,7 +236,7 @@ class Session:
         self.sup = SessionSupervisor(trials=self.sc.trials, with_recorder=self.recorded,
                                      periodic=(self.mode == "realtime"), mode=self.mode,
                                      recorder_status=self.member.recorder_status if self.member else None,
-                                     robots=self.member.robots if self.member else (),
+                                     robots=self.member.robots if self.member else (), own_pids=self.procs.pids,
                                      namespace=self.ns or "/", context=self.ctx)
         self.executor = runner.make_executor(self.ctx)
         self.executor.add_node(self.sup)
@@ -330,7 +330,7 @@ class Session:
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
-            unheard_publishers=dict(sup.unheard), unheard_subscribers=dict(sup.look_for_unheard_subscribers()),
+            unheard_publishers=dict(sup.unheard), unheard_subscribers=dict(sup.unheard_subscribers),
             impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
             other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients),
             changed_between_trials=sup.changed_between_trials(),

@@ -147,6 +147,10 @@ class Processes:
     def get(self, tag: str) -> subprocess.Popen:
         return next(p for t, p, _ in self.procs if t == tag)
 
+    def pids(self) -> set:
+        """The pids of every process started, running or not (the graph's own, for telling its nodes apart)."""
+        return {p.pid for _, p, _ in self.procs}
+
     def tags(self, exclude: tuple = ()) -> list:
         return [t for t, _, _ in self.procs if t not in exclude]
 

@@ -29,6 +29,9 @@ IMPOSTOR_S = 3.0
 #: at the end, how long one must have been there (a graph cache lists a node of a process going down
 #: twice for a moment: seen once, at the very end, in a CI run)
 SEEN_BEFORE_S = 1.0
+#: how long (steady s) a subscriber must have been listed before a publisher's matched readers tell on it
+#: (matching follows discovery within milliseconds here; a lockstep session can end 2 s after it starts)
+MATCHED_S = 0.5
 #: the environment variable of the Fast DDS profile that puts a process in the graph's partition
 PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
@@ -59,8 +62,12 @@ class SessionSupervisor(Node):
     beside it. ``kwargs`` go to :class:`rclpy.node.Node` (``context=``, ``namespace=``: the robot's)."""
 
     def __init__(self, *, trials: int, with_recorder: bool, poll_s: float = 0.2, periodic: bool = False,
-                 mode: str | None = None, recorder_status: str | None = None, robots: tuple = (), **kwargs):
+                 mode: str | None = None, recorder_status: str | None = None, robots: tuple = (),
+                 own_pids=None, **kwargs):
         super().__init__("session_supervisor", **kwargs)
+        # the pids of the session's own processes (a callable: processes start after this node)
+        self._own_pids = own_pids or (lambda: set())
+        self.unconfirmed: dict = {}
         # the session's robots' namespaces: a graph topic published under any other is a forgery's or another graph's
         self.robots = frozenset(robots) | {self.get_namespace()}
         self.other_namespaces: dict = {}
@@ -76,7 +83,6 @@ class SessionSupervisor(Node):
         self.intruders: dict = {}
         self.unheard: dict = {}
         self.unheard_subscribers: dict = {}
-        self._diag_at: dict = {}           # node → steady s its last diagnostics arrived
         self._sub_seen: dict = {}          # subscription GID → steady s the graph API first listed it
         self.impostors: dict = {}
         self.ghosts: dict = {}
@@ -157,7 +163,7 @@ class SessionSupervisor(Node):
         self._look_for_impostors()
         self._look_for_other_namespaces()
         self._look_for_service_clients()
-        self.look_for_unheard_subscribers(now)
+        self._list_subscribers(now)
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -214,7 +220,11 @@ class SessionSupervisor(Node):
                 seen[fq] = seen.get(fq, 0) + 1
         now = time.monotonic()
         for fq in graph:
-            live, ghosts = trust.nodes_by_life(self, fq) if seen.get(fq, 0) > 1 else (seen.get(fq, 0), 0)
+            live, ghosts, unknown = self._lives(fq) if seen.get(fq, 0) > 1 else (seen.get(fq, 0), 0, 0)
+            if unknown > self.unconfirmed.get(fq, 0):
+                self.get_logger().warning(f"{unknown} more node(s) named {fq} that no endpoint tells apart from the "
+                                          f"graph's (without /rosout, or not yet discovered): named, not counted")
+                self.unconfirmed[fq] = unknown
             if not ghosts:
                 self._ghost_since.pop(fq, None)
             elif now - self._ghost_since.setdefault(fq, now) > GHOST_S:
@@ -245,15 +255,20 @@ class SessionSupervisor(Node):
             if ns is None or ns in self.robots:
                 continue
             who = self.other_namespaces.setdefault(topic, [])
+            now = time.monotonic()
             for info in self.get_publishers_info_by_topic(topic):
-                name = (trust.qualified(info.node_name, info.node_namespace) if info.node_name != trust.UNKNOWN_NODE
-                        else "(no ROS node)")
+                if info.node_name == trust.UNKNOWN_NODE:      # its node's name may come: as strangers() waits
+                    if now - self._unnamed.setdefault(bytes(info.endpoint_gid).hex(), now) < UNNAMED_S:
+                        continue
+                    name = "(no ROS node)"
+                else:
+                    name = trust.qualified(info.node_name, info.node_namespace)
                 if name not in who:
                     who.append(name)
                     self.get_logger().warning(f"{name} publishes {topic}: a graph topic under {ns}, which is no robot "
                                               f"of this session (a bag or a view would read it as a robot's)")
-            if not who:
-                del self.other_namespaces[topic]
+            if not who and not self.get_publishers_info_by_topic(topic):
+                del self.other_namespaces[topic]     # no publisher (a subscriber's topic): nothing forged
 
     def _look_for_service_clients(self) -> None:
         """``service_clients``: ``{service: [nodes]}`` of the nodes other than this one (the session's:
@@ -290,43 +305,56 @@ class SessionSupervisor(Node):
                     out.setdefault(str(trial), {}).update(changed)
         return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
 
-    def look_for_unheard_subscribers(self, now: float | None = None) -> dict:
-        """``unheard_subscribers``: ``{topic: [nodes]}`` of the subscribers of a graph topic that hear
-        nothing the graph publishes (outside its partition, or an incompatible QoS): the graph API lists
-        more subscribers of the topic, there since ``UNNAMED_S`` before a graph node's last report, than
-        that node's publisher of it was matched to then (its ``readers/<topic>``); the nodes beyond the
-        session's own among them are named (with the line that fixes it), once each. Polled, and asked once
-        more when the results are in (a lockstep node reports only at its end); returns it."""
-        now = time.monotonic() if now is None else now
-        ns = self.get_namespace()
-        ours = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
-        for topic in topics.PUBLISHERS:          # when each subscriber was first listed, report or not
+    def _list_subscribers(self, now: float) -> None:
+        """When each subscriber of a graph topic was first listed by the graph API (steady s)."""
+        for topic in topics.PUBLISHERS:
             for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)):
                 self._sub_seen.setdefault(bytes(info.endpoint_gid).hex(), now)
-        for node, values in list(self.diagnostics.items()):
-            arrived = self._diag_at.get(node)
-            for key, matched in values.items():
-                if not key.startswith("readers/") or not isinstance(matched, int) or arrived is None:
+
+    def _check_readers(self, values: dict, now: float) -> None:
+        """``unheard_subscribers``: ``{topic: [nodes]}`` of the subscribers of a graph topic that hear
+        nothing the graph publishes (outside its partition, or an incompatible QoS). Judged as a node's
+        report arrives (its ``readers/<topic>``: the readers its publisher is matched to), against the graph
+        API's subscribers of the topic then, those listed since ``MATCHED_S`` before: more than matched,
+        and the nodes beyond the session's own among them are named (with the line that fixes it), once."""
+        ns = self.get_namespace()
+        ours = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
+        self._list_subscribers(now)
+        for key, matched in values.items():
+            if not key.startswith("readers/") or not isinstance(matched, int):
+                continue
+            topic = key[len("readers/"):]
+            old = [i for i in self.get_subscriptions_info_by_topic(topic)
+                   if self._sub_seen.get(bytes(i.endpoint_gid).hex(), now) <= now - MATCHED_S]
+            if len(old) <= matched:
+                continue
+            for info in old:
+                who = trust.qualified(info.node_name, info.node_namespace)
+                named = self.unheard_subscribers.get(topic, [])
+                if info.node_name == trust.UNKNOWN_NODE or who in ours or who in named:
                     continue
-                topic = key[len("readers/"):]
-                listed = self.get_subscriptions_info_by_topic(topic)
-                old = [i for i in listed if self._sub_seen.setdefault(bytes(i.endpoint_gid).hex(), now)
-                       <= arrived - UNNAMED_S]
-                if len(old) <= matched:
-                    continue
-                named = self.unheard_subscribers.setdefault(topic, [])
-                for info in old:
-                    who = trust.qualified(info.node_name, info.node_namespace)
-                    if info.node_name == trust.UNKNOWN_NODE or who in ours or who in named:
-                        continue
-                    named.append(who)
-                    profile = os.environ.get(PROFILE_ENV) or "the graph's profile"
-                    self.get_logger().warning(f"{who} subscribes to {topic} but may hear nothing the graph publishes "
-                                              f"(outside its partition, or an incompatible QoS): start it with "
-                                              f"{PROFILE_ENV}={profile}")
-                if not named:
-                    del self.unheard_subscribers[topic]
-        return self.unheard_subscribers
+                self.unheard_subscribers.setdefault(topic, []).append(who)
+                profile = os.environ.get(PROFILE_ENV) or "the graph's profile"
+                self.get_logger().warning(f"{who} subscribes to {topic} but may hear nothing the graph publishes "
+                                          f"(outside its partition, or an incompatible QoS): start it with "
+                                          f"{PROFILE_ENV}={profile}")
+
+    def _lives(self, fq: str) -> tuple:
+        """``(live, ghosts, unknown)`` of the nodes named ``fq``: with the graph's own pids known
+        (``own_pids``), live are its own node (however often the graph cache lists it: a node of a process
+        going down is listed twice for a moment) and the other processes' nodes, and a node no endpoint
+        tells apart is ``unknown``; without them every node not a ghost is live."""
+        own = self._own_pids()
+        k = trust.nodes_by_life(self, fq, own)
+        if not own:
+            return k["ours"] + k["others"] + k["unknown"], k["ghosts"], 0
+        return min(1, k["ours"]) + k["others"], k["ghosts"], k["unknown"]
+
+    def look_for_names(self) -> None:
+        """Graph topics under other namespaces and clients of the graph's services, once more (at the end:
+        a short session may end between two polls)."""
+        self._look_for_other_namespaces()
+        self._look_for_service_clients()
 
     def confirm_impostors(self) -> dict:
         """At the session's end: every other node still carrying a graph node's name counts once it has
@@ -353,7 +381,7 @@ class SessionSupervisor(Node):
         for st in arr.status:
             values = msgs.status_values(st)
             self.diagnostics[st.name] = said = values | {"message": st.message, "level": level_of(st.level)}
-            self._diag_at[st.name] = now
+            self._check_readers(values, now)
             if not self._periodic or st.name in self._ended:
                 continue
             if "rate_hz" in values:          # a periodic one (real time, 1 Hz), stamped by its node's clock

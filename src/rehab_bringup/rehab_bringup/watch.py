@@ -112,6 +112,7 @@ class GraphWatch:
         sup = self.sup
         if complete and self.complete_at is None:       # the session's results are in: who is still there
             sup.confirm_impostors()
+            sup.look_for_names()
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
@@ -122,7 +123,7 @@ class GraphWatch:
                                                           for s, w in sorted(sup.service_clients.items())))
         if self.strict and sup.other_namespaces:
             raise SessionError("graph topics under a namespace that is no robot of this session (--strict): " + ", ".join(
-                f"{t} from {', '.join(w)}" for t, w in sorted(sup.other_namespaces.items())))
+                f"{t} from {', '.join(w) or 'a publisher not named yet'}" for t, w in sorted(sup.other_namespaces.items())))
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
         if sup.impostors:

@@ -77,19 +77,27 @@ def pid_alive(low16: int) -> bool:
     return False
 
 
-def nodes_by_life(node, fq: str) -> tuple[int, int]:
-    """``(live, ghosts)``: the nodes named ``fq`` whose process lives, against the ghosts: the nodes of a
-    process of this host that has exited, whose participant discovery keeps until its lease ends (a
-    SIGKILLed process says no goodbye). Told by each node's ``/rosout`` publisher's GUID
-    (:func:`participant`); a node without one, another host's or another vendor's counts as live."""
+def nodes_by_life(node, fq: str, own=frozenset()) -> dict:
+    """Who the nodes named ``fq`` are, told by each one's ``/rosout`` publisher's GUID (:func:`participant`):
+    ``ours`` of the processes ``own`` (pids: by the pid alone, whatever the host id), ``ghosts`` of processes of this host that have
+    exited (discovery keeps a SIGKILLed process's participant until its lease ends), ``others`` of any
+    other process (a live one here, another host's, another vendor's), ``unknown`` without such an
+    endpoint (a node made without rosout, or one whose endpoints discovery has not shown yet)."""
     infos = node.get_publishers_info_by_topic("/rosout")
     me = os.getpid() & 0xFFFF                  # this process's own participant tells this host's id
     host = next((p[0] for p in map(participant, (i.endpoint_gid for i in infos))
                  if p is not None and p[1] == me), None)
+    mine = {pid & 0xFFFF for pid in own}
+    out = {"ours": 0, "ghosts": 0, "others": 0, "unknown": 0}
     named = [participant(i.endpoint_gid) for i in infos if qualified(i.node_name, i.node_namespace) == fq]
+    for p in named:
+        here = p is not None and host is not None and p[0] == host
+        # ours by pid alone: a process of ours in a network namespace (two hosts here) has another host id
+        kind = ("ours" if p is not None and p[1] in mine else "ghosts" if here and not pid_alive(p[1]) else "others")
+        out[kind] += 1
     total = sum(1 for n, s in node.get_node_names_and_namespaces() if qualified(n, s) == fq)
-    ghosts = sum(1 for p in named if p is not None and host is not None and p[0] == host and not pid_alive(p[1]))
-    return total - ghosts, ghosts
+    out["unknown"] = max(0, total - len(named))
+    return out
 
 
 def publishers_of(node, topic: str) -> str:
