@@ -210,15 +210,27 @@ def test_what_is_no_message_is_named_and_ends_a_strict_session(ros_domain, tmp_p
 
 
 @pytest.mark.parametrize("kinds, controller, named", [
-    ("impostor", False, "/robot_sim (1 other)"),          # silent: no endpoint of its own but its node's
-    ("summary", True, "/aan_controller (1 other)"),       # a copy of the graph's controller, publishing
+    # silent: no endpoint of its own but its node's
+    ("impostor", False, "/robot_sim (1 other)"),
+    # a copy of the graph's controller: its publishers end a strict session first, naming it a second one
+    ("none", True, "/aan_controller (1 other)"),
 ], ids=["silent-robot_sim", "a-second-aan_controller"])
-def test_a_node_that_takes_a_graph_nodes_name_ends_the_session(ros_domain, tmp_path, kinds, controller, named):
+def test_a_node_that_takes_a_graph_nodes_name_is_named_and_ends_a_strict_session(ros_domain, tmp_path, kinds,
+                                                                                 controller, named):
     """Outside the partition, so no message of it counts: a parameter set or a service call to that name
-    may still reach it (one answered "failed" while the graph's own applied it)."""
+    may still reach it (one answered "failed" while the graph's own applied it): named, and under --strict
+    the session ends on it."""
+    with Strangers(tmp_path, kinds, controller=controller):
+        res = run(tmp_path, ros_domain, overrides=LONGER)
+    # a stranger of its own for the strict session: one session after another on the domain, the second
+    # did not list the first one's stranger node in its 12 trials (seen in 2 of 2 runs)
     with Strangers(tmp_path, kinds, controller=controller), pytest.raises(session.SessionError) as e:
-        run(tmp_path, ros_domain, overrides=LONGER)
-    assert f"another node carries a graph node's name: {named}" in str(e.value), str(e.value)
+        run(tmp_path, ros_domain, overrides=SHORT | {"trials": 12}, strict=True)     # it outlasts IMPOSTOR_S
+    assert res["impostors"] == {named.split()[0]: 1}, res["impostors"]
+    said = str(e.value)
+    assert (f"another node carries a graph node's name (--strict): {named}" in said
+            or controller and "a publisher outside the graph (--strict): " in said
+            and "a second /aan_controller" in said), said
 
 
 NODE_SAYS = "a publisher outside the graph reaches its inputs: "

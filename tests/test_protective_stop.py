@@ -56,6 +56,17 @@ def _child(exe: str) -> int:
     raise AssertionError(f"no child process runs {exe}")
 
 
+def _graph_children() -> list:
+    """This process's children that run an installed executable of the graph."""
+    out = []
+    for exe in EXES.items():
+        try:
+            out.append(_child(f"lib/{exe[1]}/{exe[0]}"))
+        except AssertionError:
+            pass
+    return out
+
+
 def _read(bag):
     with open(bag, "rb") as f:
         for _, channel, message, m in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
@@ -128,6 +139,8 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         finally:
             runner.join(timeout=150)
         assert not runner.is_alive()
+        # a rerun reuses the domain: the last graph's processes are gone first
+        wait_until(lambda: not _graph_children(), 30.0, what="the graph's processes to exit")
         early = _stopped_first(bag, fault_ns) if bag.exists() else None
         if early is None and fault_ns < math.inf:
             break

@@ -126,8 +126,8 @@ class GraphWatch:
                 f"{t} from {', '.join(w) or 'a publisher not named yet'}" for t, w in sorted(sup.other_namespaces.items())))
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
-        if sup.impostors:
-            raise SessionError("another node carries a graph node's name: " + ", ".join(
+        if self.strict and sup.impostors:
+            raise SessionError("another node carries a graph node's name (--strict): " + ", ".join(
                 f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())) + " (a parameter set or service "
                 "call to that name may reach it; stop it, or run this session on another domain)")
 
