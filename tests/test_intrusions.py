@@ -222,11 +222,14 @@ def test_a_node_that_takes_a_graph_nodes_name_is_named_and_ends_a_strict_session
     the session ends on it."""
     with Strangers(tmp_path, kinds, controller=controller):
         res = run(tmp_path, ros_domain, overrides=LONGER)
+    if controller:      # a copy publishing: named as one on what it publishes (its node's name may come late)
+        assert "a second /aan_controller" in res["foreign_publishers"].get("/torque_command", []), res
+    else:
+        assert res["impostors"] == {named.split()[0]: 1}, res["impostors"]
     # a stranger of its own for the strict session: one session after another on the domain, the second
     # did not list the first one's stranger node in its 12 trials (seen in 2 of 2 runs)
     with Strangers(tmp_path, kinds, controller=controller), pytest.raises(session.SessionError) as e:
         run(tmp_path, ros_domain, overrides=SHORT | {"trials": 12}, strict=True)     # it outlasts IMPOSTOR_S
-    assert res["impostors"] == {named.split()[0]: 1}, res["impostors"]
     said = str(e.value)
     assert (f"another node carries a graph node's name (--strict): {named}" in said
             or controller and "a publisher outside the graph (--strict): " in said

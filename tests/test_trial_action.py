@@ -89,7 +89,7 @@ def _session(ros, sc, nodes, ctl):
     assert ctl.protocol.aborted == 1
 
     # two trials, each with feedback, each result the controller's own summary of it
-    for i, period in enumerate((0.3, 0.25)):
+    for i, period in enumerate((0.6, 0.5)):          # several 10 Hz feedbacks each, on a busy machine too
         feedback = []
         handle = _goal(ros, client, period, feedback)
         assert handle.accepted
