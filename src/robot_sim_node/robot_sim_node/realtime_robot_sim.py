@@ -39,8 +39,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.stale_steps = 0
         self.missed = 0
         self.latency_ns: list[int] = []
-        self._sent_at: deque = deque(maxlen=1000)   # (stamp ns, steady ns, number) of published states
-        self._published = 0              # states published so far (the number of the next one)
+        self._sent_at: deque = deque(maxlen=1000)   # (stamp ns, steady ns, tick n) of published states
         self.resets = 0
         self._reset_at = None            # node-clock ns from which the next step resets the robot
         self._window = None              # (t0, t0 + T) of the last trial started, node-clock ns
@@ -48,7 +47,7 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.overruns = 0                # periods in trials in which the plant did not step (it ran late)
         self._last_step = None
         self._command = None             # (stamp ns it answers or None, tau, steady ns of arrival)
-        self._answers = None             # (steady ns, number) of the state the command answers; its stamp
+        self._answers = None             # (steady ns, tick n) of the state the command answers; its stamp
         #                                  (ns) if the plant keeps no state of it; None: a command without one
         self._last_sent = None           # (stamp ns, steady ns) of the last state published
         self._rt_timer = None
@@ -86,11 +85,11 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         if topic == topics.COMMAND:
             answers = msgs.ns_of(msg.header.stamp)
             self._answers = answers              # a stamp the plant no longer keeps (or never sent): aged by the clock
-            for stamp, sent, number in reversed(self._sent_at):
+            for stamp, sent, n in reversed(self._sent_at):
                 if stamp == answers:
                     if self.in_trial(stamp):
                         self.latency_ns.append(now - sent)
-                    self._answers = (sent, number)
+                    self._answers = (sent, n)
                     break
             self._command = (answers, value, now)
             self._steps_without_command = 0
@@ -142,17 +141,20 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
         self.pub_state.publish(msgs.joint_state(stamp, self.names, self.plant.q, self.plant.dq, self.applied,
                                                 out=self._m_state))
         sent = (msgs.ns_of(stamp), self.steady.now().nanoseconds)
-        self._sent_at.append(sent + (self._published,))
-        self._published += 1
+        self._sent_at.append(sent + (self.n,))
         self._last_sent = sent
         return stamp
 
+    def _past(self, steps: int, since_ns: int, now: int, timeout: float) -> bool:
+        """Whether ``steps`` of the robot's own steps and ``now - since_ns`` (steady ns) are both past
+        ``timeout`` s: the wall age alone counts a pause of this process, an input still in its queue; the
+        steps alone the burst its timer fires to catch up after one (seen: 11 steps in 18.8 ms)."""
+        return steps * self.scenario.dt > timeout + 1e-12 and now - since_ns > timeout * 1e9
+
     def _stale(self, steps: int, heard_ns: int, now: int, name: str, timeout: float) -> str | None:
-        """Whether an input last heard ``steps`` steps and ``heard_ns`` (steady ns) ago is stale, in
-        words: both ``timeout`` s (parameter ``name``) worth of the robot's own steps and of time (the
-        wall age alone counts a pause of this process, an input still in its queue; the steps alone
-        the burst its timer fires to catch up after one: seen, 11 steps in 18.8 ms); None if not."""
-        if steps * self.scenario.dt > timeout + 1e-12 and now - heard_ns > timeout * 1e9:
+        """Whether an input last heard ``steps`` steps and ``heard_ns`` (steady ns) ago is stale
+        (:meth:`_past`, ``timeout`` s: parameter ``name``), in words; None if not."""
+        if self._past(steps, heard_ns, now, timeout):
             return f"none for {steps} steps ({(now - heard_ns) / 1e6:.1f} ms; {name} = {timeout * 1e3:g} ms)"
         return None
 
@@ -193,9 +195,9 @@ class RealtimeRobotSim(RealtimeNode, RobotSimNode):
                     if age > timeout * 1e9 else None)
         if self._answers is None:
             return None
-        sent, number = self._answers
-        steps = self._published - number
-        if steps * self.scenario.dt > timeout + 1e-12 and now - sent > timeout * 1e9:
+        sent, n = self._answers
+        steps = self.n + 1 - n                   # the step about to run is the (n+1)-th after it
+        if self._past(steps, sent, now, timeout):
             return (f"the last answers a state {steps} steps ({(now - sent) / 1e6:.1f} ms) old "
                     f"(watchdog.command_timeout = {timeout * 1e3:g} ms)")
         return None
