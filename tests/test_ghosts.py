@@ -63,29 +63,30 @@ def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_en
     counts once it has stayed IMPOSTOR_S (a session just ended on the domain is still going down), or at
     the end (``confirm_impostors``) once there SEEN_BEFORE_S; one that leaves before is not counted. A ghost is named, not
     counted, until it has lingered GHOST_S; one that went away and comes back starts its clock again."""
+    from rehab_bringup import names as N
     from rehab_bringup import supervisor as S
     clock = [100.0]
-    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
-    life = {"/robot_sim": (2, 0)}            # (live, ghosts), as the supervisor's _lives tells them
-    monkeypatch.setattr(S.SessionSupervisor, "_lives", lambda self, fq: (*life[fq], 0))
+    monkeypatch.setattr(N.time, "monotonic", lambda: clock[0])
+    life = {"/robot_sim": (2, 0)}            # (live, ghosts), as GraphNames._lives tells them
+    monkeypatch.setattr(N.GraphNames, "_lives", lambda self, fq: (*life[fq], 0))
     sup = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
     sup.get_node_names_and_namespaces = lambda: [("robot_sim", "/"), ("robot_sim", "/"), ("session_supervisor", "/")]
 
     def at(t):
         clock[0] = 100.0 + t
-        sup._look_for_impostors()
-        return dict(sup.impostors), dict(sup.ghosts)
+        sup.names.look_for_impostors()
+        return dict(sup.names.impostors), dict(sup.names.ghosts)
 
-    assert at(0.0) == ({}, {}) and at(S.IMPOSTOR_S - 0.1) == ({}, {})
+    assert at(0.0) == ({}, {}) and at(N.IMPOSTOR_S - 0.1) == ({}, {})
     life["/robot_sim"] = (1, 0)                     # it left before it counted
-    assert at(S.IMPOSTOR_S + 0.1) == ({}, {})
+    assert at(N.IMPOSTOR_S + 0.1) == ({}, {})
     life["/robot_sim"] = (2, 0)                     # back: its clock starts again
-    assert at(S.IMPOSTOR_S + 0.2) == ({}, {}) and at(2 * S.IMPOSTOR_S + 0.3) == ({"/robot_sim": 1}, {})
+    assert at(N.IMPOSTOR_S + 0.2) == ({}, {}) and at(2 * N.IMPOSTOR_S + 0.3) == ({"/robot_sim": 1}, {})
     fresh = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
     fresh.get_node_names_and_namespaces = sup.get_node_names_and_namespaces
-    assert fresh.confirm_impostors() == {}                         # first seen at the very end: a moment's
-    clock[0] += S.SEEN_BEFORE_S
-    assert fresh.confirm_impostors() == {"/robot_sim": 1}          # there a second before the end: counts
+    assert fresh.names.confirm_impostors() == {}                         # first seen at the very end: a moment's
+    clock[0] += N.SEEN_BEFORE_S
+    assert fresh.names.confirm_impostors() == {"/robot_sim": 1}          # there a second before the end: counts
 
     life["/robot_sim"] = (1, 1)                     # a ghost: named, not counted
     ghostly = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context))
@@ -93,35 +94,36 @@ def test_the_supervisor_counts_a_second_node_once_it_stays_or_is_there_at_the_en
     sup = ghostly
     assert at(0.0) == ({}, {"/robot_sim": 1})
     life["/robot_sim"] = (1, 0)                     # gone, its lease over
-    at(S.GHOST_S)
+    at(N.GHOST_S)
     life["/robot_sim"] = (1, 1)                     # a new ghost later: not past GHOST_S at once
-    assert at(S.GHOST_S + 1.0)[0] == {} and at(2 * S.GHOST_S)[0] == {}
-    assert at(2 * S.GHOST_S + 2.0)[0] == {}         # 31 s lingering: live now, but counted after IMPOSTOR_S
-    assert at(2 * S.GHOST_S + 2.0 + S.IMPOSTOR_S + 0.1)[0] == {"/robot_sim": 1}
+    assert at(N.GHOST_S + 1.0)[0] == {} and at(2 * N.GHOST_S)[0] == {}
+    assert at(2 * N.GHOST_S + 2.0)[0] == {}         # 31 s lingering: live now, but counted after IMPOSTOR_S
+    assert at(2 * N.GHOST_S + 2.0 + N.IMPOSTOR_S + 0.1)[0] == {"/robot_sim": 1}
 
 
 def test_the_graphs_own_node_listed_twice_is_no_impostor_and_a_node_no_endpoint_tells_apart_is_named(ros, monkeypatch):
     """With the session's pids known: its own node, listed twice for a moment (a process going down), is
     one node; another process's is live; a node without /rosout is named (``unconfirmed``), not counted."""
+    from rehab_bringup import names as N
     from rehab_bringup import supervisor as S
     clock = [0.0]
-    monkeypatch.setattr(S.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(N.time, "monotonic", lambda: clock[0])
     kinds = {"ours": 2, "others": 0, "ghosts": 0, "unknown": 0}
-    monkeypatch.setattr(S.trust, "nodes_by_life", lambda node, fq, own: dict(kinds))
+    monkeypatch.setattr(N.trust, "nodes_by_life", lambda node, fq, own: dict(kinds))
     sup = ros.add(S.SessionSupervisor(trials=1, with_recorder=False, context=ros.context, own_pids=lambda: {1234}))
     sup.get_node_names_and_namespaces = lambda: [("robot_sim", "/"), ("robot_sim", "/")]
     for t in (0.0, 10.0):
         clock[0] = t
-        sup._look_for_impostors()
-    assert sup.impostors == {} and sup.confirm_impostors() == {}
+        sup.names.look_for_impostors()
+    assert sup.names.impostors == {} and sup.names.confirm_impostors() == {}
     kinds.update(ours=1, unknown=1)
     clock[0] = 20.0
-    sup._look_for_impostors()
+    sup.names.look_for_impostors()
     clock[0] = 30.0
-    sup._look_for_impostors()
-    assert sup.impostors == {} and sup.unconfirmed == {"/robot_sim": 1}
+    sup.names.look_for_impostors()
+    assert sup.names.impostors == {} and sup.names.unconfirmed == {"/robot_sim": 1}
     kinds.update(unknown=0, others=1)
     for t in (40.0, 50.0):
         clock[0] = t
-        sup._look_for_impostors()
-    assert sup.impostors == {"/robot_sim": 1}
+        sup.names.look_for_impostors()
+    assert sup.names.impostors == {"/robot_sim": 1}

@@ -330,9 +330,9 @@ class Session:
             nodes=dict(sup.diagnostics), foreign_publishers=dict(sup.foreign),
             rejected_by_supervisor=dict(sup.rejected), lifecycle=list(self.manager.log),
             silent_nodes=dict(sup.silent) if self.mode == "realtime" else None,
-            unheard_publishers=dict(sup.unheard), unheard_subscribers=dict(sup.unheard_subscribers),
-            impostors=dict(sup.impostors), ghosts=dict(sup.ghosts),
-            other_namespaces=dict(sup.other_namespaces), service_clients=dict(sup.service_clients),
+            unheard_publishers=dict(sup.unheard), unheard_subscribers=dict(sup.names.unheard_subscribers),
+            impostors=dict(sup.names.impostors), ghosts=dict(sup.names.ghosts),
+            other_namespaces=dict(sup.names.other_namespaces), service_clients=dict(sup.names.service_clients),
             changed_between_trials=sup.changed_between_trials(),
             trial_periods_s={str(i): p for i, p in sorted(sup.periods.items()) if abs(p - sc.trial_period) > 1e-9})
 

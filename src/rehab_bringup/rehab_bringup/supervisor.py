@@ -2,7 +2,6 @@
 diagnostics and the recorder's progress, and tells the session when the graph is done."""
 from __future__ import annotations
 
-import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -11,29 +10,14 @@ from rclpy.node import Node
 from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialSummary
 from std_msgs.msg import Bool, Empty
 
-from aan_core import params as P
 from rehab_runtime import msgs, topics, trust, typed
 
+from .names import UNNAMED_S, GraphNames
 from .states import NodeState, node_state
 
-#: how long (steady s) an endpoint may stay without a node name before it counts as a stranger
-UNNAMED_S = 2.0
 #: real time: how long (steady s) a node's 1 Hz diagnostics may pause before it counts as silent (a
 #: stalled or stopped process)
 SILENT_S = 2.5
-#: how long (steady s) a node of an exited process may linger before it counts as live: longer than the
-#: participant lease Fast DDS gives by default (20 s), after which discovery drops a participant that is gone
-GHOST_S = 30.0
-#: how long (steady s) a second live node may carry a graph node's name before it counts (before the end)
-IMPOSTOR_S = 3.0
-#: at the end, how long one must have been there (a graph cache lists a node of a process going down
-#: twice for a moment: seen once, at the very end, in a CI run)
-SEEN_BEFORE_S = 1.0
-#: how long (steady s) a subscriber must have been listed before a publisher's matched readers tell on it
-#: (matching follows discovery within milliseconds here; a lockstep session can end 2 s after it starts)
-MATCHED_S = 0.5
-#: the environment variable of the Fast DDS profile that puts a process in the graph's partition
-PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
 
 def level_of(level) -> int:
@@ -65,13 +49,6 @@ class SessionSupervisor(Node):
                  mode: str | None = None, recorder_status: str | None = None, robots: tuple = (),
                  own_pids=None, **kwargs):
         super().__init__("session_supervisor", **kwargs)
-        # the pids of the session's own processes (a callable: processes start after this node)
-        self._own_pids = own_pids or (lambda: set())
-        self.unconfirmed: dict = {}
-        # the session's robots' namespaces: a graph topic published under any other is a forgery's or another graph's
-        self.robots = frozenset(robots) | {self.get_namespace()}
-        self.other_namespaces: dict = {}
-        self.service_clients: dict = {}
         self.trials = trials
         self.mode = mode
         self._poll_s = poll_s
@@ -82,12 +59,6 @@ class SessionSupervisor(Node):
         self.foreign: dict = {}
         self.intruders: dict = {}
         self.unheard: dict = {}
-        self.unheard_subscribers: dict = {}
-        self._sub_seen: dict = {}          # subscription GID → steady s the graph API first listed it
-        self.impostors: dict = {}
-        self.ghosts: dict = {}
-        self._ghost_since: dict = {}      # graph node name → steady s a ghost of it was first seen
-        self._twice_since: dict = {}      # graph node name → steady s since which two live nodes carry it
         self.silent: dict = {}
         self._periodic = periodic
         self._heard: dict = {}            # node → (steady s received, its stamp ns) of its last periodic diagnostics
@@ -120,6 +91,8 @@ class SessionSupervisor(Node):
         # the session's e-stop: a process of the graph lost, every other node stops (README: safety)
         self._e_stop = self.create_publisher(Bool, topics.E_STOP, topics.COMMAND_QOS)
         self._unnamed: dict = {}          # endpoint GID → when it was first seen without a node name
+        # who else on the domain carries the graph's names: nodes, topics under other namespaces, clients
+        self.names = GraphNames(self, robots, own_pids, self._unnamed)
         self._unheard_at: dict = {}       # operator topic → since when it has publishers it does not hear
         self.create_timer(poll_s, self.look_for_strangers, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -160,10 +133,7 @@ class SessionSupervisor(Node):
         ``UNNAMED_S`` (``unheard``), and every node silent for ``SILENT_S`` (``silent``; not judged after a
         poll of its own that came late: this node was not served, and cannot tell)."""
         now = time.monotonic()
-        self._look_for_impostors()
-        self._look_for_other_namespaces()
-        self._look_for_service_clients()
-        self._list_subscribers(now)
+        self.names.poll(now)
         for topic in topics.PUBLISHERS:
             name = self.resolve_topic_name(topic)
             for who in trust.strangers(self, topic, self._unnamed, now, UNNAMED_S, mode=self.mode):
@@ -202,99 +172,6 @@ class SessionSupervisor(Node):
                         self.get_logger().warning(f"{who} publishes {name}, but the graph may not hear it (outside "
                                                   f"its partition: start it with the graph's Fast DDS profile)")
 
-    def _look_for_impostors(self, final: bool = False) -> None:
-        """``impostors``: ``{graph node name: how many other live nodes carry it}`` on the domain, inside the
-        partition or not, with endpoints or without. A parameter set or a service call to that name may
-        reach either (one answered "failed" while the graph's applied it): said once, named in the
-        result, and the session fails on it. One counts once it has stayed ``IMPOSTOR_S`` (a process of a
-        session just ended on this domain is still going down), or is still there at the end (``final``).
-        ``ghosts``: the same for nodes of processes of this host that have exited (discovery keeps a
-        SIGKILLed process's participant until its lease ends): said, not fatal, until one has lingered
-        ``GHOST_S`` (longer than any lease here: then it is no ghost)."""
-        ns = self.get_namespace()
-        graph = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
-        seen: dict = {}
-        for name, space in self.get_node_names_and_namespaces():
-            fq = trust.qualified(name, space)
-            if fq in graph:
-                seen[fq] = seen.get(fq, 0) + 1
-        now = time.monotonic()
-        for fq in graph:
-            live, ghosts, unknown = self._lives(fq) if seen.get(fq, 0) > 1 else (seen.get(fq, 0), 0, 0)
-            if unknown > self.unconfirmed.get(fq, 0):
-                self.get_logger().warning(f"{unknown} more node(s) named {fq} that no endpoint tells apart from the "
-                                          f"graph's (without /rosout, or not yet discovered): named, not counted")
-                self.unconfirmed[fq] = unknown
-            if not ghosts:
-                self._ghost_since.pop(fq, None)
-            elif now - self._ghost_since.setdefault(fq, now) > GHOST_S:
-                live, ghosts = live + ghosts, 0       # lingering past any lease: not a ghost
-            if ghosts > self.ghosts.get(fq, 0):
-                self.get_logger().warning(f"{ghosts} node(s) named {fq} of a process that has exited linger on "
-                                          f"the domain (a killed process's participant, until its lease ends)")
-                self.ghosts[fq] = ghosts
-            if live < 2:
-                self._twice_since.pop(fq, None)
-                continue
-            if now - self._twice_since.setdefault(fq, now) < (SEEN_BEFORE_S if final else IMPOSTOR_S):
-                continue
-            if live - 1 > self.impostors.get(fq, 0):
-                if fq not in self.impostors:
-                    self.get_logger().warning(f"{live - 1} other node(s) on the domain named {fq}: a parameter set "
-                                              f"or a service call to that name may reach either")
-                self.impostors[fq] = live - 1
-
-    def _look_for_other_namespaces(self) -> None:
-        """``other_namespaces``: ``{topic: its publishers}`` of the graph's topics published under a
-        namespace that is no robot of this session (``/ghost/trial_summary``): a bag or a view would read
-        them as a robot's (``bag info`` marks such a namespace as no session's). Said once per publisher,
-        named in the result, fatal under --strict."""
-        names = sorted(topics.GRAPH_NAMES, key=len, reverse=True)
-        for topic, _ in self.get_topic_names_and_types():
-            ns = next((topic[:-len(n) - 1] or "/" for n in names if topic.endswith("/" + n)), None)
-            if ns is None or ns in self.robots:
-                continue
-            who = self.other_namespaces.setdefault(topic, [])
-            now = time.monotonic()
-            for info in self.get_publishers_info_by_topic(topic):
-                if info.node_name == trust.UNKNOWN_NODE:      # its node's name may come: as strangers() waits
-                    if now - self._unnamed.setdefault(bytes(info.endpoint_gid).hex(), now) < UNNAMED_S:
-                        continue
-                    name = "(no ROS node)"
-                else:
-                    name = trust.qualified(info.node_name, info.node_namespace)
-                if name not in who:
-                    who.append(name)
-                    self.get_logger().warning(f"{name} publishes {topic}: a graph topic under {ns}, which is no robot "
-                                              f"of this session (a bag or a view would read it as a robot's)")
-            if not who and not self.get_publishers_info_by_topic(topic):
-                del self.other_namespaces[topic]     # no publisher (a subscriber's topic): nothing forged
-
-    def _look_for_service_clients(self) -> None:
-        """``service_clients``: ``{service: [nodes]}`` of the nodes other than this one (the session's:
-        its lifecycle manager's clients are here; a stranger taking its name is an impostor) with a client
-        of a graph node's ``set_parameters``,
-        ``set_parameters_atomically`` or ``change_state`` (the graph API lists clients by node): who can
-        change the experiment or a node's lifecycle. A therapist's between-trial set is one (``ros2 param
-        set``: docs/parameters.md); said once per client, fatal under --strict."""
-        ns = self.get_namespace()
-        watched = {f"{trust.qualified(n, ns)}/{srv}" for n in (*P.ALL_CORE, "trial_action")
-                   for srv in ("set_parameters", "set_parameters_atomically", "change_state")}
-        me = self.get_fully_qualified_name()
-        for name, space in self.get_node_names_and_namespaces():
-            who = trust.qualified(name, space)
-            if who == me:
-                continue
-            try:
-                clients = self.get_client_names_and_types_by_node(name, space)
-            except Exception:            # the node left between the two queries  # noqa: BLE001
-                continue
-            for service, _ in clients:
-                if service in watched and who not in self.service_clients.get(service, []):
-                    self.service_clients.setdefault(service, []).append(who)
-                    self.get_logger().warning(f"{who} has a client of {service}: it can change the experiment "
-                                              f"or a node's lifecycle")
-
     def changed_between_trials(self) -> dict:
         """``{trial: {name: value}}``: the between-trial parameters the nodes took, at the trial they took
         effect (their ``parameter_changes`` counters), merged."""
@@ -304,63 +181,6 @@ class SessionSupervisor(Node):
                 if isinstance(changed, dict):
                     out.setdefault(str(trial), {}).update(changed)
         return dict(sorted(out.items(), key=lambda kv: int(kv[0])))
-
-    def _list_subscribers(self, now: float) -> None:
-        """When each subscriber of a graph topic was first listed by the graph API (steady s)."""
-        for topic in topics.PUBLISHERS:
-            for info in self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic)):
-                self._sub_seen.setdefault(bytes(info.endpoint_gid).hex(), now)
-
-    def _check_readers(self, values: dict, now: float) -> None:
-        """``unheard_subscribers``: ``{topic: [nodes]}`` of the subscribers of a graph topic that hear
-        nothing the graph publishes (outside its partition, or an incompatible QoS). Judged as a node's
-        report arrives (its ``readers/<topic>``: the readers its publisher is matched to), against the graph
-        API's subscribers of the topic then, those listed since ``MATCHED_S`` before: more than matched,
-        and the nodes beyond the session's own among them are named (with the line that fixes it), once."""
-        ns = self.get_namespace()
-        ours = {trust.qualified(n, ns) for n in (*P.ALL_CORE, "trial_action")} | {self.get_fully_qualified_name()}
-        self._list_subscribers(now)
-        for key, matched in values.items():
-            if not key.startswith("readers/") or not isinstance(matched, int):
-                continue
-            topic = key[len("readers/"):]
-            old = [i for i in self.get_subscriptions_info_by_topic(topic)
-                   if self._sub_seen.get(bytes(i.endpoint_gid).hex(), now) <= now - MATCHED_S]
-            if len(old) <= matched:
-                continue
-            for info in old:
-                who = trust.qualified(info.node_name, info.node_namespace)
-                named = self.unheard_subscribers.get(topic, [])
-                if info.node_name == trust.UNKNOWN_NODE or who in ours or who in named:
-                    continue
-                self.unheard_subscribers.setdefault(topic, []).append(who)
-                profile = os.environ.get(PROFILE_ENV) or "the graph's profile"
-                self.get_logger().warning(f"{who} subscribes to {topic} but may hear nothing the graph publishes "
-                                          f"(outside its partition, or an incompatible QoS): start it with "
-                                          f"{PROFILE_ENV}={profile}")
-
-    def _lives(self, fq: str) -> tuple:
-        """``(live, ghosts, unknown)`` of the nodes named ``fq``: with the graph's own pids known
-        (``own_pids``), live are its own node (however often the graph cache lists it: a node of a process
-        going down is listed twice for a moment) and the other processes' nodes, and a node no endpoint
-        tells apart is ``unknown``; without them every node not a ghost is live."""
-        own = self._own_pids()
-        k = trust.nodes_by_life(self, fq, own)
-        if not own:
-            return k["ours"] + k["others"] + k["unknown"], k["ghosts"], 0
-        return min(1, k["ours"]) + k["others"], k["ghosts"], k["unknown"]
-
-    def look_for_names(self) -> None:
-        """Graph topics under other namespaces and clients of the graph's services, once more (at the end:
-        a short session may end between two polls)."""
-        self._look_for_other_namespaces()
-        self._look_for_service_clients()
-
-    def confirm_impostors(self) -> dict:
-        """At the session's end: every other node still carrying a graph node's name counts once it has
-        been there ``SEEN_BEFORE_S`` (:meth:`_look_for_impostors`); returns ``impostors``."""
-        self._look_for_impostors(final=True)
-        return self.impostors
 
     def event_callback(self, m: TrialEvent):
         # first arrival of each kind (start/end of every trial, session_end), on the steady clock
@@ -381,7 +201,7 @@ class SessionSupervisor(Node):
         for st in arr.status:
             values = msgs.status_values(st)
             self.diagnostics[st.name] = said = values | {"message": st.message, "level": level_of(st.level)}
-            self._check_readers(values, now)
+            self.names.check_readers(values, now)
             if not self._periodic or st.name in self._ended:
                 continue
             if "rate_hz" in values:          # a periodic one (real time, 1 Hz), stamped by its node's clock

@@ -111,24 +111,25 @@ class GraphWatch:
     def _refuse_strangers(self, complete: bool = False) -> None:
         sup = self.sup
         if complete and self.complete_at is None:       # the session's results are in: who is still there
-            sup.confirm_impostors()
-            sup.look_for_names()
+            sup.names.confirm_impostors()
+            sup.names.look_for_names()
         if sup.conflicts:
             raise SessionError(f"two different summaries of trial {sup.conflicts[0]} arrived: more than the graph's "
                                f"controller publishes trial_summary ({strangers(sup.foreign) or 'no stranger seen'})")
         refuse_intruders(sup)
-        if self.strict and sup.service_clients:
+        names = sup.names
+        if self.strict and names.service_clients:
             raise SessionError("a client of a graph node's parameter or lifecycle service outside the session "
                                "(--strict): " + ", ".join(f"{s} from {', '.join(w)}"
-                                                          for s, w in sorted(sup.service_clients.items())))
-        if self.strict and sup.other_namespaces:
+                                                          for s, w in sorted(names.service_clients.items())))
+        if self.strict and names.other_namespaces:
             raise SessionError("graph topics under a namespace that is no robot of this session (--strict): " + ", ".join(
-                f"{t} from {', '.join(w) or 'a publisher not named yet'}" for t, w in sorted(sup.other_namespaces.items())))
+                f"{t} from {', '.join(w) or 'a publisher not named yet'}" for t, w in sorted(names.other_namespaces.items())))
         if self.strict and sup.foreign:
             raise SessionError(f"a publisher outside the graph (--strict): {strangers(sup.foreign)}")
-        if self.strict and sup.impostors:
+        if self.strict and names.impostors:
             raise SessionError("another node carries a graph node's name (--strict): " + ", ".join(
-                f"{n} ({k} other)" for n, k in sorted(sup.impostors.items())) + " (a parameter set or service "
+                f"{n} ({k} other)" for n, k in sorted(names.impostors.items())) + " (a parameter set or service "
                 "call to that name may reach it; stop it, or run this session on another domain)")
 
     def _fault_if_lost(self, complete: bool) -> None:
