@@ -680,14 +680,14 @@ def departures_of(bag: Bag, names: dict, trial_period: float) -> dict:
     ``{trial: s}`` of the summaries whose trial ran other than ``trial_period``. A message of another
     shape tells nothing (the rest of the report names it)."""
     between: dict = {}
-    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_EVENT], []) if names[topics.TRIAL_EVENT] else []:
+    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_EVENT], []):
         with contextlib.suppress(Exception):
             if schema == EVENT_TYPE and (ev := typed.event_dict(m))["kind"] == "start" and ev.get("changed"):
                 between.setdefault(str(ev["trial"]), {}).update(ev["changed"])
     own = names[topics.TRIAL_SUMMARY] or names[topics.TRIAL_EVENT] or ""
     controller = own[:-len(topics.TRIAL_SUMMARY if own.endswith(topics.TRIAL_SUMMARY) else topics.TRIAL_EVENT)] \
         + P.CONTROLLER                       # the robot's own controller: /ns/aan_controller
-    for _, _, m, schema in bag.messages.get(names[topics.DIAGNOSTICS], []) if names[topics.DIAGNOSTICS] else []:
+    for _, _, m, schema in bag.messages.get(names[topics.DIAGNOSTICS], []):
         if schema != DIAGNOSTICS_TYPE:
             continue
         for st in m.status:
@@ -696,7 +696,7 @@ def departures_of(bag: Bag, names: dict, trial_period: float) -> dict:
                     for trial, changed in (msgs.status_values(st).get("parameter_changes") or {}).items():
                         between.setdefault(str(trial), {}).update(changed)
     periods = {}
-    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_SUMMARY], []) if names[topics.TRIAL_SUMMARY] else []:
+    for _, _, m, schema in bag.messages.get(names[topics.TRIAL_SUMMARY], []):
         with contextlib.suppress(Exception):
             if schema == SUMMARY_TYPE and m.period > 0 and abs(m.period - trial_period) > 1e-9:
                 periods[str(int(m.index))] = float(m.period)
