@@ -220,8 +220,8 @@ def test_a_node_that_takes_a_graph_nodes_name_is_named_and_ends_a_strict_session
     """Outside the partition, so no message of it counts: a parameter set or a service call to that name
     may still reach it (one answered "failed" while the graph's own applied it): named, and under --strict
     the session ends on it."""
-    with Strangers(tmp_path, kinds, controller=controller):
-        res = run(tmp_path, ros_domain, overrides=LONGER)
+    with Strangers(tmp_path, kinds, controller=controller):     # long enough to outlast IMPOSTOR_S (a CI run
+        res = run(tmp_path, ros_domain, overrides=SHORT | {"trials": 12})  # ended a 5-trial one before it)
     if controller:      # a copy publishing: named as one on what it publishes (its node's name may come late)
         assert "a second /aan_controller" in res["foreign_publishers"].get("/torque_command", []), res
     else:
