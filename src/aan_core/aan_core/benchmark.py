@@ -617,7 +617,8 @@ def _label_any(key: str) -> str:
 
 
 def _pcell(p, digits=3, short=False) -> str:
-    """One paired comparison in a cell: ``median Δ [CI] dz d_z, k/n better`` (``short``: the median and CI)."""
+    """One paired comparison in a cell: ``median Δ [CI] dz d_z, k/n better, q Q`` (``short``: the median
+    and CI); ``q``: the table's Benjamini-Hochberg adjusted p (:func:`stats.adjust`)."""
     if p is None:
         return "-"
     f = lambda x: "-" if x is None or not math.isfinite(x) else f"{x:+.{digits}f}"
@@ -626,7 +627,15 @@ def _pcell(p, digits=3, short=False) -> str:
     text = f"{f(p['median'])} {ci}" + ("" if short else f" dz {dz}")
     if p["better"] is not None and not short:
         text += f", {round(p['better'] * p['n'])}/{p['n']} better"
+    if p.get("q") is not None and not short:
+        text += ", q<0.001" if p["q"] < 0.001 else f", q {p['q']:.3f}"
     return text
+
+
+def _tests(comparisons: dict) -> int:
+    """How many cells of a comparison table carry a p (the family its q is adjusted over)."""
+    return sum(c is not None and c.get("p") is not None
+               for by_group in comparisons.values() for by_key in by_group.values() for c in by_key.values())
 
 
 def paired_lines(pc: dict) -> list[str]:
@@ -638,8 +647,9 @@ def paired_lines(pc: dict) -> list[str]:
              else f"seed {seeds[0]}")
     lines = ["", f"paired against {pc['reference']} (the same patients under both; {where}): the median over "
              f"patients of controller - reference [bootstrap {pc['confidence']:.0%} CI of that median, "
-             f"{pc['resamples']} resamples], dz = mean/sd of the differences, and the patients where the "
-             f"controller is better:"]
+             f"{pc['resamples']} resamples], dz = mean/sd of the differences, the patients where the "
+             f"controller is better, and q: the Wilcoxon signed-rank p adjusted for the table's "
+             f"{_tests(pc['comparisons'])} tests (Benjamini-Hochberg; q < 0.05 holds the false discovery rate at 5 %):"]
     if min(pc["groups"].values()) < FEW:
         lines.append(f"(a group of fewer than {FEW} patients: its interval is a bootstrap of too few to be trusted)")
     head = ["metric: better"] + [f"{g} (n {n})" for g, n in pc["groups"].items()]

@@ -10,6 +10,12 @@ For each difference: its median with a bootstrap confidence interval of that med
 size Cohen's ``d_z = mean(d) / sd(d)`` (ddof 1), and the fraction of patients where the controller is
 better, in the metric's direction (:data:`LOWER`, :data:`HIGHER`). :func:`quartiles` summarises a bounded
 metric (a share in [0, 1]) by median and quartiles, where ``mean ± sd`` can leave the bounds.
+
+A table of comparisons is many tests at once (controllers × groups × metrics): each cell carries the
+two-sided p of the Wilcoxon signed-rank test of its differences (:func:`scipy.stats.wilcoxon`) and, over
+the whole table (:func:`compare`), the Benjamini-Hochberg adjusted ``q``
+(:func:`scipy.stats.false_discovery_control`): a cell with q < 0.05 is a difference the table's false
+discovery rate holds at 5 %; its interval is the cell's own (not widened for the family).
 """
 from __future__ import annotations
 
@@ -73,13 +79,27 @@ def median_ci(d, rng: np.random.Generator, confidence: float = 0.95, resamples: 
     return math.nan, math.nan, "undefined"
 
 
+def signed_rank_p(d) -> float | None:
+    """The two-sided p of the Wilcoxon signed-rank test that the differences ``d`` ((n,), finite) are
+    symmetric about 0 (zero differences dropped; exact for small n without ties, else the normal
+    approximation: scipy's choice); 1.0 when every difference is 0, None with none."""
+    d = np.asarray(d, dtype=float)
+    if not d.size:
+        return None
+    if not np.any(d != 0):
+        return 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")            # scipy's small-sample and ties notices: the method is said
+        return float(_st.wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+
+
 def paired(x, y, better: int, rng: np.random.Generator, confidence: float = 0.95, resamples: int = 9999) -> dict | None:
     """The paired comparison of a controller's per-patient values ``x`` with the reference's ``y`` ((n,)
     each, the same patients in the same order, the metric's unit); a pair with a non-finite side is left out.
 
     Returns None when no pair is left, else ``{"n", "median", "ci_low", "ci_high", "ci_method", "mean",
-    "sd", "d_z", "better", "worse", "direction"}``: of ``d = x − y``, the median and its bootstrap CI
-    (:func:`median_ci`), mean and sd (ddof 1), :func:`d_z`; ``better`` / ``worse``: the fraction of the n
+    "sd", "d_z", "p", "better", "worse", "direction"}``: of ``d = x − y``, the median and its bootstrap CI
+    (:func:`median_ci`), mean and sd (ddof 1), :func:`d_z`, :func:`signed_rank_p`; ``better`` / ``worse``: the fraction of the n
     patients where the controller is strictly better / worse than the reference in the direction
     ``better`` (:data:`LOWER`: d < 0 is better; :data:`HIGHER`: d > 0), None for :data:`NONE`."""
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
@@ -95,7 +115,7 @@ def paired(x, y, better: int, rng: np.random.Generator, confidence: float = 0.95
     signed = d * better
     return {"n": int(d.size), "median": float(np.median(d)), "ci_low": lo, "ci_high": hi, "ci_method": method,
             "mean": float(np.mean(d)), "sd": float(np.std(d, ddof=1)) if d.size > 1 else 0.0, "d_z": d_z(d),
-            "better": None if better == NONE else float(np.mean(signed > 0)),
+            "p": signed_rank_p(d), "better": None if better == NONE else float(np.mean(signed > 0)),
             "worse": None if better == NONE else float(np.mean(signed < 0)),
             "direction": DIRECTION_WORDS[better]}
 
@@ -114,7 +134,8 @@ def compare(values: dict, reference: str, groups: dict, directions: dict, seed: 
     ``values``: ``{controller: {metric: (n,) per-patient values}}``, the same n patients in the same order
     under every controller; ``groups``: ``{group: (n,) bool mask}`` (e.g. ``all`` and one per class);
     ``directions``: ``{metric: LOWER | HIGHER | NONE}``, the metrics compared. Returns
-    ``{controller: {group: {metric: paired(...)}}}`` (:func:`paired`), each from :func:`cell_rng`."""
+    ``{controller: {group: {metric: paired(...)}}}`` (:func:`paired`), each from :func:`cell_rng`, each
+    with its ``q`` over every cell of the table (:func:`adjust`)."""
     if reference not in values:
         raise ValueError(f"reference {reference!r} is not among the controllers ({', '.join(values)})")
     ref = values[reference]
@@ -126,4 +147,19 @@ def compare(values: dict, reference: str, groups: dict, directions: dict, seed: 
                                 cell_rng(seed, c, g, k), confidence, resamples)
                       for k in directions}
                   for g, m in groups.items()}
-    return out
+    return adjust(out)
+
+
+def adjust(table: dict) -> dict:
+    """``table`` (:func:`compare`'s form) with ``q`` in every cell that has a ``p``: the
+    Benjamini-Hochberg adjusted p over all of them (:func:`scipy.stats.false_discovery_control`; the
+    family is the table); a cell without a p gets ``q`` None."""
+    cells = [cell for by_group in table.values() for by_key in by_group.values() for cell in by_key.values()
+             if cell is not None]
+    tested = [c for c in cells if c["p"] is not None]
+    qs = _st.false_discovery_control([c["p"] for c in tested], method="bh") if tested else []
+    for c in cells:
+        c["q"] = None
+    for c, q in zip(tested, qs):
+        c["q"] = float(q)
+    return table

@@ -85,13 +85,52 @@ def test_compare_is_deterministic_and_a_cell_does_not_depend_on_the_others():
     again = ST.compare(values, "ref", groups, {"e": ST.LOWER}, seed=7, resamples=500)
     alone = ST.compare({"b": values["b"], "ref": values["ref"]}, "ref", groups, {"e": ST.LOWER}, seed=7,
                        resamples=500)
-    assert one == again and alone["b"] == one["b"] and set(one) == {"a", "b"}
+    own = lambda cell: {k: v for k, v in cell.items() if k != "q"}     # noqa: E731 (q is the table's)
+    assert one == again and set(one) == {"a", "b"}
+    assert all(own(alone["b"][g]["e"]) == own(one["b"][g]["e"]) for g in groups)
     assert one["a"]["half"]["e"]["n"] == 15
     # each cell's bootstrap draws from the benchmark's seed and the cell's names
     want = ST.paired(values["a"]["e"][:15], ref[:15], ST.LOWER, ST.cell_rng(7, "a", "half", "e"), resamples=500)
-    assert one["a"]["half"]["e"] == want
+    assert own(one["a"]["half"]["e"]) == want
     draws = lambda *k: ST.cell_rng(*k).integers(0, 2**32, 4).tolist()
     assert draws(7, "a", "half", "e") == draws(7, "a", "half", "e") != draws(8, "a", "half", "e")
     assert draws(7, "a", "half", "e") != draws(7, "b", "half", "e")
     with pytest.raises(ValueError, match="reference 'nope'"):
         ST.compare(values, "nope", groups, {"e": ST.LOWER}, seed=7)
+
+
+def test_the_signed_rank_p_of_n_differences_of_one_sign_is_two_over_two_to_the_n():
+    """Exact null distribution: each of the 2^n sign patterns equally likely; all n positive (or all
+    negative) is the most extreme, so the two-sided p is 2 / 2^n."""
+    for n in (5, 8, 10):
+        assert ST.signed_rank_p(np.arange(1.0, n + 1)) == pytest.approx(2 / 2 ** n, rel=1e-12)
+        assert ST.signed_rank_p(-np.arange(1.0, n + 1)) == pytest.approx(2 / 2 ** n, rel=1e-12)
+    assert ST.signed_rank_p(np.zeros(4)) == 1.0 and ST.signed_rank_p(np.array([])) is None
+
+
+def test_the_tables_q_is_benjamini_hochberg_by_hand():
+    """p = 0.01, 0.04, 0.03, 0.2 (m = 4): p_(k) m / k = 0.04, 0.06, 0.0533, 0.2 for the sorted
+    0.01, 0.03, 0.04, 0.2, made monotone from the top: q = 0.04, 0.0533, 0.0533, 0.2."""
+    cell = lambda p: {"p": p}                           # noqa: E731
+    table = {"a": {"all": {"e": cell(0.01), "w": cell(0.04)}, "mild": {"e": cell(None), "w": None}},
+             "b": {"all": {"e": cell(0.03), "w": cell(0.2)}}}
+    ST.adjust(table)
+    q = [table["a"]["all"]["e"]["q"], table["a"]["all"]["w"]["q"], table["b"]["all"]["e"]["q"],
+         table["b"]["all"]["w"]["q"]]
+    assert q == pytest.approx([0.04, 0.16 / 3, 0.16 / 3, 0.2])
+    assert table["a"]["mild"]["e"]["q"] is None and table["a"]["mild"]["w"] is None
+
+
+def test_a_table_of_no_differences_flags_few_cells_and_a_real_one_is_flagged():
+    """20 controllers drawn like the reference (no true difference) and one shifted by 1 sd: under
+    the null about 5 % of the raw p fall below 0.05, the adjusted q hardly ever; the shift is found."""
+    rng = np.random.default_rng(3)
+    n = 40
+    ref = rng.normal(0, 1, n)
+    values = {"ref": {"e": ref}} | {f"c{i}": {"e": ref + rng.normal(0, 1, n)} for i in range(20)}
+    values["shifted"] = {"e": ref + rng.normal(1.0, 1, n)}
+    table = ST.compare(values, "ref", {"all": np.ones(n, dtype=bool)}, {"e": ST.LOWER}, seed=1, resamples=200)
+    null = [table[f"c{i}"]["all"]["e"] for i in range(20)]
+    assert sum(c["q"] < 0.05 for c in null) <= 1
+    assert table["shifted"]["all"]["e"]["q"] < 1e-3
+    assert all(c["q"] >= c["p"] for c in null + [table["shifted"]["all"]["e"]])
