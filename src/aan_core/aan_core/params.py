@@ -184,7 +184,7 @@ PARAMS: tuple[Param, ...] = (
     _p("patient.adaptation.slow", "double_array", (0.996, 0.004), "", "two_state: (A_s, B_s) of the slow process "
        "(Smith et al. 2006's fit)", (PATIENT,), length=2, lo=0.0, hi=1.0),
     _p("patient.spasticity.gain", "double_array", (0.0, 0.0), "N·m/rad",
-       "k_r of the stretch reflex tau_s = -k_r [q - (lambda - mu dq)]+ per joint (Lance 1980; 0: none)", (PATIENT,),
+       "k_r of the stretch reflex tau_s = -k_r [q - (lambda - mu dq)]+ per joint (Feldman's lambda model, Levin & Feldman 1994; 0: none)", (PATIENT,),
        length=2, lo=0.0, hi=1e4),
     _p("patient.spasticity.threshold", "double_array", (1.0, 1.0), "rad",
        "lambda: the reflex's static threshold angle per joint", (PATIENT,), length=2, lo=-100.0, hi=100.0),

@@ -9,7 +9,8 @@ Each model is a pure function of components (floats, or (B,) arrays through ``op
 - a feed-forward effort ``u`` learnt between trials (:func:`adapt_one_state`, Emken et al. 2007; or
   :func:`adapt_two_state`, Smith et al. 2006); the two voluntary terms together capped by what fatigue
   leaves, ``(1 − M_F)`` of the strongest torque (:func:`fatigue_step`, the three-compartment 3CC-r model);
-- the stretch reflex of spasticity (:func:`stretch_reflex`, Lance 1980);
+- the stretch reflex of spasticity (:func:`stretch_reflex`: Feldman's λ model as Levin & Feldman 1994
+  apply it to spasticity; no reflex delay);
 - tremor, a seeded 4-8 Hz oscillation (:func:`tremor`);
 
 their sum clipped to ``± patient.max_torque`` per joint, then the open-loop profile of
@@ -92,9 +93,11 @@ def adapt_two_state(uf, us, e, fast, slow, g):
 
 
 def stretch_reflex(q, dq, gain, threshold, velocity_gain, ops=SCALAR):
-    """Spasticity (Lance 1980) for one joint: ``τ_s = −k_r [q − (λ − μ q̇)]⁺`` (N·m): zero below the
-    threshold angle ``λ`` (rad), which falls with the stretch velocity ``q̇`` (rad/s) by ``μ`` (s); ``k_r``
-    (N·m/rad)."""
+    """Spasticity for one joint, the stretch reflex of Feldman's λ model as Levin & Feldman (Brain Res
+    1994) apply it to spasticity: ``τ_s = −k_r [q − (λ − μ q̇)]⁺`` (N·m), zero below the threshold angle
+    ``λ`` (rad), which falls with the stretch velocity ``q̇`` (rad/s) by ``μ`` (s): the velocity dependence
+    of Lance's (1980) definition of spasticity; ``k_r`` (N·m/rad). It answers the present state: no reflex
+    delay (tens of ms in a real arm) is modelled."""
     return -gain * ops.maximum(q - (threshold - velocity_gain * dq), 0.0)
 
 

@@ -39,6 +39,34 @@ def test_classes_follow_their_shares_and_values_their_ranges(stroke):
     assert len({v["patient.tremor.seed"] for _, v in draws}) > 1400
 
 
+def test_what_the_docs_say_of_the_cohort_holds_for_the_patients_drawn(stroke):
+    """docs/benchmark.md and the cohort file, read against 2,000 patients drawn (the values each patient
+    runs with, not the file's ranges): error-based's f_R (from the shipped controllers file) is below the
+    retention of every mild and moderate patient and above it for the two thirds of severe patients who
+    draw less, 13 % of the cohort (0.2 x 2/3 of U(0.70, 0.85)); from mild to severe the patients are
+    weaker, shorter in range, more spastic, more tremulous and tire faster (class medians); every patient
+    learns and forgets (one_state, retention < 1)."""
+    f_R = benchmark.CONTROLLERS["error-based"]["error_based.forgetting"]
+    patients = [stroke.patient(11, i) for i in range(2000)]
+    by = {c: [sc.values for k, sc in patients if k == c] for c in ("mild", "moderate", "severe")}
+    first = lambda v, key: float(np.ravel(v[key])[0])           # noqa: E731 (per-joint values: one draw)
+    for c in ("mild", "moderate"):
+        assert min(first(v, "patient.adaptation.retention") for v in by[c]) >= f_R, c
+    under = [k for k, sc in patients if first(sc.values, "patient.adaptation.retention") < f_R]
+    assert set(under) == {"severe"}
+    n, p = len(patients), 0.2 * (0.8 - 0.7) / (0.85 - 0.7)
+    assert abs(len(under) / n - p) < 4 * (p * (1 - p) / n) ** 0.5, len(under) / n
+    median = lambda c, key: float(np.median([first(v, key) for v in by[c]]))     # noqa: E731
+    for key, rising in (("patient.voluntary.strength", False), ("patient.voluntary.rom", False),
+                        ("patient.spasticity.gain", True), ("patient.tremor.amplitude", True),
+                        ("patient.fatigue.rate", True)):
+        m = [median(c, key) for c in ("mild", "moderate", "severe")]
+        assert (m == sorted(m)) if rising else (m == sorted(m, reverse=True)), (key, m)
+        assert len(set(m)) == 3, (key, m)
+    assert all(v["patient.adaptation.model"] == "one_state" and first(v, "patient.adaptation.retention") < 1
+               for _, sc in patients for v in [sc.values])
+
+
 def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
     over = dict(benchmark.CONTROLLERS["error-based"], trials=2)
     scs = [stroke.patient(2, i, over)[1] for i in range(3)]
