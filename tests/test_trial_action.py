@@ -104,6 +104,8 @@ def _session(ros, sc, nodes, ctl):
         assert all(math.isnan(f.phase) and all(math.isnan(x) for x in f.error) for f in lead), lead
         timed = [f for f in running if not math.isnan(f.elapsed)]
         assert timed and all(0.0 <= f.elapsed <= period + 0.1 for f in timed), [f.elapsed for f in feedback]
+        # in the order the trial manager said it (the server takes its status in order, never two at once)
+        assert [f.elapsed for f in timed] == sorted(f.elapsed for f in timed), [f.elapsed for f in timed]
         assert all(0.0 <= f.phase <= period + 0.1 for f in timed if not math.isnan(f.phase))
         assert all(math.isfinite(x) for x in timed[-1].error) and all(math.isfinite(x) for x in timed[-1].stiffness)
 

@@ -34,6 +34,7 @@ class ControllerNode(GraphNode):
         self.use_estimate = needs_observer(self.scenario)
         self.summaries: list = []
         self._m_K = StiffnessStamped()
+        self.last_K = None             # (k11, k12, k22) of the latest command, N·m/rad
         self.pub_K = self.create_publisher(StiffnessStamped, topics.STIFFNESS, topics.GRAPH_QOS)
         self.pub_summary = self.create_publisher(TrialSummary, topics.TRIAL_SUMMARY, topics.GRAPH_QOS)
 
@@ -59,6 +60,7 @@ class ControllerNode(GraphNode):
 
     def publish_stiffness(self, K, stamp) -> None:
         """K(t) ``(k11, k12, k22)`` (N·m/rad) of a command, stamped as the state it answers."""
+        self.last_K = K
         self.pub_K.publish(typed.stiffness_msg(K, stamp, out=self._m_K))
 
     def publish_summary(self, summary: dict, period: float, stamp=None) -> None:

@@ -4,7 +4,8 @@ running error and K(t), result its ``TrialSummary``; cancel aborts it and the ro
 ``~/start_trial`` (``rehab_interfaces/srv/StartTrial``: a trial started, its index and t0, or why not)
 and ``~/end_session`` (``rehab_interfaces/srv/EndSession``), carried out by the controller's trial
 manager over ``trial_manager/command`` (``TrialCommand``) and heard back on ``trial_event``,
-``trial_status``, ``trial_summary`` and ``stiffness``.
+``trial_status`` (10 Hz, the latest K with it: the server takes nothing at the control rate) and
+``trial_summary``.
 
 A process of its own, not the controller's: a service's or an action's first answer to a new client
 holds its process while the RMW matches it (tens of ms here, docs/realtime.md), which must not be the
@@ -12,8 +13,13 @@ control loop's. Every command it sends names itself and a number of its own (``c
 trial manager says back on the event it caused: an answer is never taken for another's. One goal at
 a time, one service answer at a time (a second is told so at once); a command nobody listens to is
 not sent; a goal whose start is not heard, or whose summary does not come, ends aborted and its trial
-is aborted too (a late start runs no trial nobody owns). The services wait for their answer in the
-callback: the node runs on a multi-threaded executor, its callbacks reentrant.
+is aborted too (a late start runs no trial nobody owns).
+
+The services and a running goal wait for their answer in their callback, on a condition the
+subscriptions notify (a thread each of a multi-threaded executor, reentrant); the subscriptions are
+one mutually exclusive group, so what the graph says is taken in the order it came. A goal is not a
+coroutine: rclpy's executor resumes an awaiting coroutine on every turn, which kept a core busy
+(measured: 97 % CPU) and delayed the feedback by up to 2 s.
 """
 from __future__ import annotations
 
@@ -24,23 +30,26 @@ import threading
 
 import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
-from rclpy.task import Future
 from rehab_interfaces.action import RunTrial
-from rehab_interfaces.msg import StiffnessStamped, TrialCommand, TrialEvent, TrialStatus, TrialSummary
+from rehab_interfaces.msg import TrialCommand, TrialEvent, TrialStatus, TrialSummary
 from rehab_interfaces.srv import EndSession, StartTrial
 
 from rehab_runtime import runner, topics, typed
+from rehab_runtime.rclpy_compat import RCLError
 
 #: s a goal waits beyond its trial's period for the summary before it ends aborted, naming the wait
 RESULT_GRACE_S = 30.0
 #: s a command waits for the trial manager's answer on trial_event
 ANSWER_S = 5.0
-#: s between the server's checks of a running goal (its feedback follows trial_status, at 10 Hz)
+#: s between a running goal's checks of its cancel and its deadline (each event wakes it too; its
+#: feedback follows trial_status, at 10 Hz)
 POLL_S = 0.05
+#: the executor's threads: a running goal and a service answer each wait in one, the subscriptions need another
+THREADS = 4
 
 
 class TrialActionServer(Node):
@@ -50,61 +59,40 @@ class TrialActionServer(Node):
         super().__init__("trial_action", **kwargs)
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.pub = self.create_publisher(TrialCommand, topics.TRIAL_COMMAND, topics.COMMAND_QOS)
-        self._heard = threading.Condition()    # guards events, summaries, waiters; notified on each event
+        self._heard = threading.Condition()    # guards events and summaries; notified on each
         self.events: list = []                 # (TrialEvent, len(summaries) when it came), in order
         self.summaries: list = []              # TrialSummary, in order of arrival
-        self._waiters: list[Future] = []
         self._sent = 0                         # commands sent: each names its number
         self._asking = threading.Lock()        # one service answer at a time
         self.status: TrialStatus | None = None
-        self.K = (math.nan,) * 4
-        group = ReentrantCallbackGroup()
-        self.create_subscription(TrialEvent, topics.TRIAL_EVENT, self._on_event, topics.GRAPH_QOS, callback_group=group)
+        heard, waits = MutuallyExclusiveCallbackGroup(), ReentrantCallbackGroup()
+        self.create_subscription(TrialEvent, topics.TRIAL_EVENT, self._on_event, topics.GRAPH_QOS, callback_group=heard)
         self.create_subscription(TrialSummary, topics.TRIAL_SUMMARY, self._on_summary, topics.GRAPH_QOS,
-                                 callback_group=group)
-        self.create_subscription(TrialStatus, topics.TRIAL_STATUS, self._on_status, 10, callback_group=group)
-        # K(t) comes with every command (hundreds a second): only the latest is kept, in a group of its own,
-        # so that it never queues the goal's own work behind it
-        self.create_subscription(StiffnessStamped, topics.STIFFNESS, lambda m: setattr(self, "K", tuple(m.k)),
-                                 topics.input_qos("best_effort"))
+                                 callback_group=heard)
+        self.create_subscription(TrialStatus, topics.TRIAL_STATUS, self._on_status, 10, callback_group=heard)
         self.active = None                     # the goal handle running, if any
-        self.create_timer(POLL_S, self._wake, clock=self.steady, callback_group=group)
         self._server = ActionServer(self, RunTrial, "run_trial", execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
-                                    callback_group=group)
-        self.create_service(EndSession, "~/end_session", self._on_end, callback_group=group)
-        self.create_service(StartTrial, "~/start_trial", self._on_start, callback_group=group)
+                                    callback_group=waits)
+        self.create_service(EndSession, "~/end_session", self._on_end, callback_group=waits)
+        self.create_service(StartTrial, "~/start_trial", self._on_start, callback_group=waits)
 
     # -- what the graph says ---------------------------------------------------------------------
     def _on_event(self, m: TrialEvent) -> None:
         with self._heard:
             self.events.append((m, len(self.summaries)))
             self._heard.notify_all()
-        self._wake()
 
     def _on_summary(self, m: TrialSummary) -> None:
         with self._heard:
             self.summaries.append(m)
-        self._wake()
+            self._heard.notify_all()
 
     def _on_status(self, m: TrialStatus) -> None:
         self.status = m
         if self.active is not None and m.state == TrialStatus.RUNNING:
             self.active.publish_feedback(RunTrial.Feedback(state=m.state, phase=m.phase, elapsed=m.elapsed,
-                                                           error=m.error, stiffness=self.K))
-
-    def _wake(self) -> None:
-        with self._heard:
-            waiters, self._waiters = self._waiters, []
-        for f in waiters:
-            if not f.done():
-                f.set_result(None)
-
-    async def _next(self) -> None:
-        f = Future()
-        with self._heard:
-            self._waiters.append(f)
-        await f
+                                                           error=m.error, stiffness=m.stiffness))
 
     def ended(self) -> bool:
         with self._heard:
@@ -172,23 +160,27 @@ class TrialActionServer(Node):
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
-    async def _execute(self, handle) -> RunTrial.Result:
+    def _execute(self, handle) -> RunTrial.Result:
         self.active = handle
         try:
-            return await self._run(handle)
+            return self._run(handle)
         finally:
             self.active = None
 
-    async def _run(self, handle) -> RunTrial.Result:
+    def _run(self, handle) -> RunTrial.Result:
         if self.pub.get_subscription_count() == 0:
             return self._end(handle, aborted=True, message=f"no trial manager listens on {self.pub.topic_name}")
         with self._heard:
             seen = len(self.events)
         said = self._send(TrialCommand.START, handle.request.period)
         index = after = cancel = None
+        heard = 0
         deadline = self.steady.now().nanoseconds + round(ANSWER_S * 1e9)      # until the start is heard
         while True:
             with self._heard:
+                if len(self.events) == seen and len(self.summaries) == heard:
+                    self._heard.wait(timeout=POLL_S)     # woken by what the graph says, else to check cancel and deadline
+                heard = len(self.summaries)
                 new, seen = self.events[seen:], len(self.events)
                 found = next((s for s in self.summaries[after:] if s.index == index), None) if index else None
             for e, summaries_then in new:
@@ -213,7 +205,6 @@ class TrialActionServer(Node):
                 return self._end(handle, aborted=True, message=(
                     f"no answer from the trial manager within {ANSWER_S:g} s" if index is None else
                     f"no summary of trial {index} within {RESULT_GRACE_S:g} s of its period"))
-            await self._next()
 
     def _end(self, handle, aborted: bool = False, cancelled: bool = False, message: str = "") -> RunTrial.Result:
         (handle.canceled if cancelled else handle.abort if aborted else handle.succeed)()
@@ -228,9 +219,13 @@ def main(args=None):
     node = None
     try:
         node = TrialActionServer()
-        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=3))
+        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=THREADS))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while the executor built its next wait set: a stop
     finally:
         if node is not None:
             node.destroy_node()

@@ -165,4 +165,5 @@ class TrialManager:
             state or ("running" if running else "idle"), now, trial=p.index,
             trials_done=p.done, phase=phase, period=p.period if running else self.period,
             elapsed=(now - p.t0_ns) / 1e9 if running and now >= p.t0_ns else None,
-            error=self.last_error if running and self.last_error else None, commands=self.commands))
+            error=self.last_error if running and self.last_error else None, commands=self.commands,
+            stiffness=self.last_K))

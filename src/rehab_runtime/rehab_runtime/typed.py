@@ -152,12 +152,15 @@ def safety_dict(m: SafetyEvent) -> dict:
 
 
 def status_msg(state: str, stamp_ns: int, *, trial: int, trials_done: int, period: float, phase=None,
-               elapsed=None, error=None, commands: int = 0) -> TrialStatus:
-    """A ``TrialStatus`` (``state`` a name of :data:`STATUS_STATES`; None → NaN)."""
+               elapsed=None, error=None, commands: int = 0, stiffness=None) -> TrialStatus:
+    """A ``TrialStatus`` (``state`` a name of :data:`STATUS_STATES`; None → NaN); ``stiffness``: K of
+    the latest command ``(k11, k12, k22)``, N·m/rad."""
     m = TrialStatus(state=STATUS_STATES[state], trial=int(trial), trials_done=int(trials_done),
                     period=float(period), phase=_f(phase), elapsed=_f(elapsed), commands=int(commands))
     m.header.stamp = stamp_of(stamp_ns)
     m.error = NAN2 if error is None else (float(error[0]), float(error[1]))
+    m.stiffness = (math.nan,) * 4 if stiffness is None else (float(stiffness[0]), float(stiffness[1]),
+                                                             float(stiffness[1]), float(stiffness[2]))
     return m
 
 
@@ -165,7 +168,8 @@ def status_dict(m: TrialStatus) -> dict:
     """A ``TrialStatus`` as a dict (``state`` by name; NaN → None)."""
     return {"state": STATUS_NAMES.get(m.state, f"state {m.state}"), "trial": int(m.trial),
             "trials_done": int(m.trials_done), "phase_s": _opt(m.phase), "period_s": float(m.period),
-            "elapsed_s": _opt(m.elapsed), "tracking_error": _vec(m.error), "commands": int(m.commands)}
+            "elapsed_s": _opt(m.elapsed), "tracking_error": _vec(m.error), "commands": int(m.commands),
+            "stiffness": _vec(m.stiffness)}
 
 
 def command_text(msg: TrialCommand) -> str:
