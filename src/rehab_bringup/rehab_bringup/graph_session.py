@@ -29,7 +29,7 @@ from . import environment
 from . import hosts as two_hosts
 from .errors import GraphFault, NoAnswer, SessionError, VerdictError
 from .lifecycle import LifecycleManager
-from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, TrialAction, TwoHosts, View
+from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, SharedRecorder, TrialAction, TwoHosts, View
 from .processes import Processes, clean_stale_shm, fifo_priority_error
 from .result import SessionResult, realtime_verdict
 from .states import Phase
@@ -149,6 +149,7 @@ class Member:
     recorder_status: str | None         # None: not recorded
     stop: threading.Event
     robots: tuple = ()                  # every robot's namespace ("/name") of the session
+    recorder_procs: Processes | None = None     # the caller's processes, its recorder among them
 
 
 class Session:
@@ -350,6 +351,8 @@ class Session:
                     if self.recorder is not None:   # the recording ends after the graph: it holds the way down
                         self.procs.terminate(exclude=AUX_TAGS)
                         self.recorder.after_graph(self, self.manager)
+                    elif self.member is not None and self.member.recorder_procs is not None:
+                        SharedRecorder.after_graph(self, self.member.recorder_procs, self.manager)
             except Exception as e:
                 print(f"warning: {said}deactivating the graph: {e!r}", file=sys.stderr)
             finally:

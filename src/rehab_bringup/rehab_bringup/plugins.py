@@ -24,7 +24,7 @@ from rehab_bag.mcap_bag import in_namespace, namespace_key
 from . import hosts as two_hosts
 from .environment import PARTICIPANT_ENV
 from .errors import SessionError
-from .watch import drain, drain_graph, lacks
+from .watch import drain, drain_graph, lacks, way_down_counts
 
 RECORDER = ("rehab_bag", "bag_recorder")
 RECORDER_TAG = "bag_recorder"
@@ -109,6 +109,17 @@ class SharedRecorder(Plugin):
         if (p := r.procs.get(RECORDER_TAG)).poll() is not None:
             raise SessionError(f"the recorder exited with {p.returncode}; its log "
                                f"({r.procs.log_path(RECORDER_TAG)}) ends:\n{r.procs.tail(RECORDER_TAG)}")
+
+    @staticmethod
+    def after_graph(s, procs, manager) -> None:
+        """One robot's graph deactivated (``s``: its session; ``procs``: the run's, the recorder among
+        them): its processes are stopped only once the recorder, which runs on for the others, holds
+        that way down (``manager``'s deactivations): a process that exits first takes with it what
+        the recorder has not yet received."""
+        _, missing = drain(way_down_counts(manager.log), lambda: s.sup.recorded, s.spin, procs, RECORDER_TAG,
+                           lambda: s.sup.recorder_reports)
+        if missing:
+            print(f"warning: {s.ns.lstrip('/')}: {lacks(missing)}", file=sys.stderr)
 
     def stop(self, r, result) -> None:
         """Every robot's graph has ended: the bag holds all that each one said it sent, its way down

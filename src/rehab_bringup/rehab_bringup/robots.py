@@ -122,7 +122,7 @@ class Robots:
     def _one(self, name: str, ref: str) -> None:
         """A robot's session, in its thread: its result or its error kept, what its nodes said they sent too."""
         member = Member("/" + topics.RECORDER_STATUS if self.bag else None, self.stop,
-                        tuple("/" + n for n, _ in self.robots))
+                        tuple("/" + n for n, _ in self.robots), self.procs if self.bag else None)
         self.reports[name] = {}
         s = None
         try:
