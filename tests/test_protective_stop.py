@@ -96,9 +96,13 @@ def _session_in_a_thread(ros, scenario_name: str, over: dict, alive: bool = True
                    or not runner.is_alive(), 60.0, ros.spin, "trial 1 half a second in")
         if alive:
             assert runner.is_alive(), out
-    except BaseException:
+    except KeyboardInterrupt:
         runner.join(timeout=150)
         raise
+    except (Exception, pytest.fail.Exception) as e:
+        runner.join(timeout=150)
+        # what the session said once it ended, and the last statuses heard: the cause, not only the wait
+        raise AssertionError(f"{e}; the last trial statuses heard: {status[-3:]}; the session: {out}") from e
     return runner, out
 
 
