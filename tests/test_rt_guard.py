@@ -14,7 +14,6 @@ import pytest
 from rehab_bringup.processes import fifo_priority_error
 from rehab_bringup.rt_guard import RealtimeGuard
 
-from helpers import wait_until
 
 pytestmark = pytest.mark.system
 
@@ -36,15 +35,47 @@ def _policies(pid: int) -> set:
     return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
 
+def _realtime_elsewhere() -> list[str]:
+    """User processes (not kernel threads) with a thread at SCHED_FIFO or SCHED_RR: another test's
+    leftover, which would take a core from the spinners and change the guard's figures."""
+    found = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace").strip()
+            tids = os.listdir(f"/proc/{pid}/task")
+        except OSError:
+            continue
+        if not cmd:
+            continue            # a kernel thread (migration/N and the like run at SCHED_FIFO)
+        for tid in tids:
+            try:
+                if os.sched_getscheduler(int(tid)) in (os.SCHED_FIFO, os.SCHED_RR):
+                    found.append(f"pid {pid} ({cmd[:120]})")
+                    break
+            except OSError:
+                pass
+    return found
+
+
 @pytest.fixture
 def realtime():
     why = fifo_priority_error(PRIORITY)
     if why:
         pytest.skip(f"needs real-time priority: {why}")
+    # the rules' figures are of the spinners alone on every core: a real-time process left by an earlier
+    # test is that test's defect, named here rather than read as the guard's
+    deadline = time.monotonic() + 10.0          # an earlier test's processes may still be exiting
+    while (others := _realtime_elsewhere()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not others, f"real-time processes still running 10 s on: {others}"
 
 
 def _demoted_and_named(guard, spinners, words: str) -> str:
-    wait_until(lambda: guard.fault() is not None, 30.0, what="the guard's verdict")
+    deadline = time.monotonic() + 30.0
+    while guard.fault() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if guard.fault() is None:       # its figures say which rule was not met
+        pytest.fail(f"no verdict from the guard within 30 s; its figures: {guard.close()}")
     verdict = guard.fault()
     assert words in verdict and "demoted to SCHED_OTHER" in verdict, verdict
     for p in spinners:
