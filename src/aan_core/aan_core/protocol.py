@@ -58,7 +58,7 @@ UNASSISTED = {"controller.law": "fixed", "fixed.stiffness": (0.0, 0.0, 0.0, 0.0)
 #: the patient learners the benchmark offers: ``per_trial`` the model's own (``patient.adaptation.model``);
 #: ``per_phase`` the one-state law learnt per phase tick (needs ``patient.adaptation.model: one_state``)
 LEARNERS = ("per_trial", "per_phase")
-PROTOCOLS = ("study",)
+PROTOCOLS = ("study", "dose")
 
 
 @dataclass(frozen=True)

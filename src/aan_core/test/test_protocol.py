@@ -62,6 +62,12 @@ def test_the_shipped_study_is_baseline_training_probes_and_retention_after_a_res
     assert p.mask("training").sum() == p.blocks[1].trials
 
 
+def test_the_shipped_dose_is_a_therapy_sessions_200_movements_in_the_studys_order():
+    p = PR.load_protocol("dose")
+    assert [b.condition for b in p.blocks] == ["baseline", "training", "probe", "retention"]
+    assert p.trials == 200 and p.mask("training").sum() == 180 and p.blocks[-1].rest > 0
+
+
 @pytest.mark.parametrize("text, why", [
     ("blocks: []", "one top-level key 'protocol'"),
     ("protocol: {blocks: []}", "'blocks' must be a non-empty list"),
