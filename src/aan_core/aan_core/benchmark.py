@@ -633,8 +633,8 @@ def _pcell(p, digits=3, short=False) -> str:
 
 
 def _tests(comparisons: dict) -> int:
-    """How many cells of a comparison table carry a p (the family its q is adjusted over)."""
-    return sum(c is not None and c.get("p") is not None
+    """How many cells of a comparison table its q is adjusted over (:func:`stats.adjust`)."""
+    return sum(c is not None and c.get("q") is not None
                for by_group in comparisons.values() for by_key in by_group.values() for c in by_key.values())
 
 
@@ -649,7 +649,8 @@ def paired_lines(pc: dict) -> list[str]:
              f"patients of controller - reference [bootstrap {pc['confidence']:.0%} CI of that median, "
              f"{pc['resamples']} resamples], dz = mean/sd of the differences, the patients where the "
              f"controller is better, and q: the Wilcoxon signed-rank p adjusted for the table's "
-             f"{_tests(pc['comparisons'])} tests (Benjamini-Hochberg; q < 0.05 holds the false discovery rate at 5 %):"]
+             f"{_tests(pc['comparisons'])} claims, its metrics with a better direction (Benjamini-Hochberg; "
+             f"q < 0.05 holds the false discovery rate at 5 %):"]
     if min(pc["groups"].values()) < FEW:
         lines.append(f"(a group of fewer than {FEW} patients: its interval is a bootstrap of too few to be trusted)")
     head = ["metric: better"] + [f"{g} (n {n})" for g, n in pc["groups"].items()]

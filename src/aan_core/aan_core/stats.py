@@ -13,7 +13,8 @@ metric (a share in [0, 1]) by median and quartiles, where ``mean ± sd`` can lea
 
 A table of comparisons is many tests at once (controllers × groups × metrics): each cell carries the
 two-sided p of the Wilcoxon signed-rank test of its differences (:func:`scipy.stats.wilcoxon`) and, over
-the whole table (:func:`compare`), the Benjamini-Hochberg adjusted ``q``
+the table's cells with a direction of "better" (:func:`compare`: the claims; a metric without one, e.g.
+the stiffness, which differs by design, is not in the family), the Benjamini-Hochberg adjusted ``q``
 (:func:`scipy.stats.false_discovery_control`): a cell with q < 0.05 is a difference the table's false
 discovery rate holds at 5 %; its interval is the cell's own (not widened for the family).
 """
@@ -81,8 +82,10 @@ def median_ci(d, rng: np.random.Generator, confidence: float = 0.95, resamples: 
 
 def signed_rank_p(d) -> float | None:
     """The two-sided p of the Wilcoxon signed-rank test that the differences ``d`` ((n,), finite) are
-    symmetric about 0 (zero differences dropped; exact for small n without ties, else the normal
-    approximation: scipy's choice); 1.0 when every difference is 0, None with none."""
+    symmetric about 0: zero differences dropped first (``zero_method="wilcox"``), then the method
+    :func:`scipy.stats.wilcoxon` chooses (``"auto"``: the exact distribution for small n, a permutation
+    test for small n with ties, else the normal approximation; the pinned scipy's); 1.0 when every
+    difference is 0, None with none."""
     d = np.asarray(d, dtype=float)
     if not d.size:
         return None
@@ -151,12 +154,12 @@ def compare(values: dict, reference: str, groups: dict, directions: dict, seed: 
 
 
 def adjust(table: dict) -> dict:
-    """``table`` (:func:`compare`'s form) with ``q`` in every cell that has a ``p``: the
-    Benjamini-Hochberg adjusted p over all of them (:func:`scipy.stats.false_discovery_control`; the
-    family is the table); a cell without a p gets ``q`` None."""
+    """``table`` (:func:`compare`'s form) with ``q`` in every cell: the Benjamini-Hochberg adjusted p
+    over the cells with a p and a direction of "better" (:func:`scipy.stats.false_discovery_control`;
+    the family is the table's claims); None in the others."""
     cells = [cell for by_group in table.values() for by_key in by_group.values() for cell in by_key.values()
              if cell is not None]
-    tested = [c for c in cells if c["p"] is not None]
+    tested = [c for c in cells if c["p"] is not None and c.get("direction") != DIRECTION_WORDS[NONE]]
     qs = _st.false_discovery_control([c["p"] for c in tested], method="bh") if tested else []
     for c in cells:
         c["q"] = None

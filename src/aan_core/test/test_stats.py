@@ -106,19 +106,22 @@ def test_the_signed_rank_p_of_n_differences_of_one_sign_is_two_over_two_to_the_n
         assert ST.signed_rank_p(np.arange(1.0, n + 1)) == pytest.approx(2 / 2 ** n, rel=1e-12)
         assert ST.signed_rank_p(-np.arange(1.0, n + 1)) == pytest.approx(2 / 2 ** n, rel=1e-12)
     assert ST.signed_rank_p(np.zeros(4)) == 1.0 and ST.signed_rank_p(np.array([])) is None
+    # zero differences are dropped before ranking: six values, one of them 0, are the five others' test
+    assert ST.signed_rank_p(np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0])) == pytest.approx(2 / 2 ** 5, rel=1e-12)
 
 
 def test_the_tables_q_is_benjamini_hochberg_by_hand():
     """p = 0.01, 0.04, 0.03, 0.2 (m = 4): p_(k) m / k = 0.04, 0.06, 0.0533, 0.2 for the sorted
     0.01, 0.03, 0.04, 0.2, made monotone from the top: q = 0.04, 0.0533, 0.0533, 0.2."""
-    cell = lambda p: {"p": p}                           # noqa: E731
+    cell = lambda p, d=ST.LOWER: {"p": p, "direction": ST.DIRECTION_WORDS[d]}     # noqa: E731
     table = {"a": {"all": {"e": cell(0.01), "w": cell(0.04)}, "mild": {"e": cell(None), "w": None}},
-             "b": {"all": {"e": cell(0.03), "w": cell(0.2)}}}
+             "b": {"all": {"e": cell(0.03), "w": cell(0.2), "K": cell(1e-9, ST.NONE)}}}
     ST.adjust(table)
     q = [table["a"]["all"]["e"]["q"], table["a"]["all"]["w"]["q"], table["b"]["all"]["e"]["q"],
          table["b"]["all"]["w"]["q"]]
-    assert q == pytest.approx([0.04, 0.16 / 3, 0.16 / 3, 0.2])
+    assert q == pytest.approx([0.04, 0.16 / 3, 0.16 / 3, 0.2])          # m = 4: the undirected K is no claim
     assert table["a"]["mild"]["e"]["q"] is None and table["a"]["mild"]["w"] is None
+    assert table["b"]["all"]["K"]["q"] is None
 
 
 def test_a_table_of_no_differences_flags_few_cells_and_a_real_one_is_flagged():
@@ -134,3 +137,8 @@ def test_a_table_of_no_differences_flags_few_cells_and_a_real_one_is_flagged():
     assert sum(c["q"] < 0.05 for c in null) <= 1
     assert table["shifted"]["all"]["e"]["q"] < 1e-3
     assert all(c["q"] >= c["p"] for c in null + [table["shifted"]["all"]["e"]])
+    # the family is the whole table: each q is BH over all 21 cells' p, not the cell's own p
+    cells = null + [table["shifted"]["all"]["e"]]
+    from scipy.stats import false_discovery_control
+    assert [c["q"] for c in cells] == pytest.approx(list(false_discovery_control([c["p"] for c in cells])))
+    assert any(c["q"] > c["p"] for c in cells)
