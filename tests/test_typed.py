@@ -69,7 +69,11 @@ def test_safety_and_status_and_stiffness():
     assert still["after_s"] == 0.25 and "pose" not in still and "dq" not in still
     idle = _cdr(typed.status_msg("idle", 1, trial=1, trials_done=0, period=2.0), TrialStatus)
     assert typed.status_dict(idle) == {"state": "idle", "trial": 1, "trials_done": 0, "phase_s": None,
-                                       "period_s": 2.0, "elapsed_s": None, "tracking_error": None, "commands": 0}
+                                       "period_s": 2.0, "elapsed_s": None, "tracking_error": None, "commands": 0,
+                                       "stiffness": None}
+    running = _cdr(typed.status_msg("running", 2, trial=1, trials_done=0, period=2.0, stiffness=(6.5, 0.25, 1.0)),
+                   TrialStatus)
+    assert list(running.stiffness) == [6.5, 0.25, 0.25, 1.0]             # row-major, as StiffnessStamped
     K = _cdr(typed.stiffness_msg((6.5, 0.25, 1.0), Time(sec=3, nanosec=2)), StiffnessStamped)
     assert list(K.k) == [6.5, 0.25, 0.25, 1.0] and (K.header.stamp.sec, K.header.stamp.nanosec) == (3, 2)
     again = typed.stiffness_msg((1.0, 0.0, 2.0), Time(sec=4), out=K)       # the hot path: overwritten in place

@@ -71,6 +71,9 @@ class TrialActionServer(Node):
                                  callback_group=heard)
         self.create_subscription(TrialStatus, topics.TRIAL_STATUS, self._on_status, 10, callback_group=heard)
         self.active = None                     # the goal handle running, if any
+        self._goal = threading.Lock()          # guards `reserved`: a goal accepted and not yet ended
+        self.reserved = False
+        self.closing = threading.Event()       # set once the process stops: a running goal ends at once
         self._server = ActionServer(self, RunTrial, "run_trial", execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=lambda _: CancelResponse.ACCEPT,
                                     callback_group=waits)
@@ -90,8 +93,9 @@ class TrialActionServer(Node):
 
     def _on_status(self, m: TrialStatus) -> None:
         self.status = m
-        if self.active is not None and m.state == TrialStatus.RUNNING:
-            self.active.publish_feedback(RunTrial.Feedback(state=m.state, phase=m.phase, elapsed=m.elapsed,
+        handle = self.active                   # once: the goal's own thread clears it when it ends
+        if handle is not None and m.state == TrialStatus.RUNNING:
+            handle.publish_feedback(RunTrial.Feedback(state=m.state, phase=m.phase, elapsed=m.elapsed,
                                                            error=m.error, stiffness=m.stiffness))
 
     def ended(self) -> bool:
@@ -131,7 +135,7 @@ class TrialActionServer(Node):
 
     def _on_start(self, request: StartTrial.Request, response: StartTrial.Response) -> StartTrial.Response:
         """``~/start_trial``: answered once the trial manager said START (its index, t0) or REFUSED (why)."""
-        if self.active is not None:
+        if self.reserved:
             response.accepted, response.message = False, "a trial runs through run_trial"
             return response
         e, why = self._ask(TrialCommand.START, request.period, (TrialEvent.START, TrialEvent.REFUSED))
@@ -152,9 +156,14 @@ class TrialActionServer(Node):
 
     # -- the action ------------------------------------------------------------------------------
     def _on_goal(self, goal: RunTrial.Goal) -> GoalResponse:
-        why = ("a goal is running" if self.active is not None else
-               f"a period of {goal.period} s is no trial's" if not (math.isfinite(goal.period) and goal.period >= 0.0)
-               else "the session has ended" if self.ended() else None)
+        """One goal at a time: accepted only if none is (its slot taken here, at once: the goal runs a turn
+        later, and two goals accepted in between would both start a trial)."""
+        with self._goal:
+            why = ("a goal is running" if self.reserved else
+                   f"a period of {goal.period} s is no trial's" if not (math.isfinite(goal.period) and goal.period >= 0.0)
+                   else "the session has ended" if self.ended() else None)
+            if why is None:
+                self.reserved = True
         if why:
             self.get_logger().warning(f"run_trial: goal rejected: {why}")
             return GoalResponse.REJECT
@@ -166,6 +175,14 @@ class TrialActionServer(Node):
             return self._run(handle)
         finally:
             self.active = None
+            with self._goal:
+                self.reserved = False
+
+    def close(self) -> None:
+        """The process stops: a goal waiting in its thread ends now (the executor's threads are joined at exit)."""
+        self.closing.set()
+        with self._heard:
+            self._heard.notify_all()
 
     def _run(self, handle) -> RunTrial.Result:
         if self.pub.get_subscription_count() == 0:
@@ -176,7 +193,7 @@ class TrialActionServer(Node):
         index = after = cancel = None
         heard = 0
         deadline = self.steady.now().nanoseconds + round(ANSWER_S * 1e9)      # until the start is heard
-        while True:
+        while not self.closing.is_set():
             with self._heard:
                 if len(self.events) == seen and len(self.summaries) == heard:
                     self._heard.wait(timeout=POLL_S)     # woken by what the graph says, else to check cancel and deadline
@@ -205,6 +222,8 @@ class TrialActionServer(Node):
                 return self._end(handle, aborted=True, message=(
                     f"no answer from the trial manager within {ANSWER_S:g} s" if index is None else
                     f"no summary of trial {index} within {RESULT_GRACE_S:g} s of its period"))
+        # the process stops: the handle's context is going, the goal ends aborted with nothing sent
+        return RunTrial.Result(summary=typed.unmeasured_summary(), aborted=True, message="the server stopped")
 
     def _end(self, handle, aborted: bool = False, cancelled: bool = False, message: str = "") -> RunTrial.Result:
         (handle.canceled if cancelled else handle.abort if aborted else handle.succeed)()
@@ -222,12 +241,13 @@ def main(args=None):
         rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=THREADS))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
-        if rclpy.ok():
+    except RCLError as e:
+        if rclpy.ok() or "context is not valid" not in str(e):
             raise
         # SIGINT/SIGTERM shut the context down while the executor built its next wait set: a stop
     finally:
         if node is not None:
+            node.close()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -42,7 +42,7 @@ class TrialManager:
             raise ValueError(why)
         changed = self.apply_pending()
         self.ctl.start(T)
-        self.last_error = None
+        self.last_error = self.last_K = None
         # the trial's phase 0 lies a little ahead, so the robot can be at its start pose exactly then
         t0 = self.protocol.start(self.get_clock().now().nanoseconds, T)
         index = self.protocol.index
@@ -63,7 +63,7 @@ class TrialManager:
 
     def _dropped(self, index: int, reason: str | None, command: str = "") -> int:
         self.ctl.abort()
-        self.last_error = None
+        self.last_error = self.last_K = None
         self.event("abort", trial=index, reason=reason or "", command=command)
         self._collect_due = True
         return index
@@ -166,4 +166,4 @@ class TrialManager:
             trials_done=p.done, phase=phase, period=p.period if running else self.period,
             elapsed=(now - p.t0_ns) / 1e9 if running and now >= p.t0_ns else None,
             error=self.last_error if running and self.last_error else None, commands=self.commands,
-            stiffness=self.last_K))
+            stiffness=self.last_K if running else None))

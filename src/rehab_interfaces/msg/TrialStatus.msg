@@ -13,4 +13,4 @@ float64 elapsed          # s from t0 on the node clock (NaN unless RUNNING)
 float64 period           # the running (or next) trial's T, s
 float64[2] error         # the latest q - q_d, rad (NaN unless RUNNING with a state)
 uint64 commands          # torque commands sent so far
-float64[4] stiffness     # K of the latest command, N·m/rad, row-major 2x2 (NaN before the first)
+float64[4] stiffness     # K of the running trial's latest command, N·m/rad, row-major 2x2 (NaN unless RUNNING with a command)
