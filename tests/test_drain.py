@@ -66,3 +66,29 @@ def test_a_stalled_recorder_is_waited_for_beyond_the_still_time(monkeypatch):
 def test_a_recorder_that_never_reports_is_given_up_at_the_bound(monkeypatch):
     took, missing = _run(monkeypatch, {"/a": 1}, lambda t, rec: None)
     assert missing == {"/a": [0, 1]} and watch.DRAIN_MAX_S < took < watch.DRAIN_MAX_S + 0.1
+
+
+def test_a_recorder_busy_with_other_topics_is_left_once_the_wanted_ones_stand_still(monkeypatch):
+    """A recorder shared with other robots' graphs: its other topics keep counting, which is no sign
+    that this robot's way down is still coming; the drain ends a still time after the wanted topics'
+    last change, naming the loss, not at the 120 s bound."""
+    def others_busy(t, rec):
+        rec.counts = {"/finger1/robot_sim/transition_event": 4, "/finger2/joint_states": int(t * 1000)}
+        rec.reports += 1
+    took, missing = _run(monkeypatch, {"/finger1/robot_sim/transition_event": 6}, others_busy)
+    assert missing == {"/finger1/robot_sim/transition_event": [4, 6]}
+    assert watch.DRAIN_STILL_S <= took < watch.DRAIN_STILL_S + 0.1
+
+
+def test_the_way_down_is_wanted_on_top_of_what_the_recorder_had_heard_before_it():
+    """Two transition events per deactivation, added to the recorder's counts as the way down began
+    (the bring-up's configure and activate: 4 already in the bag), so that the bring-up's own events
+    are never taken for the way down."""
+    log = [{"node": "/a/robot_sim", "transition": "deactivate", "ok": True},
+           {"node": "/a/aan_controller", "transition": "deactivate", "ok": True},
+           {"node": "/a/force_observer", "transition": "deactivate", "ok": False},       # refused: nothing sent
+           {"node": "/a/robot_sim", "transition": "configure", "ok": True}]
+    before = {"/a/robot_sim/transition_event": 4, "/a/aan_controller/transition_event": 3}
+    assert watch.way_down_counts(log, before) == {"/a/robot_sim/transition_event": 6,
+                                                  "/a/aan_controller/transition_event": 5}
+    assert watch.way_down_counts(log) == {"/a/robot_sim/transition_event": 2, "/a/aan_controller/transition_event": 2}

@@ -179,6 +179,7 @@ class Session:
         #: what the nodes said they sent and the way down carried out, however the session ended
         self.final_nodes: dict = {}
         self.way_down: dict = {}
+        self.down_from: dict = {}          # the recorder's counts as the way down began (what it adds is the way down)
 
     @staticmethod
     def _hosts(opts: Options) -> TwoHosts | None:
@@ -346,6 +347,7 @@ class Session:
         try:
             try:
                 if self.manager is not None and not self.ended:   # stopped (Ctrl-C, SIGTERM, an error)
+                    self.down_from = dict(self.sup.recorded) if self.sup is not None else {}
                     for why in self.manager.take_down():
                         print(f"warning: {said}{why}", file=sys.stderr)
                     if self.recorder is not None:   # the recording ends after the graph: it holds the way down
@@ -377,7 +379,7 @@ class Session:
             except Exception as e:      # the rest of this cleanup must still run
                 print(f"warning: {said}supervisor teardown: {e!r}", file=sys.stderr)
             self.final_nodes = dict(self.sup.diagnostics)
-            self.way_down = way_down_counts(self.manager.log) if self.manager is not None else {}
+            self.way_down = way_down_counts(self.manager.log, self.down_from) if self.manager is not None else {}
         if self.ctx is not None:
             self.ctx.try_shutdown()
 

@@ -80,7 +80,7 @@ class Recorder(Plugin):
     def after_graph(self, s, manager=None) -> None:
         """The graph's processes stopped (a fault, a take-down): once it has caught up with their way
         down (``manager``'s deactivations), the recorder stops too."""
-        _, missing = drain_graph(s.sup, s.spin, s.procs, RECORDER_TAG, manager)
+        _, missing = drain_graph(s.sup, s.spin, s.procs, RECORDER_TAG, manager, s.down_from)
         s.procs.stop(RECORDER_TAG)
         if missing:
             said = f"{s.ns.lstrip('/')}: " if s.ns else ""
@@ -116,8 +116,8 @@ class SharedRecorder(Plugin):
         them): its processes are stopped only once the recorder, which runs on for the others, holds
         that way down (``manager``'s deactivations): a process that exits first takes with it what
         the recorder has not yet received."""
-        _, missing = drain(way_down_counts(manager.log), lambda: s.sup.recorded, s.spin, procs, RECORDER_TAG,
-                           lambda: s.sup.recorder_reports)
+        _, missing = drain(way_down_counts(manager.log, s.down_from), lambda: s.sup.recorded, s.spin, procs,
+                           RECORDER_TAG, lambda: s.sup.recorder_reports, owner=False)
         if missing:
             print(f"warning: {s.ns.lstrip('/')}: {lacks(missing)}", file=sys.stderr)
 

@@ -199,34 +199,40 @@ def cause(spin, procs, graph, quitting: bool) -> str | None:
         spin()
 
 
-def way_down_counts(log: list) -> dict:
-    """``{topic: messages}`` of the nodes' ``~/transition_event`` for the deactivations in the lifecycle
-    manager's ``log``: rcl_lifecycle publishes two per transition carried out (into its intermediate state,
-    then into its goal). No counted publisher sends them, so a drain that waits for the way down to be in
-    the bag needs these (the bring-up's may precede a namespaced node's discovery: not counted)."""
+def way_down_counts(log: list, before: dict | None = None) -> dict:
+    """``{topic: messages}`` the bag must hold on the nodes' ``~/transition_event`` once the deactivations
+    in the lifecycle manager's ``log`` are in: rcl_lifecycle publishes two per transition carried out (into
+    its intermediate state, then into its goal), on top of ``before`` (the recorder's counts of those
+    topics as the way down began: the bring-up's, which a namespaced node's discovery may or may not
+    have let it hear). No counted publisher sends them, so a drain that waits for the way down needs these."""
+    before = before or {}
     out: dict = {}
     for t in log:
         if t["ok"] and t["transition"] == "deactivate":
             topic = f"{t['node']}/transition_event"
-            out[topic] = out.get(topic, 0) + 2
+            out[topic] = out.get(topic, before.get(topic, 0)) + 2
     return out
 
 
-def drain(want: dict, recorded, spin, procs, tag: str, reports) -> tuple[float, dict]:
+def drain(want: dict, recorded, spin, procs, tag: str, reports, owner: bool = True) -> tuple[float, dict]:
     """Spin until the recorder (``procs``' ``tag``) reports ``recorded()`` ≥ ``want`` (``{topic:
     messages}``) on every topic, or it has nothing more to write: its counts stood still for
     DRAIN_STILL_S while it kept reporting (``reports()``: how many reports heard so far; a recorder
     that a busy machine stalls reports nothing, and is waited for). DRAIN_MAX_S in all; with ``want``
-    empty, until its counts stand still. Returns ``(seconds taken, {topic: [recorded, sent]} of what
+    empty, until its counts stand still. Only ``want``'s topics count as its counts (a recorder shared
+    with other robots' graphs never stands still as a whole). ``owner``: this thread owns ``procs``
+    (checks the real-time guard); a robot's thread of several does not. Returns ``(seconds taken, {topic: [recorded, sent]} of what
     the bag lacks)``: a loss the caller must name, never pass over."""
     t_drain = last_change = time.monotonic()
     seen, heard = None, reports()
     recorder = procs.get(tag)
+    counts = (lambda: {t: recorded().get(t, 0) for t in want}) if want else (lambda: dict(recorded()))
     while (not want or any(recorded().get(t, 0) < n for t, n in want.items())) and recorder.poll() is None:
         spin()
-        procs.raise_if_starved()
-        if recorded() != seen:
-            seen, last_change, heard = dict(recorded()), time.monotonic(), reports()
+        if owner:
+            procs.raise_if_starved()
+        if counts() != seen:
+            seen, last_change, heard = counts(), time.monotonic(), reports()
         elif time.monotonic() - t_drain > DRAIN_MAX_S:
             break
         elif (time.monotonic() - last_change > DRAIN_STILL_S
@@ -242,9 +248,9 @@ def lacks(missing: dict) -> str:
             + "; ".join(f"{t} ({got} of {sent})" for t, (got, sent) in missing.items()))
 
 
-def drain_graph(sup, spin, procs, tag: str, manager=None) -> tuple[float, dict]:
+def drain_graph(sup, spin, procs, tag: str, manager=None, before: dict | None = None) -> tuple[float, dict]:
     """Let the recorder catch up with the graph (it may lag) before it is stopped: until it has
-    written every message the nodes report (and the way down ``manager`` carried out), or its counts
-    stand still: :func:`drain`'s ``(seconds, missing)``."""
-    want = published_counts(sup.diagnostics) | (way_down_counts(manager.log) if manager is not None else {})
+    written every message the nodes report (and the way down ``manager`` carried out, on top of the
+    recorder's counts ``before`` it), or its counts stand still: :func:`drain`'s ``(seconds, missing)``."""
+    want = published_counts(sup.diagnostics) | (way_down_counts(manager.log, before) if manager is not None else {})
     return drain(want, lambda: sup.recorded, spin, procs, tag, lambda: sup.recorder_reports)
