@@ -687,6 +687,9 @@ def test_a_bad_schema_text_leaves_its_topic_out_and_says_so(tmp_path, run, capsy
     assert any(m.startswith(said[2]) for m in c["missing"])
     assert any("message(s) of the raw topics are not the graph's" in m or "/joint_states:" in m for m in c["missing"])
     assert "raw topics only" in c["source"] and c["trials"] == []       # nothing left to recompute a trial from
+    # an export of a topic whose every message was left out says why, in one line, not an empty table
+    code, text, err = bag("export", path, "--topic", "/stiffness", "--csv", tmp_path / "k.csv", capsys=capsys)
+    assert code != 0 and said[1] in err and "Traceback" not in err and not (tmp_path / "k.csv").exists(), (code, err)
 
 
 def test_output_paths_that_cannot_be_made_are_one_line_before_any_work(tmp_path, run, capsys):

@@ -1065,6 +1065,11 @@ def cmd_export(a) -> int:
     topic = find_topic(bag.stats, a.topic)
     if topic is None:
         raise BagError(f"{a.bag} has no topic {a.topic!r}; topics: {', '.join(sorted(bag.stats)) or '(none)'}")
+    left = [p for p in bag.problems if p.startswith(f"{topic}: ")]
+    if left and not bag.messages[topic]:        # nothing to write: the reason, not an empty table
+        raise BagError(f"{a.bag}: {left[0]}")
+    for p in left:
+        print(f"warning: {p}", file=sys.stderr)
     rows, columns = [], {}
     for log_ns, pub_ns, m, _ in bag.messages[topic]:
         row = {"log_time_ns": log_ns, "publish_time_ns": pub_ns}
