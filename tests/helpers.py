@@ -254,7 +254,7 @@ def sample_messages(n: int) -> list:
                                                       pose=(0.5, -i), q=(0.25, i), dq=(1e-3, -2.0), after=0.125 * i)))
         out.append(("/trial_status", typed.status_msg("running", ns, trial=i + 1, trials_done=i, period=0.5,
                                                       phase=0.01 * i, elapsed=0.02 * i, error=(1e-3, -i),
-                                                      commands=7 * i)))
+                                                      commands=7 * i, stiffness=(6.5 + i, 0.25, 1.0))))
         a = DiagnosticArray()
         a.header.stamp = st
         a.status = [msgs.status("/robot_sim", "ok", {"rejected": {}}),
