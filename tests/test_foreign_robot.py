@@ -173,6 +173,12 @@ class ForeignFinger(Node):
         executor.shutdown()
 
 
+def _names_the_driver(stall: str) -> bool:
+    """A protective stop's reason names the driver as the publisher of the stale input, or says that
+    the graph had not yet named that publisher (its node name comes by discovery, late on a busy machine)."""
+    return "/finger_driver" in stall or "a publisher not (yet) named by a ROS node" in stall
+
+
 def run_robot(args: dict) -> None:
     """The robot's own process (a driver is not a thread of the test's: sharing the GIL with the
     test's callbacks would delay its loop by the interpreter's switch interval). It runs until its
@@ -278,7 +284,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                            ros.spin, f"trial {i + 1}'s start (or its refusal)")
                 if "start" not in events[seen:]:
                     stall = _stopped(events[seen:], reasons[seen:])
-                    assert "/joint_states stale" in stall and "/finger_driver" in stall, stall
+                    assert "/joint_states stale" in stall and _names_the_driver(stall), stall
                     stalls.append(stall)
                     assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
                     _reset(ros, reset, resets)
@@ -304,7 +310,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                 # shared cores) is the controller's protective stop, naming the input and its publisher;
                 # as a therapist would: release it, and the trial runs again from its start
                 stall = reasons[seen + events[seen:].index("abort")]
-                assert "/joint_states stale" in stall and "/finger_driver" in stall, stall
+                assert "/joint_states stale" in stall and _names_the_driver(stall), stall
                 stalls.append(stall)
                 assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
                 _reset(ros, reset, resets)

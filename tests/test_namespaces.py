@@ -195,7 +195,10 @@ def test_ctrl_c_of_a_session_of_two_robots_takes_each_graph_down_the_safe_way(tm
     reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True)
     reader.start()
     try:
-        wait_until(lambda: p.poll() is not None or any(": trial 1/" in x for x in lines), 120, what="a trial's end")
+        # both graphs running (a busy machine brings one up seconds after the other: stopped in its bring-up,
+        # it has no way down to show)
+        wait_until(lambda: p.poll() is not None or all(any(x.startswith(f"{r}: trial 1/") for x in lines)
+                                                        for r in ("finger1", "finger2")), 120, what="each robot's first trial's end")
         assert p.poll() is None, "".join(lines)[-2000:]
         kids = children_of(p.pid)
         p.send_signal(signal.SIGINT)

@@ -102,7 +102,7 @@ def nodes_by_life(node, fq: str, own=frozenset()) -> dict:
 
 def publishers_of(node, topic: str) -> str:
     """The nodes publishing ``topic`` (relative to ``node``), as the graph API names them, in words."""
-    pubs = sorted({qualified(p.node_name, p.node_namespace) if p.node_name != UNKNOWN_NODE else "(no ROS node)"
+    pubs = sorted({qualified(p.node_name, p.node_namespace) if p.node_name != UNKNOWN_NODE else "a publisher not (yet) named by a ROS node"
                    for p in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))})
     return ", ".join(pubs) if pubs else "no publisher"
 
