@@ -14,6 +14,7 @@ import pytest
 from rehab_bringup.processes import fifo_priority_error
 from rehab_bringup.rt_guard import RealtimeGuard
 
+from helpers import wait_until
 
 pytestmark = pytest.mark.system
 
@@ -42,18 +43,15 @@ def _realtime_elsewhere() -> list[str]:
     for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
             cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode(errors="replace").strip()
-            tids = os.listdir(f"/proc/{pid}/task")
         except OSError:
             continue
         if not cmd:
             continue            # a kernel thread (migration/N and the like run at SCHED_FIFO)
-        for tid in tids:
-            try:
-                if os.sched_getscheduler(int(tid)) in (os.SCHED_FIFO, os.SCHED_RR):
-                    found.append(f"pid {pid} ({cmd[:120]})")
-                    break
-            except OSError:
-                pass
+        try:
+            if _policies(int(pid)) & {os.SCHED_FIFO, os.SCHED_RR}:
+                found.append(f"pid {pid} ({cmd[:120]})")
+        except OSError:         # it (or a thread of it) ended while read
+            pass
     return found
 
 
@@ -64,17 +62,16 @@ def realtime():
         pytest.skip(f"needs real-time priority: {why}")
     # the rules' figures are of the spinners alone on every core: a real-time process left by an earlier
     # test is that test's defect, named here rather than read as the guard's
-    deadline = time.monotonic() + 10.0          # an earlier test's processes may still be exiting
-    while (others := _realtime_elsewhere()) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not others, f"real-time processes still running 10 s on: {others}"
+    try:                                        # an earlier test's processes may still be exiting
+        wait_until(lambda: not _realtime_elsewhere(), 10.0, what="other real-time processes to end")
+    except pytest.fail.Exception:
+        pytest.fail(f"real-time processes still running 10 s on: {_realtime_elsewhere()}")
 
 
 def _demoted_and_named(guard, spinners, words: str) -> str:
-    deadline = time.monotonic() + 30.0
-    while guard.fault() is None and time.monotonic() < deadline:
-        time.sleep(0.05)
-    if guard.fault() is None:       # its figures say which rule was not met
+    try:
+        wait_until(lambda: guard.fault() is not None, 30.0, what="the guard's verdict")
+    except pytest.fail.Exception:   # its figures say which rule was not met
         pytest.fail(f"no verdict from the guard within 30 s; its figures: {guard.close()}")
     verdict = guard.fault()
     assert words in verdict and "demoted to SCHED_OTHER" in verdict, verdict

@@ -18,8 +18,8 @@ is aborted too (a late start runs no trial nobody owns).
 The services and a running goal wait for their answer in their callback, on a condition the
 subscriptions notify (a thread each of a multi-threaded executor, reentrant); the subscriptions are
 one mutually exclusive group, so what the graph says is taken in the order it came. A goal is not a
-coroutine: rclpy's executor resumes an awaiting coroutine on every turn, which kept a core busy
-(measured: 97 % CPU) and delayed the feedback by up to 2 s.
+coroutine: rclpy's executor resumes an awaiting coroutine on every turn, which kept a core busy and
+delayed the feedback (docs/measurements.md).
 """
 from __future__ import annotations
 
@@ -96,7 +96,7 @@ class TrialActionServer(Node):
         handle = self.active                   # once: the goal's own thread clears it when it ends
         if handle is not None and m.state == TrialStatus.RUNNING:
             handle.publish_feedback(RunTrial.Feedback(state=m.state, phase=m.phase, elapsed=m.elapsed,
-                                                           error=m.error, stiffness=m.stiffness))
+                                                      error=m.error, stiffness=m.stiffness))
 
     def ended(self) -> bool:
         with self._heard:
@@ -223,11 +223,16 @@ class TrialActionServer(Node):
                     f"no answer from the trial manager within {ANSWER_S:g} s" if index is None else
                     f"no summary of trial {index} within {RESULT_GRACE_S:g} s of its period"))
         # the process stops: the handle's context is going, the goal ends aborted with nothing sent
-        return RunTrial.Result(summary=typed.unmeasured_summary(), aborted=True, message="the server stopped")
+        return self._result(True, "the server stopped")
 
     def _end(self, handle, aborted: bool = False, cancelled: bool = False, message: str = "") -> RunTrial.Result:
         (handle.canceled if cancelled else handle.abort if aborted else handle.succeed)()
         self.get_logger().info(f"run_trial: {message}")
+        return self._result(aborted, message)
+
+    @staticmethod
+    def _result(aborted: bool, message: str) -> RunTrial.Result:
+        """A goal's result before its summary is known: every field of the summary NaN, never 0."""
         return RunTrial.Result(summary=typed.unmeasured_summary(), aborted=aborted, message=message)
 
 

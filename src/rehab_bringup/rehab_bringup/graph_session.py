@@ -29,7 +29,8 @@ from . import environment
 from . import hosts as two_hosts
 from .errors import GraphFault, NoAnswer, SessionError, VerdictError
 from .lifecycle import LifecycleManager
-from .plugins import AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, SharedRecorder, TrialAction, TwoHosts, View
+from .plugins import (AUX_TAGS, OPTIONAL_TAGS, Guard, LiveView, Plugin, Recorder, SharedRecorder, TrialAction,
+                      TwoHosts, View)
 from .processes import Processes, clean_stale_shm, fifo_priority_error
 from .result import SessionResult, realtime_verdict
 from .states import Phase

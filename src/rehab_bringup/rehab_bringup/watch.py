@@ -221,8 +221,8 @@ def drain(want: dict, recorded, spin, procs, tag: str, reports, owner: bool = Tr
     that a busy machine stalls reports nothing, and is waited for). DRAIN_MAX_S in all; with ``want``
     empty, until its counts stand still. Only ``want``'s topics count as its counts (a recorder shared
     with other robots' graphs never stands still as a whole). ``owner``: this thread owns ``procs``
-    (checks the real-time guard); a robot's thread of several does not. Returns ``(seconds taken, {topic: [recorded, sent]} of what
-    the bag lacks)``: a loss the caller must name, never pass over."""
+    (checks the real-time guard); a robot's thread of several does not. Returns ``(seconds taken,
+    {topic: [recorded, sent]} of what the bag lacks)``: a loss the caller must name, never pass over."""
     t_drain = last_change = time.monotonic()
     seen, heard = None, reports()
     recorder = procs.get(tag)
@@ -231,8 +231,8 @@ def drain(want: dict, recorded, spin, procs, tag: str, reports, owner: bool = Tr
         spin()
         if owner:
             procs.raise_if_starved()
-        if counts() != seen:
-            seen, last_change, heard = counts(), time.monotonic(), reports()
+        if (now := counts()) != seen:
+            seen, last_change, heard = now, time.monotonic(), reports()
         elif time.monotonic() - t_drain > DRAIN_MAX_S:
             break
         elif (time.monotonic() - last_change > DRAIN_STILL_S
