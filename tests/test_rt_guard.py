@@ -7,6 +7,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -103,6 +104,32 @@ def test_a_graph_that_takes_every_core_is_demoted_and_named(realtime, tmp_path, 
             for p in spinners:
                 guard.watch(p.pid)
             print(_demoted_and_named(guard, spinners, words))
+    finally:
+        for p in spinners:
+            p.kill()
+            p.wait()
+
+
+def test_a_runner_whose_main_thread_waits_behind_a_starved_thread_is_seen(realtime, tmp_path):
+    """The runner's main thread blocked (not on a run queue: it waits on a lock, as it does on the GIL)
+    behind one of its own threads that the spinners starve: that thread's waiting trips the guard."""
+    spinners = [_start("while True: pass") for _ in os.sched_getaffinity(0)]
+    done, seen = threading.Event(), []
+
+    def poll():                         # runnable all along: the thread the main one waits behind
+        deadline = time.monotonic() + 30.0
+        while guard.fault() is None and time.monotonic() < deadline:
+            pass
+        seen.append(guard.fault())
+        done.set()
+    try:
+        with RealtimeGuard(tmp_path, window_s=2.0, wait_limit=0.05) as guard:
+            for p in spinners:
+                guard.watch(p.pid)
+            threading.Thread(target=poll, daemon=True).start()
+            assert done.wait(60.0), "the polling thread never ended"
+            assert seen[0] is not None, f"no verdict from the guard within 30 s; its figures: {guard.close()}"
+            print(_demoted_and_named(guard, spinners, "took every core"))
     finally:
         for p in spinners:
             p.kill()

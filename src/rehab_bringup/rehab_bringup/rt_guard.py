@@ -7,8 +7,9 @@ CPU and ns waiting for one). It demotes every thread of the graph to SCHED_OTHER
 verdict with the figures to a report file, when
 
 - the runner's deadline has passed and the runner has not closed the guard (it could not act), or
-- over a whole window the runner's main thread waited for a CPU nearly all the time while the
-  graph's threads ran on nearly every core (a graph that merely loads the machine is left alone:
+- over a whole window a thread of the runner waited for a CPU nearly all the time while the
+  graph's threads ran on nearly every core (any thread: the main one may be blocked on the GIL that a
+  starved thread holds, and so not waiting for a CPU itself) (a graph that merely loads the machine is left alone:
   README, real-time priority).
 
 The runner, which then gets a CPU again, fails the session naming it (:meth:`RealtimeGuard.fault`).
@@ -34,7 +35,7 @@ PERIOD_S = 0.25
 WINDOW_S = 10.0
 #: the graph's share of every core over the window at or above which it is taking the machine
 GRAPH_SHARE = 0.75
-#: the runner's main thread waiting for a CPU, as a share of the window, at or above which it is starved
+#: a runner thread's waiting for a CPU, as a share of the window, at or above which it is starved
 RUNNER_WAIT_SHARE = 0.95
 
 
@@ -68,18 +69,20 @@ def demote(pid: int) -> int:
 
 
 class Accounting:
-    """The graph's CPU time (all its threads, each counted from its first reading on) and the
-    runner's main thread's waiting for a CPU, in ns, as running totals."""
+    """The graph's CPU time (all its threads, each counted from its first reading on) and, per thread of
+    the runner, its waiting for a CPU, in ns, as running totals."""
 
     def __init__(self, runner: int):
-        self.main = f"/proc/{runner}/task/{runner}/schedstat"
+        self.runner = runner
         self.last: dict = {}
-        self.graph_ns = self.wait_ns = 0
+        self.graph_ns = 0
+        self.waits: dict = {}       # runner thread → ns it has waited on a run queue
 
     def read(self, pids) -> None:
-        s = _schedstat(self.main)
-        if s is not None:
-            self.wait_ns = s[1]
+        for task in _threads(self.runner):
+            s = _schedstat(task + "/schedstat")
+            if s is not None:
+                self.waits[task] = s[1]
         for pid in pids:
             for task in _threads(pid):
                 s = _schedstat(task + "/schedstat")
@@ -88,6 +91,11 @@ class Accounting:
                 if task in self.last:
                     self.graph_ns += s[0] - self.last[task]
                 self.last[task] = s[0]
+
+
+def longest_wait(first: dict, last: dict) -> int:
+    """The most ns one runner thread waited for a CPU between two readings (threads in both)."""
+    return max((last[t] - first[t] for t in last.keys() & first.keys()), default=0)
 
 
 def run(runner: int, report: Path, deadline_s: float | None = None, window_s: float = WINDOW_S,
@@ -118,12 +126,12 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
             break
         acct.read(pids)
         now = time.monotonic()
-        window.append((now, acct.graph_ns, acct.wait_ns))
+        window.append((now, acct.graph_ns, dict(acct.waits)))
         span = window[-1][0] - window[0][0]
         if span <= 0:
             continue
         graph_share = (window[-1][1] - window[0][1]) / 1e9 / (cores * span)
-        wait_share = (window[-1][2] - window[0][2]) / 1e9 / span
+        wait_share = longest_wait(window[0][2], window[-1][2]) / 1e9 / span
         whole = span >= 0.9 * window_s
         if whole:
             worst["graph_share"] = max(worst["graph_share"], graph_share)
@@ -132,10 +140,10 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
             continue
         if whole and graph_share >= graph_limit and wait_share >= wait_limit:
             cause = (f"the real-time graph took every core: over {span:.1f} s its SCHED_FIFO threads ran "
-                     f"{graph_share:.0%} of {cores} cores while the runner waited {wait_share:.0%} of the time for a CPU")
+                     f"{graph_share:.0%} of {cores} cores while a thread of the runner waited {wait_share:.0%} of the time for a CPU")
         elif deadline_s is not None and now - started > deadline_s:
             cause = (f"the runner did not end the real-time graph within its deadline of {deadline_s:.0f} s "
-                     f"(over the last {span:.1f} s the graph ran {graph_share:.0%} of {cores} cores, the runner "
+                     f"(over the last {span:.1f} s the graph ran {graph_share:.0%} of {cores} cores, a runner thread "
                      f"waited {wait_share:.0%} of the time for a CPU)")
         else:
             continue
