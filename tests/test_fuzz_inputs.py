@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 
-from aan_core.plant import implausible_handle_force, implausible_patient_torque
+from aan_core.robot_sim import implausible_handle_force, implausible_patient_torque
 from aan_core.ticks import OffGrid, TickGrid
 from rehab_runtime import msgs
 

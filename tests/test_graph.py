@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 from aan_controller.lockstep_controller import LockstepController
 from aan_core import offline, scenario
 from aan_core import params as P
-from aan_core.plant import DivergenceError
+from aan_core.robot_sim import DivergenceError
 from rehab_bench import callbacks as bench_callbacks
 from rehab_bench import ring
 from rehab_bringup import graph, inprocess
@@ -60,7 +60,7 @@ def test_graph_through_an_in_memory_queue_equals_offline(ros):
     nodes = inprocess.build_graph(sc, context=ros.context)
     for n in nodes.values():
         ros.add(n)
-    spent = bench_callbacks.deliver(list(nodes.values()), nodes[P.PLANT])
+    spent = bench_callbacks.deliver(list(nodes.values()), nodes[P.ROBOT_SIM])
     assert all(n.done for n in nodes.values())
     assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
     assert len(spent) == 8 and all(v > 0 for v in spent.values()), spent
@@ -73,7 +73,7 @@ def test_bad_inputs_are_rejected_counted_and_never_integrated(ros):
     sc = scenario.load("paper-3.1a", SHORT)
     # the rogue is in this process, inside the graph's partition: allowed, so that validation is what is tested
     nodes = inprocess.build_graph(sc, context=ros.context, extra={"graph.extra_publishers": 1})
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     rogue = ros.node("rogue")
     q = topics.GRAPH_QOS
     pub = {t: rogue.create_publisher(JointState, t, q) for t in (topics.COMMAND, topics.PATIENT_TORQUE,
@@ -129,7 +129,7 @@ def test_a_publisher_beyond_the_graphs_own_on_an_input_fails_the_node_naming_it(
     stranger = ros.node("second_controller")
     stranger.create_publisher(JointState, topics.COMMAND, topics.GRAPH_QOS)
     code = spin_graph(ros, nodes)
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     if allowed:
         assert code == 0 and plant.error is None
         assert_equal_to_offline(inprocess.summary(sc, nodes, "lockstep"), sc)
@@ -143,10 +143,10 @@ def test_a_publisher_beyond_the_graphs_own_on_an_input_fails_the_node_naming_it(
 
 def test_a_missing_node_ends_the_session_with_an_error_naming_it(ros):
     sc = scenario.load("paper-3.1a", SHORT)
-    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.OBSERVER, P.CONTROLLER),
+    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.ROBOT_SIM, P.OBSERVER, P.CONTROLLER),
                                   extra={"watchdog.input_timeout": 0.5})
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
-    err = nodes[P.PLANT].error
+    err = nodes[P.ROBOT_SIM].error
     assert "/patient/joint_torque" in err and "no publisher" in err, err
 
 
@@ -166,9 +166,9 @@ def test_a_node_that_stops_mid_run_is_named(ros):
         if sub.topic_name.endswith(topics.JOINT_STATES):
             sub.callback = flaky
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
-    err = nodes[P.PLANT].error
+    err = nodes[P.ROBOT_SIM].error
     assert "/patient/joint_torque" in err and "patient_emulator" in err, err
-    assert nodes[P.PLANT].n == 101
+    assert nodes[P.ROBOT_SIM].n == 101
 
 
 def test_parameters_are_refused_at_declaration_with_the_reason(ros):
@@ -180,7 +180,7 @@ def test_parameters_are_refused_at_declaration_with_the_reason(ros):
 
 def test_parameters_are_refused_at_set_time_with_the_reason(ros):
     sc = scenario.load("paper-3.1a", SHORT)
-    plant = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT,))[P.PLANT]
+    plant = inprocess.build_graph(sc, context=ros.context, nodes=(P.ROBOT_SIM,))[P.ROBOT_SIM]
     ros.add(plant)
     r = plant.set_parameters([Parameter("limits.torque", value=-0.5)])[0]
     assert not r.successful and "limits.torque" in r.reason
@@ -212,10 +212,10 @@ def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_
     the hold's stiffness), and says so on safety_event; safety_reset releases it, and with the
     commands still stale it engages again. A session_end on trial_event stops the plant."""
     sc = scenario.load("paper-3.1a", {"trial_period": 0.2, "trials": 1, "dt": 2e-3, "metrics.sample_period": 0.01})
-    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.PLANT, P.PATIENT),
+    nodes = inprocess.build_graph(sc, context=ros.context, nodes=(P.ROBOT_SIM, P.PATIENT),
                                   extra={"graph.mode": "realtime", "watchdog.command_timeout": 0.01,
                                          "graph.state_subscribers": 2, "graph.linger": 0.5})
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     fake = ros.node("fake_controller")
     pub = fake.create_publisher(JointState, topics.COMMAND, 10)
     events = fake.create_publisher(TrialEvent, topics.TRIAL_EVENT, topics.GRAPH_QOS)
@@ -269,7 +269,7 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     reset = stranger.create_publisher(Empty, topics.SAFETY_RESET, 10)
     trial = stranger.create_publisher(TrialCommand, topics.TRIAL_COMMAND, 10)
     safety = _safety_events(stranger)
-    ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
+    ctl, plant = nodes[P.CONTROLLER], nodes[P.ROBOT_SIM]
     for n in nodes.values():
         ros.add(n)
     spin = ros.spin
@@ -310,7 +310,7 @@ def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them
     stranger = ros.node("stranger")
     bad_state = stranger.create_publisher(JointState, topics.JOINT_STATES, 10)
     button = stranger.create_publisher(Bool, topics.E_STOP, 10)
-    names = {"/" + n for n in (P.PLANT, P.OBSERVER, P.CONTROLLER, P.PATIENT)}
+    names = {"/" + n for n in (P.ROBOT_SIM, P.OBSERVER, P.CONTROLLER, P.PATIENT)}
     as_int = lambda v: int.from_bytes(v, "little") if isinstance(v, bytes) else int(v)  # noqa: E731
     level = lambda st: as_int(st.level)  # noqa: E731
     WARN, ERROR = as_int(DiagnosticStatus.WARN), as_int(DiagnosticStatus.ERROR)
@@ -367,7 +367,7 @@ def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predic
     assert ctl.set_parameters([Parameter("minimal.motion_reference", value=0.5),
                                Parameter("interaction_factor.torque_reference", value=2.0)])[0].successful
     # the safety limits are not a therapist's: fixed once configured, on the controller and the plant
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     for node, name, value in ((ctl, "limits.stiffness", 800.0), (ctl, "limits.velocity", 0.5),
                               (plant, "limits.torque", LIMIT)):
         r = node.set_parameters([Parameter(name, value=value)])[0]
@@ -419,7 +419,7 @@ def test_two_robots_in_namespaces_share_a_domain_without_mixing(ros):
     every = {f"{ns}/{k}": n for ns, g in graphs.items() for k, n in g.items()}
     assert spin_graph(ros, every) == 0
     for ns, sc in scs.items():
-        assert graphs[ns][P.PLANT].pub_state.topic_name == f"/{ns}/joint_states"
+        assert graphs[ns][P.ROBOT_SIM].pub_state.topic_name == f"/{ns}/joint_states"
         assert_equal_to_offline(inprocess.summary(sc, graphs[ns], "lockstep"), sc)
 
 
@@ -432,7 +432,7 @@ def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
     nodes = inprocess.build_graph(sc, context=ros.context)
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
     # the same text, but for the scenario's name (a node names its scenario after itself)
-    assert nodes[P.PLANT].error.split(": ", 1)[1] == str(diverged.value).split(": ", 1)[1]
+    assert nodes[P.ROBOT_SIM].error.split(": ", 1)[1] == str(diverged.value).split(": ", 1)[1]
 
 
 def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
@@ -443,7 +443,7 @@ def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
                                                                   "watchdog.command_timeout": 1.0,
                                          "watchdog.state_timeout": 1.0})
     assert spin_graph(ros, nodes, deadline_s=20.0) == 1
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     assert "non-finite" in plant.error
     assert plant.published["/diagnostics"] == 1
 
@@ -547,10 +547,10 @@ def test_a_lockstep_graph_held_mid_session_ends_in_an_error_not_a_result(ros):
     button = stranger.create_publisher(Bool, "/e_stop", 10)
     for n in nodes.values():
         ros.add(n)
-    wait_until(lambda: button.get_subscription_count() >= len(nodes) and nodes[P.PLANT].n > 200, 30.0, ros.spin,
+    wait_until(lambda: button.get_subscription_count() >= len(nodes) and nodes[P.ROBOT_SIM].n > 200, 30.0, ros.spin,
                "every node matched, the session under way")
     button.publish(Bool(data=True))
     code = runner.spin_until_done(ros.executor, list(nodes.values()), ros.context, deadline_s=60.0)
-    plant = nodes[P.PLANT]
+    plant = nodes[P.ROBOT_SIM]
     assert code == 1 and plant.error and "held during the session" in plant.error, plant.error
     assert "e-stop" in plant.error and not plant.done

@@ -73,8 +73,8 @@ def test_the_transitions_in_order_bring_up_a_lockstep_graph_equal_to_offline(ros
     for n in nodes:
         assert m.transition(n, CONFIGURE), n
     assert {n: m.state(n) for n in nodes} == {n: "inactive" for n in nodes}
-    assert nodes[P.PLANT].n == -1, "an inactive plant started"
-    order = (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.PLANT)
+    assert nodes[P.ROBOT_SIM].n == -1, "an inactive plant started"
+    order = (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.ROBOT_SIM)
     for n in order:
         assert m.transition(n, ACTIVATE), n
     assert {n: m.state(n) for n in nodes} == {n: "active" for n in nodes}
@@ -92,7 +92,7 @@ def test_the_transitions_in_order_bring_up_a_lockstep_graph_equal_to_offline(ros
 @pytest.mark.parametrize("node, extra, named", [
     (P.CONTROLLER, {"command.shape": "float64_multi_array"}, "'command.shape'"),      # the node's own check
     (P.CONTROLLER, {"interaction_factor.initial": 0.9, "interaction_factor.max": 0.8}, "interaction_factor"),
-    (P.PLANT, {"dt": 0.003}, "trial_period"),                                          # the scenario's cross-checks
+    (P.ROBOT_SIM, {"dt": 0.003}, "trial_period"),                                          # the scenario's cross-checks
 ])
 def test_a_refused_configure_names_the_parameter_and_leaves_the_node_unconfigured(ros, node, extra, named):
     sc = scenario.load("paper-3.1a", SHORT)
@@ -125,7 +125,7 @@ RT_RUN = {"graph.mode": "realtime", "watchdog.command_timeout": 0.2, "watchdog.s
 def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothing(ros):
     sc = scenario.load("paper-3.1a", RT)
     nodes = _build(ros, sc, RT_RUN)
-    ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
+    ctl, plant = nodes[P.CONTROLLER], nodes[P.ROBOT_SIM]
     probe = ros.node("probe")
     states, commands, safety, status = {}, [], [], []
     probe.create_subscription(JointState, "/joint_states", lambda s: states.setdefault(      # reliable: every state
@@ -138,7 +138,7 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
     m = Manager(ros, nodes)
     for n in nodes:
         assert m.transition(n, CONFIGURE), n
-    for n in (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.PLANT):
+    for n in (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.ROBOT_SIM):
         assert m.transition(n, ACTIVATE), n
     wait_until(lambda: any(s["state"] == "running" and (s["phase_s"] or 0) > 0.3 for s in status), 30.0, ros.spin,
                "trial 1 running")
@@ -170,8 +170,8 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
 
 def test_an_inactive_plant_ignores_commands_and_holds_the_robot(ros):
     sc = scenario.load("paper-3.1a", RT | {"initial.q": [0.6, 0.4], "initial.dq": [0.0, 0.0]})
-    nodes = _build(ros, sc, RT_RUN | {"graph.state_subscribers": 1}, nodes=(P.PLANT,))
-    plant = nodes[P.PLANT]
+    nodes = _build(ros, sc, RT_RUN | {"graph.state_subscribers": 1}, nodes=(P.ROBOT_SIM,))
+    plant = nodes[P.ROBOT_SIM]
     robot = ros.node("foreign_driver_side")
     cmd = robot.create_publisher(JointState, "/torque_command", 10)
     pt = robot.create_publisher(JointState, "/patient/joint_torque", 10)
@@ -193,19 +193,19 @@ def test_an_inactive_plant_ignores_commands_and_holds_the_robot(ros):
                        5.0, ros.spin, "the command heard")
 
     m = Manager(ros, nodes)
-    assert m.transition(P.PLANT, CONFIGURE)              # its subscriptions exist from here on
+    assert m.transition(P.ROBOT_SIM, CONFIGURE)              # its subscriptions exist from here on
     wait_until(lambda: cmd.get_subscription_count() and pt.get_subscription_count(), 10.0, ros.spin, "a match")
     send_for(20)                                           # configured, not active: no state, commands ignored
     assert states == [] and plant.ignored["torque_command"] == 20, plant.ignored
-    assert m.transition(P.PLANT, ACTIVATE)
+    assert m.transition(P.ROBOT_SIM, ACTIVATE)
     wait_until(lambda: len(states) > 20, 10.0, ros.spin, "states from the active plant")
-    assert m.transition(P.PLANT, DEACTIVATE)               # its protective stop: the pose it is at, held
+    assert m.transition(P.ROBOT_SIM, DEACTIVATE)               # its protective stop: the pose it is at, held
     assert plant.stop.engaged and "deactivated" in plant.stop.reason
     pose = plant.stop.pose
     before = plant.ignored.get("torque_command", 0)
     send_for(60, stepping=True)                            # 0.3 s of 5 N·m: far from the pose if applied
     assert plant.ignored["torque_command"] == before + 60
-    assert m.transition(P.PLANT, ACTIVATE)
+    assert m.transition(P.ROBOT_SIM, ACTIVATE)
     n = len(states)
     wait_until(lambda: len(states) > n + 5, 10.0, ros.spin, "states again")
     q, dq = states[-1]
@@ -219,20 +219,20 @@ def test_a_transition_not_offered_is_answered_false_and_cleanup_keeps_what_it_di
     a protective stop latched before the cleanup holds again after the next configure; the trial
     manager's services refuse while the controller is not active."""
     sc = scenario.load("paper-3.1a", RT)
-    nodes = _build(ros, sc, RT_RUN | {"graph.autostart": True}, nodes=(P.PLANT, P.CONTROLLER))
-    plant = nodes[P.PLANT]
+    nodes = _build(ros, sc, RT_RUN | {"graph.autostart": True}, nodes=(P.ROBOT_SIM, P.CONTROLLER))
+    plant = nodes[P.ROBOT_SIM]
     ticks = []
     outside = plant.create_timer(0.01, lambda: ticks.append(1))      # made after configure, as runner.run does
     m = Manager(ros, nodes)
-    assert m.state(P.PLANT) == "active"
-    assert not m.transition(P.PLANT, ACTIVATE) and m.state(P.PLANT) == "active"
-    assert m.transition(P.PLANT, DEACTIVATE) and plant.stop.engaged
+    assert m.state(P.ROBOT_SIM) == "active"
+    assert not m.transition(P.ROBOT_SIM, ACTIVATE) and m.state(P.ROBOT_SIM) == "active"
+    assert m.transition(P.ROBOT_SIM, DEACTIVATE) and plant.stop.engaged
     made = {id(e) for e in (*plant.publishers, *plant.subscriptions, *plant.timers)}
-    assert m.transition(P.PLANT, Transition.TRANSITION_CLEANUP) and m.state(P.PLANT) == "unconfigured"
+    assert m.transition(P.ROBOT_SIM, Transition.TRANSITION_CLEANUP) and m.state(P.ROBOT_SIM) == "unconfigured"
     assert outside in list(plant.timers) and not any(t.topic_name.endswith("/joint_states") for t in plant.publishers)
     n = len(ticks)
     wait_until(lambda: len(ticks) > n, 5.0, ros.spin, "the outside timer after the cleanup")
-    assert m.transition(P.PLANT, CONFIGURE)
+    assert m.transition(P.ROBOT_SIM, CONFIGURE)
     assert plant.stop.engaged and "latched before a cleanup" in plant.stop.reason
     assert {id(e) for e in (*plant.publishers, *plant.subscriptions, *plant.timers)} != made
     assert m.transition(P.CONTROLLER, DEACTIVATE)
@@ -247,7 +247,7 @@ def test_a_node_is_not_refused_on_a_default_it_does_not_read(ros):
     """dt = 4 ms: metrics.sample_period's default (50 ms) is no multiple of it, and only the controller
     reads it (the session gives it 12 ms); the other nodes configure all the same (they were refused)."""
     sc = scenario.load("paper-3.1a", {"dt": 0.004, "trial_period": 0.6, "trials": 1, "metrics.sample_period": 0.012})
-    nodes = _build(ros, sc, {}, nodes=(P.PLANT, P.OBSERVER, P.PATIENT))
+    nodes = _build(ros, sc, {}, nodes=(P.ROBOT_SIM, P.OBSERVER, P.PATIENT))
     m = Manager(ros, nodes)
     assert all(m.transition(n, CONFIGURE) for n in nodes), {n: node.refusal for n, node in nodes.items()}
 
@@ -260,10 +260,10 @@ def test_a_lockstep_node_deactivated_mid_session_is_not_activated_again(ros):
     m = Manager(ros, nodes)
     for n in nodes:
         assert m.transition(n, CONFIGURE), n
-    for n in (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.PLANT):
+    for n in (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.ROBOT_SIM):
         assert m.transition(n, ACTIVATE), n
-    wait_until(lambda: nodes[P.PLANT].n > 100, 30.0, ros.spin, "the session under way")
-    assert m.transition(P.PLANT, DEACTIVATE)
-    assert not nodes[P.PLANT].done
-    assert not m.transition(P.PLANT, ACTIVATE) and m.state(P.PLANT) == "inactive"
-    assert "cannot resume" in nodes[P.PLANT].refusal
+    wait_until(lambda: nodes[P.ROBOT_SIM].n > 100, 30.0, ros.spin, "the session under way")
+    assert m.transition(P.ROBOT_SIM, DEACTIVATE)
+    assert not nodes[P.ROBOT_SIM].done
+    assert not m.transition(P.ROBOT_SIM, ACTIVATE) and m.state(P.ROBOT_SIM) == "inactive"
+    assert "cannot resume" in nodes[P.ROBOT_SIM].refusal

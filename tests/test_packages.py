@@ -75,7 +75,7 @@ def test_a_node_process_loads_no_bag_bringup_benchmark_or_plotting_code():
     depend on, and neither MCAP (only a replayed patient reads it) nor matplotlib."""
     code = ("import sys\n"
             "import aan_controller.controller_node, aan_controller.observer_node\n"
-            "import robot_sim_node.plant_node, patient_emulator.patient_node\n"
+            "import robot_sim_node.robot_sim, patient_emulator.patient_node\n"
             "print(sorted({m.split('.')[0] for m in sys.modules}))")
     loaded = set(ast.literal_eval(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                                                  check=True, timeout=60).stdout))

@@ -208,7 +208,7 @@ def _plant(ros, sc, **extra):
     """The real-time plant of ``sc`` (``extra``: its parameters beyond the scenario's), configured, active
     and started (tick 0 out), then on the test's clocks: :func:`_step` steps it; every state it publishes
     is kept in ``node.states`` (stamp ns)."""
-    node = _managed(ros, RealtimeRobotSim, sc, P.PLANT, steady=False, **extra)
+    node = _managed(ros, RealtimeRobotSim, sc, P.ROBOT_SIM, steady=False, **extra)
     node.states = []
     _keep(node.pub_state, node.states, lambda m: msgs.ns_of(m.header.stamp))
     node.start()                        # tick 0, on the real steady clock: its timer is never spun here

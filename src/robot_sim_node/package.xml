@@ -3,7 +3,7 @@
 <package format="3">
   <name>robot_sim_node</name>
   <version>0.1.0</version>
-  <description>Plant simulator node: the paper's two-link finger robot, RK4, owns simulated time.</description>
+  <description>Robot simulator node (the plant): the paper's two-link finger robot, RK4, owns simulated time.</description>
   <maintainer email="rehab@example.org">Rehab AAN team</maintainer>
   <license>Apache-2.0</license>
 

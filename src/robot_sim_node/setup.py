@@ -14,12 +14,12 @@ setup(
     zip_safe=True,
     maintainer="Rehab AAN team",
     maintainer_email="rehab@example.org",
-    description="Plant simulator node: the paper's two-link finger robot, RK4, owns simulated time.",
+    description="Robot simulator node (the plant): the paper's two-link finger robot, RK4, owns simulated time.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            "robot_sim_node = robot_sim_node.plant_node:main",
+            "robot_sim_node = robot_sim_node.robot_sim:main",
         ],
     },
 )

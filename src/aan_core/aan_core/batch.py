@@ -20,7 +20,7 @@ from .metrics import TrialSummary
 from .observer import DiscreteObserver, ForceObserver
 from .offline import Result, run_trials, simulate
 from .ops import ARRAY, broadcast
-from .plant import Plant
+from .robot_sim import RobotSim
 from .robot import link_constants
 from .scenario import Scenario
 
@@ -75,7 +75,7 @@ def _plant(scenarios: list[Scenario]):
     q0 = tuple(broadcast([s.initial_state[0][c] for s in scenarios], B) for c in range(2))
     dq0 = tuple(broadcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
     limit = broadcast([s["limits.torque"] for s in scenarios], B)
-    return robot, Plant(robot, q0, dq0, base.dt, limit, ARRAY), pat
+    return robot, RobotSim(robot, q0, dq0, base.dt, limit, ARRAY), pat
 
 
 def controller(scenarios: list[Scenario], robot, estimates: bool) -> AANController:

@@ -36,7 +36,7 @@ from . import params as P
 from . import safe_yaml
 from .batch import simulate_batch
 from .cohort import COHORTS, Cohort, cohort_path, load_cohort
-from .plant import DivergenceError
+from .robot_sim import DivergenceError
 from .laws import LAWS, LawError, law_params
 from . import protocol as PR
 from . import stats as ST

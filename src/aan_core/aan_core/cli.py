@@ -11,7 +11,7 @@ from pathlib import Path
 from . import batch, plain, report, scenario, validation
 from .laws import LawError
 from .offline import simulate
-from .plant import DivergenceError
+from .robot_sim import DivergenceError
 
 
 def unwritable(path: str) -> str | None:

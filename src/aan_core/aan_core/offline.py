@@ -23,7 +23,7 @@ from .controller import AANController, needs_observer
 from .observer import ForceObserver
 from .ops import SCALAR
 from .patient import joint_torque
-from .plant import Plant, check_finite, integrates_at
+from .robot_sim import RobotSim, check_finite, integrates_at
 from .robot import endpoint_force_to_torque
 from .scenario import Scenario
 from .ticks import seconds_to_ns
@@ -60,7 +60,7 @@ def simulate(sc: Scenario, *, traces: bool = False, trace_stride: int | None = N
     model) instead of holding them over the step. ``observer``: run the force observer (default:
     when the law or w_i needs it, or when traces are asked for). ``changes``: ``{trial (1-based):
     {parameter: value}}``, the run-time parameters (:data:`params.BETWEEN_TRIALS`) set at that trial's
-    start, as a therapist sets them on the controller node. Raises :class:`plant.DivergenceError`.
+    start, as a therapist sets them on the controller node. Raises :class:`robot_sim.DivergenceError`.
     """
     need = needs_observer(sc)
     if observer is None:
@@ -68,7 +68,7 @@ def simulate(sc: Scenario, *, traces: bool = False, trace_stride: int | None = N
     if need and not observer:
         raise ValueError(f"{sc.name}: this scenario's controller needs the observer")
     q0, dq0 = sc.initial_state
-    plant = Plant(sc.robot, q0, dq0, sc.dt, sc["limits.torque"])
+    plant = RobotSim(sc.robot, q0, dq0, sc.dt, sc["limits.torque"])
     ctl = AANController(sc, estimates=observer)     # an observer that runs is measured, used or not
     obs = ForceObserver(plant.link, sc.observer, sc.dt) if observer else None
     stride = trace_stride or max(1, int(round(0.01 / sc.dt)))
@@ -164,7 +164,7 @@ def run_trial(sc, i, plant, ctl, obs, patient, pat, ops, tr=None, stride=10, con
     return ctl.finish_trial(), saturated
 
 
-def _stage_torque(ctl: AANController, plant: Plant, pat, i, j, dt, T, handle, hat, t0_ns):
+def _stage_torque(ctl: AANController, plant: RobotSim, pat, i, j, dt, T, handle, hat, t0_ns):
     """Stage-torque function for ``continuous=True``: the controller's law (:meth:`AANController.law`,
     phase ``j``'s memory, the tick's estimate ``hat``, no recording) and the patient re-evaluated at
     each RK4 stage, at phase time ``(j + c) dt`` and stamp ``t0_ns + c dt`` (``c``: fraction of the step)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from .laws import LAWS, law_params
 from .robot import ROBOT_PARAMS
-from .schema import ALL_CORE, CONTROLLER, MODEL, OBSERVER, PATIENT, PLANT, RECORDER, VIEW, Param  # noqa: F401
+from .schema import ALL_CORE, CONTROLLER, MODEL, OBSERVER, PATIENT, ROBOT_SIM, RECORDER, VIEW, Param  # noqa: F401
 from .schema import param as _p
 
 _ALL = ALL_CORE
@@ -37,9 +37,9 @@ PARAMS: tuple[Param, ...] = (
        (CONTROLLER,), lo=0.0, hi=1e5, lo_open=True, structural=True),
     # --- robot model (plant, observer, controller): robot.ROBOT_PARAMS ---
     *ROBOT_PARAMS,
-    _p("initial.q", "double_array", (3.0, 2.0), "rad", "Joint angles at the start of every trial", (PLANT,),
+    _p("initial.q", "double_array", (3.0, 2.0), "rad", "Joint angles at the start of every trial", (ROBOT_SIM,),
        length=2, lo=-100.0, hi=100.0),
-    _p("initial.dq", "double_array", (1.0, 0.0), "rad/s", "Joint velocities at the start of every trial", (PLANT,),
+    _p("initial.dq", "double_array", (1.0, 0.0), "rad/s", "Joint velocities at the start of every trial", (ROBOT_SIM,),
        length=2, lo=-100.0, hi=100.0),
     # --- desired trajectory (controller) ---
     _p("reference.kind", "string", "constant", "",
@@ -102,36 +102,36 @@ PARAMS: tuple[Param, ...] = (
        "The controller's own saturation per joint: a command is clipped to +/- this before it is sent",
        (CONTROLLER,), length=2, lo=0.0, hi=1e6, lo_open=True),
     _p("limits.torque", "double", 2000.0, "N·m",
-       "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (PLANT,),
+       "Actuator saturation per joint: the plant clips the commanded torque to +/- this", (ROBOT_SIM,),
        lo=0.0, hi=1e6, lo_open=True),
     _p("protective_stop.stiffness", "double_array", (500.0, 100.0), "N·m/rad",
        "Protective stop (a category 2 stop): stiffness of the hold on the pose where the stop began, per "
        "joint; with gravity compensated, a patient's push tau settles the joint tau/stiffness from it",
-       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
+       (ROBOT_SIM, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
     _p("protective_stop.damping", "double_array", (50.0, 6.0), "N·m·s/rad",
        "Protective stop: damping of the hold, per joint (about critical for the default robot and stiffness)",
-       (PLANT, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
+       (ROBOT_SIM, CONTROLLER), length=2, lo=0.0, hi=1e6, lo_open=True, scenario=False),
     _p("protective_stop.max_offset", "double_array", (0.1, 0.1), "rad",
        "Protective stop: the held pose begins bumpless (the hold applies the torque being applied when it "
        "engages), at most this far from the pose at engagement, per joint",
-       (PLANT, CONTROLLER), length=2, lo=0.0, hi=10.0, scenario=False),
+       (ROBOT_SIM, CONTROLLER), length=2, lo=0.0, hi=10.0, scenario=False),
     _p("protective_stop.standstill_velocity", "double", 0.05, "rad/s",
        "Protective stop: standstill is |dq| below this on both joints (monitored and reported)",
-       (PLANT, CONTROLLER), lo=0.0, hi=100.0, lo_open=True, scenario=False),
+       (ROBOT_SIM, CONTROLLER), lo=0.0, hi=100.0, lo_open=True, scenario=False),
     _p("protective_stop.velocity", "double", 100.0, "rad/s",
        "Real time: the plant latches its own protective stop when a joint's speed passes this (its own state, no "
        "network between measurement and hold; the controller's limits.velocity acts first, on states it gets late)",
-       (PLANT,), lo=0.0, hi=1e4, lo_open=True, scenario=False),
+       (ROBOT_SIM,), lo=0.0, hi=1e4, lo_open=True, scenario=False),
     _p("limits.max_ticks", "int", 100_000_000, "",
        "A run of more ticks than this (trials x (trial_period / dt + 1)) is refused before it starts, naming its "
        "size (a typo in trials or trial_period otherwise runs for days); raise it to run one that long", _ALL,
        lo=1, hi=10**15),
     _p("limits.patient_torque", "double", 1000.0, "N·m",
        "Plausibility bound: a patient joint torque beyond +/- this on a joint is rejected and counted, like NaN "
-       "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),
+       "(and a scenario whose patient exceeds it is refused)", (ROBOT_SIM,), lo=0.0, hi=1e6, lo_open=True),
     _p("limits.handle_force", "double", 2000.0, "N",
        "Plausibility bound: a patient handle force of a magnitude beyond this is rejected and counted, like NaN "
-       "(and a scenario whose patient exceeds it is refused)", (PLANT,), lo=0.0, hi=1e6, lo_open=True),
+       "(and a scenario whose patient exceeds it is refused)", (ROBOT_SIM,), lo=0.0, hi=1e6, lo_open=True),
     # --- observer ---
     _p("observer.A", "double_array", (0.0, 0.0, 0.0, 0.0), "1/s",
        "A of the interaction-torque model eq. (19), row-major 2x2", (OBSERVER,), length=4, lo=-1e4, hi=1e4),
@@ -241,7 +241,7 @@ PARAMS: tuple[Param, ...] = (
     _p("command.shape", "string", "joint_state", "",
        "Torque command shape: joint_state (JointState effort on torque_command) or float64_multi_array "
        "(std_msgs/Float64MultiArray on commands, in joint_names order: a ros2_control JointGroupEffortController; "
-       "real time only)", (PLANT, CONTROLLER), choices=("joint_state", "float64_multi_array"), scenario=False),
+       "real time only)", (ROBOT_SIM, CONTROLLER), choices=("joint_state", "float64_multi_array"), scenario=False),
     _p("trial_manager.auto", "bool", True, "",
        "Real time: the controller runs the scenario's trials back to back and then ends the session; false: "
        "trials start on the start_trial service and the session ends on end_session only", (CONTROLLER,),
@@ -261,7 +261,7 @@ PARAMS: tuple[Param, ...] = (
        "manager (./rehab session, or the lifecycle_msgs services ~/change_state)", _ALL, scenario=False),
     _p("graph.max_missed_fraction", "double", 0.01, "",
        "Real time: a session whose plant missed more than this fraction of its trials' deadlines fails (as one "
-       "with a stale step or a protective stop does), its figures in the verdict", (PLANT,),
+       "with a stale step or a protective stop does), its figures in the verdict", (ROBOT_SIM,),
        lo=0.0, hi=1.0, scenario=False),
     _p("graph.extra_publishers", "int", 0, "",
        "Publishers beyond the graph's own that may reach one of a node's inputs (inside the graph's partition: their "
@@ -269,19 +269,19 @@ PARAMS: tuple[Param, ...] = (
        "1 for a test harness that injects inputs (README: trust on the graph)", _ALL, lo=0, hi=100, scenario=False),
     _p("graph.state_subscribers", "int", 1, "",
        "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
-       "recorder: a session sets it)", (PLANT,), lo=0, hi=1000, scenario=False),
+       "recorder: a session sets it)", (ROBOT_SIM,), lo=0, hi=1000, scenario=False),
     _p("graph.observers", "int", 0, "",
        "Passive subscribers outside the graph (session supervisor, recorder) that must see trial_event and "
        "trial_summary: the plant starts only once they subscribe, and every node lingers at the end until "
        "they have acknowledged its messages (a session sets it)", _ALL, lo=0, hi=100, scenario=False),
     _p("graph.recorders", "int", 0, "",
        "Recorders that must be subscribed to /clock (volatile: no history to catch up from) before the "
-       "plant starts (a session sets it)", (PLANT,), lo=0, hi=100, scenario=False),
+       "plant starts (a session sets it)", (ROBOT_SIM,), lo=0, hi=100, scenario=False),
     _p("graph.linger", "double", 5.0, "s",
        "Longest wall time a node waits after the session for its messages to be acknowledged", _ALL,
        lo=0.0, hi=600.0, scenario=False),
     _p("graph.start_delay", "double", 0.0, "s",
-       "Wall time the plant waits after every input has a publisher before the first step", (PLANT,),
+       "Wall time the plant waits after every input has a publisher before the first step", (ROBOT_SIM,),
        lo=0.0, hi=60.0, scenario=False),
     # -- the watchdogs: one group, one meaning per value (each names who acts on it and how) --------
     _p("watchdog.input_timeout", "double", 10.0, "s",
@@ -292,12 +292,12 @@ PARAMS: tuple[Param, ...] = (
        lo=0.0, hi=3600.0, lo_open=True, scenario=False),
     _p("watchdog.command_timeout", "double", 0.02, "s",
        "Real time: no new torque command for this long (in the plant's own steps, and in time) is stale, and the plant "
-       "latches its protective stop", (PLANT,),
+       "latches its protective stop", (ROBOT_SIM,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False),
     _p("watchdog.patient_timeout", "double", 0.2, "s",
        "Real time: no patient input for this long in a trial, once they flowed (in the plant's own steps, and in "
        "time), is the emulated patient lost: the plant latches its protective stop (a live emulator was seen "
-       "silent for 109 ms on a loaded machine)", (PLANT,),
+       "silent for 109 ms on a loaded machine)", (ROBOT_SIM,),
        lo=0.0, hi=60.0, lo_open=True, scenario=False),
     _p("watchdog.state_timeout", "double", 0.05, "s",
        "Real time: the controller latches its protective stop (and an automatic session fails) when no state, or "

@@ -8,11 +8,11 @@ import math
 from dataclasses import dataclass
 
 #: Node names, as in the scenario YAML sections and on the graph.
-PLANT, OBSERVER, CONTROLLER, PATIENT, RECORDER, VIEW = (
+ROBOT_SIM, OBSERVER, CONTROLLER, PATIENT, RECORDER, VIEW = (
     "robot_sim", "force_observer", "aan_controller", "patient_emulator", "bag_recorder", "live_view")
-ALL_CORE = (PLANT, OBSERVER, CONTROLLER, PATIENT)
+ALL_CORE = (ROBOT_SIM, OBSERVER, CONTROLLER, PATIENT)
 #: the nodes that hold the robot model
-MODEL = (PLANT, OBSERVER, CONTROLLER)
+MODEL = (ROBOT_SIM, OBSERVER, CONTROLLER)
 
 
 @dataclass(frozen=True)

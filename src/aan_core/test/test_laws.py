@@ -198,7 +198,7 @@ def test_a_diverging_plant_is_the_plants_error_not_the_laws():
     """dt = 25 ms makes paper-3.1a diverge: K grows with the state past 1e200 (finite, PSD), and its test on
     K scaled by its largest entry cannot overflow; the run ends with the plant's DivergenceError."""
     from aan_core.offline import simulate
-    from aan_core.plant import DivergenceError
+    from aan_core.robot_sim import DivergenceError
     sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025})
     with pytest.raises(DivergenceError):
         simulate(sc)

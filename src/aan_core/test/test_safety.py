@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from aan_core import scenario
-from aan_core.plant import Plant
+from aan_core.robot_sim import RobotSim
 from aan_core.robot import gravity, mass_matrix
 from aan_core.safety import (ProtectiveStop, StopGains, at_standstill, bumpless_pose, follow, reach, sampled_loop,
                              for_sampled_loop, stop_torque)
@@ -25,7 +25,7 @@ GAINS = StopGains.from_values(SC.values, SC.values["limits.torque"])
 def _run(q0, dq0, push, seconds: float, gains=GAINS, dt=SC.dt):
     """Stop engaged at (q0, dq0) with the patient pushing ``push`` (N·m) throughout; returns the
     states and torques of every step."""
-    plant = Plant(SC.robot, q0, dq0, dt, 1e9)
+    plant = RobotSim(SC.robot, q0, dq0, dt, 1e9)
     stop = ProtectiveStop(plant.link, gains)
     stop.engage("test", plant.q, 0)
     qs, dqs, taus = [], [], []
@@ -63,14 +63,14 @@ def test_the_command_stays_within_its_torque_limit():
 
 def test_zero_torque_is_not_a_stop_on_this_robot():
     """What the plant did before: zero torque lets gravity and the push run the finger away."""
-    plant = Plant(SC.robot, (0.4, 0.9), (0.0, 0.0), SC.dt, 1e9)
+    plant = RobotSim(SC.robot, (0.4, 0.9), (0.0, 0.0), SC.dt, 1e9)
     for _ in range(round(1.0 / SC.dt)):
         plant.step((0.0, 0.0), (10.0, 0.0))
     assert not at_standstill(GAINS, plant.dq)
 
 
 def test_the_latch_keeps_its_first_reason_and_pose_until_reset():
-    stop = ProtectiveStop(Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link, GAINS)
+    stop = ProtectiveStop(RobotSim(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link, GAINS)
     assert not stop.engaged and stop.figures()["protective_stop"] is False
     assert stop.engage("stale command", (0.1, 0.2), 5)
     assert not stop.engage("e-stop", (0.5, 0.5), 6)
@@ -78,7 +78,7 @@ def test_the_latch_keeps_its_first_reason_and_pose_until_reset():
     assert stop.reset() == "stale command" and not stop.engaged
     assert stop.engage("e-stop", (0.5, 0.5), 7) and stop.count == 2
     # the torque of the latched pose is the closed form's: G(q) + K (q_s − q) − D dq
-    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    link = RobotSim(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
     q, dq = (0.3, 0.6), (0.1, -0.2)
     g = gravity(link, *q)
     want = [g[j] + GAINS.stiffness[j] * (0.5 - q[j]) - GAINS.damping[j] * dq[j] for j in range(2)]
@@ -114,7 +114,7 @@ def _stop_at_speed(dt, dq0, limit, fixed_pose=False, seconds=3.0):
     computed once per step of ``dt`` and held over it; ``fixed_pose``: the pose where it engaged,
     never following (the hold before the follow rule). Returns states and the stop."""
     gains = StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity, (limit, limit))
-    plant = Plant(SC.robot, (0.3, 0.2), dq0, dt, 1e9)
+    plant = RobotSim(SC.robot, (0.3, 0.2), dq0, dt, 1e9)
     stop = ProtectiveStop(plant.link, gains)
     stop.engage("fault at speed", plant.q, 0)
     pose, qs, dqs = stop.pose, [], []
@@ -178,7 +178,7 @@ def test_a_push_beyond_half_the_actuator_is_held_at_the_closed_forms_pose(limit,
 def test_the_sampled_loop_bound_against_its_closed_form():
     """For D = d I, λmax(M⁻¹D) = d / λmin(M), λmin of the 2×2 M(q2) in closed form, smallest at q2 = 0
     (cos q2 = 1) for this robot; K likewise."""
-    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    link = RobotSim(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
     m11, m12, m22 = mass_matrix(link, 0.0)
     lmin = 0.5 * (m11 + m22 - math.sqrt((m11 - m22) ** 2 + 4 * m12 ** 2))
     gains = StopGains((300.0, 300.0), (7.0, 7.0), 0.05, (100.0, 100.0))
@@ -187,7 +187,7 @@ def test_the_sampled_loop_bound_against_its_closed_form():
 
 
 def test_gains_the_sampled_loop_cannot_carry_are_lowered_to_its_bound_and_said():
-    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    link = RobotSim(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
     for dt in (0.001, 0.002, 0.004, 0.0064):          # the shipped gains, at every step this project runs
         assert for_sampled_loop(link, GAINS, dt) == (GAINS, None)
     gains, note = for_sampled_loop(link, GAINS, 0.01)
@@ -202,10 +202,10 @@ def test_gains_the_sampled_loop_cannot_carry_are_lowered_to_its_bound_and_said()
 def test_at_a_coarse_step_the_lowered_hold_still_stops_a_fast_robot():
     """At dt = 10 ms (the shipped damping 1.54 times what that step carries), lowered: energy only out, and
     standstill."""
-    link = Plant(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
+    link = RobotSim(SC.robot, (0, 0), (0, 0), SC.dt, 1e9).link
     gains, _ = for_sampled_loop(link, StopGains(GAINS.stiffness, GAINS.damping, GAINS.standstill_velocity,
                                                 (2000.0, 2000.0)), 0.01)
-    plant = Plant(SC.robot, (0.3, 0.2), (0.0, 40.0), 0.01, 1e9)
+    plant = RobotSim(SC.robot, (0.3, 0.2), (0.0, 40.0), 0.01, 1e9)
     stop = ProtectiveStop(plant.link, gains)
     stop.engage("coarse", plant.q, 0)
     e0, e = _kinetic(link, np.array([plant.q]), np.array([plant.dq]))[0], []

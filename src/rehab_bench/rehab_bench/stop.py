@@ -15,7 +15,7 @@ import json
 import numpy as np
 
 from aan_core import scenario
-from aan_core.plant import Plant
+from aan_core.robot_sim import RobotSim
 from aan_core.robot import mass_matrix
 from aan_core.safety import ProtectiveStop, StopGains, sampled_loop, stop_torque
 
@@ -32,7 +32,7 @@ def kinetic(link, q, dq) -> float:
 
 def engaged_at_speed(robot, gains: StopGains, dt: float, dq0, seconds: float, follow: bool = True) -> dict:
     """The stop engaged at ``START`` with ``dq0`` (rad/s); the figures of the run."""
-    plant = Plant(robot, START, dq0, dt, 1e9)
+    plant = RobotSim(robot, START, dq0, dt, 1e9)
     stop = ProtectiveStop(plant.link, gains)
     stop.engage("perf stop", plant.q, 0)
     pose, e0 = stop.pose, kinetic(plant.link, plant.q, plant.dq)
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
                       f"{fmt(new['peak_energy_ratio'], '6.3f')} {fmt(new['standstill_s'], '6.3f')} "
                       f"| {'':18} {fmt(old['peak_speed'], '6.1f')} {fmt(old['peak_energy_ratio'], '6.3f')} "
                       f"{fmt(old['standstill_s'], '6.3f')}")
-    bounds = {f"{dt * 1e3:g} ms": sampled_loop(Plant(sc.robot, START, (0, 0), dt, 1e9).link,
+    bounds = {f"{dt * 1e3:g} ms": sampled_loop(RobotSim(sc.robot, START, (0, 0), dt, 1e9).link,
                                                StopGains.from_values(sc.values, 2000.0), dt) for dt in STEPS}
     print("sampled-loop figures of the shipped gains (dt·λmax(M⁻¹D), dt²·λmax(M⁻¹K); each at most 1): "
           + ", ".join(f"{k}: {d:.3f}, {s:.4f}" for k, (d, s) in bounds.items()))

@@ -9,11 +9,11 @@ from aan_controller import controller_node, observer_node
 from aan_core import params as P
 from patient_emulator import patient_node
 from rehab_runtime import runner
-from robot_sim_node import plant_node
+from robot_sim_node import robot_sim
 
 #: the node registry: graph node name → its factory (:class:`rehab_runtime.base.ByMode`: called with a
 #: Node's keyword arguments, it builds the class of the node's graph.mode), in the order a graph is built
-REGISTRY = {P.PLANT: plant_node.NODE, P.OBSERVER: observer_node.NODE, P.CONTROLLER: controller_node.NODE,
+REGISTRY = {P.ROBOT_SIM: robot_sim.NODE, P.OBSERVER: observer_node.NODE, P.CONTROLLER: controller_node.NODE,
             P.PATIENT: patient_node.NODE}
 NODES = tuple(REGISTRY)
 

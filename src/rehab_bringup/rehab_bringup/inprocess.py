@@ -30,7 +30,7 @@ def build_graph(sc: Scenario, *, context, extra: dict | None = None, nodes=graph
                 namespace: str = "") -> dict:
     """Create the named graph nodes (default: all four) on ``context``, each of the class of the
     scenario's ``graph.mode`` (``extra``'s if given: :data:`graph.REGISTRY`'s factories); returns ``{name: node}``."""
-    extra = {"graph.state_subscribers": sum(1 for n in nodes if n != P.PLANT)} | dict(extra or {})
+    extra = {"graph.state_subscribers": sum(1 for n in nodes if n != P.ROBOT_SIM)} | dict(extra or {})
     out = {}
     try:
         for name in nodes:
@@ -45,7 +45,7 @@ def build_graph(sc: Scenario, *, context, extra: dict | None = None, nodes=graph
 
 def summary(sc: Scenario, nodes: dict, mode: str) -> dict:
     """The ``./rehab offline --json`` summary from the controller node's per-trial summaries."""
-    ctl, plant = nodes[P.CONTROLLER], nodes[P.PLANT]
+    ctl, plant = nodes[P.CONTROLLER], nodes[P.ROBOT_SIM]
     return {"scenario": sc.name, "mode": mode, "dt": sc.dt, "trial_period": sc.trial_period,
             "changed_from_preset": sc.changed_from_preset(),
             "saturated_steps": plant.saturated_steps, "trials": list(ctl.summaries)}
@@ -72,7 +72,7 @@ def run_graph(sc: Scenario, *, context=None, extra: dict | None = None, timeout:
         if code != 0:
             errors = "; ".join(f"{k}: {n.error}" for k, n in nodes.items() if n.error)
             raise RuntimeError(f"graph failed: {errors}")
-        return summary(sc, nodes, nodes[P.PLANT].mode)
+        return summary(sc, nodes, nodes[P.ROBOT_SIM].mode)
     finally:
         teardown(ex, list(nodes.values()))
         if own:

@@ -22,7 +22,7 @@ from .errors import NoAnswer, SessionError
 from .states import refused
 
 #: the order in which the nodes are configured and activated (deactivated in reverse)
-ACTIVATE_ORDER = (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.PLANT)
+ACTIVATE_ORDER = (P.OBSERVER, P.PATIENT, P.CONTROLLER, P.ROBOT_SIM)
 #: s a node's refusal may take to reach /diagnostics after its answer
 REASON_WAIT_S = 2.0
 #: s a transition's answer is awaited before the node's state is asked (an answer can be lost)

@@ -105,7 +105,7 @@ def realtime_verdict(sc, res: dict, ns: str = "", priority: int | None = None) -
     when the plant missed more than ``graph.max_missed_fraction`` of its trials' deadlines, any
     step of a trial went stale, a protective stop engaged anywhere, or a node fell silent (its
     periodic diagnostics paused for more than ``supervisor.SILENT_S``); ``ns``: the robot's namespace."""
-    plant = res["nodes"].get(f"{ns}/{P.PLANT}", {})
+    plant = res["nodes"].get(f"{ns}/{P.ROBOT_SIM}", {})
     limit = sc.values["graph.max_missed_fraction"]
     reasons = []
     frac = plant.get("missed_fraction")

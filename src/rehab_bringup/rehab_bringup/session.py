@@ -248,7 +248,7 @@ def _main_one(a, hosts: str | None) -> int:
 def _print_result(res: dict, mode: str) -> None:
     print(report.table(res))
     if mode == "realtime":
-        plant = res["nodes"].get(f"{res['namespace'].rstrip('/')}/{P.PLANT}", {})
+        plant = res["nodes"].get(f"{res['namespace'].rstrip('/')}/{P.ROBOT_SIM}", {})
         keys = ("trial_steps", "missed", "missed_fraction", "overruns", "stale_steps", "latency_ms_p50", "latency_ms_p99")
         print("real time (the trials' steps):", json.dumps({k: plant.get(k) for k in keys}))
     elif res.get("session_end"):

@@ -61,8 +61,8 @@ TRANSITION_EVENTS = {f"{n}/transition_event": "lifecycle_msgs/msg/TransitionEven
 
 #: the graph's own publishers of each graph topic (node names): anyone else is a stranger on the graph
 PUBLISHERS = {
-    JOINT_STATES: (P.PLANT,), INTERACTION: (P.PLANT,), HANDLE_WRENCH: (P.PLANT,), TRIAL_EVENT: (P.PLANT, P.CONTROLLER),
-    CLOCK: (P.PLANT,), PATIENT_TORQUE: (P.PATIENT,), PATIENT_WRENCH: (P.PATIENT,), ESTIMATE: (P.OBSERVER,),
+    JOINT_STATES: (P.ROBOT_SIM,), INTERACTION: (P.ROBOT_SIM,), HANDLE_WRENCH: (P.ROBOT_SIM,), TRIAL_EVENT: (P.ROBOT_SIM, P.CONTROLLER),
+    CLOCK: (P.ROBOT_SIM,), PATIENT_TORQUE: (P.PATIENT,), PATIENT_WRENCH: (P.PATIENT,), ESTIMATE: (P.OBSERVER,),
     COMMAND: (P.CONTROLLER,), COMMANDS: (P.CONTROLLER,), TRIAL_STATUS: (P.CONTROLLER,), STIFFNESS: (P.CONTROLLER,), TRIAL_SUMMARY: (P.CONTROLLER,), DIAGNOSTICS: P.ALL_CORE,
     SAFETY_EVENT: P.ALL_CORE,
 }
@@ -71,7 +71,7 @@ PUBLISHERS = {
 #: session is a forgery's or another graph's
 GRAPH_NAMES = (TRIAL_SUMMARY, TRIAL_EVENT, TRIAL_STATUS, SAFETY_EVENT, COMMAND, ESTIMATE, PATIENT_TORQUE, PATIENT_WRENCH)
 #: of those, the publisher that is the graph's own only in one graph.mode (the other's stays silent)
-MODE_PUBLISHERS = {TRIAL_EVENT: {"lockstep": (P.PLANT,), "realtime": (P.CONTROLLER,)}}
+MODE_PUBLISHERS = {TRIAL_EVENT: {"lockstep": (P.ROBOT_SIM,), "realtime": (P.CONTROLLER,)}}
 
 
 def own_publishers(topic: str, mode: str | None = None) -> tuple:

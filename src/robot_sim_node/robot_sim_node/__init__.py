@@ -1,1 +1,1 @@
-"""Plant simulator node: the paper's two-link finger robot, RK4, owns simulated time."""
+"""Robot simulator node (the plant): the paper's two-link finger robot, RK4, owns simulated time."""

@@ -1,4 +1,4 @@
-"""What the plant's two classes share (:class:`RobotSimNode`): the robot (the core's RK4 :class:`Plant`),
+"""What the plant's two classes share (:class:`RobotSimNode`): the robot (the core's RK4 :class:`~aan_core.robot_sim.RobotSim`),
 its outputs, the patient's inputs and their checks, the protective stop, and the start once every reader
 is matched."""
 from __future__ import annotations
@@ -10,7 +10,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 
 from aan_core import params as P
-from aan_core.plant import Plant, implausible_handle_force, implausible_patient_torque
+from aan_core.robot_sim import RobotSim, implausible_handle_force, implausible_patient_torque
 from rehab_runtime import msgs, topics
 from rehab_runtime.base import GraphNode
 from rehab_runtime.robot_safety import RobotSafety
@@ -18,18 +18,18 @@ from rehab_runtime.robot_safety import RobotSafety
 
 class RobotSimNode(RobotSafety, GraphNode):
     """The plant, either mode's: :class:`lockstep_robot_sim.LockstepRobotSim` or
-    :class:`realtime_robot_sim.RealtimeRobotSim` (``plant_node.NODE`` picks by ``graph.mode``)."""
+    :class:`realtime_robot_sim.RealtimeRobotSim` (``robot_sim.NODE`` picks by ``graph.mode``)."""
 
     timeout_factor = 1.0
     observed_topics = (topics.DIAGNOSTICS, topics.TRIAL_EVENT,)
 
     def __init__(self, **kwargs):
-        super().__init__(P.PLANT, **kwargs)
+        super().__init__(P.ROBOT_SIM, **kwargs)
 
     def configure(self):
         sc = self.scenario
         q0, dq0 = sc.initial_state
-        self.plant = Plant(sc.robot, q0, dq0, sc.dt, self.values["limits.torque"])
+        self.plant = RobotSim(sc.robot, q0, dq0, sc.dt, self.values["limits.torque"])
         self.make_stop(self.plant.link, self.values["limits.torque"], self.scenario.dt)
         self.stop_steps = 0              # steps under the protective stop (real time counts them)
         self.reset_each_trial = sc["reset_each_trial"]

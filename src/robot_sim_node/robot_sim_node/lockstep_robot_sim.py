@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from rehab_interfaces.msg import TrialEvent
 
-from aan_core.plant import DivergenceError, check_finite, integrates_at
+from aan_core.robot_sim import DivergenceError, check_finite, integrates_at
 from rehab_runtime import msgs, topics, typed
 from rehab_runtime.base import LockstepNode
 

@@ -20,7 +20,7 @@ from std_msgs.msg import Float64MultiArray
 from rehab_interfaces.msg import TrialEvent
 
 from aan_core.metrics import nearest_rank
-from aan_core.plant import DivergenceError, check_finite
+from aan_core.robot_sim import DivergenceError, check_finite
 from aan_core.safety import stop_torque
 from rehab_runtime import msgs, topics, trust
 from rehab_runtime.base import RealtimeNode

@@ -43,7 +43,7 @@ def integrates_at(j: int, N: int, reset_each_trial: bool) -> bool:
     return j < N or not reset_each_trial
 
 
-class Plant:
+class RobotSim:
     """The robot with its actuator: saturation at ``limits.torque``, RK4 with the torque held.
 
     ``q``, ``dq``: joint angles (rad) and velocities (rad/s), 2-tuples of floats or (B,) arrays.

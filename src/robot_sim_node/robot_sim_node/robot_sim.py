@@ -14,7 +14,7 @@ from .lockstep_robot_sim import LockstepRobotSim
 from .realtime_robot_sim import RealtimeRobotSim
 
 #: the plant node's factory: the class of its graph.mode
-NODE = ByMode(P.PLANT, LockstepRobotSim, RealtimeRobotSim)
+NODE = ByMode(P.ROBOT_SIM, LockstepRobotSim, RealtimeRobotSim)
 
 
 def main(args=None):
