@@ -23,6 +23,7 @@ from aan_core import scenario as S
 from rehab_bag import bagtool, check, mcap_bag, recorder
 from rehab_bag.mcap_bag import BagWriter
 from rehab_runtime import msgs, topics, typed
+from rehab_runtime import settings as graph_settings
 
 from helpers import cdr, legacy_stiffness, legacy_status, read_mcap, read_rosbags, type_name
 
@@ -34,7 +35,7 @@ T0 = 1_700_000_000_000_000_000      # ns: log times of the synthetic bags start 
 @pytest.fixture(scope="module")
 def run():
     """A short compensated-law run (it uses the observer, so every topic matters), every tick traced."""
-    sc = S.load("paper-3.3", {"dt": 0.01, "trial_period": 0.5, "trials": 2, "graph.mode": "lockstep"})
+    sc = graph_settings.load("paper-3.3", {"dt": 0.01, "trial_period": 0.5, "trials": 2, "graph.mode": "lockstep"})
     return sc, offline.simulate(sc, traces=True, trace_stride=1)
 
 
@@ -117,7 +118,7 @@ def test_the_recorded_scenario_reads_back_as_the_scenario(tmp_path):
     """The recorder's ``rehab_scenario`` record, written into a bag, is read back by the bag tools
     as the very scenario (every resolved value), overrides included; one that does not validate is
     stored as given, with the reason."""
-    sc = S.load("paper-3.2", {"controller.gamma": 0.02, "initial.q": [2.5, 1.0], "trials": 3})
+    sc = graph_settings.load("paper-3.2", {"controller.gamma": 0.02, "initial.q": [2.5, 1.0], "trials": 3})
     path = tmp_path / "scenario.mcap"
     with BagWriter(path) as w:
         w.add_metadata(mcap_bag.SCENARIO_RECORD, recorder.scenario_record(sc.name, dict(sc.values)))

@@ -24,7 +24,7 @@ from aan_core.robot_sim import DivergenceError
 from rehab_bench import callbacks as bench_callbacks
 from rehab_bench import ring
 from rehab_bringup import graph, inprocess
-from rehab_runtime import msgs, runner, topics, typed
+from rehab_runtime import msgs, runner, settings, topics, typed
 
 from helpers import SHORT, assert_equal_to_offline, wait_until
 
@@ -192,7 +192,7 @@ def test_parameters_are_refused_at_set_time_with_the_reason(ros):
                         ("limits.torque", 0.001), ("protective_stop.velocity", 1e4)):
         r = plant.set_parameters([Parameter(name, value=value)])[0]
         assert not r.successful and "read-only" in r.reason, (name, r.reason)
-    assert plant.command_timeout == 0.02 and plant.patient_timeout == sc.values["watchdog.patient_timeout"]
+    assert plant.command_timeout == 0.02 and plant.patient_timeout == settings.BY_NAME["watchdog.patient_timeout"].default
     assert plant.get_parameter("limits.torque").value == sc.values["limits.torque"]
     d = plant.describe_parameter("limits.torque")
     assert "N" in d.description and d.floating_point_range

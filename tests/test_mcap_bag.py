@@ -21,10 +21,9 @@ from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import Reader
 
-from aan_core import params as P
 from rehab_bag import mcap_bag
 from rehab_bag.mcap_bag import BagWriter
-from rehab_runtime import msgs, topics, typed
+from rehab_runtime import msgs, settings, topics, typed
 
 from helpers import cdr, plain, read_mcap, read_rosbags, sample_messages, type_name
 
@@ -111,12 +110,12 @@ def test_type_hash_from_json(t):
 # Round trips through both readers
 # ------------------------------------------------------------------------------------------------
 
-RECORDER_COMPRESSIONS = next(p for p in P.RECORDER_PARAMS if p.name == "compression").choices
+RECORDER_COMPRESSIONS = next(p for p in settings.RECORDER_PARAMS if p.name == "compression").choices
 
 
 def test_the_recorders_default_chunk_size_is_rosbag2s():
     """The recorder's schema default and BagWriter's are rosbag2's chunk size, 768 KiB."""
-    spec = next(p for p in P.RECORDER_PARAMS if p.name == "chunk_size")
+    spec = next(p for p in settings.RECORDER_PARAMS if p.name == "chunk_size")
     assert spec.default == mcap_bag.DEFAULT_CHUNK_SIZE == 768 * 1024
 
 

@@ -22,10 +22,9 @@ from mcap_ros2.decoder import DecoderFactory
 from rehab_interfaces.msg import SafetyEvent, TrialStatus
 
 from aan_core import params as P
-from aan_core import scenario
 from rehab_bringup import processes, session
 from rehab_bringup.errors import GraphFault, SessionError
-from rehab_runtime import msgs, topics, typed
+from rehab_runtime import msgs, settings, topics, typed
 
 from helpers import gravity, wait_until
 
@@ -125,7 +124,7 @@ def _stopped_first(bag, before_ns: float):
 
 @pytest.mark.parametrize("exe, sig", CASES, ids=[f"{e}-{s.name}" for e, s in CASES])
 def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig, rerun):
-    sc = scenario.load("paper-3.1a", OVER)
+    sc = settings.load("paper-3.1a", OVER)
     # This shared machine can stall a process for 100-200 ms on its own: the graph then stops, naming the
     # stale input, before the test has lost anything. Such a run tests nothing of the fault, so it is
     # run again (the stop it made must name a stale input), at most three times.

@@ -29,13 +29,12 @@ from rclpy.time import Time
 
 from aan_core import offline
 from aan_core import params as P
-from aan_core import scenario
 from aan_core.robot import gravity, link_constants, rk4_step
 from aan_controller.realtime_controller import RealtimeController
 from robot_sim_node.realtime_robot_sim import RealtimeRobotSim
 from rehab_bench import delay
 from rehab_bringup import inprocess
-from rehab_runtime import msgs, topics, typed
+from rehab_runtime import msgs, settings, topics, typed
 
 pytestmark = pytest.mark.ros
 
@@ -119,7 +118,7 @@ def _trials(node, sc, stall: int = 0) -> list:
 def test_the_law_runs_exactly_while_the_protocol_has_a_trial_running(ros):
     """Start, abort, start again, the session's end mid-trial: the clocked law's ``running`` and the trial
     protocol's agree after each (one owner decides, the law follows)."""
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     node = _controller(ros, sc)
     agree = lambda: node.ctl.running == node.protocol.running  # noqa: E731
     assert agree() and not node.protocol.running
@@ -138,7 +137,7 @@ def test_the_law_runs_exactly_while_the_protocol_has_a_trial_running(ros):
 def test_the_node_on_an_injected_clock_equals_the_clocked_core_to_1e_9(ros, stall):
     """On time, and with 1 or 3 commands lost at each trial start (``./rehab perf delay``'s patterns: the
     law does not forgive them), the node's trials are the ROS-free clocked controller's."""
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     got = _trials(_controller(ros, sc), sc, stall)
     want = delay.run(sc, stall=stall, stall_at="start")
     assert len(got) == len(want) == sc.trials
@@ -151,7 +150,7 @@ def test_the_node_on_an_injected_clock_equals_the_clocked_core_to_1e_9(ros, stal
 
 
 def test_a_stall_of_the_states_latches_the_stop_at_the_timeout_and_not_before(ros):
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     node = _controller(ros, sc)
     timeout_ns = round(sc.values["watchdog.state_timeout"] * 1e9)
     node.start_trial()
@@ -185,7 +184,7 @@ def test_a_stall_of_the_states_latches_the_stop_at_the_timeout_and_not_before(ro
 
 
 def test_states_too_old_from_the_future_or_out_of_order_are_refused_and_counted(ros):
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     node = _controller(ros, sc)
     max_age, max_lead = (round(sc.values[k] * 1e9) for k in ("watchdog.max_age", "watchdog.max_lead"))
     now = BASE_NS + 10**9
@@ -230,7 +229,7 @@ def _answer(node) -> None:
 
 
 def test_the_plants_command_watchdog_latches_on_steps_and_time_both_and_not_before(ros):
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     dt_ns, timeout = round(sc.dt * 1e9), sc.values["watchdog.command_timeout"]
     first = int(timeout / sc.dt + 1e-9) + 1           # the first step count past the timeout: 11 at 2 ms / 20 ms
     node = _plant(ros, sc)
@@ -261,7 +260,7 @@ def test_the_plants_command_watchdog_latches_on_steps_and_time_both_and_not_befo
 
 
 def test_a_deadline_is_missed_when_no_answer_is_in_by_the_next_step_counted_in_trials_only(ros):
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     dt_ns = round(sc.dt * 1e9)
     node = _plant(ros, sc)
     for _ in range(3):                                 # before any trial: not counted, answered or not
@@ -283,7 +282,7 @@ def test_commands_that_arrive_on_time_but_answer_old_states_latch_the_stop(ros):
     """A controller working through a backlog (after a stall of its process) sends a command every step,
     each answering a state long past: stale by the age of the state it answers, by both the plant's steps
     and time, not by its arrival; an answer one state old is not."""
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     dt_ns, timeout = round(sc.dt * 1e9), sc.values["watchdog.command_timeout"]
     behind = int(timeout / sc.dt + 1e-9)              # states behind: 10 at 2 ms / 20 ms, at the bound
     node = _plant(ros, sc)
@@ -322,7 +321,7 @@ def _runaway(ros, dt: float, rng, over=None, behind_s: float | None = None):
     states 10-40 ms old, one command per step, as a stalled controller's backlog does. Returns the
     largest joint speed after the controller's fault and the seconds from it to standstill (None: none
     within 3 s), and the node."""
-    sc = scenario.load("paper-3.1a", {**SC, "dt": dt, "metrics.sample_period": 0.02})
+    sc = settings.load("paper-3.1a", {**SC, "dt": dt, "metrics.sample_period": 0.02})
     node = _plant(ros, sc, **(over or {}))
     trace = []
     _keep(node.pub_state, trace, lambda m: (m.header.stamp, tuple(m.position), tuple(m.velocity)))
@@ -444,7 +443,7 @@ def test_the_observer_on_jittered_stamps_equals_the_core_observer_and_finds_the_
     """States stamped at dt ± 30 % (a driver's jitter), one lost: every estimate equals the core's
     ForceObserver stepped over the same stamps to 1e-12, and after a second it is the patient's constant
     push (independent truth: the torque the test applied), within 2 %."""
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     states = _driven_robot(sc, 1000, np.random.default_rng(5), lost={400})
     node = _observer(ros, sc)
     _feed(node, states)
@@ -460,7 +459,7 @@ def test_the_observer_restarts_on_a_gap_past_max_age_and_at_a_trial_start_and_re
     """A gap in the states longer than watchdog.max_age restarts the momentum (counted as a gap), as the
     first state at or after a trial start's t0 does (not counted); each estimate equals the core's with
     those restarts, to 1e-12; a state stamped before the last one is refused and counted."""
-    sc = scenario.load("paper-3.1a", SC)
+    sc = settings.load("paper-3.1a", SC)
     states = _driven_robot(sc, 300, np.random.default_rng(6))
     node = _observer(ros, sc)
     gap = round(sc.values["watchdog.max_age"] / sc.dt) + 5        # states lost for longer than max_age
@@ -505,7 +504,7 @@ def test_the_patient_on_jittered_stamps_gives_the_papers_triangle_at_each_states
     """Sect. 3.2's triangle patient: at each state stamped in a trial, the torque of the phase since that
     trial's t0 (the closed form, to 1e-12), at dt ± 30 % stamps; before t0, between trials and after an
     abort, the profile of the trial to come at phase 0 (an abort does not advance it)."""
-    sc = scenario.load("paper-3.2", SC)
+    sc = settings.load("paper-3.2", SC)
     node = _patient(ros, sc)
     rng, dt_ns, T = np.random.default_rng(8), round(sc.dt * 1e9), sc.trial_period
     ns = BASE_NS

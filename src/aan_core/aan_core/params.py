@@ -1,4 +1,4 @@
-"""The one schema of every scenario and node parameter: name, type, unit, range, meaning, nodes.
+"""The experiment's schema: every parameter of a scenario (name, type, unit, range, meaning, nodes).
 
 The nodes declare their ROS parameters from it (with a ``ParameterDescriptor``), the scenario loader
 validates YAML files against it, the core's dataclasses (``TwoLinkParams``, ``ControllerParams``,
@@ -6,14 +6,16 @@ validates YAML files against it, the core's dataclasses (``TwoLinkParams``, ``Co
 batch runner its structural keys (``Param.structural``), and the documentation's parameter tables are
 generated from it. Names are ROS parameter names (``robot.m1`` is ``robot: {m1: ...}`` in a parameter file).
 Most parameters are declared here; the robot model's in :mod:`robot` and each control law's in its own
-module of :mod:`laws` (whose names are ``controller.law``'s choices). :data:`RECORDER_PARAMS` are the bag
-recorder's own settings, apart from the scenario's :data:`PARAMS`.
+module of :mod:`laws` (whose names are ``controller.law``'s choices). The settings of a deployment (the
+graph's mode, watchdogs, trial manager, recorder, live view) are not the experiment's: the ROS graph
+declares them (``rehab_runtime.settings``) and extends :data:`CORE` with them; ``nodes`` names the
+sections of a scenario file (a ROS 2 parameter file: one per node of the graph).
 """
 from __future__ import annotations
 
 from .laws import LAWS, law_params
 from .robot import ROBOT_PARAMS
-from .schema import ALL_CORE, CONTROLLER, MODEL, OBSERVER, PATIENT, ROBOT_SIM, RECORDER, VIEW, Param  # noqa: F401
+from .schema import ALL_CORE, CONTROLLER, MODEL, OBSERVER, PATIENT, ROBOT_SIM, Param, Schema  # noqa: F401
 from .schema import param as _p
 
 _ALL = ALL_CORE
@@ -224,91 +226,6 @@ PARAMS: tuple[Param, ...] = (
     _p("patient.handle_force", "double_array", (0.0, 0.0), "N",
        "Constant force on the fingertip handle in the base frame (mapped to joints by J^T)", (PATIENT,),
        length=2, lo=-1e4, hi=1e4),
-    # --- runtime (deployment) settings, not part of the experiment's numbers ---
-    _p("graph.mode", "string", "lockstep", "",
-       "lockstep: the plant steps when every input of the step has arrived (deterministic, equal to offline); "
-       "realtime: the deployment mode: time by the node clock (phase = time since the trial started), trials "
-       "started and ended by the trial manager, the latest inputs used", _ALL,
-       choices=("lockstep", "realtime"), scenario=False),
-    _p("inputs.reliability", "string", "best_effort", "",
-       "Real time: reliability of the subscriptions to the robot's topics (volatile, depth 10); best_effort "
-       "matches both reliable and best-effort (sensor-data) publishers", _ALL,
-       choices=("best_effort", "reliable"), scenario=False),
-    _p("interaction_factor.measured_source", "string", "joint_torque", "",
-       "The sensor behind a measured interaction torque: joint_torque (JointState effort on interaction_torque) "
-       "or handle_wrench (the handle F/T sensor's WrenchStamped, force in the base frame, mapped by J^T(q); "
-       "real time only)", (CONTROLLER,), choices=("joint_torque", "handle_wrench"), scenario=False),
-    _p("command.shape", "string", "joint_state", "",
-       "Torque command shape: joint_state (JointState effort on torque_command) or float64_multi_array "
-       "(std_msgs/Float64MultiArray on commands, in joint_names order: a ros2_control JointGroupEffortController; "
-       "real time only)", (ROBOT_SIM, CONTROLLER), choices=("joint_state", "float64_multi_array"), scenario=False),
-    _p("trial_manager.auto", "bool", True, "",
-       "Real time: the controller runs the scenario's trials back to back and then ends the session; false: "
-       "trials start on the start_trial service and the session ends on end_session only", (CONTROLLER,),
-       scenario=False),
-    _p("trial_manager.rest", "double", 0.2, "s",
-       "Real time, auto: time between the end of a trial and the start of the next (the robot's return to the "
-       "start pose)", (CONTROLLER,), lo=0.0, hi=3600.0, scenario=False),
-    _p("trial_manager.lead", "double", 0.02, "s",
-       "Real time: a trial starts this long after it is started (trial_event start carries the instant, t0_ns), "
-       "so that the robot can return to its start pose exactly then (our plant resets at its first step from t0)",
-       (CONTROLLER,), lo=0.0, hi=10.0, scenario=False),
-    _p("trial_manager.period", "double", 0.0, "s",
-       "Real time: duration of the trials started from now on; 0 uses trial_period (takes effect at the next "
-       "trial start)", (CONTROLLER,), lo=0.0, hi=1e5, scenario=False, read_only=False),
-    _p("graph.autostart", "bool", True, "",
-       "The node configures and activates itself when it starts; false: it waits, unconfigured, for a lifecycle "
-       "manager (./rehab session, or the lifecycle_msgs services ~/change_state)", _ALL, scenario=False),
-    _p("graph.max_missed_fraction", "double", 0.01, "",
-       "Real time: a session whose plant missed more than this fraction of its trials' deadlines fails (as one "
-       "with a stale step or a protective stop does), its figures in the verdict", (ROBOT_SIM,),
-       lo=0.0, hi=1.0, scenario=False),
-    _p("graph.extra_publishers", "int", 0, "",
-       "Publishers beyond the graph's own that may reach one of a node's inputs (inside the graph's partition: their "
-       "messages count, and no message says whose it is) before the node fails naming them; 0 in a deployment, "
-       "1 for a test harness that injects inputs (README: trust on the graph)", _ALL, lo=0, hi=100, scenario=False),
-    _p("graph.state_subscribers", "int", 1, "",
-       "The plant starts once joint_states has this many subscriptions (observer, controller, patient, "
-       "recorder: a session sets it)", (ROBOT_SIM,), lo=0, hi=1000, scenario=False),
-    _p("graph.observers", "int", 0, "",
-       "Passive subscribers outside the graph (session supervisor, recorder) that must see trial_event and "
-       "trial_summary: the plant starts only once they subscribe, and every node lingers at the end until "
-       "they have acknowledged its messages (a session sets it)", _ALL, lo=0, hi=100, scenario=False),
-    _p("graph.recorders", "int", 0, "",
-       "Recorders that must be subscribed to /clock (volatile: no history to catch up from) before the "
-       "plant starts (a session sets it)", (ROBOT_SIM,), lo=0, hi=100, scenario=False),
-    _p("graph.linger", "double", 5.0, "s",
-       "Longest wall time a node waits after the session for its messages to be acknowledged", _ALL,
-       lo=0.0, hi=600.0, scenario=False),
-    _p("graph.start_delay", "double", 0.0, "s",
-       "Wall time the plant waits after every input has a publisher before the first step", (ROBOT_SIM,),
-       lo=0.0, hi=60.0, scenario=False),
-    # -- the watchdogs: one group, one meaning per value (each names who acts on it and how) --------
-    _p("watchdog.input_timeout", "double", 10.0, "s",
-       "Wall time an input a node waits for may make no progress before the node fails naming it, in either "
-       "mode: the plant waits this long, the other nodes twice as long (in lockstep the plant misses a step's "
-       "input first and names it; in real time a robot that stops publishing fails the observer, controller "
-       "and patient, after the controller's protective stop of watchdog.state_timeout)", _ALL,
-       lo=0.0, hi=3600.0, lo_open=True, scenario=False),
-    _p("watchdog.command_timeout", "double", 0.02, "s",
-       "Real time: no new torque command for this long (in the plant's own steps, and in time) is stale, and the plant "
-       "latches its protective stop", (ROBOT_SIM,),
-       lo=0.0, hi=60.0, lo_open=True, scenario=False),
-    _p("watchdog.patient_timeout", "double", 0.2, "s",
-       "Real time: no patient input for this long in a trial, once they flowed (in the plant's own steps, and in "
-       "time), is the emulated patient lost: the plant latches its protective stop (a live emulator was seen "
-       "silent for 109 ms on a loaded machine)", (ROBOT_SIM,),
-       lo=0.0, hi=60.0, lo_open=True, scenario=False),
-    _p("watchdog.state_timeout", "double", 0.05, "s",
-       "Real time: the controller latches its protective stop (and an automatic session fails) when no state, or "
-       "no estimate the law uses, has arrived for this long once they flowed; the robot's own check is "
-       "watchdog.command_timeout", (CONTROLLER,), lo=0.0, hi=3600.0, lo_open=True, scenario=False),
-    _p("watchdog.max_age", "double", 0.05, "s",
-       "Real time: a state (or sensor reading) stamped more than this before the node clock's now is rejected "
-       "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, lo_open=True, scenario=False),
-    _p("watchdog.max_lead", "double", 0.005, "s",
-       "Real time: a state stamped more than this after the node clock's now (from the future) is rejected "
-       "and counted", (OBSERVER, CONTROLLER, PATIENT), lo=0.0, hi=60.0, scenario=False),
 )
 
 #: the parameters a therapist adjusts during a session: settable at run time on the controller, taking
@@ -316,84 +233,16 @@ PARAMS: tuple[Param, ...] = (
 #: are not among them: they are fixed once a node is configured
 BETWEEN_TRIALS = tuple(p.name for p in PARAMS if p.between_trials)
 
-BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
-
-#: names the schema no longer has, and the parameter that took each one's meaning: given, they are
-#: refused naming the new one (a setting must not be ignored silently, the node then running a default)
-RENAMED = {"graph.input_timeout": "watchdog.input_timeout", "graph.command_timeout": "watchdog.command_timeout",
-           "graph.patient_timeout": "watchdog.patient_timeout", "inputs.stale_after": "watchdog.state_timeout",
-           "inputs.max_age": "watchdog.max_age", "inputs.max_lead": "watchdog.max_lead"}
-
-
-def not_in_schema(name: str) -> str:
-    """Why ``name`` is no parameter, in words: renamed (naming the new name) or unknown."""
-    new = RENAMED.get(name)
-    return f"parameter {name!r} is now {new!r}" if new else f"unknown parameter {name!r}"
-if len(BY_NAME) != len(PARAMS):     # a law declaring a core parameter's name (or two laws one name differently)
-    _twice = sorted({p.name for p in PARAMS if sum(q.name == p.name for q in PARAMS) > 1})
-    raise ImportError(f"parameter(s) declared twice in the schema: {', '.join(_twice)} (a law's parameters are "
-                      f"its own: name them <law>.<parameter>)")
-
-_REC = (RECORDER,)
-
-#: The bag recorder's own parameters (not part of a scenario: not in PARAMS, BY_NAME or defaults()).
-RECORDER_PARAMS: tuple[Param, ...] = (
-    _p("output", "string", "", "",
-       "Path of the .mcap file to write (required; must not exist yet, or be empty: a reserved name; parent "
-       "directories are created)", _REC,
-       scenario=False),
-    _p("compression", "string", "none", "", "Chunk compression (none is rosbag2's default)", _REC,
-       choices=("none", "zstd", "lz4"), scenario=False),
-    _p("chunk_size", "int", 786432, "bytes", "A chunk is closed once its uncompressed content exceeds this", _REC,
-       lo=1024, hi=1073741824, scenario=False),
-    _p("max_chunk_interval", "double", 1.0, "s",
-       "A chunk is also closed (and written to the OS) once it is this old, so a killed recorder loses at most "
-       "about this much; 0: by size only", _REC, lo=0.0, hi=3600.0, scenario=False),
-    _p("discovery_period", "double", 0.2, "s", "Period of the poll for new topics and publishers", _REC,
-       lo=0.01, hi=60.0, scenario=False),
-    _p("all_namespaces", "bool", False, "",
-       "Also record the topics discovered outside the recorder's own namespace (another robot's graph); by default "
-       "a recorder in /finger1 records /finger1/... only (in the root namespace: everything)", _REC, scenario=False),
-    _p("scenario_name", "string", "", "", "Name of the scenario stored with its parameters (e.g. paper-3.1a)", _REC,
-       scenario=False),
-    _p("robots_file", "string", "", "",
-       "A YAML file {namespace: {scenario_name, parameters}} of several robots recorded into one bag (./rehab session "
-       "--robot writes it): each robot's scenario is stored as its own rehab_scenario/<namespace> record", _REC,
-       scenario=False),
-    _p("source_timestamps", "bool", False, "",
-       "publish_time from the publisher's source timestamp (rmw message info) instead of the receive time; "
-       "needs the SingleThreadedExecutor (several times slower than the EventsExecutor)", _REC, scenario=False),
-)
-
-
-_VIEW = (VIEW,)
-VIEW_PARAMS: tuple[Param, ...] = (
-    _p("host", "string", "127.0.0.1", "", "Address the Foxglove WebSocket server listens on (0.0.0.0: every interface)",
-       _VIEW, scenario=False),
-    _p("port", "int", 8765, "", "Its TCP port (0: any free one, named in the node's log)", _VIEW, lo=0, hi=65535,
-       scenario=False),
-    _p("max_rate", "double", 100.0, "Hz", "Messages per second per topic sent to viewers at most (the rest dropped "
-       "for them, never held); 0: every message", _VIEW, lo=0.0, hi=100000.0, scenario=False),
-    _p("discovery_period", "double", 0.2, "s", "Period of the poll for new topics", _VIEW, lo=0.01, hi=60.0,
-       scenario=False),
-    _p("all_namespaces", "bool", False, "", "Also serve the topics outside the view's own namespace (another robot's)",
-       _VIEW, scenario=False),
-    _p("client_publish", "bool", False, "", "Let Foxglove clients publish to the operator topics of the view's "
-       "namespace (e_stop, safety_reset, trial_manager/command) and to nothing else", _VIEW, scenario=False),
-    _p("publish_namespaces", "string_array", (".",), "", "With client_publish: the namespaces whose operator topics "
-       "clients may publish to ('.': the view's own; a relative name is under it), e.g. [/finger1, /finger2] for a "
-       "view of several robots", _VIEW, scenario=False),
-)
-
-
-def for_node(node: str) -> tuple[Param, ...]:
-    """The parameters node ``node`` declares."""
-    return tuple(p for p in PARAMS if node in p.nodes)
-
-
-def defaults() -> dict[str, object]:
-    """Every scenario and node parameter's default, by ROS name (:data:`PARAMS` only)."""
-    return {p.name: p.default for p in PARAMS}
+#: the experiment's schema: what an offline run, a batch and a scenario file know (a deployment's
+#: own settings extend it: :meth:`schema.Schema.extended`)
+try:
+    CORE = Schema(PARAMS)
+except ValueError as _e:        # a law declaring a core parameter's name (or two laws one name differently)
+    raise ImportError(str(_e)) from None
+BY_NAME: dict[str, Param] = CORE.by_name
+for_node = CORE.for_node
+defaults = CORE.defaults
+not_in_schema = CORE.not_in_schema
 
 
 def default(name: str):
@@ -401,7 +250,8 @@ def default(name: str):
     return BY_NAME[name].default
 
 
-def _table(params) -> str:
+def table(params) -> str:
+    """A markdown table of ``params`` (the docs' parameter reference)."""
     def fmt(v):
         if isinstance(v, tuple):
             return "[" + ", ".join(fmt(x) for x in v) + "]"
@@ -420,17 +270,16 @@ def _table(params) -> str:
 
 
 def markdown_table(laws=None) -> str:
-    """The documentation's parameter reference (``python -m aan_core.params``; a test keeps them equal):
-    the table of :data:`PARAMS` but the laws' own, one table per law of ``laws`` (names; default: every law
-    of :data:`LAWS`) with its own parameters, then those of :data:`RECORDER_PARAMS` and :data:`VIEW_PARAMS`."""
+    """The experiment's parameter reference: the table of :data:`PARAMS` but the laws' own, then one
+    table per law of ``laws`` (names; default: every law of :data:`LAWS`) with its own parameters
+    (``rehab_runtime.settings.markdown_table`` adds the deployment's settings: docs/parameters.md)."""
     own = {p.name for p in law_params()}
-    parts = [_table([p for p in PARAMS if p.name not in own])]
+    parts = [table([p for p in PARAMS if p.name not in own])]
     for name in (LAWS if laws is None else laws):
         law = LAWS[name]
         parts += ["", f"Parameters of `controller.law: {name}` ({law.__module__}: {law.summary}):", "",
-                  _table(law.PARAMS) if law.PARAMS else "(none)"]
-    return "\n".join(parts + ["", "Recorder (bag_recorder) parameters:", "", _table(RECORDER_PARAMS), "",
-                              "Live view (live_view) parameters:", "", _table(VIEW_PARAMS)])
+                  table(law.PARAMS) if law.PARAMS else "(none)"]
+    return "\n".join(parts)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from .observer import ObserverParams, kalman_gain, matrix2
 from .ops import ARRAY, SCALAR
 from .patient import CLOSED_LOOP, PatientParams, peak_torque
 from .robot import TwoLinkParams
+from .schema import Schema
 from .ticks import TickGrid
 from .virtual_patient import minimum_jerk
 
@@ -101,9 +102,9 @@ def sections_of(path: str | Path) -> list[str]:
     return [str(k) for k in doc] if isinstance(doc, dict) else []
 
 
-def parse_param_file(text: str, source: str = "<scenario>") -> dict:
-    """Flat ``{name: value}`` from a ROS 2 parameter file; refuses unknown keys, misplaced ones and a
-    parameter given twice in one section."""
+def parse_param_file(text: str, source: str = "<scenario>", schema: Schema = P.CORE) -> dict:
+    """Flat ``{name: value}`` from a ROS 2 parameter file; refuses keys ``schema`` does not know, misplaced
+    ones and a parameter given twice in one section."""
     doc = load_yaml(text, source)
     if not isinstance(doc, dict):
         raise ScenarioError(f"{source}: expected '<node_name>: {{ros__parameters: ...}}' sections")
@@ -121,9 +122,9 @@ def parse_param_file(text: str, source: str = "<scenario>") -> dict:
                 raise ScenarioError(f"{source}: parameter {key!r} is given twice in section {section!r}")
             flat[key] = value
         for key, value in flat.items():
-            spec = P.BY_NAME.get(key)
+            spec = schema.by_name.get(key)
             if spec is None:
-                raise ScenarioError(f"{source}: {P.not_in_schema(key)} in section {section!r}")
+                raise ScenarioError(f"{source}: {schema.not_in_schema(key)} in section {section!r}")
             if node != "**" and node not in spec.nodes:
                 raise ScenarioError(
                     f"{source}: parameter {key!r} is read by {', '.join(spec.nodes)}, not {node!r}; "
@@ -188,10 +189,12 @@ class Reference:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated experiment. ``values`` holds every parameter by its ROS name."""
+    """A validated experiment. ``values`` holds every parameter of ``schema`` by its ROS name (the core's:
+    the experiment's; a deployment's extended one: its settings too)."""
 
     name: str
     values: dict = field(repr=False)
+    schema: Schema = field(default=P.CORE, repr=False, compare=False)
 
     def __getitem__(self, key):
         return self.values[key]
@@ -277,10 +280,10 @@ class Scenario:
         vals = dict(self.values)
         for k, v in changes.items():
             vals[k.replace("__", ".")] = v
-        return build(self.name, vals)
+        return build(self.name, vals, self.schema)
 
     def changed_from_preset(self) -> list[str] | None:
-        """The experiment's parameters (not the runtime ``graph.*`` ones) whose values differ from the
+        """The experiment's parameters (not a deployment's settings) whose values differ from the
         preset of this name, or None if the name is no preset: the paper's numbers are the preset's."""
         if self.name not in PRESETS:
             return None
@@ -298,19 +301,20 @@ def _multiple(a: float, b: float) -> bool:
     return n >= 1 and abs(n * b - a) <= 1e-9 * max(1.0, abs(a))
 
 
-def build(name: str, given: dict) -> Scenario:
-    """Validate ``given`` (ROS name → value, missing ones take defaults) into a Scenario."""
-    values = P.defaults()
+def build(name: str, given: dict, schema: Schema = P.CORE) -> Scenario:
+    """Validate ``given`` (ROS name → value of a ``schema`` parameter, missing ones take defaults) into a
+    Scenario."""
+    values = schema.defaults()
     for key, value in given.items():
-        spec = P.BY_NAME.get(key)
+        spec = schema.by_name.get(key)
         if spec is None:
-            raise ScenarioError(P.not_in_schema(key))
+            raise ScenarioError(schema.not_in_schema(key))
         try:
             values[key] = spec.validate(value)
         except ValueError as e:
             raise ScenarioError(str(e)) from None
     for key, value in list(values.items()):
-        values[key] = P.BY_NAME[key].validate(value)
+        values[key] = schema.by_name[key].validate(value)
     dt, T, sp = values["dt"], values["trial_period"], values["metrics.sample_period"]
     if not _multiple(T, dt):
         raise ScenarioError(f"parameter 'trial_period': {T!r} s is not a whole multiple of dt = {dt!r} s")
@@ -338,7 +342,7 @@ def build(name: str, given: dict) -> Scenario:
     if not lo <= w1 <= hi:
         raise ScenarioError(f"parameter 'interaction_factor.initial': {w1} must lie in [min, max] = [{lo}, {hi}]")
     try:
-        sc = Scenario(name, values)
+        sc = Scenario(name, values, schema)
         sc.robot, sc.patient, sc.observer  # noqa: B018 - validate the typed views
         _check_observer(sc)
     except ValueError as e:
@@ -391,10 +395,11 @@ def _preset(name: str) -> Scenario:
     return load(name)
 
 
-def load(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
-    """Load a preset or a parameter file, validate it, apply ``overrides`` (ROS name → value)."""
+def load(name_or_path: str | Path, overrides: dict | None = None, schema: Schema = P.CORE) -> Scenario:
+    """Load a preset or a parameter file, validate it, apply ``overrides`` (ROS name → value); the
+    parameters are ``schema``'s (default: the experiment's)."""
     path = resolve(name_or_path)
-    values = parse_param_file(path.read_text(), str(name_or_path))
+    values = parse_param_file(path.read_text(), str(name_or_path), schema)
     values.update(overrides or {})
     name = path.stem
-    return check_whole(build(name, values))
+    return check_whole(build(name, values, schema))

@@ -7,9 +7,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-#: Node names, as in the scenario YAML sections and on the graph.
-ROBOT_SIM, OBSERVER, CONTROLLER, PATIENT, RECORDER, VIEW = (
-    "robot_sim", "force_observer", "aan_controller", "patient_emulator", "bag_recorder", "live_view")
+#: The sections of a scenario file (a ROS 2 parameter file: one per node that reads the experiment), and
+#: so the names of the graph's four nodes
+ROBOT_SIM, OBSERVER, CONTROLLER, PATIENT = (
+    "robot_sim", "force_observer", "aan_controller", "patient_emulator")
 ALL_CORE = (ROBOT_SIM, OBSERVER, CONTROLLER, PATIENT)
 #: the nodes that hold the robot model
 MODEL = (ROBOT_SIM, OBSERVER, CONTROLLER)
@@ -119,3 +120,38 @@ class Param:
 def param(name, kind, default, unit, description, nodes, **kw):
     """A :class:`Param` (``nodes``: any iterable of node names)."""
     return Param(name, kind, default, unit, description, tuple(nodes), **kw)
+
+
+class Schema:
+    """An ordered, named set of :class:`Param` (each name once), and the names it no longer has.
+
+    The core's is :data:`params.CORE`, the experiment's parameters; a caller that runs the experiment
+    somewhere (the ROS graph: ``rehab_runtime.settings``) extends it with its own settings
+    (:meth:`extended`) and passes that to the scenario loader, so that the core never names them.
+    ``renamed``: ``{old name: new name}``, refused naming the new one (a setting must not be ignored
+    silently, the node then running a default)."""
+
+    def __init__(self, params, renamed: dict | None = None):
+        self.params = tuple(params)
+        self.by_name = {p.name: p for p in self.params}
+        self.renamed = dict(renamed or {})
+        if len(self.by_name) != len(self.params):  # a law declaring a core name, or two laws one name
+            twice = sorted({p.name for p in self.params if sum(q.name == p.name for q in self.params) > 1})
+            raise ValueError(f"parameter(s) declared twice in the schema: {', '.join(twice)} (a law's parameters are "
+                             f"its own: name them <law>.<parameter>)")
+
+    def extended(self, params, renamed: dict | None = None) -> "Schema":
+        """This schema and ``params`` after it (names must differ)."""
+        return Schema(self.params + tuple(params), {**self.renamed, **(renamed or {})})
+
+    def defaults(self) -> dict:
+        return {p.name: p.default for p in self.params}
+
+    def for_node(self, node: str) -> tuple:
+        """The parameters node ``node`` declares."""
+        return tuple(p for p in self.params if node in p.nodes)
+
+    def not_in_schema(self, name: str) -> str:
+        """Why ``name`` is no parameter here, in words: renamed (naming the new name) or unknown."""
+        new = self.renamed.get(name)
+        return f"parameter {name!r} is now {new!r}" if new else f"unknown parameter {name!r}"

@@ -1,33 +1,12 @@
-"""The documentation's parameter reference (docs/parameters.md) is the schema's own table (no drift), once."""
+"""The documentation's pages: their links and anchors (docs/parameters.md's tables: tests/test_settings.py)."""
 import re
-import warnings
 from pathlib import Path
 
 import pytest
 
-from aan_core import params
-from aan_core.laws import LAWS
-
 pytestmark = pytest.mark.unit
 
 ROOT = Path(__file__).resolve().parents[3]
-
-
-def test_parameter_page_table_matches_the_schema():
-    """The page's tables are the schema's: the core table, and the table of every law the page has one
-    for. A law added since the page was written (a module of aan_core/laws/) is named in a warning until
-    the page is regenerated; a law the page documents that no longer exists fails."""
-    page = (ROOT / "docs" / "parameters.md").read_text()
-    tables = page[page.index("| parameter |"):]
-    documented = re.findall(r"^Parameters of `controller.law: (\w+)`", tables, flags=re.M)
-    assert set(documented) <= set(LAWS), f"docs/parameters.md documents laws there are not: " \
-                                         f"{sorted(set(documented) - set(LAWS))}"
-    undocumented = [name for name in LAWS if name not in documented]
-    if undocumented:
-        warnings.warn(f"docs/parameters.md has no table for the law(s) {', '.join(undocumented)}: regenerate its "
-                      f"tables with: python -m aan_core.params")
-    assert tables.strip() == params.markdown_table(documented).strip(), (
-        "regenerate docs/parameters.md's tables with: python -m aan_core.params")
 
 
 def _slug(heading: str) -> str:

@@ -105,21 +105,6 @@ def test_key_in_the_wrong_node_section(tmp_path):
         scenario.parse_param_file(text)
 
 
-@pytest.mark.parametrize("old", sorted(P.RENAMED))
-def test_a_renamed_parameter_is_refused_naming_its_new_name(old):
-    """The watchdogs are one group now (watchdog.*): an old name, in a scenario or a parameter file, is
-    refused in one line naming the new one, never ignored; the new name takes the value."""
-    new = P.RENAMED[old]
-    assert new in P.BY_NAME and old not in P.BY_NAME
-    said = f"parameter {old!r} is now {new!r}"
-    with pytest.raises(ScenarioError, match=re.escape(said)):
-        scenario.build("x", {old: 0.5})
-    group, _, leaf = old.partition(".")
-    with pytest.raises(ScenarioError, match=re.escape(said)):
-        scenario.parse_param_file(yaml.safe_dump({"/**": {"ros__parameters": {group: {leaf: 0.5}}}}))
-    assert scenario.build("x", {new: 0.5}).values[new] == 0.5
-
-
 def test_param_file_errors(tmp_path):
     with pytest.raises(ScenarioError, match="unknown parameter 'controller.gama'"):
         scenario.parse_param_file(yaml.safe_dump({"aan_controller": {"ros__parameters": {"controller": {"gama": 1}}}}))
@@ -258,25 +243,12 @@ def test_structural_parameters_are_the_ones_that_shape_a_batch():
         "patient.triangle.growth", "joint_names", "controller.feedforward", "patient.adaptation.model"}
 
 
-def test_recorder_parameters_are_a_table_apart_from_the_scenario():
-    names = [p.name for p in P.RECORDER_PARAMS]
-    assert names == ["output", "compression", "chunk_size", "max_chunk_interval", "discovery_period",
-                     "all_namespaces", "scenario_name", "robots_file", "source_timestamps"]
-    assert not set(names) & (set(P.BY_NAME) | set(P.defaults()))
-    for p in P.RECORDER_PARAMS:
-        assert p.nodes == (P.RECORDER,) and not p.scenario
-        assert p.validate(p.default) == p.default
-    spec = {p.name: p for p in P.RECORDER_PARAMS}
-    assert spec["chunk_size"].default == 786432 and spec["chunk_size"].range_text() == "[1024, 1073741824]"
-    assert spec["compression"].choices == ("none", "zstd", "lz4")
-    with pytest.raises(ValueError, match="compression"):
-        spec["compression"].validate("gzip")
-    scenario_table, rest = P.markdown_table().split("\n\nRecorder (bag_recorder) parameters:\n\n")
-    recorder_table, view_table = rest.split("\n\nLive view (live_view) parameters:\n\n")
-    assert "`robot.m1`" in scenario_table and "`output`" not in scenario_table
-    assert recorder_table.count("\n") == len(names) + 1 and "`source_timestamps` | bool | `false`" in recorder_table
-    assert view_table.count("\n") == len(P.VIEW_PARAMS) + 1 and "`max_rate` | double | `100.0` | Hz" in view_table
-    assert all(p.nodes == (P.VIEW,) and not p.scenario for p in P.VIEW_PARAMS)
+def test_the_experiments_schema_names_no_setting_of_a_deployment():
+    """The core knows the experiment only: the graph's settings (graph.*, watchdog.*, trial_manager.*, the
+    recorder's, the live view's) are the ROS side's (rehab_runtime.settings), refused here by name."""
+    assert not [n for n in P.BY_NAME if n.split(".")[0] in ("graph", "watchdog", "trial_manager", "inputs")]
+    with pytest.raises(ScenarioError, match="unknown parameter 'graph.mode'"):
+        scenario.load("paper-3.1a", {"graph.mode": "realtime"})
 
 
 def test_a_parameter_given_twice_is_refused_naming_it(tmp_path):
@@ -306,9 +278,9 @@ def test_a_runaway_scenario_is_refused_before_it_is_parsed(tmp_path):
 
 def test_a_changed_preset_is_not_compared_with_the_paper(tmp_path):
     """The paper's numbers are a preset's: a run with any experiment parameter changed says what
-    changed and shows no paper column or 'reproduced' verdict; runtime settings do not count."""
+    changed and shows no paper column or 'reproduced' verdict (a deployment's settings do not count:
+    tests/test_settings.py)."""
     assert scenario.load("paper-3.1a").changed_from_preset() == []
-    assert scenario.load("paper-3.1a", {"graph.mode": "realtime"}).changed_from_preset() == []
     sc = scenario.load("paper-3.1a", {"trials": 1, "trial_period": 1.0})
     assert sc.changed_from_preset() == ["trial_period", "trials"]
     text = report.table(offline.simulate(sc).to_json())

@@ -60,7 +60,7 @@ from aan_core.controller import needs_observer
 from aan_core.replay import match_topic
 from aan_core.robot import link_constants
 from aan_core.ticks import OffGrid
-from rehab_runtime import msgs, topics, typed
+from rehab_runtime import msgs, settings, topics, typed
 
 from . import mcap_bag
 
@@ -226,7 +226,7 @@ class Bag:
             return None
         name = rec.get("scenario_name") or self.path.stem
         try:
-            return S.build(name, S.parse_param_file(rec["parameters_yaml"], f"{self.path}:{key}"))
+            return settings.build(name, S.parse_param_file(rec["parameters_yaml"], f"{self.path}:{key}", settings.SCHEMA))
         except (S.ScenarioError, yaml.YAMLError, ValueError, TypeError, KeyError, AttributeError) as e:
             raise BagError(f"{self.path}: the recorded scenario does not validate: {_clip(str(e), 300)}") from None
 

@@ -54,8 +54,7 @@ from websockets.asyncio.client import connect
 from websockets.asyncio.server import serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, NegotiationError
 
-from aan_core import params as P
-from rehab_runtime import msgs, rosparams, runner, topics
+from rehab_runtime import msgs, rosparams, runner, settings, topics
 
 from . import mcap_bag
 
@@ -271,10 +270,10 @@ class LiveViewNode(Node):
     that did not decode to its type, not published), ``unheard`` (of ``published``, those sent while
     no reader was matched: they reached no one)."""
 
-    def __init__(self, node_name: str = P.VIEW, **kwargs):
+    def __init__(self, node_name: str = settings.VIEW, **kwargs):
         kwargs.setdefault("automatically_declare_parameters_from_overrides", False)
         super().__init__(node_name, **kwargs)
-        v = rosparams.declare(self, P.VIEW_PARAMS)
+        v = rosparams.declare(self, settings.VIEW_PARAMS)
         self._all_namespaces = v["all_namespaces"]
         self._rate = v["max_rate"]     # per topic, Hz (0: every message)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

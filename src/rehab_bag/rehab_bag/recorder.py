@@ -56,14 +56,13 @@ from rclpy.qos import (
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from rclpy.validate_namespace import validate_namespace
 
-from aan_core import params as P
 from aan_core import scenario as S
 from aan_core import safe_yaml
-from rehab_runtime import msgs, rosparams, runner, topics
+from rehab_runtime import msgs, rosparams, runner, settings, topics
 
 from . import mcap_bag
 
-NODE_NAME = P.RECORDER
+NODE_NAME = settings.RECORDER
 # The recorder's queues are 10x the graph's: its Python callback may fall seconds behind a 1 kHz
 # graph on a loaded machine, and a KEEP_LAST reader drops what overflows its queue.
 MIN_DEPTH = 10 * topics.GRAPH_QOS.depth     # 10000
@@ -99,7 +98,7 @@ def scenario_record(name: str, given: dict) -> dict:
     (then the values as given)."""
     rec = {"scenario_name": name}
     try:
-        sc = S.build(name or "scenario", {k: tuple(x) if isinstance(x, list) else x for k, x in given.items()})
+        sc = settings.build(name or "scenario", {k: tuple(x) if isinstance(x, list) else x for k, x in given.items()})
         values = sc.to_param_file()["/**"]["ros__parameters"]
     except (S.ScenarioError, ValueError) as e:
         values, rec["error"] = dict(given), str(e)
@@ -160,10 +159,10 @@ class BagRecorderNode(Node):
         self._pub_counts: dict = {}      # topic → publisher count at the last compatibility check
         self._skipped: set = set()       # topics warned about once
         self.closed_info: dict | None = None
-        unknown = rosparams.unknown_parameters(self, also=P.RECORDER_PARAMS)
+        unknown = rosparams.unknown_parameters(self, also=settings.RECORDER_PARAMS)
         if unknown:         # a recorder takes any parameter file; a misspelled setting is at least named
             self.get_logger().warning(f"ignoring unknown parameters {unknown}")
-        v = rosparams.declare(self, P.RECORDER_PARAMS)      # refused with the reason if out of range
+        v = rosparams.declare(self, settings.RECORDER_PARAMS)      # refused with the reason if out of range
         self._all_namespaces = v["all_namespaces"]
         self.output = Path(v["output"]) if v["output"] else None
         if self.output is None:
@@ -221,7 +220,7 @@ class BagRecorderNode(Node):
         """Declare every scenario-schema parameter (any type: the file's values are checked by the
         scenario builder, not here) and return the ``rehab_scenario`` record ({} if none was given)."""
         given = {}
-        for spec in P.PARAMS:
+        for spec in settings.SCHEMA.params:
             d = ParameterDescriptor(name=spec.name, dynamic_typing=True, read_only=True,
                                     description=spec.describe() + " (recorded with the bag, not used)")
             value = self.declare_parameter(spec.name, None, d).value

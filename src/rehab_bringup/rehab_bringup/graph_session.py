@@ -21,7 +21,7 @@ from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag
 from rehab_bag.mcap_bag import namespace_key
-from rehab_runtime import domains, runner, trust
+from rehab_runtime import domains, runner, settings, trust
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
@@ -76,7 +76,7 @@ def scenario_of(scenario_ref: str, overrides: dict | None, ns: str):
     """The scenario and the graph's node names in namespace ``ns``; :class:`SessionError` if the
     scenario file has a section that reaches none of them (it would be applied to nothing)."""
     scenario_file = S.resolve(scenario_ref)
-    sc = S.load(scenario_file, overrides)
+    sc = settings.load(scenario_file, overrides)
     nodes = [f"{ns}/{n}" for n in P.ALL_CORE]
     if stray := S.sections_reaching_no_node(S.sections_of(scenario_file), nodes):
         raise SessionError(f"{scenario_ref}: section {stray[0]!r} reaches no node of the graph ({', '.join(nodes)}); "

@@ -1,4 +1,5 @@
-"""Declare a node's parameters from the core's schema (aan_core.params) and rebuild its Scenario.
+"""Declare a node's parameters from the graph's schema (:data:`settings.SCHEMA`: the experiment's and the
+graph's own settings) and rebuild its Scenario.
 
 Every parameter gets a ``ParameterDescriptor`` (description with unit and allowed range, numeric
 range, read-only where structural). Values are checked by the same ``Param.validate`` as scenario
@@ -14,7 +15,7 @@ from rclpy.parameter import Parameter
 from aan_core import params as P
 from aan_core import scenario
 
-from . import rclpy_compat
+from . import rclpy_compat, settings
 
 _TYPES = {
     "double": ParameterType.PARAMETER_DOUBLE,
@@ -44,7 +45,7 @@ def to_ros(value):
 
 def node_specs(name: str) -> list[P.Param]:
     """The schema's parameters that graph node ``name`` reads."""
-    return list(P.for_node(name))
+    return list(settings.SCHEMA.for_node(name))
 
 
 def declare(node: Node, specs) -> dict:
@@ -89,26 +90,26 @@ def unknown_parameters(node: Node, also=()) -> list[str]:
     nodes (a shared ``/**`` section) are not among them."""
     own = {p.name for p in also}
     return sorted(n for n in rclpy_compat.parameter_overrides(node)          # rclpy's merged overrides
-                  if n not in P.BY_NAME and n not in own and n not in ROS_OWN and not n.startswith("qos_overrides."))
+                  if n not in settings.BY_NAME and n not in own and n not in ROS_OWN and not n.startswith("qos_overrides."))
 
 
 def refuse_unknown(node: Node, also=()) -> None:
     """ValueError naming every :func:`unknown_parameters` of ``node``: a misspelled name would
     otherwise be ignored, and the node would run the default."""
     unknown = unknown_parameters(node, also)
-    renamed, rest = [n for n in unknown if n in P.RENAMED], [n for n in unknown if n not in P.RENAMED]
-    said = [P.not_in_schema(n) for n in renamed]
+    renamed, rest = [n for n in unknown if n in settings.RENAMED], [n for n in unknown if n not in settings.RENAMED]
+    said = [settings.SCHEMA.not_in_schema(n) for n in renamed]
     if rest:
         said.append(f"unknown parameter{'s' if len(rest) > 1 else ''} {', '.join(map(repr, rest))}")
     if said:
         raise ValueError(f"{'; '.join(said)} for {node.get_name()} (" + ("a misspelling? " if rest else "")
-                         + "`python -m aan_core.params` lists them all)")
+                         + "`python -m rehab_runtime.settings` lists them all)")
 
 
 def scenario_of(node: Node, values: dict) -> scenario.Scenario:
     """The Scenario this node runs: its declared values over the schema defaults (validated)."""
     given = {k: (tuple(v) if isinstance(v, (list, tuple)) else v) for k, v in values.items()
-             if P.BY_NAME[k].scenario}
+             if settings.BY_NAME[k].scenario}
     if "metrics.sample_period" not in given and "dt" in given:
         # a node that does not read it must not be refused on its default (0.05 s is no multiple of
         # dt = 0.004 s): dt itself passes the cross-checks whatever the scenario's
