@@ -15,6 +15,7 @@ import pytest
 from aan_core import benchmark, offline, scenario
 from aan_core.cohort import load_cohort
 from aan_core.metrics import EFFORT_KEYS
+from rehab_runtime import settings
 from rehab_bringup import session
 from rehab_bringup.errors import VerdictError
 from rehab_bringup.processes import fifo_priority_error
@@ -144,7 +145,7 @@ def test_a_closed_loop_patient_in_a_real_time_session_follows_its_offline_run(ro
                                   timeout=120, tmp_dir=str(tmp_path), priority=GRAPH_PRIORITY)
     except VerdictError as e:       # said by the session, named: the machine did not give the loop its deadlines
         pytest.skip(f"precondition not met, accuracy not judged: {e}")
-    want = offline.simulate(scenario.load(str(path), over)).trials
+    want = offline.simulate(settings.load(str(path), over)).trials
     got = sorted(res["trials"], key=lambda t: t["index"])
     assert len(got) == 2
     for g, w in zip(got, want):

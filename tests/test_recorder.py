@@ -26,7 +26,7 @@ from rehab_bag import mcap_bag
 from rehab_bag.recorder import BagRecorderNode
 from rehab_bringup.processes import executable
 from rehab_interfaces.msg import StiffnessStamped, TrialSummary
-from rehab_runtime import msgs, topics, typed
+from rehab_runtime import msgs, settings, topics, typed
 
 from helpers import (
     cdr,
@@ -428,6 +428,6 @@ def test_signal_closes_the_file(ros, tmp_path, sig):
     assert yaml.safe_load(meta["rosbag2"]["serialized_metadata"])["message_count"] == closed[-1]["messages"]
     rec = meta[mcap_bag.SCENARIO_RECORD]
     assert rec["scenario_name"] == "paper-3.1a" and "error" not in rec
-    again = S.build("paper-3.1a", S.parse_param_file(rec["parameters_yaml"]))
-    given = S.parse_param_file(yaml.safe_dump({"/**": tree["/**"]}))
-    assert again.values == S.build("paper-3.1a", given).values     # /** and the node's section, resolved
+    again = settings.build("paper-3.1a", S.parse_param_file(rec["parameters_yaml"], schema=settings.SCHEMA))
+    given = S.parse_param_file(yaml.safe_dump({"/**": tree["/**"]}), schema=settings.SCHEMA)
+    assert again.values == settings.build("paper-3.1a", given).values     # /** and the node's section, resolved

@@ -27,7 +27,7 @@ from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session, watch
 from rehab_bringup.errors import VerdictError
 from rehab_bringup.processes import executable
-from rehab_runtime import typed
+from rehab_runtime import settings, typed
 
 from helpers import (
     SHORT,
@@ -283,7 +283,7 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     # missed deadlines it counted, which the bag is checked against all the same
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01,
             "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0], "watchdog.command_timeout": 5.0}
-    sc = scenario.load("paper-3.1a", over)
+    sc = settings.load("paper-3.1a", over)
     bag = tmp_path / "realtime.mcap"
     try:
         res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),
@@ -348,7 +348,7 @@ def test_our_plant_in_ros2_control_shape_with_w_from_the_handle_sensor_follows_o
         pytest.skip(f"needs real-time priority: {why}")
     over = HANDLE_PUSH | {"command.shape": "float64_multi_array", "interaction_factor.measured_source": "handle_wrench",
                           "graph.max_missed_fraction": 0.2}     # the law's result is the subject here
-    sc = scenario.load("paper-3.1a", over)
+    sc = settings.load("paper-3.1a", over)
     want = scenario_offline(sc)
     bag = tmp_path / "shaped.mcap"
     res = session.run_session("paper-3.1a", mode="realtime", layout="sides", overrides=over, bag=str(bag),

@@ -3,7 +3,7 @@
 <package format="3">
   <name>rehab_runtime</name>
   <version>0.2.0</version>
-  <description>The runtime every node of the AAN graph needs and nothing more: the node base, message conversion and validation (stamps onto the core's tick grid), topics and QoS, parameters declared from the core's schema, the Jazzy main() runner, the teardown turn and the machine's domain lock.</description>
+  <description>The runtime every node of the AAN graph needs and nothing more: the node base, message conversion and validation (stamps onto the core's tick grid), topics and QoS, parameters declared from the graph's schema (the core's experiment and the graph's settings), the Jazzy main() runner, the teardown turn and the machine's domain lock.</description>
   <maintainer email="rehab@example.org">Rehab AAN team</maintainer>
   <license>Apache-2.0</license>
 

@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer="Rehab AAN team",
     maintainer_email="rehab@example.org",
-    description="The runtime every node of the AAN graph needs and nothing more: the node base, message conversion and validation (stamps onto the core's tick grid), topics and QoS, parameters declared from the core's schema, the Jazzy main() runner, the teardown turn and the machine's domain lock.",
+    description="The runtime every node of the AAN graph needs and nothing more: the node base, message conversion and validation (stamps onto the core's tick grid), topics and QoS, parameters declared from the graph's schema (the core's experiment and the graph's settings), the Jazzy main() runner, the teardown turn and the machine's domain lock.",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={"console_scripts": []},

@@ -81,7 +81,7 @@ class Cohort:
         """Patient ``index`` as a scenario (the task with its values and ``overrides``), and its class."""
         cls, values = self.draw(seed, index)
         values.update(overrides or {})
-        return cls, Scenario(f"{self.name}[{index}]", _task_with(self.base, values).values)
+        return cls, Scenario(f"{self.name}[{index}]", _task_with(self.base, values).values, self.base.schema)
 
 
 def _task_with(base: Scenario, values: dict) -> Scenario:

@@ -22,7 +22,8 @@
   fails with ``SystemError`` on a subscription callback that takes the message info.
 - Channel metadata: ``offered_qos_profiles`` from ``get_publishers_info_by_topic`` at the topic's
   first message, ``topic_type_hash`` from ``share/<pkg>/msg/<Type>.json``.
-- The scenario: every parameter of the core schema (:mod:`aan_core.params`) is declared, so a
+- The scenario: every parameter of the graph's schema (:data:`rehab_runtime.settings.SCHEMA`: the
+  experiment's and the graph's settings) is declared, so a
   session's parameter file (``/**`` and ``bag_recorder:`` sections) is accepted; the values given
   are validated into a Scenario and stored, resolved, as the metadata record ``rehab_scenario``
   (``scenario_name``, ``parameters_yaml`` = a parameter file with every value under ``/**``,

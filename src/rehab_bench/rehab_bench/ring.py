@@ -24,7 +24,7 @@ from rehab_runtime import msgs, rosparams, runner, topics
 
 NAMES = ["joint1", "joint2"]
 
-# the ring's own parameters (the graph's come from aan_core.params)
+# the ring's own parameters (the graph's come from rehab_runtime.settings)
 STEPS = Param("steps", "int", 2000, "", "Ticks to run (one tick = one plant step)", ("ring",), lo=1, hi=10**8)
 TIMEOUT = Param("timeout", "double", 300.0, "s", "Steady-clock time to be done in, from start-up", ("ring",),
                 lo=1.0, hi=1e6)

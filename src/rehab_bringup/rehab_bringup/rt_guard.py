@@ -7,9 +7,10 @@ CPU and ns waiting for one). It demotes every thread of the graph to SCHED_OTHER
 verdict with the figures to a report file, when
 
 - the runner's deadline has passed and the runner has not closed the guard (it could not act), or
-- over a whole window a thread of the runner waited for a CPU nearly all the time while the
-  graph's threads ran on nearly every core (any thread: the main one may be blocked on the GIL that a
-  starved thread holds, and so not waiting for a CPU itself) (a graph that merely loads the machine is left alone:
+- over a whole window the runner's threads, together, waited for a CPU nearly all the time while
+  the graph's threads ran on nearly every core (every thread: the main one may be blocked on the GIL
+  that a starved thread holds, and so not waiting for a CPU itself; the GIL may pass between starved
+  threads) (a graph that merely loads the machine is left alone:
   README, real-time priority).
 
 The runner, which then gets a CPU again, fails the session naming it (:meth:`RealtimeGuard.fault`).
@@ -35,7 +36,7 @@ PERIOD_S = 0.25
 WINDOW_S = 10.0
 #: the graph's share of every core over the window at or above which it is taking the machine
 GRAPH_SHARE = 0.75
-#: a runner thread's waiting for a CPU, as a share of the window, at or above which it is starved
+#: the runner's threads' waiting for a CPU (summed), as a share of the window, at or above which it is starved
 RUNNER_WAIT_SHARE = 0.95
 
 
@@ -79,10 +80,12 @@ class Accounting:
         self.waits: dict = {}       # runner thread → ns it has waited on a run queue
 
     def read(self, pids) -> None:
+        waits = {}                  # the runner's threads now (one that has exited is dropped)
         for task in _threads(self.runner):
             s = _schedstat(task + "/schedstat")
             if s is not None:
-                self.waits[task] = s[1]
+                waits[task] = s[1]
+        self.waits = waits
         for pid in pids:
             for task in _threads(pid):
                 s = _schedstat(task + "/schedstat")
@@ -93,9 +96,10 @@ class Accounting:
                 self.last[task] = s[0]
 
 
-def longest_wait(first: dict, last: dict) -> int:
-    """The most ns one runner thread waited for a CPU between two readings (threads in both)."""
-    return max((last[t] - first[t] for t in last.keys() & first.keys()), default=0)
+def runner_wait(first: dict, last: dict) -> int:
+    """The ns the runner's threads waited for a CPU between two readings, summed: a thread made since the
+    first counts from its start (its schedstat starts at 0); one gone by the last is not counted."""
+    return sum(max(0, w - first.get(t, 0)) for t, w in last.items())
 
 
 def run(runner: int, report: Path, deadline_s: float | None = None, window_s: float = WINDOW_S,
@@ -131,7 +135,7 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
         if span <= 0:
             continue
         graph_share = (window[-1][1] - window[0][1]) / 1e9 / (cores * span)
-        wait_share = longest_wait(window[0][2], window[-1][2]) / 1e9 / span
+        wait_share = runner_wait(window[0][2], window[-1][2]) / 1e9 / span
         whole = span >= 0.9 * window_s
         if whole:
             worst["graph_share"] = max(worst["graph_share"], graph_share)
@@ -140,10 +144,10 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
             continue
         if whole and graph_share >= graph_limit and wait_share >= wait_limit:
             cause = (f"the real-time graph took every core: over {span:.1f} s its SCHED_FIFO threads ran "
-                     f"{graph_share:.0%} of {cores} cores while a thread of the runner waited {wait_share:.0%} of the time for a CPU")
+                     f"{graph_share:.0%} of {cores} cores while the runner's threads waited {wait_share:.0%} of the time for a CPU")
         elif deadline_s is not None and now - started > deadline_s:
             cause = (f"the runner did not end the real-time graph within its deadline of {deadline_s:.0f} s "
-                     f"(over the last {span:.1f} s the graph ran {graph_share:.0%} of {cores} cores, a runner thread "
+                     f"(over the last {span:.1f} s the graph ran {graph_share:.0%} of {cores} cores, the runner's threads "
                      f"waited {wait_share:.0%} of the time for a CPU)")
         else:
             continue

@@ -2,7 +2,7 @@
 # ROS 2 parameter file: the same file configures the node graph (ros2 run ... --params-file) and
 # ./rehab offline. Values shared by several nodes are under /**; every other key is read by its node, in
 # any namespace (/**/<node>: -r __ns:=/finger1 runs the same experiment).
-# Parameters not set here take the defaults listed in the README (src/aan_core/aan_core/params.py).
+# Parameters not set here take the defaults listed in docs/parameters.md (src/aan_core/aan_core/params.py).
 /**:
   ros__parameters:
     dt: 0.001
