@@ -114,8 +114,8 @@ class GraphNames:
                 continue
             if live - 1 > self.impostors.get(fq, 0):
                 if fq not in self.impostors:
-                    self._warn(f"{live - 1} other node(s) on the domain named {fq}: a parameter set or a service "
-                               f"call to that name may reach either")
+                    self._warn(f"{live - 1} other node(s) on the domain named {fq} ({trust.others_named(self.node, fq, self._own_pids())}): "
+                               f"a parameter set or a service call to that name may reach either")
                 self.impostors[fq] = live - 1
 
     def _lives(self, fq: str) -> tuple:

@@ -77,27 +77,44 @@ def pid_alive(low16: int) -> bool:
     return False
 
 
+def _kinds(node, fq: str, own) -> tuple[list, int]:
+    """``([(kind, participant)], named)``: each node named ``fq`` that has a ``/rosout`` publisher, with its kind
+    (:func:`nodes_by_life`) and its participant's ``(host id, pid low 16 bits)`` (None: not Fast DDS's), and
+    how many nodes named ``fq`` the graph lists in all."""
+    infos = node.get_publishers_info_by_topic("/rosout")
+    me = os.getpid() & 0xFFFF                  # this process's own participant tells this host's id
+    host = next((p[0] for p in map(participant, (i.endpoint_gid for i in infos))
+                 if p is not None and p[1] == me), None)
+    mine = {pid & 0xFFFF for pid in own}
+    out = []
+    for p in [participant(i.endpoint_gid) for i in infos if qualified(i.node_name, i.node_namespace) == fq]:
+        here = p is not None and host is not None and p[0] == host
+        # ours by pid alone: a process of ours in a network namespace (two hosts here) has another host id
+        out.append(("ours" if p is not None and p[1] in mine else "ghosts" if here and not pid_alive(p[1]) else "others", p))
+    total = sum(1 for n, s in node.get_node_names_and_namespaces() if qualified(n, s) == fq)
+    return out, total
+
+
 def nodes_by_life(node, fq: str, own=frozenset()) -> dict:
     """Who the nodes named ``fq`` are, told by each one's ``/rosout`` publisher's GUID (:func:`participant`):
     ``ours`` of the processes ``own`` (pids: by the pid alone, whatever the host id), ``ghosts`` of processes of this host that have
     exited (discovery keeps a SIGKILLed process's participant until its lease ends), ``others`` of any
     other process (a live one here, another host's, another vendor's), ``unknown`` without such an
     endpoint (a node made without rosout, or one whose endpoints discovery has not shown yet)."""
-    infos = node.get_publishers_info_by_topic("/rosout")
-    me = os.getpid() & 0xFFFF                  # this process's own participant tells this host's id
-    host = next((p[0] for p in map(participant, (i.endpoint_gid for i in infos))
-                 if p is not None and p[1] == me), None)
-    mine = {pid & 0xFFFF for pid in own}
+    kinds, total = _kinds(node, fq, own)
     out = {"ours": 0, "ghosts": 0, "others": 0, "unknown": 0}
-    named = [participant(i.endpoint_gid) for i in infos if qualified(i.node_name, i.node_namespace) == fq]
-    for p in named:
-        here = p is not None and host is not None and p[0] == host
-        # ours by pid alone: a process of ours in a network namespace (two hosts here) has another host id
-        kind = ("ours" if p is not None and p[1] in mine else "ghosts" if here and not pid_alive(p[1]) else "others")
+    for kind, _ in kinds:
         out[kind] += 1
-    total = sum(1 for n, s in node.get_node_names_and_namespaces() if qualified(n, s) == fq)
-    out["unknown"] = max(0, total - len(named))
+    out["unknown"] = max(0, total - len(kinds))
     return out
+
+
+def others_named(node, fq: str, own=frozenset()) -> str:
+    """The nodes named ``fq`` that :func:`nodes_by_life` counts as ``others``, in words (whose process each
+    is): said with an impostor, so that a report tells a stranger from a graph cache's stale entry."""
+    said = [f"pid {p[1]} on host id {p[0]:#06x}" if p else "a participant of another vendor"
+            for kind, p in _kinds(node, fq, own)[0] if kind == "others"]
+    return ", ".join(said) or "none now"
 
 
 def publishers_of(node, topic: str) -> str:
