@@ -215,7 +215,7 @@ def _stop(procs) -> None:
             p.wait()
 
 
-def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_path):
+def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_path, rerun):
     _needs_realtime_priority()
     over = {"dt": 0.002, "trial_period": 3.0}
     sc = scenario.load("paper-3.1a", over)
@@ -267,7 +267,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
         wait_until(fut.done, 10.0, ros.spin, "a trial manager reply")
         return fut.result()
 
-    stalls, outcomes = [], []
+    stalls, outcomes, injected = [], [], False
     try:
         # a second of commands first: a trial started while the controller is still warming up meets
         # stalls of tens of ms, which this stiff law does not survive (nor would a real robot)
@@ -287,6 +287,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                     assert "/joint_states stale" in stall and _names_the_driver(stall), stall
                     stalls.append(stall)
                     assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
+                    rerun(f"trial {i + 1}'s start refused by a stop on the machine's stall, started again: {stall[:200]}")
                     _reset(ros, reset, resets)
                     continue
                 if not outcomes:
@@ -295,6 +296,7 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                     at = len(commands)
                     wait_until(lambda: len(commands) > at + 1.0 / sc.dt, 10.0, ros.spin, "a second of trial 1")
                     before = len(events)
+                    injected = True         # the abort that follows is the test's own stall, no rerun
                     robot.send_signal(signal.SIGSTOP)
                     try:
                         wait_until(lambda: "abort" in events[before:], 5.0, ros.spin, "the stop on the driver's stall")
@@ -313,6 +315,9 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
                 assert "/joint_states stale" in stall and _names_the_driver(stall), stall
                 stalls.append(stall)
                 assert len(stalls) <= 3, f"the protective stop {len(stalls)} times: {stalls}"
+                if not injected:
+                    rerun(f"trial {i + 1} aborted by a stop on the machine's stall, run again: {stall[:200]}")
+                injected = False
                 _reset(ros, reset, resets)
             if summaries[-1]["velocity_fault"]:
                 break                                 # the controller holds and starts no more trials
@@ -353,8 +358,6 @@ def test_observer_and_controller_drive_a_foreign_ros2_control_robot(ros, tmp_pat
     assert [e for e in events if e in ("start", "end", "abort", "session_end")] == \
         [e for outcome in outcomes for e in ("start", outcome)] + ["session_end"], events
     assert outcomes[0] == "abort"          # the injected stall
-    if len(stalls) > 1:
-        print(f"the machine stalled the driver's messages {len(stalls) - 1} more time(s): {stalls[1:]}")
     # K(t) symmetric positive semi-definite at every command (Lemma 1, and the stiffness limit keeps it)
     K = np.array(stiffness).reshape(-1, 2, 2)
     assert len(K) > 0.9 * len(summaries) * sc.trial_period / sc.dt

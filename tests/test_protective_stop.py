@@ -148,9 +148,10 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         if early is None and fault_ns < math.inf:
             break
         assert early is not None and "stale" in early["reason"], (out, early)
+        if attempt == 2:
+            pytest.fail(f"the graph stopped on a stall of the machine before the fault, three times; the last: "
+                        f"{early['node']}: {early['reason']}")
         rerun(f"attempt {attempt + 1}: the machine stalled before the fault: {early['node']}: {early['reason']}")
-    else:
-        pytest.fail("the graph stopped on a stall of the machine before the fault, three times")
     err = out.get("error")
     assert isinstance(err, GraphFault), out
     text = str(err)

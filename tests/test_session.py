@@ -90,8 +90,8 @@ def test_session_layout_equals_offline(layout, ros_domain, tmp_path, rerun):
     for attempt in range(3):        # a session whose only warning is a late departure runs again
         res = session.run_session("paper-3.1a", layout=layout, overrides=SHORT, domain_id=ros_domain,
                                   quiet=True, timeout=120, tmp_dir=str(tmp_path))
-        if not res["warnings"] or not all(LATE_DEPARTURE.search(w) for w in res["warnings"]):
-            break
+        if not res["warnings"] or not all(LATE_DEPARTURE.search(w) for w in res["warnings"]) or attempt == 2:
+            break                   # (the third's late departures fail the test below, named)
         rerun(f"attempt {attempt + 1} had only late departures: {'; '.join(res['warnings'])[:200]}")
     assert res["mode"] == "lockstep" and res["layout"] == layout and res["domain_id"] == ros_domain
     assert_equal_to_offline(res, scenario.load("paper-3.1a", SHORT))

@@ -129,10 +129,12 @@ class Schema:
     somewhere (the ROS graph: ``rehab_runtime.settings``) extends it with its own settings
     (:meth:`extended`) and passes that to the scenario loader, so that the core never names them.
     ``renamed``: ``{old name: new name}``, refused naming the new one (a setting must not be ignored
-    silently, the node then running a default)."""
+    silently, the node then running a default); ``listing``: where a user finds the names, said with an
+    unknown one."""
 
-    def __init__(self, params, renamed: dict | None = None):
+    def __init__(self, params, renamed: dict | None = None, listing: str = ""):
         self.params = tuple(params)
+        self.listing = listing
         self.by_name = {p.name: p for p in self.params}
         self.renamed = dict(renamed or {})
         if len(self.by_name) != len(self.params):  # a law declaring a core name, or two laws one name
@@ -140,9 +142,9 @@ class Schema:
             raise ValueError(f"parameter(s) declared twice in the schema: {', '.join(twice)} (a law's parameters are "
                              f"its own: name them <law>.<parameter>)")
 
-    def extended(self, params, renamed: dict | None = None) -> "Schema":
+    def extended(self, params, renamed: dict | None = None, listing: str = "") -> "Schema":
         """This schema and ``params`` after it (names must differ)."""
-        return Schema(self.params + tuple(params), {**self.renamed, **(renamed or {})})
+        return Schema(self.params + tuple(params), {**self.renamed, **(renamed or {})}, listing or self.listing)
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
@@ -154,4 +156,6 @@ class Schema:
     def not_in_schema(self, name: str) -> str:
         """Why ``name`` is no parameter here, in words: renamed (naming the new name) or unknown."""
         new = self.renamed.get(name)
-        return f"parameter {name!r} is now {new!r}" if new else f"unknown parameter {name!r}"
+        if new:
+            return f"parameter {name!r} is now {new!r}"
+        return f"unknown parameter {name!r}" + (f" ({self.listing})" if self.listing else "")
