@@ -86,3 +86,10 @@ def test_a_renamed_parameter_is_refused_naming_its_new_name(old):
         scenario.parse_param_file(yaml.safe_dump({"/**": {"ros__parameters": {group: {leaf: 0.5}}}}),
                                   schema=settings.SCHEMA)
     assert settings.build("x", {new: 0.5}).values[new] == 0.5
+
+
+def test_a_pickled_graph_scenario_keeps_the_graphs_schema():
+    import pickle
+    sc = settings.load("paper-3.1a", {"graph.mode": "realtime"})
+    back = pickle.loads(pickle.dumps(sc))
+    assert back == sc and back.schema is settings.SCHEMA and back.replace(trials=1)["graph.mode"] == "realtime"

@@ -236,7 +236,8 @@ BETWEEN_TRIALS = tuple(p.name for p in PARAMS if p.between_trials)
 #: the experiment's schema: what an offline run, a batch and a scenario file know (a deployment's
 #: own settings extend it: :meth:`schema.Schema.extended`)
 try:
-    CORE = Schema(PARAMS, listing="the experiment's parameters: python -m aan_core.params; a deployment's own settings are not among them")
+    CORE = Schema(PARAMS, listing="the experiment's parameters: python -m aan_core.params; a deployment's own settings are not among them",
+                  ref=(__name__, "CORE"))
 except ValueError as _e:        # a law declaring a core parameter's name (or two laws one name differently)
     raise ImportError(str(_e)) from None
 BY_NAME: dict[str, Param] = CORE.by_name

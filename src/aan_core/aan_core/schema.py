@@ -130,11 +130,13 @@ class Schema:
     (:meth:`extended`) and passes that to the scenario loader, so that the core never names them.
     ``renamed``: ``{old name: new name}``, refused naming the new one (a setting must not be ignored
     silently, the node then running a default); ``listing``: where a user finds the names, said with an
-    unknown one."""
+    unknown one; ``ref``: ``(module, name)`` where it is defined, so that a pickled Scenario carries the
+    reference, not the schema (a batch ships thousands to its workers)."""
 
-    def __init__(self, params, renamed: dict | None = None, listing: str = ""):
+    def __init__(self, params, renamed: dict | None = None, listing: str = "", ref: tuple | None = None):
         self.params = tuple(params)
         self.listing = listing
+        self.ref = ref
         self.by_name = {p.name: p for p in self.params}
         self.renamed = dict(renamed or {})
         if len(self.by_name) != len(self.params):  # a law declaring a core name, or two laws one name
@@ -142,9 +144,14 @@ class Schema:
             raise ValueError(f"parameter(s) declared twice in the schema: {', '.join(twice)} (a law's parameters are "
                              f"its own: name them <law>.<parameter>)")
 
-    def extended(self, params, renamed: dict | None = None, listing: str = "") -> "Schema":
+    def extended(self, params, renamed: dict | None = None, listing: str = "", ref: tuple | None = None) -> "Schema":
         """This schema and ``params`` after it (names must differ)."""
-        return Schema(self.params + tuple(params), {**self.renamed, **(renamed or {})}, listing or self.listing)
+        return Schema(self.params + tuple(params), {**self.renamed, **(renamed or {})}, listing or self.listing, ref)
+
+    def __reduce__(self):
+        if self.ref is None:
+            return Schema, (self.params, self.renamed, self.listing)
+        return _schema_at, self.ref
 
     def defaults(self) -> dict:
         return {p.name: p.default for p in self.params}
@@ -159,3 +166,9 @@ class Schema:
         if new:
             return f"parameter {name!r} is now {new!r}"
         return f"unknown parameter {name!r}" + (f" ({self.listing})" if self.listing else "")
+
+
+def _schema_at(module: str, name: str) -> Schema:
+    """The schema ``name`` of ``module`` (:attr:`Schema.ref`: how a pickled one comes back)."""
+    import importlib
+    return getattr(importlib.import_module(module), name)

@@ -307,3 +307,12 @@ def test_the_patients_peak_torque_is_the_largest_it_applies(growth):
                                             r"2500 N"):
         scenario.load("paper-3.1a", {"patient.handle_force": [1500.0, -2000.0]})
 
+
+
+def test_a_pickled_scenario_carries_its_schema_by_reference():
+    """A batch ships scenarios to its workers: the schema goes as where it is defined, not whole."""
+    import pickle
+    sc = scenario.load("paper-3.1a", {"trials": 2})
+    back = pickle.loads(pickle.dumps(sc))
+    assert back == sc and back.schema is P.CORE and back.replace(trials=1)["trials"] == 1
+    assert len(pickle.dumps(sc)) < 2 * len(pickle.dumps(dict(sc.values)))

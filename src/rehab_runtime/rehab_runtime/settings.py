@@ -113,7 +113,8 @@ RENAMED = {"graph.input_timeout": "watchdog.input_timeout", "graph.command_timeo
            "inputs.max_age": "watchdog.max_age", "inputs.max_lead": "watchdog.max_lead"}
 
 #: the experiment's parameters and the graph's settings: what a graph node declares, a session loads
-SCHEMA = P.CORE.extended(RUNTIME, RENAMED, listing="python -m rehab_runtime.settings lists them all")
+SCHEMA = P.CORE.extended(RUNTIME, RENAMED, listing="python -m rehab_runtime.settings lists them all",
+                         ref=(__name__, "SCHEMA"))
 BY_NAME = SCHEMA.by_name
 
 
