@@ -28,6 +28,7 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -104,6 +105,58 @@ def parent_of(pid: int) -> int | None:
 
 def children_of(pid: int) -> set[int]:
     return {int(d) for d in os.listdir("/proc") if d.isdigit() and parent_of(int(d)) == pid}
+
+
+def started(pid: int) -> int | None:
+    """When a live (not zombie) process started (clock ticks since boot, /proc), None if it is gone:
+    with its pid, who it is (a pid is reused once its process has gone)."""
+    try:
+        stat = open(f"/proc/{pid}/stat").read()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()
+    return None if fields[0] == "Z" else int(fields[19])
+
+
+def wait_gone(procs: dict, timeout: float, what: str) -> None:
+    """Wait until every process of ``procs`` (``{pid: started(pid)}``, taken while they ran) has exited;
+    after ``timeout`` s, fail naming each one left: its command, state and the tail of its log (its
+    stdout's file) after ``kill -USR1`` (the graph's executables print every thread's stack on it), and
+    then SIGKILL it (no process outlives the test)."""
+    left = lambda: {p for p, t in procs.items() if t is not None and started(p) == t}  # noqa: E731
+    deadline = time.monotonic() + timeout
+    while left():
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    else:
+        return
+    said = []
+    for pid in sorted(left()):
+        try:
+            cmd = open(f"/proc/{pid}/cmdline").read().replace("\0", " ").strip()
+            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+            log = os.readlink(f"/proc/{pid}/fd/1")
+        except OSError:
+            continue
+        size = os.path.getsize(log) if os.path.isfile(log) else None
+        if size is not None:
+            os.kill(pid, signal.SIGUSR1)
+            end = time.monotonic() + 5          # the stacks: until the log stops growing (at most 5 s)
+            grown = False
+            while time.monotonic() < end:
+                time.sleep(0.1)
+                now = os.path.getsize(log)
+                if now != size:
+                    grown, size = True, now
+                elif grown:
+                    break
+            tail = "".join(open(log, errors="replace").readlines()[-60:])
+        else:
+            tail = f"(stdout is {log})"
+        said.append(f"pid {pid} (state {state}): {cmd}\n{tail}")
+        os.kill(pid, signal.SIGKILL)
+    pytest.fail(f"{what}: {len(said)} process(es) still running after {timeout} s\n" + "\n".join(said))
 
 
 def shm_in_use() -> set[str]:

@@ -53,12 +53,32 @@ def test_allocation_never_hands_out_a_domain_this_process_holds(ros_domain, monk
         def shuffle(self, ids):
             ids.sort(key=lambda i: i != ros_domain)
     monkeypatch.setattr(domains.random, "Random", HeldFirst)
+    monkeypatch.setattr(domains, "last_used", lambda i: 0)     # least recently used first: all alike
     d = domains.allocate_domain()
     try:
         assert d != ros_domain and d in domains.DOMAINS
     finally:
         domains.release_domain(d)
     assert domains.allocate_domain(ros_domain) == ros_domain
+
+
+def test_a_domain_just_let_go_is_handed_out_after_every_other(monkeypatch, tmp_path):
+    """Least recently used first: a domain its holder has just released (its participants may still be
+    going down, a killed one's linger until their lease ends) comes back only once every other free
+    domain has been handed out. In a lock directory of its own, every domain taken in turn."""
+    monkeypatch.setattr(domains, "lock_dir", lambda: tmp_path)
+    monkeypatch.setattr(domains, "_held_locks", {})
+    first = domains.allocate_domain()
+    domains.release_domain(first)
+    taken = [domains.allocate_domain() for _ in range(len(domains.DOMAINS) - 1)]
+    try:
+        assert sorted(taken) == sorted(set(domains.DOMAINS) - {first})
+        assert domains.allocate_domain() == first
+        with pytest.raises(domains.DomainError, match="no free ROS_DOMAIN_ID"):
+            domains.allocate_domain()
+    finally:
+        for d in list(domains._held_locks):
+            domains.release_domain(d)
 
 
 @pytest.mark.parametrize("bad", [-1, 233, 999])

@@ -25,7 +25,7 @@ from rehab_bringup import inprocess, session
 from rehab_bringup.processes import executable
 from rehab_runtime import runner
 
-from helpers import assert_equal_to_offline, children_of, parent_of, wait_until, way_down
+from helpers import assert_equal_to_offline, children_of, started, wait_gone, wait_until, way_down
 
 PRESET_3_1B = str(scenario.resolve("paper-3.1b"))
 
@@ -200,7 +200,7 @@ def test_ctrl_c_of_a_session_of_two_robots_takes_each_graph_down_the_safe_way(tm
         wait_until(lambda: p.poll() is not None or all(any(x.startswith(f"{r}: trial 1/") for x in lines)
                                                         for r in ("finger1", "finger2")), 120, what="each robot's first trial's end")
         assert p.poll() is None, "".join(lines)[-2000:]
-        kids = children_of(p.pid)
+        kids = {k: started(k) for k in children_of(p.pid)}
         p.send_signal(signal.SIGINT)
         p.wait(timeout=60)
         reader.join(timeout=10)
@@ -208,7 +208,7 @@ def test_ctrl_c_of_a_session_of_two_robots_takes_each_graph_down_the_safe_way(tm
         errors = [x for x in lines if x.startswith("error:")]
         assert p.returncode == 1 and "Traceback" not in out and "warning" not in out, out[-3000:]
         assert len(errors) == 1 and "stopped by SIGINT" in errors[0], out[-3000:]
-        wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graphs to stop")
+        wait_gone(kids, 20, "the graphs to stop")
         shutil.rmtree(re.search(r"logs in (/\S+?)\)", out).group(1), ignore_errors=True)
     finally:
         if p.poll() is None:

@@ -33,9 +33,10 @@ from helpers import (
     SHORT,
     assert_equal_to_offline,
     children_of,
-    parent_of,
     read_decoded,
     shm_in_use,
+    started,
+    wait_gone,
     wait_until,
     way_down,
 )
@@ -211,7 +212,7 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
         wait_until(lambda: p.poll() is not None or any(x.startswith("trial 1/") for x in lines), 90,
                    what="trial 1's end")
         assert p.poll() is None, "the session ended before its first trial"
-        kids = children_of(p.pid)
+        kids = {k: started(k) for k in children_of(p.pid)}
         p.send_signal(sig)
         p.wait(timeout=60)
         reader.join(timeout=10)
@@ -222,7 +223,7 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
                            r"FASTRTPS_DEFAULT_PROFILES_FILE=(\S+)\n", lines[0])
         assert dom and dom.group(1) == dom.group(2), lines[0]
         assert dom.group(3) == os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"]     # the graph's partition with it
-        wait_until(lambda: not any(parent_of(k) is not None for k in kids), 20, what="the graph to stop")
+        wait_gone(kids, 20, "the graph to stop")
         logs = Path(re.search(r"logs in (/\S+?)\)", out).group(1))   # kept, as after any failure
         assert logs.is_dir()
         shutil.rmtree(logs)
@@ -250,12 +251,12 @@ def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory
         # killed mid-run: once the recorder writes (a chunk closes every 1 s once messages flow)
         wait_until(lambda: p.poll() is not None or (len(children_of(p.pid)) >= wanted and bag.exists()
                                                      and bag.stat().st_size > 100_000), 90, what="the graph to run")
-        kids = children_of(p.pid)
+        kids = {k: started(k) for k in children_of(p.pid)}
         assert p.poll() is None and len(kids) == wanted
     finally:
         p.kill()
         p.wait(timeout=30)
-    wait_until(lambda: not any(parent_of(k) is not None for k in kids), 60, what="the graph to stop with its session")
+    wait_gone(kids, 60, "the graph to stop with its session")
     info = subprocess.run([sys.executable, "-m", "rehab_bag.bagtool", "info", str(bag)], capture_output=True,
                           text=True, timeout=60)
     assert info.returncode == 0 and "Truncated" not in info.stdout, info.stdout[-1000:] + info.stderr[-1000:]

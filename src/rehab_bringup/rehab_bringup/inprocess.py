@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter
 
 from aan_core import params as P
 from aan_core.scenario import Scenario
-from rehab_runtime import runner, settings
+from rehab_runtime import rosparams, runner
 from rehab_runtime.teardown import teardown
 
 from . import graph
@@ -21,7 +21,7 @@ def parameter_overrides(sc: Scenario, node: str, extra: dict | None = None) -> l
     """The scenario's values (plus runtime ``extra`` ones, e.g. ``{"graph.mode": "realtime"}``) that
     node ``node`` declares, as ``Parameter`` overrides."""
     values = dict(sc.values) | dict(extra or {})
-    declared = {p.name for p in settings.SCHEMA.for_node(node)}
+    declared = {p.name for p in rosparams.node_specs(node)}
     return [Parameter(k, value=list(v) if isinstance(v, tuple) else v)
             for k, v in values.items() if k in declared]
 

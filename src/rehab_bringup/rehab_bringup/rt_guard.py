@@ -130,7 +130,7 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
             break
         acct.read(pids)
         now = time.monotonic()
-        window.append((now, acct.graph_ns, dict(acct.waits)))
+        window.append((now, acct.graph_ns, acct.waits))      # read() makes a new dict each time
         span = window[-1][0] - window[0][0]
         if span <= 0:
             continue

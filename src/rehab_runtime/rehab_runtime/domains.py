@@ -4,8 +4,10 @@ machine hold, as flocks on files in one directory.
 Random domain IDs alone collide, and two graphs on one domain consume each other's messages. A
 lock is held for the life of the process that took it (released at exit, even on a crash), and a
 child that inherits its descriptor (:func:`domain_lock_fd`) keeps the domain taken until the last
-such child exits. The teardown turn (:mod:`rehab_runtime.teardown`) keeps its per-domain lock files
-in the same directory.
+such child exits. A free domain is handed out least recently used first: what a process leaves on
+its domain as it goes (a participant still going down, a killed one's until its lease ends) is
+then long gone before the domain's next holder looks. The teardown turn
+(:mod:`rehab_runtime.teardown`) keeps its per-domain lock files in the same directory.
 """
 from __future__ import annotations
 
@@ -101,10 +103,23 @@ def allocate_domain(prefer: int | None = None) -> int:
         return prefer
     ids = list(DOMAINS)
     random.Random(os.getpid() ^ time.monotonic_ns()).shuffle(ids)
+    ids.sort(key=last_used)             # stable: among domains never used, the shuffled order
     for i in ids:
         if _lock(i):
             return i
     raise DomainError(f"no free ROS_DOMAIN_ID in {DOMAINS.start}..{DOMAINS.stop - 1} on this machine")
+
+
+def last_used(i: int) -> int:
+    """When (ns since the epoch, from the files' modification times) domain ``i`` was last taken or let
+    go, or its last teardown turn ended; 0 if never on this machine."""
+    t = 0
+    for suffix in (".lock", ".teardown"):
+        try:
+            t = max(t, os.stat(lock_dir() / f"{i}{suffix}").st_mtime_ns)
+        except OSError:
+            continue
+    return t
 
 
 def holds(i: int) -> bool:
@@ -113,8 +128,15 @@ def holds(i: int) -> bool:
 
 
 def release_domain(i: int) -> None:
+    """Let go of domain ``i`` (a child holding its descriptor keeps it taken), noting when: the next
+    allocation hands it out last (:func:`last_used`)."""
     f = _held_locks.pop(i, None)
     if f:
+        try:
+            f.write(f"released_ns={time.time_ns()}\n")
+            f.flush()
+        except OSError:
+            pass
         f.close()
 
 

@@ -122,6 +122,9 @@ def spin_until_done(executor, nodes, context=None, deadline_s: float | None = No
     return 0 if state["code"] is None else state["code"]
 
 
+#: wall seconds a process may take from its nodes' teardown to its exit before it counts as hung
+EXIT_S = 20.0
+
 #: set by a session (or benchmark) in its processes' environment: its pid, whose death stops them
 PARENT_ENV = "REHAB_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
@@ -190,6 +193,11 @@ def run(factories, args=None, executor_for=None) -> int:
             code = 2
     finally:
         teardown(executor, nodes, identity, exit_on_hang=True)
+        # what is left of a process that is ending (a signal's stop, or a session's process) has no reason
+        # to take long: the context's shutdown, the interpreter's exit (it joins every non-daemon thread).
+        # Past EXIT_S it has hung: it says where (every thread's stack) and exits 1
+        if _stop["signal"] is not None or os.environ.get(PARENT_ENV):
+            faulthandler.dump_traceback_later(EXIT_S, exit=True)
         rclpy.try_shutdown()
         if _stop["signal"] is not None:
             # stopped by a signal, the process now exits: Python's finalization puts SIGINT/SIGTERM back

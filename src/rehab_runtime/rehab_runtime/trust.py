@@ -78,9 +78,9 @@ def pid_alive(low16: int) -> bool:
 
 
 def _kinds(node, fq: str, own) -> tuple[list, int]:
-    """``([(kind, participant)], named)``: each node named ``fq`` that has a ``/rosout`` publisher, with its kind
-    (:func:`nodes_by_life`) and its participant's ``(host id, pid low 16 bits)`` (None: not Fast DDS's), and
-    how many nodes named ``fq`` the graph lists in all."""
+    """``([(kind, participant, here)], named)``: each node named ``fq`` that has a ``/rosout`` publisher, with its
+    kind (:func:`nodes_by_life`), its participant's ``(host id, pid low 16 bits)`` (None: not Fast DDS's) and
+    whether that is this host, and how many nodes named ``fq`` the graph lists in all."""
     infos = node.get_publishers_info_by_topic("/rosout")
     me = os.getpid() & 0xFFFF                  # this process's own participant tells this host's id
     host = next((p[0] for p in map(participant, (i.endpoint_gid for i in infos))
@@ -90,7 +90,8 @@ def _kinds(node, fq: str, own) -> tuple[list, int]:
     for p in [participant(i.endpoint_gid) for i in infos if qualified(i.node_name, i.node_namespace) == fq]:
         here = p is not None and host is not None and p[0] == host
         # ours by pid alone: a process of ours in a network namespace (two hosts here) has another host id
-        out.append(("ours" if p is not None and p[1] in mine else "ghosts" if here and not pid_alive(p[1]) else "others", p))
+        out.append(("ours" if p is not None and p[1] in mine else "ghosts" if here and not pid_alive(p[1]) else "others",
+                    p, here))
     total = sum(1 for n, s in node.get_node_names_and_namespaces() if qualified(n, s) == fq)
     return out, total
 
@@ -103,7 +104,7 @@ def nodes_by_life(node, fq: str, own=frozenset()) -> dict:
     endpoint (a node made without rosout, or one whose endpoints discovery has not shown yet)."""
     kinds, total = _kinds(node, fq, own)
     out = {"ours": 0, "ghosts": 0, "others": 0, "unknown": 0}
-    for kind, _ in kinds:
+    for kind, _, _ in kinds:
         out[kind] += 1
     out["unknown"] = max(0, total - len(kinds))
     return out
@@ -112,9 +113,24 @@ def nodes_by_life(node, fq: str, own=frozenset()) -> dict:
 def others_named(node, fq: str, own=frozenset()) -> str:
     """The nodes named ``fq`` that :func:`nodes_by_life` counts as ``others``, in words (whose process each
     is): said with an impostor, so that a report tells a stranger from a graph cache's stale entry."""
-    said = [f"pid {p[1]} on host id {p[0]:#06x}" if p else "a participant of another vendor"
-            for kind, p in _kinds(node, fq, own)[0] if kind == "others"]
+    said = [(f"pid {p[1]} on host id {p[0]:#06x}" + (f": {command_of(p[1])}" if here else "")) if p
+            else "a participant of another vendor" for kind, p, here in _kinds(node, fq, own)[0] if kind == "others"]
     return ", ".join(said) or "none now"
+
+
+def command_of(low16: int, width: int = 120) -> str:
+    """The command line of this host's process(es) whose pid's low 16 bits are ``low16`` (shortened to
+    ``width`` characters), for a report that names whose a participant is; "gone" if none lives now."""
+    said = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) & 0xFFFF == low16:
+            try:
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip() or "?"
+            except OSError:
+                continue
+            said.append(cmd if len(cmd) <= width else cmd[:width - 3] + "...")
+    return "; ".join(said) or "gone"
 
 
 def publishers_of(node, topic: str) -> str:
