@@ -3,6 +3,7 @@ demoted and named, and one that leaves the machine a share is left alone. The pr
 written in the test; the scheduler's own answer (``os.sched_getscheduler``) is the truth."""
 from __future__ import annotations
 
+import hashlib
 import os
 import resource
 import subprocess
@@ -13,6 +14,7 @@ import time
 import pytest
 
 from rehab_bringup.processes import fifo_priority_error
+from rehab_bringup import rt_guard
 from rehab_bringup.rt_guard import RealtimeGuard
 
 from helpers import wait_until
@@ -146,3 +148,42 @@ def test_a_graph_that_blocks_every_period_is_left_alone(realtime, tmp_path):
         figures = guard.close()
     assert figures["verdict"] is None, figures
     assert 0.0 < figures["worst"]["graph_share"] < 0.3, figures        # a whole window was judged
+
+
+#: a control loop that takes most of its core: busy 8.5 ms, asleep 1.5 ms, for 6 s
+HEAVY = ("import time\nend = time.monotonic() + 6\nwhile time.monotonic() < end:\n"
+         "    t = time.monotonic() + 0.0085\n    while time.monotonic() < t: pass\n    time.sleep(0.0015)")
+
+
+def test_a_graph_that_loads_every_core_but_leaves_the_runner_a_share_is_left_alone(realtime, tmp_path):
+    """The graph at SCHED_FIFO takes most of every core (85 % duty), and the runner has more threads that
+    want a CPU than it gets (they wait, together, several times the window): the runner still runs (a
+    share of a core), so it can enforce its own timeout; the guard leaves the graph alone. The CI run
+    whose session the guard failed over such figures (88 % of 2 cores, the runner's threads waiting 808 %)."""
+    stop = threading.Event()
+    data = bytes(1 << 20)
+
+    def work():                         # hashing a large buffer releases the GIL: every thread wants a CPU
+        while not stop.is_set():
+            hashlib.sha256(data).digest()
+    workers = [threading.Thread(target=work, daemon=True) for _ in range(8)]   # the most of what other work leaves
+    loops = [_start(HEAVY) for _ in os.sched_getaffinity(0)]
+    try:
+        with RealtimeGuard(tmp_path, window_s=2.0) as guard:
+            for p in loops:
+                guard.watch(p.pid)
+            for w in workers:
+                w.start()
+            for p in loops:
+                assert p.wait(timeout=30) == 0
+            figures = guard.close()
+    finally:
+        stop.set()
+        for p in loops:
+            p.kill()
+            p.wait()
+    assert figures["verdict"] is None, figures
+    worst = figures["worst"]
+    # the figures the old rule (the graph's share and the runner's waiting alone) would have tripped on
+    assert worst["graph_share"] >= 0.75 and worst["runner_wait_share"] >= 0.95, worst
+    assert worst["runner_run_share"] >= rt_guard.RUNNER_RUN_SHARE * len(os.sched_getaffinity(0)), worst

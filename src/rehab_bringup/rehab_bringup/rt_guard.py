@@ -7,11 +7,13 @@ CPU and ns waiting for one). It demotes every thread of the graph to SCHED_OTHER
 verdict with the figures to a report file, when
 
 - the runner's deadline has passed and the runner has not closed the guard (it could not act), or
-- over a whole window the runner's threads, together, waited for a CPU nearly all the time while
-  the graph's threads ran on nearly every core (every thread: the main one may be blocked on the GIL
-  that a starved thread holds, and so not waiting for a CPU itself; the GIL may pass between starved
-  threads) (a graph that merely loads the machine is left alone:
-  README, real-time priority).
+- over a whole window the graph's threads ran on nearly every core while the runner's threads,
+  together, waited for a CPU nearly all the time and got next to none (every thread: the main one may
+  be blocked on the GIL that a starved thread holds, and so not waiting for a CPU itself; the GIL may
+  pass between starved threads). A graph that merely loads the machine is left alone (README,
+  real-time priority), and so is one beside which the runner still runs: its threads may want more
+  CPU than they get and wait, together, several times the window, but a runner that gets a share of a
+  core enforces its own timeout.
 
 The runner, which then gets a CPU again, fails the session naming it (:meth:`RealtimeGuard.fault`).
 
@@ -38,6 +40,9 @@ WINDOW_S = 10.0
 GRAPH_SHARE = 0.75
 #: the runner's threads' waiting for a CPU (summed), as a share of the window, at or above which it is starved
 RUNNER_WAIT_SHARE = 0.95
+#: ... when, together, they ran less than this share of each core over the window: next to no CPU (Linux
+#: 6.12 on gives SCHED_OTHER threads up to 5 % of every CPU beside real-time ones, its fair server)
+RUNNER_RUN_SHARE = 0.075
 
 
 def _schedstat(path: str) -> tuple[int, int] | None:
@@ -71,21 +76,22 @@ def demote(pid: int) -> int:
 
 class Accounting:
     """The graph's CPU time (all its threads, each counted from its first reading on) and, per thread of
-    the runner, its waiting for a CPU, in ns, as running totals."""
+    the runner, its time on a CPU and its waiting for one, in ns, as running totals."""
 
     def __init__(self, runner: int):
         self.runner = runner
         self.last: dict = {}
         self.graph_ns = 0
         self.waits: dict = {}       # runner thread → ns it has waited on a run queue
+        self.runs: dict = {}        # runner thread → ns it has run on a CPU
 
     def read(self, pids) -> None:
-        waits = {}                  # the runner's threads now (one that has exited is dropped)
+        waits, runs = {}, {}        # the runner's threads now (one that has exited is dropped)
         for task in _threads(self.runner):
             s = _schedstat(task + "/schedstat")
             if s is not None:
-                waits[task] = s[1]
-        self.waits = waits
+                runs[task], waits[task] = s
+        self.waits, self.runs = waits, runs
         for pid in pids:
             for task in _threads(pid):
                 s = _schedstat(task + "/schedstat")
@@ -97,19 +103,22 @@ class Accounting:
 
 
 def runner_wait(first: dict, last: dict) -> int:
-    """The ns the runner's threads waited for a CPU between two readings, summed: a thread made since the
-    first counts from its start (its schedstat starts at 0); one gone by the last is not counted."""
+    """The ns the runner's threads waited for a CPU (or, given their run totals, ran on one) between two
+    readings, summed: a thread made since the first counts from its start (its schedstat starts at 0);
+    one gone by the last is not counted."""
     return sum(max(0, w - first.get(t, 0)) for t, w in last.items())
 
 
 def run(runner: int, report: Path, deadline_s: float | None = None, window_s: float = WINDOW_S,
-        graph_limit: float = GRAPH_SHARE, wait_limit: float = RUNNER_WAIT_SHARE) -> int:
+        graph_limit: float = GRAPH_SHARE, wait_limit: float = RUNNER_WAIT_SHARE,
+        run_limit: float = RUNNER_RUN_SHARE) -> int:
     started = time.monotonic()
     pids: set[int] = set()
     acct = Accounting(runner)
     cores = len(os.sched_getaffinity(0))
     window = collections.deque(maxlen=int(window_s / PERIOD_S) + 1)
-    worst = {"graph_share": 0.0, "runner_wait_share": 0.0}
+    # the largest figures of the graph's share and the runner's waiting, and the runner's least running
+    worst = {"graph_share": 0.0, "runner_wait_share": 0.0, "runner_run_share": None}
     tripped = False
     buf = b""
     fd = sys.stdin.fileno()
@@ -130,21 +139,24 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
             break
         acct.read(pids)
         now = time.monotonic()
-        window.append((now, acct.graph_ns, acct.waits))      # read() makes a new dict each time
+        window.append((now, acct.graph_ns, acct.waits, acct.runs))      # read() makes new dicts each time
         span = window[-1][0] - window[0][0]
         if span <= 0:
             continue
         graph_share = (window[-1][1] - window[0][1]) / 1e9 / (cores * span)
         wait_share = runner_wait(window[0][2], window[-1][2]) / 1e9 / span
+        run_share = runner_wait(window[0][3], window[-1][3]) / 1e9 / span
         whole = span >= 0.9 * window_s
         if whole:
             worst["graph_share"] = max(worst["graph_share"], graph_share)
             worst["runner_wait_share"] = max(worst["runner_wait_share"], wait_share)
+            worst["runner_run_share"] = min(run_share, worst["runner_run_share"] or run_share)
         if tripped:
             continue
-        if whole and graph_share >= graph_limit and wait_share >= wait_limit:
+        if whole and graph_share >= graph_limit and wait_share >= wait_limit and run_share < run_limit * cores:
             cause = (f"the real-time graph took every core: over {span:.1f} s its SCHED_FIFO threads ran "
-                     f"{graph_share:.0%} of {cores} cores while the runner's threads waited {wait_share:.0%} of the time for a CPU")
+                     f"{graph_share:.0%} of {cores} cores while the runner's threads waited {wait_share:.0%} of the time "
+                     f"for a CPU and ran {run_share:.1%} of one")
         elif deadline_s is not None and now - started > deadline_s:
             cause = (f"the runner did not end the real-time graph within its deadline of {deadline_s:.0f} s "
                      f"(over the last {span:.1f} s the graph ran {graph_share:.0%} of {cores} cores, the runner's threads "
@@ -154,7 +166,8 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
         tripped = True
         threads = sum(demote(p) for p in pids)
         _write(report, {"verdict": f"{cause}; its {threads} threads were demoted to SCHED_OTHER",
-                        "graph_share": graph_share, "runner_wait_share": wait_share, "window_s": span, "cores": cores})
+                        "graph_share": graph_share, "runner_wait_share": wait_share, "runner_run_share": run_share,
+                        "window_s": span, "cores": cores})
     if not tripped:
         _write(report, {"verdict": None, "worst": worst, "cores": cores, "window_s": window_s})
     return 0
@@ -175,12 +188,14 @@ class RealtimeGuard:
     if it never had to act)."""
 
     def __init__(self, work: Path, deadline_s: float | None = None, window_s: float = WINDOW_S,
-                 graph_limit: float = GRAPH_SHARE, wait_limit: float = RUNNER_WAIT_SHARE):
+                 graph_limit: float = GRAPH_SHARE, wait_limit: float = RUNNER_WAIT_SHARE,
+                 run_limit: float = RUNNER_RUN_SHARE):
         self.report = Path(work) / "rt_guard.json"
         top = os.sched_get_priority_max(os.SCHED_FIFO) - 1
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "rehab_bringup.rt_guard", "--runner", str(os.getpid()), "--report", str(self.report),
-             "--window", str(window_s), "--graph-share", str(graph_limit), "--wait-share", str(wait_limit)]
+             "--window", str(window_s), "--graph-share", str(graph_limit), "--wait-share", str(wait_limit),
+             "--run-share", str(run_limit)]
             + (["--deadline", str(deadline_s)] if deadline_s is not None else []),
             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, process_group=0,
             preexec_fn=lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(top)))
@@ -223,8 +238,10 @@ def main(argv=None) -> int:
     ap.add_argument("--window", type=float, default=WINDOW_S, help="s the figures are taken over")
     ap.add_argument("--graph-share", type=float, default=GRAPH_SHARE, help="the graph's share of every core that trips")
     ap.add_argument("--wait-share", type=float, default=RUNNER_WAIT_SHARE, help="the runner's waiting share that trips")
+    ap.add_argument("--run-share", type=float, default=RUNNER_RUN_SHARE,
+                    help="the runner's share of each core below which it trips (with the other two)")
     a = ap.parse_args(argv)
-    return run(a.runner, a.report, a.deadline, a.window, a.graph_share, a.wait_share)
+    return run(a.runner, a.report, a.deadline, a.window, a.graph_share, a.wait_share, a.run_share)
 
 
 if __name__ == "__main__":
