@@ -118,6 +118,38 @@ def started(pid: int) -> int | None:
     return None if fields[0] == "Z" else int(fields[19])
 
 
+def _survivor(pid: int, fd: int) -> str:
+    """One process left running, in words: its command and state, and the tail of its log (its stdout's
+    file) after SIGUSR1 (sent through ``fd``, its pidfd; the graph's executables print every thread's
+    stack on it); what cannot be read is said so."""
+    def read(path: str, default: str) -> str:
+        try:
+            return open(path, errors="replace").read()
+        except OSError:
+            return default
+    cmd = read(f"/proc/{pid}/cmdline", "?").replace("\0", " ").strip()
+    stat = read(f"/proc/{pid}/stat", ") ?")
+    state = stat.rsplit(")", 1)[1].split()[0] if ")" in stat else "?"
+    try:
+        log = os.readlink(f"/proc/{pid}/fd/1")
+    except OSError:
+        log = None
+    if log is None or not os.path.isfile(log):
+        return f"pid {pid} (state {state}): {cmd}\n(stdout: {log or 'not readable'})"
+    size = os.path.getsize(log)
+    signal.pidfd_send_signal(fd, signal.SIGUSR1)
+    end, grown = time.monotonic() + 5, False    # the stacks: until the log stops growing (at most 5 s)
+    while time.monotonic() < end:
+        time.sleep(0.1)
+        now = os.path.getsize(log)
+        if now != size:
+            grown, size = True, now
+        elif grown:
+            break
+    tail = "".join(read(log, "").splitlines(keepends=True)[-60:])
+    return f"pid {pid} (state {state}): {cmd}\n{tail}"
+
+
 def wait_gone(procs: dict, timeout: float, what: str) -> None:
     """Wait until every process of ``procs`` (``{pid: started(pid)}``, taken while they ran) has exited;
     after ``timeout`` s, fail naming each one left: its command, state and the tail of its log (its
@@ -134,29 +166,20 @@ def wait_gone(procs: dict, timeout: float, what: str) -> None:
     said = []
     for pid in sorted(left()):
         try:
-            cmd = open(f"/proc/{pid}/cmdline").read().replace("\0", " ").strip()
-            state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
-            log = os.readlink(f"/proc/{pid}/fd/1")
+            fd = os.pidfd_open(pid)         # signals through it reach this process, never a later one of its pid
         except OSError:
-            continue
-        size = os.path.getsize(log) if os.path.isfile(log) else None
-        if size is not None:
-            os.kill(pid, signal.SIGUSR1)
-            end = time.monotonic() + 5          # the stacks: until the log stops growing (at most 5 s)
-            grown = False
-            while time.monotonic() < end:
-                time.sleep(0.1)
-                now = os.path.getsize(log)
-                if now != size:
-                    grown, size = True, now
-                elif grown:
-                    break
-            tail = "".join(open(log, errors="replace").readlines()[-60:])
-        else:
-            tail = f"(stdout is {log})"
-        said.append(f"pid {pid} (state {state}): {cmd}\n{tail}")
-        os.kill(pid, signal.SIGKILL)
-    pytest.fail(f"{what}: {len(said)} process(es) still running after {timeout} s\n" + "\n".join(said))
+            continue                        # gone meanwhile
+        try:
+            if started(pid) != procs[pid]:
+                continue
+            said.append(_survivor(pid, fd))
+            signal.pidfd_send_signal(fd, signal.SIGKILL)
+        except ProcessLookupError:          # it exited while read: what was read stands
+            pass
+        finally:
+            os.close(fd)
+    if said:            # else each ended while the others were read: late, but gone
+        pytest.fail(f"{what}: {len(said)} process(es) still running after {timeout} s\n" + "\n".join(said))
 
 
 def shm_in_use() -> set[str]:

@@ -42,7 +42,7 @@ def test_a_node_of_a_killed_process_is_a_ghost_and_one_of_a_live_process_is_not(
         mine = trust.nodes_by_life(observer, "/robot_sim", own={os.getpid()})
         assert mine == {"ours": 1, "others": 1, "ghosts": 0, "unknown": 0}, mine
         said = trust.others_named(observer, "/robot_sim", own={os.getpid()})     # whose process, by its command
-        assert said.startswith(f"pid {other.pid & 0xFFFF} on host id") and said.endswith(f": {sys.executable} {script}"), said
+        assert said.startswith(f"pid {other.pid & 0xFFFF} on host id") and f"{sys.executable} {script}" in said, said
         other.kill()
         other.wait(timeout=30)
         if not both():

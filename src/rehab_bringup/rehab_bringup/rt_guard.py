@@ -150,7 +150,8 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
         if whole:
             worst["graph_share"] = max(worst["graph_share"], graph_share)
             worst["runner_wait_share"] = max(worst["runner_wait_share"], wait_share)
-            worst["runner_run_share"] = min(run_share, worst["runner_run_share"] or run_share)
+            least = worst["runner_run_share"]
+            worst["runner_run_share"] = run_share if least is None else min(least, run_share)
         if tripped:
             continue
         if whole and graph_share >= graph_limit and wait_share >= wait_limit and run_share < run_limit * cores:

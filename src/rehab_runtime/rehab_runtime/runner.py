@@ -198,6 +198,10 @@ def run(factories, args=None, executor_for=None) -> int:
         # Past EXIT_S it has hung: it says where (every thread's stack) and exits 1
         if _stop["signal"] is not None or os.environ.get(PARENT_ENV):
             faulthandler.dump_traceback_later(EXIT_S, exit=True)
+            # the faulthandler's watchdog ends before the C++ static destructors run (Fast DDS's):
+            # SIGALRM at its default action ends a hang there
+            signal.signal(signal.SIGALRM, signal.SIG_DFL)
+            signal.alarm(int(EXIT_S) + 5)
         rclpy.try_shutdown()
         if _stop["signal"] is not None:
             # stopped by a signal, the process now exits: Python's finalization puts SIGINT/SIGTERM back
