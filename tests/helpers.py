@@ -93,14 +93,20 @@ def wait_until(pred, timeout: float, spin=None, what: str = "condition"):
             time.sleep(0.01)
 
 
-def parent_of(pid: int) -> int | None:
-    """The parent of a live (not zombie) process, from /proc; None if it is gone."""
+def _stat(pid: int) -> list | None:
+    """The fields of ``/proc/<pid>/stat`` after the command (state first), None if the process is gone or a zombie."""
     try:
         stat = open(f"/proc/{pid}/stat").read()
     except OSError:
         return None
     fields = stat[stat.rindex(")") + 2:].split()
-    return None if fields[0] == "Z" else int(fields[1])
+    return None if fields[0] == "Z" else fields
+
+
+def parent_of(pid: int) -> int | None:
+    """The parent of a live (not zombie) process, from /proc; None if it is gone."""
+    fields = _stat(pid)
+    return None if fields is None else int(fields[1])
 
 
 def children_of(pid: int) -> set[int]:
@@ -110,12 +116,8 @@ def children_of(pid: int) -> set[int]:
 def started(pid: int) -> int | None:
     """When a live (not zombie) process started (clock ticks since boot, /proc), None if it is gone:
     with its pid, who it is (a pid is reused once its process has gone)."""
-    try:
-        stat = open(f"/proc/{pid}/stat").read()
-    except OSError:
-        return None
-    fields = stat[stat.rindex(")") + 2:].split()
-    return None if fields[0] == "Z" else int(fields[19])
+    fields = _stat(pid)
+    return None if fields is None else int(fields[19])
 
 
 def _survivor(pid: int, fd: int) -> str:
