@@ -102,9 +102,9 @@ class Accounting:
                 self.last[task] = s[0]
 
 
-def runner_wait(first: dict, last: dict) -> int:
-    """The ns the runner's threads waited for a CPU (or, given their run totals, ran on one) between two
-    readings, summed: a thread made since the first counts from its start (its schedstat starts at 0);
+def summed_since(first: dict, last: dict) -> int:
+    """The growth of the runner's threads' totals (``{thread: ns}``: waiting for a CPU, or on one) between
+    two readings, summed: a thread made since the first counts from its start (its schedstat starts at 0);
     one gone by the last is not counted."""
     return sum(max(0, w - first.get(t, 0)) for t, w in last.items())
 
@@ -144,8 +144,8 @@ def run(runner: int, report: Path, deadline_s: float | None = None, window_s: fl
         if span <= 0:
             continue
         graph_share = (window[-1][1] - window[0][1]) / 1e9 / (cores * span)
-        wait_share = runner_wait(window[0][2], window[-1][2]) / 1e9 / span
-        run_share = runner_wait(window[0][3], window[-1][3]) / 1e9 / span
+        wait_share = summed_since(window[0][2], window[-1][2]) / 1e9 / span
+        run_share = summed_since(window[0][3], window[-1][3]) / 1e9 / span
         whole = span >= 0.9 * window_s
         if whole:
             worst["graph_share"] = max(worst["graph_share"], graph_share)

@@ -69,12 +69,14 @@ def participant(gid) -> tuple[int, int] | None:
     return raw[2] | raw[3] << 8, raw[4] | raw[5] << 8
 
 
+def _pids_of(low16: int) -> list[str]:
+    """The pids (``/proc`` entries) of this host's processes (in this PID namespace) whose low 16 bits are ``low16``."""
+    return [e for e in os.listdir("/proc") if e.isdigit() and int(e) & 0xFFFF == low16]
+
+
 def pid_alive(low16: int) -> bool:
     """Whether a process of this host (in this PID namespace) has a pid whose low 16 bits are ``low16``."""
-    for entry in os.listdir("/proc"):
-        if entry.isdigit() and int(entry) & 0xFFFF == low16:
-            return True
-    return False
+    return bool(_pids_of(low16))
 
 
 def _kinds(node, fq: str, own) -> tuple[list, int]:
@@ -122,14 +124,13 @@ def command_of(low16: int, width: int = 120) -> str:
     """The command line of this host's process(es) whose pid's low 16 bits are ``low16`` (shortened to
     ``width`` characters), for a report that names whose a participant is; "gone" if none lives now."""
     said = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit() and int(entry) & 0xFFFF == low16:
-            try:
-                with open(f"/proc/{entry}/cmdline", "rb") as f:
-                    cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip() or "?"
-            except OSError:
-                continue
-            said.append(cmd if len(cmd) <= width else cmd[:width - 3] + "...")
+    for pid in _pids_of(low16):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace").strip() or "?"
+        except OSError:
+            continue
+        said.append(cmd if len(cmd) <= width else cmd[:width - 3] + "...")
     return "; ".join(said) or "gone"
 
 
