@@ -162,7 +162,8 @@ def run_chunk(cohort: Cohort, seed: int, controller: dict, start: int, stop: int
     Returns ``{"start": start, "classes": [...], metric: (n, trials) array}`` (:data:`METRICS`).
 
     ``protocol`` (:mod:`protocol`): the study's blocks (``trials`` is then the protocol's), and
-    ``learned_effort``, (n, trials), the patient's learned effort each trial starts with (N·m);
+    the patient's own state per trial (:data:`protocol.PATIENT_STATE`: ``learned_effort``, ``capacity``,
+    ``capped``), each (n, trials);
     ``learner``: the patients' learner (:data:`protocol.LEARNERS`). None: every trial under the controller
     (the benchmark without a protocol)."""
     if protocol is None and learner == "per_trial":
@@ -178,8 +179,8 @@ def run_chunk(cohort: Cohort, seed: int, controller: dict, start: int, stop: int
     drawn = [cohort.patient(seed, i, dict(controller, trials=n)) for i in range(start, stop)]
     free = [cohort.patient(seed, i, dict(PR.UNASSISTED, trials=n))[1] for i in range(start, stop)]
     scs = [sc for _, sc in drawn]
-    study, effort = PR.run_study(scs, free, protocol, learner)
-    out = {"start": start, "classes": [c for c, _ in drawn], "learned_effort": effort}
+    study, own = PR.run_study(scs, free, protocol, learner)
+    out = {"start": start, "classes": [c for c, _ in drawn]} | own
     for key in METRICS:
         out[key] = np.array([[_value(t, key, sc) for t in trials_] for sc, trials_ in zip(scs, study)])
     return out
@@ -224,7 +225,8 @@ def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, c
         protocol: PR.Protocol | None = None, learner: str = "per_trial") -> dict:
     """Run the benchmark of ``controllers`` (name → parameter changes, :func:`load_controllers`); returns
     ``{controller: {metric: (patients, trials) array}, "classes": [...], "seeds": [...]}`` (with a
-    ``protocol`` or the ``per_phase`` learner also ``learned_effort``, :func:`run_chunk`).
+    ``protocol`` or the ``per_phase`` learner also the patient's state, :data:`protocol.PATIENT_STATE`,
+    :func:`run_chunk`).
 
     ``seed``: the cohort's seed, or a sequence of seeds: each draws ``patients`` patients, and the result is
     their concatenation in the seeds' order (``(len(seeds) * patients, trials)`` arrays; ``seeds``: each
@@ -259,7 +261,7 @@ def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, c
     out = {"classes": [x for s in seeds for a, _ in parts for x in got[(s, first, a)]["classes"]],
            "seeds": [s for s in seeds for _ in range(patients)]}
     for c in controllers:
-        keys = list(METRICS) + (["learned_effort"] if "learned_effort" in got[(seeds[0], c, 0)] else [])
+        keys = list(METRICS) + [k for k in PR.PATIENT_STATE if k in got[(seeds[0], c, 0)]]
         out[c] = {k: np.concatenate([got[(s, c, a)][k] for s in seeds for a, _ in parts]) for k in keys}
     return out
 
@@ -375,7 +377,7 @@ def patient_values(m: dict, protocol: PR.Protocol | None = None) -> dict:
         out = {k: np.nanmean(v[:, rows], axis=1) if np.isfinite(v[:, rows]).any()
                else np.full(len(v), np.nan) for k, v in m.items()}
     if protocol is not None:
-        oc = PR.outcomes(m["rms_error"], m["learned_effort"], protocol)
+        oc = PR.outcomes(m["rms_error"], m, protocol)
         out |= {k: oc[k] for k in OUTCOME_BETTER}
     return out
 
@@ -399,7 +401,7 @@ def summarise(res: dict, controllers: dict, protocol: PR.Protocol | None = None)
             "per_trial": {k: [_ms(m[k][:, i]) for i in range(m[k].shape[1])] for k in m},
         }
         if protocol is not None:
-            oc = PR.outcomes(m["rms_error"], m["learned_effort"], protocol)
+            oc = PR.outcomes(m["rms_error"], m, protocol)
             out[c]["outcomes"] = {k: _ms(v) for k, v in oc.items()}
             out[c]["outcome_classes"] = {str(cl): {k: _ms(v[classes == cl]) for k, v in oc.items()}
                                          for cl in sorted(set(classes))}
@@ -411,7 +413,7 @@ def summarise(res: dict, controllers: dict, protocol: PR.Protocol | None = None)
 
 
 #: what the per-block summary gives (``summarise``'s ``blocks``)
-BLOCK_METRICS = ("rms_error", "learned_effort", "work_share", "patient_effort")
+BLOCK_METRICS = ("rms_error", "learned_effort", "work_share", "patient_effort", "capacity", "capped")
 #: the learning outcome's ranking against in-training error (``rankings``)
 RANKED = ("training_error", "probe_error", "retention_error")
 
@@ -670,7 +672,10 @@ def paired_lines(pc: dict) -> list[str]:
 
 
 def _block_label(key: str) -> str:
-    return "learned effort (N·m)" if key == "learned_effort" else _label(key)
+    if key in PR.PATIENT_STATE:
+        label, unit = PR.PATIENT_STATE[key]
+        return label + (f" ({unit})" if unit else "")
+    return _label(key)
 
 
 def _grid(head, rows):
@@ -680,10 +685,11 @@ def _grid(head, rows):
 
 
 def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None = None,
-         fr: dict | None = None) -> list[str]:
+         fr: dict | None = None, protocol: PR.Protocol | None = None) -> list[str]:
     """Figures: learning curves per controller (mean ± sd; the metrics of :data:`BOUNDED` median and
-    quartiles), box plots per class, participation against error, and with a front ``fr`` (:func:`front`)
-    ``front.png``; each stamped with the reproducibility record ``rec`` (:func:`record`), if given."""
+    quartiles), box plots per class, participation against error, with a front ``fr`` (:func:`front`)
+    ``front.png``, with the patient's own state per trial (a study, ``protocol``) ``patient_state.png``
+    (:func:`plot_patient_state`); each stamped with the reproducibility record ``rec`` (:func:`record`)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -748,7 +754,42 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     if fr is not None:
         paths.append(str(d / "front.png"))
         plot_front(fr, paths[-1], rec)
+    if all(k in res[c] for c in controllers for k in PR.PATIENT_STATE):
+        paths.append(str(d / "patient_state.png"))
+        plot_patient_state(res, summary, controllers, paths[-1], rec, protocol)
     return paths
+
+
+def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: dict | None = None,
+                       protocol: PR.Protocol | None = None) -> None:
+    """``patient_state.png``: per controller over the trials, the patients' learned effort (mean ± sd) and
+    residual capacity and the share of states at fatigue's cap (median, quartiles), the study's blocks
+    marked (``protocol``)."""
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
+    for ax, key in zip(axes, PR.PATIENT_STATE):
+        ax.set_prop_cycle(color=_colors(len(controllers)))
+        for c in controllers:
+            rows = summary[c]["per_trial"][key]
+            x = np.arange(1, len(rows) + 1)
+            mid, lo, hi = ("mean", None, None) if key == "learned_effort" else ("median", "q1", "q3")
+            y = np.array([np.nan if r is None else r[mid] for r in rows])
+            sd = np.array([np.nan if r is None else r["sd"] for r in rows])
+            low = y - sd if lo is None else np.array([np.nan if r is None else r[lo] for r in rows])
+            high = y + sd if hi is None else np.array([np.nan if r is None else r[hi] for r in rows])
+            ax.plot(x, y, lw=1.2, label=c)
+            ax.fill_between(x, low, high, alpha=0.12)
+        edge = 0
+        for b in (protocol.blocks if protocol is not None else ())[:-1]:
+            edge += b.trials
+            ax.axvline(edge + 0.5, color="0.6", lw=0.8, ls="--")
+        how = "mean ± sd" if key == "learned_effort" else "median, quartiles"
+        label, unit = PR.PATIENT_STATE[key]
+        ax.set(xlabel="trial", ylabel=label + (f" ({unit})" if unit else ""), title=f"{label} ({how})")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    _save(fig, path, rec)
+    plt.close(fig)
 
 
 def _colors(n: int) -> list:
@@ -1082,7 +1123,7 @@ def _report(a, cohort, controllers, res, trials, wall, proto=None, records=(), r
         Path(a.json).write_text(json.dumps(to_json(res, summary, meta), indent=1))
         print(f"wrote {a.json}")
     if a.plot:
-        for p in plot(res, summary, controllers, a.plot, rec, parts["front"]):
+        for p in plot(res, summary, controllers, a.plot, rec, parts["front"], proto):
             print(f"wrote {p}")
     return 0
 

@@ -14,7 +14,9 @@ A cohort file (YAML)::
             patient.voluntary.rom: 0.95                      # a fixed value
 
 Distributions: ``{uniform: [lo, hi]}``, ``{normal: [mean, sd]}`` (clipped to the parameter's range),
-``{lognormal: [mu, sigma]}``, or a value. A class may vary only non-structural parameters (a batch's
+``{lognormal: [mu, sigma]}``, or a value. ``fraction: p`` beside a distribution (``{uniform: [0.02, 0.1],
+fraction: 0.1}``) gives it to that share of the class only (a sign that only some patients have, such as
+tremor); the others keep the cohort's or the task's value. A class may vary only non-structural parameters (a batch's
 runs share the structural ones, :data:`batch.STRUCTURAL`).
 
 Patient ``index`` of cohort ``c`` with seed ``seed`` is drawn from ``numpy.random.default_rng([seed,
@@ -90,14 +92,28 @@ def _task_with(base: Scenario, values: dict) -> Scenario:
 
 
 def _drawn(common: dict, specs: dict, rng) -> dict:
-    """The cohort's fixed values and one draw of a class's ``specs``, in name order (the stream's order)."""
-    return dict(common) | {key: _sample(key, specs[key], rng) for key in sorted(specs)}
+    """The cohort's fixed values and one draw of a class's ``specs``, in name order (the stream's order);
+    a parameter its ``fraction`` did not give to this patient is left out (it keeps the task's value)."""
+    out = dict(common)
+    for key in sorted(specs):
+        x = _sample(key, specs[key], rng)
+        if x is not ABSENT:
+            out[key] = x
+    return out
+
+
+#: what :func:`_sample` returns for a patient a distribution's ``fraction`` leaves out
+ABSENT = object()
 
 
 def _sample(key: str, spec, rng):
     p = P.BY_NAME[key]
     n = p.length if p.kind == "double_array" else None
     if isinstance(spec, dict):
+        spec = dict(spec)
+        fraction = spec.pop("fraction", None)
+        # drawn whatever the fraction: a patient's later values come from the same stream either way
+        present = fraction is None or rng.random() < fraction
         (kind, args), = spec.items()
         if kind == "uniform":
             x = rng.uniform(args[0], args[1], n)
@@ -109,6 +125,8 @@ def _sample(key: str, spec, rng):
         lo = -math.inf if p.lo is None else (np.nextafter(p.lo, math.inf) if p.lo_open else p.lo)
         hi = math.inf if p.hi is None else (np.nextafter(p.hi, -math.inf) if p.hi_open else p.hi)
         x = np.clip(x, lo, hi)
+        if not present:
+            return ABSENT
         return tuple(float(v) for v in x) if n else (int(round(float(x))) if p.kind == "int" else float(x))
     return spec
 
@@ -120,9 +138,16 @@ def _check_spec(source: str, key: str, spec):
     if isinstance(spec, dict):
         if p.kind not in ("double", "double_array", "int"):
             raise ScenarioError(f"{source}: {key!r} is a {p.kind}: give it a value, not a distribution")
+        spec = dict(spec)
+        if "fraction" in spec:
+            f = spec.pop("fraction")
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0.0 <= f <= 1.0:
+                raise ScenarioError(f"{source}: {key!r}: fraction is the share of the class given the "
+                                    f"distribution, a number in [0, 1]; got {f!r}")
         if len(spec) != 1 or next(iter(spec)) not in DISTRIBUTIONS:
             raise ScenarioError(f"{source}: {key!r}: a distribution is one of "
-                                f"{', '.join('{' + d + ': [a, b]}' for d in DISTRIBUTIONS)}; got {spec!r}")
+                                f"{', '.join('{' + d + ': [a, b]}' for d in DISTRIBUTIONS)} "
+                                f"(and fraction: p); got {spec!r}")
         (kind, args), = spec.items()
         if not (isinstance(args, list) and len(args) == 2
                 and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in args)):

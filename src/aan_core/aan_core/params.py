@@ -192,6 +192,9 @@ PARAMS: tuple[Param, ...] = (
        "lambda: the reflex's static threshold angle per joint", (PATIENT,), length=2, lo=-100.0, hi=100.0),
     _p("patient.spasticity.velocity_gain", "double_array", (0.1, 0.1), "s",
        "mu: how fast the threshold falls with the stretch velocity, per joint", (PATIENT,), length=2, lo=0.0, hi=100.0),
+    _p("patient.spasticity.delay", "double", 0.0, "s",
+       "The reflex's delay: it answers the state this long ago (0: the present state)", (PATIENT,),
+       lo=0.0, hi=1.0),
     _p("patient.fatigue.rate", "double", 0.0, "1/s",
        "F of the three-compartment fatigue model (3CC-r, Xia & Frey-Law 2008, Looft et al. 2018; 0: none): "
        "the voluntary torque is capped at (1 - M_F) patient.max_torque; (rate + drive) dt must stay below 1",

@@ -22,7 +22,8 @@ CLOSED_LOOP = {
     "adaptation_initial": "patient.adaptation.initial", "retention": "patient.adaptation.retention", "adaptation_gain": "patient.adaptation.gain",
     "adaptation_fast": "patient.adaptation.fast", "adaptation_slow": "patient.adaptation.slow",
     "spasticity_gain": "patient.spasticity.gain", "spasticity_threshold": "patient.spasticity.threshold",
-    "spasticity_velocity_gain": "patient.spasticity.velocity_gain", "fatigue_rate": "patient.fatigue.rate",
+    "spasticity_velocity_gain": "patient.spasticity.velocity_gain",
+    "spasticity_delay": "patient.spasticity.delay", "fatigue_rate": "patient.fatigue.rate",
     "fatigue_recovery": "patient.fatigue.recovery", "fatigue_rest_factor": "patient.fatigue.rest_factor",
     "fatigue_drive": "patient.fatigue.drive", "fatigue_rest": "patient.fatigue.rest",
     "tremor_amplitude": "patient.tremor.amplitude", "tremor_frequency": "patient.tremor.frequency",
@@ -75,6 +76,7 @@ class PatientParams:
     spasticity_gain: tuple = P.default("patient.spasticity.gain")
     spasticity_threshold: tuple = P.default("patient.spasticity.threshold")
     spasticity_velocity_gain: tuple = P.default("patient.spasticity.velocity_gain")
+    spasticity_delay: float = P.default("patient.spasticity.delay")
     fatigue_rate: float = P.default("patient.fatigue.rate")
     fatigue_recovery: float = P.default("patient.fatigue.recovery")
     fatigue_rest_factor: float = P.default("patient.fatigue.rest_factor")

@@ -169,9 +169,11 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
     :data:`UNASSISTED` (both with ``trials`` = the protocol's), the observer on (as the benchmark runs it).
     ``learner``: :data:`LEARNERS`.
 
-    Returns ``(trials, effort)``: per patient its list of :class:`metrics.TrialSummary` (the study's trials
-    in order), and ``effort``, (B, trials), the learned effort each trial starts with
-    (:attr:`virtual_patient.PatientModel.effort`, N·m).
+    Returns ``(trials, patient)``: per patient its list of :class:`metrics.TrialSummary` (the study's trials
+    in order), and ``patient``, the patient's own state per trial, each (B, trials): ``learned_effort``, the
+    learned effort each trial starts with (:attr:`virtual_patient.PatientModel.effort`, N·m),
+    ``capacity``, the residual capacity it starts with (``1 − M_F``), and ``capped``, the share of its
+    states whose voluntary torque fatigue's cap bound (:attr:`virtual_patient.PatientModel.capped`).
     """
     if learner not in LEARNERS:
         raise ValueError(f"learner {learner!r} is not one of {', '.join(LEARNERS)}")
@@ -189,18 +191,26 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
     obs = _observer(assisted, robot)
     obs.reset(plant.q, plant.dq, (0.0 * plant.q[0], 0.0 * plant.q[0]))
     patient = patient_model(base, pat, plant, ARRAY)
-    summaries, effort, i = [], [], 0
+    summaries, i = [], 0
+    own = {k: [] for k in PATIENT_STATE}
     for block in protocol.blocks:
         if block.rest > 0:
             patient.pause(block.rest)
         ctl = trained if block.assisted else free
         for _ in range(block.trials):
-            effort.append(broadcast(patient.effort, B))
+            own["learned_effort"].append(broadcast(patient.effort, B))
+            own["capacity"].append(broadcast(patient.capacity, B))
             summary, _ = run_trial(base, i, plant, ctl, obs, patient, pat, ARRAY)
+            own["capped"].append(broadcast(patient.capped, B))
             summaries.append(summary)
             patient.end_trial()
             i += 1
-    return summaries_of(summaries, B), np.stack(effort, axis=1)
+    return summaries_of(summaries, B), {k: np.stack(v, axis=1) for k, v in own.items()}
+
+
+#: the patient's own state per trial of a study (:func:`run_study`), known exactly in simulation
+PATIENT_STATE = {"learned_effort": ("learned effort", "N·m"), "capacity": ("residual capacity", ""),
+                 "capped": ("share of states at fatigue's cap", "")}
 
 
 #: outcome → (label, unit): per patient, from a study's trials (:func:`outcomes`)
@@ -210,15 +220,18 @@ OUTCOMES = {
     "probe_gain": ("baseline − probe", "rad"), "retention_gain": ("baseline − retention", "rad"),
     "effort_first": ("effort, 1st training trial", "N·m"), "effort_last": ("effort, last training trial", "N·m"),
     "effort_change": ("effort change in training", "N·m"),
+    "capacity_last": ("capacity, last training trial", ""), "capped_training": ("at fatigue's cap in training", ""),
 }
 
 
-def outcomes(rms_error: np.ndarray, effort: np.ndarray, protocol: Protocol) -> dict:
+def outcomes(rms_error: np.ndarray, own: dict, protocol: Protocol) -> dict:
     """Per patient ((P,) arrays, NaN where the protocol has no such block): the mean RMS error (rad) over
     each condition's trials; the learning outcome, baseline error less probe error and less retention error
     (rad; > 0: the patient does better unassisted than before training); the learned effort (N·m) the first
-    and the last training trial start with, and its change (last − first; < 0: slacking).
-    ``rms_error``, ``effort``: (P, trials) of the study."""
+    and the last training trial start with, and its change (last − first; < 0: slacking); the residual
+    capacity (``1 − M_F``) the last training trial starts with, and the share of the training trials'
+    states whose voluntary torque fatigue's cap bound. ``rms_error``: (P, trials) of the study; ``own``:
+    the patient's state per trial (:data:`PATIENT_STATE`, each (P, trials))."""
     out = {}
     with np.errstate(all="ignore"):
         for cond in CONDITIONS:
@@ -228,8 +241,11 @@ def outcomes(rms_error: np.ndarray, effort: np.ndarray, protocol: Protocol) -> d
     out["probe_gain"] = out["baseline_error"] - out["probe_error"]
     out["retention_gain"] = out["baseline_error"] - out["retention_error"]
     train = np.flatnonzero(protocol.mask("training"))
+    effort = own["learned_effort"]
     out["effort_first"], out["effort_last"] = effort[:, train[0]], effort[:, train[-1]]
     out["effort_change"] = out["effort_last"] - out["effort_first"]
+    out["capacity_last"] = own["capacity"][:, train[-1]]
+    out["capped_training"] = np.mean(own["capped"][:, train], axis=1)
     return out
 
 

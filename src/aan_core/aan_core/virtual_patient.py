@@ -10,7 +10,7 @@ Each model is a pure function of components (floats, or (B,) arrays through ``op
   :func:`adapt_two_state`, Smith et al. 2006); the two voluntary terms together capped by what fatigue
   leaves, ``(1 − M_F)`` of the strongest torque (:func:`fatigue_step`, the three-compartment 3CC-r model);
 - the stretch reflex of spasticity (:func:`stretch_reflex`: Feldman's λ model as Levin & Feldman 1994
-  apply it to spasticity; no reflex delay);
+  apply it to spasticity), answering the state ``patient.spasticity.delay`` s ago (:class:`StateDelay`);
 - tremor, a seeded 4-8 Hz oscillation (:func:`tremor`);
 
 their sum clipped to ``± patient.max_torque`` per joint, then the open-loop profile of
@@ -96,8 +96,8 @@ def stretch_reflex(q, dq, gain, threshold, velocity_gain, ops=SCALAR):
     """Spasticity for one joint, the stretch reflex of Feldman's λ model as Levin & Feldman (Brain Res
     1994) apply it to spasticity: ``τ_s = −k_r [q − (λ − μ q̇)]⁺`` (N·m), zero below the threshold angle
     ``λ`` (rad), which falls with the stretch velocity ``q̇`` (rad/s) by ``μ`` (s): the velocity dependence
-    of Lance's (1980) definition of spasticity; ``k_r`` (N·m/rad). It answers the present state: no reflex
-    delay (tens of ms in a real arm) is modelled."""
+    of Lance's (1980) definition of spasticity; ``k_r`` (N·m/rad). ``q``, ``dq``: the state the reflex
+    answers, the present one or, with a reflex delay, an earlier one (:class:`StateDelay`)."""
     return -gain * ops.maximum(q - (threshold - velocity_gain * dq), 0.0)
 
 
@@ -149,6 +149,42 @@ def tremor_phases(seed) -> tuple:
     return ph[:, 0].copy(), ph[:, 1].copy()
 
 
+class StateDelay:
+    """The state a delayed response answers: within a trial, the newest state stamped at or before
+    ``t − delay`` (phase time ``t``, s; ``delay`` s, a float or (B,)), the trial's first state before
+    ``delay`` has passed. A state counts as at ``t − delay`` within 1 ns, so a delay of ``m dt`` on the
+    phase grid ``t_k = k dt`` answers exactly the state ``m`` ticks back, whatever the rounding of ``k dt``.
+
+    ``__call__(t, q, dq)`` records the present state (``q`` rad, ``dq`` rad/s per joint; floats or (B,))
+    and returns the delayed ``(q, dq)``; times must not fall within a trial (a new trial: a new object)."""
+
+    TOLERANCE = 1e-9                                            # s
+
+    def __init__(self, delay, batch: int | None = None):
+        self.delay, self.batch = delay, batch
+        self.t = np.empty(256)
+        self.x = np.empty((256, 4) if batch is None else (256, 4, batch))
+        self.n = 0
+        self._each = None if batch is None else np.arange(batch)
+
+    def __call__(self, t: float, q, dq):
+        if self.n == len(self.t):                               # doubling: amortised O(1) a state
+            self.t = np.concatenate([self.t, np.empty_like(self.t)])
+            self.x = np.concatenate([self.x, np.empty_like(self.x)])
+        n = self.n
+        self.t[n] = t
+        x = self.x[n]
+        x[0], x[1], x[2], x[3] = q[0], q[1], dq[0], dq[1]
+        self.n = n + 1
+        k = self.t[:n + 1].searchsorted(t - self.delay + self.TOLERANCE, side="right") - 1
+        if self.batch is None:
+            y = self.x[max(int(k), 0)]
+            return (float(y[0]), float(y[1])), (float(y[2]), float(y[3]))
+        k = np.maximum(np.broadcast_to(k, (self.batch,)), 0)
+        y = self.x[k, :, self._each]                                                 # (B, 4)
+        return (y[:, 0], y[:, 1]), (y[:, 2], y[:, 3])
+
+
 class PatientModel:
     """The patient as the patient emulator node runs it: the profile plus the closed-loop terms.
 
@@ -166,6 +202,8 @@ class PatientModel:
         self.p, self.T, self.ops = p, T, ops
         self.active = closed_loop(p)
         self.tires = any_positive(p.fatigue_rate)             # the fatigue model is on
+        self.delayed = any_positive(p.spasticity_delay)       # the reflex answers an earlier state
+        self.batch = batch
         z = 0.0 if batch is None else broadcast(0.0, batch)
         u0 = (p.adaptation_initial[0] + z, p.adaptation_initial[1] + z) if p.adaptation_model != "none" else (z, z)
         # one_state keeps its u in u_fast; two_state starts its habit u0 in the slow process
@@ -185,7 +223,9 @@ class PatientModel:
 
     def _begin(self, z=0.0):
         self._start = None
+        self._reflex_state = StateDelay(self.p.spasticity_delay, self.batch) if self.delayed else None
         self._err, self._n = (z, z), 0
+        self._capped = z                                        # states whose voluntary torque met the cap
         if self.per_phase:                                      # e_k(t_j) of the running trial
             self._e_phase = (np.zeros_like(self.u_phase[0]), np.zeros_like(self.u_phase[0]))
 
@@ -209,6 +249,12 @@ class PatientModel:
     def capacity(self):
         """The strength fatigue leaves: ``1 − M_F`` (the fraction of motor units not fatigued)."""
         return 1.0 - self.fatigue[2]
+
+    @property
+    def capped(self):
+        """The running trial's share of states (so far) whose voluntary torque fatigue's cap bound: what the
+        patient asked of a joint exceeded ``(1 − M_F) patient.max_torque`` (0 without fatigue)."""
+        return self._capped / max(self._n, 1)
 
     def at(self, i: int, t: float, q, dq, h: float, t_ns: int | None = None):
         """The joint torque (N·m) at phase time ``t`` (s) of trial ``i`` for the state ``q`` (rad), ``dq``
@@ -238,15 +284,19 @@ class PatientModel:
                              + p.voluntary_damping[c] * (plan[c][1] - dq[c])) + u[c] for c in (0, 1)]
         # fatigue caps what the patient can produce, (1 − M_F) of its strongest (the residual capacity)
         cap = self.capacity * p.max_torque
+        if self.tires:
+            asked = ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1]))
+            self._capped = self._capped + 1.0 * (asked > cap)
         if h > 0.0 and self.tires:
-            load = ops.minimum(ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1])) / p.max_torque, 1.0)
+            load = ops.minimum(asked / p.max_torque, 1.0)
             self.fatigue = fatigue_step(*self.fatigue, load, h, p.fatigue_rate, p.fatigue_recovery,
                                         p.fatigue_drive, ops)
         lim = p.max_torque
+        qr, dqr = self._reflex_state(t, q, dq) if self.delayed else (q, dq)
         out = []
         for c in (0, 1):
             x = (ops.maximum(ops.minimum(vol[c], cap), -cap)
-                 + stretch_reflex(q[c], dq[c], p.spasticity_gain[c], p.spasticity_threshold[c],
+                 + stretch_reflex(qr[c], dqr[c], p.spasticity_gain[c], p.spasticity_threshold[c],
                                   p.spasticity_velocity_gain[c], ops)
                  + tremor(p.tremor_amplitude[c], p.tremor_frequency, self.phase[c], t, ops))
             out.append(base[c] + ops.maximum(ops.minimum(x, lim), -lim))

@@ -34,7 +34,13 @@ def test_classes_follow_their_shares_and_values_their_ranges(stroke):
         for key, spec in specs.items():
             if isinstance(spec, dict) and "uniform" in spec:
                 lo, hi = spec["uniform"]
-                xs = np.asarray([v[key] for v in mine], dtype=float)
+                given = [v for v in mine if key in v]
+                share = spec.get("fraction", 1.0)                # the others keep the task's value
+                n = len(mine)
+                assert abs(len(given) / n - share) <= 4 * (share * (1 - share) / n) ** 0.5 + 1e-12, key
+                if share < 0.1:
+                    continue
+                xs = np.asarray([v[key] for v in given], dtype=float)
                 assert xs.min() >= lo and xs.max() <= hi and xs.max() - xs.min() > 0.5 * (hi - lo)
     assert len({v["patient.tremor.seed"] for _, v in draws}) > 1400
 
@@ -44,8 +50,10 @@ def test_what_the_docs_say_of_the_cohort_holds_for_the_patients_drawn(stroke):
     runs with, not the file's ranges): error-based's f_R (from the shipped controllers file) is below the
     retention of every mild and moderate patient and above it for the two thirds of severe patients who
     draw less, 13 % of the cohort (0.2 x 2/3 of U(0.70, 0.85)); from mild to severe the patients are
-    weaker, shorter in range, more spastic, more tremulous and tire faster (class medians); every patient
-    learns and forgets (one_state, retention < 1)."""
+    weaker (strength and maximum torque), shorter in range, more spastic and tire faster (class medians);
+    tremor is drawn by a share of the moderate and severe classes only, larger in the severe, none in
+    the mild; every patient learns and forgets (one_state, retention < 1), and answers its stretch with a
+    reflex delay of 25-50 ms."""
     f_R = benchmark.CONTROLLERS["error-based"]["error_based.forgetting"]
     patients = [stroke.patient(11, i) for i in range(2000)]
     by = {c: [sc.values for k, sc in patients if k == c] for c in ("mild", "moderate", "severe")}
@@ -57,14 +65,61 @@ def test_what_the_docs_say_of_the_cohort_holds_for_the_patients_drawn(stroke):
     n, p = len(patients), 0.2 * (0.8 - 0.7) / (0.85 - 0.7)
     assert abs(len(under) / n - p) < 4 * (p * (1 - p) / n) ** 0.5, len(under) / n
     median = lambda c, key: float(np.median([first(v, key) for v in by[c]]))     # noqa: E731
-    for key, rising in (("patient.voluntary.strength", False), ("patient.voluntary.rom", False),
-                        ("patient.spasticity.gain", True), ("patient.tremor.amplitude", True),
+    for key, rising in (("patient.voluntary.strength", False), ("patient.max_torque", False),
+                        ("patient.voluntary.rom", False), ("patient.spasticity.gain", True),
                         ("patient.fatigue.rate", True)):
         m = [median(c, key) for c in ("mild", "moderate", "severe")]
         assert (m == sorted(m)) if rising else (m == sorted(m, reverse=True)), (key, m)
         assert len(set(m)) == 3, (key, m)
+    tremulous = {c: [max(v["patient.tremor.amplitude"]) for v in by[c] if max(v["patient.tremor.amplitude"]) > 0]
+                 for c in by}
+    assert not tremulous["mild"]
+    share = {c: len(tremulous[c]) / len(by[c]) for c in by}
+    assert 0 < share["moderate"] < share["severe"] < 0.25, share
+    assert np.median(tremulous["moderate"]) < np.median(tremulous["severe"])
+    delays = [sc["patient.spasticity.delay"] for _, sc in patients]
+    assert 0.025 <= min(delays) and max(delays) <= 0.05
     assert all(v["patient.adaptation.model"] == "one_state" and first(v, "patient.adaptation.retention") < 1
                for _, sc in patients for v in [sc.values])
+
+
+def test_a_fraction_gives_a_distribution_to_that_share_of_a_class_and_keeps_the_others_stream(tmp_path):
+    """``fraction: p`` draws the parameter for about p of the class (a binomial bound over 2,000), the
+    others keep the task's value (no tremor); the values after it in the stream are the same whichever
+    way a patient's fraction falls (the value is drawn either way); a bad fraction is refused in a line."""
+    path = tmp_path / "c.yaml"
+    body = """cohort:
+  classes:
+    only:
+      parameters:
+        patient.tremor.amplitude: {{uniform: [0.05, 0.1]{extra}}}
+        patient.voluntary.strength: {{uniform: [0.1, 0.9]}}
+"""
+    path.write_text(body.format(extra=", fraction: 0.3"))
+    some = load_cohort(str(path))
+    path.write_text(body.format(extra=", fraction: 1.0"))
+    every = load_cohort(str(path))
+    n = 2000
+    draws = [some.draw(0, i)[1] for i in range(n)]
+    given = [v for v in draws if "patient.tremor.amplitude" in v]
+    assert abs(len(given) / n - 0.3) < 4 * (0.3 * 0.7 / n) ** 0.5
+    assert all(0.05 <= a <= 0.1 for v in given for a in v["patient.tremor.amplitude"])
+    for i in range(50):
+        sc = some.patient(0, i)[1]
+        if "patient.tremor.amplitude" not in draws[i]:
+            assert sc["patient.tremor.amplitude"] == (0.0, 0.0)          # the task's: no tremor
+        else:
+            assert sc["patient.tremor.amplitude"] == draws[i]["patient.tremor.amplitude"]
+    # a patient's later values do not depend on whether its tremor was given: fraction 0.3 and 1.0 draw
+    # the same strengths, and the same amplitude wherever 0.3 gave one
+    full = [every.draw(0, i)[1] for i in range(n)]
+    assert [v["patient.voluntary.strength"] for v in draws] == [v["patient.voluntary.strength"] for v in full]
+    assert all(v["patient.tremor.amplitude"] == w["patient.tremor.amplitude"] for v, w in zip(draws, full)
+               if "patient.tremor.amplitude" in v)
+    for bad, why in (("1.5", "fraction is the share"), ("true", "fraction is the share"), ("[0.1]", "fraction is the share")):
+        path.write_text(body.format(extra=f", fraction: {bad}"))
+        with pytest.raises(scenario.ScenarioError, match=why):
+            load_cohort(str(path))
 
 
 def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):

@@ -196,14 +196,16 @@ def test_the_default_learner_is_unchanged_and_a_per_phase_batch_equals_each_pati
     proto = PR.Protocol("t", (PR.Block("baseline", "baseline", 1), PR.Block("training", "training", 1)))
     scs = [stroke.patient(1, i, over)[1] for i in range(2)]
     frees = [stroke.patient(1, i, free)[1] for i in range(2)]
-    together, eff = PR.run_study(scs, frees, proto, "per_phase")
+    together, own = PR.run_study(scs, frees, proto, "per_phase")
+    eff = own["learned_effort"]
     for b in range(2):
-        alone, eff1 = PR.run_study(scs[b:b + 1], frees[b:b + 1], proto, "per_phase")
+        alone, own1 = PR.run_study(scs[b:b + 1], frees[b:b + 1], proto, "per_phase")
+        eff1 = own1["learned_effort"]
         assert eff1[0] == pytest.approx(eff[b], rel=1e-12, abs=1e-15)
         for x, y in zip(alone[0], together[b]):
             assert x.rms_error == pytest.approx(y.rms_error, rel=1e-12)
     # the per-phase learner is another patient: its effort differs from the per-trial one after a trial
-    _, eff_trial = PR.run_study(scs, frees, proto, "per_trial")
+    eff_trial = PR.run_study(scs, frees, proto, "per_trial")[1]["learned_effort"]
     assert np.all(eff_trial[:, 0] == 0) and np.all(eff[:, 0] == 0) and not np.allclose(eff_trial[:, 1], eff[:, 1])
     with pytest.raises(ValueError, match="needs patient.adaptation.model one_state"):
         PR.run_study([s.replace(patient__adaptation__model="two_state") for s in scs],
@@ -240,12 +242,24 @@ def test_the_baseline_is_the_same_patients_unassisted_under_every_controller(stu
 
 def test_outcomes_are_the_block_means_of_each_patient(study):
     proto, ctls, res = study
-    oc = PR.outcomes(res["fixed"]["rms_error"], res["fixed"]["learned_effort"], proto)
+    oc = PR.outcomes(res["fixed"]["rms_error"], res["fixed"], proto)
     e = res["fixed"]["rms_error"]
     idx = np.array(proto.trial_blocks())
     for k, b in enumerate(proto.blocks):
         assert np.allclose(oc[f"{b.condition}_error"], e[:, idx == k].mean(axis=1), rtol=1e-14)
     assert np.allclose(oc["probe_gain"], oc["baseline_error"] - oc["probe_error"], rtol=1e-14)
+    # the patient's own state: fresh at the study's start, its capacity the last training trial's
+    train = np.flatnonzero(proto.mask("training"))
+    cap, capped = res["fixed"]["capacity"], res["fixed"]["capped"]
+    assert np.all(cap[:, 0] == 1.0) and np.all((cap > 0) & (cap <= 1)) and np.all((capped >= 0) & (capped <= 1))
+    assert np.array_equal(oc["capacity_last"], cap[:, train[-1]])
+    assert np.allclose(oc["capped_training"], capped[:, train].mean(axis=1), rtol=1e-14)
+
+
+def test_a_studys_figures_add_the_patients_own_state(study, tmp_path):
+    proto, ctls, res = study
+    paths = benchmark.plot(res, benchmark.summarise(res, ctls, proto), ctls, str(tmp_path), None, None, proto)
+    assert paths[-1].endswith("patient_state.png") and (tmp_path / "patient_state.png").stat().st_size > 10_000
 
 
 def test_a_stiff_robot_lets_the_cohort_slack_and_error_based_assistance_less(study):

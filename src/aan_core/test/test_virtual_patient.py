@@ -2,6 +2,7 @@
 spectra; the closed loop's effects in direction (slacking, Emken's restored participation)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -92,6 +93,48 @@ def test_the_stretch_reflex_is_zero_below_threshold_and_grows_with_velocity():
     assert all(b < a < 0 or (a == 0 and b < 0) for a, b in zip(taus, taus[1:]))
 
 
+def test_a_delayed_reflex_answers_the_state_its_delay_ago_on_the_grid_and_in_a_batch():
+    """A delay of m dt answers exactly the state m ticks back (whatever the rounding of k dt), the trial's
+    first state before the delay has passed; a batch's patients each their own delay; a new trial starts
+    the history afresh. The reflex torque of the model against the formula on the delayed state."""
+    dt, m = 1e-3, 30
+    d = vp.StateDelay(m * dt)
+    for k in range(200):
+        q, dq = (0.01 * k, -0.02 * k), (float(k), 2.0 * k)
+        got = d(k * dt, q, dq)
+        j = max(k - m, 0)
+        assert got == ((0.01 * j, -0.02 * j), (float(j), 2.0 * j)), k
+    delays = np.array([0.0, 5 * dt, 40 * dt])
+    batch = vp.StateDelay(delays, batch=3)
+    for k in range(60):
+        z = np.full(3, float(k))
+        (q1, _), (dq1, _) = batch(k * dt, (z, -z), (2 * z, 0 * z))
+        want = np.maximum(k - np.array([0, 5, 40]), 0)
+        assert np.array_equal(q1, want) and np.array_equal(dq1, 2 * want), k
+    # in the patient: the reflex of the state 30 ticks back, not the present one
+    p = PatientParams(profile="none", spasticity_gain=(4.0, 0.0), spasticity_threshold=(0.5, 1.0),
+                      spasticity_velocity_gain=(0.1, 0.1), spasticity_delay=m * dt)
+    model = vp.PatientModel(p, 4.0)
+    for k in range(100):
+        q, dq = (0.4 + 0.01 * k, 0.0), (0.5, 0.0)
+        tau = model.at(0, k * dt, q, dq, dt)
+        j = max(k - m, 0)
+        assert tau[0] == pytest.approx(vp.stretch_reflex(0.4 + 0.01 * j, 0.5, 4.0, 0.5, 0.1), abs=1e-15), k
+    model.end_trial()                                        # a new trial: its first state until 30 ms
+    assert model.at(1, 0.0, (0.9, 0.0), (0.0, 0.0), dt)[0] == pytest.approx(-4.0 * 0.4)
+    assert model.at(1, 0.02, (0.3, 0.0), (0.0, 0.0), dt)[0] == pytest.approx(-4.0 * 0.4)
+
+
+def test_a_delayed_reflex_in_the_closed_loop_differs_from_the_present_one_and_zero_is_the_old_model():
+    over = {"patient.spasticity.gain": (6.0, 6.0), "patient.spasticity.threshold": (0.4, 0.3), "trials": 2}
+    now = offline.simulate(scenario.load(TASK, over))
+    zero = offline.simulate(scenario.load(TASK, over | {"patient.spasticity.delay": 0.0}))
+    late = offline.simulate(scenario.load(TASK, over | {"patient.spasticity.delay": 0.04}))
+    assert [t.to_json() for t in now.trials] == [t.to_json() for t in zero.trials]
+    assert all(a.patient_effort != b.patient_effort for a, b in zip(now.trials, late.trials))
+    assert all(math.isfinite(t.rms_error) and not t.velocity_fault for t in late.trials)
+
+
 # --- fatigue --------------------------------------------------------------------------------------
 
 def _three_cc(t, y, TL, F, R, L):
@@ -149,6 +192,26 @@ def test_fatigue_caps_the_voluntary_torque_and_the_cap_falls_over_trials():
     want = [1.0 * (vp.planned(0.0, p.voluntary_goal[c], 2.0, p.rom, 1.0)[0]) + p.voluntary_damping[c] *
             vp.planned(0.0, p.voluntary_goal[c], 2.0, p.rom, 1.0)[1] for c in (0, 1)]
     assert tau == pytest.approx(want, rel=1e-12)
+
+
+def test_the_capped_share_counts_the_states_whose_asked_torque_the_fatigue_cap_bound():
+    """The patient asks k (goal − q) of joint 1 (strength 1, no damping, a plan at its goal): states asking
+    more than (1 − M_F) max_torque are capped, counted over the trial's states; no fatigue: none."""
+    p = PatientParams(profile="none", strength=1.0, voluntary_goal=(1.0, 0.0), voluntary_duration=0.01,
+                      voluntary_stiffness=(10.0, 0.0), voluntary_damping=(0.0, 0.0), max_torque=8.0,
+                      fatigue_rate=0.01)
+    m = vp.PatientModel(p, 4.0)
+    m.at(0, 0.0, (0.0, 0.0), (0.0, 0.0), 0.0)            # the trial's start pose, the plan's: asks 0
+    m.fatigue = (0.0, 0.5, 0.5)                               # capacity 0.5: a cap of 4 N·m
+    asks = []
+    for k, q in enumerate((0.9, 0.5, 0.7, 0.59, 0.61, 0.0)):
+        tau = m.at(0, 0.02 + 0.001 * k, (q, 0.0), (0.0, 0.0), 0.0)
+        asks.append(10.0 * (1.0 - q))
+        assert tau[0] == pytest.approx(min(asks[-1], 4.0), rel=1e-12)
+    assert m.capped == pytest.approx(sum(a > 4.0 for a in asks) / 7) and sum(a > 4.0 for a in asks) == 3
+    fresh = vp.PatientModel(dataclasses.replace(p, fatigue_rate=0.0), 4.0)
+    fresh.at(0, 0.0, (0.0, 0.0), (0.0, 0.0), 0.0)
+    assert fresh.capped == 0.0
 
 
 def test_a_two_state_patient_learns_fast_then_keeps_its_slow_part():
