@@ -36,6 +36,7 @@ from . import params as P
 from . import safe_yaml
 from .batch import simulate_batch
 from .cohort import COHORTS, Cohort, cohort_path, load_cohort
+from .robot import link_constants, potential_energy
 from .robot_sim import DivergenceError
 from .laws import LAWS, LawError, law_params
 from . import protocol as PR
@@ -110,19 +111,21 @@ CONTROLLERS, DEFAULT_CONTROLLERS = load_controllers()
 #: metric → (label, unit): per patient and trial, from the controller's trial summary
 METRICS = {
     "rms_error": ("RMS error", "rad"), "final_error": ("final error", "rad"),
-    "robot_work": ("robot work", "J"), "rms_robot_torque": ("RMS robot torque", "N·m"),
+    "robot_work": ("robot work", "J"), "assist_work": ("robot work beyond the lift", "J"),
+    "rms_robot_torque": ("RMS robot torque", "N·m"),
     "patient_effort": ("patient effort", "N·m"), "participation": ("participation (torque)", ""),
     "work_share": ("participation (work)", ""), "sparc": ("SPARC", ""),
     "stiffness": ("mean stiffness", "N·m/rad"), "observer_error": ("observer error", "N·m"),
     "fault": ("faulted", ""),
 }
 TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_effort", "robot_work",
-         "rms_robot_torque", "sparc", "observer_error", "fault")
+         "assist_work", "rms_robot_torque", "sparc", "observer_error", "fault")
 #: metric → the direction of "better" in the paired comparison (:mod:`stats`): lower errors, robot work and
 #: torque (assist as needed: less assistance), observer error and faults; higher participation (both)
 #: and SPARC (smoother: nearer 0); none for the patient's effort (a patient pulling against a stiff robot
 #: has a high effort: it is not participation) and the mean stiffness (a means, not an outcome)
-BETTER = {"rms_error": ST.LOWER, "final_error": ST.LOWER, "robot_work": ST.LOWER, "rms_robot_torque": ST.LOWER,
+BETTER = {"rms_error": ST.LOWER, "final_error": ST.LOWER, "robot_work": ST.LOWER, "assist_work": ST.LOWER,
+          "rms_robot_torque": ST.LOWER,
           "patient_effort": ST.NONE, "participation": ST.HIGHER, "work_share": ST.HIGHER, "sparc": ST.HIGHER,
           "stiffness": ST.NONE, "observer_error": ST.LOWER, "fault": ST.LOWER}
 #: a study's outcomes compared paired (:data:`protocol.OUTCOMES`; the baseline and the first training trial's
@@ -141,6 +144,13 @@ def _label(key: str) -> str:
 
 
 def _value(t, key, sc=None):
+    if key == "assist_work":
+        # the robot's work less the lift: what gravity compensation does from the trial's start pose (the
+        # task's initial pose: every trial starts from it) to its end is V(q(T)) − V(q(0)), whatever the path
+        if t.robot_work is None or not sc["reset_each_trial"]:
+            return math.nan
+        k = link_constants(sc.robot)
+        return float(t.robot_work - (potential_energy(k, *t.final_position) - potential_energy(k, *sc.initial_state[0])))
     if key == "fault":
         # a trial the controller could not keep in hand: its velocity limit latched, or a command at the
         # controller's own saturation; 1 or 0, so that a mean is the fraction of such trials

@@ -21,7 +21,7 @@ from . import control
 from .laws import LawError, TickSchedule, TimeSchedule, TrialEnd, law_class
 from .metrics import TrialEffort, TrialSummary, trial_metrics
 from .ops import SCALAR, broadcast
-from .robot import gravity, link_constants
+from .robot import gravity, handle_jacobian, link_constants
 from .scenario import Scenario
 
 
@@ -65,7 +65,8 @@ class AANController:
         self.sc, self.ops = sc, ops
         # the observer's estimates reach the controller (for its error metric): when the law or w_i uses them
         self.estimates = needs_observer(sc) if estimates is None else estimates
-        self.link = link_constants(robot if robot is not None else sc.robot)
+        self.robot = robot if robot is not None else sc.robot
+        self.link = link_constants(self.robot)
         self.cfg = cfg if cfg is not None else sc.controller
         self.ref = reference if reference is not None else sc.reference
         self.N, self.dt, self.stride = sc.steps_per_trial, sc.dt, sc.sample_stride
@@ -210,18 +211,31 @@ class AANController:
         qd = self._qd
         self.law.record(j, t, q, qd, K)
         h = 0.0 if j == self.N else self.dt
-        self._account(q, dq, qd, tau, h, j % self.speed_stride == 0)
+        self._account(q, dq, qd, tau, h)
+        if j % self.speed_stride == 0:
+            self._effort.speeds.append(self.movement_speed(q, dq, t, self.movement_end(self.N * self.dt)))
         self._held[j] = (tuple(tau_hat) if self.estimates else None, dq, h)
         if j == self.N:
             self._end = (q, dq)
         return tau, K, s
 
-    def _account(self, q, dq, qd, tau, h, speed: bool):
+    def _account(self, q, dq, qd, tau, h):
         """The benchmark's sums of one command (:class:`metrics.TrialEffort`), ``h`` the step it holds."""
         g = gravity(self.link, q[0], q[1], self.ops)
         self._effort.command((q[0] - qd[0], q[1] - qd[1]), dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
-        if speed:
-            self._effort.speeds.append(self.ops.sqrt(dq[0] * dq[0] + dq[1] * dq[1]))
+
+    def movement_end(self, T):
+        """The end (s) of a trial's movement phase, over which SPARC is taken: the minimum-jerk reference's
+        duration (at most the trial's ``T`` s); the whole trial for the other references."""
+        return self.ops.minimum(self.ref.duration, T) if self.ref.kind == "minimum_jerk" else T
+
+    def movement_speed(self, q, dq, t, end):
+        """The speed SPARC is taken on: the handle's (end-point) speed ``‖J(q) q̇‖`` (m/s) at phase time ``t``
+        up to the movement's ``end`` (s), zero after it (the hold's drift and tremor are not the movement)."""
+        j11, j12, j21, j22 = handle_jacobian(self.robot, q[0], q[1], self.ops)
+        vx, vy = j11 * dq[0] + j12 * dq[1], j21 * dq[0] + j22 * dq[1]
+        v = self.ops.sqrt(vx * vx + vy * vy)
+        return self.ops.where(t <= end, v, 0.0 * v)
 
     def observe_interaction(self, j: int, tau_i):
         """The measured joint interaction torque (N·m) of phase ``j`` (for trial means and w_i)."""
@@ -318,7 +332,7 @@ class ClockedAANController(AANController):
         self._tau_t, self._tau = [], []       # measured interaction torque samples
         self._hat_t, self._hat = [], []       # estimated
         self._last = None                     # (t, q, dq) of the last state commanded
-        self._speed = []                      # ‖q̇‖ of the states commanded (at the times in ran.times)
+        self._speed = []                      # ‖J q̇‖ of the states commanded (at the times in ran.times)
         self.period = None
 
     @property
@@ -368,8 +382,8 @@ class ClockedAANController(AANController):
             return self.guarded(self.hold(q, dq), q, dq), K, s, True
         tau, K, s, limited = self.impedance(None, t, q, dq, tau_hat)
         tau = self.guarded(tau, q, dq)
-        self._account(q, dq, self._qd, tau, 0.0 if self._last is None else t - self._last[0], False)
-        self._speed.append(math.hypot(dq[0], dq[1]))
+        self._account(q, dq, self._qd, tau, 0.0 if self._last is None else t - self._last[0])
+        self._speed.append(self.movement_speed(q, dq, t, math.inf))
         self.ran.put(None, t, K)
         self.law.record(None, t, q, self._qd, K)
         self._last = (t, q, dq)
@@ -413,6 +427,7 @@ class ClockedAANController(AANController):
         # the speed resampled on a uniform grid for SPARC (states come when they come)
         grid = np.arange(0.0, self.period, SPEED_PERIOD)
         if len(self._speed) >= 2:
-            self._effort.speeds = list(np.interp(grid, times[:len(self._speed)], self._speed))
+            speed = np.interp(grid, times[:len(self._speed)], self._speed)
+            self._effort.speeds = list(np.where(grid <= self.movement_end(self.period), speed, 0.0))
         m.update(self._effort.metrics(1.0 / SPEED_PERIOD))
         return self._close(m, q)

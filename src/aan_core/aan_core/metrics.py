@@ -51,7 +51,7 @@ class TrialSummary:
     patient_effort: float | None = None     # RMS of ‖τ_i‖, N·m
     participation: float | None = None      # ∫‖τ_i‖ / (∫‖τ_i‖ + ∫‖τ_c − G(q)‖)
     work_share: float | None = None         # W_i⁺ / (W_i⁺ + W_a⁺): the patient's share of the positive work
-    sparc: float | None = None              # smoothness of the joint speed ‖q̇‖ (:func:`sparc`)
+    sparc: float | None = None              # smoothness of the end-point speed ‖J q̇‖ over the movement (:func:`sparc`)
     observer_error: float | None = None     # RMS of ‖τ̂_i − τ_i‖, N·m (when the controller sees τ̂_i)
 
     def to_json(self) -> dict:

@@ -102,6 +102,13 @@ def gravity(k, q1, q2, ops=SCALAR):
     return k[3] * ops.sin(q1) + k[4] * s12, k[4] * s12
 
 
+def potential_energy(k, q1, q2, ops=SCALAR):
+    """The limb's potential energy above its hanging pose (J): ``V(q) = k3 (1 − cos q1) + k4 (1 − cos(q1 + q2))``,
+    zero at ``q = 0``, whose gradient is :func:`gravity` (``G = ∂V/∂q``): the work gravity compensation does
+    between two poses is ``V(q_b) − V(q_a)``, whatever the path."""
+    return k[3] * (1.0 - ops.cos(q1)) + k[4] * (1.0 - ops.cos(q1 + q2))
+
+
 def mass_matrix_dot(k, q2, dq2, ops=SCALAR):
     """Time derivative Ṁ(q, q̇) as ``(dM11, dM12, dM22)`` in kg·m²/s."""
     d = -k[1] * ops.sin(q2) * dq2

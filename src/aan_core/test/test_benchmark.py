@@ -133,6 +133,25 @@ def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
                 assert v == w, k                  # to the bit: a batch is elementwise arithmetic
 
 
+def test_robot_work_beyond_the_lift_is_the_work_less_the_limbs_potential_energy(stroke):
+    """Unassisted (the robot commands G(q) alone) the robot's work is the lift, V(q(T)) − V(q(0)), to the
+    rectangle rule's O(dt): the work beyond it is about zero; under a stiff robot it is the work less that
+    lift exactly (the potential energy from robot.potential_energy, the start pose the task's)."""
+    from aan_core import protocol as PR
+    from aan_core.robot import link_constants, potential_energy
+    free = benchmark.run_chunk(stroke, 0, PR.UNASSISTED, 0, 4, 2)
+    stiff = benchmark.run_chunk(stroke, 0, benchmark.CONTROLLERS["fixed"], 0, 4, 2)
+    assert np.all(np.abs(free["assist_work"]) < 0.01 * np.abs(free["robot_work"]) + 1e-3), free["assist_work"]
+    over = dict(benchmark.CONTROLLERS["fixed"], trials=2)
+    for i in range(4):
+        sc = stroke.patient(0, i, over)[1]
+        k = link_constants(sc.robot)
+        for n, t in enumerate(offline.simulate(sc).trials):
+            lift = potential_energy(k, *t.final_position) - potential_energy(k, *sc.initial_state[0])
+            assert stiff["assist_work"][i, n] == pytest.approx(t.robot_work - lift, rel=1e-12, abs=1e-12)
+            assert lift > 0.5 and stiff["robot_work"][i, n] > stiff["assist_work"][i, n]
+
+
 def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(stroke):
     whole = benchmark.run_chunk(stroke, 4, benchmark.CONTROLLERS["minimal"], 0, 5, 1)
     part = benchmark.run_chunk(stroke, 4, benchmark.CONTROLLERS["minimal"], 3, 5, 1)

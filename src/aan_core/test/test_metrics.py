@@ -132,3 +132,34 @@ def test_nearest_rank_is_the_value_at_floor_q_n():
     xs = list(range(10, 110, 10))                  # 10 values
     assert nearest_rank(xs, 0.5) == 60 and nearest_rank(xs, 0.99) == 100 and nearest_rank(xs, 0.0) == 10
     assert nearest_rank([7], 0.99) == 7 and nearest_rank([], 0.5) is None
+
+
+def test_the_potential_energy_is_zero_hanging_and_its_gradient_is_gravity():
+    from aan_core.robot import gravity, potential_energy
+    k = link_constants(scenario.load("benchmark-reach").robot)
+    assert potential_energy(k, 0.0, 0.0) == 0.0
+    h = 1e-6
+    for q in ((0.3, -0.2), (0.8, 0.6), (-1.1, 2.0)):
+        g = gravity(k, *q)
+        d1 = (potential_energy(k, q[0] + h, q[1]) - potential_energy(k, q[0] - h, q[1])) / (2 * h)
+        d2 = (potential_energy(k, q[0], q[1] + h) - potential_energy(k, q[0], q[1] - h)) / (2 * h)
+        assert (d1, d2) == pytest.approx(g, rel=1e-7, abs=1e-9)
+
+
+def test_sparc_is_taken_on_the_handle_speed_of_the_movement_and_zero_after_it():
+    """The speed behind SPARC: ‖J(q) q̇‖, the time derivative of the handle's position (a finite difference
+    along a path), during the minimum-jerk reference's movement, zero after it; the whole trial for a
+    reference without a movement."""
+    from aan_core.robot import handle_position
+    sc = scenario.load("benchmark-reach")
+    ctl = AANController(sc)
+    assert ctl.movement_end(4.0) == 2.0 and ctl.movement_end(1.5) == 1.5
+    assert AANController(scenario.load("paper-3.1a")).movement_end(10.0) == 10.0
+    path = lambda t: (0.3 + 0.4 * t * t, -0.2 + 0.5 * np.sin(t))           # noqa: E731
+    rate = lambda t: (0.8 * t, 0.5 * np.cos(t))                            # noqa: E731
+    h = 1e-6
+    for t in (0.1, 0.9, 1.7):
+        a, b = handle_position(sc.robot, *path(t - h)), handle_position(sc.robot, *path(t + h))
+        want = np.hypot(b[0] - a[0], b[1] - a[1]) / (2 * h)
+        assert ctl.movement_speed(path(t), rate(t), t, 2.0) == pytest.approx(want, rel=1e-7)
+    assert ctl.movement_speed(path(2.5), rate(2.5), 2.5, 2.0) == 0.0

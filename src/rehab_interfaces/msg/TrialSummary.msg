@@ -26,5 +26,5 @@ float64 rms_robot_torque        # RMS of ||tau_c||, N·m
 float64 patient_effort          # RMS of ||tau_i||, N·m
 float64 participation           # patient's share of the torque, 1
 float64 work_share              # patient's share of the positive work, 1
-float64 sparc                   # smoothness of the joint speed, 1
+float64 sparc                   # smoothness of the end-point speed over the movement (SPARC), 1
 float64 observer_error          # RMS of ||tau_hat - tau_i||, N·m (NaN: no estimate seen)
