@@ -352,12 +352,7 @@ def sweep_variants(known: dict, selected: dict, sweeps: list[str]) -> tuple[dict
         param = param or MAIN_GAIN.get(law)
         if param is None:
             raise ValueError(f"--sweep {text!r}: law {law!r} has no main gain: name one, {name}:PARAMETER=...")
-        spec = P.BY_NAME.get(param)
-        variants = {}
-        for v in values:
-            value = (v, 0.0, 0.0, v) if spec is not None and getattr(spec, "length", None) == 4 else v
-            given = {k: x for k, x in base.items() if k != "controller.law"} | {param: value}
-            variants[f"{name}@{v:g}"] = checked_controller("--sweep", f"{name}@{v:g}", law, given)
+        variants = dict(variant(name, base, param, v) for v in values)
         swept[name] = variants
         records.append({"controller": name, "parameter": param, "values": values, "variants": list(variants)})
     for name, over in selected.items():
@@ -365,6 +360,73 @@ def sweep_variants(known: dict, selected: dict, sweeps: list[str]) -> tuple[dict
     for variants in swept.values():
         out |= variants
     return out, records
+
+
+def variant(name: str, base: dict, param: str, v: float) -> tuple[str, dict]:
+    """Controller ``name`` (its parameter changes ``base``, with ``controller.law``) at ``param`` = ``v`` (a
+    2×2 matrix parameter: ``v I``): ``("NAME@v", its checked parameter changes)``."""
+    spec = P.BY_NAME.get(param)
+    value = (v, 0.0, 0.0, v) if spec is not None and getattr(spec, "length", None) == 4 else v
+    given = {k: x for k, x in base.items() if k != "controller.law"} | {param: value}
+    return f"{name}@{v:g}", checked_controller("--sweep", f"{name}@{v:g}", base["controller.law"], given)
+
+
+#: the tuning's steps on the calibration cohort (:func:`tune_to_error`), and how near the target it stops
+TUNE_STEPS, TUNE_TOLERANCE = 5, 0.002
+
+
+def tune_to_error(res: dict, records: list[dict], target: float, run_variant, protocol=None,
+                  steps: int = TUNE_STEPS, tolerance: float = TUNE_TOLERANCE) -> list[dict]:
+    """Each swept controller (``records``) tuned on the calibration cohort (the first seed's patients, or all
+    with one seed, as :func:`match_error`) to the mean in-training RMS error ``target`` (rad): from the pair
+    of adjacent swept values whose errors bracket it, regula falsi (Illinois) on the main gain, each step a
+    run of the calibration patients, until the error is within ``tolerance`` × ``target`` or ``steps`` runs;
+    the value rounded to 4 significant digits (it names the variant). ``run_variant(record, value,
+    calibration_only)`` runs one value and returns ``(name, {metric: (P, trials)})``, of the calibration
+    patients or of every seed's. The tuned variant is added to ``res`` and its record (its ``values``,
+    ``variants``). Returns per record ``{"controller", "value", "variant", "calibration_error", "steps",
+    "bracketed"}``; ``bracketed`` False: the target is outside the sweep's errors, nothing is run."""
+    seeds = np.asarray(res["seeds"])
+    order = sorted(set(seeds.tolist()))
+    calib = seeds == order[0] if len(order) > 1 else np.ones(len(seeds), dtype=bool)
+    err = lambda m: float(np.nanmean(patient_values(m, protocol)["rms_error"]))      # noqa: E731
+    out = []
+    for r in records:
+        pairs = sorted((v, err({k: x[calib] for k, x in res[c].items()})) for v, c in zip(r["values"], r["variants"]))
+        bracket = next(((a, b) for a, b in zip(pairs, pairs[1:]) if (a[1] - target) * (b[1] - target) <= 0), None)
+        if bracket is None:
+            out.append({"controller": r["controller"], "value": None, "variant": None, "calibration_error": None,
+                        "steps": 0, "bracketed": False})
+            continue
+        (va, fa), (vb, fb) = ((v, e - target) for v, e in bracket)
+        best = min(bracket, key=lambda p: abs(p[1] - target))             # (value, error)
+        side, n = 0, 0
+        while n < steps and abs(best[1] - target) > tolerance * target and fa != fb:
+            v = float(f"{vb - fb * (vb - va) / (fb - fa):.4g}")
+            if v in (va, vb):
+                break
+            e = err(run_variant(r, v, True)[1])
+            n += 1
+            best = min(best, (v, e), key=lambda p: abs(p[1] - target))
+            f = e - target
+            if f * fb > 0:                                      # v on b's side: b moves, a stays
+                vb, fb = v, f
+                fa = fa / 2 if side == -1 else fa              # Illinois: a stays twice, its error halved
+                side = -1
+            else:
+                va, fa = v, f
+                fb = fb / 2 if side == 1 else fb
+                side = 1
+        v = best[0]
+        name = r["variants"][r["values"].index(v)] if v in r["values"] else None
+        if name is None:                                        # a new value: every seed's patients
+            name, rows = run_variant(r, v, False)
+            res[name] = rows
+            r["values"].append(v)
+            r["variants"].append(name)
+        out.append({"controller": r["controller"], "value": v, "variant": name,
+                    "calibration_error": best[1], "steps": n, "bracketed": True})
+    return out
 
 
 # -- summaries -----------------------------------------------------------------------------------
@@ -607,6 +669,11 @@ def front_lines(fr: dict, matched: dict | None = None) -> list[str]:
         rows = [[c, m["variant"], f"{m['value']:g}", _num(m["calibration_error"]), _num(m["comparison_error"])]
                 for c, m in matched["chosen"].items()]
         lines += _grid(["controller", "chosen", "value", "calibration error (rad)", "compared error (rad)"], rows)
+        for t in matched.get("tuned") or ():
+            lines.append(f"{t['controller']}: tuned on the calibration patients in {t['steps']} run(s) to "
+                         f"{t['value']:g} ({_num(t['calibration_error'])} rad)" if t["bracketed"] else
+                         f"{t['controller']}: not tuned: {matched['target']:g} rad is outside the errors of its "
+                         f"swept values, so it is compared at its nearest")
         lines += (paired_lines(matched["paired"]) if matched["paired"] is not None
                   else ["(one controller at the matched error: nothing to compare it with)"])
     return lines
@@ -1065,6 +1132,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         res = run(cohort, controllers, a.patients, trials, a.seed_list if a.seeds > 1 else a.seed, a.chunk,
                   a.scheduler, a.workers, protocol=proto, learner=a.learner)
+        a.tuned = _tune(a, cohort, controllers, res, records, trials, proto) if a.match_error is not None else None
         wall = time.perf_counter() - t0
     except (ScenarioError, ValueError, DivergenceError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -1082,6 +1150,24 @@ def main(argv=None) -> int:
         return 2
 
 
+def _tune(a, cohort, controllers, res, records, trials, proto) -> list[dict]:
+    """``--match-error``: each swept controller tuned to the error on the calibration cohort
+    (:func:`tune_to_error`), its tuned variant added to ``controllers`` and ``res``; the progress on stderr."""
+    known = load_controllers(a.controllers_file)[0]
+    seeds = a.seed_list if a.seeds > 1 else [a.seed]
+
+    def run_variant(r, v, calibration_only):
+        name, over = variant(r["controller"], known[r["controller"]], r["parameter"], v)
+        which = seeds[:1] if calibration_only and len(seeds) > 1 else seeds
+        print(f"benchmark: tuning {r['controller']} to {a.match_error:g} rad: {name} on seed(s) "
+              f"{', '.join(map(str, which))}", file=sys.stderr)
+        got = run(cohort, {name: over}, a.patients, trials, which if len(which) > 1 else which[0], a.chunk,
+                  a.scheduler, a.workers, stream=None, protocol=proto, learner=a.learner)
+        controllers[name] = over
+        return name, got[name]
+    return tune_to_error(res, records, a.match_error, run_variant, proto)
+
+
 def _analyse(a, res, summary, controllers, proto, records, reference) -> dict:
     """The comparison's parts of the report: ``paired`` (:func:`paired_comparison`; None with one
     controller), ``front`` (:func:`front`; None without a sweep), ``matched`` (:func:`match_error`; None
@@ -1093,6 +1179,7 @@ def _analyse(a, res, summary, controllers, proto, records, reference) -> dict:
         out["front"] = front(summary, records)
     if a.match_error is not None:
         out["matched"] = match_error(res, records, controllers, reference, a.match_error, a.seed, proto, a.resamples)
+        out["matched"]["tuned"] = a.tuned
     return out
 
 

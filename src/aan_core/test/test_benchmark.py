@@ -394,23 +394,58 @@ def test_the_command_reports_paired_seeds_sweep_and_the_front(fast_cohort, tmp_p
     assert doc["seeds"] == [5, 6] and doc["patient_seeds"] == [5, 5, 5, 6, 6, 6] and doc["reference"] == "fixed@10"
     rec = doc["record"]
     assert rec["seeds"] == [5, 6] and rec["reference"] == "fixed@10" and rec["match_error"] == 0.05
-    assert rec["sweep"] == [{"controller": "fixed", "parameter": "fixed.stiffness", "values": [10.0, 40.0],
-                             "variants": ["fixed@10", "fixed@40"]}]
+    (sweep,) = rec["sweep"]
+    assert sweep["controller"] == "fixed" and sweep["parameter"] == "fixed.stiffness"
+    assert sweep["values"][:2] == [10.0, 40.0] and sweep["variants"][:2] == ["fixed@10", "fixed@40"]
     assert set(doc["paired"]["comparisons"]) == {"fixed@40", "error-based"} and doc["paired"]["pooled"]
     assert "paired against fixed@10" in text and "pooled over seeds 5, 6" in text and "per seed" in text
     # the front: the mean over the patients of each one's mean in-training error, from the per-patient rows
     rms = {c: np.mean(np.asarray(v["rms_error"]), axis=1) for c, v in doc["patients_metrics"].items()}
     assert [p["variant"] for p in doc["front"]["fixed"]] == ["fixed@10", "fixed@40"]
     assert doc["front"]["fixed"][1]["training_error"] == pytest.approx(rms["fixed@40"].mean(), rel=1e-12)
-    # matched: chosen on seed 5's patients (the first 3 rows), the one nearest 0.05 rad
-    calib = {c: rms[c][:3].mean() for c in ("fixed@10", "fixed@40")}
+    # matched: tuned on seed 5's patients (the first 3 rows) to 0.05 rad when the sweep brackets it, else the
+    # swept value nearest it; chosen: the variant nearest 0.05 rad there
+    calib = {c: rms[c][:3].mean() for c in doc["patients_metrics"] if c.startswith("fixed@")}
     want = min(calib, key=lambda c: abs(calib[c] - 0.05))
+    (tuned,) = doc["matched"]["tuned"]
+    bracketed = (calib["fixed@10"] - 0.05) * (calib["fixed@40"] - 0.05) <= 0
+    assert tuned["bracketed"] == bracketed
+    if bracketed:
+        assert tuned["variant"] == want and calib[want] == pytest.approx(tuned["calibration_error"], rel=1e-12)
+        assert (abs(calib[want] - 0.05) <= benchmark.TUNE_TOLERANCE * 0.05
+                or tuned["steps"] == benchmark.TUNE_STEPS), (calib, tuned)
+        assert 10.0 < tuned["value"] < 40.0 and f"tuned on the calibration patients in {tuned['steps']}" in text
     assert doc["matched"]["chosen"]["fixed"]["variant"] == want and doc["matched"]["comparison_seeds"] == [6]
     assert doc["matched"]["paired"]["groups"]["all"] == 3
     # a bounded metric's cell: median [q1, q3] over patients of each patient's mean work share
     ws = np.mean(np.asarray(doc["patients_metrics"]["error-based"]["work_share"]), axis=1)
     q1, med, q3 = np.percentile(ws, [25, 50, 75])
     assert f"{med:.3f} [{q1:.3f}, {q3:.3f}]" in text.split("\n\n")[0]
+
+
+def test_tuning_finds_the_gain_of_a_target_error_by_regula_falsi_and_says_when_it_cannot():
+    """A controller whose mean error is 0.2 / v at gain v (a closed form): from the sweep 1, 2, 8 the tuning
+    to 0.05 rad brackets (2, 8) and ends within the tolerance at v = 4 (to its 4 digits), each step a
+    calibration run (seed 0's patients only, seed 1's at the end); 0.5 rad is outside the sweep's errors:
+    nothing is run, said."""
+    trials = 3
+    def rows(v, n):
+        return {"rms_error": np.full((n, trials), 0.2 / v)}
+    values = [1.0, 2.0, 8.0]
+    res = {"seeds": [0, 0, 1, 1], "classes": ["a"] * 4} | {f"x@{v:g}": rows(v, 4) for v in values}
+    record = {"controller": "x", "parameter": "p", "values": list(values), "variants": [f"x@{v:g}" for v in values]}
+    calls = []
+    def run_variant(r, v, calibration_only):
+        calls.append((v, calibration_only))
+        return f"x@{v:g}", rows(v, 2 if calibration_only else 4)
+    (t,) = benchmark.tune_to_error(res, [record], 0.05, run_variant)
+    assert t["bracketed"] and abs(t["calibration_error"] - 0.05) <= benchmark.TUNE_TOLERANCE * 0.05
+    assert t["value"] == pytest.approx(4.0, rel=2e-3) and t["variant"] in res and t["variant"] in record["variants"]
+    assert all(c for _, c in calls[:-1]) and calls[-1] == (t["value"], False) and t["steps"] == len(calls) - 1
+    assert 1 <= t["steps"] <= benchmark.TUNE_STEPS
+    calls.clear()
+    (u,) = benchmark.tune_to_error(res, [dict(record)], 0.5, run_variant)
+    assert not u["bracketed"] and u["value"] is None and not calls
 
 
 @pytest.mark.parametrize("argv, why", [
