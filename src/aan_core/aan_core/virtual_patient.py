@@ -156,7 +156,7 @@ class StateDelay:
     phase grid ``t_k = k dt`` answers exactly the state ``m`` ticks back, whatever the rounding of ``k dt``.
 
     ``__call__(t, q, dq)`` records the present state (``q`` rad, ``dq`` rad/s per joint; floats or (B,))
-    and returns the delayed ``(q, dq)``; times must not fall within a trial (a new trial: a new object)."""
+    and returns the delayed ``(q, dq)``; the phase times must not decrease (a new trial: a new object)."""
 
     TOLERANCE = 1e-9                                            # s
 
@@ -190,7 +190,8 @@ class PatientModel:
 
     Per state: :meth:`at` (trial ``i``, phase time ``t``, the state), then after a trial's last state
     :meth:`end_trial`. State: ``u`` (feed-forward effort, N·m per joint; two_state: ``u_fast``, ``u_slow``),
-    ``fatigue`` (``M_A, M_R, M_F``), the trial's start pose (its first state) and its error sums.
+    ``fatigue`` (``M_A, M_R, M_F``), the trial's start pose (its first state), its error sums and, with a
+    reflex delay, its states so far (:class:`StateDelay`).
     ``batch=B`` (with ``ops = ARRAY``) makes the state (B,) arrays.
 
     ``adaptation_model == "per_phase"`` learns the one-state law per phase tick (:func:`adapt_one_state`):

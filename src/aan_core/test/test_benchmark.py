@@ -123,7 +123,7 @@ def test_a_fraction_gives_a_distribution_to_that_share_of_a_class_and_keeps_the_
 
 
 def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
-    over = dict(benchmark.CONTROLLERS["error-based"], trials=2)
+    over = dict(benchmark.CONTROLLERS["error-based"], trials=2, dt=0.002, trial_period=2.5)
     scs = [stroke.patient(2, i, over)[1] for i in range(3)]
     for sc, got in zip(scs, simulate_batch(scs)):
         want = offline.simulate(sc)
@@ -133,17 +133,18 @@ def test_a_batch_of_cohort_patients_equals_each_patient_run_alone(stroke):
                 assert v == w, k                  # to the bit: a batch is elementwise arithmetic
 
 
-def test_robot_work_beyond_the_lift_is_the_work_less_the_limbs_potential_energy(stroke):
+def test_robot_work_beyond_the_lift_is_the_work_less_the_limbs_potential_energy(fast_cohort):
     """Unassisted (the robot commands G(q) alone) the robot's work is the lift, V(q(T)) − V(q(0)), to the
     rectangle rule's O(dt): the work beyond it is about zero; under a stiff robot it is the work less that
     lift exactly (the potential energy from robot.potential_energy, the start pose the task's)."""
     from aan_core import protocol as PR
     from aan_core.robot import link_constants, potential_energy
-    free = benchmark.run_chunk(stroke, 0, PR.UNASSISTED, 0, 4, 2)
-    stiff = benchmark.run_chunk(stroke, 0, benchmark.CONTROLLERS["fixed"], 0, 4, 2)
+    stroke = load_cohort(fast_cohort)
+    free = benchmark.run_chunk(stroke, 0, PR.UNASSISTED, 0, 3, 2)
+    stiff = benchmark.run_chunk(stroke, 0, benchmark.CONTROLLERS["fixed"], 0, 3, 2)
     assert np.all(np.abs(free["assist_work"]) < 0.01 * np.abs(free["robot_work"]) + 1e-3), free["assist_work"]
     over = dict(benchmark.CONTROLLERS["fixed"], trials=2)
-    for i in range(4):
+    for i in range(3):
         sc = stroke.patient(0, i, over)[1]
         k = link_constants(sc.robot)
         for n, t in enumerate(offline.simulate(sc).trials):
@@ -152,9 +153,10 @@ def test_robot_work_beyond_the_lift_is_the_work_less_the_limbs_potential_energy(
             assert lift > 0.5 and stiff["robot_work"][i, n] > stiff["assist_work"][i, n]
 
 
-def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(stroke):
-    whole = benchmark.run_chunk(stroke, 4, benchmark.CONTROLLERS["minimal"], 0, 5, 1)
-    part = benchmark.run_chunk(stroke, 4, benchmark.CONTROLLERS["minimal"], 3, 5, 1)
+def test_a_chunk_gives_its_patients_what_any_other_chunking_gives(fast_cohort):
+    c = load_cohort(fast_cohort)
+    whole = benchmark.run_chunk(c, 4, benchmark.CONTROLLERS["minimal"], 0, 5, 1)
+    part = benchmark.run_chunk(c, 4, benchmark.CONTROLLERS["minimal"], 3, 5, 1)
     assert part["classes"] == whole["classes"][3:]
     for k in benchmark.METRICS:
         assert np.array_equal(part[k], whole[k][3:], equal_nan=True), k
@@ -165,7 +167,7 @@ def test_patients_with_their_own_rest_and_open_ranges(tmp_path):
     a draw is clipped inside an open end of a parameter's range."""
     path = tmp_path / "c.yaml"
     path.write_text("""cohort:
-  parameters: {patient.adaptation.model: one_state, patient.tremor.seed: 42, trial_period: 1.0}
+  parameters: {patient.adaptation.model: one_state, patient.tremor.seed: 42, trial_period: 1.0, dt: 0.002}
   classes:
     tired:
       parameters:
@@ -226,10 +228,10 @@ def test_a_bad_cohort_is_refused_in_one_line_naming_the_cause(tmp_path, text, wh
     assert "\n" not in str(e.value)
 
 
-def test_the_command_prints_a_table_writes_json_figures_and_an_exported_patient(tmp_path, capsys):
+def test_the_command_prints_a_table_writes_json_figures_and_an_exported_patient(fast_cohort, tmp_path, capsys):
     from PIL import Image
     out, plots = tmp_path / "b.json", tmp_path / "plots"
-    rc = benchmark.main(["stroke", "--patients", "4", "--trials", "1", "--scheduler", "none", "--chunk", "2",
+    rc = benchmark.main([fast_cohort, "--patients", "4", "--trials", "1", "--scheduler", "none", "--chunk", "2",
                          "--controllers", "fixed,error-based", "--json", str(out), "--plot", str(plots)])
     assert rc == 0
     text = capsys.readouterr().out
