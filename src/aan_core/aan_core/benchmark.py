@@ -123,8 +123,10 @@ TABLE = ("rms_error", "final_error", "work_share", "participation", "patient_eff
 #: metric → the direction of "better" in the paired comparison (:mod:`stats`): lower errors, robot work and
 #: torque (assist as needed: less assistance), observer error and faults; higher participation (both)
 #: and SPARC (smoother: nearer 0); none for the patient's effort (a patient pulling against a stiff robot
-#: has a high effort: it is not participation) and the mean stiffness (a means, not an outcome)
-BETTER = {"rms_error": ST.LOWER, "final_error": ST.LOWER, "robot_work": ST.LOWER, "assist_work": ST.LOWER,
+#: has a high effort: it is not participation), the robot's work beyond the lift (negative where the robot
+#: takes energy out of the patient's movement: less is not less assistance) and the mean stiffness (a
+#: means, not an outcome)
+BETTER = {"rms_error": ST.LOWER, "final_error": ST.LOWER, "robot_work": ST.LOWER, "assist_work": ST.NONE,
           "rms_robot_torque": ST.LOWER,
           "patient_effort": ST.NONE, "participation": ST.HIGHER, "work_share": ST.HIGHER, "sparc": ST.HIGHER,
           "stiffness": ST.NONE, "observer_error": ST.LOWER, "fault": ST.LOWER}
@@ -400,12 +402,13 @@ def tune_to_error(res: dict, records: list[dict], target: float, run_variant, pr
             continue
         (va, fa), (vb, fb) = ((v, e - target) for v, e in bracket)
         best = min(bracket, key=lambda p: abs(p[1] - target))             # (value, error)
-        side, n = 0, 0
+        side, n, tried = 0, 0, {}
         while n < steps and abs(best[1] - target) > tolerance * target and fa != fb:
             v = float(f"{vb - fb * (vb - va) / (fb - fa):.4g}")
-            if v in (va, vb):
+            if not min(va, vb) < v < max(va, vb):                 # the rounding left the bracket: done
                 break
-            e = err(run_variant(r, v, True)[1])
+            tried[v] = run_variant(r, v, True)
+            e = err(tried[v][1])
             n += 1
             best = min(best, (v, e), key=lambda p: abs(p[1] - target))
             f = e - target
@@ -420,10 +423,12 @@ def tune_to_error(res: dict, records: list[dict], target: float, run_variant, pr
         v = best[0]
         name = r["variants"][r["values"].index(v)] if v in r["values"] else None
         if name is None:                                        # a new value: every seed's patients
-            name, rows = run_variant(r, v, False)
+            one_seed = bool(calib.all())                        # its calibration run was every patient
+            name, rows = tried[v] if one_seed else run_variant(r, v, False)
             res[name] = rows
-            r["values"].append(v)
-            r["variants"].append(name)
+            at = int(np.searchsorted(r["values"], v)) if r["values"] == sorted(r["values"]) else len(r["values"])
+            r["values"].insert(at, v)                           # in the sweep's order, for the front
+            r["variants"].insert(at, name)
         out.append({"controller": r["controller"], "value": v, "variant": name,
                     "calibration_error": best[1], "steps": n, "bracketed": True})
     return out
@@ -840,7 +845,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
 def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: dict | None = None,
                        protocol: PR.Protocol | None = None) -> None:
     """``patient_state.png``: per controller over the trials, the patients' learned effort (mean ± sd) and
-    residual capacity and the share of states at fatigue's cap (median, quartiles), the study's blocks
+    residual capacity and the share of states at the capacity's cap (median, quartiles), the study's blocks
     marked (``protocol``)."""
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
@@ -1156,6 +1161,8 @@ def _tune(a, cohort, controllers, res, records, trials, proto) -> list[dict]:
     known = load_controllers(a.controllers_file)[0]
     seeds = a.seed_list if a.seeds > 1 else [a.seed]
 
+    made = {}
+
     def run_variant(r, v, calibration_only):
         name, over = variant(r["controller"], known[r["controller"]], r["parameter"], v)
         which = seeds[:1] if calibration_only and len(seeds) > 1 else seeds
@@ -1163,9 +1170,13 @@ def _tune(a, cohort, controllers, res, records, trials, proto) -> list[dict]:
               f"{', '.join(map(str, which))}", file=sys.stderr)
         got = run(cohort, {name: over}, a.patients, trials, which if len(which) > 1 else which[0], a.chunk,
                   a.scheduler, a.workers, stream=None, protocol=proto, learner=a.learner)
-        controllers[name] = over
+        made[name] = over
         return name, got[name]
-    return tune_to_error(res, records, a.match_error, run_variant, proto)
+    tuned = tune_to_error(res, records, a.match_error, run_variant, proto)
+    for t in tuned:                                 # the tuned variants join the run; the steps do not
+        if t["variant"] is not None and t["variant"] not in controllers:
+            controllers[t["variant"]] = made[t["variant"]]
+    return tuned
 
 
 def _analyse(a, res, summary, controllers, proto, records, reference) -> dict:

@@ -34,7 +34,7 @@ def _short(values) -> str:
     return "[" + ", ".join(f"{float(np.ravel(x)[0]):.4g}" for x in values) + "]"
 
 
-#: sampling of the joint speed for the trial's smoothness (SPARC needs well above its 10 Hz cut-off), s
+#: sampling of the handle speed for the trial's smoothness (SPARC needs well above its 10 Hz cut-off), s
 SPEED_PERIOD = 0.01
 
 
@@ -213,7 +213,7 @@ class AANController:
         h = 0.0 if j == self.N else self.dt
         self._account(q, dq, qd, tau, h)
         if j % self.speed_stride == 0:
-            self._effort.speeds.append(self.movement_speed(q, dq, t, self.movement_end(self.N * self.dt)))
+            self._effort.speeds.append(self.movement_speed(q, dq))
         self._held[j] = (tuple(tau_hat) if self.estimates else None, dq, h)
         if j == self.N:
             self._end = (q, dq)
@@ -225,17 +225,16 @@ class AANController:
         self._effort.command((q[0] - qd[0], q[1] - qd[1]), dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
 
     def movement_end(self, T):
-        """The end (s) of a trial's movement phase, over which SPARC is taken: the minimum-jerk reference's
-        duration (at most the trial's ``T`` s); the whole trial for the other references."""
+        """The end (s) of a trial's planned movement, the earliest end of the window SPARC is taken over
+        (:func:`metrics.movement_window`): the minimum-jerk reference's duration (at most the trial's ``T``
+        s); the whole trial for the other references."""
         return self.ops.minimum(self.ref.duration, T) if self.ref.kind == "minimum_jerk" else T
 
-    def movement_speed(self, q, dq, t, end):
-        """The speed SPARC is taken on: the handle's (end-point) speed ``‖J(q) q̇‖`` (m/s) at phase time ``t``
-        up to the movement's ``end`` (s), zero after it (the hold's drift and tremor are not the movement)."""
+    def movement_speed(self, q, dq):
+        """The speed SPARC is taken on: the handle's (end-point) speed ``‖J(q) q̇‖`` (m/s)."""
         j11, j12, j21, j22 = handle_jacobian(self.robot, q[0], q[1], self.ops)
         vx, vy = j11 * dq[0] + j12 * dq[1], j21 * dq[0] + j22 * dq[1]
-        v = self.ops.sqrt(vx * vx + vy * vy)
-        return self.ops.where(t <= end, v, 0.0 * v)
+        return self.ops.sqrt(vx * vx + vy * vy)
 
     def observe_interaction(self, j: int, tau_i):
         """The measured joint interaction torque (N·m) of phase ``j`` (for trial means and w_i)."""
@@ -266,7 +265,7 @@ class AANController:
                           hat_samples=self._samples_hat if self.estimates else None, K_ticks=K_by_phase,
                           dt=self.dt, w=self.w, ops=self.ops)
         m.setdefault("mean_estimated_torque", None)       # no estimate reached the controller: not 0, unknown
-        m.update(self._effort.metrics(1.0 / (self.speed_stride * self.dt)))
+        m.update(self._effort.metrics(1.0 / (self.speed_stride * self.dt), self.movement_end(self.N * self.dt)))
         return self._close(m, q)
 
     def _close(self, m: dict, q) -> TrialSummary:
@@ -383,7 +382,7 @@ class ClockedAANController(AANController):
         tau, K, s, limited = self.impedance(None, t, q, dq, tau_hat)
         tau = self.guarded(tau, q, dq)
         self._account(q, dq, self._qd, tau, 0.0 if self._last is None else t - self._last[0])
-        self._speed.append(self.movement_speed(q, dq, t, math.inf))
+        self._speed.append(self.movement_speed(q, dq))
         self.ran.put(None, t, K)
         self.law.record(None, t, q, self._qd, K)
         self._last = (t, q, dq)
@@ -428,6 +427,6 @@ class ClockedAANController(AANController):
         grid = np.arange(0.0, self.period, SPEED_PERIOD)
         if len(self._speed) >= 2:
             speed = np.interp(grid, times[:len(self._speed)], self._speed)
-            self._effort.speeds = list(np.where(grid <= self.movement_end(self.period), speed, 0.0))
-        m.update(self._effort.metrics(1.0 / SPEED_PERIOD))
+            self._effort.speeds = list(speed)
+        m.update(self._effort.metrics(1.0 / SPEED_PERIOD, self.movement_end(self.period)))
         return self._close(m, q)

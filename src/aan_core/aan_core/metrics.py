@@ -51,7 +51,7 @@ class TrialSummary:
     patient_effort: float | None = None     # RMS of ‖τ_i‖, N·m
     participation: float | None = None      # ∫‖τ_i‖ / (∫‖τ_i‖ + ∫‖τ_c − G(q)‖)
     work_share: float | None = None         # W_i⁺ / (W_i⁺ + W_a⁺): the patient's share of the positive work
-    sparc: float | None = None              # smoothness of the end-point speed ‖J q̇‖ over the movement (:func:`sparc`)
+    sparc: float | None = None              # smoothness of the end-point speed ‖J q̇‖ over the movement (:func:`sparc`, :func:`movement_window`)
     observer_error: float | None = None     # RMS of ‖τ̂_i − τ_i‖, N·m (when the controller sees τ̂_i)
 
     def to_json(self) -> dict:
@@ -101,10 +101,27 @@ def sparc(speed, fs: float, fc: float = 10.0, threshold: float = 0.05, pad: int 
     return float(arc) if arc.ndim == 0 else arc
 
 
+#: the speed, as a share of its peak, below which a movement has ended (:func:`movement_window`)
+MOVEMENT_STOPPED = 0.05
+
+
+def movement_window(speeds, rate: float, end, stopped: float = MOVEMENT_STOPPED) -> np.ndarray:
+    """The speed profile SPARC is taken on: ``speeds`` ((n,) or (n, B), sampled at ``rate`` Hz from phase 0)
+    zero from the first sample at or after ``end`` s (the planned movement's end; a float or (B,)) whose speed
+    is below ``stopped`` × the profile's peak: the movement lasts its plan and then until the handle has
+    stopped, so that a patient still moving at the plan's end is not cut short, and the hold's drift and
+    tremor after it are not counted as the movement's."""
+    x = np.asarray(speeds, dtype=float)
+    k = np.arange(len(x)).reshape((-1,) + (1,) * (x.ndim - 1))
+    slow = (k / rate >= np.asarray(end) - 1e-12) & (x < stopped * np.max(x, axis=0))
+    first = np.where(slow.any(axis=0), np.argmax(slow, axis=0), len(x))
+    return np.where(k < first, x, 0.0)
+
+
 class TrialEffort:
     """Sums over a trial's ticks behind the benchmark's metrics (:data:`EFFORT_KEYS`); floats or (B,)
     arrays through ``ops``. The controller adds each tick's command (:meth:`command`), measured
-    interaction (:meth:`interaction`) and, every ``speed_stride`` ticks, the joint speed."""
+    interaction (:meth:`interaction`) and, every ``speed_stride`` ticks, the handle's speed."""
 
     def __init__(self, ops=SCALAR):
         self.ops = ops
@@ -141,8 +158,9 @@ class TrialEffort:
             self.n_hat += 1
             self.hat2 = self.hat2 + d1 * d1 + d2 * d2
 
-    def metrics(self, speed_rate: float) -> dict:
-        """The trial's :data:`EFFORT_KEYS` (``speed_rate``: Hz of the speed samples, for SPARC)."""
+    def metrics(self, speed_rate: float, movement_end=math.inf) -> dict:
+        """The trial's :data:`EFFORT_KEYS` (``speed_rate``: Hz of the speed samples, the first at phase 0;
+        SPARC over the movement's window, :func:`movement_window`, from ``movement_end`` s)."""
         ops = self.ops
         out = {}
         if self.n_cmd:
@@ -160,7 +178,7 @@ class TrialEffort:
         if self.n_hat:
             out["observer_error"] = ops.sqrt(self.hat2 / self.n_hat)
         if len(self.speeds) >= 4:
-            x = np.asarray(self.speeds, dtype=float)
+            x = movement_window(self.speeds, speed_rate, movement_end)
             out["sparc"] = sparc(x.T if x.ndim == 2 else x, speed_rate)
         return out
 

@@ -173,7 +173,7 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
     in order), and ``patient``, the patient's own state per trial, each (B, trials): ``learned_effort``, the
     learned effort each trial starts with (:attr:`virtual_patient.PatientModel.effort`, N·m),
     ``capacity``, the residual capacity it starts with (``1 − M_F``), and ``capped``, the share of its
-    states whose voluntary torque fatigue's cap bound (:attr:`virtual_patient.PatientModel.capped`).
+    states whose voluntary torque the capacity's cap bound (:attr:`virtual_patient.PatientModel.capped`).
     """
     if learner not in LEARNERS:
         raise ValueError(f"learner {learner!r} is not one of {', '.join(LEARNERS)}")
@@ -210,7 +210,7 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
 
 #: the patient's own state per trial of a study (:func:`run_study`), known exactly in simulation
 PATIENT_STATE = {"learned_effort": ("learned effort", "N·m"), "capacity": ("residual capacity", ""),
-                 "capped": ("share of states at fatigue's cap", "")}
+                 "capped": ("share of states at the capacity's cap", "")}
 
 
 #: outcome → (label, unit): per patient, from a study's trials (:func:`outcomes`)
@@ -220,7 +220,7 @@ OUTCOMES = {
     "probe_gain": ("baseline − probe", "rad"), "retention_gain": ("baseline − retention", "rad"),
     "effort_first": ("effort, 1st training trial", "N·m"), "effort_last": ("effort, last training trial", "N·m"),
     "effort_change": ("effort change in training", "N·m"),
-    "capacity_last": ("capacity, last training trial", ""), "capped_training": ("at fatigue's cap in training", ""),
+    "capacity_last": ("capacity, last training trial", ""), "capped_training": ("at the capacity's cap in training", ""),
 }
 
 
@@ -230,7 +230,7 @@ def outcomes(rms_error: np.ndarray, own: dict, protocol: Protocol) -> dict:
     (rad; > 0: the patient does better unassisted than before training); the learned effort (N·m) the first
     and the last training trial start with, and its change (last − first; < 0: slacking); the residual
     capacity (``1 − M_F``) the last training trial starts with, and the share of the training trials'
-    states whose voluntary torque fatigue's cap bound. ``rms_error``: (P, trials) of the study; ``own``:
+    states whose voluntary torque the capacity's cap bound. ``rms_error``: (P, trials) of the study; ``own``:
     the patient's state per trial (:data:`PATIENT_STATE`, each (P, trials))."""
     out = {}
     with np.errstate(all="ignore"):

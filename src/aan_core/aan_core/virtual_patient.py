@@ -156,7 +156,8 @@ class StateDelay:
     phase grid ``t_k = k dt`` answers exactly the state ``m`` ticks back, whatever the rounding of ``k dt``.
 
     ``__call__(t, q, dq)`` records the present state (``q`` rad, ``dq`` rad/s per joint; floats or (B,))
-    and returns the delayed ``(q, dq)``; the phase times must not decrease (a new trial: a new object)."""
+    and returns the delayed ``(q, dq)``; a state whose phase time falls behind the newest one's counts as at
+    the newest's (the times stay sorted; a new trial: a new object)."""
 
     TOLERANCE = 1e-9                                            # s
 
@@ -172,6 +173,7 @@ class StateDelay:
             self.t = np.concatenate([self.t, np.empty_like(self.t)])
             self.x = np.concatenate([self.x, np.empty_like(self.x)])
         n = self.n
+        t = t if n == 0 else max(t, self.t[n - 1])              # a state out of order: as at the newest time
         self.t[n] = t
         x = self.x[n]
         x[0], x[1], x[2], x[3] = q[0], q[1], dq[0], dq[1]
@@ -253,8 +255,9 @@ class PatientModel:
 
     @property
     def capped(self):
-        """The running trial's share of states (so far) whose voluntary torque fatigue's cap bound: what the
-        patient asked of a joint exceeded ``(1 − M_F) patient.max_torque`` (0 without fatigue)."""
+        """The running trial's share of states (so far) whose voluntary torque its capacity capped: what the
+        patient asked of a joint exceeded ``(1 − M_F) patient.max_torque`` (at full capacity the maximum
+        itself; 0 for a patient without fatigue)."""
         return self._capped / max(self._n, 1)
 
     def at(self, i: int, t: float, q, dq, h: float, t_ns: int | None = None):
@@ -287,7 +290,8 @@ class PatientModel:
         cap = self.capacity * p.max_torque
         if self.tires:
             asked = ops.maximum(ops.fabs(vol[0]), ops.fabs(vol[1]))
-            self._capped = self._capped + 1.0 * (asked > cap)
+            # counted where this patient tires (a batch tires if any of its patients does)
+            self._capped = self._capped + 1.0 * (asked > cap) * (p.fatigue_rate > 0.0)
         if h > 0.0 and self.tires:
             load = ops.minimum(asked / p.max_torque, 1.0)
             self.fatigue = fatigue_step(*self.fatigue, load, h, p.fatigue_rate, p.fatigue_recovery,

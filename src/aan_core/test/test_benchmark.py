@@ -388,35 +388,37 @@ def test_a_sweep_runs_one_variant_per_value_with_the_gain_the_controller_ran(fas
 def test_the_command_reports_paired_seeds_sweep_and_the_front(fast_cohort, tmp_path, capsys):
     out = tmp_path / "b.json"
     argv = [fast_cohort, "--patients", "3", "--trials", "1", "--scheduler", "none", "--controllers",
-            "fixed,error-based", "--seeds", "2", "--seed", "5", "--sweep", "fixed=10,40", "--match-error", "0.05",
+            "fixed,error-based", "--seeds", "2", "--seed", "5", "--sweep", "fixed=5,10,40", "--match-error", "0.05",
             "--resamples", "300", "--json", str(out)]
     assert benchmark.main(argv) == 0
     text = capsys.readouterr().out
     doc = json.loads(out.read_text())
-    assert doc["seeds"] == [5, 6] and doc["patient_seeds"] == [5, 5, 5, 6, 6, 6] and doc["reference"] == "fixed@10"
+    assert doc["seeds"] == [5, 6] and doc["patient_seeds"] == [5, 5, 5, 6, 6, 6] and doc["reference"] == "fixed@5"
     rec = doc["record"]
-    assert rec["seeds"] == [5, 6] and rec["reference"] == "fixed@10" and rec["match_error"] == 0.05
+    assert rec["seeds"] == [5, 6] and rec["reference"] == "fixed@5" and rec["match_error"] == 0.05
     (sweep,) = rec["sweep"]
     assert sweep["controller"] == "fixed" and sweep["parameter"] == "fixed.stiffness"
-    assert sweep["values"][:2] == [10.0, 40.0] and sweep["variants"][:2] == ["fixed@10", "fixed@40"]
-    assert set(doc["paired"]["comparisons"]) == {"fixed@40", "error-based"} and doc["paired"]["pooled"]
-    assert "paired against fixed@10" in text and "pooled over seeds 5, 6" in text and "per seed" in text
+    asked = [v for v in sweep["values"] if v in (5.0, 10.0, 40.0)]
+    assert asked == [5.0, 10.0, 40.0] and sweep["values"] == sorted(sweep["values"])      # the tuned in order
+    assert set(doc["paired"]["comparisons"]) == set(doc["controllers"]) - {"fixed@5"} and doc["paired"]["pooled"]
+    assert {"fixed@10", "fixed@40", "error-based"} <= set(doc["paired"]["comparisons"])
+    assert "paired against fixed@5" in text and "pooled over seeds 5, 6" in text and "per seed" in text
     # the front: the mean over the patients of each one's mean in-training error, from the per-patient rows
     rms = {c: np.mean(np.asarray(v["rms_error"]), axis=1) for c, v in doc["patients_metrics"].items()}
-    assert [p["variant"] for p in doc["front"]["fixed"]] == ["fixed@10", "fixed@40"]
-    assert doc["front"]["fixed"][1]["training_error"] == pytest.approx(rms["fixed@40"].mean(), rel=1e-12)
+    assert [p["variant"] for p in doc["front"]["fixed"]] == sweep["variants"]
+    assert doc["front"]["fixed"][-1]["training_error"] == pytest.approx(rms["fixed@40"].mean(), rel=1e-12)
     # matched: tuned on seed 5's patients (the first 3 rows) to 0.05 rad when the sweep brackets it, else the
     # swept value nearest it; chosen: the variant nearest 0.05 rad there
     calib = {c: rms[c][:3].mean() for c in doc["patients_metrics"] if c.startswith("fixed@")}
     want = min(calib, key=lambda c: abs(calib[c] - 0.05))
     (tuned,) = doc["matched"]["tuned"]
-    bracketed = (calib["fixed@10"] - 0.05) * (calib["fixed@40"] - 0.05) <= 0
-    assert tuned["bracketed"] == bracketed
-    if bracketed:
-        assert tuned["variant"] == want and calib[want] == pytest.approx(tuned["calibration_error"], rel=1e-12)
-        assert (abs(calib[want] - 0.05) <= benchmark.TUNE_TOLERANCE * 0.05
-                or tuned["steps"] == benchmark.TUNE_STEPS), (calib, tuned)
-        assert 10.0 < tuned["value"] < 40.0 and f"tuned on the calibration patients in {tuned['steps']}" in text
+    assert (calib["fixed@5"] - 0.05) * (calib["fixed@40"] - 0.05) < 0 and tuned["bracketed"]   # K 5 to 40 I
+    assert tuned["variant"] == want and calib[want] == pytest.approx(tuned["calibration_error"], rel=1e-12)
+    assert (abs(calib[want] - 0.05) <= benchmark.TUNE_TOLERANCE * 0.05
+            or tuned["steps"] == benchmark.TUNE_STEPS), (calib, tuned)
+    assert 5.0 < tuned["value"] < 40.0 and f"tuned on the calibration patients in {tuned['steps']}" in text
+    # only the tuned value joins the run (not the tuning's steps): every controller has its patients' rows
+    assert set(doc["controllers"]) == set(doc["patients_metrics"]) and len(sweep["values"]) == 4
     assert doc["matched"]["chosen"]["fixed"]["variant"] == want and doc["matched"]["comparison_seeds"] == [6]
     assert doc["matched"]["paired"]["groups"]["all"] == 3
     # a bounded metric's cell: median [q1, q3] over patients of each patient's mean work share

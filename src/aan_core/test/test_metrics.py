@@ -146,10 +146,11 @@ def test_the_potential_energy_is_zero_hanging_and_its_gradient_is_gravity():
         assert (d1, d2) == pytest.approx(g, rel=1e-7, abs=1e-9)
 
 
-def test_sparc_is_taken_on_the_handle_speed_of_the_movement_and_zero_after_it():
+def test_sparc_is_taken_on_the_handle_speed_over_the_movement_until_it_has_stopped():
     """The speed behind SPARC: ‖J(q) q̇‖, the time derivative of the handle's position (a finite difference
-    along a path), during the minimum-jerk reference's movement, zero after it; the whole trial for a
-    reference without a movement."""
+    along a path); its window: the planned movement (the minimum-jerk reference's duration; the whole trial
+    for a reference without a movement), then until the speed first falls below 5 % of its peak."""
+    from aan_core.metrics import MOVEMENT_STOPPED, movement_window
     from aan_core.robot import handle_position
     sc = scenario.load("benchmark-reach")
     ctl = AANController(sc)
@@ -161,5 +162,15 @@ def test_sparc_is_taken_on_the_handle_speed_of_the_movement_and_zero_after_it():
     for t in (0.1, 0.9, 1.7):
         a, b = handle_position(sc.robot, *path(t - h)), handle_position(sc.robot, *path(t + h))
         want = np.hypot(b[0] - a[0], b[1] - a[1]) / (2 * h)
-        assert ctl.movement_speed(path(t), rate(t), t, 2.0) == pytest.approx(want, rel=1e-7)
-    assert ctl.movement_speed(path(2.5), rate(2.5), 2.5, 2.0) == 0.0
+        assert ctl.movement_speed(path(t), rate(t)) == pytest.approx(want, rel=1e-7)
+    # a bell of 1 s at 100 Hz, a lagging one still at 30 % of its peak at 1 s, a hold's tremor after both
+    fs, n = 100.0, 300
+    t = np.arange(n) / fs
+    bell = np.where(t < 1.0, np.sin(np.pi * t) ** 2, 0.0) + 0.02 * np.abs(np.sin(40 * t))
+    lag = np.where(t < 1.4, np.sin(np.pi * t / 1.4) ** 2, 0.0) + 0.02 * np.abs(np.sin(40 * t))
+    both = movement_window(np.stack([bell, lag], axis=1), fs, np.array([1.0, 1.0]))
+    for col, x in enumerate((bell, lag)):
+        first = next(k for k in range(n) if t[k] >= 1.0 - 1e-12 and x[k] < MOVEMENT_STOPPED * x.max())
+        assert np.array_equal(both[:first, col], x[:first]) and not both[first:, col].any()
+        assert np.array_equal(movement_window(x, fs, 1.0), both[:, col])     # alone: the same
+    assert t[next(k for k in range(n) if both[k:, 1].max() == 0)] > 1.3         # the lagging one is not cut at 1 s

@@ -256,6 +256,20 @@ def test_outcomes_are_the_block_means_of_each_patient(study):
     assert np.allclose(oc["capped_training"], capped[:, train].mean(axis=1), rtol=1e-14)
 
 
+def test_the_capped_share_of_a_batch_is_each_patients_alone_whether_or_not_it_tires(stroke):
+    """A batch tires if any of its patients does: a patient without fatigue counts no capped state in it,
+    as alone, though it asks more than its maximum torque (2 N·m)."""
+    proto = PR.Protocol("t", (PR.Block("training", "training", 2),))
+    over = dict(benchmark.CONTROLLERS["fixed"], trials=2, **FAST) | {"patient.max_torque": 2.0}
+    scs = [stroke.patient(1, i, over | {"patient.fatigue.rate": r})[1] for i, r in ((0, 0.0), (1, 0.02))]
+    frees = [stroke.patient(1, i, dict(PR.UNASSISTED, trials=2, **FAST))[1] for i in range(2)]
+    _, both = PR.run_study(scs, frees, proto)
+    for b in range(2):
+        _, alone = PR.run_study(scs[b:b + 1], frees[b:b + 1], proto)
+        assert np.array_equal(alone["capped"][0], both["capped"][b]), b
+    assert np.all(both["capped"][0] == 0.0) and np.all(both["capped"][1] > 0.0)
+
+
 def test_a_studys_figures_add_the_patients_own_state(study, tmp_path):
     proto, ctls, res = study
     paths = benchmark.plot(res, benchmark.summarise(res, ctls, proto), ctls, str(tmp_path), None, None, proto)
