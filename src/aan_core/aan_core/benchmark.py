@@ -844,9 +844,9 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
 
 def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: dict | None = None,
                        protocol: PR.Protocol | None = None) -> None:
-    """``patient_state.png``: per controller over the trials, the patients' learned effort (mean ± sd) and
-    residual capacity and the share of states at the capacity's cap (median, quartiles), the study's blocks
-    marked (``protocol``)."""
+    """``patient_state.png``: per controller over the trials, the patients' learned effort (mean ± sd), their
+    residual capacity (median, quartiles) and the share of states at the capacity's cap (the mean over
+    patients: most never reach it, so its median says nothing), the study's blocks marked (``protocol``)."""
     import matplotlib.pyplot as plt
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), constrained_layout=True)
     for ax, key in zip(axes, PR.PATIENT_STATE):
@@ -854,18 +854,20 @@ def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: di
         for c in controllers:
             rows = summary[c]["per_trial"][key]
             x = np.arange(1, len(rows) + 1)
-            mid, lo, hi = ("mean", None, None) if key == "learned_effort" else ("median", "q1", "q3")
+            mid, lo, hi = ("median", "q1", "q3") if key == "capacity" else ("mean", None, None)
             y = np.array([np.nan if r is None else r[mid] for r in rows])
+            ax.plot(x, y, lw=1.2, label=c)
+            if key == "capped":
+                continue
             sd = np.array([np.nan if r is None else r["sd"] for r in rows])
             low = y - sd if lo is None else np.array([np.nan if r is None else r[lo] for r in rows])
             high = y + sd if hi is None else np.array([np.nan if r is None else r[hi] for r in rows])
-            ax.plot(x, y, lw=1.2, label=c)
             ax.fill_between(x, low, high, alpha=0.12)
         edge = 0
         for b in (protocol.blocks if protocol is not None else ())[:-1]:
             edge += b.trials
             ax.axvline(edge + 0.5, color="0.6", lw=0.8, ls="--")
-        how = "mean ± sd" if key == "learned_effort" else "median, quartiles"
+        how = {"learned_effort": "mean ± sd", "capacity": "median, quartiles"}.get(key, "mean")
         label, unit = PR.PATIENT_STATE[key]
         ax.set(xlabel="trial", ylabel=label + (f" ({unit})" if unit else ""), title=f"{label} ({how})")
         ax.grid(alpha=0.3)
