@@ -22,9 +22,13 @@ from rehab_bringup.processes import executable
 from rehab_interfaces.action import RunTrial
 from rehab_interfaces.msg import TrialEvent, TrialStatus
 from rehab_interfaces.srv import EndSession, StartTrial
-from rehab_runtime import runner, topics
+from rehab_runtime import runner, settings, teardown, topics
 
-from helpers import wait_until
+from helpers import started, wait_gone, wait_until
+
+#: how long a SIGTERM'd graph executable may take to exit, by its own bounds (s)
+STOP_BOUND_S = (settings.BY_NAME["graph.linger"].default + teardown.TURN_LOCK_S + teardown.TURN_DEPART_S
+                + teardown.TURN_DESTROY_S + runner.EXIT_S + 5.0 + 5.0)
 
 pytestmark = pytest.mark.system
 
@@ -54,6 +58,7 @@ def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros, t
     log = (tmp_path / "trial_action.log").open("w")
     server = subprocess.Popen([executable("aan_controller", "trial_action")], env=dict(os.environ),
                               stdout=log, stderr=subprocess.STDOUT)
+    mine = {server.pid: started(server.pid)}
     try:
         _session(ros, sc, nodes, ctl)
     except BaseException:
@@ -62,8 +67,12 @@ def test_a_therapist_runs_trials_through_the_action_and_cancel_aborts_one(ros, t
         raise
     finally:
         server.terminate()
-        server.wait(timeout=20)
-    assert server.returncode == 0
+        # the server's own bounds on a stop: its linger, the teardown turn (the domain's lock, departure,
+        # destruction) and the exit watchdog (a hang there ends the process with its stack, exit 1); past
+        # them it is named with its stack and killed
+        wait_gone(mine, STOP_BOUND_S, "the trial action server after SIGTERM")
+    log.flush()
+    assert server.wait(timeout=1) == 0, (tmp_path / "trial_action.log").read_text()[-3000:]
 
 
 def _session(ros, sc, nodes, ctl):
