@@ -139,10 +139,14 @@ OUTCOME_BETTER = {"probe_error": ST.LOWER, "retention_error": ST.LOWER,
 BOUNDED = ("work_share", "participation")
 
 
+def _with_unit(label: str, unit: str) -> str:
+    """``label (unit)``, or the label alone for a dimensionless quantity."""
+    return label + (f" ({unit})" if unit else "")
+
+
 def _label(key: str) -> str:
     """A metric's label with its unit: ``RMS error (rad)``."""
-    label, unit = METRICS[key]
-    return label + (f" ({unit})" if unit else "")
+    return _with_unit(*METRICS[key])
 
 
 def _value(t, key, sc=None):
@@ -373,6 +377,20 @@ def variant(name: str, base: dict, param: str, v: float) -> tuple[str, dict]:
     return f"{name}@{v:g}", checked_controller("--sweep", f"{name}@{v:g}", base["controller.law"], given)
 
 
+def _calibration(res: dict) -> tuple[list, np.ndarray]:
+    """The seeds of ``res`` in order, and the calibration cohort's rows: the first seed's patients, or every
+    patient with one seed (:func:`match_error`, :func:`tune_to_error`)."""
+    seeds = np.asarray(res["seeds"])
+    order = sorted(set(seeds.tolist()))
+    return order, (seeds == order[0] if len(order) > 1 else np.ones(len(seeds), dtype=bool))
+
+
+def _training_error(m: dict, protocol, rows=slice(None)) -> float:
+    """The mean over the patients ``rows`` of each one's mean in-training RMS error (rad), of one
+    controller's per-trial arrays ``m`` (:func:`patient_values`)."""
+    return float(np.nanmean(patient_values(m, protocol)["rms_error"][rows]))
+
+
 #: the tuning's steps on the calibration cohort (:func:`tune_to_error`), and how near the target it stops
 TUNE_STEPS, TUNE_TOLERANCE = 5, 0.002
 
@@ -388,13 +406,11 @@ def tune_to_error(res: dict, records: list[dict], target: float, run_variant, pr
     patients or of every seed's. The tuned variant is added to ``res`` and its record (its ``values``,
     ``variants``). Returns per record ``{"controller", "value", "variant", "calibration_error", "steps",
     "bracketed"}``; ``bracketed`` False: the target is outside the sweep's errors, nothing is run."""
-    seeds = np.asarray(res["seeds"])
-    order = sorted(set(seeds.tolist()))
-    calib = seeds == order[0] if len(order) > 1 else np.ones(len(seeds), dtype=bool)
-    err = lambda m: float(np.nanmean(patient_values(m, protocol)["rms_error"]))      # noqa: E731
+    _, calib = _calibration(res)
+    err = lambda m, rows=slice(None): _training_error(m, protocol, rows)               # noqa: E731
     out = []
     for r in records:
-        pairs = sorted((v, err({k: x[calib] for k, x in res[c].items()})) for v, c in zip(r["values"], r["variants"]))
+        pairs = sorted((v, err(res[c], calib)) for v, c in zip(r["values"], r["variants"]))
         bracket = next(((a, b) for a, b in zip(pairs, pairs[1:]) if (a[1] - target) * (b[1] - target) <= 0), None)
         if bracket is None:
             out.append({"controller": r["controller"], "value": None, "variant": None, "calibration_error": None,
@@ -542,10 +558,9 @@ def table(summary: dict, class_names) -> str:
     rank = rankings(summary)
     if rank is None:
         return "\n".join(lines)
-    unit = lambda label, u: label + (f" ({u})" if u else "")
     lines += ["", "outcomes (mean ± sd over patients; errors are each patient's mean RMS error over the "
                   "condition's trials; effort: the learned feed-forward the trial starts with):"]
-    head = ["controller"] + [unit(*PR.OUTCOMES[k]) for k in PR.OUTCOMES]
+    head = ["controller"] + [_with_unit(*PR.OUTCOMES[k]) for k in PR.OUTCOMES]
     lines += _grid(head, [[c] + [_cell(s["outcomes"][k]) for k in PR.OUTCOMES] for c, s in summary.items()])
     names = list(next(iter(summary.values()))["blocks"])
     for k in BLOCK_METRICS:
@@ -635,11 +650,9 @@ def match_error(res: dict, records: list[dict], names, reference: str, target: f
     reference, if swept, its chosen variant. Returns ``{"target", "calibration_seeds",
     "comparison_seeds", "in_sample", "chosen": {controller: {"variant", "value", "calibration_error",
     "comparison_error"}}, "paired"}`` (:func:`paired_comparison` of the chosen on the comparison's patients)."""
-    seeds = np.asarray(res["seeds"])
-    order = sorted(set(seeds.tolist()))
-    calib = seeds == order[0] if len(order) > 1 else np.ones(len(seeds), dtype=bool)
+    order, calib = _calibration(res)
     rows = ~calib if len(order) > 1 else calib
-    err = lambda c, m: float(np.nanmean(patient_values(res[c], protocol)["rms_error"][m]))
+    err = lambda c, m: _training_error(res[c], protocol, m)                            # noqa: E731
     chosen, swapped = {}, {}
     for r in records:
         errors = [err(c, calib) for c in r["variants"]]
@@ -696,8 +709,7 @@ def _label_any(key: str) -> str:
     """A metric's label (:data:`METRICS`) or an outcome's (:data:`protocol.OUTCOMES`), with its unit."""
     if key in METRICS:
         return _label(key)
-    label, unit = PR.OUTCOMES[key]
-    return label + (f" ({unit})" if unit else "")
+    return _with_unit(*PR.OUTCOMES[key])
 
 
 def _pcell(p, digits=3, short=False) -> str:
@@ -754,10 +766,7 @@ def paired_lines(pc: dict) -> list[str]:
 
 
 def _block_label(key: str) -> str:
-    if key in PR.PATIENT_STATE:
-        label, unit = PR.PATIENT_STATE[key]
-        return label + (f" ({unit})" if unit else "")
-    return _label(key)
+    return _with_unit(*PR.PATIENT_STATE[key]) if key in PR.PATIENT_STATE else _label(key)
 
 
 def _grid(head, rows):
@@ -785,11 +794,7 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
         for c in controllers:
             rows = summary[c]["per_trial"][key]
             x = np.arange(1, len(rows) + 1)
-            mid, lo, hi = (("median", "q1", "q3") if key in BOUNDED else ("mean", None, None))
-            mean = np.array([np.nan if r is None else r[mid] for r in rows])
-            sd = np.array([np.nan if r is None else r["sd"] for r in rows])
-            low = mean - sd if lo is None else np.array([np.nan if r is None else r[lo] for r in rows])
-            high = mean + sd if hi is None else np.array([np.nan if r is None else r[hi] for r in rows])
+            mean, low, high = _curve(rows, key in BOUNDED)
             ax.plot(x, mean, marker="o", ms=3, label=c)
             ax.fill_between(x, low, high, alpha=0.15)
         how = "median, quartiles" if key in BOUNDED else "mean ± sd"
@@ -842,6 +847,16 @@ def plot(res: dict, summary: dict, controllers, out_dir: str, rec: dict | None =
     return paths
 
 
+def _curve(rows, quartiles: bool):
+    """A learning curve's line and band from per-trial summaries (:func:`_ms`, None where no value): the
+    median and quartiles, or the mean ± sd; NaN where a trial has none."""
+    pick = lambda k: np.array([np.nan if r is None else r[k] for r in rows])     # noqa: E731
+    if quartiles:
+        return pick("median"), pick("q1"), pick("q3")
+    mean, sd = pick("mean"), pick("sd")
+    return mean, mean - sd, mean + sd
+
+
 def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: dict | None = None,
                        protocol: PR.Protocol | None = None) -> None:
     """``patient_state.png``: per controller over the trials, the patients' learned effort (mean ± sd), their
@@ -854,22 +869,17 @@ def plot_patient_state(res: dict, summary: dict, controllers, path: str, rec: di
         for c in controllers:
             rows = summary[c]["per_trial"][key]
             x = np.arange(1, len(rows) + 1)
-            mid, lo, hi = ("median", "q1", "q3") if key == "capacity" else ("mean", None, None)
-            y = np.array([np.nan if r is None else r[mid] for r in rows])
+            y, low, high = _curve(rows, key == "capacity")
             ax.plot(x, y, lw=1.2, label=c)
-            if key == "capped":
-                continue
-            sd = np.array([np.nan if r is None else r["sd"] for r in rows])
-            low = y - sd if lo is None else np.array([np.nan if r is None else r[lo] for r in rows])
-            high = y + sd if hi is None else np.array([np.nan if r is None else r[hi] for r in rows])
-            ax.fill_between(x, low, high, alpha=0.12)
+            if key != "capped":
+                ax.fill_between(x, low, high, alpha=0.12)
         edge = 0
         for b in (protocol.blocks if protocol is not None else ())[:-1]:
             edge += b.trials
             ax.axvline(edge + 0.5, color="0.6", lw=0.8, ls="--")
         how = {"learned_effort": "mean ± sd", "capacity": "median, quartiles"}.get(key, "mean")
-        label, unit = PR.PATIENT_STATE[key]
-        ax.set(xlabel="trial", ylabel=label + (f" ({unit})" if unit else ""), title=f"{label} ({how})")
+        ax.set(xlabel="trial", ylabel=_with_unit(*PR.PATIENT_STATE[key]),
+               title=f"{PR.PATIENT_STATE[key][0]} ({how})")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     _save(fig, path, rec)
