@@ -426,7 +426,6 @@ class ClockedAANController(AANController):
         # the speed resampled on a uniform grid for SPARC (states come when they come)
         grid = np.arange(0.0, self.period, SPEED_PERIOD)
         if len(self._speed) >= 2:
-            speed = np.interp(grid, times[:len(self._speed)], self._speed)
-            self._effort.speeds = list(speed)
+            self._effort.speeds = list(np.interp(grid, times[:len(self._speed)], self._speed))
         m.update(self._effort.metrics(1.0 / SPEED_PERIOD, self.movement_end(self.period)))
         return self._close(m, q)
