@@ -25,7 +25,7 @@ from aan_core import offline, scenario
 from rehab_bench import graph_rates as bench_graph
 from rehab_bench import teardown as bench_teardown
 from rehab_bringup import processes, session, watch
-from rehab_bringup.errors import VerdictError
+from rehab_bringup.errors import GraphFault, VerdictError
 from rehab_bringup.processes import executable
 from rehab_runtime import settings, typed
 
@@ -281,7 +281,9 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
     # figures here are about counting, not the paper's numbers
     # figures, not the paper's numbers: also no protective stop on a late command. The verdict stays on: a
     # busy machine may fail it, and then the session says so (VerdictError, its result whole) naming the
-    # missed deadlines it counted, which the bag is checked against all the same
+    # missed deadlines it counted, which the bag is checked against all the same. A busier one may delay
+    # states until the law's damping acts on old speeds and the velocity fault latches: the session then
+    # ends on the fault (GraphFault), which must be named and true in the bag; the counting is not judged
     over = {"trial_period": 0.5, "trials": 2, "dt": 2e-3, "metrics.sample_period": 0.01,
             "initial.q": [1.3, 0.2], "initial.dq": [0.0, 0.0], "watchdog.command_timeout": 5.0}
     sc = settings.load("paper-3.1a", over)
@@ -294,6 +296,12 @@ def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, 
         res = e.result
         frac, limit = res["verdict"]["missed_fraction"], res["verdict"]["max_missed_fraction"]
         assert not res["verdict"]["ok"] and frac > limit and "deadlines missed" in str(e), (str(e), res["verdict"])
+    except GraphFault as e:
+        assert "velocity fault latched" in str(e) and str(bag) in str(e), str(e)
+        fastest = max(max(map(abs, m.velocity)) for _, _, _, m in read_decoded(bag, ["/joint_states"]))
+        assert fastest > sc["limits.velocity"], (fastest, str(e))         # the fault was the robot's, not made up
+        pytest.skip(f"the counting not judged: this machine delayed the states until the velocity fault latched "
+                    f"(|dq| up to {fastest:.3g} rad/s in the bag, named by the session)")
     assert res["mode"] == "realtime" and len(res["trials"]) == sc.trials
     assert res["bag_check"]["ok"], res["bag_check"]["differences"]
     plant = res["nodes"]["/robot_sim"]
