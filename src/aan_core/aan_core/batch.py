@@ -16,6 +16,7 @@ import numpy as np
 
 from . import params as P
 from .controller import AANController, needs_observer
+from .laws import LawError
 from .metrics import TrialSummary
 from .observer import DiscreteObserver, ForceObserver
 from .offline import Result, run_trials, simulate
@@ -26,6 +27,8 @@ from .scenario import Scenario
 
 # Parameters that set a batch's shape or code path: equal across the runs of one batch.
 STRUCTURAL = tuple(p.name for p in P.PARAMS if p.structural)
+# ... and those of them outside the controller: equal across controllers run side by side (:class:`SideBySide`)
+SHARED = tuple(p.name for p in P.PARAMS if p.structural and set(p.nodes) != {P.CONTROLLER})
 
 
 def _stack(values, what):
@@ -68,14 +71,20 @@ def simulate_batch(scenarios: list[Scenario], progress=None, observer: bool = Fa
 def _plant(scenarios: list[Scenario]):
     """The batch's robot (a namespace of (B,) arrays), its plant and its patients' parameters (a namespace)."""
     base, B = scenarios[0], len(scenarios)
-    robot = _stack_obj([s.robot for s in scenarios], "robot")
-    for n in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g"):
-        setattr(robot, n, broadcast(getattr(robot, n), B))
+    robot = robot_of(scenarios)
     pat = _stack_obj([s.patient for s in scenarios], "patient")
     q0 = tuple(broadcast([s.initial_state[0][c] for s in scenarios], B) for c in range(2))
     dq0 = tuple(broadcast([s.initial_state[1][c] for s in scenarios], B) for c in range(2))
     limit = broadcast([s["limits.torque"] for s in scenarios], B)
     return robot, RobotSim(robot, q0, dq0, base.dt, limit, ARRAY), pat
+
+
+def robot_of(scenarios: list[Scenario]):
+    """The runs' robot parameters, a namespace of (B,) arrays."""
+    robot = _stack_obj([s.robot for s in scenarios], "robot")
+    for n in ("m1", "m2", "l1", "l2", "lc1", "lc2", "J1", "J2", "g"):
+        setattr(robot, n, broadcast(getattr(robot, n), len(scenarios)))
+    return robot
 
 
 def controller(scenarios: list[Scenario], robot, estimates: bool) -> AANController:
@@ -87,6 +96,59 @@ def controller(scenarios: list[Scenario], robot, estimates: bool) -> AANControll
                          estimates=estimates)
 
 
+class SideBySide:
+    """Several controllers, each commanding its own slice of one batch of plants: controller ``g`` the
+    runs ``slices[g]``. The tick loop (:func:`offline.run_trial`) sees one controller, so the plant, the
+    patients and the observer are stepped once for all of them (their per-tick cost is numpy's per call,
+    not per run). Every array is elementwise over the batch: a controller's slice gives the floats it
+    gives alone. ``finish_trial`` returns each controller's summary, in order. A law's error
+    (:class:`laws.LawError`) keeps its run in its controller's slice and gains ``group`` (g)."""
+
+    def __init__(self, controllers: list[AANController], sizes: list[int]):
+        self.controllers = controllers
+        self.slices = slices(sizes)
+        self.sizes = list(sizes)
+
+    def command(self, j: int, q, dq, tau_hat=(0.0, 0.0)):
+        outs = [self._call(g, "command", j, _part(q, s), _part(dq, s), _part(tau_hat, s))
+                for g, s in enumerate(self.slices)]
+        return tuple(_joined([o[k] for o in outs], self.sizes) for k in range(3))
+
+    def observe_interaction(self, j: int, tau_i):
+        for g, s in enumerate(self.slices):
+            self._call(g, "observe_interaction", j, _part(tau_i, s))
+
+    def finish_trial(self) -> list[TrialSummary]:
+        return [self._call(g, "finish_trial") for g in range(len(self.controllers))]
+
+    def _call(self, g: int, what: str, *args):
+        try:
+            return getattr(self.controllers[g], what)(*args)
+        except LawError as e:
+            raise LawError(e.args[0], e.run, group=g) from None
+
+
+def slices(sizes: list[int]) -> list[slice]:
+    """The runs of consecutive groups of ``sizes`` runs in one batch."""
+    edges = np.cumsum([0, *sizes])
+    return [slice(int(a), int(b)) for a, b in zip(edges, edges[1:])]
+
+
+def _part(x, s: slice):
+    """Slice ``s`` of a batch's value: a (B,) array's runs, each joint's of a tuple; a float as it is."""
+    if isinstance(x, tuple):
+        return tuple(_part(v, s) for v in x)
+    return x[s] if isinstance(x, np.ndarray) and x.ndim >= 1 else x
+
+
+def _joined(parts: list, sizes: list[int]):
+    """The controllers' values side by side as one batch's: tuples joined per entry, floats broadcast to
+    their slice's runs."""
+    if isinstance(parts[0], tuple):
+        return tuple(_joined([p[k] for p in parts], sizes) for k in range(len(parts[0])))
+    return np.concatenate([broadcast(p, n) for p, n in zip(parts, sizes)])
+
+
 def _observer(scenarios: list[Scenario], robot) -> ForceObserver:
     discs = [DiscreteObserver.design(s.observer, s.dt) for s in scenarios]
     disc = SimpleNamespace(Phi=_stack([d.Phi for d in discs], "observer.Phi"),
@@ -95,16 +157,16 @@ def _observer(scenarios: list[Scenario], robot) -> ForceObserver:
     return ForceObserver(link_constants(robot), None, scenarios[0].dt, ARRAY, disc=disc)
 
 
-def _check_structure(scenarios: list[Scenario]) -> None:
+def _check_structure(scenarios: list[Scenario], keys=STRUCTURAL) -> None:
     base = scenarios[0]
     if base["patient.profile"] == "replay":
         raise ValueError("patient.profile replay is not vectorised: run such scenarios one at a time "
                          "(sweep does)")
-    for key in STRUCTURAL:
+    for key in keys:
         for sc in scenarios[1:]:
             if sc[key] != base[key]:
                 raise ValueError(f"parameter {key!r} differs between runs ({base[key]!r} vs {sc[key]!r}); "
-                                 f"runs of one batch must share {', '.join(STRUCTURAL)}")
+                                 f"runs of one batch must share {', '.join(keys)}")
 
 
 def summaries_of(summaries, B: int) -> list[list[TrialSummary]]:

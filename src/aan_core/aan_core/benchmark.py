@@ -1,10 +1,13 @@
 """The AAN benchmark: controllers compared on the same cohort of virtual patients (:mod:`cohort`).
 
-Every (controller, chunk of patients) is one task: the chunk's scenarios run together on the batch
-engine (:func:`batch.simulate_batch`, the observer on, so that its error is a metric of every law) and
-give per patient and trial the metrics of :data:`METRICS`. Tasks run in this process or on Dask
-(``dask.distributed``: a LocalCluster, or a scheduler's address); both run the same chunks, so the
-merged result is the same to the bit.
+Every (group of controllers, chunk of patients) is one task: the chunk's scenarios run together on the
+batch engine (:func:`batch.simulate_batch`, or with a protocol :func:`protocol.run_studies`, the group's
+controllers side by side on one batch of plants; the observer on, so that its error is a metric of every
+law) and give per patient and trial the metrics of :data:`METRICS`. There are as few groups as give every
+worker a task (:func:`controller_groups`): a batch's per-tick cost is numpy's per call, so one batch of
+six controllers' runs costs little more than one of a controller's. Tasks run in this process or on Dask
+(``dask.distributed``: a LocalCluster, or a scheduler's address); a controller's numbers do not depend
+on its group or chunk, so the merged result is the same to the bit.
 
 Each controller is compared with a reference on the same patients (:func:`paired_comparison`, the
 statistics of :mod:`stats`), over one or several cohort seeds; a sweep of a controller's main gain gives
@@ -182,24 +185,60 @@ def run_chunk(cohort: Cohort, seed: int, controller: dict, start: int, stop: int
     ``capped``), each (n, trials);
     ``learner``: the patients' learner (:data:`protocol.LEARNERS`). None: every trial under the controller
     (the benchmark without a protocol)."""
+    return run_side_by_side(cohort, seed, {"": controller}, start, stop, trials, protocol, learner)[""]
+
+
+def run_side_by_side(cohort: Cohort, seed: int, controllers: dict, start: int, stop: int, trials: int,
+                     protocol: PR.Protocol | None = None, learner: str = "per_trial") -> dict:
+    """:func:`run_chunk` of each of ``controllers`` (name → parameter changes) on the same patients:
+    ``{name: run_chunk's result}``. In a study (a ``protocol`` or the ``per_phase`` learner) the controllers
+    run side by side on one batch of plants, patients and observer (:func:`protocol.run_studies`: each
+    controller's numbers are those it has alone); without, one after the other (:func:`batch.simulate_batch`).
+    A law's error (:class:`laws.LawError`) names its controller (``group``: its index in ``controllers``)."""
+    names = list(controllers)
+    classes = [cohort.draw(seed, i)[0] for i in range(start, stop)]
+    out = {}
     if protocol is None and learner == "per_trial":
-        over = dict(controller, trials=trials)
-        drawn = [cohort.patient(seed, i, over) for i in range(start, stop)]
-        results = simulate_batch([sc for _, sc in drawn], observer=True)
-        out = {"start": start, "classes": [c for c, _ in drawn]}
-        for key in METRICS:
-            out[key] = np.array([[_value(t, key, r.scenario) for t in r.trials] for r in results])
+        for g, name in enumerate(names):
+            scs = [cohort.patient(seed, i, dict(controllers[name], trials=trials))[1] for i in range(start, stop)]
+            try:
+                results = simulate_batch(scs, observer=True)
+            except LawError as e:
+                raise LawError(e.args[0], e.run, group=g) from None
+            out[name] = {"start": start, "classes": classes} | _metrics(scs, [r.trials for r in results])
         return out
     protocol = protocol or PR.training_only(trials)
+    # the unassisted trials run the controllers' task (their settings outside the controller): controllers
+    # whose tasks differ run apart, each set with its own unassisted runs
+    tasks = {}
+    for g, name in enumerate(names):
+        task = {k: v for k, v in controllers[name].items() if set(P.BY_NAME[k].nodes) != {P.CONTROLLER}}
+        tasks.setdefault(json.dumps(task, sort_keys=True, default=str), (task, []))[1].append(g)
     n = protocol.trials
-    drawn = [cohort.patient(seed, i, dict(controller, trials=n)) for i in range(start, stop)]
-    free = [cohort.patient(seed, i, dict(PR.UNASSISTED, trials=n))[1] for i in range(start, stop)]
-    scs = [sc for _, sc in drawn]
-    study, own = PR.run_study(scs, free, protocol, learner)
-    out = {"start": start, "classes": [c for c, _ in drawn]} | own
-    for key in METRICS:
-        out[key] = np.array([[_value(t, key, sc) for t in trials_] for sc, trials_ in zip(scs, study)])
-    return out
+    for task, members in tasks.values():
+        groups = [[cohort.patient(seed, i, dict(controllers[names[g]], trials=n))[1] for i in range(start, stop)]
+                  for g in members]
+        free = [cohort.patient(seed, i, task | dict(PR.UNASSISTED, trials=n))[1] for i in range(start, stop)]
+        try:
+            studies = PR.run_studies(groups, free, protocol, learner, [names[g] for g in members])
+        except LawError as e:
+            raise LawError(e.args[0], e.run, group=None if e.group is None else members[e.group]) from None
+        for g, scs, (study, own) in zip(members, groups, studies):
+            out[names[g]] = {"start": start, "classes": classes} | own | _metrics(scs, study)
+    return {name: out[name] for name in names}
+
+
+def _metrics(scs, trials) -> dict:
+    """``{metric: (n, trials) array}`` (:data:`METRICS`) of each patient's trials."""
+    return {key: np.array([[_value(t, key, sc) for t in row] for sc, row in zip(scs, trials)]) for key in METRICS}
+
+
+def controller_groups(names: list, tasks: int, workers: int) -> list[list]:
+    """``names`` (the controllers) in groups run side by side (:func:`run_side_by_side`): as few groups as
+    leave each of ``workers`` a task, when ``tasks`` (seeds × patient chunks) alone do not; sizes within one."""
+    k = min(len(names), max(1, -(-workers // max(tasks, 1))))
+    size = -(-len(names) // k)
+    return [names[a:a + size] for a in range(0, len(names), size)]
 
 
 def chunks(patients: int, size: int) -> list[tuple[int, int]]:
@@ -252,28 +291,39 @@ def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, c
     """
     seeds = [int(seed)] if np.ndim(seed) == 0 else [int(s) for s in seed]
     parts = chunks(patients, chunk)
-    tasks = [(s, c, a, b) for s in seeds for c in controllers for a, b in parts]
+    names = list(controllers)
 
-    def named(s, c, a, b, e: LawError) -> LawError:
+    def tasks(workers: int) -> list:
+        """(seed, controllers side by side, start, stop): every worker a task where there are enough."""
+        return [(s, tuple(grp), a, b) for s in seeds for grp in controller_groups(names, len(seeds) * len(parts), workers)
+                for a, b in parts]
+
+    def named(s, grp, a, b, e: LawError) -> LawError:
         """A law's broken contract said in the benchmark's terms: the controller and the cohort's patient
         (a chunk's run ``e.run`` is patient ``a + e.run``); its trial counts the controller's own trials
         (in a study, those of its training blocks)."""
+        c = grp[e.group] if e.group is not None else ", ".join(grp)
         who = f"patient {a + e.run}" if e.run is not None else f"patients {a}-{b - 1}"
         seed_ = f" of seed {s}" if len(seeds) > 1 else ""
         return LawError(f"controller {c}, {who}{seed_}: {e}", None if e.run is None else a + e.run)
-    prog = Progress(len(tasks), len(seeds) * patients * len(controllers), stream)
+
+    def progress(n_tasks: int) -> Progress:
+        return Progress(n_tasks, len(seeds) * patients * len(controllers), stream)
     got = {}
     if scheduler == "none":
-        for s, c, a, b in tasks:
+        todo = tasks(1)
+        prog = progress(len(todo))
+        for s, grp, a, b in todo:
             try:
-                got[(s, c, a)] = run_chunk(cohort, s, controllers[c], a, b, trials, protocol, learner)
+                res = run_side_by_side(cohort, s, {c: controllers[c] for c in grp}, a, b, trials, protocol, learner)
             except LawError as e:
-                raise named(s, c, a, b, e) from None
-            prog.step(b - a)
+                raise named(s, grp, a, b, e) from None
+            got.update({(s, c, a): res[c] for c in grp})
+            prog.step((b - a) * len(grp))
     else:
-        _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, prog, named)
+        _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, progress, named)
     # a patient's class comes from (seed, index) alone: the same under every controller
-    first = next(iter(controllers))
+    first = names[0]
     out = {"classes": [x for s in seeds for a, _ in parts for x in got[(s, first, a)]["classes"]],
            "seeds": [s for s in seeds for _ in range(patients)]}
     for c in controllers:
@@ -282,9 +332,9 @@ def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, c
     return out
 
 
-def _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, prog, named):
-    """:func:`run`'s ``tasks`` ((seed, controller, start, stop)) on Dask: each result into ``got[(seed,
-    controller, start)]``, ``prog`` stepped, a law's error ``named``."""
+def _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, workers, got, progress, named):
+    """:func:`run`'s ``tasks(workers)`` ((seed, controllers, start, stop)) on Dask: each controller's result
+    into ``got[(seed, controller, start)]``, a ``progress`` stepped, a law's error ``named``."""
     from dask.distributed import Client, as_completed
     cluster = local_cluster(workers) if scheduler == "local" else None
     try:
@@ -296,16 +346,19 @@ def _run_dask(cohort, controllers, tasks, trials, protocol, learner, scheduler, 
                 except ValueError as e:
                     raise ValueError("the Dask cluster's libraries differ from this process's: "
                                      + " ".join(str(e).split())[:400]) from None
-            futures = {client.submit(run_chunk, cohort, s, controllers[c], a, b, trials, protocol, learner,
-                                     pure=False): (s, c, a, b)
-                       for s, c, a, b in tasks}
+            todo = tasks(sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values()) or 1)
+            prog = progress(len(todo))
+            futures = {client.submit(run_side_by_side, cohort, s, {c: controllers[c] for c in grp}, a, b, trials,
+                                     protocol, learner, pure=False): (s, grp, a, b)
+                       for s, grp, a, b in todo}
             for fut in as_completed(futures):
-                s, c, a, b = futures[fut]
+                s, grp, a, b = futures[fut]
                 try:
-                    got[(s, c, a)] = fut.result()
+                    res = fut.result()
                 except LawError as e:
-                    raise named(s, c, a, b, e) from None
-                prog.step(b - a)
+                    raise named(s, grp, a, b, e) from None
+                got.update({(s, c, a): res[c] for c in grp})
+                prog.step((b - a) * len(grp))
     finally:
         if cluster is not None:
             cluster.close()

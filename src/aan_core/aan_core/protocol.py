@@ -37,6 +37,7 @@ A block's ``name`` defaults to its condition (names must differ: give repeated c
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -46,9 +47,11 @@ import numpy as np
 
 from . import params as P
 from . import safe_yaml
-from .batch import _check_structure, _observer, _plant, controller, summaries_of
+from .batch import SHARED, SideBySide, _check_structure, _observer, _part, _plant, controller, robot_of, slices, summaries_of
+from .metrics import TrialSummary
 from .offline import patient_model, run_trial
 from .ops import ARRAY, broadcast
+from .robot_sim import DivergenceError
 
 CONDITIONS = ("baseline", "training", "probe", "retention")
 #: the conditions without the controller: the robot carries the limb's weight and nothing else
@@ -175,20 +178,37 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
     ``capacity``, the residual capacity it starts with (``1 − M_F``), and ``capped``, the share of its
     states whose voluntary torque the capacity's cap bound (:attr:`virtual_patient.PatientModel.capped`).
     """
+    return run_studies([assisted], unassisted, protocol, learner)[0]
+
+
+def run_studies(groups: list[list], unassisted: list, protocol: Protocol, learner: str = "per_trial",
+                names: list[str] | None = None) -> list:
+    """:func:`run_study` of several controllers on the same patients at once: ``groups[g]`` the patients'
+    scenarios under controller ``g`` (each group one structure; across groups the structural keys outside
+    the controller equal, :data:`batch.SHARED`), ``unassisted`` the patients under :data:`UNASSISTED`.
+    The plant, the patients and the observer of every group are one batch, stepped once a tick
+    (:class:`batch.SideBySide`): each group's result is the one it has alone, at a fraction of the time.
+    ``names``: the groups' names, for a diverging plant's error. Returns ``[(trials, patient)]`` per group."""
     if learner not in LEARNERS:
         raise ValueError(f"learner {learner!r} is not one of {', '.join(LEARNERS)}")
-    base, B = assisted[0], len(assisted)
-    _check_structure(assisted)
+    every = [sc for g in groups for sc in g]
+    sizes = [len(g) for g in groups]
+    for g in groups:
+        _check_structure(g)
     _check_structure(unassisted)
-    robot, plant, pat = _plant(assisted)
+    _check_structure(every + list(unassisted), SHARED)
+    if any(len(g) != len(unassisted) for g in groups):
+        raise ValueError("every group needs the unassisted scenarios' patients: one each")
+    base, B = every[0], len(every)
+    robot, plant, pat = _plant(every)
     if learner == "per_phase":
         if pat.adaptation_model != "one_state":
             raise ValueError(f"learner per_phase learns the one-state law per phase: it needs "
                              f"patient.adaptation.model one_state, not {pat.adaptation_model!r}")
         pat.adaptation_model = "per_phase"
-    trained = controller(assisted, robot, True)
-    free = controller(unassisted, robot, True)
-    obs = _observer(assisted, robot)
+    trained = SideBySide([controller(g, robot_of(g), True) for g in groups], sizes)
+    free = controller(list(unassisted) * len(groups), robot, True)
+    obs = _observer(every, robot)
     obs.reset(plant.q, plant.dq, (0.0 * plant.q[0], 0.0 * plant.q[0]))
     patient = patient_model(base, pat, plant, ARRAY)
     summaries, i = [], 0
@@ -196,16 +216,41 @@ def run_study(assisted: list, unassisted: list, protocol: Protocol, learner: str
     for block in protocol.blocks:
         if block.rest > 0:
             patient.pause(block.rest)
-        ctl = trained if block.assisted else free
         for _ in range(block.trials):
             own["learned_effort"].append(broadcast(patient.effort, B))
             own["capacity"].append(broadcast(patient.capacity, B))
-            summary, _ = run_trial(base, i, plant, ctl, obs, patient, pat, ARRAY)
+            try:
+                summary, _ = run_trial(base, i, plant, trained if block.assisted else free, obs, patient, pat, ARRAY)
+            except DivergenceError as e:
+                raise _diverged(e, plant, groups, names) from None
             own["capped"].append(broadcast(patient.capped, B))
-            summaries.append(summary)
+            summaries.append(summary if block.assisted else _split(summary, sizes))
             patient.end_trial()
             i += 1
-    return summaries_of(summaries, B), {k: np.stack(v, axis=1) for k, v in own.items()}
+    state = {k: np.stack(v, axis=1) for k, v in own.items()}
+    return [(summaries_of([t[g] for t in summaries], n), {k: v[s] for k, v in state.items()})
+            for g, (n, s) in enumerate(zip(sizes, slices(sizes)))]
+
+
+def _split(summary, sizes: list[int]) -> list:
+    """One controller's trial summary of the whole side-by-side batch, as each group's."""
+    return [TrialSummary(**{f.name: _part(getattr(summary, f.name), s) for f in dataclasses.fields(summary)})
+            for s in slices(sizes)]
+
+
+def _diverged(e: DivergenceError, plant, groups: list[list], names) -> DivergenceError:
+    """A side-by-side batch's divergence named by its first run whose state is not finite: its scenario
+    and its group's name."""
+    bad = ~np.isfinite(np.asarray(plant.q[0]) + plant.q[1] + plant.dq[0] + plant.dq[1])
+    if not bad.any():
+        return e
+    r = int(np.flatnonzero(bad)[0])
+    for g, grp in enumerate(groups):
+        if r < len(grp):
+            who = grp[r].name + (f" under {names[g]}" if names else "")
+            return DivergenceError(who + ":" + str(e).split(":", 1)[1])
+        r -= len(grp)
+    return e
 
 
 #: the patient's own state per trial of a study (:func:`run_study`), known exactly in simulation

@@ -210,13 +210,13 @@ def test_the_benchmark_names_the_controller_and_the_cohorts_patient_of_a_broken_
     import pickle
 
     from aan_core import benchmark
-    e = pickle.loads(pickle.dumps(LawError("controller.law x: K = ...", 1)))
-    assert e.run == 1 and str(e) == "controller.law x: K = ..."
+    e = pickle.loads(pickle.dumps(LawError("controller.law x: K = ...", 1, group=1)))
+    assert e.run == 1 and e.group == 1 and str(e) == "controller.law x: K = ..."
 
-    def broken(cohort, seed, controller, start, stop, *a):
-        if start == 2:
-            raise LawError("controller.law minimal: K = [-1, 0, -1] N·m/rad (run 1 of the batch) ...", 1)
-        return {}
-    monkeypatch.setattr(benchmark, "run_chunk", broken)
+    def broken(cohort, seed, controllers, start, stop, *a):
+        if start == 2:       # the second of the controllers run side by side broke its law
+            raise LawError("controller.law minimal: K = [-1, 0, -1] N·m/rad (run 1 of the batch) ...", 1, group=1)
+        return {c: {} for c in controllers}
+    monkeypatch.setattr(benchmark, "run_side_by_side", broken)
     with pytest.raises(LawError, match=r"^controller minimal, patient 3: controller.law minimal: K = \[-1, 0, -1\]"):
-        benchmark.run(None, {"minimal": {}}, 4, 1, chunk=2, stream=None)
+        benchmark.run(None, {"fixed": {}, "minimal": {}}, 4, 1, chunk=2, stream=None)

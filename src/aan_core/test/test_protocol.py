@@ -42,6 +42,53 @@ def test_a_training_only_protocol_gives_the_old_paths_numbers_to_the_bit(stroke,
         assert np.array_equal(old[k], new[k], equal_nan=True), k
 
 
+def test_controllers_side_by_side_give_each_controllers_numbers_alone_to_the_bit(stroke):
+    """Six controllers' studies on one batch of plants, patients and observer (one tick loop for all)
+    equal each controller's study alone, in every metric and in the patient's own state; a training block
+    (the laws' updates between trials) and an unassisted retention after a rest, so both the side-by-side
+    controllers and the shared unassisted controller run."""
+    proto = PR.Protocol("t", (PR.Block("training", "training", 2), PR.Block("retention", "retention", 1, rest=30.0)))
+    ctls = {n: dict(benchmark.CONTROLLERS[n], dt=0.002, trial_period=1.0) for n in benchmark.CONTROLLERS}
+    assert len(ctls) >= 6
+    together = benchmark.run_side_by_side(stroke, 2, ctls, 1, 3, proto.trials, proto)
+    for name, ctl in ctls.items():
+        alone = benchmark.run_side_by_side(stroke, 2, {name: ctl}, 1, 3, proto.trials, proto)[name]
+        assert together[name]["classes"] == alone["classes"]
+        for k in list(benchmark.METRICS) + list(PR.PATIENT_STATE):
+            assert np.array_equal(together[name][k], alone[k], equal_nan=True), (name, k)
+
+
+def test_controllers_of_different_tasks_run_apart_each_with_its_own_unassisted_trials(stroke):
+    """Two controllers of different trial periods (a task setting, outside the controller) asked side by
+    side: each gets the numbers it has alone, its baseline the unassisted patients on its own task."""
+    proto = PR.Protocol("t", (PR.Block("baseline", "baseline", 1), PR.Block("training", "training", 1)))
+    ctls = {"short": dict(benchmark.CONTROLLERS["fixed"], dt=0.002, trial_period=1.0),
+            "long": dict(benchmark.CONTROLLERS["minimal"], dt=0.002, trial_period=1.2)}
+    together = benchmark.run_side_by_side(stroke, 2, ctls, 1, 3, proto.trials, proto)
+    assert list(together) == ["short", "long"]
+    for name, ctl in ctls.items():
+        alone = benchmark.run_side_by_side(stroke, 2, {name: ctl}, 1, 3, proto.trials, proto)[name]
+        for k in benchmark.METRICS:
+            assert np.array_equal(together[name][k], alone[k], equal_nan=True), (name, k)
+    base = [together[n]["rms_error"][:, 0] for n in ctls]
+    assert not np.array_equal(base[0], base[1])
+
+
+def test_a_law_broken_side_by_side_is_named_by_its_controller(stroke, monkeypatch):
+    """The fixed law broken (a plug-in's bug: k22 < 0 for the chunk's second run) in the second of two
+    controllers run side by side: the benchmark names that controller, not the first, and that patient."""
+    from aan_core.laws.fixed import Fixed
+    ok = Fixed.stiffness
+
+    def broken(self, j, t, s):
+        k11, k12, k22 = ok(self, j, t, s)
+        return k11, k12, np.where(np.arange(len(s[0])) == 1, -1.0, k22)
+    monkeypatch.setattr(Fixed, "stiffness", broken)
+    ctls = {"minimal": dict(benchmark.CONTROLLERS["minimal"], **FAST), "stiff": dict(benchmark.CONTROLLERS["fixed"], **FAST)}
+    with pytest.raises(benchmark.LawError, match=r"^controller stiff, patient 1: controller.law fixed: K = .*run 1 of"):
+        benchmark.run(stroke, ctls, 2, 2, stream=None, protocol=PR.training_only(2))
+
+
 def test_without_a_protocol_the_json_has_no_new_key(tmp_path, capsys):
     out = tmp_path / "b.json"
     assert benchmark.main(["stroke", "--patients", "2", "--trials", "1", "--scheduler", "none",
@@ -221,9 +268,8 @@ def study(stroke, tmp_path_factory):
                  "    - {condition: probe, trials: 1}\n    - {condition: retention, trials: 1, rest: 60.0}\n")
     proto = PR.load_protocol(str(f))
     ctls = {c: dict(benchmark.CONTROLLERS[c], **FAST) for c in ("fixed", "error-based")}
-    with pytest.MonkeyPatch.context() as mp:        # the unassisted trials at 2 ms too
-        mp.setattr(PR, "UNASSISTED", dict(PR.UNASSISTED, **FAST))
-        res = benchmark.run(stroke, ctls, 6, proto.trials, seed=0, scheduler="none", stream=None, protocol=proto)
+    # the unassisted trials take the controllers' task settings (FAST's dt and trial period) themselves
+    res = benchmark.run(stroke, ctls, 6, proto.trials, seed=0, scheduler="none", stream=None, protocol=proto)
     return proto, ctls, res
 
 

@@ -28,14 +28,16 @@ from ..ops import SCALAR, broadcast
 class LawError(ValueError):
     """A law broke its contract (a K that is not finite and symmetric PSD, a non-finite assistance): the
     text names the law, the trial and the phase; nothing of it was commanded. ``run``: in a batch, the
-    index of the run that broke it (None: a single run); kept through pickling (a Dask worker's error)."""
+    index of the run that broke it (None: a single run); ``group``: of controllers run side by side
+    (:class:`batch.SideBySide`), the one whose run it is; both kept through pickling (a Dask worker's error)."""
 
-    def __init__(self, text: str, run: int | None = None):
+    def __init__(self, text: str, run: int | None = None, group: int | None = None):
         super().__init__(text)
         self.run = run
+        self.group = group
 
     def __reduce__(self):
-        return type(self), (self.args[0], self.run)
+        return type(self), (self.args[0], self.run, self.group)
 
 
 class TickSchedule:
