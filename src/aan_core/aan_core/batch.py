@@ -112,7 +112,7 @@ class SideBySide:
     def command(self, j: int, q, dq, tau_hat=(0.0, 0.0)):
         outs = [self._call(g, "command", j, _part(q, s), _part(dq, s), _part(tau_hat, s))
                 for g, s in enumerate(self.slices)]
-        return tuple(_joined([o[k] for o in outs], self.sizes) for k in range(3))
+        return tuple(_joined([o[k] for o in outs], self.slices) for k in range(3))
 
     def observe_interaction(self, j: int, tau_i):
         for g, s in enumerate(self.slices):
@@ -141,12 +141,15 @@ def _part(x, s: slice):
     return x[s] if isinstance(x, np.ndarray) and x.ndim >= 1 else x
 
 
-def _joined(parts: list, sizes: list[int]):
-    """The controllers' values side by side as one batch's: tuples joined per entry, floats broadcast to
-    their slice's runs."""
+def _joined(parts: list, where: list[slice]):
+    """The controllers' values side by side as one batch's float array: tuples joined per entry, a float
+    filling its slice's runs (one assignment a part: this runs every tick)."""
     if isinstance(parts[0], tuple):
-        return tuple(_joined([p[k] for p in parts], sizes) for k in range(len(parts[0])))
-    return np.concatenate([broadcast(p, n) for p, n in zip(parts, sizes)])
+        return tuple(_joined([p[k] for p in parts], where) for k in range(len(parts[0])))
+    out = np.empty(where[-1].stop)
+    for p, s in zip(parts, where):
+        out[s] = p
+    return out
 
 
 def _observer(scenarios: list[Scenario], robot) -> ForceObserver:
