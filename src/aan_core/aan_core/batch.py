@@ -136,8 +136,8 @@ def slices(sizes: list[int]) -> list[slice]:
 
 def _part(x, s: slice):
     """Slice ``s`` of a batch's value: a (B,) array's runs, each joint's of a tuple; a float as it is."""
-    if isinstance(x, tuple):
-        return tuple(_part(v, s) for v in x)
+    if type(x) is tuple:
+        return tuple(v[s] if type(v) is np.ndarray and v.ndim else _part(v, s) for v in x)
     return x[s] if isinstance(x, np.ndarray) and x.ndim >= 1 else x
 
 

@@ -23,21 +23,21 @@ def filtered_error(q, dq, qd, dqd):
     return (qe1, qe2), (dqe1, dqe2), (dqe1 + qe1, dqe2 + qe2)
 
 
-def impedance_torque(k, q, dq, qd, dqd, ddqd, K, tau_hat=(0.0, 0.0), ops=SCALAR, model=True):
+def impedance_torque(k, q, dq, qd, dqd, ddqd, K, tau_hat=(0.0, 0.0), ops=SCALAR, model=True, G=None):
     """Control torque ``τ_c`` in N·m of eq. (3) (``tau_hat = 0``) or eq. (25), both corrected.
 
     ``τ_c = −K s + M (q̈_d − q̇_e) + C (q̇_d − q_e) + G − τ̂_i``. ``k`` are the robot constants,
     ``K = (k11, k12, k22)``. ``model=False`` keeps of the feed-forward only gravity, ``τ_c = −K s + G −
-    τ̂_i`` (``controller.feedforward: gravity``: the patient moves the limb). Returns ``((τ1, τ2), s)``.
+    τ̂_i`` (``controller.feedforward: gravity``: the patient moves the limb). ``G``: ``G(q)`` if the caller
+    has it (:func:`robot.gravity` of ``k`` and ``q``). Returns ``((τ1, τ2), s)``.
     """
     (qe1, qe2), (dqe1, dqe2), (s1, s2) = filtered_error(q, dq, qd, dqd)
+    g1, g2 = gravity(k, q[0], q[1], ops) if G is None else G
     if not model:
-        g1, g2 = gravity(k, q[0], q[1], ops)
         k11, k12, k22 = K
         return (-(k11 * s1 + k12 * s2) + g1 - tau_hat[0], -(k12 * s1 + k22 * s2) + g2 - tau_hat[1]), (s1, s2)
     m11, m12, m22 = mass_matrix(k, q[1], ops)
     c11, c12, c21, c22 = coriolis(k, q[1], dq[0], dq[1], ops)
-    g1, g2 = gravity(k, q[0], q[1], ops)
     ar1, ar2 = ddqd[0] - dqe1, ddqd[1] - dqe2      # q̈_r
     vr1, vr2 = dqd[0] - qe1, dqd[1] - qe2          # q̇_r
     k11, k12, k22 = K

@@ -132,7 +132,9 @@ class AANController:
         _, _, s = control.filtered_error(q, dq, qd, dqd)
         K, limited = control.limit_stiffness(self._checked(law.stiffness(j, t, s), s, t), c.stiffness_limit, ops)
         comp = tau_hat if law.compensates else (0.0, 0.0)
-        tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops, c.feedforward == "model")
+        self._g = gravity(self.link, q[0], q[1], ops)     # G(q), for the accounting too
+        tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops, c.feedforward == "model",
+                                          self._g)
         assist = law.assist(j, t)
         if assist is not None:
             tau = (tau[0] + assist[0], tau[1] + assist[1])
@@ -211,7 +213,7 @@ class AANController:
         qd = self._qd
         self.law.record(j, t, q, qd, K)
         h = 0.0 if j == self.N else self.dt
-        self._account(q, dq, qd, tau, h)
+        self._account(q, dq, qd, tau, h, self._g)
         if j % self.speed_stride == 0:
             self._effort.speeds.append(self.movement_speed(q, dq))
         self._held[j] = (tuple(tau_hat) if self.estimates else None, dq, h)
@@ -219,9 +221,10 @@ class AANController:
             self._end = (q, dq)
         return tau, K, s
 
-    def _account(self, q, dq, qd, tau, h):
-        """The benchmark's sums of one command (:class:`metrics.TrialEffort`), ``h`` the step it holds."""
-        g = gravity(self.link, q[0], q[1], self.ops)
+    def _account(self, q, dq, qd, tau, h, g=None):
+        """The benchmark's sums of one command (:class:`metrics.TrialEffort`), ``h`` the step it holds;
+        ``g``: G(q), if the command has it."""
+        g = gravity(self.link, q[0], q[1], self.ops) if g is None else g
         self._effort.command((q[0] - qd[0], q[1] - qd[1]), dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
 
     def movement_end(self, T):
