@@ -6,6 +6,9 @@
    interleaved rounds (the cluster's start counted apart from the job).
 3. The full job the issue names: ``--patients`` (1,000) x 4 controllers x ``--trials`` (10), once in this
    process and once on a LocalCluster of the machine's cores; the two results compared bit for bit.
+4. A study's controllers side by side: 100 patients x the six controllers x ``--side-trials`` (2) training
+   trials on one batch of plants (:func:`benchmark.run_side_by_side`) against each controller alone, in
+   interleaved rounds in this process; the results compared bit for bit.
 """
 from __future__ import annotations
 
@@ -42,11 +45,12 @@ def _main(argv=None) -> int:
     ap.add_argument("--patients", type=int, default=1000)
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--skip-full", action="store_true", help="only the throughput and the overhead")
+    ap.add_argument("--skip-full", action="store_true", help="no full job (section 3)")
+    ap.add_argument("--side-trials", type=int, default=2, help="training trials of section 4 (0: skip it)")
     ap.add_argument("--json", metavar="OUT")
     a = ap.parse_args(argv)
-    if a.patients < 1 or a.trials < 1 or a.repeat < 1:
-        ap.error("--patients, --trials and --repeat must be >= 1")
+    if a.patients < 1 or a.trials < 1 or a.repeat < 1 or a.side_trials < 0:
+        ap.error("--patients, --trials and --repeat must be >= 1, --side-trials >= 0")
     stroke = load_cohort("stroke")
     cores = os.cpu_count() or 1
     out = {"cores": cores, "cohort": "stroke", "task": stroke.base.name, "ticks_per_trial": stroke.base.steps_per_trial + 1}
@@ -107,8 +111,39 @@ def _main(argv=None) -> int:
         if not same:
             write_json(a.json, out)
             return 1
+    if a.side_trials and not _side_by_side(stroke, a.side_trials, a.repeat, out):
+        write_json(a.json, out)
+        return 1
     write_json(a.json, out)
     return 0
+
+
+def _side_by_side(stroke, trials: int, repeat: int, out: dict) -> bool:
+    """Section 4 into ``out["side_by_side"]``; False when the two results differ."""
+    from aan_core import protocol as PR
+    ctl, proto = dict(benchmark.CONTROLLERS), PR.training_only(trials)
+    print(f"\n4. a study's {len(ctl)} controllers side by side: 100 patients x {trials} training trials, "
+          f"{repeat} interleaved rounds in this process:")
+    together, alone, same = [], [], True
+    for _ in range(repeat):
+        t, both = _timed(lambda: benchmark.run_side_by_side(stroke, 0, ctl, 0, 100, trials, proto))
+        together.append(t)
+        t = 0.0
+        for name, c in ctl.items():
+            dt, one = _timed(lambda: benchmark.run_side_by_side(stroke, 0, {name: c}, 0, 100, trials, proto))
+            t += dt
+            same = same and all(np.array_equal(both[name][k], one[name][k], equal_nan=True) for k in benchmark.METRICS)
+        alone.append(t)
+    ratio = statistics.median([b / a for a, b in zip(alone, together)])
+    runs = 100 * len(ctl) * trials
+    print(f"   side by side   {statistics.median(together):7.2f} s (median) = {runs / statistics.median(together):6.1f} "
+          f"patient-trials/s\n   one by one     {statistics.median(alone):7.2f} s (median) = "
+          f"{runs / statistics.median(alone):6.1f} patient-trials/s\n   side by side / one by one {ratio:.2f} "
+          f"({min(b / a for a, b in zip(alone, together)):.2f}-{max(b / a for a, b in zip(alone, together)):.2f}); "
+          f"the results are {'equal to the bit' if same else 'DIFFERENT'}")
+    out["side_by_side"] = {"patients": 100, "controllers": list(ctl), "trials": trials, "together_s": together,
+                           "alone_s": alone, "ratio": ratio, "equal": same}
+    return same
 
 
 main = main_of(_main)
