@@ -3,9 +3,9 @@
 Every (group of controllers, chunk of patients) is one task: the chunk's scenarios run together on the
 batch engine (:func:`batch.simulate_batch`, or with a protocol :func:`protocol.run_studies`, the group's
 controllers side by side on one batch of plants; the observer on, so that its error is a metric of every
-law) and give per patient and trial the metrics of :data:`METRICS`. There are as few groups as give every
-worker a task (:func:`controller_groups`): a batch's per-tick cost is numpy's per call, so one batch of
-six controllers' runs costs little more than one of a controller's. Tasks run in this process or on Dask
+law) and give per patient and trial the metrics of :data:`METRICS`. In a study there are as few groups as
+give every worker a task (:func:`controller_groups`; without one, a controller a task): the plant's, the
+patients' and the observer's per-tick cost is numpy's per call, paid once for the group. Tasks run in this process or on Dask
 (``dask.distributed``: a LocalCluster, or a scheduler's address); a controller's numbers do not depend
 on its group or chunk, so the merged result is the same to the bit.
 
@@ -237,8 +237,9 @@ def controller_groups(names: list, tasks: int, workers: int) -> list[list]:
     """``names`` (the controllers) in groups run side by side (:func:`run_side_by_side`): as few groups as
     leave each of ``workers`` a task, when ``tasks`` (seeds × patient chunks) alone do not; sizes within one."""
     k = min(len(names), max(1, -(-workers // max(tasks, 1))))
-    size = -(-len(names) // k)
-    return [names[a:a + size] for a in range(0, len(names), size)]
+    q, r = divmod(len(names), k)
+    edges = np.cumsum([0] + [q + 1] * r + [q] * (k - r))
+    return [names[a:b] for a, b in zip(edges, edges[1:])]
 
 
 def chunks(patients: int, size: int) -> list[tuple[int, int]]:
@@ -294,9 +295,11 @@ def run(cohort: Cohort, controllers: dict, patients: int, trials: int, seed=0, c
     names = list(controllers)
 
     def tasks(workers: int) -> list:
-        """(seed, controllers side by side, start, stop): every worker a task where there are enough."""
-        return [(s, tuple(grp), a, b) for s in seeds for grp in controller_groups(names, len(seeds) * len(parts), workers)
-                for a, b in parts]
+        """(seed, controllers side by side, start, stop): every worker a task where there are enough; without
+        a study a controller each (its runs are a batch of their own: grouping would only balance worse)."""
+        study = protocol is not None or learner != "per_trial"
+        groups = controller_groups(names, len(seeds) * len(parts), workers) if study else [[n] for n in names]
+        return [(s, tuple(grp), a, b) for s in seeds for grp in groups for a, b in parts]
 
     def named(s, grp, a, b, e: LawError) -> LawError:
         """A law's broken contract said in the benchmark's terms: the controller and the cohort's patient

@@ -183,7 +183,7 @@ class AANController:
         clipped per joint to ``limits.command_torque``."""
         ops, c = self.ops, self.cfg
         self.fault = self.fault | (ops.maximum(ops.fabs(dq[0]), ops.fabs(dq[1])) > c.velocity_limit)
-        if np.any(self.fault):                    # (a batch: any of its runs; the others keep their tau)
+        if self.fault if ops is SCALAR else self.fault.any():     # a batch: any run; the others keep their tau
             hold = self.hold(q, dq)
             tau = (ops.where(self.fault, hold[0], tau[0]), ops.where(self.fault, hold[1], tau[1]))
         L1, L2 = c.command_limit                  # the controller's own saturation, per joint

@@ -48,6 +48,7 @@ import numpy as np
 from . import params as P
 from . import safe_yaml
 from .batch import SHARED, SideBySide, _check_structure, _observer, _part, _plant, controller, robot_of, slices, summaries_of
+from .laws import LawError
 from .metrics import TrialSummary
 from .offline import patient_model, run_trial
 from .ops import ARRAY, broadcast
@@ -223,6 +224,12 @@ def run_studies(groups: list[list], unassisted: list, protocol: Protocol, learne
                 summary, _ = run_trial(base, i, plant, trained if block.assisted else free, obs, patient, pat, ARRAY)
             except DivergenceError as e:
                 raise _diverged(e, plant, groups, names) from None
+            except LawError as e:       # the free controller's run r is group r // n's run r % n
+                if block.assisted or e.run is None:
+                    raise
+                g, r = divmod(e.run, len(unassisted))
+                text = e.args[0].replace(f"(run {e.run} of the batch)", f"(run {r} of the batch)")
+                raise LawError(text, r, group=g) from None
             own["capped"].append(broadcast(patient.capped, B))
             summaries.append(summary if block.assisted else _split(summary, sizes))
             patient.end_trial()

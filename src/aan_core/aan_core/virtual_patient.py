@@ -243,8 +243,9 @@ class PatientModel:
         """The learned feed-forward effort's size (N·m; a float, or (B,)): ``‖u‖`` over the two joints,
         ``per_phase`` its RMS over the phase ticks, ``sqrt(mean_j ‖u(t_j)‖²)``; what the running trial
         starts with. Known exactly in simulation (a measurement could only estimate it)."""
-        if self.per_phase:
-            return np.sqrt(np.mean(self.u_phase[0] ** 2 + self.u_phase[1] ** 2, axis=0))
+        if self.per_phase:              # each run's ticks summed contiguously: the same floats in any batch
+            sq = self.u_phase[0] ** 2 + self.u_phase[1] ** 2
+            return np.sqrt(np.ascontiguousarray(sq.T).mean(axis=-1))
         u = self.u
         return self.ops.sqrt(u[0] * u[0] + u[1] * u[1])
 

@@ -214,8 +214,8 @@ def test_the_benchmark_names_the_controller_and_the_cohorts_patient_of_a_broken_
     assert e.run == 1 and e.group == 1 and str(e) == "controller.law x: K = ..."
 
     def broken(cohort, seed, controllers, start, stop, *a):
-        if start == 2:       # the second of the controllers run side by side broke its law
-            raise LawError("controller.law minimal: K = [-1, 0, -1] N·m/rad (run 1 of the batch) ...", 1, group=1)
+        if start == 2 and list(controllers) == ["minimal"]:     # without a study: a controller a task
+            raise LawError("controller.law minimal: K = [-1, 0, -1] N·m/rad (run 1 of the batch) ...", 1, group=0)
         return {c: {} for c in controllers}
     monkeypatch.setattr(benchmark, "run_side_by_side", broken)
     with pytest.raises(LawError, match=r"^controller minimal, patient 3: controller.law minimal: K = \[-1, 0, -1\]"):

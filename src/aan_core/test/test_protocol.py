@@ -74,6 +74,55 @@ def test_controllers_of_different_tasks_run_apart_each_with_its_own_unassisted_t
     assert not np.array_equal(base[0], base[1])
 
 
+def test_controller_groups_are_as_few_as_give_every_worker_a_task_and_within_one_in_size():
+    six = list("abcdef")
+    assert benchmark.controller_groups(six, 1, 2) == [list("abc"), list("def")]
+    assert benchmark.controller_groups(six, 1, 4) == [list("ab"), list("cd"), ["e"], ["f"]]
+    assert benchmark.controller_groups(list("abcdefg"), 1, 3) == [list("abc"), list("de"), list("fg")]
+    assert benchmark.controller_groups(six, 2, 2) == [six] and benchmark.controller_groups(six, 1, 16) == [[c] for c in six]
+    for n in range(1, 9):
+        for workers in range(1, 9):
+            groups = benchmark.controller_groups(list(range(n)), 1, workers)
+            assert sum(groups, []) == list(range(n)) and len(groups) == min(n, workers)
+            assert max(map(len, groups)) - min(map(len, groups)) <= 1
+
+
+def test_only_a_study_groups_controllers_side_by_side(stroke, monkeypatch):
+    """Without a study a controller's runs are a batch of their own: a task each; a study groups them."""
+    seen = []
+    real = benchmark.run_side_by_side
+
+    def spy(cohort, seed, ctls, *args, **kw):
+        seen.append(tuple(ctls))
+        return real(cohort, seed, ctls, *args, **kw)
+    monkeypatch.setattr(benchmark, "run_side_by_side", spy)
+    ctls = {n: dict(benchmark.CONTROLLERS[n], dt=0.002, trial_period=1.0) for n in ("fixed", "minimal")}
+    benchmark.run(stroke, ctls, 2, 1, stream=None, scheduler="none")
+    assert seen == [("fixed",), ("minimal",)]
+    seen.clear()
+    benchmark.run(stroke, ctls, 2, 1, stream=None, scheduler="none", protocol=PR.training_only(1))
+    assert seen == [("fixed", "minimal")]
+
+
+def test_a_law_broken_in_an_unassisted_trial_side_by_side_names_the_controllers_study_and_patient(stroke, monkeypatch):
+    """The unassisted trials of every controller run on one free controller: its broken run (the second
+    controller's second patient here) is named by that controller's study and that patient, not by a run
+    past the chunk."""
+    from aan_core.laws.fixed import Fixed
+    ok = Fixed.stiffness
+
+    def broken(self, j, t, s):
+        k11, k12, k22 = ok(self, j, t, s)
+        if len(np.atleast_1d(s[0])) != 4:
+            return k11, k12, k22
+        return k11, k12, np.where(np.arange(4) == 3, -1.0, k22)     # the free controller's run 3
+    monkeypatch.setattr(Fixed, "stiffness", broken)
+    ctls = {n: dict(benchmark.CONTROLLERS[n], dt=0.002, trial_period=1.0) for n in ("minimal", "error-based")}
+    proto = PR.Protocol("t", (PR.Block("baseline", "baseline", 1), PR.Block("training", "training", 1)))
+    with pytest.raises(benchmark.LawError, match=r"^controller error-based, patient 1: controller.law fixed: .*run 1 of"):
+        benchmark.run(stroke, ctls, 2, proto.trials, stream=None, scheduler="none", protocol=proto)
+
+
 def test_a_law_broken_side_by_side_is_named_by_its_controller(stroke, monkeypatch):
     """The fixed law broken (a plug-in's bug: k22 < 0 for the chunk's second run) in the second of two
     controllers run side by side: the benchmark names that controller, not the first, and that patient."""
@@ -248,9 +297,9 @@ def test_the_default_learner_is_unchanged_and_a_per_phase_batch_equals_each_pati
     for b in range(2):
         alone, own1 = PR.run_study(scs[b:b + 1], frees[b:b + 1], proto, "per_phase")
         eff1 = own1["learned_effort"]
-        assert eff1[0] == pytest.approx(eff[b], rel=1e-12, abs=1e-15)
+        assert np.array_equal(eff1[0], eff[b])              # to the bit: B = 1 sums its ticks as B = 2 does
         for x, y in zip(alone[0], together[b]):
-            assert x.rms_error == pytest.approx(y.rms_error, rel=1e-12)
+            assert x.rms_error == y.rms_error
     # the per-phase learner is another patient: its effort differs from the per-trial one after a trial
     eff_trial = PR.run_study(scs, frees, proto, "per_trial")[1]["learned_effort"]
     assert np.all(eff_trial[:, 0] == 0) and np.all(eff[:, 0] == 0) and not np.allclose(eff_trial[:, 1], eff[:, 1])

@@ -132,7 +132,8 @@ def _side_by_side(stroke, trials: int, repeat: int, out: dict) -> bool:
         for name, c in ctl.items():
             dt, one = _timed(lambda: benchmark.run_side_by_side(stroke, 0, {name: c}, 0, 100, trials, proto))
             t += dt
-            same = same and all(np.array_equal(both[name][k], one[name][k], equal_nan=True) for k in benchmark.METRICS)
+            same = same and all(np.array_equal(both[name][k], one[name][k], equal_nan=True)
+                                for k in (*benchmark.METRICS, *PR.PATIENT_STATE))
         alone.append(t)
     ratio = statistics.median([b / a for a, b in zip(alone, together)])
     runs = 100 * len(ctl) * trials
