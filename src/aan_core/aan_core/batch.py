@@ -107,7 +107,6 @@ class SideBySide:
     def __init__(self, controllers: list[AANController], sizes: list[int]):
         self.controllers = controllers
         self.slices = slices(sizes)
-        self.sizes = list(sizes)
 
     def command(self, j: int, q, dq, tau_hat=(0.0, 0.0)):
         outs = [self._call(g, "command", j, _part(q, s), _part(dq, s), _part(tau_hat, s))
