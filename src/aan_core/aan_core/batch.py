@@ -102,7 +102,9 @@ class SideBySide:
     patients and the observer are stepped once for all of them (their per-tick cost is numpy's per call,
     not per run). Every array is elementwise over the batch: a controller's slice gives the floats it
     gives alone. ``finish_trial`` returns each controller's summary, in order. A law's error
-    (:class:`laws.LawError`) keeps its run in its controller's slice and gains ``group`` (g)."""
+    (:class:`laws.LawError`) keeps its run in its controller's slice and gains ``group`` (g).
+    ``command`` returns the joined commands and None for K and s: the tick loop reads those only for a
+    trace, which a study does not keep (joining them every tick was a quarter of this class's cost)."""
 
     def __init__(self, controllers: list[AANController], sizes: list[int]):
         self.controllers = controllers
@@ -111,7 +113,7 @@ class SideBySide:
     def command(self, j: int, q, dq, tau_hat=(0.0, 0.0)):
         outs = [self._call(g, "command", j, _part(q, s), _part(dq, s), _part(tau_hat, s))
                 for g, s in enumerate(self.slices)]
-        return tuple(_joined([o[k] for o in outs], self.slices) for k in range(3))
+        return _joined([o[0] for o in outs], self.slices), None, None
 
     def observe_interaction(self, j: int, tau_i):
         for g, s in enumerate(self.slices):

@@ -23,15 +23,16 @@ def filtered_error(q, dq, qd, dqd):
     return (qe1, qe2), (dqe1, dqe2), (dqe1 + qe1, dqe2 + qe2)
 
 
-def impedance_torque(k, q, dq, qd, dqd, ddqd, K, tau_hat=(0.0, 0.0), ops=SCALAR, model=True, G=None):
+def impedance_torque(k, q, dq, qd, dqd, ddqd, K, tau_hat=(0.0, 0.0), ops=SCALAR, model=True, G=None, E=None):
     """Control torque ``τ_c`` in N·m of eq. (3) (``tau_hat = 0``) or eq. (25), both corrected.
 
     ``τ_c = −K s + M (q̈_d − q̇_e) + C (q̇_d − q_e) + G − τ̂_i``. ``k`` are the robot constants,
     ``K = (k11, k12, k22)``. ``model=False`` keeps of the feed-forward only gravity, ``τ_c = −K s + G −
     τ̂_i`` (``controller.feedforward: gravity``: the patient moves the limb). ``G``: ``G(q)`` if the caller
-    has it (:func:`robot.gravity` of ``k`` and ``q``). Returns ``((τ1, τ2), s)``.
+    has it (:func:`robot.gravity` of ``k`` and ``q``), ``E`` the errors of eq. (2) (:func:`filtered_error`
+    of ``q, dq, qd, dqd``). Returns ``((τ1, τ2), s)``.
     """
-    (qe1, qe2), (dqe1, dqe2), (s1, s2) = filtered_error(q, dq, qd, dqd)
+    (qe1, qe2), (dqe1, dqe2), (s1, s2) = filtered_error(q, dq, qd, dqd) if E is None else E
     g1, g2 = gravity(k, q[0], q[1], ops) if G is None else G
     if not model:
         k11, k12, k22 = K
@@ -75,8 +76,11 @@ def limit_stiffness(K, k_max, ops=SCALAR):
     half_tr = 0.5 * (k11 + k22)
     d = 0.5 * (k11 - k22)
     lam = half_tr + ops.sqrt(d * d + k12 * k12)
+    limited = lam > k_max
+    if ops is not SCALAR and not limited.any() and (lam == lam).all():
+        return K, limited                      # the scale would be 1 for every run (K unchanged to the bit)
     scale = k_max / ops.maximum(lam, k_max)
-    return (k11 * scale, k12 * scale, k22 * scale), lam > k_max
+    return (k11 * scale, k12 * scale, k22 * scale), limited
 
 
 def sigmoid(x, ops=SCALAR):

@@ -129,12 +129,13 @@ class AANController:
         ops, c, law = self.ops, self.cfg, self.law
         qd, dqd, ddqd = self.ref.at(t)
         self._qd = qd
-        _, _, s = control.filtered_error(q, dq, qd, dqd)
+        E = control.filtered_error(q, dq, qd, dqd)
+        s = E[2]
         K, limited = control.limit_stiffness(self._checked(law.stiffness(j, t, s), s, t), c.stiffness_limit, ops)
         comp = tau_hat if law.compensates else (0.0, 0.0)
         self._g = gravity(self.link, q[0], q[1], ops)     # G(q), for the accounting too
         tau, s = control.impedance_torque(self.link, q, dq, qd, dqd, ddqd, K, comp, ops, c.feedforward == "model",
-                                          self._g)
+                                          self._g, E)
         assist = law.assist(j, t)
         if assist is not None:
             tau = (tau[0] + assist[0], tau[1] + assist[1])
@@ -159,6 +160,12 @@ class AANController:
                 a, b, c = k11 / m, k12 / m, k22 / m
                 ok = a >= -PSD_TOL and c >= -PSD_TOL and a * c - b * b >= -PSD_TOL
         else:
+            with np.errstate(all="ignore"):
+                # every tick of a batch: first the exact test (K ≥ 0 without tolerance; det finite ⇒ every
+                # entry finite), which passes only what the tolerant one below passes; that one when it fails
+                det = k11 * k22 - k12 * k12
+                if np.minimum(np.minimum(k11, k22), det).min() >= 0.0 and np.isfinite(det).all():
+                    return K
             k11, k12, k22 = (np.asarray(x, dtype=float) for x in (k11, k12, k22))
             with np.errstate(all="ignore"):
                 diverged = ~(np.isfinite(s[0]) & np.isfinite(s[1]))

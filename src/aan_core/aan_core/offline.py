@@ -133,7 +133,7 @@ def run_trial(sc, i, plant, ctl, obs, patient, pat, ops, tr=None, stride=10, con
     grid = sc.ticks
     N, dt, T = grid.N, grid.dt, sc.trial_period
     reset = sc["reset_each_trial"]
-    finite = math.isfinite if ops is SCALAR else (lambda x: bool(np.all(np.isfinite(x))))
+    finite = math.isfinite if ops is SCALAR else (lambda x: bool(np.isfinite(x).all()))
     hat = (0.0, 0.0)
     handle = tuple(pat.handle_force)
     saturated = 0

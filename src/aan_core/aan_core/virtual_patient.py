@@ -27,18 +27,20 @@ from .ops import SCALAR, broadcast
 from .patient import PatientParams, any_positive, closed_loop, joint_torque
 
 
-def minimum_jerk(q0, q1, D, t, ops=SCALAR):
+def minimum_jerk(q0, q1, D, t, ops=SCALAR, shape=None, order=2):
     """Flash & Hogan (1985): ``q(t) = q0 + (q1 − q0)(10τ³ − 15τ⁴ + 6τ⁵)``, ``τ = t / D`` held in [0, 1].
 
     One joint: ``q0``, ``q1`` (rad), duration ``D`` (s), time ``t`` (s). Returns ``(q, q̇, q̈)`` in rad,
-    rad/s, rad/s²; velocity and acceleration are zero at both ends and the peak velocity, at ``t = D/2``,
-    is ``1.875 (q1 − q0) / D``.
+    rad/s, rad/s² (``order=1``: ``(q, q̇)``); velocity and acceleration are zero at both ends and the peak
+    velocity, at ``t = D/2``, is ``1.875 (q1 − q0) / D``. ``shape``: :func:`_shape` of ``t, D``, if the
+    caller has it (the same for every joint of one movement).
     """
-    tau, t2, shape = _shape(t, D, ops)
+    tau, t2, shape = _shape(t, D, ops) if shape is None else shape
     d = q1 - q0
-    return (q0 + d * t2 * tau * shape,
-            d * 30.0 * t2 * (1.0 - 2.0 * tau + t2) / D,
-            d * 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2) / (D * D))
+    q, dq = q0 + d * t2 * tau * shape, d * 30.0 * t2 * (1.0 - 2.0 * tau + t2) / D
+    if order == 1:
+        return q, dq
+    return q, dq, d * 60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2) / (D * D)
 
 
 def _shape(t, D, ops):
@@ -49,12 +51,13 @@ def _shape(t, D, ops):
     return tau, t2, 10.0 - 15.0 * tau + 6.0 * t2
 
 
-def planned(q0, q1, D, rom, t, ops=SCALAR, full=None):
+def planned(q0, q1, D, rom, t, ops=SCALAR, full=None, shape=None):
     """The patient's plan for one joint: the minimum-jerk movement from ``q0`` to ``q1`` (rad) over ``D``
     (s) stopped once it has covered the fraction ``rom`` (0..1) of the way. Returns ``(q, q̇)``.
-    ``full``: that movement's :func:`minimum_jerk` at ``t``, if the caller has it already."""
-    q, dq, _ = full if full is not None else minimum_jerk(q0, q1, D, t, ops)
-    tau, t2, shape = _shape(t, D, ops)
+    ``full``: that movement's :func:`minimum_jerk` at ``t`` (its ``q, q̇``), ``shape`` :func:`_shape` of
+    ``t, D``, if the caller has them already."""
+    tau, t2, shape = _shape(t, D, ops) if shape is None else shape
+    q, dq = full[:2] if full is not None else minimum_jerk(q0, q1, D, t, ops, (tau, t2, shape), 1)
     inside = t2 * tau * shape < rom                                         # the covered fraction
     return ops.where(inside, q, q0 + rom * (q1 - q0)), ops.where(inside, dq, 0.0 * dq)
 
@@ -166,12 +169,12 @@ class StateDelay:
         self.t = np.empty(256)
         self.x = np.empty((256, 4) if batch is None else (256, 4, batch))
         self.n = 0
-        self._each = None if batch is None else np.arange(batch)
+        # a batch's answer is one gather from the flat (N, 4, B) store: x[k_b, c, b] at k_b 4B + c B + b
+        self._offsets = None if batch is None else np.arange(4)[:, None] * batch + np.arange(batch)
 
     def __call__(self, t: float, q, dq):
-        if self.n == len(self.t):                               # doubling: amortised O(1) a state
-            self.t = np.concatenate([self.t, np.empty_like(self.t)])
-            self.x = np.concatenate([self.x, np.empty_like(self.x)])
+        if self.n == len(self.t):
+            self._make_room()
         n = self.n
         t = t if n == 0 else max(t, self.t[n - 1])              # a state out of order: as at the newest time
         self.t[n] = t
@@ -183,8 +186,22 @@ class StateDelay:
             y = self.x[max(int(k), 0)]
             return (float(y[0]), float(y[1])), (float(y[2]), float(y[3]))
         k = np.maximum(np.broadcast_to(k, (self.batch,)), 0)
-        y = self.x[k, :, self._each]                                                 # (B, 4)
-        return (y[:, 0], y[:, 1]), (y[:, 2], y[:, 3])
+        y = self.x.reshape(-1).take(k * (4 * self.batch) + self._offsets)              # (4, B)
+        return (y[0], y[1]), (y[2], y[3])
+
+    def _make_room(self):
+        """Drop the states no later answer can be (older than the one the longest delay answered last:
+        the times are sorted and only grow) when that frees half the store, else double it (amortised
+        O(1) a state; the store stays of the longest delay's length)."""
+        n = self.n
+        old = int(self.t[:n].searchsorted(self.t[n - 1] - np.max(self.delay) + self.TOLERANCE, side="right")) - 1
+        if old >= n // 2:
+            self.t[:n - old] = self.t[old:n]
+            self.x[:n - old] = self.x[old:n]
+            self.n = n - old
+        else:
+            self.t = np.concatenate([self.t, np.empty_like(self.t)])
+            self.x = np.concatenate([self.x, np.empty_like(self.x)])
 
 
 class PatientModel:
@@ -272,8 +289,9 @@ class PatientModel:
         if self._start is None:
             self._start = (q[0], q[1])
         q0, goal, D = self._start, p.voluntary_goal, p.voluntary_duration
-        full = [minimum_jerk(q0[c], goal[c], D, t, ops) for c in (0, 1)]
-        plan = [planned(q0[c], goal[c], D, p.rom, t, ops, full[c]) for c in (0, 1)]
+        shape = _shape(t, D, ops)                          # one movement's time course for both joints
+        full = [minimum_jerk(q0[c], goal[c], D, t, ops, shape, 1) for c in (0, 1)]
+        plan = [planned(q0[c], goal[c], D, p.rom, t, ops, full[c], shape) for c in (0, 1)]
         self._err = (self._err[0] + (full[0][0] - q[0]), self._err[1] + (full[1][0] - q[1]))
         self._n += 1
         if self.per_phase:

@@ -136,6 +136,23 @@ def test_limit_stiffness_caps_the_largest_eigenvalue_and_keeps_psd():
             np.testing.assert_array_equal(out, Km)
 
 
+def test_limit_stiffness_of_a_batch_is_each_runs_to_the_bit():
+    """A batch (none limited: K returned as it is; some limited; a NaN entry) gives each run what the
+    function gives it alone."""
+    rng = np.random.default_rng(5)
+    for over in (0, 3, 7):
+        Ks = [random_spd(rng, 5.0) for _ in range(7)]
+        Ks = [K * (50.0 if i < over else 1.0) for i, K in enumerate(Ks)]
+        k_max = 60.0 if over else 1e6
+        batch = tuple(np.array([K[a, b] for K in Ks]) for a, b in ((0, 0), (0, 1), (1, 1)))
+        if over == 7:
+            batch[1][2] = math.nan
+        got, limited = control.limit_stiffness(batch, k_max, ARRAY)
+        for i in range(7):
+            one, lim = control.limit_stiffness(tuple(float(x[i]) for x in batch), k_max)
+            assert np.array_equal([g[i] for g in got], one, equal_nan=True) and bool(limited[i]) == bool(lim)
+
+
 def test_limit_stiffness_of_zero_is_zero():
     K, limited = control.limit_stiffness((0.0, 0.0, 0.0), 10.0)
     assert K == (0.0, 0.0, 0.0) and not limited

@@ -104,6 +104,55 @@ def test_in_a_batch_the_error_names_the_run_that_broke_the_contract_and_its_K():
         ctl.command(0, q, dq)
 
 
+@pytest.mark.parametrize("K", [
+    (1.0, 1.0, 1.0),                          # singular, exactly
+    (1e-12, -1.0, 1e12),                      # det rounds just below zero: within the tolerance
+    (-1e-12, 0.0, 3.0),                       # a diagonal entry a hair below zero: within it
+    (1e200, 1e199, 1e200),                    # det overflows: PSD all the same
+    (1.0, 1.0 + 1e-6, 1.0),                   # beyond the tolerance
+    (-1e-6, 0.0, 1.0),
+    (float("inf"), 0.0, float("inf")),        # det inf
+    (1.0, float("nan"), 1.0),
+])
+@pytest.mark.filterwarnings("ignore:overflow encountered")        # the stiffness limit's, of K = 1e200
+def test_in_a_batch_the_psd_check_passes_what_one_run_passes(K):
+    """The batch's check (an exact test first, the tolerant one where it fails) passes a K among finite
+    PSD ones exactly when the one-run check passes it alone."""
+    from aan_core import batch
+
+    class Given(Law):
+        name = "given"
+
+        def stiffness(self, j, t, s):                  # run 1 the K given, runs 0 and 2 a PSD one
+            return tuple(np.array([d, k, d]) + 0.0 * s[0] for d, k in zip((5.0, 0.0, 5.0), K))
+
+    class One(Law):
+        name = "given"
+
+        def stiffness(self, j, t, s):
+            return K
+
+    sc = scenario.load("paper-3.1a", SHORT)
+    alone = AANController(sc)
+    alone.law = One(None)
+    try:
+        alone.command(0, *sc.initial_state)
+        want = None
+    except LawError as e:
+        want = e.args[0]
+    scs = [sc] * 3
+    ctl = batch.controller(scs, sc.robot, estimates=False)
+    ctl.law = Given(None)
+    q, dq = (np.full(3, sc.initial_state[0][0]), np.full(3, sc.initial_state[0][1])), \
+        (np.full(3, sc.initial_state[1][0]), np.full(3, sc.initial_state[1][1]))
+    if want is None:
+        ctl.command(0, q, dq)
+    else:
+        with pytest.raises(LawError, match=r"\(run 1 of the batch\)") as e:
+            ctl.command(0, q, dq)
+        assert e.value.args[0].replace(" (run 1 of the batch)", "") == want
+
+
 def test_the_psd_check_passes_the_papers_rank_one_updates():
     """K(0) = 0 (the printed memory) makes K = a s sᵀ, singular: rounding must not fail it."""
     sc = scenario.load("paper-3.1a", SHORT | {"controller.initial_memory": [0.0, 0.0, 0.0, 0.0], "trials": 3})

@@ -2,6 +2,7 @@
 spectra; the closed loop's effects in direction (slacking, Emken's restored participation)."""
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 
@@ -123,6 +124,41 @@ def test_a_delayed_reflex_answers_the_state_its_delay_ago_on_the_grid_and_in_a_b
     model.end_trial()                                        # a new trial: its first state until 30 ms
     assert model.at(1, 0.0, (0.9, 0.0), (0.0, 0.0), dt)[0] == pytest.approx(-4.0 * 0.4)
     assert model.at(1, 0.02, (0.3, 0.0), (0.0, 0.0), dt)[0] == pytest.approx(-4.0 * 0.4)
+
+
+def test_the_delays_store_stays_short_and_answers_what_every_state_kept_would_answer():
+    """Over a long trace of jittered, repeated, out-of-order stamps and a 0.3 s stall, the store (which drops
+    what no later answer can be) answers exactly as a list of every state searched from the start does,
+    alone and in a batch of different delays; it holds the longest delay's states, not the trial's."""
+    rng = np.random.default_rng(7)
+    dt, n = 1e-3, 6000
+    t = np.cumsum(rng.uniform(0.0, 2.0 * dt, n))
+    t[2000:] += 0.3                                              # a stall
+    t[rng.integers(1, n, 200)] -= 5.0 * dt                       # out of order (as at the newest time)
+    delays = np.array([0.025, 0.050, 0.031])
+    states = rng.standard_normal((n, 4, 3))
+
+    def kept(delay, b=None):
+        """The reference: every state kept, the newest at or before t − delay (1 ns), else the first."""
+        times, out = [], []
+        for k in range(n):
+            times.append(t[k] if not times else max(t[k], times[-1]))
+            j = max(bisect.bisect_right(times, times[-1] - delay + vp.StateDelay.TOLERANCE) - 1, 0)
+            out.append(states[j, :, 0 if b is None else b])
+        return np.array(out)
+
+    alone = vp.StateDelay(0.040)
+    got = np.array([np.ravel(alone(t[k], states[k, :2, 0], states[k, 2:, 0])) for k in range(n)])
+    assert np.array_equal(got, kept(0.040)) and len(alone.t) <= 256
+    batch = vp.StateDelay(delays, batch=3)
+    got = []
+    for k in range(n):
+        (q1, q2), (v1, v2) = batch(t[k], states[k, :2], states[k, 2:])
+        got.append(np.array([q1, q2, v1, v2]))
+    got = np.array(got)
+    for b, d in enumerate(delays):
+        assert np.array_equal(got[:, :, b], kept(d, b)), d
+    assert len(batch.t) <= 256
 
 
 def test_a_delayed_reflex_in_the_closed_loop_differs_from_the_present_one_and_zero_is_the_old_model():
