@@ -189,16 +189,27 @@ def stiffness_cost_integral(K_ticks, dt: float | None, ops=SCALAR, times=None):
     or (real time) at the increasing phase times ``times`` (s), one per K.
 
     ``‖vec K‖² = k11² + 2 k12² + k22²``. Plain arithmetic, so ``ops`` is only there for the common
-    signature: floats and (B,) arrays alike.
+    signature: floats and (B,) arrays alike. The trapezoids are summed one after the other, as a loop
+    over the ticks would (a cumulative sum, not numpy's pairwise one).
     """
-    integral, last = 0.0, None
-    for n, K in enumerate(K_ticks):
-        k2 = K[0] * K[0] + 2.0 * K[1] * K[1] + K[2] * K[2]
-        if last is not None:
-            h = dt if times is None else times[n] - times[n - 1]
-            integral = integral + 0.5 * h * (k2 + last)
-        last = k2
-    return integral
+    if len(K_ticks) < 2:
+        return 0.0
+    cols = [_ticks([K[c] for K in K_ticks]) for c in range(3)]
+    nd = max(x.ndim for x in cols)                                       # a float entry beside (B,) ones
+    k11, k12, k22 = (x.reshape(x.shape + (1,) * (nd - x.ndim)) for x in cols)
+    k2 = k11 * k11 + 2.0 * k12 * k12 + k22 * k22                       # (N + 1,) or (N + 1, B)
+    h = dt if times is None else np.diff(np.asarray(times, dtype=float)).reshape((-1,) + (1,) * (k2.ndim - 1))
+    return np.cumsum(0.5 * h * (k2[1:] + k2[:-1]), axis=0)[-1]
+
+
+def _ticks(values: list) -> np.ndarray:
+    """One entry of K over the ticks as an array, (N + 1,) or (N + 1, B) (a tick's float among (B,)
+    arrays broadcast)."""
+    try:
+        return np.asarray(values, dtype=float)
+    except ValueError:                     # ragged: a float beside (B,) arrays
+        shape = np.broadcast_shapes(*(np.shape(v) for v in values))
+        return np.array([np.broadcast_to(v, shape) for v in values], dtype=float)
 
 
 def nearest_rank(sorted_values, q: float):

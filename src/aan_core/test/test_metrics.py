@@ -89,6 +89,30 @@ def test_stiffness_cost_integral_is_the_trapezoid_of_vec_K_squared():
     assert stiffness_cost_integral(ramp[:1], dt) == 0.0
 
 
+
+def test_stiffness_cost_integral_sums_tick_by_tick_to_the_bit():
+    """A batch, one run, irregular times, and a float entry beside (B,) arrays: the trapezoids summed one
+    after the other as a loop over the ticks sums them (written here), bit for bit."""
+    rng = np.random.default_rng(3)
+
+    def loop(K, dt, times=None):
+        total, last = 0.0, None
+        for n, (a, b, c) in enumerate(K):
+            k2 = a * a + 2.0 * b * b + c * c
+            if last is not None:
+                total = total + 0.5 * (dt if times is None else times[n] - times[n - 1]) * (k2 + last)
+            last = k2
+        return total
+
+    for B in (None, 5):
+        draw = (lambda: 50.0 * rng.standard_normal()) if B is None else (lambda: 50.0 * rng.standard_normal(B))
+        K = [(draw(), draw(), draw()) for _ in range(4001)]
+        times = list(np.cumsum(rng.uniform(0.0, 2e-3, 4001)))
+        assert np.array_equal(stiffness_cost_integral(K, 1e-3), loop(K, 1e-3))
+        assert np.array_equal(stiffness_cost_integral(K, None, times=times), loop(K, None, times))
+    mixed = [(1.0 + j, np.full(3, 0.5 * j), 2.0) for j in range(50)]
+    assert np.array_equal(stiffness_cost_integral(mixed, 1e-3), loop(mixed, 1e-3))
+
 def test_metrics_of_a_batch_equal_those_of_each_run():
     (sc, _, a), (_, _, b) = _recorded("paper-3.2", {"trials": 1}), _recorded("paper-3.1a", {"trials": 1})
     k = link_constants(sc.robot)
