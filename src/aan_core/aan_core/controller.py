@@ -129,7 +129,7 @@ class AANController:
         ops, c, law = self.ops, self.cfg, self.law
         qd, dqd, ddqd = self.ref.at(t)
         self._qd = qd
-        E = control.filtered_error(q, dq, qd, dqd)
+        E = self._E = control.filtered_error(q, dq, qd, dqd)
         s = E[2]
         K, limited = control.limit_stiffness(self._checked(law.stiffness(j, t, s), s, t), c.stiffness_limit, ops)
         comp = tau_hat if law.compensates else (0.0, 0.0)
@@ -220,7 +220,7 @@ class AANController:
         qd = self._qd
         self.law.record(j, t, q, qd, K)
         h = 0.0 if j == self.N else self.dt
-        self._account(q, dq, qd, tau, h, self._g)
+        self._account(q, dq, qd, tau, h, self._g, self._E[0])
         if j % self.speed_stride == 0:
             self._effort.speeds.append(self.movement_speed(q, dq))
         self._held[j] = (tuple(tau_hat) if self.estimates else None, dq, h)
@@ -228,11 +228,12 @@ class AANController:
             self._end = (q, dq)
         return tau, K, s
 
-    def _account(self, q, dq, qd, tau, h, g=None):
+    def _account(self, q, dq, qd, tau, h, g=None, qe=None):
         """The benchmark's sums of one command (:class:`metrics.TrialEffort`), ``h`` the step it holds;
-        ``g``: G(q), if the command has it."""
+        ``g``: G(q), ``qe`` = q − q_d, if the command has them."""
         g = gravity(self.link, q[0], q[1], self.ops) if g is None else g
-        self._effort.command((q[0] - qd[0], q[1] - qd[1]), dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
+        qe = (q[0] - qd[0], q[1] - qd[1]) if qe is None else qe
+        self._effort.command(qe, dq, tau, (tau[0] - g[0], tau[1] - g[1]), h)
 
     def movement_end(self, T):
         """The end (s) of a trial's planned movement, the earliest end of the window SPARC is taken over

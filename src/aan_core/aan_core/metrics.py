@@ -149,8 +149,9 @@ class TrialEffort:
         in any order, so the caller pairs them): the observer's estimate ``tau_hat`` if the controller
         sees it, the velocity ``dq`` (rad/s) and the step ``h`` (s) for the patient's power."""
         self.n_int += 1
-        self.ti2 = self.ti2 + tau_i[0] * tau_i[0] + tau_i[1] * tau_i[1]
-        self.patient = self.patient + self.ops.sqrt(tau_i[0] * tau_i[0] + tau_i[1] * tau_i[1])
+        a, b = tau_i[0] * tau_i[0], tau_i[1] * tau_i[1]
+        self.ti2 = self.ti2 + a + b                     # (ti2 + a) + b: the order of the sum kept
+        self.patient = self.patient + self.ops.sqrt(a + b)
         if h:
             self.pos_patient = self.pos_patient + h * self.ops.maximum(tau_i[0] * dq[0] + tau_i[1] * dq[1], 0.0)
         if tau_hat is not None:
