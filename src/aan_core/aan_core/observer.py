@@ -107,6 +107,31 @@ class DiscreteObserver:
         return r0, r1, r2, r3
 
 
+def columns(disc) -> np.ndarray:
+    """The eight columns of ``[Φ Γ]`` of a discretisation (:class:`DiscreteObserver`, or a batch's with
+    (B,) entries where its runs differ), shape (8, 4, 1) or (8, 4, B), for :func:`step_columns`."""
+    rows = [[*disc.Phi[r], *disc.Gamma[r]] for r in range(4)]
+    B = max((np.size(v) for row in rows for v in row), default=1)
+    return np.array([[np.broadcast_to(np.asarray(rows[r][c], dtype=float), (B,)) for r in range(4)]
+                     for c in range(8)])
+
+
+def step_columns(cols: np.ndarray, x, z):
+    """:meth:`DiscreteObserver.step` of a batch ((B,) components), as eight columns times ``[x; z]`` in
+    one product, summed column after column in the order the unrolled rows sum them (so to the bit),
+    at half the cost of the unrolled rows' 60 operations on (B,) arrays. ``cols``: :func:`columns`."""
+    v = (*x, *z)
+    try:
+        X = np.stack(v)
+    except ValueError:                     # a float beside (B,) arrays: the state before the first step
+        X = np.stack(np.broadcast_arrays(*v))
+    P = cols * X[:, None, :]               # (8, 4, B): column c times component c
+    r = P[0] + P[1]
+    for c in range(2, 8):
+        r += P[c]
+    return r[0], r[1], r[2], r[3]
+
+
 def momentum(k, q, dq, ops=SCALAR):
     """Eq. (17): ``p = M(q) q̇`` in kg·m²/s."""
     m11, m12, m22 = mass_matrix(k, q[1], ops)
@@ -131,6 +156,7 @@ class ForceObserver:
     def __init__(self, link, params: ObserverParams, dt: float, ops=SCALAR, disc=None):
         self.link, self.ops, self.params = link, ops, params
         self.disc = disc if disc is not None else DiscreteObserver.design(params, dt)
+        self._cols = None if ops is SCALAR else columns(self.disc)     # a batch steps by columns
         self._by_step = {round(dt * 1e6): self.disc}    # µs → discretisation (real time)
         self.x = (0.0, 0.0, 0.0, 0.0)
 
@@ -155,7 +181,9 @@ class ForceObserver:
                 disc = self._by_step[key] = DiscreteObserver.design(self.params, key * 1e-6, self.disc.L)
         u = momentum_input(self.link, q, dq, tau_applied, self.ops)
         y = momentum(self.link, q, dq, self.ops)
-        self.x = disc.step(self.x, (u[0], u[1], y[0], y[1]))
+        z = (u[0], u[1], y[0], y[1])
+        self.x = step_columns(self._cols, self.x, z) if disc is self.disc and self._cols is not None \
+            else disc.step(self.x, z)
 
     @property
     def estimate(self):

@@ -125,9 +125,10 @@ def acceleration(k, q1, q2, dq1, dq2, t1, t2, ops=SCALAR):
     m12 = k[2] + a2c2
     m22 = k[2]
     h = k[1] * s2
+    g2 = k[4] * s12
     # τ − C q̇ − G, with C q̇ = (−h dq2 dq1 − h (dq1 + dq2) dq2, h dq1²)
-    r1 = t1 + h * dq2 * (2.0 * dq1 + dq2) - k[3] * ops.sin(q1) - k[4] * s12
-    r2 = t2 - h * dq1 * dq1 - k[4] * s12
+    r1 = t1 + h * dq2 * (2.0 * dq1 + dq2) - k[3] * ops.sin(q1) - g2
+    r2 = t2 - h * dq1 * dq1 - g2
     inv_det = 1.0 / (m11 * m22 - m12 * m12)
     return (m22 * r1 - m12 * r2) * inv_det, (m11 * r2 - m12 * r1) * inv_det
 

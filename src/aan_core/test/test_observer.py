@@ -161,3 +161,37 @@ def test_paper33_estimate_converges_to_the_constant_torque(run):
 def test_bad_observer_parameters_are_refused(bad):
     with pytest.raises(ValueError, match="observer."):
         ObserverParams(**bad)
+
+
+def test_a_batch_steps_by_columns_to_the_bit_of_the_unrolled_rows():
+    """The batch's column form (one product, summed column after column) gives every run what the
+    unrolled rows give it alone, bit for bit: shared and per-run discretisations, a float state before
+    the first step; and a ForceObserver of a batch equals one per run over a few hundred steps."""
+    from types import SimpleNamespace
+
+    from aan_core.batch import _stack
+    from aan_core.ops import ARRAY
+
+    rng = np.random.default_rng(2)
+    discs = [observer.DiscreteObserver.design(ObserverParams(A=((-a, 0.0), (0.0, -a))), 1e-3) for a in (1.0, 3.0, 8.0)]
+    shared = observer.columns(discs[0])
+    per_run = SimpleNamespace(Phi=_stack([d.Phi for d in discs], "Phi"), Gamma=_stack([d.Gamma for d in discs], "Gamma"))
+    for x in ((0.0, 0.0, 0.0, 0.0), tuple(rng.standard_normal(3) for _ in range(4))):
+        z = tuple(rng.standard_normal(3) for _ in range(4))
+        got = observer.step_columns(shared, x, z)
+        for b in range(3):
+            one = discs[0].step(tuple(np.ravel(v)[b] if np.ndim(v) else v for v in x), tuple(v[b] for v in z))
+            assert [g[b] for g in got] == list(one)
+        got = observer.step_columns(observer.columns(per_run), x, z)
+        for b in range(3):
+            one = discs[b].step(tuple(np.ravel(v)[b] if np.ndim(v) else v for v in x), tuple(v[b] for v in z))
+            assert [g[b] for g in got] == list(one)
+    k = TwoLinkParams().constants
+    many = ForceObserver(k, ObserverParams(), 1e-3, ARRAY)
+    alone = [ForceObserver(k, ObserverParams(), 1e-3) for _ in range(3)]
+    for _ in range(300):
+        q, dq, tau = (tuple(rng.uniform(-1.0, 1.0, 3) for _ in range(2)) for _ in range(3))
+        many.update(q, dq, tau)
+        for b, o in enumerate(alone):
+            o.update((q[0][b], q[1][b]), (dq[0][b], dq[1][b]), (tau[0][b], tau[1][b]))
+    assert all([float(v[b]) for v in many.x] == list(o.x) for b, o in enumerate(alone))
