@@ -160,13 +160,13 @@ class AANController:
                 a, b, c = k11 / m, k12 / m, k22 / m
                 ok = a >= -PSD_TOL and c >= -PSD_TOL and a * c - b * b >= -PSD_TOL
         else:
+            k11, k12, k22 = (np.asarray(x, dtype=float) for x in (k11, k12, k22))
             with np.errstate(all="ignore"):
                 # every tick of a batch: first the exact test (K ≥ 0 without tolerance; det finite ⇒ every
                 # entry finite), which passes only what the tolerant one below passes; that one when it fails
                 det = k11 * k22 - k12 * k12
                 if np.minimum(np.minimum(k11, k22), det).min() >= 0.0 and np.isfinite(det).all():
                     return K
-            k11, k12, k22 = (np.asarray(x, dtype=float) for x in (k11, k12, k22))
             with np.errstate(all="ignore"):
                 diverged = ~(np.isfinite(s[0]) & np.isfinite(s[1]))
                 m = np.maximum(np.maximum(np.abs(k11), np.abs(k12)), np.maximum(np.abs(k22), 1.0))

@@ -200,7 +200,8 @@ def stiffness_cost_integral(K_ticks, dt: float | None, ops=SCALAR, times=None):
     k11, k12, k22 = (x.reshape(x.shape + (1,) * (nd - x.ndim)) for x in cols)
     k2 = k11 * k11 + 2.0 * k12 * k12 + k22 * k22                       # (N + 1,) or (N + 1, B)
     h = dt if times is None else np.diff(np.asarray(times, dtype=float)).reshape((-1,) + (1,) * (k2.ndim - 1))
-    return np.cumsum(0.5 * h * (k2[1:] + k2[:-1]), axis=0)[-1]
+    total = np.cumsum(0.5 * h * (k2[1:] + k2[:-1]), axis=0)[-1]
+    return float(total) if total.ndim == 0 else total                    # one run: a float, as it was
 
 
 def _ticks(values: list) -> np.ndarray:

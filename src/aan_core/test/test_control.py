@@ -140,12 +140,12 @@ def test_limit_stiffness_of_a_batch_is_each_runs_to_the_bit():
     """A batch (none limited: K returned as it is; some limited; a NaN entry) gives each run what the
     function gives it alone."""
     rng = np.random.default_rng(5)
-    for over in (0, 3, 7):
+    for over, nan in ((0, False), (0, True), (3, False), (7, True)):
         Ks = [random_spd(rng, 5.0) for _ in range(7)]
         Ks = [K * (50.0 if i < over else 1.0) for i, K in enumerate(Ks)]
         k_max = 60.0 if over else 1e6
         batch = tuple(np.array([K[a, b] for K in Ks]) for a, b in ((0, 0), (0, 1), (1, 1)))
-        if over == 7:
+        if nan:                            # with none over the limit too: the early return must not take it
             batch[1][2] = math.nan
         got, limited = control.limit_stiffness(batch, k_max, ARRAY)
         for i in range(7):

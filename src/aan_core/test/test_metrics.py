@@ -110,8 +110,12 @@ def test_stiffness_cost_integral_sums_tick_by_tick_to_the_bit():
         times = list(np.cumsum(rng.uniform(0.0, 2e-3, 4001)))
         assert np.array_equal(stiffness_cost_integral(K, 1e-3), loop(K, 1e-3))
         assert np.array_equal(stiffness_cost_integral(K, None, times=times), loop(K, None, times))
-    mixed = [(1.0 + j, np.full(3, 0.5 * j), 2.0) for j in range(50)]
+    mixed = [(1.0 + j, np.full(3, 0.5 * j), 2.0) for j in range(50)]             # a float entry, an array one
     assert np.array_equal(stiffness_cost_integral(mixed, 1e-3), loop(mixed, 1e-3))
+    ragged = [(1.0 + j, np.full(3, 0.5 * j) if j % 2 else 0.5 * j, 2.0) for j in range(50)]   # within an entry
+    assert np.array_equal(stiffness_cost_integral(ragged, 1e-3), loop(ragged, 1e-3))
+    one = [(1.0 + j, 0.5, 2.0) for j in range(50)]
+    assert type(stiffness_cost_integral(one, 1e-3)) is float and stiffness_cost_integral(one, 1e-3) == loop(one, 1e-3)
 
 def test_metrics_of_a_batch_equal_those_of_each_run():
     (sc, _, a), (_, _, b) = _recorded("paper-3.2", {"trials": 1}), _recorded("paper-3.1a", {"trials": 1})
