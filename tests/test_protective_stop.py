@@ -23,7 +23,7 @@ from rehab_interfaces.msg import SafetyEvent, TrialStatus
 
 from aan_core import params as P
 from rehab_bringup import processes, session
-from rehab_bringup.errors import GraphFault, SessionError
+from rehab_bringup.errors import GraphFault, SessionError, Starved
 from rehab_runtime import msgs, settings, topics, typed
 
 from helpers import gravity, wait_until
@@ -126,8 +126,9 @@ def _stopped_first(bag, before_ns: float):
 def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_path, exe, sig, rerun):
     sc = settings.load("paper-3.1a", OVER)
     # This shared machine can stall a process for 100-200 ms on its own: the graph then stops, naming the
-    # stale input, before the test has lost anything. Such a run tests nothing of the fault, so it is
-    # run again (the stop it made must name a stale input), at most three times.
+    # stale input, before the test has lost anything; or the real-time guard finds the graph starving the
+    # runner and demotes it (the session fails, Starved). Such a run tests nothing of the fault, so it is
+    # run again (named and counted), at most three times.
     for attempt in range(3):
         bag = tmp_path / f"fault-{attempt}.mcap"
         runner, out = _session_in_a_thread(ros, "paper-3.1a", OVER, bag=str(bag), alive=False)
@@ -147,11 +148,14 @@ def test_a_node_lost_mid_trial_leaves_the_robot_in_its_protective_stop(ros, tmp_
         early = _stopped_first(bag, fault_ns) if bag.exists() else None
         if early is None and fault_ns < math.inf:
             break
-        assert early is not None and "stale" in early["reason"], (out, early)
+        if fault_ns == math.inf and isinstance(out.get("error"), Starved):
+            why = f"the real-time guard demoted the graph before the fault: {str(out['error']).split(';')[0]}"
+        else:
+            assert early is not None and "stale" in early["reason"], (out, early)
+            why = f"the machine stalled before the fault: {early['node']}: {early['reason']}"
         if attempt == 2:
-            pytest.fail(f"the graph stopped on a stall of the machine before the fault, three times; the last: "
-                        f"{early['node']}: {early['reason']}")
-        rerun(f"attempt {attempt + 1}: the machine stalled before the fault: {early['node']}: {early['reason']}")
+            pytest.fail(f"three runs ended before the fault; the last: {why}")
+        rerun(f"attempt {attempt + 1}: {why}")
     err = out.get("error")
     assert isinstance(err, GraphFault), out
     text = str(err)

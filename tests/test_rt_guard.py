@@ -13,7 +13,8 @@ import time
 
 import pytest
 
-from rehab_bringup.processes import fifo_priority_error
+from rehab_bringup.errors import Starved
+from rehab_bringup.processes import Processes, fifo_priority_error
 from rehab_bringup import rt_guard
 from rehab_bringup.rt_guard import RealtimeGuard
 
@@ -106,6 +107,10 @@ def test_a_graph_that_takes_every_core_is_demoted_and_named(realtime, tmp_path, 
             for p in spinners:
                 guard.watch(p.pid)
             print(_demoted_and_named(guard, spinners, words))
+            procs = Processes(tmp_path, {})        # a session's processes under this guard: it fails, Starved
+            procs.guard = guard
+            with pytest.raises(Starved, match=words):
+                procs.raise_if_starved()
     finally:
         for p in spinners:
             p.kill()

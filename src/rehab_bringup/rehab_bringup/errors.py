@@ -11,6 +11,12 @@ class NoAnswer(SessionError):
     transition was not answered): the processes were alive, so their stacks say where they are."""
 
 
+class Starved(SessionError):
+    """The real-time guard demoted the graph: its SCHED_FIFO threads took every core from the runner (or
+    outlived the runner's deadline). The machine broke the session's precondition; the session measured
+    nothing it may report."""
+
+
 class GraphFault(SessionError):
     """A process of the graph ended (or failed) before the session's end: the rest were kept in their
     safe state for a while, recorded, then stopped."""

@@ -13,7 +13,7 @@ from pathlib import Path
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
 from . import cleanup
-from .errors import SessionError
+from .errors import SessionError, Starved
 from .rt_guard import RealtimeGuard
 
 
@@ -131,10 +131,10 @@ class Processes:
         return p
 
     def raise_if_starved(self) -> None:
-        """:class:`SessionError` with the guard's verdict if it had to demote the real-time processes."""
+        """:class:`Starved` with the guard's verdict if it had to demote the real-time processes."""
         verdict = self.guard.fault() if self.guard else None
         if verdict:
-            raise SessionError(f"{verdict}, and the session failed ({self.states()}; logs in {self.work}); "
+            raise Starved(f"{verdict}, and the session failed ({self.states()}; logs in {self.work}); "
                                f"stacks:\n{self.stacks()}")
 
     def close_guard(self) -> dict | None:
