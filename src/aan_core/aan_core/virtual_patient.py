@@ -181,7 +181,7 @@ class StateDelay:
         x = self.x[n]
         x[0], x[1], x[2], x[3] = q[0], q[1], dq[0], dq[1]
         self.n = n + 1
-        k = self.t[:n + 1].searchsorted(t - self.delay + self.TOLERANCE, side="right") - 1
+        k = self._answered(t, self.delay, n + 1)
         if self.batch is None:
             y = self.x[max(int(k), 0)]
             return (float(y[0]), float(y[1])), (float(y[2]), float(y[3]))
@@ -189,12 +189,18 @@ class StateDelay:
         y = self.x.reshape(-1).take(k * (4 * self.batch) + self._offsets)              # (4, B)
         return (y[0], y[1]), (y[2], y[3])
 
+    def _answered(self, t: float, delay, n: int):
+        """The index of the state a response of ``delay`` (s; float or (B,)) answers at phase time ``t``
+        among the first ``n`` (sorted) states: the newest stamped at or before ``t − delay`` within
+        ``TOLERANCE``; −1 (or −1 entries) where none is yet."""
+        return self.t[:n].searchsorted(t - delay + self.TOLERANCE, side="right") - 1
+
     def _make_room(self):
         """Drop the states no later answer can be (older than the one the longest delay answered last:
         the times are sorted and only grow) when that frees half the store, else double it (amortised
         O(1) a state; the store stays of the longest delay's length)."""
         n = self.n
-        old = int(self.t[:n].searchsorted(self.t[n - 1] - np.max(self.delay) + self.TOLERANCE, side="right")) - 1
+        old = int(self._answered(self.t[n - 1], np.max(self.delay), n))
         if old >= n // 2:
             self.t[:n - old] = self.t[old:n]
             self.x[:n - old] = self.x[old:n]
