@@ -15,16 +15,21 @@ except ImportError:         # pragma: no cover - depends on the environment
     rclpy = None
 
 TIERS = ("unit", "ros", "system")
+#: beside its tier, a test may be ``clock``: its verdict is the machine's timing (a graph on the wall clock,
+#: the real-time guard, a bound in seconds). Such tests never run beside each other: with workers
+#: (``--dist loadgroup``, as ./rehab test runs the graphs) they are one xdist group, run one after the other
+#: by one worker, beside at most one other test, which waits on no clock of its own
+MARKS = TIERS + ("clock",)
 CORE_TESTS = Path(__file__).parent / "src" / "aan_core" / "test"
 
 
 def pytest_configure(config):
     """``-m`` selects tiers: a word that names none is a mistake (pytest would just deselect all)."""
     words = set(re.findall(r"[A-Za-z_]\w*", config.option.markexpr or "")) - {"and", "or", "not"}
-    unknown = sorted(words - set(TIERS))
+    unknown = sorted(words - set(MARKS))
     if unknown:
         raise pytest.UsageError(f"-m {config.option.markexpr!r}: {', '.join(map(repr, unknown))} is not a tier; "
-                                f"the tiers are {', '.join(TIERS)}")
+                                f"the tiers are {', '.join(TIERS)} (and a test may be clock)")
 
 
 @pytest.hookimpl(tryfirst=True)         # before -m deselects by these markers
@@ -37,8 +42,12 @@ def pytest_collection_modifyitems(config, items):
             tiers = {"unit"}
         if len(tiers) != 1:
             wrong.append(f"{item.nodeid}: {sorted(tiers) or 'none'}")
+        if item.get_closest_marker("clock") is not None:
+            if "unit" in tiers:
+                wrong.append(f"{item.nodeid}: a unit test judges no clock")
+            item.add_marker(pytest.mark.xdist_group("clock"))
     if wrong:
-        raise pytest.UsageError("every test needs exactly one tier marker (" + ", ".join(TIERS) + "):\n  "
+        raise pytest.UsageError("every test needs exactly one tier marker (" + ", ".join(TIERS) + "), and no unit test is clock:\n  "
                                 + "\n  ".join(wrong))
 
 

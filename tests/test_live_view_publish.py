@@ -169,6 +169,7 @@ def _realtime_session(tmp_path):
 
 
 @pytest.mark.system
+@pytest.mark.clock
 def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tmp_path):
     """Real time, --view --view-publish: a client advertises /e_stop and publishes {data: true} as soon
     as the view listens, and again every 0.5 s (a button held). The bag holds the client's e-stops, and

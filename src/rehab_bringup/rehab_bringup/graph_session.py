@@ -21,7 +21,7 @@ from aan_core import params as P
 from aan_core import scenario as S
 from rehab_bag.check import BagCheckError, check_bag
 from rehab_bag.mcap_bag import namespace_key
-from rehab_runtime import domains, runner, settings, trust
+from rehab_runtime import domains, runner, settings, topics, trust
 from rehab_runtime.domains import DomainError
 from rehab_runtime.teardown import teardown
 
@@ -35,7 +35,7 @@ from .processes import Processes, clean_stale_shm, fifo_priority_error
 from .result import SessionResult, realtime_verdict
 from .states import Phase
 from .supervisor import SessionSupervisor
-from .watch import DRAIN_MAX_S, GraphWatch, refuse_intruders, way_down_counts
+from .watch import DRAIN_MAX_S, GraphWatch, refuse_intruders, strangers, way_down_counts
 
 LAYOUTS = {
     # one process per node (default)
@@ -53,6 +53,8 @@ SESSION_TIMEOUT_S = 1800.0
 GUARD_GRACE_S = 60.0
 #: s the graph's processes may take to offer their lifecycle services, and each node to answer a transition
 BRING_UP_S = 120.0
+#: how long (s) a refusal naming a nameless endpoint waits for discovery to name its node
+NAMING_S = 3.0
 
 
 def check_layout(layout: str) -> None:
@@ -264,11 +266,27 @@ class Session:
             raise SessionError(f"{said}; the processes' stacks:\n{self.procs.stacks()}\n") from None
         except SessionError as e:
             if time.monotonic() - self.t0 < timeout:
-                raise
+                raise self._strangers_named(e) from None
             raise SessionError(f"session did not finish within {timeout} s: {e}") from None
         if self.mode == "realtime":
             self.sup.expect_periodic(self.nodes)
         self.phase = Phase.BRING_UP
+
+    def _strangers_named(self, e: SessionError) -> SessionError:
+        """A node's refusal that counted an endpoint discovery had not named yet (a stranger's node name
+        follows its endpoint, by a moment on a busy machine): ``e`` with the strangers on the graph's
+        topics the graph API names within :data:`NAMING_S` (``e`` itself if it names none then)."""
+        if trust.NAMELESS not in str(e):
+            return e
+        deadline = time.monotonic() + NAMING_S
+        while True:
+            named = {self.sup.resolve_topic_name(t): who for t in topics.PUBLISHERS
+                     if (who := [w for w in trust.strangers(self.sup, t, mode=self.mode)
+                                 if not w.startswith(trust.NAMELESS)])}
+            if named or time.monotonic() >= deadline:
+                break
+            self.spin()
+        return SessionError(f"{e}; named by the graph API {NAMING_S:g} s later at most: {strangers(named)}") if named else e
 
     def trials(self) -> None:
         """The trials, until the graph ends its session; a lost process of it is a :class:`GraphFault`

@@ -28,6 +28,10 @@ def own_publishers(node, topic: str, mode: str | None = None) -> tuple[str, ...]
     return tuple(qualified(n, node.get_namespace()) for n in topics.own_publishers(topic, mode))
 
 
+#: how :func:`strangers` names an endpoint discovery has shown without its node's name (yet)
+NAMELESS = "an endpoint not (yet) named by any ROS node"
+
+
 def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, grace_s: float = 0.0,
               mode: str | None = None) -> list[str]:
     """Publishers of ``topic`` that are not the graph's own, as the graph API shows them: a node not
@@ -44,7 +48,7 @@ def strangers(node, topic: str, unnamed: dict | None = None, now: float = 0.0, g
             gid = bytes(info.endpoint_gid).hex()
             if unnamed is not None and now - unnamed.setdefault(gid, now) < grace_s:
                 continue
-            out.append(f"an endpoint not (yet) named by any ROS node, GID {gid[:24]}")
+            out.append(f"{NAMELESS}, GID {gid[:24]}")
             continue
         who = qualified(info.node_name, info.node_namespace)
         seen[who] = seen.get(who, 0) + 1
