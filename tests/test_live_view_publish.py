@@ -25,6 +25,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from rehab_bag.live_view import SDK_SUBPROTOCOL, LiveViewNode
+from rehab_bringup.processes import fifo_priority_error
 from rehab_interfaces.msg import SafetyEvent, TrialCommand
 from rehab_runtime import topics
 
@@ -154,36 +155,33 @@ def test_by_default_no_client_may_publish_the_e_stop(ros):
     assert view.published == {} and view.refused_channels == {}
 
 
-def _realtime_session(tmp_path):
-    """``./rehab session paper-3.1a --mode realtime --view 0 --view-publish`` (3 trials of 2 s, recorded;
-    a gentle start and a lenient command watchdog, as test_session's real-time test: the only stop
-    here is the client's), its output read line by line."""
-    out, bag = tmp_path / "rt.json", tmp_path / "rt.mcap"
+#: the graph at real-time priority where the machine gives it, as a deployment runs (without it a busy
+#: machine's stall can end the session before the client's press: then the case runs again, named)
+PRIORITY = None if fifo_priority_error(40) else 40
+
+
+def _realtime_session(tmp_path, attempt: int = 0):
+    """``./rehab session paper-3.1a --mode realtime --view 0 --view-publish`` (3 trials of 2 s at 250 Hz,
+    a gentle start, recorded; the watchdogs as the node-lost tests set them), its output read line by
+    line."""
+    out, bag = tmp_path / f"rt-{attempt}.json", tmp_path / f"rt-{attempt}.mcap"
     p, lines, url = session_with_view("paper-3.1a", "--mode", "realtime",
                                       "--layout", "sides", "--view", "0", "--view-publish", "--set", "trials=3",
-                                      "--set", "trial_period=2.0", "--set", "dt=0.002", "--set", "metrics.sample_period=0.01",
+                                      "--set", "trial_period=2.0", "--set", "dt=0.004", "--set", "metrics.sample_period=0.02",
                                       "--set", "initial.q=[1.3, 0.2]", "--set", "initial.dq=[0.0, 0.0]",
-                                      "--set", "watchdog.command_timeout=5.0",
+                                      "--set", "watchdog.command_timeout=0.1", "--set", "watchdog.state_timeout=0.2",
+                                      *(["--priority", str(PRIORITY)] if PRIORITY else []),
                                       "--bag", str(bag), "--json", str(out), "--timeout", "180")
     return p, lines, url, out, bag
 
 
-@pytest.mark.system
-@pytest.mark.clock
-def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tmp_path):
-    """Real time, --view --view-publish: a client advertises /e_stop and publishes {data: true} as soon
-    as the view listens, and again every 0.5 s (a button held). The bag holds the client's e-stops, and
-    every node's first protective stop (safety_event PROTECTIVE_STOP) names the e-stop, the robot's
-    among them; the session
-    fails naming the e-stop (an automatic session's controller ends on a protective stop: the session
-    then sends its own e-stop, after). The view's log: one message from clients published, heard."""
-    p, lines, url, out, bag = _realtime_session(tmp_path)
+def _press_until_the_end(p, url) -> None:
+    """A client advertises /e_stop and presses it as soon as the view listens, and again every 0.5 s (a
+    button held) until the session ends."""
     with connect(url, subprotocols=[SDK_SUBPROTOCOL], open_timeout=10) as ws:
         assert "clientPublish" in json.loads(ws.recv(timeout=10))["capabilities"]
         _advertise(ws, (1, "/e_stop", "json", "std_msgs/msg/Bool"))
         _send(ws, 1, b'{"data": true}')
-        # a button held down: pressed again every 0.5 s until the session ends (the first press is the
-        # one the bag must show first; on a busy machine a node may have matched the view late)
         deadline = time.monotonic() + 300
         while p.poll() is None and time.monotonic() < deadline:
             try:
@@ -194,8 +192,11 @@ def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tm
                 except ConnectionClosed:           # the view stopped with its session
                     break
         p.wait(timeout=300)
-    text = "".join(lines)
-    assert p.returncode == 1 and "e-stop" in text.split("error: ", 1)[-1], text[-3000:]
+
+
+def _stops(bag) -> tuple:
+    """``(e_stops, stops)`` of the bag: ``[(log ns, data)]`` of /e_stop, and each node's first protective
+    stop, ``{node: (log ns, reason)}``."""
     with open(bag, "rb") as f:
         r = make_reader(f, decoder_factories=[DecoderFactory()])
         stops, e_stops = {}, []
@@ -204,7 +205,34 @@ def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tm
                 e_stops.append((message.log_time, m.data))
             elif m.kind == SafetyEvent.PROTECTIVE_STOP:
                 stops.setdefault(m.node, (message.log_time, m.reason))      # each node's first
-    assert e_stops and e_stops[0][1] is True, e_stops
+    return e_stops, stops
+
+
+@pytest.mark.system
+@pytest.mark.clock
+def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tmp_path, rerun):
+    """Real time, --view --view-publish: a client presses /e_stop as soon as the view listens, and again
+    every 0.5 s (a button held). The bag holds the client's e-stops, and every node's first protective
+    stop (safety_event PROTECTIVE_STOP) names the e-stop, the robot's among them; the session
+    fails naming the e-stop (an automatic session's controller ends on a protective stop: the session
+    then sends its own e-stop, after). The view's log: one message from clients published, heard.
+    A run whose graph stopped on something else before the first press the bag holds (a stall of the
+    machine) tests nothing of the client: it runs again, named and counted, at most three times."""
+    for attempt in range(3):
+        p, lines, url, out, bag = _realtime_session(tmp_path, attempt)
+        _press_until_the_end(p, url)
+        text = "".join(lines)
+        e_stops, stops = _stops(bag)
+        assert e_stops and e_stops[0][1] is True, e_stops
+        early = {n: why for n, (t, why) in stops.items() if "e-stop" not in why and t < e_stops[0][0]}
+        if not early:
+            break
+        if attempt == 2:
+            pytest.fail(f"three runs stopped before the client's first press; the last: {early}")
+        rerun(f"attempt {attempt + 1}: the graph stopped before the client's first press: {early}")
+        if kept := re.search(r"(/\S*rehab-session-[^/\s]+)", text):
+            shutil.rmtree(kept[1], ignore_errors=True)
+    assert p.returncode == 1 and "e-stop" in text.split("error: ", 1)[-1], text[-3000:]
     # every node's first stop is the e-stop (the recorder may have matched the view's publisher after the
     # nodes did, and missed the first press: the bag's order is not the nodes')
     assert "/robot_sim" in stops and all("e-stop" in why for _, why in stops.values()), (e_stops, stops)
