@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from . import params as P
 from .ops import SCALAR
@@ -62,6 +61,7 @@ def kalman_gain(params: ObserverParams) -> tuple[np.ndarray, np.ndarray]:
     """Steady-state ``(L, P)`` of eqs. (22)-(23): ``A_e P + P A_eᵀ − P C_eᵀ R_e⁻¹ C_e P + Q_e = 0``."""
     Ae, _, Ce, Qe = augmented_model(params)
     R = np.asarray(params.R_e, dtype=float)
+    import scipy.linalg    # here, not at the top: the graph's processes that design no observer skip its import
     # The filter ARE is the control ARE of the dual system (A_eᵀ, C_eᵀ).
     P = scipy.linalg.solve_continuous_are(Ae.T, Ce.T, Qe, R)
     L = P @ Ce.T @ np.linalg.inv(R)
@@ -87,6 +87,7 @@ class DiscreteObserver:
         G = np.hstack([Be, L])
         aug = np.zeros((8, 8))
         aug[:4, :4], aug[:4, 4:] = F * dt, G * dt
+        import scipy.linalg    # as in kalman_gain
         E = scipy.linalg.expm(aug)
         to_t = lambda m: tuple(tuple(float(v) for v in row) for row in m)
         return cls(Phi=to_t(E[:4, :4]), Gamma=to_t(E[:4, 4:]), L=L, dt=dt)
