@@ -4,6 +4,7 @@
 starts DDS fails, naming its tier."""
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -16,9 +17,8 @@ except ImportError:         # pragma: no cover - depends on the environment
 
 TIERS = ("unit", "ros", "system")
 #: beside its tier, a test may be ``clock``: its verdict is the machine's timing (a graph on the wall clock,
-#: the real-time guard, a bound in seconds). Such tests never run beside each other: with workers
-#: (``--dist loadgroup``, as ./rehab test runs the graphs) they are one xdist group, run one after the other
-#: by one worker, beside at most one other test, which waits on no clock of its own
+#: the real-time guard, a bound in seconds). ./rehab test runs them alone, after the rest; in any run with
+#: workers and ``--dist loadgroup`` they are one xdist group (one worker, one after the other)
 MARKS = TIERS + ("clock",)
 CORE_TESTS = Path(__file__).parent / "src" / "aan_core" / "test"
 
@@ -86,3 +86,7 @@ def pytest_terminal_summary(terminalreporter):
     for nodeid, why in reruns:
         terminalreporter.write_line(f"rerun: {nodeid}: {why}")
     terminalreporter.write_line(f"{len(reruns)} rerun(s) in {len(noted)} test(s)")
+    # ./rehab test's runs: said again after the last of them (by pytest-xdist's controller, not its workers)
+    if os.environ.get("REHAB_RERUNS") and not hasattr(terminalreporter.config, "workerinput"):
+        with open(os.environ["REHAB_RERUNS"], "a") as f:
+            f.writelines(f"rerun: {nodeid}: {why}\n" for nodeid, why in reruns)
