@@ -16,10 +16,11 @@ except ImportError:         # pragma: no cover - depends on the environment
     rclpy = None
 
 TIERS = ("unit", "ros", "system")
-#: beside its tier, a test may be ``clock``: its verdict is the machine's timing (a graph on the wall clock,
-#: the real-time guard, a bound in seconds). ./rehab test runs them alone, after the rest; in any run with
-#: workers and ``--dist loadgroup`` they are one xdist group (one worker, one after the other)
-MARKS = TIERS + ("clock",)
+#: beside its tier, a test may be ``alone``: its verdict is the machine's, not only the product's (its timing:
+#: a graph on the wall clock, the real-time guard, a bound in seconds; or state every process shares, the
+#: files in /dev/shm). ./rehab test runs them after the rest, one at a time; with workers and
+#: ``--dist loadgroup`` they are one xdist group (one worker, one after the other)
+MARKS = TIERS + ("alone",)
 CORE_TESTS = Path(__file__).parent / "src" / "aan_core" / "test"
 
 
@@ -29,7 +30,7 @@ def pytest_configure(config):
     unknown = sorted(words - set(MARKS))
     if unknown:
         raise pytest.UsageError(f"-m {config.option.markexpr!r}: {', '.join(map(repr, unknown))} is not a tier; "
-                                f"the tiers are {', '.join(TIERS)} (and a test may be clock)")
+                                f"the tiers are {', '.join(TIERS)} (and a test may be alone)")
 
 
 @pytest.hookimpl(tryfirst=True)         # before -m deselects by these markers
@@ -42,12 +43,12 @@ def pytest_collection_modifyitems(config, items):
             tiers = {"unit"}
         if len(tiers) != 1:
             wrong.append(f"{item.nodeid}: {sorted(tiers) or 'none'}")
-        if item.get_closest_marker("clock") is not None:
+        if item.get_closest_marker("alone") is not None:
             if "unit" in tiers:
-                wrong.append(f"{item.nodeid}: a unit test judges no clock")
-            item.add_marker(pytest.mark.xdist_group("clock"))
+                wrong.append(f"{item.nodeid}: a unit test is never alone (no DDS, no clock: CPU only)")
+            item.add_marker(pytest.mark.xdist_group("alone"))
     if wrong:
-        raise pytest.UsageError("every test needs exactly one tier marker (" + ", ".join(TIERS) + "), and no unit test is clock:\n  "
+        raise pytest.UsageError("every test needs exactly one tier marker (" + ", ".join(TIERS) + "), and no unit test is alone:\n  "
                                 + "\n  ".join(wrong))
 
 

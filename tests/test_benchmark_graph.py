@@ -124,7 +124,7 @@ def test_one_patient_of_a_cohort_in_the_graph_equals_its_offline_run_and_its_ben
 GRAPH_PRIORITY = 40
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_a_closed_loop_patient_in_a_real_time_session_follows_its_offline_run(ros_domain, tmp_path):
     """The patient node's real-time path: the closed-loop terms on each state as it comes, by the phase
     since the trial manager's start, its adaptation at each trial's end. An accuracy claim across

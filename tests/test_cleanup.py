@@ -46,6 +46,7 @@ def test_only_unheld_old_ports_are_stale():
 
 
 @pytest.mark.system
+@pytest.mark.alone          # cleans every unheld port at once: another test's just-made ports too
 def test_a_sigkilled_participants_ports_are_removed_and_a_live_ones_kept(ros_domain):
     code = ("import rclpy, sys, time; rclpy.init(); n = rclpy.create_node('shm_probe'); "
             "n.create_publisher(__import__('std_msgs.msg', fromlist=['String']).String, 'probe', 10); "

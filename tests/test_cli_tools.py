@@ -141,7 +141,7 @@ def _session_domain(session, deadline_s: float = 60.0) -> int:
 
 
 @pytest.mark.system
-@pytest.mark.clock
+@pytest.mark.alone
 def test_trials_on_demand_through_the_action_against_a_running_session(tmp_path):
     """A real-time session with trial_manager.auto false serves the trial action: `./rehab trial status`
     says idle, `trial start --period 0.4` runs one trial with a progress line and prints its summary, a

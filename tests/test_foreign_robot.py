@@ -45,7 +45,7 @@ from rehab_bringup.rt_guard import RealtimeGuard
 
 from helpers import wait_until
 
-pytestmark = [pytest.mark.system, pytest.mark.clock]      # conftest: never beside another clock test
+pytestmark = [pytest.mark.system, pytest.mark.alone]      # conftest: never beside another test
 
 #: the robot's joints, in the order its driver publishes them; the controller uses MCP and PIP
 ROBOT_JOINTS = ["dip", "mcp", "pip"]

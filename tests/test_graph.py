@@ -205,7 +205,7 @@ def _safety_events(node) -> list:
     return got
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_against_the_push(ros):
     """Real time, a controller that falls silent after 20 states while paper-3.1a's patient pushes
     10 N·m: past watchdog.command_timeout the plant latches its protective stop (not zero torque), is at
@@ -256,7 +256,7 @@ def test_realtime_plant_latches_its_protective_stop_on_stale_commands_and_holds_
     assert stats["stale_steps"] > 0 and plant.applied != (0.0, 0.0)
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releases_it(ros):
     """Real time, the whole graph in-process, trials by hand: an e-stop (std_msgs/Bool true) from a
     node written here latches in all four nodes (their diagnostics say so); the plant and the
@@ -296,7 +296,7 @@ def test_an_e_stop_from_a_stranger_latches_in_every_node_and_only_a_reset_releas
     assert ("reset", "/robot_sim") in kinds and ("reset", "/aan_controller") in kinds
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_real_time_nodes_publish_diagnostics_every_second_as_ros_tools_read_them(ros):
     """Real time, the whole graph in-process: each node publishes /diagnostics once a second with
     its hardware_id and flat key/value pairs (no JSON objects); a malformed state from a stranger
@@ -386,7 +386,7 @@ def test_a_parameter_set_between_trials_changes_the_next_trial_as_offline_predic
     assert got["trials"][first - 1] != offline.simulate(sc).to_json()["trials"][first - 1]
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_real_time_refuses_a_parameter_mid_trial_and_takes_it_at_the_next_start(ros):
     sc = scenario.load("paper-3.1a", {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01})
     nodes = inprocess.build_graph(sc, context=ros.context, extra={
@@ -439,7 +439,7 @@ def test_a_diverging_plant_ends_the_session_with_the_offline_message(ros):
     assert nodes[P.ROBOT_SIM].error.split(": ", 1)[1] == str(diverged.value).split(": ", 1)[1]
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_a_diverging_plant_in_real_time_fails_once_and_stops_stepping(ros):
     # the controller's velocity fault would otherwise end the run first, holding the robot
     sc = scenario.load("paper-3.1a", {"dt": 0.025, "trial_period": 1.0, "trials": 2, "metrics.sample_period": 0.025,
@@ -496,7 +496,7 @@ def test_a_node_runs_only_its_class_mode_and_the_factory_builds_the_mode_given(r
         node.destroy_node()
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_the_trial_manager_runs_trials_on_command(ros):
     """Real time, trial_manager.auto false: nothing starts by itself; the operator's commands on
     trial_manager/command start trials (with a duration, or trial_manager.period set at run time),

@@ -76,7 +76,7 @@ def test_lockstep_across_the_link_equals_offline_and_the_bag_is_complete(netns, 
     assert f"on two hosts ({discovery} discovery)" in stdout and "two hosts (" in stdout
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_real_time_across_the_link_reports_its_latency(netns, tmp_path):
     """Real time at 500 Hz over the link: the plant's figures (missed deadlines, state → command
     latency, which is the link's round trip plus the controller) are reported, whatever the verdict

@@ -248,7 +248,7 @@ SUPERVISOR_SAYS = "a publisher outside the graph reaches the session's own subsc
     # the supervisor hears trial_event too: whichever of it and the nodes counts first ends the session
     ("event", "lockstep", (NODE_SAYS + "/trial_event: 1 publisher(s) beyond", SUPERVISOR_SAYS + "/trial_event")),
     pytest.param("event", "realtime", (NODE_SAYS + "/trial_event: 1 publisher(s) beyond", SUPERVISOR_SAYS + "/trial_event"),
-                 marks=pytest.mark.clock),
+                 marks=pytest.mark.alone),
     ("diagnostics", "lockstep", SUPERVISOR_SAYS + "/diagnostics"),
 ], ids=["torque-command", "trial-summary", "trial-event", "trial-event-realtime", "diagnostics"])
 def test_a_stranger_inside_the_partition_fails_the_session_naming_it(ros_domain, tmp_path, kinds, mode, want):

@@ -122,7 +122,7 @@ RT_RUN = {"graph.mode": "realtime", "watchdog.command_timeout": 0.2, "watchdog.s
           "graph.max_missed_fraction": 1.0}
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothing(ros):
     sc = scenario.load("paper-3.1a", RT)
     nodes = _build(ros, sc, RT_RUN)
@@ -169,7 +169,7 @@ def test_a_deactivated_controller_sends_its_protective_stop_last_and_then_nothin
     assert plant.stop.engaged
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_an_inactive_plant_ignores_commands_and_holds_the_robot(ros):
     sc = scenario.load("paper-3.1a", RT | {"initial.q": [0.6, 0.4], "initial.dq": [0.0, 0.0]})
     nodes = _build(ros, sc, RT_RUN | {"graph.state_subscribers": 1}, nodes=(P.ROBOT_SIM,))
@@ -215,7 +215,7 @@ def test_an_inactive_plant_ignores_commands_and_holds_the_robot(ros):
     assert math.isfinite(q[0]) and plant.stop.engaged, "the stop is latched until safety_reset"
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_a_transition_not_offered_is_answered_false_and_cleanup_keeps_what_it_did_not_make(ros):
     """A repeated activate is refused, not fatal (rclpy 7.1.6 raises out of ~/change_state on it);
     cleanup destroys what configure made and nothing else (a runner's timer made after it stays), and

@@ -162,25 +162,27 @@ PRIORITY = None if fifo_priority_error(40) else 40
 
 def _realtime_session(tmp_path, attempt: int = 0):
     """``./rehab session paper-3.1a --mode realtime --view 0 --view-publish`` (3 trials of 2 s at 250 Hz,
-    a gentle start, recorded; the watchdogs as the node-lost tests set them), its output read line by
-    line."""
+    a gentle start, recorded; the plant's command watchdog at 1 s: the controller's commands paused for
+    101 ms at its e-stop once in CI, and the plant, which had not heard the view's first press, stopped on
+    them), its output read line by line."""
     out, bag = tmp_path / f"rt-{attempt}.json", tmp_path / f"rt-{attempt}.mcap"
     p, lines, url = session_with_view("paper-3.1a", "--mode", "realtime",
                                       "--layout", "sides", "--view", "0", "--view-publish", "--set", "trials=3",
                                       "--set", "trial_period=2.0", "--set", "dt=0.004", "--set", "metrics.sample_period=0.02",
                                       "--set", "initial.q=[1.3, 0.2]", "--set", "initial.dq=[0.0, 0.0]",
-                                      "--set", "watchdog.command_timeout=0.1", "--set", "watchdog.state_timeout=0.2",
+                                      "--set", "watchdog.command_timeout=1.0",
                                       *(["--priority", str(PRIORITY)] if PRIORITY else []),
                                       "--bag", str(bag), "--json", str(out), "--timeout", "180")
     return p, lines, url, out, bag
 
 
-def _press_until_the_end(p, url) -> None:
+def _press_until_the_end(p, url) -> int:
     """A client advertises /e_stop and presses it as soon as the view listens, and again every 0.5 s (a
-    button held) until the session ends."""
+    button held) until the session ends. Returns the system clock's time (ns) just before the first press."""
     with connect(url, subprotocols=[SDK_SUBPROTOCOL], open_timeout=10) as ws:
         assert "clientPublish" in json.loads(ws.recv(timeout=10))["capabilities"]
         _advertise(ws, (1, "/e_stop", "json", "std_msgs/msg/Bool"))
+        pressed_ns = time.time_ns()
         _send(ws, 1, b'{"data": true}')
         deadline = time.monotonic() + 300
         while p.poll() is None and time.monotonic() < deadline:
@@ -192,6 +194,7 @@ def _press_until_the_end(p, url) -> None:
                 except ConnectionClosed:           # the view stopped with its session
                     break
         p.wait(timeout=300)
+    return pressed_ns
 
 
 def _stops(bag) -> tuple:
@@ -209,22 +212,24 @@ def _stops(bag) -> tuple:
 
 
 @pytest.mark.system
-@pytest.mark.clock
+@pytest.mark.alone
 def test_a_clients_e_stop_in_a_realtime_session_is_the_graphs_protective_stop(tmp_path, rerun):
     """Real time, --view --view-publish: a client presses /e_stop as soon as the view listens, and again
     every 0.5 s (a button held). The bag holds the client's e-stops, and every node's first protective
     stop (safety_event PROTECTIVE_STOP) names the e-stop, the robot's among them; the session
     fails naming the e-stop (an automatic session's controller ends on a protective stop: the session
     then sends its own e-stop, after). The view's log: one message from clients published, heard.
-    A run whose graph stopped on something else before the first press the bag holds (a stall of the
-    machine) tests nothing of the client: it runs again, named and counted, at most three times."""
+    A run whose graph stopped on something else before the client's first press (a stall of the machine:
+    stamped before both the press and the first e-stop the bag holds) tests nothing of the client: it runs
+    again, named and counted, at most three times; a stop after the press that does not name it fails."""
     for attempt in range(3):
         p, lines, url, out, bag = _realtime_session(tmp_path, attempt)
-        _press_until_the_end(p, url)
+        pressed_ns = _press_until_the_end(p, url)
         text = "".join(lines)
         e_stops, stops = _stops(bag)
         assert e_stops and e_stops[0][1] is True, e_stops
-        early = {n: why for n, (t, why) in stops.items() if "e-stop" not in why and t < e_stops[0][0]}
+        first = min(pressed_ns, e_stops[0][0])
+        early = {n: why for n, (t, why) in stops.items() if "e-stop" not in why and t < first}
         if not early:
             break
         if attempt == 2:

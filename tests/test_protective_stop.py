@@ -28,7 +28,7 @@ from rehab_runtime import msgs, settings, topics, typed
 
 from helpers import gravity, wait_until
 
-pytestmark = [pytest.mark.system, pytest.mark.clock]      # conftest: never beside another clock test
+pytestmark = [pytest.mark.system, pytest.mark.alone]      # conftest: never beside another test
 
 #: generous enough that a loaded machine's scheduling gap is not a stale command; the kill is. At 250 Hz
 #: (offline, paper-3.1a runs both trials as at 500 Hz): five processes at 500 Hz, at real-time priority, took

@@ -20,7 +20,7 @@ from rehab_bringup.rt_guard import RealtimeGuard
 
 from helpers import wait_until
 
-pytestmark = [pytest.mark.system, pytest.mark.clock]      # conftest: never beside another clock test
+pytestmark = [pytest.mark.system, pytest.mark.alone]      # conftest: never beside another test
 
 PRIORITY = 40
 

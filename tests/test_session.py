@@ -235,6 +235,7 @@ def test_a_stopped_session_deactivates_its_graph_in_reverse_and_stops_its_proces
     assert stops["/robot_sim"] == "the plant was deactivated (lifecycle)", stops
 
 
+@pytest.mark.alone          # /dev/shm before and after: another test's files would count
 def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory_stays(tmp_path):
     """``kill -9 <session>``: its processes (the four nodes and the recorder) stop on their own (they
     get SIGTERM when their parent dies), the recorder closes its bag, and once the next session's
@@ -268,7 +269,7 @@ def test_sigkill_of_a_session_takes_its_graph_with_it_and_no_stale_shared_memory
     assert not stale, f"left in /dev/shm: {sorted(stale)}"
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_realtime_session_counts_the_missed_deadlines_the_bag_shows(ros_domain, tmp_path):
     """Real time at 500 Hz, recorded, trials run by the trial manager. Truth from the bag alone (read
     with the mcap library): a command carries the stamp of the state it answers, and the effort of a
@@ -348,7 +349,7 @@ HANDLE_PUSH = {"dt": 0.002, "trial_period": 3.0, "trials": 3, "patient.profile":
                "patient.handle_force": [0.0, 8.0], "interaction_factor.source": "torque"}
 
 
-@pytest.mark.clock
+@pytest.mark.alone
 def test_our_plant_in_ros2_control_shape_with_w_from_the_handle_sensor_follows_offline(ros_domain, tmp_path):
     """Real time, the plant standing in for a ros2_control robot (volatile joint_states, commands as
     Float64MultiArray on /commands) and w_i from the handle F/T sensor (WrenchStamped mapped with

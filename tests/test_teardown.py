@@ -17,7 +17,7 @@ from rehab_runtime import domains, teardown
 
 from helpers import wait_until
 
-pytestmark = [pytest.mark.ros, pytest.mark.clock]      # conftest: never beside another clock test
+pytestmark = [pytest.mark.ros, pytest.mark.alone]      # conftest: never beside another test
 
 
 def turn_file(domain: int):

@@ -30,7 +30,7 @@ from helpers import started, wait_gone, wait_until
 STOP_BOUND_S = (settings.BY_NAME["graph.linger"].default + teardown.TURN_LOCK_S + teardown.TURN_DEPART_S
                 + teardown.TURN_DESTROY_S + runner.EXIT_S + 5.0 + 5.0)
 
-pytestmark = [pytest.mark.system, pytest.mark.clock]      # conftest: never beside another clock test
+pytestmark = [pytest.mark.system, pytest.mark.alone]      # conftest: never beside another test
 
 SC = {"dt": 0.002, "trial_period": 0.3, "trials": 2, "metrics.sample_period": 0.01}
 EXTRA = {"graph.mode": "realtime", "trial_manager.auto": False, "graph.linger": 0.5,

@@ -285,8 +285,11 @@ class Session:
                                  if not w.startswith(trust.NAMELESS)])}
             if named or time.monotonic() >= deadline:
                 break
-            self.spin()
-        return SessionError(f"{e}; named by the graph API {NAMING_S:g} s later at most: {strangers(named)}") if named else e
+            try:
+                self.spin()
+            except SessionError:        # stopped with the other robots: the refusal stays the cause
+                break
+        return type(e)(f"{e}; named by the graph API {NAMING_S:g} s later at most: {strangers(named)}") if named else e
 
     def trials(self) -> None:
         """The trials, until the graph ends its session; a lost process of it is a :class:`GraphFault`
